@@ -1,0 +1,27 @@
+"""Exceptions raised by the calibration core.
+
+Every error the user can cause derives from :class:`CalibrationError`; the station's root exception wraps or
+re-raises these so the CLI can turn them into one clear line.
+"""
+
+from __future__ import annotations
+
+
+class CalibrationError(Exception):
+    """Root of every error raised by :mod:`calib`."""
+
+
+class PoseDataError(CalibrationError):
+    """A pose stream or pose file is malformed (shapes, NaN, timestamps, unreadable rows)."""
+
+
+class InsufficientMotionError(CalibrationError):
+    """The motion does not constrain the unknowns (too little rotation, parallel axes, too few pairs)."""
+
+
+class TimeOffsetError(CalibrationError):
+    """No reliable time offset: the correlation peak is weak, ambiguous or outside the search range."""
+
+
+class NotConvergedError(CalibrationError):
+    """An iterative solver did not converge."""

@@ -1,0 +1,110 @@
+"""Immutable pose streams: a trajectory of a moving frame in the stream's fixed frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from calib import se3
+from calib.errors import PoseDataError
+
+NS_PER_S = 1_000_000_000
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class PoseStream:
+    """A time-stamped pose trajectory, validated once when built.
+
+    Attributes
+    ----------
+    t_ns : (N,) int64
+        Sample times in nanoseconds on the stream's clock, strictly increasing.
+    poses : (N, 4, 4) float64
+        ``fixed_T_moving`` for every sample (e.g. ``base_T_hand`` or ``target_T_eye``).
+    name : str
+        Where the stream came from (file name, topic), used in messages.
+    """
+
+    t_ns: NDArray[np.int64]
+    poses: NDArray[np.float64]
+    name: str = "stream"
+    notes: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        t = np.array(self.t_ns, dtype=np.int64, copy=True)
+        p = np.array(self.poses, dtype=np.float64, copy=True)
+        if t.ndim != 1:
+            raise PoseDataError(f"{self.name}: timestamps must be 1-D, got shape {t.shape}")
+        if p.shape != (len(t), 4, 4):
+            raise PoseDataError(f"{self.name}: expected poses of shape ({len(t)}, 4, 4), got {p.shape}")
+        if len(t) < 2:
+            raise PoseDataError(f"{self.name}: need at least 2 poses, got {len(t)}")
+        if not np.all(np.isfinite(p)):
+            bad = int(np.count_nonzero(~np.isfinite(p).all(axis=(1, 2))))
+            raise PoseDataError(f"{self.name}: {bad} poses contain NaN or infinite values")
+        steps = np.diff(t)
+        if np.any(steps <= 0):
+            i = int(np.argmax(steps <= 0))
+            raise PoseDataError(
+                f"{self.name}: timestamps must increase strictly; sample {i + 1} is at "
+                f"{t[i + 1] / NS_PER_S:.6f} s after {t[i] / NS_PER_S:.6f} s"
+            )
+        rot = p[:, :3, :3]
+        ortho = np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max(axis=(1, 2))
+        if np.any(ortho > 1e-6) or np.any(np.linalg.det(rot) < 0):
+            i = int(np.argmax(ortho))
+            raise PoseDataError(f"{self.name}: pose {i} has no proper rotation (orthogonality error {ortho[i]:.2e})")
+        if np.any(np.abs(p[:, 3, :] - [0.0, 0.0, 0.0, 1.0]) > 1e-9):
+            raise PoseDataError(f"{self.name}: poses must have last row [0, 0, 0, 1]")
+        object.__setattr__(self, "t_ns", _frozen(t))
+        object.__setattr__(self, "poses", _frozen(p))
+        object.__setattr__(self, "notes", tuple(self.notes))
+
+    @classmethod
+    def from_seconds(
+        cls, t_s: ArrayLike, poses: ArrayLike, name: str = "stream", notes: tuple[str, ...] = ()
+    ) -> PoseStream:
+        """Build from float seconds (rounded to the nearest nanosecond)."""
+        t = np.rint(np.asarray(t_s, dtype=np.float64) * NS_PER_S).astype(np.int64)
+        return cls(t, se3.as_poses(poses), name, notes)
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+    def t_s(self, origin_ns: int = 0) -> NDArray[np.float64]:
+        """Sample times in seconds relative to ``origin_ns``."""
+        return (self.t_ns - np.int64(origin_ns)).astype(np.float64) / NS_PER_S
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_ns[-1] - self.t_ns[0]) / NS_PER_S
+
+    @property
+    def rate_hz(self) -> float:
+        """Nominal rate: 1 / median sample interval (robust to gaps and jitter)."""
+        return float(NS_PER_S / np.median(np.diff(self.t_ns)))
+
+    @property
+    def positions(self) -> NDArray[np.float64]:
+        return self.poses[:, :3, 3]
+
+    def select(self, mask_or_index: ArrayLike, note: str | None = None) -> PoseStream:
+        """A new stream with the chosen samples."""
+        notes = self.notes if note is None else (*self.notes, note)
+        return PoseStream(self.t_ns[mask_or_index], self.poses[mask_or_index], self.name, notes)
+
+    def shifted(self, offset_ns: int) -> PoseStream:
+        """A new stream with every timestamp moved by ``offset_ns``."""
+        return PoseStream(self.t_ns + np.int64(offset_ns), self.poses, self.name, self.notes)
+
+    def gaps(self, factor: float = 2.5) -> NDArray[np.int64]:
+        """Indices ``i`` where the interval ``t[i] -> t[i+1]`` exceeds ``factor`` nominal periods."""
+        steps = np.diff(self.t_ns)
+        return np.flatnonzero(steps > factor * np.median(steps)).astype(np.int64)
