@@ -103,7 +103,7 @@ class World:
         return cls(**p)
 
     @property
-    def X(self) -> FloatArray:  # noqa: N802 - the paper's name for hand_T_eye
+    def X(self) -> FloatArray:
         return np.array(self.hand_T_eye, dtype=np.float64)
 
     @property
@@ -145,9 +145,7 @@ class GroundTruth:
     clock_drift: float = 0.0
 
 
-def perturb_poses(
-    poses: ArrayLike, sigma_rot_rad: float, sigma_trans: float, rng: np.random.Generator
-) -> FloatArray:
+def perturb_poses(poses: ArrayLike, sigma_rot_rad: float, sigma_trans: float, rng: np.random.Generator) -> FloatArray:
     """Noise model of the paper's eq. (17): ``T @ [rodrigues(sigma_r v_r), sigma_t v_t]``, v ~ N(0, I)."""
     poses = se3.as_poses(poses)
     n = poses.reshape(-1, 4, 4).shape[0]
