@@ -95,7 +95,9 @@ class PoseStream:
     def positions(self) -> NDArray[np.float64]:
         return self.poses[:, :3, 3]
 
-    def select(self, mask_or_index: ArrayLike, note: str | None = None) -> PoseStream:
+    def select(
+        self, mask_or_index: NDArray[np.bool_] | NDArray[np.intp] | slice, note: str | None = None
+    ) -> PoseStream:
         """A new stream with the chosen samples."""
         notes = self.notes if note is None else (*self.notes, note)
         return PoseStream(self.t_ns[mask_or_index], self.poses[mask_or_index], self.name, notes)
