@@ -91,5 +91,12 @@ for _entry_args in (
         "pip install opencv-contrib-python-headless",
         "V4L2 camera through OpenCV (MJPG passthrough, buffer timestamps)",
     ),
+    (
+        "sim_camera",
+        "drivers.sim.synthetic_camera:SyntheticCameraDriver",
+        ("cv2",),
+        "pip install opencv-contrib-python-headless",
+        "simulated camera rendering a ChArUco board from a pose callable (twin of v4l2_camera)",
+    ),
 ):
     register(DriverEntry(*_entry_args))

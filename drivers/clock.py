@@ -1,0 +1,84 @@
+"""Mapping a device clock onto the host clock from (device time, host receive time) pairs.
+
+Transport delay is never negative, so ``host - device`` is bounded below by the clock offset. The mapper keeps
+the minimum of ``host - device`` per bucket of device time (the lower envelope) and fits a line through the
+recent bucket minima: the intercept is the offset, the slope the relative drift. This is the usual
+"convex-hull / minimum-delay" clock synchronisation, made robust to the odd late packet by construction.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+
+class ClockMapper:
+    """Online estimate of ``host_ns ~= device_ns + offset + drift * (device_ns - ref)``.
+
+    Parameters
+    ----------
+    bucket_s : width of a device-time bucket whose minimum delay is kept.
+    window_s : how much device-time history the line fit uses.
+    min_delay_ns : known minimum transport delay (added back, so mapped times estimate when the device sampled).
+    """
+
+    def __init__(self, bucket_s: float = 0.5, window_s: float = 30.0, min_delay_ns: int = 0) -> None:
+        if bucket_s <= 0 or window_s < bucket_s:
+            raise ValueError(f"need 0 < bucket_s <= window_s, got {bucket_s}, {window_s}")
+        self._bucket_ns = int(bucket_s * 1e9)
+        self._max_buckets = max(2, int(window_s / bucket_s))
+        self._buckets: deque[tuple[int, int, int]] = deque()  # (bucket index, device_ns, host - device)
+        self._min_delay_ns = int(min_delay_ns)
+        self._ref_ns: int | None = None
+        self._fit: tuple[float, float] | None = None  # (offset_ns at ref, drift)
+
+    def update(self, device_ns: int, host_ns: int) -> int:
+        """Add one observation and return the device time mapped onto the host clock (ns)."""
+        if self._ref_ns is None:
+            self._ref_ns = device_ns
+        delta = host_ns - device_ns
+        index = (device_ns - self._ref_ns) // self._bucket_ns
+        if self._buckets and self._buckets[-1][0] == index:
+            if delta < self._buckets[-1][2]:
+                self._buckets[-1] = (index, device_ns, delta)
+                self._fit = None
+        else:
+            self._buckets.append((index, device_ns, delta))
+            while len(self._buckets) > self._max_buckets:
+                self._buckets.popleft()
+            self._fit = None
+        return self.to_host(device_ns)
+
+    def to_host(self, device_ns: int) -> int:
+        """Map a device time onto the host clock with the current estimate (ns)."""
+        if self._ref_ns is None:
+            raise ValueError("ClockMapper.to_host() before any update()")
+        offset, drift = self._estimate()
+        return int(device_ns + offset + drift * (device_ns - self._ref_ns)) - self._min_delay_ns
+
+    @property
+    def offset_ns(self) -> float:
+        """Current offset estimate ``host - device`` at the reference device time (ns)."""
+        return self._estimate()[0] - self._min_delay_ns
+
+    @property
+    def drift(self) -> float:
+        """Current relative drift estimate (dimensionless; 1e-6 = 1 ppm)."""
+        return self._estimate()[1]
+
+    def _estimate(self) -> tuple[float, float]:
+        if self._fit is None:
+            ref = self._ref_ns or 0
+            dev = np.array([b[1] - ref for b in self._buckets], dtype=np.float64)
+            dly = np.array([b[2] for b in self._buckets], dtype=np.float64)
+            if len(dev) >= 3 and np.ptp(dev) > 0:
+                # Fit the lower envelope: a line, then keep only points on or below it and fit again.
+                slope, icpt = np.polyfit(dev, dly, 1)
+                below = dly <= icpt + slope * dev
+                if np.count_nonzero(below) >= 2 and np.ptp(dev[below]) > 0:
+                    slope, icpt = np.polyfit(dev[below], dly[below], 1)
+                self._fit = (float(icpt), float(slope))
+            else:
+                self._fit = (float(dly.min()), 0.0)
+        return self._fit

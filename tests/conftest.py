@@ -1,0 +1,67 @@
+"""Suite-wide fixtures: every test fails if it leaks a thread, a child process or an open socket."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+SHARED = PROJECT_ROOT.parent / "shared"
+
+
+def _socket_fds() -> set[str]:
+    fds = set()
+    try:
+        for fd in os.listdir("/proc/self/fd"):
+            try:
+                target = os.readlink(f"/proc/self/fd/{fd}")
+            except OSError:
+                continue
+            if target.startswith("socket:"):
+                fds.add(f"{fd}->{target}")
+    except FileNotFoundError:  # not Linux: nothing to check
+        pass
+    return fds
+
+
+def _threads() -> set[threading.Thread]:
+    return {t for t in threading.enumerate() if t.is_alive() and not t.daemon or t.name.startswith("station-")}
+
+
+@pytest.fixture(autouse=True)
+def no_leaks() -> Iterator[None]:
+    threads_before = _threads()
+    sockets_before = _socket_fds()
+    children_before = {p.pid for p in multiprocessing.active_children()}
+    yield
+    deadline = time.monotonic() + 2.0
+    while True:
+        leaked_threads = [t for t in _threads() - threads_before if t.is_alive()]
+        leaked_children = [p for p in multiprocessing.active_children() if p.pid not in children_before]
+        leaked_sockets = _socket_fds() - sockets_before
+        if not (leaked_threads or leaked_children or leaked_sockets) or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    problems = []
+    if leaked_threads:
+        problems.append(f"threads {[t.name for t in leaked_threads]}")
+    if leaked_children:
+        problems.append(f"child processes {[p.pid for p in leaked_children]}")
+    if leaked_sockets:
+        problems.append(f"sockets {sorted(leaked_sockets)}")
+    if problems:
+        pytest.fail("test leaked " + ", ".join(problems))
+
+
+@pytest.fixture
+def shared_dir() -> Path:
+    """``../shared`` beside the project; skips the test when it is absent (a fresh clone elsewhere)."""
+    if not SHARED.is_dir():
+        pytest.skip("../shared is not present")
+    return SHARED
