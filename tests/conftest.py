@@ -31,7 +31,7 @@ def _socket_fds() -> set[str]:
 
 
 def _threads() -> set[threading.Thread]:
-    return {t for t in threading.enumerate() if t.is_alive() and not t.daemon or t.name.startswith("station-")}
+    return {t for t in threading.enumerate() if t.is_alive()}
 
 
 @pytest.fixture(autouse=True)
