@@ -12,11 +12,25 @@ from calib.errors import (
 )
 from calib.streams import PoseStream
 
+
+def __getattr__(name: str) -> object:
+    # The pipeline pulls in scipy and OpenCV: import it only when asked for.
+    if name in ("calibrate", "Calibration", "METHODS", "DEFAULT_METHOD"):
+        from calib import pipeline
+
+        return getattr(pipeline, name)
+    raise AttributeError(f"module 'calib' has no attribute {name!r}")
+
+
 __all__ = [
+    "DEFAULT_METHOD",
+    "METHODS",
+    "Calibration",
     "CalibrationError",
     "InsufficientMotionError",
     "NotConvergedError",
     "PoseDataError",
     "PoseStream",
     "TimeOffsetError",
+    "calibrate",
 ]

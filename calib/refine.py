@@ -1,0 +1,275 @@
+"""Beyond the paper: joint refinement of hand_T_eye, base_T_target and the time offset (and optionally a linear
+clock drift) by robust nonlinear least squares on the absolute poses.
+
+Every sample of the slower stream gives a 6-D residual against the faster stream interpolated continuously at the
+corresponding instant of its own clock. With the eye slower (a camera on a robot)::
+
+    t_hand(s) = s + offset + drift * (s - s_ref)           # eye stamp s -> hand-stream time
+    target_T_eye_pred(s) = inv(base_T_target) @ base_T_hand(t_hand(s)) @ hand_T_eye
+    r(s) = [rotvec(R_eye(s)^T R_pred) / sigma_r,  (p_pred - p_eye(s)) / sigma_t]
+
+and symmetrically with the hand slower. Unlike the relative-motion solvers this uses each measurement once
+(no differencing, which doubles the noise and correlates residuals), interpolates only the dense stream, and
+lets the offset move continuously, so it reaches sub-sample offsets. The noise levels sigma_r, sigma_t are
+estimated robustly from the residuals (MAD) and the fit is repeated once with them; a Huber loss bounds the
+influence of outliers (bad board detections). One-sigma uncertainties come from the Gauss-Newton covariance
+``s^2 (J^T J)^-1`` at the solution.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from calib import se3
+from calib.errors import InsufficientMotionError, NotConvergedError
+from calib.streams import NS_PER_S, PoseStream
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+
+_MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class RefinementResult:
+    """Result of :func:`refine_jointly`.
+
+    Attributes
+    ----------
+    hand_T_eye, base_T_target : (4, 4)
+    time_offset_s : eye stamp t was taken at hand-stream time ``t + time_offset_s`` (at ``t = drift_ref``).
+    clock_drift : relative rate error of the eye clock (0 unless estimated); 1e-6 = 1 ppm.
+    drift_ref_ns : eye-clock time at which ``time_offset_s`` holds exactly when drift is estimated.
+    sigma_offset_s, sigma_drift, sigma_rotation_rad (3,), sigma_translation_m (3,) : one-sigma uncertainties
+        (rotation as a small rotation vector in the hand frame, translation in the hand frame).
+    residual_t_s : (K,) times of the residuals (slow stream, seconds since ``origin_ns``)
+    rotation_residual_rad, translation_residual_m : (K,) per-sample residual magnitudes at the solution.
+    inliers : (K,) samples whose scaled residual is within the Huber threshold.
+    noise_rotation_rad, noise_translation_m : robust per-axis noise estimates of the slow stream.
+    slow : which stream the residuals are taken on (``"eye"`` or ``"hand"``).
+    """
+
+    hand_T_eye: FloatArray
+    base_T_target: FloatArray
+    time_offset_s: float
+    clock_drift: float
+    drift_ref_ns: int
+    sigma_offset_s: float
+    sigma_drift: float
+    sigma_rotation_rad: FloatArray
+    sigma_translation_m: FloatArray
+    origin_ns: int
+    residual_t_s: FloatArray
+    rotation_residual_rad: FloatArray
+    translation_residual_m: FloatArray
+    inliers: NDArray[np.bool_]
+    noise_rotation_rad: float
+    noise_translation_m: float
+    slow: str
+    iterations: int
+    converged: bool
+
+
+class _FastInterpolator:
+    """Pose of a dense stream at arbitrary times: SLERP + lerp inside segments that are not gaps."""
+
+    def __init__(self, t_s: FloatArray, poses: FloatArray, gap_s: float) -> None:
+        self.t = t_s
+        self.rot0 = poses[:-1, :3, :3]
+        self.pos = poses[:, :3, 3]
+        self.delta = se3.rotvec_from_matrix(np.swapaxes(self.rot0, 1, 2) @ poses[1:, :3, :3])
+        self.seg_ok = np.diff(t_s) <= gap_s
+
+    def covered(self, q: FloatArray, margin_s: float) -> NDArray[np.bool_]:
+        """Queries whose whole ``+-margin_s`` neighbourhood lies in segments that are not gaps."""
+        ok = (q - margin_s >= self.t[0]) & (q + margin_s <= self.t[-1])
+        bad_starts = self.t[:-1][~self.seg_ok]
+        bad_ends = self.t[1:][~self.seg_ok]
+        if len(bad_starts):
+            # A query is spoiled when a gap segment overlaps [q - margin, q + margin].
+            k = np.searchsorted(bad_starts, q + margin_s, side="right") - 1
+            hit = (k >= 0) & (bad_ends[np.clip(k, 0, None)] > q - margin_s)
+            ok &= ~hit
+        return ok
+
+    def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Rotations (K, 3, 3) and positions (K, 3) at times ``q`` (clamped to the stream's span)."""
+        idx = np.clip(np.searchsorted(self.t, q, side="right") - 1, 0, len(self.t) - 2)
+        frac = np.clip((q - self.t[idx]) / (self.t[idx + 1] - self.t[idx]), 0.0, 1.0)
+        rot = self.rot0[idx] @ Rotation.from_rotvec(self.delta[idx] * frac[:, None]).as_matrix()
+        pos = self.pos[idx] + frac[:, None] * (self.pos[idx + 1] - self.pos[idx])
+        return rot, pos
+
+
+def _compose(rot_a: FloatArray, pos_a: FloatArray, pose_b: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(R, p) of ``[rot_a, pos_a] @ pose_b`` for a batch of left poses and one right pose."""
+    return rot_a @ pose_b[:3, :3], pos_a + rot_a @ pose_b[:3, 3]
+
+
+def refine_jointly(
+    hand: PoseStream,
+    eye: PoseStream,
+    hand_T_eye: FloatArray,
+    base_T_target: FloatArray,
+    time_offset_s: float,
+    *,
+    estimate_offset: bool = True,
+    estimate_drift: bool = False,
+    slow: Literal["eye", "hand"] | None = None,
+    huber_sigmas: float = 3.0,
+    max_samples: int = 20000,
+    max_offset_change_s: float = 0.05,
+) -> RefinementResult:
+    """Refine X, base_T_target and the time offset jointly; see the module docstring.
+
+    Parameters
+    ----------
+    hand, eye : the two streams on their own clocks (hand: ``base_T_hand``, eye: ``target_T_eye``).
+    hand_T_eye, base_T_target, time_offset_s : initial values (from CHESS).
+    estimate_offset : False keeps the offset fixed (the "solver fed the true offset" reference).
+    estimate_drift : also estimate a linear clock drift of the eye clock relative to the hand clock.
+    slow : stream whose samples carry the residuals; default the one with the lower rate (eye when equal).
+    huber_sigmas : Huber threshold in units of the estimated noise.
+    max_samples : evenly thin the slow stream to at most this many residual samples (speed on long recordings).
+    max_offset_change_s : the fast stream must cover each residual instant within this margin (kept fixed
+        during the fit so the residual set does not change).
+    """
+    if slow is None:
+        slow = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
+    fast_stream, slow_stream = (hand, eye) if slow == "eye" else (eye, hand)
+    origin_ns = int(hand.t_ns[0])
+    fast_t = fast_stream.t_s(origin_ns)
+    interp = _FastInterpolator(fast_t, fast_stream.poses, gap_s=2.5 / fast_stream.rate_hz)
+    slow_t_all = slow_stream.t_s(origin_ns)
+    drift_ref_ns = int(np.median(eye.t_ns))
+    drift_ref_s = (drift_ref_ns - origin_ns) / NS_PER_S
+
+    def fast_times(slow_t: FloatArray, offset: float, drift: float) -> FloatArray:
+        if slow == "eye":  # eye stamp s -> hand time
+            return slow_t + offset + drift * (slow_t - drift_ref_s)
+        # hand time t -> eye stamp s solving t = s + offset + drift (s - s_ref)
+        return (slow_t - offset + drift * drift_ref_s) / (1.0 + drift)
+
+    margin = max_offset_change_s + (abs(time_offset_s) * 0 if estimate_offset else 0.0)
+    ok = interp.covered(fast_times(slow_t_all, time_offset_s, 0.0), margin)
+    index = np.flatnonzero(ok)
+    if len(index) > max_samples:
+        index = index[np.linspace(0, len(index) - 1, max_samples).round().astype(int)]
+    if len(index) < 10:
+        raise InsufficientMotionError(
+            f"only {len(index)} {slow} samples overlap the {'hand' if slow == 'eye' else 'eye'} stream "
+            f"at offset {time_offset_s * 1e3:.1f} ms (need 10)"
+        )
+    slow_t = slow_t_all[index]
+    slow_rot = slow_stream.poses[index, :3, :3]
+    slow_rot_t = np.swapaxes(slow_rot, 1, 2)
+    slow_pos = slow_stream.poses[index, :3, 3]
+    x0 = se3.as_poses(hand_T_eye)
+    y0 = se3.as_poses(base_T_target)
+    n_par = 12 + int(estimate_offset) + int(estimate_drift)
+
+    def unpack(p: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
+        x = x0 @ se3.exp(p[0:6])
+        y = y0 @ se3.exp(p[6:12])
+        k = 12
+        offset = time_offset_s
+        if estimate_offset:
+            offset += p[k]
+            k += 1
+        drift = p[k] if estimate_drift else 0.0
+        return x, y, offset, drift
+
+    def raw_residuals(p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        x, y, offset, drift = unpack(p)
+        rot_f, pos_f = interp(fast_times(slow_t, offset, drift))
+        if slow == "eye":  # predicted target_T_eye = inv(Y) @ H @ X
+            rot_p, pos_p = _compose(rot_f, pos_f, x)
+            y_inv = se3.inv(y)
+            rot_p, pos_p = y_inv[:3, :3] @ rot_p, pos_p @ y_inv[:3, :3].T + y_inv[:3, 3]
+        else:  # predicted base_T_hand = Y @ E @ inv(X)
+            rot_p, pos_p = _compose(rot_f, pos_f, se3.inv(x))
+            rot_p, pos_p = y[:3, :3] @ rot_p, pos_p @ y[:3, :3].T + y[:3, 3]
+        rot_err = se3.rotvec_from_matrix(slow_rot_t @ rot_p)
+        pos_err = pos_p - slow_pos
+        return rot_err, pos_err
+
+    def scaled(p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
+        rot_err, pos_err = raw_residuals(p)
+        return np.concatenate([(rot_err / sig_r).ravel(), (pos_err / sig_t).ravel()])
+
+    p = np.zeros(n_par)
+    rot_err, pos_err = raw_residuals(p)
+    sig_r, sig_t = _robust_sigma(rot_err, 1e-6), _robust_sigma(pos_err, 1e-7)
+    result = None
+    for _ in range(2):  # fit, re-estimate the noise levels, fit again
+        result = least_squares(
+            scaled, p, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
+            x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200,
+        )  # fmt: skip
+        p = result.x
+        rot_err, pos_err = raw_residuals(p)
+        sig_r, sig_t = _robust_sigma(rot_err, 1e-6), _robust_sigma(pos_err, 1e-7)
+    assert result is not None
+    if not result.success:
+        raise NotConvergedError(f"joint refinement did not converge: {result.message}")
+    x, y, offset, drift = unpack(p)
+    if estimate_offset and abs(offset - time_offset_s) > max_offset_change_s:
+        raise NotConvergedError(
+            f"joint refinement moved the offset by {(offset - time_offset_s) * 1e3:.1f} ms "
+            f"(more than {max_offset_change_s * 1e3:.0f} ms): the initial offset was not in its basin"
+        )
+    final = scaled(p, sig_r, sig_t)
+    jac = least_squares(scaled, p, args=(sig_r, sig_t), max_nfev=1, method="trf").jac
+    cov = _covariance(jac, final, huber_sigmas)
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    k = 12
+    sigma_offset = float(sd[k]) if estimate_offset else 0.0
+    sigma_drift = float(sd[k + int(estimate_offset)]) if estimate_drift else 0.0
+    per_sample = np.sqrt((final.reshape(2, -1, 3) ** 2).sum(axis=2)).max(axis=0)
+    return RefinementResult(
+        hand_T_eye=x,
+        base_T_target=y,
+        time_offset_s=float(offset),
+        clock_drift=float(drift),
+        drift_ref_ns=drift_ref_ns,
+        sigma_offset_s=sigma_offset,
+        sigma_drift=sigma_drift,
+        # X = X0 exp(xi): the twist is in the hand_T_eye's eye frame; express the spread in the hand frame.
+        sigma_rotation_rad=np.abs(x[:3, :3]) @ sd[3:6],
+        sigma_translation_m=np.abs(x[:3, :3]) @ sd[0:3],
+        origin_ns=origin_ns,
+        residual_t_s=slow_t,
+        rotation_residual_rad=np.linalg.norm(rot_err, axis=1),
+        translation_residual_m=np.linalg.norm(pos_err, axis=1),
+        inliers=per_sample <= huber_sigmas * np.sqrt(3.0),
+        noise_rotation_rad=sig_r,
+        noise_translation_m=sig_t,
+        slow=slow,
+        iterations=int(result.nfev),
+        converged=bool(result.success),
+    )
+
+
+def _robust_sigma(err: FloatArray, floor: float) -> float:
+    """Per-component noise level from the median absolute deviation of residual components."""
+    values = err.ravel()
+    return max(float(_MAD_TO_SIGMA * np.median(np.abs(values - np.median(values)))), floor)
+
+
+def _covariance(jac: FloatArray, residuals: FloatArray, huber: float) -> FloatArray:
+    """Gauss-Newton covariance with the residual variance of the inliers (Huber-weighted)."""
+    weights = np.minimum(1.0, huber / np.maximum(np.abs(residuals), 1e-300))
+    jw = jac * np.sqrt(weights)[:, None]
+    dof = max(len(residuals) - jac.shape[1], 1)
+    s2 = float(np.sum(weights * residuals**2) / dof)
+    try:
+        return s2 * np.linalg.inv(jw.T @ jw)
+    except np.linalg.LinAlgError:
+        return np.full((jac.shape[1], jac.shape[1]), np.inf)
