@@ -71,7 +71,7 @@ def _content_lines(text: str) -> list[tuple[int, str]]:
 
 def _seconds_to_ns(cell: str) -> int | None:
     """Exact nanoseconds of a decimal seconds string (no float rounding), or None for other notations."""
-    whole, dot, frac = cell.strip().partition(".")
+    whole, _, frac = cell.strip().partition(".")
     if not (whole.lstrip("-").isdigit() and (not frac or frac.isdigit())) or whole.startswith("-"):
         return None
     return int(whole) * NS_PER_S + int((frac + "000000000")[:9])

@@ -24,7 +24,7 @@ def test_world_round_trips_through_params() -> None:
 
 def test_offset_convention() -> None:
     w = World()
-    hand, eye, truth = simulate_streams(
+    _, eye, truth = simulate_streams(
         w, np.random.default_rng(2), duration_s=5, time_offset_s=0.25, eye_noise=(0.0, 0.0)
     )
     # eye sample stamped s was taken at hand time s + offset: the loop closes there.
