@@ -25,6 +25,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
+from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from calib import se3
@@ -73,6 +74,7 @@ class RefinementResult:
     noise_rotation_rad: float
     noise_translation_m: float
     slow: str
+    smoothed_fast: bool
     iterations: int
     converged: bool
 
@@ -108,6 +110,49 @@ class _FastInterpolator:
         return rot, pos
 
 
+def stream_noise(poses: FloatArray) -> tuple[float, float]:
+    """Per-axis noise of a densely sampled trajectory from its second differences (rad, translation units).
+
+    For white noise of std s on smooth motion, the second difference has std ``s * sqrt(6)``; the MAD keeps the
+    estimate robust to the motion's own curvature and to outliers.
+    """
+    rv = se3.rotvec_from_matrix(np.swapaxes(poses[1:-1, :3, :3], 1, 2) @ poses[2:, :3, :3])
+    rv_prev = se3.rotvec_from_matrix(np.swapaxes(poses[:-2, :3, :3], 1, 2) @ poses[1:-1, :3, :3])
+    pos = poses[:, :3, 3]
+    d2_rot = rv - rv_prev
+    d2_pos = pos[2:] - 2 * pos[1:-1] + pos[:-2]
+    return _robust_sigma(d2_rot, 0.0) / np.sqrt(6.0), _robust_sigma(d2_pos, 0.0) / np.sqrt(6.0)
+
+
+def smooth_poses(t_s: FloatArray, poses: FloatArray, window_s: float = 0.15, gap_s: float | None = None) -> FloatArray:
+    """Savitzky-Golay smoothing (cubic, ``window_s`` wide) of a pose trajectory, segment by segment between gaps.
+
+    Rotations are smoothed as rotation vectors relative to the segment's middle pose, which is accurate for the
+    moderate rotations of one calibration segment; translations directly. Used on a noisy *fast* stream before it
+    is interpolated continuously, where raw SLERP between noisy samples would make the residual's dependence on
+    the time offset rough.
+    """
+    rate = 1.0 / np.median(np.diff(t_s))
+    window = max(5, int(round(window_s * rate)) | 1)
+    if gap_s is None:
+        gap_s = 2.5 / rate
+    out = poses.copy()
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(t_s) > gap_s) + 1, [len(t_s)]])
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        if b - a < window:
+            continue
+        ref = poses[(a + b) // 2, :3, :3]
+        rv = se3.rotvec_from_matrix(ref.T @ poses[a:b, :3, :3])
+        rv_s = savgol_filter(rv, window, 3, axis=0)
+        out[a:b, :3, :3] = ref @ Rotation.from_rotvec(rv_s).as_matrix()
+        out[a:b, :3, 3] = savgol_filter(poses[a:b, :3, 3], window, 3, axis=0)
+    return out
+
+
+#: a fast stream noisier than this (rad, m per axis) is smoothed before it is interpolated
+SMOOTH_ABOVE_NOISE = (2e-4, 5e-5)
+
+
 def _compose(rot_a: FloatArray, pos_a: FloatArray, pose_b: FloatArray) -> tuple[FloatArray, FloatArray]:
     """(R, p) of ``[rot_a, pos_a] @ pose_b`` for a batch of left poses and one right pose."""
     return rot_a @ pose_b[:3, :3], pos_a + rot_a @ pose_b[:3, 3]
@@ -124,6 +169,7 @@ def refine_jointly(
     estimate_drift: bool = False,
     slow: Literal["eye", "hand"] | None = None,
     huber_sigmas: float = 3.0,
+    smooth_fast: bool | None = None,
     max_samples: int = 20000,
     max_offset_change_s: float = 0.05,
 ) -> RefinementResult:
@@ -140,13 +186,22 @@ def refine_jointly(
     max_samples : evenly thin the slow stream to at most this many residual samples (speed on long recordings).
     max_offset_change_s : the fast stream must cover each residual instant within this margin (kept fixed
         during the fit so the residual set does not change).
+    smooth_fast : smooth the fast stream (:func:`smooth_poses`) before interpolating it; default: when its
+        noise (:func:`stream_noise`) exceeds :data:`SMOOTH_ABOVE_NOISE`.
     """
     if slow is None:
         slow = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
     fast_stream, slow_stream = (hand, eye) if slow == "eye" else (eye, hand)
     origin_ns = int(hand.t_ns[0])
     fast_t = fast_stream.t_s(origin_ns)
-    interp = _FastInterpolator(fast_t, fast_stream.poses, gap_s=2.5 / fast_stream.rate_hz)
+    fast_poses = np.asarray(fast_stream.poses)
+    if smooth_fast is None:
+        noise_r, noise_t = stream_noise(fast_poses)
+        smooth_fast = noise_r > SMOOTH_ABOVE_NOISE[0] or noise_t > SMOOTH_ABOVE_NOISE[1]
+        log.debug("fast stream noise %.2e rad, %.2e m: smoothing %s", noise_r, noise_t, smooth_fast)
+    if smooth_fast:
+        fast_poses = smooth_poses(fast_t, fast_poses)
+    interp = _FastInterpolator(fast_t, fast_poses, gap_s=2.5 / fast_stream.rate_hz)
     slow_t_all = slow_stream.t_s(origin_ns)
     drift_ref_ns = int(np.median(eye.t_ns))
     drift_ref_s = (drift_ref_ns - origin_ns) / NS_PER_S
@@ -157,8 +212,7 @@ def refine_jointly(
         # hand time t -> eye stamp s solving t = s + offset + drift (s - s_ref)
         return (slow_t - offset + drift * drift_ref_s) / (1.0 + drift)
 
-    margin = max_offset_change_s + (abs(time_offset_s) * 0 if estimate_offset else 0.0)
-    ok = interp.covered(fast_times(slow_t_all, time_offset_s, 0.0), margin)
+    ok = interp.covered(fast_times(slow_t_all, time_offset_s, 0.0), max_offset_change_s)
     index = np.flatnonzero(ok)
     if len(index) > max_samples:
         index = index[np.linspace(0, len(index) - 1, max_samples).round().astype(int)]
@@ -252,6 +306,7 @@ def refine_jointly(
         noise_rotation_rad=sig_r,
         noise_translation_m=sig_t,
         slow=slow,
+        smoothed_fast=bool(smooth_fast),
         iterations=int(result.nfev),
         converged=bool(result.success),
     )

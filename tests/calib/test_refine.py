@@ -1,0 +1,102 @@
+"""Joint refinement of X, base_T_target, time offset (and drift) on simulated ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calib import se3
+from calib.errors import InsufficientMotionError, NotConvergedError
+from calib.refine import refine_jointly
+from calib.simulation import World, simulate_streams
+
+PERTURB_X = np.array([0.004, -0.003, 0.005, 0.01, -0.015, 0.012])
+PERTURB_Y = np.array([0.01, 0.008, -0.01, 0.01, 0.012, -0.005])
+
+
+def _start(truth, dt: float = 0.004):  # type: ignore[no-untyped-def]
+    return truth.hand_T_eye @ se3.exp(PERTURB_X), truth.base_T_target @ se3.exp(PERTURB_Y), truth.time_offset_s + dt
+
+
+def test_recovers_offset_and_x_with_honest_uncertainty() -> None:
+    hand, eye, truth = simulate_streams(
+        World.random(np.random.default_rng(10)), np.random.default_rng(11), duration_s=30,
+        time_offset_s=-0.4213, eye_jitter_s=0.0005,
+    )  # fmt: skip
+    r = refine_jointly(hand, eye, *_start(truth))
+    err_offset = abs(r.time_offset_s - truth.time_offset_s)
+    err_rot = se3.rotation_error_rad(r.hand_T_eye, truth.hand_T_eye)
+    err_t = se3.translation_error(r.hand_T_eye, truth.hand_T_eye)
+    assert err_offset < 2e-4
+    assert err_offset < 5 * r.sigma_offset_s
+    assert err_rot < 5 * np.linalg.norm(r.sigma_rotation_rad) and err_rot < np.deg2rad(0.05)
+    assert err_t < 5 * np.linalg.norm(r.sigma_translation_m) and err_t < 5e-4
+    # The noise model (0.2 deg, 0.5 mm per axis) is found back from the residuals.
+    assert r.noise_rotation_rad == pytest.approx(np.deg2rad(0.2), rel=0.15)
+    assert r.noise_translation_m == pytest.approx(0.0005, rel=0.15)
+    assert r.slow == "eye" and r.converged
+
+
+def test_fixed_offset_mode_keeps_the_offset() -> None:
+    hand, eye, truth = simulate_streams(World(), np.random.default_rng(3), duration_s=20, time_offset_s=0.1)
+    r = refine_jointly(hand, eye, *_start(truth, 0.0), estimate_offset=False)
+    assert r.time_offset_s == truth.time_offset_s and r.sigma_offset_s == 0.0
+    assert se3.rotation_error_rad(r.hand_T_eye, truth.hand_T_eye) < np.deg2rad(0.05)
+
+
+def test_slow_hand_fast_eye() -> None:
+    hand, eye, truth = simulate_streams(
+        World(), np.random.default_rng(4), hand_rate_hz=20, eye_rate_hz=60, duration_s=40, time_offset_s=0.25,
+        hand_noise=(np.deg2rad(0.05), 0.0002), eye_noise=(np.deg2rad(0.2), 0.0005),
+    )  # fmt: skip
+    r = refine_jointly(hand, eye, *_start(truth))
+    assert r.slow == "hand"
+    assert abs(r.time_offset_s - truth.time_offset_s) < 1e-3
+    assert se3.rotation_error_rad(r.hand_T_eye, truth.hand_T_eye) < np.deg2rad(0.1)
+
+
+def test_clock_drift_estimated() -> None:
+    hand, eye, truth = simulate_streams(
+        World(), np.random.default_rng(5), duration_s=60, time_offset_s=0.05, clock_drift=50e-6
+    )
+    r = refine_jointly(hand, eye, *_start(truth, 0.0), estimate_drift=True)
+    assert r.clock_drift == pytest.approx(50e-6, abs=5 * r.sigma_drift + 2e-6)
+    # Offset is reported at the drift reference instant: compare with the truth there.
+    s_ref = (r.drift_ref_ns - World().epoch_ns) / 1e9
+    true_offset_at_ref = truth.time_offset_s + 50e-6 * s_ref
+    assert abs(r.time_offset_s - true_offset_at_ref) < 3e-4
+
+
+def test_refuses_streams_that_do_not_overlap() -> None:
+    hand, eye, truth = simulate_streams(
+        World(), np.random.default_rng(6), duration_s=20, hand_span_s=(0, 5), eye_span_s=(10, 20)
+    )
+    with pytest.raises(InsufficientMotionError, match="overlap"):
+        refine_jointly(hand, eye, truth.hand_T_eye, truth.base_T_target, 0.0)
+
+
+def test_offset_far_outside_basin_is_reported() -> None:
+    hand, eye, truth = simulate_streams(World(), np.random.default_rng(7), duration_s=20, time_offset_s=0.0)
+    with pytest.raises(NotConvergedError):
+        refine_jointly(hand, eye, truth.hand_T_eye, truth.base_T_target, 0.3, max_offset_change_s=0.01)
+
+
+def test_stream_noise_and_smoothing() -> None:
+    world = World()
+    t = np.arange(0, 10, 1 / 60)
+    clean = world.target_T_eye(t)
+    rng = np.random.default_rng(8)
+    from calib.refine import smooth_poses, stream_noise
+    from calib.simulation import perturb_poses
+
+    noisy = perturb_poses(clean, np.deg2rad(0.2), 0.0005, rng)
+    noise_r, noise_t = stream_noise(noisy)
+    assert noise_r == pytest.approx(np.deg2rad(0.2), rel=0.2)
+    assert noise_t == pytest.approx(0.0005, rel=0.2)
+    assert stream_noise(clean)[0] < 1e-5
+    smoothed = smooth_poses(t, noisy)
+    before = np.median(se3.rotation_error_rad(noisy, clean))
+    after = np.median(se3.rotation_error_rad(smoothed, clean))
+    assert after < 0.6 * before
+    # Smoothing leaves a clean smooth trajectory essentially unchanged.
+    assert np.max(se3.rotation_error_rad(smooth_poses(t, clean), clean)) < 1e-5
