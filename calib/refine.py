@@ -18,6 +18,7 @@ influence of outliers (bad board detections). One-sigma uncertainties come from 
 
 from __future__ import annotations
 
+import itertools
 import logging
 from dataclasses import dataclass
 from typing import Literal
@@ -133,12 +134,12 @@ def smooth_poses(t_s: FloatArray, poses: FloatArray, window_s: float = 0.15, gap
     the time offset rough.
     """
     rate = 1.0 / np.median(np.diff(t_s))
-    window = max(5, int(round(window_s * rate)) | 1)
+    window = max(5, round(window_s * rate) | 1)
     if gap_s is None:
         gap_s = 2.5 / rate
     out = poses.copy()
     bounds = np.concatenate([[0], np.flatnonzero(np.diff(t_s) > gap_s) + 1, [len(t_s)]])
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+    for a, b in itertools.pairwise(bounds):
         if b - a < window:
             continue
         ref = poses[(a + b) // 2, :3, :3]
