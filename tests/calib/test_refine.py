@@ -86,14 +86,14 @@ def test_stream_noise_and_smoothing() -> None:
     t = np.arange(0, 10, 1 / 60)
     clean = world.target_T_eye(t)
     rng = np.random.default_rng(8)
-    from calib.refine import smooth_poses, stream_noise
+    from calib.refine import SMOOTH_ABOVE_NOISE, smooth_poses, stream_noise
     from calib.simulation import perturb_poses
 
     noisy = perturb_poses(clean, np.deg2rad(0.2), 0.0005, rng)
     noise_r, noise_t = stream_noise(noisy)
     assert noise_r == pytest.approx(np.deg2rad(0.2), rel=0.2)
     assert noise_t == pytest.approx(0.0005, rel=0.2)
-    assert stream_noise(clean)[0] < 1e-5
+    assert stream_noise(clean)[0] < 0.5 * SMOOTH_ABOVE_NOISE[0]  # a clean stream is not mistaken for noisy
     smoothed = smooth_poses(t, noisy)
     before = np.median(se3.rotation_error_rad(noisy, clean))
     after = np.median(se3.rotation_error_rad(smoothed, clean))
