@@ -102,13 +102,16 @@ class _FastInterpolator:
             ok &= ~hit
         return ok
 
-    def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Rotations (K, 3, 3) and positions (K, 3) at times ``q`` (clamped to the stream's span)."""
+    def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """At times ``q`` (clamped to the stream's span): rotations (K, 3, 3), positions (K, 3), body angular
+        velocities (K, 3) and linear velocities (K, 3) of the interpolating segments."""
         idx = np.clip(np.searchsorted(self.t, q, side="right") - 1, 0, len(self.t) - 2)
-        frac = np.clip((q - self.t[idx]) / (self.t[idx + 1] - self.t[idx]), 0.0, 1.0)
+        dt = self.t[idx + 1] - self.t[idx]
+        frac = np.clip((q - self.t[idx]) / dt, 0.0, 1.0)
         rot = self.rot0[idx] @ Rotation.from_rotvec(self.delta[idx] * frac[:, None]).as_matrix()
-        pos = self.pos[idx] + frac[:, None] * (self.pos[idx + 1] - self.pos[idx])
-        return rot, pos
+        step = self.pos[idx + 1] - self.pos[idx]
+        pos = self.pos[idx] + frac[:, None] * step
+        return rot, pos, self.delta[idx] / dt[:, None], step / dt[:, None]
 
 
 def stream_noise(poses: FloatArray) -> tuple[float, float]:
@@ -152,11 +155,6 @@ def smooth_poses(t_s: FloatArray, poses: FloatArray, window_s: float = 0.15, gap
 
 #: a fast stream noisier than this (rad, m per axis) is smoothed before it is interpolated
 SMOOTH_ABOVE_NOISE = (2e-4, 5e-5)
-
-
-def _compose(rot_a: FloatArray, pos_a: FloatArray, pose_b: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """(R, p) of ``[rot_a, pos_a] @ pose_b`` for a batch of left poses and one right pose."""
-    return rot_a @ pose_b[:3, :3], pos_a + rot_a @ pose_b[:3, 3]
 
 
 def refine_jointly(
@@ -233,47 +231,88 @@ def refine_jointly(
     def unpack(p: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
         x = x0 @ se3.exp(p[0:6])
         y = y0 @ se3.exp(p[6:12])
-        k = 12
-        offset = time_offset_s
-        if estimate_offset:
-            offset += p[k]
-            k += 1
-        drift = p[k] if estimate_drift else 0.0
+        offset = time_offset_s + (p[12] if estimate_offset else 0.0)
+        drift = p[n_par - 1] if estimate_drift else 0.0
         return x, y, offset, drift
 
-    def raw_residuals(p: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def model(p: FloatArray, with_jac: bool) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """Rotation residuals (K, 3), position residuals (K, 3) and, if asked, their Jacobian (K, 6, n)."""
         x, y, offset, drift = unpack(p)
-        rot_f, pos_f = interp(fast_times(slow_t, offset, drift))
-        if slow == "eye":  # predicted target_T_eye = inv(Y) @ H @ X
-            rot_p, pos_p = _compose(rot_f, pos_f, x)
-            y_inv = se3.inv(y)
-            rot_p, pos_p = y_inv[:3, :3] @ rot_p, pos_p @ y_inv[:3, :3].T + y_inv[:3, 3]
-        else:  # predicted base_T_hand = Y @ E @ inv(X)
-            rot_p, pos_p = _compose(rot_f, pos_f, se3.inv(x))
-            rot_p, pos_p = y[:3, :3] @ rot_p, pos_p @ y[:3, :3].T + y[:3, 3]
+        rot_f, pos_f, omega_f, vel_f = interp(fast_times(slow_t, offset, drift))
+        rx, px, ry, py = x[:3, :3], x[:3, 3], y[:3, :3], y[:3, 3]
+        if slow == "eye":  # predicted target_T_eye = inv(Y) @ H(t) @ X
+            rot_p = ry.T @ rot_f @ rx
+            pos_p = (np.einsum("kij,j->ki", rot_f, px) + pos_f - py) @ ry
+        else:  # predicted base_T_hand = Y @ E(s) @ inv(X)
+            p_xi = -rx.T @ px
+            q_e = np.einsum("kij,j->ki", rot_f, p_xi) + pos_f
+            rot_p = ry @ rot_f @ rx.T
+            pos_p = q_e @ ry.T + py
         rot_err = se3.rotvec_from_matrix(slow_rot_t @ rot_p)
         pos_err = pos_p - slow_pos
-        return rot_err, pos_err
+        if not with_jac:
+            return rot_err, pos_err, None
+        # First-order Jacobian (the residual rotations are small, so d rotvec(E exp(phi)) ~ phi).
+        k = len(slow_t)
+        jac = np.zeros((k, 6, n_par))
+        eye3 = np.broadcast_to(np.eye(3), (k, 3, 3))
+        if slow == "eye":
+            jac[:, 0:3, 3:6] = eye3  # X rotation
+            jac[:, 3:6, 0:3] = rot_p  # X translation
+            jac[:, 0:3, 9:12] = -np.swapaxes(rot_p, 1, 2)  # Y rotation
+            jac[:, 3:6, 6:9] = -eye3  # Y translation
+            jac[:, 3:6, 9:12] = se3.hat(pos_p)
+            d_rot = omega_f @ rx  # = R_X^T omega, per row
+            d_pos = (np.einsum("kij,kj->ki", rot_f, np.cross(omega_f, px)) + vel_f) @ ry
+            dt_doffset = np.ones(k)
+            dt_ddrift = slow_t - drift_ref_s
+        else:
+            m = rot_f @ rx.T
+            jac[:, 0:3, 9:12] = np.swapaxes(m, 1, 2)  # Y rotation
+            jac[:, 3:6, 6:9] = ry  # Y translation
+            jac[:, 3:6, 9:12] = -ry @ se3.hat(q_e)
+            jac[:, 0:3, 3:6] = -rx  # X rotation
+            jac[:, 3:6, 3:6] = ry @ rot_f @ se3.hat(p_xi)
+            jac[:, 3:6, 0:3] = -ry @ rot_f  # X translation
+            d_rot = omega_f @ rx.T  # = R_X omega
+            d_pos = (np.einsum("kij,kj->ki", rot_f, np.cross(omega_f, p_xi)) + vel_f) @ ry.T
+            s_now = fast_times(slow_t, offset, drift)
+            dt_doffset = np.full(k, -1.0 / (1.0 + drift))
+            dt_ddrift = (drift_ref_s - s_now) / (1.0 + drift)
+        if estimate_offset:
+            jac[:, 0:3, 12] = d_rot * dt_doffset[:, None]
+            jac[:, 3:6, 12] = d_pos * dt_doffset[:, None]
+        if estimate_drift:
+            jac[:, 0:3, n_par - 1] = d_rot * dt_ddrift[:, None]
+            jac[:, 3:6, n_par - 1] = d_pos * dt_ddrift[:, None]
+        return rot_err, pos_err, jac
 
     def scaled(p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        rot_err, pos_err = raw_residuals(p)
+        rot_err, pos_err, _ = model(p, False)
         return np.concatenate([(rot_err / sig_r).ravel(), (pos_err / sig_t).ravel()])
 
+    def scaled_jac(p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
+        jac = model(p, True)[2]
+        if jac is None:  # pragma: no cover - model always returns it when asked
+            raise RuntimeError("model returned no Jacobian")
+        return np.concatenate([jac[:, 0:3].reshape(-1, n_par) / sig_r, jac[:, 3:6].reshape(-1, n_par) / sig_t])
+
     p = np.zeros(n_par)
-    rot_err, pos_err = raw_residuals(p)
+    rot_err, pos_err, _ = model(p, False)
     sig_r, sig_t = _robust_sigma(rot_err, 1e-6), _robust_sigma(pos_err, 1e-7)
-    result = None
+    nfev = 0
+    success = False
+    message = ""
     for _ in range(2):  # fit, re-estimate the noise levels, fit again
         result = least_squares(
-            scaled, p, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
-            x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200,
+            scaled, p, jac=scaled_jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
+            x_scale="jac", xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=100,
         )  # fmt: skip
-        p = result.x
-        rot_err, pos_err = raw_residuals(p)
+        p, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
+        rot_err, pos_err, _ = model(p, False)
         sig_r, sig_t = _robust_sigma(rot_err, 1e-6), _robust_sigma(pos_err, 1e-7)
-    assert result is not None
-    if not result.success:
-        raise NotConvergedError(f"joint refinement did not converge: {result.message}")
+    if not success:
+        raise NotConvergedError(f"joint refinement did not converge: {message}")
     x, y, offset, drift = unpack(p)
     if estimate_offset and abs(offset - time_offset_s) > max_offset_change_s:
         raise NotConvergedError(
@@ -281,8 +320,7 @@ def refine_jointly(
             f"(more than {max_offset_change_s * 1e3:.0f} ms): the initial offset was not in its basin"
         )
     final = scaled(p, sig_r, sig_t)
-    jac = least_squares(scaled, p, args=(sig_r, sig_t), max_nfev=1, method="trf").jac
-    cov = _covariance(jac, final, huber_sigmas)
+    cov = _covariance(scaled_jac(p, sig_r, sig_t), final, huber_sigmas)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     k = 12
     sigma_offset = float(sd[k]) if estimate_offset else 0.0
@@ -308,8 +346,8 @@ def refine_jointly(
         noise_translation_m=sig_t,
         slow=slow,
         smoothed_fast=bool(smooth_fast),
-        iterations=int(result.nfev),
-        converged=bool(result.success),
+        iterations=nfev,
+        converged=success,
     )
 
 
