@@ -171,6 +171,7 @@ def refine_jointly(
     smooth_fast: bool | None = None,
     max_samples: int = 20000,
     max_offset_change_s: float = 0.05,
+    jacobian: Literal["analytic", "numeric"] = "analytic",
 ) -> RefinementResult:
     """Refine X, base_T_target and the time offset jointly; see the module docstring.
 
@@ -185,6 +186,7 @@ def refine_jointly(
     max_samples : evenly thin the slow stream to at most this many residual samples (speed on long recordings).
     max_offset_change_s : the fast stream must cover each residual instant within this margin (kept fixed
         during the fit so the residual set does not change).
+    jacobian : ``"numeric"`` uses finite differences instead of the analytic first-order Jacobian (for checks).
     smooth_fast : smooth the fast stream (:func:`smooth_poses`) before interpolating it; default: when its
         noise (:func:`stream_noise`) exceeds :data:`SMOOTH_ABOVE_NOISE`.
     """
@@ -303,9 +305,10 @@ def refine_jointly(
     nfev = 0
     success = False
     message = ""
+    jac = scaled_jac if jacobian == "analytic" else "2-point"
     for _ in range(2):  # fit, re-estimate the noise levels, fit again
         result = least_squares(
-            scaled, p, jac=scaled_jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
+            scaled, p, jac=jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
             x_scale="jac", xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=100,
         )  # fmt: skip
         p, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)

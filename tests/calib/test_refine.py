@@ -100,3 +100,18 @@ def test_stream_noise_and_smoothing() -> None:
     assert after < 0.6 * before
     # Smoothing leaves a clean trajectory unchanged to well below the noise it removes (3.5e-3 rad).
     assert np.max(se3.rotation_error_rad(smooth_poses(t, clean), clean)) < 1e-4
+
+
+@pytest.mark.parametrize(("slow_hand", "drift"), [(False, False), (True, True)])
+def test_analytic_jacobian_reaches_the_numeric_solution(slow_hand: bool, drift: bool) -> None:
+    rates = {"hand_rate_hz": 20.0, "eye_rate_hz": 60.0} if slow_hand else {}
+    hand, eye, truth = simulate_streams(
+        World.random(np.random.default_rng(12)), np.random.default_rng(13), duration_s=15, time_offset_s=0.2, **rates
+    )
+    start = _start(truth)
+    a = refine_jointly(hand, eye, *start, estimate_drift=drift)
+    n = refine_jointly(hand, eye, *start, estimate_drift=drift, jacobian="numeric")
+    assert abs(a.time_offset_s - n.time_offset_s) < 1e-6
+    assert se3.rotation_error_rad(a.hand_T_eye, n.hand_T_eye) < 1e-6
+    assert se3.translation_error(a.hand_T_eye, n.hand_T_eye) < 1e-6
+    assert a.sigma_offset_s == pytest.approx(n.sigma_offset_s, rel=0.1)
