@@ -21,7 +21,7 @@ from __future__ import annotations
 import itertools
 import logging
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -305,7 +305,7 @@ def refine_jointly(
     nfev = 0
     success = False
     message = ""
-    jac = scaled_jac if jacobian == "analytic" else "2-point"
+    jac: Any = scaled_jac if jacobian == "analytic" else "2-point"
     for _ in range(2):  # fit, re-estimate the noise levels, fit again
         result = least_squares(
             scaled, p, jac=jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
@@ -367,6 +367,6 @@ def _covariance(jac: FloatArray, residuals: FloatArray, huber: float) -> FloatAr
     dof = max(len(residuals) - jac.shape[1], 1)
     s2 = float(np.sum(weights * residuals**2) / dof)
     try:
-        return s2 * np.linalg.inv(jw.T @ jw)
+        return np.asarray(s2 * np.linalg.inv(jw.T @ jw), dtype=np.float64)
     except np.linalg.LinAlgError:
         return np.full((jac.shape[1], jac.shape[1]), np.inf)
