@@ -1,0 +1,228 @@
+"""Step 5 of CHESS: the hand-eye solver of [13] as the paper's Algorithm 1, eqs. (13)-(16).
+
+``A @ X = X @ B`` with hand motions ``A``, eye motions ``B`` and ``X = hand_T_eye``:
+
+1. rotation from ``K(a, b) q = 0`` (eqs. 13-14): every pair gives a 4x4 block ``L(a) - R(b)`` of the quaternion
+   product ``a q - q b``; the 4x4 normal matrix ``sum_i w_i K_i^T K_i`` is accumulated and ``q`` is its
+   eigenvector of smallest eigenvalue (the smallest right singular vector of the stacked ``K``);
+2. translation from eq. (15) in its finite-motion form ``(R_A - I) t = R t_B - t_A`` (least squares);
+3. alternately, the rotation refined with ``t`` fixed, eqs. (14) + (16): ``R`` maps each pair's rotation vector
+   ``omega_B`` to ``omega_A`` and ``t_B`` to ``(R_A - I) t + t_A``, a weighted orthogonal Procrustes problem
+   (Kabsch) whose two terms are weighted by the inverse variance of their current residuals; then the
+   translation again, until the update is below ``tol``.
+
+"Translation from the rotations of the non-interpolated stream": with ``interpolated="hand"`` the hand's
+rotations ``R_A`` in eqs. (15)-(16) are replaced by ``R R_B R^T`` (the eye's measured rotations mapped through
+the current estimate); with ``interpolated="eye"`` (or ``None``) the measured hand rotations are used.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from calib import se3
+from calib.errors import InsufficientMotionError, NotConvergedError, PoseDataError
+from calib.pairs import MotionPairs
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+#: Which stream was interpolated: "hand", "eye" or None (plain strings are accepted and checked at run time).
+Interpolated = Literal["hand", "eye"] | None
+
+#: Rotations smaller than this carry no usable axis (rad).
+_MIN_AXIS_ANGLE_RAD = 1e-6
+#: Floor on residual variances used as Procrustes weights (noise-free data has residuals ~1e-16).
+_VAR_FLOOR = 1e-24
+
+
+@dataclass(frozen=True, eq=False)
+class HandEyeSolution:
+    """Result of :func:`solve_handeye_screw`.
+
+    Attributes
+    ----------
+    hand_T_eye : (4, 4) the estimate of X (``p_hand = hand_T_eye @ p_eye``), metres.
+    iterations : alternations of translation / rotation performed.
+    converged : whether the last update was below ``tol``.
+    rotation_residual_rad : (N,) angle of ``inv(A X) @ (X B)`` per pair.
+    translation_residual_m : (N,) ``|t(A X) - t(X B)|`` per pair.
+    interpolated : which stream's rotations were replaced in eqs. (15)-(16).
+    last_update : (rotation change rad, translation change m) of the final iteration.
+    """
+
+    hand_T_eye: FloatArray
+    iterations: int
+    converged: bool
+    rotation_residual_rad: FloatArray
+    translation_residual_m: FloatArray
+    interpolated: Interpolated = None
+    last_update: tuple[float, float] = (0.0, 0.0)
+
+
+def motion_residuals(pairs: MotionPairs, hand_T_eye: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Per-pair residuals of ``A X = X B``: rotation angle (rad, ``(N,)``) and translation distance (m, ``(N,)``)."""
+    x = se3.as_poses(hand_T_eye)
+    ax = pairs.A @ x
+    xb = x @ pairs.B
+    return se3.rotation_error_rad(ax, xb), se3.translation_error(ax, xb)
+
+
+def estimate_base_T_target(base_T_hands: ArrayLike, target_T_eyes: ArrayLike, hand_T_eye: ArrayLike) -> FloatArray:
+    """``base_T_target`` (4, 4): chordal mean of ``base_T_hand @ X @ inv(target_T_eye)`` over synchronised samples."""
+    hands = se3.as_poses(base_T_hands).reshape(-1, 4, 4)
+    eyes = se3.as_poses(target_T_eyes).reshape(-1, 4, 4)
+    if len(hands) != len(eyes) or len(hands) == 0:
+        raise PoseDataError(f"need as many hand as eye poses (at least 1), got {len(hands)} and {len(eyes)}")
+    return se3.mean_pose(hands @ se3.as_poses(hand_T_eye) @ se3.inv(eyes))
+
+
+def axis_spread_rad(rotvecs: ArrayLike, weights: ArrayLike | None = None) -> float:
+    """Angular spread of rotation axes (sign-free), rad: ``2 atan(sqrt(l2 / l1))`` of the axes' scatter matrix.
+
+    For two equally weighted axes this is the angle between them; 0 when all axes are parallel.
+    """
+    rv = np.asarray(rotvecs, dtype=np.float64).reshape(-1, 3)
+    ang = np.linalg.norm(rv, axis=1)
+    use = ang > _MIN_AXIS_ANGLE_RAD
+    if np.count_nonzero(use) < 2:
+        return 0.0
+    u = rv[use] / ang[use, None]
+    w = np.ones(len(u)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)[use]
+    eig = np.linalg.eigvalsh(np.einsum("n,ni,nj->ij", w, u, u))
+    return float(2.0 * np.arctan(np.sqrt(max(eig[1], 0.0) / eig[2])))
+
+
+def _k_normal_matrix(qa: FloatArray, qb: FloatArray, w: FloatArray) -> FloatArray:
+    """``sum_i w_i K_i^T K_i`` (4x4) of eq. (13), quaternions scalar-first ``(N, 4)``."""
+    d0 = qa[:, 0] - qb[:, 0]
+    dv = qa[:, 1:] - qb[:, 1:]
+    k = np.zeros((len(qa), 4, 4))
+    k[:, 0, 0] = d0
+    k[:, 0, 1:] = -dv
+    k[:, 1:, 0] = dv
+    k[:, 1:, 1:] = se3.hat(qa[:, 1:] + qb[:, 1:]) + d0[:, None, None] * np.eye(3)
+    return np.einsum("n,nki,nkj->ij", w, k, k)
+
+
+def _rotation_from_k(qa: FloatArray, qb: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    eigval, eigvec = np.linalg.eigh(_k_normal_matrix(qa, qb, w))
+    q = eigvec[:, 0]  # (w, x, y, z)
+    return Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix(), eigval
+
+
+def _translation(rot_a: FloatArray, t_a: FloatArray, t_b: FloatArray, rot: FloatArray, w: FloatArray) -> FloatArray:
+    """Least squares of eq. (15), finite form ``(R_A - I) t = R t_B - t_A``."""
+    c = rot_a - np.eye(3)
+    rhs = t_b @ rot.T - t_a
+    normal = np.einsum("n,nki,nkj->ij", w, c, c)
+    return np.linalg.solve(normal, np.einsum("n,nki,nk->i", w, c, rhs))
+
+
+def _procrustes(src: FloatArray, dst: FloatArray, w: FloatArray) -> FloatArray:
+    """Rotation minimising ``sum w_k |dst_k - R src_k|^2`` (Kabsch), ``src``/``dst`` ``(K, 3)``."""
+    h = np.einsum("k,ki,kj->ij", w, dst, src)
+    u, _, vt = np.linalg.svd(h)
+    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    return u @ fix @ vt
+
+
+def solve_handeye_screw(
+    pairs: MotionPairs,
+    *,
+    interpolated: Interpolated | str = None,
+    max_iter: int = 50,
+    tol: float = 1e-10,
+    weights: ArrayLike | None = None,
+    min_axis_spread_rad: float = float(np.deg2rad(2.0)),
+    raise_on_nonconvergence: bool = False,
+) -> HandEyeSolution:
+    """Solve ``A X = X B`` for ``X = hand_T_eye`` with the alternating scheme of Algorithm 1.
+
+    Parameters
+    ----------
+    pairs : hand motions ``A`` and eye motions ``B`` (N, 4, 4), from :func:`calib.pairs.select_motion_pairs`.
+    interpolated : ``"hand"`` when the hand poses were interpolated to the eye's instants (use the eye's
+        rotations in eqs. 15-16), ``"eye"`` when the eye poses were recovered at the hand's instants, or None.
+    max_iter : maximum alternations after the closed-form start.
+    tol : convergence when the rotation update (rad) and the translation update (m) are both below ``tol``.
+    weights : (N,) per-pair weights (default: ``pairs.weights`` or all ones).
+    min_axis_spread_rad : the rotation axes must span at least this angle (two non-parallel axes are needed).
+    raise_on_nonconvergence : raise :class:`NotConvergedError` instead of returning ``converged=False``.
+
+    Raises
+    ------
+    InsufficientMotionError : fewer than 2 rotating pairs, or rotation axes (nearly) parallel.
+    """
+    if interpolated not in ("hand", "eye", None):
+        raise ValueError(f"interpolated must be 'hand', 'eye' or None, got {interpolated!r}")
+    which: Interpolated = "hand" if interpolated == "hand" else "eye" if interpolated == "eye" else None
+    n = len(pairs)
+    w = pairs.weights if weights is None else np.asarray(weights, dtype=np.float64)
+    w = np.ones(n) if w is None else w
+    if w.shape != (n,) or np.any(w < 0) or not np.all(np.isfinite(w)):
+        raise PoseDataError(f"weights must be ({n},) finite and non-negative")
+    if not (np.all(np.isfinite(pairs.A)) and np.all(np.isfinite(pairs.B))):
+        raise PoseDataError("motion pairs contain NaN or infinite values")
+
+    rot_a, t_a = pairs.A[:, :3, :3], pairs.A[:, :3, 3]
+    rot_b, t_b = pairs.B[:, :3, :3], pairs.B[:, :3, 3]
+    rv_a = se3.rotvec_from_matrix(rot_a)
+    rv_b = se3.rotvec_from_matrix(rot_b)
+    rotating = (np.linalg.norm(rv_a, axis=1) > _MIN_AXIS_ANGLE_RAD) & (w > 0)
+    if int(rotating.sum()) < 2:
+        raise InsufficientMotionError(
+            f"only {int(rotating.sum())} of {n} motion pairs rotate: need at least two with non-parallel axes"
+        )
+    spread = axis_spread_rad(rv_a[rotating], w[rotating])
+    if spread < min_axis_spread_rad:
+        raise InsufficientMotionError(
+            f"rotation axes span only {np.rad2deg(spread):.3g} deg (need {np.rad2deg(min_axis_spread_rad):.3g}): "
+            "need two non-parallel axes"
+        )
+
+    # Quaternions scalar-first with w >= 0 for both: theta_A = theta_B makes the signs consistent.
+    qa = Rotation.from_matrix(rot_a).as_quat(canonical=True)[:, [3, 0, 1, 2]]
+    qb = Rotation.from_matrix(rot_b).as_quat(canonical=True)[:, [3, 0, 1, 2]]
+    rot, eigval = _rotation_from_k(qa, qb, w)  # eqs. (13)-(14)
+    logger.debug("K^T K eigenvalues %s", np.array2string(eigval, precision=3))
+
+    def hand_rotations(r: FloatArray) -> FloatArray:
+        return r @ rot_b @ r.T if which == "hand" else rot_a
+
+    t = _translation(hand_rotations(rot), t_a, t_b, rot, w)  # eq. (15)
+    converged = False
+    iterations = 0
+    d_rot = d_t = float("inf")
+    for iterations in range(1, max_iter + 1):  # noqa: B007 - the count is reported
+        # eqs. (14) + (16) with t fixed: R omega_B = omega_A and R t_B = (R_A - I) t + t_A
+        u_a = np.einsum("nij,j->ni", hand_rotations(rot) - np.eye(3), t) + t_a
+        var_rot = max(float(np.average(np.sum((rv_a - rv_b @ rot.T) ** 2, axis=1), weights=w)), _VAR_FLOOR)
+        var_t = max(float(np.average(np.sum((u_a - t_b @ rot.T) ** 2, axis=1), weights=w)), _VAR_FLOOR)
+        src = np.concatenate([rv_b, t_b])
+        dst = np.concatenate([rv_a, u_a])
+        new_rot = _procrustes(src, dst, np.concatenate([w / var_rot, w / var_t]))
+        new_t = _translation(hand_rotations(new_rot), t_a, t_b, new_rot, w)
+        d_rot = float(se3.rotation_error_rad(rot, new_rot))
+        d_t = float(np.linalg.norm(new_t - t))
+        rot, t = new_rot, new_t
+        if d_rot < tol and d_t < tol:
+            converged = True
+            break
+    x = se3.make_poses(rot, t)
+    if not converged:
+        msg = (
+            f"hand-eye refinement did not converge in {max_iter} iterations: last update "
+            f"{d_rot:.3g} rad, {d_t:.3g} m (tolerance {tol:g})"
+        )
+        if raise_on_nonconvergence:
+            raise NotConvergedError(msg)
+        logger.warning(msg)
+    rot_res, trans_res = motion_residuals(pairs, x)
+    return HandEyeSolution(x, iterations, converged, rot_res, trans_res, which, (d_rot, d_t))
