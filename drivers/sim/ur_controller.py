@@ -1,0 +1,555 @@
+"""A fake Universal Robots controller serving RTDE protocol v2 on loopback, run in its own process.
+
+The real ``ur_rtde`` client connects to it as to a robot: protocol negotiation, controller version, output
+recipe, start, then data packages at the requested rate. It must run in another process: the client's
+constructor holds the GIL while it waits for the first data package, so a server thread in the same process
+would never run.
+
+Motion comes from a ``world_factory`` (``"module:function"``) imported and called in the child process with
+``world_args``; it returns ``pose_at`` or ``(pose_at, q_at)``:
+
+``pose_at(host_ns) -> (N, 6)``
+    vectorised over ``host_ns : (N,) int64``, host-clock times (``time.time_ns()``, Unix epoch ns); returns the
+    TCP pose in the robot base frame as UR reports it, ``[x, y, z, rx, ry, rz]`` (metres, rotation vector, rad).
+``q_at(host_ns) -> (N, 6)``
+    joint positions (rad); zeros when not given.
+
+Controller clock: tick ``k`` is sent at ``monotonic_start + k / frequency_hz`` (sleep until the deadline, no
+accumulated drift) and carries ``timestamp = timestamp_origin_s + k / frequency_hz`` (float64 seconds since
+"controller start", like the real one). Its pose is ``pose_at(host_start_ns + k / frequency_hz - latency_s)``:
+the pose is ``latency_s`` old when sent. :meth:`FakeURController.host_ns_of` inverts this for tests. After a
+scheduling hiccup the loop catches up at half-period spacing rather than in a burst (ur_rtde keeps only the
+newest of back-to-back packages); more than 10 ticks behind, the missed ticks are skipped, never sent late.
+After :meth:`FakeURController.stop`, ``stats`` holds the child's counters (ticks, packages, connections,
+lateness, CPU time).
+
+Faults (:class:`Stall`, :class:`Disconnect`) are placed on the controller clock in seconds since start (not
+including ``timestamp_origin_s``), each fires once. Clients requesting a rate below ``frequency_hz`` get every
+``round(frequency_hz / rate)``-th tick, like the real controller. Speeds, currents and forces are zero.
+"""
+
+from __future__ import annotations
+
+import importlib
+import ipaddress
+import logging
+import math
+import multiprocessing
+import multiprocessing.connection
+import select
+import socket
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.errors import DriverConnectionError, DriverError
+from drivers.sim import rtde_protocol as rp
+
+logger = logging.getLogger(__name__)
+
+RTDE_PORT = 30004
+PoseFunction = Callable[[NDArray[np.int64]], NDArray[np.float64]]
+
+# Constant values of the status variables a client may ask for (a powered robot, normal safety, no program).
+_STATUS_VALUES: dict[str, Any] = {
+    "robot_mode": 7,  # RUNNING
+    "safety_mode": 1,  # NORMAL
+    "safety_status": 1,
+    "runtime_state": 1,  # STOPPED
+    "robot_status_bits": 0b0001,  # power on
+    "safety_status_bits": 0b0001,  # normal mode
+    "joint_mode": (253,) * 6,  # JOINT_RUNNING
+    "speed_scaling": 1.0,
+    "target_speed_fraction": 1.0,
+    "actual_main_voltage": 48.0,
+    "actual_robot_voltage": 48.0,
+    "joint_temperatures": (30.0,) * 6,
+}
+_POSE_VARIABLES = ("actual_TCP_pose", "target_TCP_pose")
+_JOINT_VARIABLES = ("actual_q", "target_q")
+
+
+@dataclass(frozen=True)
+class Stall:
+    """Send no data packages for ticks in ``[at_s, at_s + duration_s)`` (controller seconds since start)."""
+
+    at_s: float
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class Disconnect:
+    """Close every client socket at the first tick at or after ``at_s``; new connections are accepted after."""
+
+    at_s: float
+
+
+Fault = Stall | Disconnect
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the child process needs (picklable)."""
+
+    address: str
+    port: int = RTDE_PORT
+    frequency_hz: float = 500.0
+    world_factory: str = "drivers.sim.ur_controller:static_pose_function"
+    world_args: dict[str, Any] = field(default_factory=dict)
+    faults: tuple[Fault, ...] = ()
+    timestamp_origin_s: float = 0.0
+    latency_s: float = 0.0
+    version: rp.ControllerVersion | None = None  # default: 5.11 at 500 Hz (e-Series), 3.15 below (CB3)
+    log_level: int = logging.WARNING  # of the child process (stderr)
+
+    def controller_version(self) -> rp.ControllerVersion:
+        if self.version is not None:
+            return self.version
+        return rp.ControllerVersion(5, 11, 0, 0) if self.frequency_hz > 125.0 else rp.ControllerVersion(3, 15, 0, 0)
+
+
+def check_loopback(address: str) -> None:
+    """Raise :class:`DriverConnectionError` unless ``address`` is an IPv4 loopback address (127.0.0.0/8)."""
+    try:
+        ip = ipaddress.ip_address(address)
+    except ValueError:
+        raise DriverConnectionError(f"fake UR controller address {address!r} is not an IP address") from None
+    if ip.version != 4 or not ip.is_loopback:
+        raise DriverConnectionError(f"fake UR controller serves loopback only (127.0.0.0/8), got {address}")
+
+
+def static_pose_function(
+    pose: Sequence[float] = (0.4, 0.1, 0.3, 3.14, 0.0, 0.0),
+) -> PoseFunction:
+    """A robot standing still at ``pose`` = ``[x, y, z, rx, ry, rz]`` (m, rad)."""
+    fixed = np.asarray(pose, dtype=np.float64)
+    if fixed.shape != (6,) or not np.all(np.isfinite(fixed)):
+        raise ValueError(f"pose must be 6 finite numbers [x, y, z, rx, ry, rz], got {pose!r}")
+
+    def pose_at(host_ns: NDArray[np.int64]) -> NDArray[np.float64]:
+        return np.broadcast_to(fixed, (len(host_ns), 6)).copy()
+
+    return pose_at
+
+
+def load_world(world_factory: str, world_args: dict[str, Any]) -> tuple[PoseFunction, PoseFunction | None]:
+    """Import ``"module:function"`` and call it with ``world_args``; return ``(pose_at, q_at or None)``."""
+    module_name, sep, func_name = world_factory.partition(":")
+    if not sep or not module_name or not func_name:
+        raise DriverError(f"world_factory must be 'module:function', got {world_factory!r}")
+    factory = getattr(importlib.import_module(module_name), func_name)
+    made = factory(**world_args)
+    if isinstance(made, tuple):
+        pose_at, q_at = made
+        return pose_at, q_at
+    return made, None
+
+
+# -- the server (runs in the child process) ----------------------------------------------------------------
+class _Client:
+    def __init__(self, sock: socket.socket, peer: tuple[str, int]) -> None:
+        self.sock = sock
+        self.peer = peer
+        self.reader = rp.PackageReader()
+        self.outbox = bytearray()
+        self.recipe: rp.Recipe | None = None
+        self.divisor = 1
+        self.started = False
+        self.next_recipe_id = 1
+        self.overruns = 0
+
+
+class _Server:
+    """Single-threaded select loop: control packages from any number of clients, data on a fixed tick."""
+
+    #: a client whose unsent bytes exceed this has its newest data packages dropped (never partial ones)
+    OUTBOX_LIMIT = 1 << 16
+    #: fall further behind than this many ticks (process suspended) and the missed ticks are skipped
+    MAX_LAG_TICKS = 10
+    #: ticks of poses evaluated per call of the vectorised ``pose_at``
+    CHUNK = 64
+
+    def __init__(self, config: ControllerConfig, listener: socket.socket) -> None:
+        self.config = config
+        self.listener = listener
+        self.version = config.controller_version()
+        self.period_s = 1.0 / config.frequency_hz
+        self.pose_at, self.q_at = load_world(config.world_factory, config.world_args)
+        self.clients: dict[int, _Client] = {}
+        self.stalls = [
+            (self._tick_of(f.at_s), self._tick_of(f.at_s + f.duration_s)) for f in config.faults if isinstance(f, Stall)
+        ]
+        self.disconnects = sorted(self._tick_of(f.at_s) for f in config.faults if isinstance(f, Disconnect))
+        self.stats = {"ticks": 0, "packages": 0, "connections": 0, "overruns": 0, "skipped_ticks": 0, "disconnects": 0}
+        self.stats.update(late_max_us=0, late_over_half_period=0)
+        self._chunk_start = 0
+        self._chunk_pose = np.zeros((0, 6))
+        self._chunk_q = np.zeros((0, 6))
+        self.start_mono = time.monotonic()
+        self.start_host_ns = time.time_ns()
+
+    def _tick_of(self, t_s: float) -> int:
+        return math.ceil(t_s * self.config.frequency_hz - 1e-6)
+
+    def run(self, stop: Any) -> None:
+        k = 0
+        last_send = -math.inf
+        while not stop.is_set():
+            nominal = self.start_mono + k * self.period_s
+            # Catch up after a scheduling hiccup by sending at half-period spacing, never in a burst: the client
+            # keeps only the newest of back-to-back packages, which a hard real-time controller never causes.
+            deadline = max(nominal, last_send + 0.5 * self.period_s)
+            now = time.monotonic()
+            if now >= deadline:
+                lag = int((now - nominal) / self.period_s)
+                if lag > self.MAX_LAG_TICKS:
+                    self.stats["skipped_ticks"] += lag
+                    k += lag
+                late_us = round((now - nominal) * 1e6)
+                self.stats["late_max_us"] = max(self.stats["late_max_us"], late_us)
+                if late_us > 5e5 * self.period_s:
+                    self.stats["late_over_half_period"] += 1
+                    logger.debug("tick %d (t = %.3f s) sent %d us late", k, k * self.period_s, late_us)
+                last_send = now
+                self._tick(k)
+                k += 1
+                self._prepare(k)  # in the slack after a send, not at the next deadline
+                continue
+            self._poll(min(deadline - now, 0.05))
+
+    def _poll(self, timeout_s: float) -> None:
+        readable = [self.listener, *(c.sock for c in self.clients.values())]
+        writable = [c.sock for c in self.clients.values() if c.outbox]
+        r, w, _ = select.select(readable, writable, [], max(timeout_s, 0.0))
+        for sock in r:
+            if sock is self.listener:
+                self._accept()
+            elif sock.fileno() in self.clients:
+                self._receive(self.clients[sock.fileno()])
+        for sock in w:
+            client = self.clients.get(sock.fileno())
+            if client is not None:
+                self._flush(client)
+
+    def _accept(self) -> None:
+        try:
+            sock, peer = self.listener.accept()
+        except BlockingIOError:
+            return
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.clients[sock.fileno()] = _Client(sock, peer)
+        self.stats["connections"] += 1
+        logger.info("RTDE client %s:%d connected", *peer)
+
+    def _drop(self, client: _Client, why: str) -> None:
+        logger.info("RTDE client %s:%d closed: %s", *client.peer, why)
+        self.clients.pop(client.sock.fileno(), None)
+        client.sock.close()
+
+    def _receive(self, client: _Client) -> None:
+        try:
+            data = client.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._drop(client, str(exc))
+            return
+        if not data:
+            self._drop(client, "end of stream")
+            return
+        try:
+            for package in client.reader.feed(data):
+                self._handle(client, package)
+        except rp.RTDEProtocolError as exc:
+            logger.warning("RTDE client %s:%d sent malformed data: %s", *client.peer, exc)
+            self._drop(client, "protocol error")
+
+    def _reply(self, client: _Client, data: bytes) -> None:
+        client.outbox += data
+        self._flush(client)
+
+    def _flush(self, client: _Client) -> None:
+        try:
+            sent = client.sock.send(client.outbox)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._drop(client, str(exc))
+            return
+        del client.outbox[:sent]
+
+    def _handle(self, client: _Client, package: rp.Package) -> None:
+        T = rp.PackageType
+        ptype = package.type
+        if ptype == T.REQUEST_PROTOCOL_VERSION:
+            version = rp.decode_request_protocol_version(package.payload)
+            self._reply(client, rp.encode_accepted(T.REQUEST_PROTOCOL_VERSION, version == rp.PROTOCOL_VERSION))
+        elif ptype == T.GET_URCONTROL_VERSION:
+            self._reply(client, rp.encode_controller_version(self.version))
+        elif ptype == T.CONTROL_PACKAGE_SETUP_OUTPUTS:
+            self._setup_outputs(client, rp.decode_setup_outputs(package.payload))
+        elif ptype == T.CONTROL_PACKAGE_SETUP_INPUTS:
+            names = rp.decode_setup_inputs(package.payload)
+            types = tuple(rp.input_variable_type(n) for n in names)
+            ok = rp.NOT_FOUND not in types
+            recipe_id = client.next_recipe_id if ok else 0
+            client.next_recipe_id += 1 if ok else 0
+            self._reply(client, rp.encode_setup_reply(T.CONTROL_PACKAGE_SETUP_INPUTS, rp.SetupReply(recipe_id, types)))
+        elif ptype == T.CONTROL_PACKAGE_START:
+            client.started = client.recipe is not None
+            self._reply(client, rp.encode_accepted(T.CONTROL_PACKAGE_START, client.started))
+        elif ptype == T.CONTROL_PACKAGE_PAUSE:
+            client.started = False
+            self._reply(client, rp.encode_accepted(T.CONTROL_PACKAGE_PAUSE, True))
+        elif ptype == T.TEXT_MESSAGE:
+            msg = rp.decode_text_message(package.payload)
+            logger.info("RTDE client text (%s, level %d): %s", msg.source, msg.level, msg.message)
+        elif ptype == T.DATA_PACKAGE:
+            pass  # input registers: accepted and ignored
+        logger.debug("RTDE client %s:%d sent %s %r", *client.peer, ptype.name, package.payload[:200])
+
+    def _setup_outputs(self, client: _Client, request: rp.SetupOutputs) -> None:
+        T = rp.PackageType
+        types = tuple(rp.output_variable_type(n) for n in request.names)
+        logger.info(
+            "RTDE client %s:%d asks for %s at %.1f Hz", *client.peer, ",".join(request.names), request.frequency_hz
+        )
+        rate = self.config.frequency_hz
+        if rp.NOT_FOUND in types or not 0 < request.frequency_hz <= rate:
+            if rp.NOT_FOUND not in types:
+                text = f"output frequency {request.frequency_hz} Hz outside (0, {rate}] Hz"
+                self._reply(client, rp.encode_text_message(rp.TextMessage(text, "RTDE", 1)))
+            self._reply(client, rp.encode_setup_reply(T.CONTROL_PACKAGE_SETUP_OUTPUTS, rp.SetupReply(0, types)))
+            return
+        client.recipe = rp.Recipe(client.next_recipe_id, request.names, types)
+        client.next_recipe_id = client.next_recipe_id % 255 + 1
+        client.divisor = max(1, round(rate / request.frequency_hz))
+        reply = rp.SetupReply(client.recipe.recipe_id, types)
+        self._reply(client, rp.encode_setup_reply(T.CONTROL_PACKAGE_SETUP_OUTPUTS, reply))
+
+    def _prepare(self, k: int) -> None:
+        """Evaluate the motion for ticks ``k .. k + CHUNK - 1`` unless the current chunk covers ``k``."""
+        if 0 <= k - self._chunk_start < len(self._chunk_pose):
+            return
+        ticks = np.arange(k, k + self.CHUNK, dtype=np.int64)
+        host_ns = self.start_host_ns + np.rint(ticks * (1e9 / self.config.frequency_hz)).astype(np.int64)
+        host_ns -= round(self.config.latency_s * 1e9)
+        self._chunk_pose = np.asarray(self.pose_at(host_ns), dtype=np.float64).reshape(self.CHUNK, 6)
+        q = np.zeros((self.CHUNK, 6)) if self.q_at is None else self.q_at(host_ns)
+        self._chunk_q = np.asarray(q, dtype=np.float64).reshape(self.CHUNK, 6)
+        self._chunk_start = k
+
+    def _state(self, k: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        self._prepare(k)
+        i = k - self._chunk_start
+        return self._chunk_pose[i], self._chunk_q[i]
+
+    def _tick(self, k: int) -> None:
+        self.stats["ticks"] += 1
+        while self.disconnects and k >= self.disconnects[0]:
+            self.disconnects.pop(0)
+            self.stats["disconnects"] += 1
+            for client in list(self.clients.values()):
+                self._drop(client, f"disconnect fault at tick {k}")
+        if any(a <= k < b for a, b in self.stalls):
+            return
+        streaming = [
+            (c, c.recipe) for c in self.clients.values() if c.started and c.recipe is not None and k % c.divisor == 0
+        ]
+        if not streaming:
+            return
+        pose, q = self._state(k)
+        timestamp = self.config.timestamp_origin_s + k * self.period_s
+        for client, recipe in streaming:
+            values = [
+                self._value(name, rtype, timestamp, pose, q)
+                for name, rtype in zip(recipe.names, recipe.types, strict=True)
+            ]
+            if len(client.outbox) > self.OUTBOX_LIMIT:
+                client.overruns += 1
+                self.stats["overruns"] += 1
+                continue
+            client.outbox += recipe.pack(values)
+            self.stats["packages"] += 1
+            self._flush(client)
+
+    @staticmethod
+    def _value(name: str, rtype: str, timestamp: float, pose: NDArray[np.float64], q: NDArray[np.float64]) -> Any:
+        if name == "timestamp":
+            return timestamp
+        if name in _POSE_VARIABLES:
+            return pose
+        if name in _JOINT_VARIABLES:
+            return q
+        if name in _STATUS_VALUES:
+            return _STATUS_VALUES[name]
+        n = rp.TYPE_LENGTHS[rtype]
+        zero: Any = 0.0 if "D" in rtype else (False if rtype == "BOOL" else 0)
+        return zero if n == 1 else (zero,) * n
+
+    def close(self) -> None:
+        for client in list(self.clients.values()):
+            self._drop(client, "controller stopping")
+
+
+def _serve(config: ControllerConfig, stop: Any, conn: multiprocessing.connection.Connection) -> None:
+    """Child-process entry point: listen, report readiness (or the error) through ``conn``, serve until ``stop``."""
+    logging.basicConfig(level=config.log_level, format="%(asctime)s fake-ur %(levelname)s %(message)s")
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind((config.address, config.port))
+        listener.listen(8)
+        listener.setblocking(False)
+        server = _Server(config, listener)
+    except Exception as exc:  # reported to the parent, which raises it as a project error
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        listener.close()
+        conn.close()
+        return
+    conn.send(("ready", {"start_host_ns": server.start_host_ns, "version": server.version}))
+    try:
+        server.run(stop)
+    finally:
+        server.close()
+        listener.close()
+        conn.send(("stats", {**server.stats, "cpu_ms": round(time.process_time() * 1e3)}))
+        conn.close()
+
+
+# -- the parent-side handle -------------------------------------------------------------------------------
+class FakeURController:
+    """Run the fake controller in a ``spawn`` process; a context manager (``stop`` twice is harmless).
+
+    Parameters
+    ----------
+    address : IPv4 loopback address to listen on (e.g. ``"127.0.0.42"``); anything else is refused.
+    port : TCP port (the ur_rtde client always uses 30004).
+    frequency_hz : controller rate: 500 (e-Series) or 125 (CB3); also chooses the reported controller version.
+    world_factory, world_args : ``"module:function"`` and its keyword arguments, called in the child to get
+        ``pose_at`` or ``(pose_at, q_at)`` (see the module docstring).
+    faults : :class:`Stall` / :class:`Disconnect` on the controller clock (seconds since start).
+    timestamp_origin_s : controller ``timestamp`` at start (a robot booted this long ago).
+    latency_s : age of the pose when it is sent.
+    version : controller version to report (default 5.11 at >125 Hz, else 3.15).
+    ready_timeout_s : how long :meth:`start` waits for the port to listen.
+    """
+
+    def __init__(
+        self,
+        address: str = "127.0.0.1",
+        port: int = RTDE_PORT,
+        frequency_hz: float = 500.0,
+        world_factory: str = "drivers.sim.ur_controller:static_pose_function",
+        world_args: dict[str, Any] | None = None,
+        faults: Sequence[Fault] = (),
+        timestamp_origin_s: float = 0.0,
+        latency_s: float = 0.0,
+        version: rp.ControllerVersion | None = None,
+        ready_timeout_s: float = 20.0,
+        log_level: int = logging.WARNING,
+    ) -> None:
+        check_loopback(address)
+        if not 1.0 <= frequency_hz <= 1000.0:
+            raise DriverError(f"fake UR controller frequency must be in [1, 1000] Hz, got {frequency_hz}")
+        if latency_s < 0 or not math.isfinite(timestamp_origin_s):
+            raise DriverError(f"need latency_s >= 0 and a finite origin, got {latency_s}, {timestamp_origin_s}")
+        self.config = ControllerConfig(
+            address, int(port), float(frequency_hz), world_factory, dict(world_args or {}), tuple(faults),
+            float(timestamp_origin_s), float(latency_s), version, log_level,
+        )  # fmt: skip
+        self.ready_timeout_s = ready_timeout_s
+        self.start_host_ns: int | None = None
+        self.stats: dict[str, int] = {}
+        self._process: Any = None
+        self._conn: multiprocessing.connection.Connection | None = None
+        self._stop: Any = None
+
+    @property
+    def address(self) -> str:
+        return self.config.address
+
+    @property
+    def port(self) -> int:
+        return self.config.port
+
+    @property
+    def is_alive(self) -> bool:
+        return self._process is not None and self._process.is_alive()
+
+    def start(self) -> FakeURController:
+        """Start the process and wait until it listens; raise :class:`DriverConnectionError` if it cannot."""
+        if self._process is not None:
+            return self
+        ctx = multiprocessing.get_context("spawn")
+        parent_conn, child_conn = ctx.Pipe(duplex=False)
+        self._stop = ctx.Event()
+        self._conn = parent_conn
+        self._process = ctx.Process(
+            target=_serve, args=(self.config, self._stop, child_conn), name=f"fake-ur-{self.address}", daemon=True
+        )
+        self._process.start()
+        child_conn.close()
+        what, detail = self._wait_message(self.ready_timeout_s)
+        if what != "ready":
+            self.stop()
+            where = f"{self.address}:{self.port}"
+            raise DriverConnectionError(f"fake UR controller on {where} did not start: {detail}")
+        self.start_host_ns = int(detail["start_host_ns"])
+        logger.info(
+            "fake UR controller listening on %s:%d at %.0f Hz", self.address, self.port, self.config.frequency_hz
+        )
+        return self
+
+    def _wait_message(self, timeout_s: float) -> tuple[str, Any]:
+        assert self._conn is not None
+        try:
+            if self._conn.poll(timeout_s):
+                message: tuple[str, Any] = self._conn.recv()
+                return message
+        except (EOFError, OSError):
+            code = self._process.exitcode if self._process is not None else None
+            return "error", f"process exited (exit code {code})"
+        return "error", f"no answer within {timeout_s:.1f} s"
+
+    def stop(self, timeout_s: float = 3.0) -> None:
+        """Stop serving: ask the process to exit, join it, terminate or kill it if it does not."""
+        if self._process is None:
+            return
+        process = self._process
+        self._stop.set()
+        if self._conn is not None and process.exitcode is None:
+            what, detail = self._wait_message(timeout_s)
+            if what == "stats":
+                self.stats = dict(detail)
+        self._process = None
+        process.join(timeout_s)
+        if process.exitcode is None:
+            logger.warning("fake UR controller pid %d did not exit within %.1f s; terminating", process.pid, timeout_s)
+            process.terminate()
+            process.join(1.0)
+        if process.exitcode is None:
+            process.kill()
+            process.join(1.0)
+        process.close()
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def host_ns_of(self, timestamp_s: float) -> int:
+        """Host time (ns) whose pose the packet with controller ``timestamp_s`` carries (latency included)."""
+        if self.start_host_ns is None:
+            raise DriverError("fake UR controller is not started")
+        k = round((timestamp_s - self.config.timestamp_origin_s) * self.config.frequency_hz)
+        return self.start_host_ns + round(k * 1e9 / self.config.frequency_hz) - round(self.config.latency_s * 1e9)
+
+    def __enter__(self) -> FakeURController:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,235 @@
+"""Universal Robots TCP pose over RTDE, read with the ``ur_rtde`` client (``rtde_receive``).
+
+The client's receive thread keeps only the newest data package, so this driver polls it at about four times
+the robot rate and emits each controller packet once. A packet is accepted only when ``getTimestamp()`` reads
+the same before and after ``getActualTCPPose()`` (pose and time from the same packet; the client locks per
+getter, not per packet). Gaps are counted from the controller timestamp: a step of more than 1.5 periods is one
+gap of ``round(step * frequency) - 1`` dropped packets.
+
+Times: ``device_ns`` is the controller ``timestamp`` (seconds since controller start) in ns; ``stamp_ns`` is
+that time mapped onto the host clock by :class:`drivers.clock.ClockMapper`; ``seq`` is a
+counter of requested periods since open: it advances by one per packet and by the missed
+count over a gap, so ``seq`` differences minus one are the dropped packets.
+
+The pose is ``base_T_tcp`` as UR reports it: ``actual_TCP_pose = [x, y, z, rx, ry, rz]`` (m, rotation vector in
+rad, robot base frame), converted to ``quat_xyzw``; the rotation vector and the joint angles ``actual_q`` (rad)
+ride along in ``PosePayload.extra``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import time
+from typing import Any
+
+from scipy.spatial.transform import Rotation
+
+from drivers.base import Driver, PosePayload, Sample, host_time_ns
+from drivers.clock import ClockMapper
+from drivers.errors import DriverConnectionError, DriverError, DriverUnavailableError
+
+logger = logging.getLogger(__name__)
+
+RTDE_PORT = 30004  # fixed by the ur_rtde client
+#: the only variables requested, so the controller's output recipe stays small
+VARIABLES = ("timestamp", "actual_TCP_pose", "actual_q")
+#: a controller timestamp stepping back by more than this means the controller restarted
+_RESTART_S = 1.0
+
+
+class URRTDEDriver(Driver):
+    """Pose driver for UR CB3 (125 Hz) and e-Series (500 Hz) robots over RTDE.
+
+    Options
+    -------
+    host : controller IP address (default ``"127.0.0.1"``); the port is RTDE's 30004.
+    frequency : output rate requested from the controller, Hz (125 CB3, 500 e-Series; default 500).
+    frame_id : name of the robot base frame in the samples (default ``"base"``).
+    joints : also read ``actual_q`` into ``extra["actual_q"]`` (default True).
+    connect_timeout_s : TCP reachability check before the client connects (default 2.0).
+    reconnect_attempts : tries after the connection drops before :class:`DriverConnectionError` (default 3).
+    reconnect_interval_s : pause between those tries (default 0.5).
+    poll_factor : polls per robot period (default 4).
+    """
+
+    name = "ur_rtde"
+    kind = "pose"
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        self.host = str(options.get("host", "127.0.0.1"))
+        self.frequency = float(options.get("frequency", 500.0))
+        self.frame_id = str(options.get("frame_id", "base"))
+        self.joints = bool(options.get("joints", True))
+        self.connect_timeout_s = float(options.get("connect_timeout_s", 2.0))
+        self.reconnect_attempts = int(options.get("reconnect_attempts", 3))
+        self.reconnect_interval_s = float(options.get("reconnect_interval_s", 0.5))
+        poll_factor = float(options.get("poll_factor", 4.0))
+        if not 1.0 <= self.frequency <= 500.0:
+            raise DriverError(f"ur_rtde: frequency must be in [1, 500] Hz, got {self.frequency}")
+        if self.reconnect_attempts < 0 or self.reconnect_interval_s < 0 or self.connect_timeout_s <= 0:
+            raise DriverError(
+                f"ur_rtde: need reconnect_attempts >= 0, reconnect_interval_s >= 0 and connect_timeout_s > 0, got "
+                f"{self.reconnect_attempts}, {self.reconnect_interval_s}, {self.connect_timeout_s}"
+            )
+        if poll_factor < 1.0:
+            raise DriverError(f"ur_rtde: poll_factor must be >= 1, got {poll_factor}")
+        self.poll_interval_s = 1.0 / (self.frequency * poll_factor)
+        self._rtde: Any = None
+        self._clock = ClockMapper()
+        self._last_ts: float | None = None
+        self._seen_ts: float | None = None
+        self._seq = -1
+        self._warned_rate = False
+
+    # -- lifecycle -------------------------------------------------------------------------------------
+    def _open(self) -> None:
+        try:
+            import rtde_receive
+        except ImportError as exc:
+            raise DriverUnavailableError(
+                f"ur_rtde: the ur_rtde package is missing ({exc}); pip install ur-rtde"
+            ) from None
+        self._check_reachable()
+        variables = list(VARIABLES if self.joints else VARIABLES[:2])
+        try:
+            # (hostname, frequency, variables, verbose, use_upper_range_registers, rt_priority)
+            rtde = rtde_receive.RTDEReceiveInterface(self.host, self.frequency, variables, False, False, 0)
+        except RuntimeError as exc:
+            raise DriverConnectionError(f"ur_rtde: could not start RTDE with {self.host}:{RTDE_PORT}: {exc}") from None
+        if not rtde.isConnected():
+            self._release(rtde)
+            raise DriverConnectionError(f"ur_rtde: {self.host}:{RTDE_PORT} closed RTDE before the first data package")
+        self._rtde = rtde
+        self._clock = ClockMapper()
+        self._last_ts = self._seen_ts = None
+        self._seq = -1
+        logger.info("ur_rtde: connected to %s:%d at %.0f Hz", self.host, RTDE_PORT, self.frequency)
+
+    def _check_reachable(self) -> None:
+        # The client's own connect can hang for minutes on an unreachable host; fail fast with a clear message.
+        try:
+            with socket.create_connection((self.host, RTDE_PORT), timeout=self.connect_timeout_s):
+                pass
+        except OSError as exc:
+            raise DriverConnectionError(
+                f"ur_rtde: cannot reach the RTDE server at {self.host}:{RTDE_PORT} within "
+                f"{self.connect_timeout_s:.1f} s: {exc}"
+            ) from None
+
+    def _close(self) -> None:
+        if self._rtde is not None:
+            self._release(self._rtde)
+        # Dropping the last reference runs the C++ destructor (joins the receive thread, frees the socket).
+        self._rtde = None
+
+    @staticmethod
+    def _release(rtde: Any) -> None:
+        try:
+            rtde.disconnect()
+        except RuntimeError as exc:
+            logger.warning("ur_rtde: disconnect failed: %s", exc)
+
+    def _reconnect(self) -> None:
+        """Re-establish RTDE after the client lost the connection; raise after ``reconnect_attempts`` failures."""
+        last_error = "no attempt made"
+        for attempt in range(1, self.reconnect_attempts + 1):
+            logger.warning("ur_rtde: connection to %s:%d lost, reconnect %d/%d", self.host, RTDE_PORT, attempt,
+                           self.reconnect_attempts)  # fmt: skip
+            try:
+                # reconnect() holds the GIL while it connects: check reachability first, with a timeout.
+                self._check_reachable()
+                if self._rtde.reconnect() and self._rtde.isConnected():
+                    self.stats.reconnects += 1
+                    return
+                last_error = "reconnect() returned without a connection"
+            except (RuntimeError, DriverConnectionError) as exc:
+                last_error = str(exc)
+            time.sleep(self.reconnect_interval_s)
+        raise DriverConnectionError(
+            f"ur_rtde: lost {self.host}:{RTDE_PORT} and {self.reconnect_attempts} reconnects failed: {last_error}"
+        )
+
+    # -- reading ---------------------------------------------------------------------------------------
+    def _read(self, timeout_s: float) -> Sample | None:
+        rtde = self._rtde
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if not rtde.isConnected():
+                self._reconnect()
+            try:
+                ts = rtde.getTimestamp()
+                pose = rtde.getActualTCPPose()
+                q = rtde.getActualQ() if self.joints else None
+                ts_after = rtde.getTimestamp()
+            except RuntimeError as exc:  # no state yet after a reconnect
+                logger.debug("ur_rtde: state not readable yet: %s", exc)
+                ts = ts_after = math.nan
+            host_ns = host_time_ns()
+            if ts == ts_after and ts != self._seen_ts:
+                self._seen_ts = ts  # judge each packet once, however often it is polled
+                if self._accept(ts):
+                    return self._sample(ts, pose, q, host_ns)
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(self.poll_interval_s)
+
+    def _accept(self, ts: float) -> bool:
+        """Update gap statistics for a new controller timestamp ``ts``; False for a packet not to emit."""
+        period = 1.0 / self.frequency
+        last = self._last_ts
+        if last is not None:
+            step = ts - last
+            if step < 0:
+                if -step <= _RESTART_S:
+                    self.stats.reordered += 1
+                    return False
+                logger.warning("ur_rtde: controller timestamp went back %.3f s; controller restarted", -step)
+                self._clock = ClockMapper()
+            elif step < 0.99 * period:
+                # ur_rtde's reconnect() asks for the controller's full rate (500 Hz on e-Series) whatever was
+                # requested first: emit no faster than requested (every 4th packet for 125 Hz).
+                if not self._warned_rate:
+                    logger.warning("ur_rtde: packets %.4f s apart, faster than the requested %.0f Hz; decimating",
+                                   step, self.frequency)  # fmt: skip
+                    self._warned_rate = True
+                return False
+            elif step > 1.5 * period:
+                missed = round(step * self.frequency) - 1
+                self.stats.gaps += 1
+                self.stats.dropped += missed
+                self._seq += missed
+                logger.debug("ur_rtde: gap of %.4f s (%d packets) at controller time %.3f s", step, missed, ts)
+        self._last_ts = ts
+        self._seq += 1
+        return True
+
+    def _sample(self, ts: float, pose: list[float], q: list[float] | None, host_ns: int) -> Sample:
+        device_ns = round(ts * 1e9)
+        stamp_ns = self._clock.update(device_ns, host_ns)
+        rotvec = (float(pose[3]), float(pose[4]), float(pose[5]))
+        x, y, z, w = Rotation.from_rotvec(rotvec).as_quat(canonical=True)
+        extra: dict[str, Any] = {"rotvec": rotvec, "controller_timestamp_s": ts}
+        if q is not None:
+            extra["actual_q"] = tuple(float(v) for v in q)
+        payload = PosePayload(
+            self.frame_id, (float(pose[0]), float(pose[1]), float(pose[2])), (float(x), float(y), float(z), float(w)),
+            extra,
+        )  # fmt: skip
+        return Sample(host_ns, stamp_ns, device_ns, self._seq, "pose", payload)
+
+    def describe(self) -> dict[str, Any]:
+        info = super().describe()
+        info.update(
+            host=self.host,
+            port=RTDE_PORT,
+            frequency_hz=self.frequency,
+            variables=",".join(VARIABLES if self.joints else VARIABLES[:2]),
+            stats=self.stats.as_dict(),
+        )
+        if self._last_ts is not None:
+            info["clock_offset_ns"] = round(self._clock.offset_ns)
+            info["clock_drift"] = self._clock.drift
+        return info

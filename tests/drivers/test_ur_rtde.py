@@ -1,0 +1,215 @@
+"""The real ur_rtde client and the URRTDEDriver against the fake UR controller (RTDE v2 on loopback).
+
+Each test uses its own loopback address so it never meets a real RTDE server on 127.0.0.1:30004.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib.simulation import World
+from drivers import registry
+from drivers.base import Driver, Sample
+from drivers.errors import DriverConnectionError, DriverError, DriverTimeoutError
+from drivers.sim.ur_controller import Disconnect, FakeURController, Stall
+from drivers.ur_rtde import URRTDEDriver
+from station.sim_ur import start_fake_ur, ur_pose_function
+
+rtde_receive = pytest.importorskip("rtde_receive")
+
+RATE_HZ = 500.0
+
+
+@pytest.fixture
+def world() -> World:
+    return World.random(np.random.default_rng(20260101))
+
+
+@contextmanager
+def real_client(host: str, *args: object) -> Iterator[Any]:
+    client = rtde_receive.RTDEReceiveInterface(host, *args)
+    try:
+        yield client
+    finally:
+        client.disconnect()
+        del client  # the C++ destructor frees the socket and joins the receive thread
+
+
+def expected_poses(world: World, controller: FakeURController, timestamps_s: list[float]) -> np.ndarray:
+    pose_at = ur_pose_function(world.to_params())
+    return pose_at(np.array([controller.host_ns_of(ts) for ts in timestamps_s], dtype=np.int64))
+
+
+def read_until(driver: Driver, stop_ts_s: float, timeout_s: float, wall_s: float) -> tuple[list[Sample], int]:
+    """Samples until one has controller time >= ``stop_ts_s``; also the number of read timeouts seen."""
+    samples: list[Sample] = []
+    timeouts = 0
+    wall_end = time.monotonic() + wall_s
+    while time.monotonic() < wall_end:
+        try:
+            sample = driver.read(timeout_s)
+        except DriverTimeoutError:
+            timeouts += 1
+            continue
+        samples.append(sample)
+        if sample.payload.extra["controller_timestamp_s"] >= stop_ts_s:
+            break
+    return samples, timeouts
+
+
+def controller_times(samples: list[Sample]) -> np.ndarray:
+    return np.array([s.payload.extra["controller_timestamp_s"] for s in samples])
+
+
+def test_real_client_reads_the_simulated_trajectory(world: World) -> None:
+    origin_s = 86_400.25  # the controller has been up for a day
+    with start_fake_ur(world, "127.0.0.42", RATE_HZ, latency_s=0.004, timestamp_origin_s=origin_s) as controller:
+        readings: list[tuple[float, list[float]]] = []
+        with real_client("127.0.0.42", RATE_HZ, ["timestamp", "actual_TCP_pose", "actual_q"]) as client:
+            deadline = time.monotonic() + 2.0
+            while len(readings) < 25 and time.monotonic() < deadline:
+                ts, pose, ts_after = client.getTimestamp(), client.getActualTCPPose(), client.getTimestamp()
+                if ts == ts_after and (not readings or ts != readings[-1][0]):
+                    readings.append((ts, pose))
+                time.sleep(0.007)
+            assert client.getActualQ() == [0.0] * 6
+        # The full default recipe (about 60 variables, status words, registers) parses with the right types.
+        with real_client("127.0.0.42") as client:
+            assert client.getRobotMode() == 7
+            assert client.getSafetyStatusBits() == 1
+            assert client.getJointMode() == [253] * 6
+            assert len(client.getActualTCPPose()) == 6
+            assert client.getTimestamp() > origin_s
+    assert len(readings) == 25
+    timestamps = [ts for ts, _ in readings]
+    steps = (np.array(timestamps) - origin_s) * RATE_HZ
+    np.testing.assert_allclose(steps, np.rint(steps), atol=1e-6)
+    assert np.all(np.diff(np.rint(steps)) >= 1)
+    np.testing.assert_allclose(np.array([p for _, p in readings]), expected_poses(world, controller, timestamps),
+                               rtol=0, atol=1e-12)  # fmt: skip
+
+
+def test_driver_streams_at_500_hz_end_to_end(world: World) -> None:
+    latency_s = 0.004
+    with start_fake_ur(world, "127.0.0.43", RATE_HZ, latency_s=latency_s) as controller:
+        with URRTDEDriver(host="127.0.0.43", frequency=RATE_HZ, frame_id="ur_base") as driver:
+            samples, timeouts = read_until(driver, stop_ts_s=2.0, timeout_s=1.0, wall_s=10.0)
+            info = driver.describe()
+    stats = driver.stats
+    ts = controller_times(samples)
+    assert timeouts == 0 and stats.timeouts == 0 and stats.reconnects == 0
+    assert stats.samples == len(samples) > 0.5 * RATE_HZ * 2.0
+    # ur_rtde keeps only the newest package, so a descheduled client thread loses some on a loaded host: how
+    # many is load, not behaviour. Behaviour: every loss is counted, and emitted + dropped is the nominal rate.
+    seq = np.array([s.seq for s in samples])
+    assert np.all(np.diff(seq) >= 1)
+    assert int(np.sum(np.diff(seq) - 1)) == stats.dropped
+    assert int(np.count_nonzero(np.diff(seq) > 1)) == stats.gaps
+    assert stats.rate_hz * (1 + stats.dropped / (stats.samples - 1)) == pytest.approx(RATE_HZ, rel=1e-6)
+    np.testing.assert_array_equal(seq - seq[0], np.rint((ts - ts[0]) * RATE_HZ).astype(np.int64))
+    assert [s.device_ns for s in samples] == [round(t * 1e9) for t in ts]
+    truth = expected_poses(world, controller, list(ts))
+    position = np.array([s.payload.position_m for s in samples])
+    quat = np.array([s.payload.quat_xyzw for s in samples])
+    np.testing.assert_allclose(position, truth[:, :3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(quat, Rotation.from_rotvec(truth[:, 3:]).as_quat(canonical=True), rtol=0, atol=1e-12)
+    assert {s.payload.frame_id for s in samples} == {"ur_base"}
+    # stamp_ns: controller time on the host clock = when the packet was sent, i.e. truth time + latency.
+    sent_ns = np.array([controller.host_ns_of(t) for t in ts]) + round(latency_s * 1e9)
+    assert np.median(np.abs(np.array([s.stamp_ns for s in samples]) - sent_ns)) < 5e6
+    assert info["frequency_hz"] == RATE_HZ and "clock_offset_ns" in info
+
+
+def test_driver_at_125_hz_from_an_e_series_controller_survives_a_reconnect(world: World) -> None:
+    # ur_rtde's reconnect() asks for the controller's full 500 Hz again; the driver keeps emitting at 125 Hz.
+    faults = [Disconnect(at_s=0.3)]
+    with (
+        start_fake_ur(world, "127.0.0.47", RATE_HZ, faults=faults),
+        URRTDEDriver(host="127.0.0.47", frequency=125.0) as driver,
+    ):
+        samples, _ = read_until(driver, stop_ts_s=0.29, timeout_s=1.0, wall_s=5.0)
+        while driver.stats.reconnects == 0 or controller_times(samples)[-1] < 0.3:
+            samples.append(driver.read(2.0))
+        samples += [driver.read(1.0) for _ in range(60)]
+    assert driver.stats.reconnects == 1
+    ts = controller_times(samples)
+    assert ts[0] < 0.3 < ts[-1]
+    steps = np.diff(ts) * 125.0  # in requested periods
+    assert np.all(steps > 0.99)  # never faster than requested
+    early = ts[1:] < 0.3  # every 4th tick of the 500 Hz controller: whole periods
+    np.testing.assert_allclose(steps[early], np.rint(steps[early]), atol=1e-6)
+    late = ts[:-1] > 0.3  # after the reconnect's gap, the client streams at 500 Hz
+    assert np.count_nonzero(late) > 40
+    assert np.median(steps[late]) == pytest.approx(1.0)
+    seq = np.array([s.seq for s in samples])
+    assert seq[0] == 0 and np.all(np.diff(seq) >= 1)
+    assert int(np.sum(np.diff(seq) - 1)) == driver.stats.dropped
+
+
+def test_stall_times_out_the_read_then_counts_one_gap(world: World) -> None:
+    # 0.6 s without data: the read (0.25 s timeout) times out, the client stays connected (its own timeout is
+    # 2.5 s), and when data resumes the 300 packages never sent are one gap.
+    stall = Stall(at_s=1.0, duration_s=0.6)
+    with start_fake_ur(world, "127.0.0.44", RATE_HZ, faults=[stall]), URRTDEDriver(host="127.0.0.44") as driver:
+        samples, timeouts = read_until(driver, stop_ts_s=1.8, timeout_s=0.25, wall_s=8.0)
+    ts = controller_times(samples)
+    assert timeouts >= 1 and driver.stats.timeouts == timeouts
+    assert driver.stats.reconnects == 0
+    assert ts[-1] >= 1.8
+    assert not np.any((ts >= 1.0 - 1e-9) & (ts < 1.6 - 1e-9))
+    i = int(np.searchsorted(ts, 1.0))
+    missed = round((ts[i] - ts[i - 1]) * RATE_HZ) - 1
+    assert missed >= 300
+    assert driver.stats.gaps >= 1 and driver.stats.dropped >= missed
+
+
+def test_disconnect_reconnects_once_then_fails_when_the_controller_is_gone(world: World) -> None:
+    fault = Disconnect(at_s=0.8)
+    controller = start_fake_ur(world, "127.0.0.45", RATE_HZ, faults=[fault])
+    try:
+        driver = URRTDEDriver(host="127.0.0.45", reconnect_attempts=2, reconnect_interval_s=0.1)
+        with driver:
+            before, _ = read_until(driver, stop_ts_s=0.75, timeout_s=1.0, wall_s=5.0)
+            after: list[Sample] = []
+            deadline = time.monotonic() + 8.0
+            while (driver.stats.reconnects == 0 or len(after) < 100) and time.monotonic() < deadline:
+                after.append(driver.read(1.0))
+            assert driver.stats.reconnects == 1
+            assert controller_times(after)[-1] > 0.8
+            controller.stop()
+            with pytest.raises(DriverConnectionError, match=r"127\.0\.0\.45:30004 and 2 reconnects failed"):
+                read_until(driver, stop_ts_s=np.inf, timeout_s=1.0, wall_s=3.0)
+    finally:
+        controller.stop()
+    assert controller.stats["disconnects"] == 1
+    assert len(before) > 0 and driver.stats.gaps >= 1  # the packages missed while reconnecting
+
+
+def test_connection_refused_names_the_host() -> None:
+    driver = URRTDEDriver(host="127.0.0.46", connect_timeout_s=1.0)
+    with pytest.raises(DriverConnectionError, match=r"127\.0\.0\.46:30004"):
+        driver.open()
+    assert not driver.is_open
+    driver.close()
+
+
+def test_registry_and_option_checks() -> None:
+    driver = registry.create("ur_rtde", host="127.0.0.48", frequency=125)
+    assert isinstance(driver, URRTDEDriver) and driver.frequency == 125.0
+    with pytest.raises(DriverError, match="frequency must be in"):
+        URRTDEDriver(frequency=1000)
+    with pytest.raises(DriverError, match="read\\(\\) on a driver that is not open"):
+        driver.read(0.1)
+
+
+@pytest.mark.parametrize("address", ["10.0.0.1", "0.0.0.0", "::1", "localhost"])
+def test_fake_controller_serves_loopback_only(address: str) -> None:
+    with pytest.raises(DriverConnectionError, match=r"loopback only|not an IP address"):
+        FakeURController(address)
