@@ -1,0 +1,396 @@
+"""The CHESS pipeline end to end: ``calibrate(hand, eye, method=...) -> Calibration``.
+
+Steps (paper section III and Algorithm 1, plus the project's joint refinement):
+
+1. screw invariants of both streams and the time offset by cross-correlation (:mod:`calib.sync`);
+2. synchronisation onto the hand stream's clock;
+3. recovery of the slower stream at the faster stream's instants, screw-constrained (``chess``) or by SLERP +
+   lerp (``chess-linear``) (:mod:`calib.recovery`);
+4. motion-pair selection (:mod:`calib.pairs`) and the solver of [13] (:mod:`calib.handeye`);
+5. ``refined`` (the default): CHESS as the starting point of a joint robust least-squares refinement of
+   hand_T_eye, base_T_target and the time offset (:mod:`calib.refine`).
+
+The classic OpenCV solvers (``tsai``, ``park``, ...) run on the same synchronised data for comparison.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib import se3
+from calib.classic import CLASSIC_METHODS, solve_classic
+from calib.errors import CalibrationError, InsufficientMotionError
+from calib.handeye import estimate_base_T_target, solve_handeye_screw
+from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
+from calib.recovery import RecoveredPoses, interpolate_linear, recover_screw_consistent
+from calib.refine import RefinementResult, refine_jointly
+from calib.streams import NS_PER_S, PoseStream
+from calib.sync import TimeOffsetEstimate, estimate_time_offset
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+
+CHESS_METHODS = ("refined", "chess", "chess-linear")
+METHODS: tuple[str, ...] = (*CHESS_METHODS, *CLASSIC_METHODS)
+DEFAULT_METHOD = "refined"
+#: default search range of the time offset (s): streams recorded by one host are rarely more than a few hundred
+#: milliseconds apart, and a wider search over long, repetitive motion only invites ambiguous peaks
+DEFAULT_MAX_OFFSET_S = 10.0
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """One-sigma uncertainties (from the joint refinement's covariance)."""
+
+    time_offset_s: float
+    rotation_rad: FloatArray  # (3,) about the hand frame's axes
+    translation_m: FloatArray  # (3,) along the hand frame's axes
+    clock_drift: float = 0.0
+
+
+@dataclass(frozen=True)
+class Quality:
+    """How well the result explains the data, and what to be wary of."""
+
+    rotation_residual_rad: FloatArray  # (K,) per slow-stream sample: measured vs predicted pose
+    translation_residual_m: FloatArray  # (K,)
+    residual_t_s: FloatArray  # (K,) seconds since the hand stream's first sample
+    motions_used: int
+    motion_stats: dict[str, Any]
+    offset_peak: float | None
+    offset_ambiguity: float | None
+    rotation_axis_spread_deg: float
+    warnings: tuple[str, ...]
+    elapsed_s: dict[str, float] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready digest."""
+        rot_deg = np.rad2deg(self.rotation_residual_rad)
+        trans_mm = self.translation_residual_m * 1e3
+        return {
+            "residual_rotation_deg": _stats(rot_deg),
+            "residual_translation_mm": _stats(trans_mm),
+            "residual_samples": int(len(rot_deg)),
+            "motions_used": self.motions_used,
+            "motion_pairs": self.motion_stats,
+            "offset_correlation_peak": self.offset_peak,
+            "offset_ambiguity": self.offset_ambiguity,
+            "rotation_axis_spread_deg": self.rotation_axis_spread_deg,
+            "warnings": list(self.warnings),
+            "elapsed_s": {k: round(v, 4) for k, v in self.elapsed_s.items()},
+        }
+
+
+def _stats(values: FloatArray) -> dict[str, float]:
+    if len(values) == 0:
+        return {"median": float("nan"), "rms": float("nan"), "p95": float("nan"), "max": float("nan")}
+    return {
+        "median": round(float(np.median(values)), 6),
+        "rms": round(float(np.sqrt(np.mean(values**2))), 6),
+        "p95": round(float(np.percentile(values, 95)), 6),
+        "max": round(float(np.max(values)), 6),
+    }
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The result of :func:`calibrate`.
+
+    Attributes
+    ----------
+    hand_T_eye : (4, 4) pose of the eye frame in the hand frame (``p_hand = hand_T_eye @ p_eye``).
+    base_T_target : (4, 4) pose of the target in the hand stream's fixed frame.
+    time_offset_s : an eye sample stamped t was taken at hand-stream time ``t + time_offset_s``.
+    clock_drift : relative eye-clock rate error (0 unless estimated), holding around ``drift_ref_ns``.
+    """
+
+    hand_T_eye: FloatArray
+    base_T_target: FloatArray
+    time_offset_s: float
+    method: str
+    quality: Quality
+    uncertainty: Uncertainty | None = None
+    clock_drift: float = 0.0
+    drift_ref_ns: int | None = None
+    offset_estimate: TimeOffsetEstimate | None = None
+    recovered: RecoveredPoses | None = None
+    pairs: MotionPairs | None = None
+    refinement: RefinementResult | None = None
+    hand: PoseStream | None = None
+    eye: PoseStream | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON document ``calibrate-poses --out`` writes."""
+        out: dict[str, Any] = {
+            "hand_T_eye": np.round(self.hand_T_eye, 12).tolist(),
+            "base_T_target": np.round(self.base_T_target, 12).tolist(),
+            "time_offset_s": self.time_offset_s,
+            "time_offset_convention": "an eye sample stamped t was taken at hand-stream time t + time_offset_s",
+            "method": self.method,
+            "quality": self.quality.summary(),
+        }
+        if self.clock_drift or self.drift_ref_ns is not None:
+            out["clock_drift"] = self.clock_drift
+            out["clock_drift_reference_s"] = None if self.drift_ref_ns is None else self.drift_ref_ns / NS_PER_S
+        if self.uncertainty is not None:
+            u = self.uncertainty
+            out["quality"]["uncertainty"] = {
+                "time_offset_s": u.time_offset_s,
+                "rotation_deg": np.rad2deg(u.rotation_rad).round(6).tolist(),
+                "translation_mm": (u.translation_m * 1e3).round(6).tolist(),
+                "clock_drift": u.clock_drift,
+            }
+        if self.hand is not None and self.eye is not None:
+            out["inputs"] = {
+                name: {"name": s.name, "poses": len(s), "rate_hz": round(s.rate_hz, 4), "notes": list(s.notes)}
+                for name, s in (("hand", self.hand), ("eye", self.eye))
+            }
+        return out
+
+
+def calibrate(
+    hand: PoseStream,
+    eye: PoseStream,
+    method: str = DEFAULT_METHOD,
+    *,
+    max_offset_s: float | None = None,
+    time_offset_s: float | None = None,
+    estimate_drift: bool = False,
+    min_rotation_deg: float = 2.0,
+) -> Calibration:
+    """Calibrate hand_T_eye and the time offset from two free-running pose streams.
+
+    Parameters
+    ----------
+    hand : ``base_T_hand`` stream (robot flange/TCP in the base frame, or marker body in the tracker frame).
+    eye : ``target_T_eye`` stream (camera in the calibration target frame).
+    method : one of :data:`METHODS`; ``refined`` (default) is the most accurate.
+    max_offset_s : search range of the time offset, ``|offset| <= max_offset_s`` (default
+        :data:`DEFAULT_MAX_OFFSET_S`, at most half the shorter stream).
+    time_offset_s : a known offset: skips the estimation and keeps it fixed (the reference "true offset" run).
+    estimate_drift : also estimate a linear clock drift (``refined`` only).
+    min_rotation_deg : motion pairs rotating less are not used by the relative-motion solvers.
+    """
+    if method not in METHODS:
+        raise CalibrationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if estimate_drift and method != "refined":
+        raise CalibrationError("clock drift is estimated only by the 'refined' method")
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+    origin_ns = int(hand.t_ns[0])
+
+    clock = time.perf_counter()
+    offset_est: TimeOffsetEstimate | None = None
+    if time_offset_s is None:
+        if max_offset_s is None:
+            max_offset_s = min(DEFAULT_MAX_OFFSET_S, 0.5 * min(hand.duration_s, eye.duration_s))
+        offset_est = estimate_time_offset(hand, eye, max_offset_s=max_offset_s)
+        offset = float(offset_est.offset_s)
+    else:
+        offset = float(time_offset_s)
+    timings["time_offset"] = time.perf_counter() - clock
+
+    # Both streams on the hand clock; the eye stream shifted by the offset.
+    eye_sync = eye.shifted(int(round(offset * NS_PER_S)))
+    slow_name = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
+    recovered = pairs = refinement = None
+    uncertainty = None
+    drift = 0.0
+    drift_ref: int | None = None
+
+    if method in CLASSIC_METHODS:
+        clock = time.perf_counter()
+        hand_at, eye_at, _ = synchronised_samples(hand, eye_sync, origin_ns, slow_name)
+        solution = solve_classic(hand_at, eye_at, method)
+        x, y = solution.hand_T_eye, solution.base_T_target
+        motions_used = len(hand_at)
+        motion_stats: dict[str, Any] = {"poses": motions_used}
+        timings["solve"] = time.perf_counter() - clock
+    else:
+        clock = time.perf_counter()
+        base_method = "chess-linear" if method == "chess-linear" else "chess"
+        hand_q, eye_q, t_q, recovered = recover_slow_stream(hand, eye_sync, origin_ns, slow_name, base_method)
+        timings["recovery"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        pairs = select_motion_pairs(hand_q, eye_q, t_q, min_rotation_rad=np.deg2rad(min_rotation_deg))
+        solution_13 = solve_handeye_screw(pairs, interpolated=slow_name)
+        if not solution_13.converged:
+            warnings.append(f"the [13] solver stopped after {solution_13.iterations} iterations without converging")
+        x = solution_13.hand_T_eye
+        y = estimate_base_T_target(hand_q, eye_q, x)
+        motions_used = len(pairs.A)
+        motion_stats = _stats_dict(pairs.stats)
+        timings["solve"] = time.perf_counter() - clock
+        if method == "refined":
+            clock = time.perf_counter()
+            refinement = refine_jointly(
+                hand, eye, x, y, offset, estimate_offset=time_offset_s is None, estimate_drift=estimate_drift
+            )
+            x, y, offset = refinement.hand_T_eye, refinement.base_T_target, refinement.time_offset_s
+            drift = refinement.clock_drift
+            drift_ref = refinement.drift_ref_ns if estimate_drift else None
+            uncertainty = Uncertainty(
+                refinement.sigma_offset_s,
+                refinement.sigma_rotation_rad,
+                refinement.sigma_translation_m,
+                refinement.sigma_drift,
+            )
+            timings["refinement"] = time.perf_counter() - clock
+
+    quality = _quality(
+        hand, eye, x, y, offset, drift, refinement, origin_ns, motions_used, motion_stats, offset_est, warnings,
+        timings, slow_name,
+    )  # fmt: skip
+    return Calibration(
+        hand_T_eye=x,
+        base_T_target=y,
+        time_offset_s=float(offset),
+        method=method,
+        quality=quality,
+        uncertainty=uncertainty,
+        clock_drift=float(drift),
+        drift_ref_ns=drift_ref,
+        offset_estimate=offset_est,
+        recovered=recovered,
+        pairs=pairs,
+        refinement=refinement,
+        hand=hand,
+        eye=eye,
+    )
+
+
+def _stats_dict(stats: PairSelectionStats | None) -> dict[str, Any]:
+    if stats is None:
+        return {}
+    out = dataclasses.asdict(stats)
+    out["summary"] = stats.summary()
+    return out
+
+
+def _gap_free(t_s: FloatArray, query: FloatArray, gap_s: float) -> NDArray[np.bool_]:
+    """Queries inside ``t_s``'s span that do not fall in an interval longer than ``gap_s``."""
+    inside = (query >= t_s[0]) & (query <= t_s[-1])
+    k = np.clip(np.searchsorted(t_s, query, side="right") - 1, 0, len(t_s) - 2)
+    return inside & (t_s[k + 1] - t_s[k] <= gap_s)
+
+
+def synchronised_samples(
+    hand: PoseStream, eye_sync: PoseStream, origin_ns: int, slow_name: str
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The faster stream interpolated (SLERP + lerp) at the slower stream's instants, both on the hand clock.
+
+    Returns ``base_T_hands (K, 4, 4)``, ``target_T_eyes (K, 4, 4)`` and the times ``(K,)`` since ``origin_ns``.
+    """
+    fast, slow = (hand, eye_sync) if slow_name == "eye" else (eye_sync, hand)
+    fast_t, slow_t = fast.t_s(origin_ns), slow.t_s(origin_ns)
+    ok = _gap_free(fast_t, slow_t, 2.5 / fast.rate_hz)
+    if np.count_nonzero(ok) < 3:
+        raise InsufficientMotionError(
+            f"only {np.count_nonzero(ok)} {slow_name} samples overlap the other stream after synchronisation"
+        )
+    fast_at = se3.interpolate_poses(fast_t, fast.poses, slow_t[ok])
+    slow_at = slow.poses[ok]
+    if slow_name == "eye":
+        return fast_at, slow_at, slow_t[ok]
+    return slow_at, fast_at, slow_t[ok]
+
+
+def recover_slow_stream(
+    hand: PoseStream, eye_sync: PoseStream, origin_ns: int, slow_name: str, method: str
+) -> tuple[FloatArray, FloatArray, FloatArray, RecoveredPoses]:
+    """Poses of both streams at the faster stream's instants: measured for the fast one, recovered for the slow.
+
+    ``method`` is ``"chess"`` (screw-constrained, eqs. 8-12) or ``"chess-linear"`` (SLERP + lerp baseline).
+    Returns ``base_T_hands``, ``target_T_eyes``, times since ``origin_ns`` and the recovery result.
+    """
+    fast, slow = (hand, eye_sync) if slow_name == "eye" else (eye_sync, hand)
+    fast_t, slow_t = fast.t_s(origin_ns), slow.t_s(origin_ns)
+    if method == "chess-linear":
+        rec = interpolate_linear(slow_t, slow.poses, fast_t)
+    else:
+        ok = _gap_free(fast_t, slow_t, 2.5 / fast.rate_hz)
+        fast_at_slow = se3.interpolate_poses(fast_t, fast.poses, slow_t[ok])
+        rec = recover_screw_consistent(slow_t[ok], slow.poses[ok], fast_at_slow, fast_t, fast.poses)
+    valid = rec.valid
+    if np.count_nonzero(valid) < 10:
+        raise InsufficientMotionError(
+            f"only {np.count_nonzero(valid)} {slow_name} poses could be recovered where the streams overlap (need 10)"
+        )
+    fast_q, slow_q, t_q = fast.poses[valid], rec.poses[valid], fast_t[valid]
+    if slow_name == "eye":
+        return fast_q, slow_q, t_q, rec
+    return slow_q, fast_q, t_q, rec
+
+
+def _quality(
+    hand: PoseStream,
+    eye: PoseStream,
+    x: FloatArray,
+    y: FloatArray,
+    offset: float,
+    drift: float,
+    refinement: RefinementResult | None,
+    origin_ns: int,
+    motions_used: int,
+    motion_stats: dict[str, Any],
+    offset_est: TimeOffsetEstimate | None,
+    warnings: list[str],
+    timings: dict[str, float],
+    slow_name: str,
+) -> Quality:
+    if refinement is not None:
+        rot_res, trans_res, res_t = (
+            refinement.rotation_residual_rad,
+            refinement.translation_residual_m,
+            refinement.residual_t_s,
+        )
+    else:
+        eye_sync = eye.shifted(int(round(offset * NS_PER_S)))
+        hand_at, eye_at, res_t = synchronised_samples(hand, eye_sync, origin_ns, slow_name)
+        pred = se3.inv(y) @ hand_at @ x
+        rot_res = se3.rotation_error_rad(eye_at, pred)
+        trans_res = se3.translation_error(eye_at, pred)
+    spread = rotation_axis_spread_deg(hand)
+    if spread < 15.0:
+        warnings.append(
+            f"the hand's rotation axes span only {spread:.1f} deg: rotate about more different axes "
+            "for a well-conditioned calibration"
+        )
+    return Quality(
+        rotation_residual_rad=rot_res,
+        translation_residual_m=trans_res,
+        residual_t_s=res_t,
+        motions_used=motions_used,
+        motion_stats=motion_stats,
+        offset_peak=None if offset_est is None else float(offset_est.peak),
+        offset_ambiguity=None if offset_est is None else float(offset_est.ambiguity),
+        rotation_axis_spread_deg=spread,
+        warnings=tuple(warnings),
+        elapsed_s=timings,
+    )
+
+
+def rotation_axis_spread_deg(stream: PoseStream, span_s: float = 0.5) -> float:
+    """How far the relative-motion rotation axes spread: the angle subtended by the second principal direction.
+
+    Takes the rotation vectors of relative motions over ``span_s``, weighted by their angle, and returns
+    ``atan(sqrt(l2 / l1))`` of their scatter matrix's two largest eigenvalues, in degrees: 0 for rotation about
+    a single axis, about 45 for axes spread over a plane or a cone.
+    """
+    k = max(1, int(round(span_s * stream.rate_hz)))
+    if len(stream) <= k:
+        return 0.0
+    rel = se3.relative(stream.poses[:-k], stream.poses[k:])
+    rv = se3.rotvec_from_matrix(rel[:, :3, :3])
+    scatter = rv.T @ rv
+    eig = np.sort(np.linalg.eigvalsh(scatter))[::-1]
+    if eig[0] <= 0:
+        return 0.0
+    return float(np.rad2deg(np.arctan(np.sqrt(max(eig[1], 0.0) / eig[0]))))

@@ -1,0 +1,197 @@
+"""Step 1 of CHESS: screw invariants of relative motions, normalised to rates (eqs. (3)-(5)).
+
+The relative motion of a pose stream between samples ``i`` and ``j`` is ``inv(T_i) @ T_j`` (for the hand stream
+``hand_i_T_hand_j``, for the eye stream ``eye_i_T_eye_j``). Its rotation angle ``theta`` and its translation
+along the rotation axis ``d`` do not change under conjugation, so for a rigid hand-eye rig
+(``eye_i_T_eye_j = inv(X) @ hand_i_T_hand_j @ X``) the hand's and the eye's invariants agree once the streams are
+synchronised (eq. (3)).
+
+The paper's rate normalisation (eq. (5)) scales ``theta`` and ``d`` by the ratio of the nominal capture rates.
+Here each relative motion is divided by its *actual* time span instead, which turns both streams into the same
+physical quantities regardless of rate: the angular speed ``|omega|`` (rad/s) and the speed along the screw
+axis (m/s, or the stream's translation unit per second). Timestamp jitter and dropped frames are then handled
+exactly, and gaps longer than 2.5 nominal periods are flagged invalid rather than read as slow motion.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib import se3
+from calib.errors import InsufficientMotionError
+from calib.streams import PoseStream
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+
+#: An interval longer than this many nominal periods is a gap (no motion is read across it).
+GAP_FACTOR = 2.5
+
+
+@dataclass(frozen=True, eq=False)
+class ScrewSignal:
+    """Rate-normalised screw invariants of the relative motions of one pose stream.
+
+    Attributes
+    ----------
+    t_s : (M,) float64
+        Midpoint time of each relative motion, seconds since ``origin_ns`` on the stream's clock.
+    theta_rate : (M,) float64
+        Rotation angle of the relative motion divided by its span: angular speed ``|omega|`` (rad/s).
+    d_rate : (M,) float64
+        Translation along the rotation axis divided by the span (translation unit per second, m/s).
+    span_s : (M,) float64
+        Actual time span ``t_j - t_i`` of each relative motion (s).
+    valid : (M,) bool
+        False for relative motions across a gap (an interval over ``GAP_FACTOR`` nominal periods).
+    rate_hz : float
+        Nominal sample rate of the stream (1 / median interval).
+    step : int
+        Samples between the two poses of each relative motion (``j = i + step``).
+    origin_ns : int
+        Time origin of ``t_s`` (int64 nanoseconds on the stream's clock).
+    name : str
+        Name of the source stream, for messages.
+    """
+
+    t_s: FloatArray
+    theta_rate: FloatArray
+    d_rate: FloatArray
+    span_s: FloatArray
+    valid: NDArray[np.bool_]
+    rate_hz: float
+    step: int
+    origin_ns: int
+    name: str = "stream"
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def klein_rate(self) -> FloatArray:
+        """(M,) ``theta_rate * d_rate`` ~ ``v . omega`` of the twist (translation unit x rad / s^2).
+
+        Also frame invariant (it is half the Klein form of the twist), and unlike ``d_rate`` smooth where the
+        rotation slows down: ``d = t . l`` needs the rotation axis ``l``, which swings fast (and is ill defined
+        under noise) whenever ``|omega|`` passes near zero, so ``d_rate`` has kinks that are not band-limited.
+        """
+        return self.theta_rate * self.d_rate
+
+    def translation_rate(self, kind: str) -> FloatArray:
+        """The translational invariant used with ``theta_rate``: ``"d"`` (eq. (4), the paper) or ``"klein"``."""
+        if kind == "d":
+            return self.d_rate
+        if kind == "klein":
+            return self.klein_rate
+        raise ValueError(f"translation must be 'd' or 'klein', got {kind!r}")
+
+    @property
+    def nominal_span_s(self) -> float:
+        """``step`` nominal periods (s)."""
+        return self.step / self.rate_hz
+
+
+def relative_screw(fixed_T_a: FloatArray, fixed_T_b: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Screw invariants ``(theta, d)`` of the relative motions ``inv(T_a) @ T_b``, eq. (4), vectorised.
+
+    Same values as :func:`calib.se3.screw_parameters` of :func:`calib.se3.relative`, several times faster on
+    large batches: ``theta = atan2(|a|, (trace(R) - 1) / 2)`` with the axial vector ``a = sin(theta) l`` of ``R``
+    (well conditioned for small angles, unlike ``arccos``), and ``d = t . l``. Rotations within 1e-3 rad of pi,
+    where ``a`` no longer fixes the axis, go through the general routine.
+
+    Parameters
+    ----------
+    fixed_T_a, fixed_T_b : (N, 4, 4)
+
+    Returns
+    -------
+    theta : (N,) rotation angle in [0, pi] (rad)
+    d : (N,) translation along the rotation axis (translation units; 0 without rotation)
+    """
+    rot_a, rot_b = fixed_T_a[:, :3, :3], fixed_T_b[:, :3, :3]
+    rot_a_t = np.swapaxes(rot_a, 1, 2)
+    rot = rot_a_t @ rot_b  # R_a^T R_b
+    trans = (rot_a_t @ (fixed_T_b[:, :3, 3] - fixed_T_a[:, :3, 3])[:, :, None])[:, :, 0]
+    axial = 0.5 * np.stack([rot[:, 2, 1] - rot[:, 1, 2], rot[:, 0, 2] - rot[:, 2, 0], rot[:, 1, 0] - rot[:, 0, 1]], 1)
+    sin_theta = np.linalg.norm(axial, axis=1)
+    cos_theta = 0.5 * (np.einsum("nii->n", rot) - 1.0)
+    theta = np.arctan2(sin_theta, cos_theta)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.where(sin_theta > 1e-300, np.einsum("ni,ni->n", trans, axial) / sin_theta, 0.0)
+    near_pi = theta > np.pi - 1e-3
+    if np.any(near_pi):
+        theta[near_pi], d[near_pi], _ = se3.screw_parameters(se3.relative(fixed_T_a[near_pi], fixed_T_b[near_pi]))
+    return theta, d
+
+
+def step_for_span(rate_hz: float, span_s: float | None) -> int:
+    """Samples ``k >= 1`` between the poses of a relative motion spanning about ``span_s`` at ``rate_hz``."""
+    if span_s is None:
+        return 1
+    if not np.isfinite(span_s) or span_s <= 0:
+        raise ValueError(f"span_s must be a positive number of seconds, got {span_s}")
+    return max(1, round(span_s * rate_hz))
+
+
+def screw_invariants(stream: PoseStream, origin_ns: int, span_s: float | None = None) -> ScrewSignal:
+    """Rate-normalised screw invariants ``theta / span`` and ``d / span`` of a stream's relative motions.
+
+    Parameters
+    ----------
+    stream : PoseStream
+        ``fixed_T_moving`` poses (``base_T_hand`` or ``target_T_eye``) with int64 ns timestamps.
+    origin_ns : int
+        Time origin of the returned ``t_s`` (use the same origin for both streams).
+    span_s : float, optional
+        Approximate time span of each relative motion. ``None`` uses consecutive samples. For a fast, noisy
+        stream the per-sample differences are dominated by noise; a span of ``k = round(span_s * rate)``
+        samples divides the noise on the rate by ``k`` while the motion (band-limited to a few Hz) is
+        unaffected. Give both streams the same span so that their signals are smoothed alike.
+
+    Returns
+    -------
+    ScrewSignal
+        ``len(stream) - k`` relative motions ``inv(T_i) @ T_{i+k}`` at their midpoint times.
+
+    Raises
+    ------
+    InsufficientMotionError
+        When the stream has no more than ``k`` samples.
+    """
+    rate_hz = stream.rate_hz
+    k = step_for_span(rate_hz, span_s)
+    n = len(stream)
+    if n <= k:
+        raise InsufficientMotionError(
+            f"{stream.name}: {n} samples cannot give relative motions {k} samples apart "
+            f"(span {k / rate_hz:.3f} s at {rate_hz:.1f} Hz)"
+        )
+    t_ns = stream.t_ns
+    theta, d = relative_screw(stream.poses[:-k], stream.poses[k:])  # eq. (4) of inv(T_i) @ T_{i+k}
+    span_ns = t_ns[k:] - t_ns[:-k]
+    span = span_ns.astype(np.float64) / 1e9
+    # Midpoint in integer ns first, so epoch-sized stamps keep their precision.
+    mid_ns = t_ns[:-k] + span_ns // 2
+    t_s = (mid_ns - np.int64(origin_ns)).astype(np.float64) / 1e9 + (span_ns % 2).astype(np.float64) * 0.5e-9
+
+    steps = np.diff(t_ns)
+    is_gap = steps > GAP_FACTOR * np.median(steps)
+    gaps_before = np.concatenate([[0], np.cumsum(is_gap)])
+    valid = (gaps_before[k:] - gaps_before[:-k]) == 0  # no gap among the k intervals
+    if not np.all(valid):
+        log.debug("%s: %d of %d relative motions cross a gap", stream.name, int(np.count_nonzero(~valid)), len(valid))
+    return ScrewSignal(
+        t_s=t_s,
+        theta_rate=theta / span,  # generalised eq. (5): per unit time, not per sample
+        d_rate=d / span,
+        span_s=span,
+        valid=valid,
+        rate_hz=rate_hz,
+        step=k,
+        origin_ns=int(origin_ns),
+        name=stream.name,
+    )

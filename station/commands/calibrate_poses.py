@@ -1,0 +1,59 @@
+"""``station calibrate-poses HAND_FILE EYE_FILE``: the CHESS pipeline on two pose files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from calib.pipeline import DEFAULT_METHOD, METHODS
+
+    parser.add_argument("hand_file", type=Path, help="hand poses base_T_hand (TUM or CSV: t x y z qx qy qz qw)")
+    parser.add_argument("eye_file", type=Path, help="eye poses target_T_eye (TUM or CSV)")
+    parser.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD, help=f"default: {DEFAULT_METHOD}")
+    parser.add_argument(
+        "--max-offset",
+        type=float,
+        metavar="S",
+        help="search the time offset within ±S seconds (default 10, at most half the shorter stream)",
+    )
+    parser.add_argument(
+        "--time-offset", type=float, metavar="S", help="use this known time offset instead of estimating it"
+    )
+    parser.add_argument("--drift", action="store_true", help="also estimate a linear clock drift (refined only)")
+    parser.add_argument("--min-rotation", type=float, default=2.0, metavar="DEG", help="smallest motion used")
+    parser.add_argument("--out", type=Path, help="write the result as JSON here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from calib.pipeline import calibrate
+    from calib.posefile import read_pose_file
+    from station.errors import ConfigError
+    from station.report_text import format_calibration
+
+    if args.max_offset is not None and not args.max_offset > 0:
+        raise ConfigError(f"--max-offset must be positive, got {args.max_offset}")
+    if args.out is not None and args.out.is_dir():
+        raise ConfigError(f"--out {args.out} is a directory; give a file name")
+    hand = read_pose_file(args.hand_file).stream
+    eye = read_pose_file(args.eye_file).stream
+    cal = calibrate(
+        hand,
+        eye,
+        method=args.method,
+        max_offset_s=args.max_offset,
+        time_offset_s=args.time_offset,
+        estimate_drift=args.drift,
+        min_rotation_deg=args.min_rotation,
+    )
+    print(format_calibration(cal))
+    if args.out is not None:
+        doc = cal.to_dict()
+        doc["inputs"]["hand"]["file"] = str(args.hand_file)
+        doc["inputs"]["eye"]["file"] = str(args.eye_file)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        print(f"result written to {args.out}")
+    return 0

@@ -1,0 +1,72 @@
+"""Human-readable summaries of a calibration result for the terminal."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from calib.pipeline import Calibration
+from calib.streams import PoseStream
+
+METHOD_TITLES = {
+    "refined": "CHESS + joint refinement (default)",
+    "chess": "CHESS as published (GCC, screw-constrained recovery, solver [13])",
+    "chess-linear": "CHESS with linear interpolation (paper's baseline)",
+}
+
+
+def describe_stream(role: str, stream: PoseStream) -> list[str]:
+    lines = [
+        f"{role:<5} {stream.name}: {len(stream)} poses, {stream.rate_hz:.2f} Hz, {stream.duration_s:.1f} s",
+    ]
+    lines += [f"      - {note}" for note in stream.notes]
+    return lines
+
+
+def format_calibration(cal: Calibration) -> str:
+    """A readable multi-line summary: X as translation (mm) and rotation, offset (ms), uncertainties, residuals."""
+    q = cal.quality
+    u = cal.uncertainty
+    lines: list[str] = []
+    if cal.hand is not None and cal.eye is not None:
+        lines += describe_stream("hand", cal.hand) + describe_stream("eye", cal.eye)
+    lines.append(f"method  {cal.method}: {METHOD_TITLES.get(cal.method, 'OpenCV ' + cal.method)}")
+    off = f"{cal.time_offset_s * 1e3:+.3f} ms"
+    if u is not None and u.time_offset_s:
+        off += f" ± {u.time_offset_s * 1e3:.3f} ms"
+    if q.offset_peak is not None:
+        off += f"   (correlation peak {q.offset_peak:.2f}, ambiguity {q.offset_ambiguity:.2f})"
+    lines.append(f"time offset  {off}")
+    lines.append("             an eye sample stamped t was taken at hand-stream time t + offset")
+    if cal.clock_drift:
+        sd = f" ± {u.clock_drift * 1e6:.2f}" if u is not None else ""
+        lines.append(f"clock drift  {cal.clock_drift * 1e6:+.2f}{sd} ppm (eye clock relative to hand clock)")
+    x = cal.hand_T_eye
+    t_mm = x[:3, 3] * 1e3
+    rot = Rotation.from_matrix(x[:3, :3])
+    lines.append("hand_T_eye (pose of the eye in the hand frame)")
+    t_line = "  translation  [" + ", ".join(f"{v:9.3f}" for v in t_mm) + "] mm"
+    if u is not None:
+        t_line += "  ± [" + ", ".join(f"{v:.3f}" for v in u.translation_m * 1e3) + "]"
+    lines.append(t_line)
+    rv = rot.as_rotvec(degrees=True)
+    angle = float(np.linalg.norm(rv))
+    axis = rv / angle if angle > 0 else np.array([0.0, 0.0, 1.0])
+    r_line = f"  rotation     {angle:.4f} deg about [" + ", ".join(f"{v:.5f}" for v in axis) + "]"
+    if u is not None:
+        r_line += "  ± [" + ", ".join(f"{v:.4f}" for v in np.rad2deg(u.rotation_rad)) + "] deg"
+    lines.append(r_line)
+    lines.append("  quaternion   [x y z w] = [" + ", ".join(f"{v:.8f}" for v in rot.as_quat(canonical=True)) + "]")
+    lines.append("  rpy (xyz)    [" + ", ".join(f"{v:.4f}" for v in rot.as_euler("xyz", degrees=True)) + "] deg")
+    summary = q.summary()
+    rr, tr = summary["residual_rotation_deg"], summary["residual_translation_mm"]
+    lines.append(
+        f"residuals    rotation median {rr['median']:.4f} / rms {rr['rms']:.4f} deg, "
+        f"translation median {tr['median']:.3f} / rms {tr['rms']:.3f} mm over {summary['residual_samples']} samples"
+    )
+    detail = q.motion_stats.get("summary")
+    lines.append(f"motions used {q.motions_used}" + (f"  ({detail})" if detail else ""))
+    lines.append(f"rotation axes spread {q.rotation_axis_spread_deg:.1f} deg")
+    for w in q.warnings:
+        lines.append(f"warning: {w}")
+    return "\n".join(lines)

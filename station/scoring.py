@@ -1,0 +1,50 @@
+"""Scoring a calibration against known ground truth (simulations, demos, benchmarks)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib import se3
+
+
+@dataclass(frozen=True)
+class Score:
+    rotation_error_deg: float
+    translation_error_mm: float
+    offset_error_ms: float
+
+
+def score(
+    hand_T_eye: NDArray[np.float64], time_offset_s: float, true_hand_T_eye: NDArray[np.float64], true_offset_s: float
+) -> Score:
+    return Score(
+        float(np.rad2deg(se3.rotation_error_rad(hand_T_eye, true_hand_T_eye))),
+        float(se3.translation_error(hand_T_eye, true_hand_T_eye) * 1e3),
+        float((time_offset_s - true_offset_s) * 1e3),
+    )
+
+
+def format_comparison(
+    hand_T_eye: NDArray[np.float64], time_offset_s: float, true_hand_T_eye: NDArray[np.float64], true_offset_s: float
+) -> str:
+    """Estimate, truth and errors side by side."""
+    s = score(hand_T_eye, time_offset_s, true_hand_T_eye, true_offset_s)
+    est_t, true_t = hand_T_eye[:3, 3] * 1e3, true_hand_T_eye[:3, 3] * 1e3
+    est_r = se3.rotvec_from_matrix(hand_T_eye[:3, :3])
+    true_r = se3.rotvec_from_matrix(true_hand_T_eye[:3, :3])
+    rows = [
+        f"{'':22}{'estimate':>34}{'ground truth':>34}{'error':>14}",
+        f"{'translation [mm]':22}{_vec(est_t, 2):>34}{_vec(true_t, 2):>34}{s.translation_error_mm:>11.3f} mm",
+        f"{'rotation vector [deg]':22}{_vec(np.rad2deg(est_r), 3):>34}{_vec(np.rad2deg(true_r), 3):>34}"
+        f"{s.rotation_error_deg:>10.4f} deg",
+        f"{'time offset [ms]':22}{time_offset_s * 1e3:>34.3f}{true_offset_s * 1e3:>34.3f}"
+        f"{s.offset_error_ms:>+11.3f} ms",
+    ]
+    return "\n".join(rows)
+
+
+def _vec(v: NDArray[np.float64], digits: int) -> str:
+    return "[" + ", ".join(f"{x:.{digits}f}" for x in v) + "]"

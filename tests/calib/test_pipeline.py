@@ -1,0 +1,111 @@
+"""calib.calibrate end to end on simulated streams with known ground truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from calib import se3
+from calib.errors import CalibrationError, InsufficientMotionError, TimeOffsetError
+from calib.pipeline import METHODS, calibrate
+from calib.simulation import World, simulate_streams
+from calib.streams import PoseStream
+
+EYE_NOISE = (np.deg2rad(0.2), 0.0005)
+
+
+def _errors(cal, truth):  # type: ignore[no-untyped-def]
+    return (
+        abs(cal.time_offset_s - truth.time_offset_s) * 1e3,
+        float(np.rad2deg(se3.rotation_error_rad(cal.hand_T_eye, truth.hand_T_eye))),
+        float(se3.translation_error(cal.hand_T_eye, truth.hand_T_eye) * 1e3),
+    )
+
+
+@pytest.mark.parametrize(
+    ("seed", "kwargs", "max_offset_ms", "max_rot_deg", "max_trans_mm"),
+    [
+        (1, {"time_offset_s": -0.62}, 0.3, 0.05, 0.5),  # robot 500 Hz, camera 30 Hz
+        (2, {"time_offset_s": 0.87}, 0.3, 0.05, 0.5),
+        (3, {"time_offset_s": 0.3, "duration_s": 40, "hand_span_s": (0, 30), "eye_span_s": (6, 40)}, 0.5, 0.08, 0.8),
+        (
+            4,
+            {"time_offset_s": 0.15, "hand_rate_hz": 20, "eye_rate_hz": 60, "hand_noise": (np.deg2rad(0.05), 2.5e-4)},
+            1.0, 0.1, 1.0,
+        ),
+        (5, {"time_offset_s": -0.2, "hand_rate_hz": 30, "eye_rate_hz": 30}, 1.0, 0.1, 1.0),
+    ],
+)  # fmt: skip
+def test_refined_recovers_offset_and_x(seed, kwargs, max_offset_ms, max_rot_deg, max_trans_mm) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    params = {"duration_s": 30.0, "eye_noise": EYE_NOISE, "eye_jitter_s": 0.0005, **kwargs}
+    hand, eye, truth = simulate_streams(World.random(rng), rng, **params)
+    cal = calibrate(hand, eye)
+    off, rot, trans = _errors(cal, truth)
+    assert cal.method == "refined"
+    assert off < max_offset_ms and rot < max_rot_deg and trans < max_trans_mm, (off, rot, trans)
+    assert cal.uncertainty is not None and cal.uncertainty.time_offset_s > 0
+    assert se3.rotation_error_rad(cal.base_T_target, truth.base_T_target) < np.deg2rad(0.2)
+
+
+def test_chess_methods_and_known_offset() -> None:
+    rng = np.random.default_rng(6)
+    hand, eye, truth = simulate_streams(World.random(rng), rng, duration_s=20, time_offset_s=0.41, eye_noise=EYE_NOISE)
+    for method in ("chess", "chess-linear"):
+        cal = calibrate(hand, eye, method)
+        off, rot, trans = _errors(cal, truth)
+        assert off < 10 and rot < 0.5 and trans < 5, (method, off, rot, trans)
+        assert cal.recovered is not None and cal.pairs is not None and cal.quality.motions_used >= 100
+    fixed = calibrate(hand, eye, time_offset_s=truth.time_offset_s)
+    assert fixed.time_offset_s == truth.time_offset_s and fixed.offset_estimate is None
+
+
+@pytest.mark.parametrize("method", [m for m in METHODS if m not in ("refined", "chess", "chess-linear")])
+def test_classic_methods_behind_the_same_interface(method: str) -> None:
+    rng = np.random.default_rng(7)
+    hand, eye, truth = simulate_streams(World.random(rng), rng, duration_s=15, time_offset_s=-0.3, eye_noise=EYE_NOISE)
+    cal = calibrate(hand, eye, method)
+    _, rot, _ = _errors(cal, truth)
+    assert cal.method == method and rot < 0.5
+
+
+def test_result_document() -> None:
+    rng = np.random.default_rng(8)
+    hand, eye, _ = simulate_streams(World.random(rng), rng, duration_s=12, time_offset_s=0.1)
+    doc = json.loads(json.dumps(calibrate(hand, eye).to_dict()))
+    assert np.array(doc["hand_T_eye"]).shape == (4, 4) and np.array(doc["base_T_target"]).shape == (4, 4)
+    assert {"time_offset_s", "method", "quality"} <= doc.keys()
+    q = doc["quality"]
+    assert {"residual_rotation_deg", "residual_translation_mm", "motions_used", "warnings", "uncertainty"} <= q.keys()
+
+
+def test_refusals() -> None:
+    rng = np.random.default_rng(9)
+    hand, eye, _ = simulate_streams(World(), rng, duration_s=12)
+    with pytest.raises(CalibrationError, match="unknown method"):
+        calibrate(hand, eye, "magic")
+    with pytest.raises(CalibrationError, match="drift"):
+        calibrate(hand, eye, "chess", estimate_drift=True)
+    still = PoseStream(hand.t_ns, np.repeat(hand.poses[:1], len(hand), axis=0), "still")
+    still_eye = PoseStream(eye.t_ns, np.repeat(eye.poses[:1], len(eye), axis=0), "still-eye")
+    with pytest.raises((InsufficientMotionError, TimeOffsetError)):
+        calibrate(still, still_eye)
+
+
+def test_single_axis_rotation_is_refused_or_warned() -> None:
+    t = np.arange(0, 20, 1 / 200)
+    angle = 0.6 * np.sin(2 * np.pi * 0.23 * t) + 0.3 * np.sin(2 * np.pi * 0.37 * t)
+    world = World()
+    rot = se3.matrix_from_pos_rotvec(np.column_stack([0.1 * np.sin(t), 0.05 * np.cos(0.7 * t), 0 * t]),
+                                     np.column_stack([0 * t, 0 * t, angle]))  # fmt: skip
+    hand = PoseStream.from_seconds(t, rot, "hand")
+    eye_poses = se3.inv(world.target_pose) @ rot[::7] @ world.X
+    eye = PoseStream.from_seconds(t[::7] - 0.1, eye_poses, "eye")
+    try:
+        cal = calibrate(hand, eye, time_offset_s=0.1)  # the offset is known: test the motion check alone
+    except InsufficientMotionError as exc:
+        assert "axes" in str(exc) or "axis" in str(exc)
+    else:
+        assert any("axes" in w for w in cal.quality.warnings)

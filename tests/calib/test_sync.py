@@ -1,0 +1,216 @@
+"""Resampling (CHESS step 2) and the time offset by masked GCC (step 3), against simulated ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from calib.errors import InsufficientMotionError, TimeOffsetError
+from calib.screw import ScrewSignal
+from calib.simulation import World, perturb_poses, simulate_streams
+from calib.streams import PoseStream
+from calib.sync import estimate_time_offset, masked_ncc, resample_signal, resample_to_grid, screw_scale
+
+NOISE = (np.deg2rad(0.2), 0.0005)
+
+
+def sine_signal(rate_hz: float, duration_s: float, rng: np.random.Generator, jitter_s: float = 0.0) -> ScrewSignal:
+    t = 0.3 + np.arange(0.0, duration_s, 1.0 / rate_hz) + jitter_s * rng.uniform(-1, 1, round(duration_s * rate_hz))
+    return ScrewSignal(
+        t_s=t,
+        theta_rate=1.0 + 0.5 * np.sin(2 * np.pi * 0.7 * t),
+        d_rate=0.02 * np.cos(2 * np.pi * 0.4 * t),
+        span_s=np.full(len(t), 1.0 / rate_hz),
+        valid=np.ones(len(t), dtype=bool),
+        rate_hz=rate_hz,
+        step=1,
+        origin_ns=0,
+        name="sine",
+    )
+
+
+def test_resample_signal_reproduces_a_band_limited_signal_on_the_grid() -> None:
+    rng = np.random.default_rng(0)
+    sig = sine_signal(30.0, 20.0, rng, jitter_s=0.5e-3)
+    grid = resample_signal(sig, 500.0, d_scale=10.0, translation="d")
+    assert (grid.up, grid.down) == (50, 3)
+    t = np.arange(grid.n0, grid.n0 + len(grid.values)) / 500.0
+    assert t[0] >= sig.t_s[0] and grid.n0 == np.ceil(sig.t_s[0] * 500.0 - 1e-9)
+    ok = grid.valid
+    assert 0.9 * len(ok) < np.count_nonzero(ok) < len(ok)  # the FIR half-length at both ends is invalid
+    assert not ok[0] and not ok[-1]
+    np.testing.assert_allclose(grid.values.real[ok], 1.0 + 0.5 * np.sin(2 * np.pi * 0.7 * t[ok]), atol=2e-3)
+    np.testing.assert_allclose(grid.values.imag[ok], 0.2 * np.cos(2 * np.pi * 0.4 * t[ok]), atol=2e-3)
+
+
+def test_resample_marks_gaps_invalid_and_keeps_the_rest() -> None:
+    rng = np.random.default_rng(1)
+    full = sine_signal(30.0, 20.0, rng)
+    keep = ~((full.t_s > 8.0) & (full.t_s < 8.7))
+    sig = ScrewSignal(
+        full.t_s[keep], full.theta_rate[keep], full.d_rate[keep], full.span_s[keep], full.valid[keep], 30.0, 1, 0
+    )
+    grid = resample_signal(sig, 300.0, d_scale=1.0)
+    t = np.arange(grid.n0, grid.n0 + len(grid.values)) / 300.0
+    assert not grid.valid[(t > 8.0) & (t < 8.7)].any()
+    far = (np.abs(t - 8.35) > 1.0) & (t > 1.0) & (t < 19.0)
+    assert grid.valid[far].all()
+
+
+def test_resample_to_grid_aligns_both_signals_on_one_origin() -> None:
+    rng = np.random.default_rng(2)
+    a, b = sine_signal(500.0, 10.0, rng), sine_signal(30.0, 6.0, rng)
+    pair = resample_to_grid(a, b, 500.0)
+    assert len(pair.hand) == len(pair.eye) == len(pair.t_s)
+    assert pair.t0_s == pytest.approx(np.ceil(0.3 * 500 - 1e-9) / 500)
+    expected = 1.0 + 0.5 * np.sin(2 * np.pi * 0.7 * pair.t_s)
+    np.testing.assert_allclose(pair.hand.real[pair.hand_valid], expected[pair.hand_valid], atol=1e-9)
+    np.testing.assert_allclose(pair.eye.real[pair.eye_valid], expected[pair.eye_valid], atol=3e-3)
+    assert pair.d_scale > 0 and pair.translation == "klein"
+    other_origin = ScrewSignal(b.t_s, b.theta_rate, b.d_rate, b.span_s, b.valid, 30.0, 1, origin_ns=5)
+    with pytest.raises(ValueError, match="origins"):
+        resample_to_grid(a, other_origin, 500.0)
+
+
+def test_screw_scale_weights_by_noise_and_handles_constant_d() -> None:
+    rng = np.random.default_rng(3)
+    clean = sine_signal(100.0, 10.0, rng)
+    spread = screw_scale(clean, clean, method="spread", translation="d")
+    # robust spreads of 1 + 0.5 sin and 0.02 cos are in the ratio of their amplitudes
+    assert spread == pytest.approx(0.5 / 0.02, rel=0.05)
+    noisy = ScrewSignal(
+        clean.t_s,
+        clean.theta_rate + 0.01 * rng.standard_normal(len(clean)),
+        clean.d_rate + 0.004 * rng.standard_normal(len(clean)),
+        clean.span_s,
+        clean.valid,
+        100.0,
+        1,
+        0,
+    )
+    assert screw_scale(noisy, noisy, translation="d") == pytest.approx(0.01 / 0.004, rel=0.1)
+    flat = ScrewSignal(clean.t_s, clean.theta_rate, np.zeros(len(clean)), clean.span_s, clean.valid, 100.0, 1, 0)
+    assert screw_scale(flat, flat, translation="d") == 0.0
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), max_lag=st.integers(1, 12))
+def test_masked_ncc_equals_its_definition(seed: int, max_lag: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 40
+    a = rng.normal(size=n) + 1j * rng.normal(size=n) + 3.0
+    b = rng.normal(size=n) + 1j * rng.normal(size=n) - 1.0
+    va, vb = rng.random(n) > 0.2, rng.random(n) > 0.3
+    lags, rho, overlap = masked_ncc(a, va, b, vb, max_lag, min_overlap=5)
+    for lag, r, cnt in zip(lags, rho, overlap, strict=True):
+        idx = np.arange(max(0, -lag), min(n, n - lag))
+        m = va[idx + lag] & vb[idx]
+        assert cnt == np.count_nonzero(m)
+        if cnt < 5:
+            assert np.isnan(r)
+            continue
+        x, y = a[idx + lag][m], b[idx][m]
+        x, y = x - x.mean(), y - y.mean()
+        expected = np.real(np.sum(x * np.conj(y))) / np.sqrt(np.sum(np.abs(x) ** 2) * np.sum(np.abs(y) ** 2))
+        assert r == pytest.approx(expected, abs=1e-9)
+
+
+def simulate(seed: int, offset_s: float, **kw: object) -> tuple[PoseStream, PoseStream, float]:
+    rng = np.random.default_rng(seed)
+    params: dict[str, object] = {"hand_rate_hz": 200.0, "eye_rate_hz": 30.0, "duration_s": 30.0}
+    params.update(kw)
+    hand, eye, truth = simulate_streams(World.random(rng), rng, time_offset_s=offset_s, **params)  # type: ignore[arg-type]
+    return hand, eye, truth.time_offset_s
+
+
+@pytest.mark.parametrize("offset_s", [0.3137, -0.4521])
+def test_offset_sign_convention_both_ways(offset_s: float) -> None:
+    hand, eye, truth = simulate(10, offset_s, eye_noise=NOISE, eye_jitter_s=0.5e-3)
+    est = estimate_time_offset(hand, eye, max_offset_s=1.0)
+    assert est.offset_s == pytest.approx(truth, abs=3e-3)
+    assert abs(est.offset_s - truth) < 5 * est.sigma_s
+    assert est.peak > 0.9 and est.ambiguity < 0.9 and est.curvature_per_s2 < 0
+    assert est.lags_s.shape == est.correlation.shape and est.grid_rate_hz == pytest.approx(hand.rate_hz)
+    # The same streams with the eye stamps moved 0.1 s later: the offset grows by 0.1 s.
+    later = estimate_time_offset(hand, eye.shifted(-100_000_000), max_offset_s=1.0)
+    assert later.offset_s - est.offset_s == pytest.approx(0.1, abs=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("hand_rate", "eye_rate", "offset_s"),
+    [(100.0, 30.0, 0.0137), (100.0, 30.0, -0.2562), (20.0, 60.0, 0.0031), (30.0, 30.0, 0.4444)],
+)
+def test_sub_sample_accuracy_without_noise(hand_rate: float, eye_rate: float, offset_s: float) -> None:
+    hand, eye, truth = simulate(4, offset_s, hand_rate_hz=hand_rate, eye_rate_hz=eye_rate, eye_noise=(0.0, 0.0))
+    est = estimate_time_offset(hand, eye, max_offset_s=1.0)
+    period = 1.0 / est.grid_rate_hz
+    assert abs(truth * est.grid_rate_hz - round(truth * est.grid_rate_hz)) > 0.1  # not on the grid
+    assert abs(est.offset_s - truth) < 0.01 * period  # bias of the parabolic peak + resampling
+    assert est.offset_s == pytest.approx(truth, abs=1e-4)
+
+
+def test_eye_faster_gaps_and_different_start_stop() -> None:
+    hand, eye, truth = simulate(
+        5, -0.6, hand_rate_hz=20.0, eye_rate_hz=60.0, eye_noise=NOISE, eye_jitter_s=0.5e-3, eye_span_s=(4.0, 26.0)
+    )
+    t = eye.t_s(int(eye.t_ns[0]))
+    holes = ((t > 5.0) & (t < 5.7)) | ((t > 12.0) & (t < 12.7))
+    eye = eye.select(~holes)
+    est = estimate_time_offset(hand, eye, max_offset_s=1.5)
+    assert est.offset_s == pytest.approx(truth, abs=5e-3)
+    pair = est.resampled
+    t_grid = pair.t_s
+    hole_s = float(eye.t_s(pair.origin_ns)[np.argmax(np.diff(eye.t_ns) > 5e7)])  # last frame before hole 1
+    # gaps (eye clock) are masked on the eye signal and nowhere on the hand signal
+    assert not pair.eye_valid[(t_grid > hole_s + 0.05) & (t_grid < hole_s + 0.65)].any()
+    assert pair.eye_valid[(t_grid > hole_s + 2.0) & (t_grid < hole_s + 5.0)].all()
+    assert pair.hand_valid[(t_grid > 2.0) & (t_grid < 28.0)].all()
+
+
+def test_search_range_is_respected() -> None:
+    hand, eye, _ = simulate(6, 0.8, eye_noise=NOISE)
+    with pytest.raises(TimeOffsetError, match="edge of the searched lags"):
+        estimate_time_offset(hand, eye, max_offset_s=0.5)
+    est = estimate_time_offset(hand, eye, max_offset_s=0.9)
+    assert np.abs(est.lags_s).max() <= 0.9 + 1e-12
+    assert est.offset_s == pytest.approx(0.8, abs=5e-3)
+
+
+def test_refuses_pure_noise() -> None:
+    hand, eye, _ = simulate(7, 0.0)
+    rng = np.random.default_rng(8)
+    still = perturb_poses(np.repeat(eye.poses[:1], len(eye), axis=0), NOISE[0], NOISE[1], rng)
+    noise = PoseStream(eye.t_ns, still, "still-camera")
+    with pytest.raises(TimeOffsetError, match=r"correlation peak 0\.\d\d below 0\.5"):
+        estimate_time_offset(hand, noise, max_offset_s=2.0)
+
+
+def test_refuses_no_motion() -> None:
+    hand, eye, _ = simulate(9, 0.0)
+    frozen = PoseStream(eye.t_ns, np.repeat(eye.poses[:1], len(eye), axis=0), "frozen")
+    with pytest.raises(InsufficientMotionError, match=r"angular speed std 0\.0000 rad/s"):
+        estimate_time_offset(hand, frozen)
+
+
+def test_refuses_periodic_motion_over_several_periods() -> None:
+    # Every frequency 0.5 Hz and no wobble: the world repeats every 2 s.
+    world = World(frequencies_hz=(0.5, 0.5, 0.5, 0.5, 0.5), wobble_m=0.0)
+    rng = np.random.default_rng(11)
+    hand, eye, _ = simulate_streams(
+        world, rng, hand_rate_hz=200.0, eye_rate_hz=30.0, duration_s=30.0, time_offset_s=0.1
+    )
+    with pytest.raises(TimeOffsetError, match=r"second peak at [+-]\d\.\d{3} s is (0\.9\d|1\.00) of the main peak"):
+        estimate_time_offset(hand, eye, max_offset_s=5.0)
+    # Within less than one period the same motion is unambiguous.
+    est = estimate_time_offset(hand, eye, max_offset_s=0.6)
+    assert est.offset_s == pytest.approx(0.1, abs=3e-3)
+
+
+def test_rejects_bad_arguments() -> None:
+    hand, eye, _ = simulate(12, 0.0)
+    with pytest.raises(ValueError, match="max_offset_s"):
+        estimate_time_offset(hand, eye, max_offset_s=-1.0)
+    with pytest.raises(ValueError, match="min_overlap_fraction"):
+        estimate_time_offset(hand, eye, min_overlap_fraction=0.0)

@@ -1,0 +1,82 @@
+"""``station calibrate-poses`` end to end, and each bad input with its one-line error."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib import se3
+from calib.posefile import write_pose_file
+from calib.simulation import World, simulate_streams
+from station.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def pose_files(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, float, np.ndarray]:
+    folder = tmp_path_factory.mktemp("poses")
+    rng = np.random.default_rng(21)
+    world = World.random(rng)
+    hand, eye, truth = simulate_streams(world, rng, duration_s=15, time_offset_s=0.237, eye_jitter_s=0.0005)
+    write_pose_file(folder / "hand.csv", hand, "csv")
+    write_pose_file(folder / "eye.tum", eye, "tum")
+    return folder / "hand.csv", folder / "eye.tum", truth.time_offset_s, truth.hand_T_eye
+
+
+def test_calibrate_poses_prints_summary_and_writes_json(pose_files, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    hand, eye, offset, x_true = pose_files
+    out = tmp_path / "result.json"
+    assert main(["calibrate-poses", str(hand), str(eye), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    for expected in ("time offset", "hand_T_eye", "translation", "rotation", "residuals", "motions used", " mm"):
+        assert expected in text
+    doc = json.loads(out.read_text())
+    assert doc["method"] == "refined"
+    assert abs(doc["time_offset_s"] - offset) < 5e-4
+    assert se3.rotation_error_rad(np.array(doc["hand_T_eye"]), x_true) < np.deg2rad(0.1)
+    assert doc["inputs"]["hand"]["file"].endswith("hand.csv")
+
+
+def test_method_and_search_range_options(pose_files, capsys) -> None:  # type: ignore[no-untyped-def]
+    hand, eye, _, _ = pose_files
+    assert main(["calibrate-poses", str(hand), str(eye), "--method", "park", "--max-offset", "0.5"]) == 0
+    assert "park" in capsys.readouterr().out
+    # The true offset (237 ms) lies outside a 0.1 s search range: refused, not garbage.
+    assert main(["calibrate-poses", str(hand), str(eye), "--max-offset", "0.1"]) == 1
+    assert "edge of the searched lags" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["missing.csv", "{eye}"], "no such file"),
+        (["{hand}", "{eye}", "--max-offset", "-1"], "--max-offset must be positive"),
+        (["{bad}", "{eye}"], "expected 8 columns"),
+        (["{hand}", "{eye}", "--out", "{tmp}"], "is a directory"),
+    ],
+)
+def test_bad_input_gives_one_line_and_nonzero_exit(pose_files, tmp_path, capsys, args, message) -> None:  # type: ignore[no-untyped-def]
+    hand, eye, _, _ = pose_files
+    bad = tmp_path / "bad.csv"
+    bad.write_text("1,2,3\n" * 20)
+    argv = [a.format(hand=hand, eye=eye, bad=bad, tmp=tmp_path) for a in args]
+    assert main(["calibrate-poses", *argv]) == 1
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_console_entry_point_runs(pose_files) -> None:  # type: ignore[no-untyped-def]
+    hand, _, _, _ = pose_files
+    proc = subprocess.run(
+        [sys.executable, "-m", "station.cli", "calibrate-poses", str(hand), "/nonexistent/eye.tum"],
+        capture_output=True, text=True, cwd=ROOT, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 1
+    assert proc.stderr.strip().startswith("station calibrate-poses: error:")
+    assert "Traceback" not in proc.stderr
