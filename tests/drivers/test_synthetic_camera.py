@@ -1,0 +1,271 @@
+"""The simulated camera: rendering accuracy (detected and solved back with OpenCV), frame clock, stamps, drops."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from drivers import registry
+from drivers.base import Driver, Sample
+from drivers.errors import DriverError, DriverIOError
+from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, default_intrinsics, encode_jpeg
+from drivers.sim.synthetic_camera import SyntheticCameraDriver
+
+SPEC = CharucoSpec()
+CENTER = np.array([0.12, 0.09, 0.0])  # middle of the default 240 x 180 mm board
+
+
+def look_at_board(rotvec: np.ndarray, distance_m: float, shift_m: np.ndarray | None = None) -> np.ndarray:
+    """eye_T_target (4, 4) of a camera ``distance_m`` in front of the board centre, board rotated by ``rotvec``."""
+    pose = np.eye(4)
+    pose[:3, :3] = cv2.Rodrigues(np.asarray(rotvec, dtype=np.float64))[0]
+    pose[:3, 3] = np.array([0.0, 0.0, distance_m]) - pose[:3, :3] @ CENTER
+    if shift_m is not None:
+        pose[:3, 3] += shift_m
+    return pose
+
+
+def random_poses(rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    return [
+        look_at_board(rng.uniform(-0.55, 0.55, 3), rng.uniform(0.28, 0.6), rng.uniform(-0.03, 0.03, 3))
+        for _ in range(n)
+    ]
+
+
+def solve_board_pose(image: np.ndarray, K: np.ndarray, D: np.ndarray | None) -> tuple[np.ndarray, int]:
+    """Detect the ChArUco corners and solve the board pose with IPPE; (eye_T_target, corners used)."""
+    board = SPEC.make_board()
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(image)
+    assert ids is not None and len(ids) >= 6, "board not detected"
+    obj, img = board.matchImagePoints(corners, ids)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, K, D, flags=cv2.SOLVEPNP_IPPE)
+    assert ok
+    pose = np.eye(4)
+    pose[:3, :3] = cv2.Rodrigues(rvec)[0]
+    pose[:3, 3] = tvec.ravel()
+    return pose, len(ids)
+
+
+def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """(rotation error in degrees, translation error in mm)."""
+    rot = cv2.Rodrigues(estimate[:3, :3].T @ truth[:3, :3])[0]
+    return float(np.degrees(np.linalg.norm(rot))), float(1000 * np.linalg.norm(estimate[:3, 3] - truth[:3, 3]))
+
+
+# -- rendering ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("distorted", [False, True])
+def test_rendered_board_solves_back_to_the_true_pose(distorted: bool) -> None:
+    width, height = 1280, 720
+    K = default_intrinsics(width, height)
+    D = np.array([-0.21, 0.06, 4e-4, -3e-4, 0.0]) if distorted else None
+    renderer = BoardRenderer(SPEC, K, width, height, D)
+    rng = np.random.default_rng(11 + distorted)
+    for truth in random_poses(rng, 5):
+        image = renderer.render(truth)
+        assert image.shape == (height, width) and image.dtype == np.uint8
+        estimate, n = solve_board_pose(image, K, D)
+        angle_deg, dist_mm = pose_error(estimate, truth)
+        assert n >= 20
+        assert angle_deg < 0.2 and dist_mm < 1.0, f"{angle_deg:.3f} deg, {dist_mm:.3f} mm"
+
+
+def test_detected_corners_coincide_with_projected_corners() -> None:
+    width, height = 1280, 720
+    K = default_intrinsics(width, height)
+    renderer = BoardRenderer(SPEC, K, width, height, blur_sigma_px=0.7, noise_sigma=2.0, rng=np.random.default_rng(3))
+    truth = look_at_board(np.array([0.3, -0.2, 0.4]), 0.4)
+    board = SPEC.make_board()
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(renderer.render(truth))
+    assert ids is not None and len(ids) == (SPEC.squares_x - 1) * (SPEC.squares_y - 1)
+    expected, _ = cv2.projectPoints(board.getChessboardCorners()[ids.ravel()], truth[:3, :3], truth[:3, 3], K, None)
+    residual = np.linalg.norm(corners.reshape(-1, 2) - expected.reshape(-1, 2), axis=1)
+    assert residual.mean() < 0.15 and residual.max() < 0.5, residual
+
+
+def test_board_behind_or_crossing_the_camera() -> None:
+    K = default_intrinsics(320, 240)
+    renderer = BoardRenderer(SPEC, K, 320, 240, background=90)
+    behind = look_at_board(np.zeros(3), -0.4)
+    assert np.all(renderer.render(behind) == 90)
+    # Tilted 75 deg, 5 cm away, the sheet crosses the camera plane z = 0. Pixels whose ray meets the board
+    # plane behind the camera must stay background (a bare homography would draw a mirrored board there).
+    # Rolled 40 deg about the optical axis, so the horizon is diagonal and the bounding box alone does not help.
+    roll = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(40)]))[0] @ cv2.Rodrigues(np.array([0.0, np.radians(75), 0]))[0]
+    crossing = look_at_board(cv2.Rodrigues(roll)[0].ravel(), 0.05)
+    image = renderer.render(crossing)
+    rays = np.linalg.inv(K) @ np.vstack(
+        [*np.meshgrid(np.arange(320.0), np.arange(240.0)), np.ones((240, 320))]
+    ).reshape(3, -1)
+    normal, origin = crossing[:3, 2], crossing[:3, 3]
+    depth = (normal @ origin) / (normal @ rays)  # ray parameter where it meets the board plane
+    behind_px = (depth < 0).reshape(240, 320)
+    front_px = (depth > 0).reshape(240, 320)
+    assert behind_px.sum() > 1000 and front_px.sum() > 1000
+    core_behind = cv2.erode(behind_px.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    assert np.all(image[core_behind] == 90)
+    assert np.any(image[front_px] != 90)
+
+
+def test_gain_blur_noise_and_color() -> None:
+    K = default_intrinsics(320, 240)
+    pose = look_at_board(np.zeros(3), 0.4)
+    plain = BoardRenderer(SPEC, K, 320, 240).render(pose)
+    darker = BoardRenderer(SPEC, K, 320, 240).render(pose, gain=0.5)
+    assert abs(darker.mean() - 0.5 * plain.mean()) < 1.0
+    noisy_a = BoardRenderer(SPEC, K, 320, 240, noise_sigma=3.0, rng=np.random.default_rng(5)).render(pose)
+    noisy_b = BoardRenderer(SPEC, K, 320, 240, noise_sigma=3.0, rng=np.random.default_rng(5)).render(pose)
+    assert np.array_equal(noisy_a, noisy_b)  # seeded
+    assert 2.0 < np.std(noisy_a.astype(float) - plain) < 4.0
+    blurred = BoardRenderer(SPEC, K, 320, 240, blur_sigma_px=2.0).render(pose)
+    assert np.abs(np.diff(blurred.astype(float), axis=1)).max() < np.abs(np.diff(plain.astype(float), axis=1)).max()
+    color = BoardRenderer(SPEC, K, 320, 240, color=True).render(pose)
+    assert color.shape == (240, 320, 3)
+    ramp = ExposureRamp(0.5, 1.5, 4.0)
+    assert ramp(0.0) == 0.5 and ramp(2.0) == 1.5 and ramp(1.0) == pytest.approx(1.0)
+
+
+def test_invalid_board_and_camera_are_rejected() -> None:
+    with pytest.raises(ValueError, match="has only 50"):
+        CharucoSpec(squares_x=12, squares_y=10, dictionary="DICT_4X4_50")
+    with pytest.raises(ValueError, match="unknown ArUco dictionary"):
+        CharucoSpec(dictionary="DICT_7X7_9")
+    with pytest.raises(ValueError, match="marker_length_m"):
+        CharucoSpec(marker_length_m=0.04)
+    with pytest.raises(ValueError, match="camera matrix"):
+        BoardRenderer(SPEC, np.eye(2), 320, 240)
+
+
+# -- the driver --------------------------------------------------------------------------------------------
+class RecordingPose:
+    """pose_at for the twin: a slow sway of the board, remembering every time it was asked for."""
+
+    def __init__(self) -> None:
+        self.times_s: list[float] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, t_s: float) -> np.ndarray:
+        with self.lock:
+            self.times_s.append(t_s)
+        phase = 2 * np.pi * 0.7 * (t_s % 1000.0)
+        return look_at_board(np.array([0.35 * np.sin(phase), 0.25 * np.cos(phase), 0.2]), 0.45)
+
+
+def read_for(driver: Driver, duration_s: float) -> list[Sample]:
+    samples = []
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        samples.append(driver.read(1.0))
+    return samples
+
+
+def test_frames_at_the_set_rate_stamped_at_capture_and_delivered_after_the_latency() -> None:
+    pose_at = RecordingPose()
+    driver = registry.create(
+        "sim_camera", pose_at=pose_at, width=640, height=480, fps=30.0, latency_s=0.06, drift_ppm=200.0
+    )
+    with driver:
+        samples = read_for(driver, 1.5)
+    assert not driver.is_open
+    seqs = np.array([s.seq for s in samples])
+    stamps = np.array([s.stamp_ns for s in samples])
+    devices = np.array([s.device_ns for s in samples])
+    assert len(samples) >= 30 and np.all(np.diff(seqs) >= 1)
+    # Rate on the device clock and on the host clock, from the frame times (not from wall-clock timing).
+    rate_device = (seqs[-1] - seqs[0]) * 1e9 / (devices[-1] - devices[0])
+    rate_host = (seqs[-1] - seqs[0]) * 1e9 / (stamps[-1] - stamps[0])
+    assert rate_device == pytest.approx(30.0, rel=1e-6)
+    assert rate_host == pytest.approx(30.0 * (1 + 200e-6), rel=2e-6)  # the camera clock runs 200 ppm fast
+    assert rate_host == pytest.approx(30.0, rel=0.05)
+    # Frames delivered + dropped cover the wall time read (a loose check: the thread keeps to the clock).
+    assert seqs[-1] + 1 >= 0.8 * 30 * 1.5
+    # stamp_ns is the instant the frame was rendered for, and delivery is latency_s after it.
+    asked = np.array(pose_at.times_s)
+    for s in samples:
+        assert np.min(np.abs(asked - s.stamp_ns / 1e9)) < 1e-6
+    latency = (np.array([s.host_ns for s in samples]) - stamps) / 1e9
+    assert np.all(latency >= 0.06) and np.median(latency) < 0.06 + 0.03
+    # JPEG bytes of the right size, carrying the board at the pose of stamp_ns (not a neighbouring frame).
+    last = samples[-1]
+    assert last.kind == "image" and last.payload.format == "jpeg" and last.payload.frame_id == "camera"
+    image = cv2.imdecode(np.frombuffer(last.payload.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert image is not None and image.shape == (480, 640)
+    assert isinstance(driver, SyntheticCameraDriver)
+    K, D, _, _ = driver.intrinsics()
+    estimate, _ = solve_board_pose(image, K, D)
+    errors = {dt: pose_error(estimate, pose_at(last.stamp_ns / 1e9 + dt))[0] for dt in (-2 / 30, 0.0, 2 / 30)}
+    assert errors[0.0] < 0.3 and errors[0.0] < min(errors[-2 / 30], errors[2 / 30])
+
+
+def test_slow_consumer_drops_the_oldest_frames_and_counts_them() -> None:
+    pose_at = RecordingPose()
+    with SyntheticCameraDriver(pose_at=pose_at, width=320, height=240, fps=60.0, latency_s=0.0, queue_size=2) as d:
+        first = d.read(1.0)
+        time.sleep(0.3)  # about 18 frames arrive, 2 are kept
+        after = d.read(1.0)
+        dropped = d.stats.dropped
+        info = d.describe()
+    gap = after.seq - first.seq - 1
+    assert gap >= 10
+    assert gap <= dropped <= gap + 2  # every lost frame is counted (a frame may drop between the two lines)
+    assert info["queue_dropped"] >= 10
+
+
+def test_rendering_that_cannot_keep_up_drops_frames() -> None:
+    def slow_pose(t_s: float) -> np.ndarray:
+        time.sleep(0.08)  # 80 ms per frame at 30 fps
+        return look_at_board(np.zeros(3), 0.4)
+
+    with SyntheticCameraDriver(pose_at=slow_pose, width=160, height=120, fps=30.0, latency_s=0.0) as driver:
+        samples = [driver.read(1.0) for _ in range(5)]
+        info = driver.describe()
+    steps = np.diff([s.seq for s in samples])
+    assert np.all(steps >= 2)  # the thread skips ahead to the newest frame instead of falling behind
+    assert info["render_dropped"] >= np.sum(steps - 1)
+    # a frame rendered late is delivered late, and says so: host_ns - stamp_ns covers the render time
+    assert all(s.host_ns - s.stamp_ns >= 70_000_000 for s in samples)
+
+
+def test_metadata_and_option_errors() -> None:
+    K = default_intrinsics(640, 480, hfov_deg=60.0)
+    driver = SyntheticCameraDriver(
+        pose_at=RecordingPose(), K=K.tolist(), width=640, height=480, dictionary="DICT_6X6_250"
+    )
+    K_out, D_out, width, height = driver.intrinsics()
+    assert np.array_equal(K_out, K) and D_out.shape == (5,) and (width, height) == (640, 480)
+    assert driver.board_spec() == {
+        "type": "charuco",
+        "squares_x": 8,
+        "squares_y": 6,
+        "square_length_m": 0.03,
+        "marker_length_m": 0.022,
+        "dictionary": "DICT_6X6_250",
+    }
+    info = driver.describe()
+    assert info["kind"] == "image" and info["board"]["dictionary"] == "DICT_6X6_250"
+    with pytest.raises(DriverError, match="pose_at"):
+        SyntheticCameraDriver(width=640)
+    with pytest.raises(DriverError, match="unknown options"):
+        SyntheticCameraDriver(pose_at=RecordingPose(), exposure_time=3)
+    with pytest.raises(DriverError, match="has only 100"):
+        SyntheticCameraDriver(pose_at=RecordingPose(), squares_x=20, squares_y=20)
+
+
+def test_a_failing_pose_callable_surfaces_in_read() -> None:
+    def broken(t_s: float) -> np.ndarray:
+        return np.eye(3)
+
+    with SyntheticCameraDriver(pose_at=broken, width=160, height=120) as driver:
+        with pytest.raises(DriverIOError, match="eye_T_target must be a finite"):
+            driver.read(1.0)
+
+
+def test_encode_jpeg_roundtrip() -> None:
+    image = np.random.default_rng(0).integers(0, 256, (48, 64), dtype=np.uint8)
+    data = encode_jpeg(image, 95)
+    assert data[:2] == b"\xff\xd8"
+    decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert decoded is not None and decoded.shape == (48, 64)

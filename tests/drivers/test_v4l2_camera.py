@@ -1,0 +1,269 @@
+"""V4L2 camera driver: property negotiation, buffer-timestamp mapping and MJPG passthrough.
+
+There is no camera on the test machine, so a small stand-in for ``cv2.VideoCapture`` plays a UVC device: it
+accepts a fixed list of modes (snapping requests to the nearest), keeps CLOCK_MONOTONIC buffer timestamps and
+returns raw MJPG buffers when CONVERT_RGB is 0, like OpenCV's V4L2 backend.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any, ClassVar
+
+import cv2
+import numpy as np
+import pytest
+
+from drivers import registry
+from drivers.errors import DriverConnectionError, DriverError, DriverTimeoutError
+from drivers.v4l2_camera import (
+    JPEG_SOI,
+    FormatRequest,
+    V4L2CameraDriver,
+    buffer_timestamp_ns,
+    fourcc_code,
+    fourcc_string,
+    host_minus_monotonic_ns,
+    monotonic_to_host_ns,
+    negotiate_format,
+    parse_device,
+)
+
+
+class FakeUVCCapture:
+    """A capture object with the modes of a typical UVC webcam and V4L2-backend property semantics."""
+
+    MODES: ClassVar[dict[str, list[tuple[int, int, float]]]] = {
+        "MJPG": [(1920, 1080, 30.0), (1280, 720, 30.0), (640, 480, 30.0)],
+        "YUYV": [(640, 480, 30.0)],
+    }
+
+    def __init__(self, rng: np.random.Generator, *, exposure_to_dequeue_ns: int = 40_000_000) -> None:
+        self.opened = True
+        self.fourcc = "YUYV"
+        self.width, self.height, self.fps = 640, 480, 30.0
+        self.convert_rgb = 1.0
+        self.buffer_size = 4.0
+        self.rng = rng
+        self.exposure_to_dequeue_ns = exposure_to_dequeue_ns
+        self.skip_next = 0  # frames the "device" loses before the next grab
+        self.corrupt_next = False
+        self.frame_index = 0
+        self.buffer_ns = 0
+        self.t0_ns = time.monotonic_ns()
+        self.released = False
+        self.pending: dict[int, int] = {}
+        self.unplugged = False
+
+    # -- VideoCapture interface ------------------------------------------------------------------------
+    def isOpened(self) -> bool:
+        return self.opened
+
+    def release(self) -> None:
+        self.opened = False
+        self.released = True
+
+    def set(self, prop: int, value: float) -> bool:
+        if prop == cv2.CAP_PROP_FOURCC:
+            code = fourcc_string(value)
+            if code not in self.MODES:
+                return False
+            self.fourcc = code
+            self._snap(self.width, self.height)
+        elif prop in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT):
+            # like OpenCV's V4L2 backend: a width and a height set in turn change the size together
+            self.pending[prop] = int(value)
+            if len(self.pending) == 2:
+                self._snap(self.pending[cv2.CAP_PROP_FRAME_WIDTH], self.pending[cv2.CAP_PROP_FRAME_HEIGHT])
+                self.pending.clear()
+        elif prop == cv2.CAP_PROP_FPS:
+            self.fps = min((m[2] for m in self.MODES[self.fourcc]), key=lambda f: abs(f - value))
+        elif prop == cv2.CAP_PROP_CONVERT_RGB:
+            self.convert_rgb = float(bool(value))
+        elif prop == cv2.CAP_PROP_BUFFERSIZE:
+            self.buffer_size = float(min(max(int(value), 1), 10))
+        elif prop == cv2.CAP_PROP_READ_TIMEOUT_MSEC:
+            return True
+        else:
+            return False
+        return True
+
+    def get(self, prop: int) -> float:
+        return {
+            cv2.CAP_PROP_FOURCC: float(fourcc_code(self.fourcc)),
+            cv2.CAP_PROP_FRAME_WIDTH: float(self.width),
+            cv2.CAP_PROP_FRAME_HEIGHT: float(self.height),
+            cv2.CAP_PROP_FPS: self.fps,
+            cv2.CAP_PROP_CONVERT_RGB: self.convert_rgb,
+            cv2.CAP_PROP_BUFFERSIZE: self.buffer_size,
+            cv2.CAP_PROP_POS_MSEC: self.buffer_ns / 1e6,  # V4L2: ms with microsecond resolution
+        }.get(prop, -1.0)
+
+    def grab(self) -> bool:
+        """Dequeue the next frame: it was exposed at t0 + k / fps and is ready exposure_to_dequeue_ns later."""
+        if not self.opened or self.unplugged:
+            return False
+        self.frame_index += 1 + self.skip_next
+        self.skip_next = 0
+        self.buffer_ns = (self.t0_ns + round(self.frame_index * 1e9 / self.fps)) // 1000 * 1000
+        wait_ns = self.buffer_ns + self.exposure_to_dequeue_ns - time.monotonic_ns()
+        if wait_ns > 0:
+            time.sleep(wait_ns / 1e9)
+        return True
+
+    def retrieve(self) -> tuple[bool, Any]:
+        image = self.rng.integers(0, 256, (self.height, self.width, 3), dtype=np.uint8)
+        if self.convert_rgb:
+            return True, image
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
+        data = buf.reshape(1, -1).copy()  # OpenCV's V4L2 backend gives a 1 x N row
+        if self.corrupt_next:
+            data[0, :2] = 0
+            self.corrupt_next = False
+        self.last_bytes = data.tobytes()
+        return ok, data
+
+    def _snap(self, width: int, height: int) -> None:
+        mode = min(self.MODES[self.fourcc], key=lambda m: abs(m[0] - width) + abs(m[1] - height))
+        self.width, self.height, self.fps = mode
+
+
+def _pinned_clock(start_ns: int, step_ns: int) -> Any:
+    state = {"t": start_ns - step_ns}
+
+    def clock() -> int:
+        state["t"] += step_ns
+        return state["t"]
+
+    return clock
+
+
+def test_negotiation_reads_back_what_the_device_accepted(caplog: pytest.LogCaptureFixture) -> None:
+    cap = FakeUVCCapture(np.random.default_rng(0))
+    with caplog.at_level(logging.WARNING, logger="drivers.v4l2_camera"):
+        fmt = negotiate_format(cap, FormatRequest("MJPG", 1280, 720, 30.0, 2))
+    assert (fmt.fourcc, fmt.width, fmt.height, fmt.fps, fmt.buffer_size) == ("MJPG", 1280, 720, 30.0, 2)
+    assert fmt.passthrough and fmt.mismatches == ()
+    assert not caplog.records
+
+    cap = FakeUVCCapture(np.random.default_rng(0))
+    with caplog.at_level(logging.WARNING, logger="drivers.v4l2_camera"):
+        fmt = negotiate_format(cap, FormatRequest("MJPG", 1700, 950, 60.0, 32))
+    assert (fmt.width, fmt.height, fmt.fps, fmt.buffer_size) == (1920, 1080, 30.0, 10)
+    assert {m.split(":")[0] for m in fmt.mismatches} == {"width", "height", "fps", "buffer_size"}
+    assert "requested 60.0, device gave 30.0" in " ".join(fmt.mismatches)
+    assert len(caplog.records) == 4
+
+
+def test_unsupported_fourcc_is_reported_and_decoded_frames_are_encoded() -> None:
+    cap = FakeUVCCapture(np.random.default_rng(1))
+    fmt = negotiate_format(cap, FormatRequest("H264", 640, 480, 30.0))
+    assert fmt.fourcc == "YUYV" and not fmt.passthrough
+    assert any(m.startswith("fourcc: requested H264") for m in fmt.mismatches)
+    assert cap.convert_rgb == 1.0
+
+
+def test_clock_mapping_is_the_exact_offset_between_the_two_clocks() -> None:
+    mono = _pinned_clock(5_000_000_000, 1_000)  # readings 1 us apart
+    real = _pinned_clock(1_767_225_600_000_000_000, 0)
+    offset = host_minus_monotonic_ns(real, mono)
+    assert offset == 1_767_225_600_000_000_000 - 5_000_000_500
+    assert monotonic_to_host_ns(5_000_000_500, offset) == 1_767_225_600_000_000_000
+    # On this machine: the offset maps monotonic "now" onto time.time_ns() within a millisecond.
+    offset = host_minus_monotonic_ns()
+    assert abs(monotonic_to_host_ns(time.monotonic_ns(), offset) - time.time_ns()) < 1_000_000
+    assert buffer_timestamp_ns(12345.678) == 12_345_678_000
+
+
+def test_parse_device() -> None:
+    assert parse_device(2) == (2, "/dev/video2")
+    assert parse_device("3") == (3, "/dev/video3")
+    assert parse_device("/dev/video4") == (4, "/dev/video4")
+    assert parse_device("/dev/v4l/by-id/usb-cam") == ("/dev/v4l/by-id/usb-cam", "/dev/v4l/by-id/usb-cam")
+    with pytest.raises(DriverError, match="index or a /dev/videoN"):
+        parse_device("")
+
+
+def test_mjpg_passthrough_and_buffer_timestamps() -> None:
+    cap = FakeUVCCapture(np.random.default_rng(2), exposure_to_dequeue_ns=40_000_000)
+    driver = V4L2CameraDriver(device=0, width=640, height=480, fps=30, capture_factory=lambda dev: cap)
+    with driver:
+        samples = [driver.read(0.5) for _ in range(5)]
+        cap.skip_next = 2  # the device loses two frames: one gap, two dropped
+        samples.append(driver.read(0.5))
+        info = driver.describe()
+    assert cap.released
+    last = samples[-1]
+    assert last.payload.data == cap.last_bytes  # the buffer, byte for byte: no re-encoding
+    assert last.payload.data[:2] == JPEG_SOI and last.payload.format == "jpeg"
+    assert (last.payload.width, last.payload.height) == (640, 480)
+    decoded = cv2.imdecode(np.frombuffer(last.payload.data, np.uint8), cv2.IMREAD_COLOR)
+    assert decoded is not None and decoded.shape == (480, 640, 3)
+    assert [s.seq for s in samples] == list(range(6))
+    offset_ns = time.time_ns() - time.monotonic_ns()
+    assert last.device_ns == cap.buffer_ns
+    assert abs(last.stamp_ns - (cap.buffer_ns + offset_ns)) < 1_000_000
+    steps = np.diff([s.device_ns for s in samples])
+    assert np.allclose(steps[:-1], 1e9 / 30, atol=1_000) and abs(steps[-1] - 3e9 / 30) < 1_000
+    for s in samples:
+        # stamp = buffer time on the host clock, at least 40 ms before the frame was received (not read time)
+        assert 39_000_000 < s.host_ns - s.stamp_ns < 1_000_000_000
+    assert driver.stats.gaps == 1 and driver.stats.dropped == 2
+    assert info["negotiated"]["passthrough"] is True and info["format"] == "jpeg"
+    assert info["negotiated"]["width"] == 640
+
+
+def test_corrupt_mjpg_buffer_is_counted_and_skipped() -> None:
+    cap = FakeUVCCapture(np.random.default_rng(3))
+    with V4L2CameraDriver(device="/dev/video0", capture_factory=lambda dev: cap) as driver:
+        driver.read(0.5)
+        cap.corrupt_next = True
+        sample = driver.read(0.5)
+    assert sample.payload.data[:2] == JPEG_SOI
+    assert driver.stats.malformed == 1
+
+
+def test_yuyv_frames_are_encoded_as_png() -> None:
+    cap = FakeUVCCapture(np.random.default_rng(4))
+    with V4L2CameraDriver(device=0, fourcc="YUYV", encoding="png", capture_factory=lambda dev: cap) as driver:
+        sample = driver.read(0.5)
+    assert sample.payload.format == "png"
+    decoded = cv2.imdecode(np.frombuffer(sample.payload.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert decoded is not None and decoded.shape == (480, 640, 3)
+
+
+def test_implausible_buffer_timestamps_fall_back_to_receive_time() -> None:
+    cap = FakeUVCCapture(np.random.default_rng(5), exposure_to_dequeue_ns=-10_000_000_000)  # "future" stamps
+    with V4L2CameraDriver(device=0, capture_factory=lambda dev: cap) as driver:
+        sample = driver.read(0.5)
+        info = driver.describe()
+    assert sample.stamp_ns == sample.host_ns and sample.device_ns is None
+    assert info["timestamp_fallbacks"] == 1
+
+
+def test_missing_device_names_the_device() -> None:
+    with pytest.raises(DriverConnectionError, match="/dev/video57"):
+        registry.create("v4l2_camera", device="/dev/video57").open()
+    with pytest.raises(DriverConnectionError, match="/dev/video63"):
+        V4L2CameraDriver(device=63).open()
+
+
+def test_device_that_does_not_open_names_the_device() -> None:
+    cap = FakeUVCCapture(np.random.default_rng(6))
+    cap.opened = False
+    with pytest.raises(DriverConnectionError, match="could not open camera device /dev/video1"):
+        V4L2CameraDriver(device=1, capture_factory=lambda dev: cap).open()
+
+
+def test_unplugged_camera_times_out_then_reports_the_lost_device() -> None:
+    cap = FakeUVCCapture(np.random.default_rng(7))
+    with V4L2CameraDriver(device=2, capture_factory=lambda dev: cap) as driver:
+        driver.read(0.5)
+        cap.unplugged = True
+        with pytest.raises(DriverTimeoutError):
+            driver.read(0.1)
+        cap.opened = False
+        with pytest.raises(DriverConnectionError, match="lost camera device /dev/video2"):
+            driver.read(0.1)
+    assert driver.stats.timeouts == 1
