@@ -1,0 +1,341 @@
+"""Simulated NDI-style optical tracker on a pseudo-terminal (the twin of ``ndi_serial``).
+
+It speaks :mod:`drivers.ndi_protocol` on the master side of ``os.openpty()``; the driver opens the slave path
+(:attr:`NDITracker.port`) with pyserial exactly as it would open ``/dev/ttyUSB0``. One tool is attached at port
+handle ``handle`` (default 0x0A) and has to be brought up the NDI way: ``INIT``, ``PHSR:02`` / ``PINIT``,
+``PHSR:03`` / ``PENA``, ``TSTART``, then ``TX`` polling; ``TSTOP`` returns to setup mode.
+
+Timing model: the camera free-runs at ``rate_hz`` from :meth:`start`; frame ``first_frame + k`` is exposed at host
+time ``t0 + k / rate_hz`` (:meth:`frame_time_ns`) and becomes available ``latency_s`` later; a ``TX`` returns the
+newest available frame. The pose of frame k is ``pose_at(frame_time_ns(k) / 1e9)``.
+
+Commands understood: INIT, COMM, BEEP, VER, PHSR, PINIT, PENA, TSTART, TSTOP, TX (reply option 0001). Anything
+else gets ``ERROR01``; a bad command CRC gets ``ERROR04``; a command in the wrong mode gets ``ERROR0C``.
+
+Fault injection: :meth:`corrupt_reply` / :meth:`corrupt_next` (bad CRC on chosen replies), :meth:`hide_tool`
+(``MISSING`` for an interval), :meth:`stall` (no replies at all for an interval),
+:meth:`restart_frame_counter` (the frame counter starts over, as after a power glitch).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from drivers import ndi_protocol as proto
+from drivers.base import host_time_ns
+
+log = logging.getLogger(__name__)
+
+PoseAt = Callable[[float], tuple[ArrayLike, ArrayLike]]
+
+_PORT_TRACKING = proto.PORT_OCCUPIED | proto.PORT_INITIALIZED | proto.PORT_ENABLED
+_MAX_LINE = 512  # longer than any command: the line is garbage
+
+
+@dataclass
+class TrackerStats:
+    """What the twin did (counts since start)."""
+
+    commands: int = 0
+    replies: int = 0
+    errors: int = 0
+    corrupted: int = 0
+    missing_replies: int = 0
+    stalled_commands: int = 0
+    dropped_writes: int = 0
+
+
+class NDITracker:
+    """A simulated tracker answering on a pseudo-terminal from a thread.
+
+    Parameters
+    ----------
+    pose_at : ``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))``: the tool in the tracker frame.
+    rate_hz : camera frame rate, in [1, 500] Hz (NDI Polaris: 20, 30 or 60).
+    latency_s : delay between a frame's exposure and its availability to TX (s), >= 0.
+    handle : port handle of the tool (1..255).
+    rms_mm : RMS marker fit error reported with each transform (mm).
+    first_frame : frame number at start (uint32, wraps).
+    """
+
+    def __init__(
+        self,
+        pose_at: PoseAt,
+        rate_hz: float = 60.0,
+        latency_s: float = 0.0,
+        handle: int = 0x0A,
+        rms_mm: float = 0.012,
+        first_frame: int = 0,
+    ) -> None:
+        if not 1.0 <= rate_hz <= 500.0:
+            raise ValueError(f"rate_hz must be in [1, 500], got {rate_hz}")
+        if latency_s < 0 or not 1 <= handle <= 0xFF or not 0 <= rms_mm < 10:
+            raise ValueError(
+                f"need latency_s >= 0, handle in 1..255, rms_mm in [0, 10): {latency_s}, {handle}, {rms_mm}"
+            )
+        self.pose_at = pose_at
+        self.rate_hz = float(rate_hz)
+        self.latency_ns = round(latency_s * 1e9)
+        self.handle = int(handle)
+        self.rms_mm = float(rms_mm)
+        self.first_frame = int(first_frame) % (1 << 32)
+        self.stats = TrackerStats()
+        self.mode = "reset"  # reset -> setup (INIT) -> tracking (TSTART)
+        self._handle_state = 2  # 2 occupied, 3 initialized, 4 enabled (PHSR's classes)
+        self._lock = threading.Lock()
+        self._corrupt: set[int] = set()
+        self._hidden: list[tuple[int, int]] = []  # host ns intervals of tool invisibility
+        self._stall_until_mono: float = 0.0  # monotonic ns; inf = forever
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._master: int | None = None
+        self._slave: int | None = None
+        self._t0_host_ns = 0
+        self._t0_mono_ns = 0
+        self._buffer = b""
+
+    # -- lifecycle -------------------------------------------------------------------------------------
+    def start(self) -> NDITracker:
+        """Create the pseudo-terminal, start the camera clock and the command thread; returns self."""
+        if self._thread is not None:
+            raise RuntimeError("NDITracker already started")
+        master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no CR->LF translation, no line buffering: a plain byte pipe
+        os.set_blocking(master, False)  # a reader that went away must never block the twin
+        self._master, self._slave = master, slave
+        self._t0_mono_ns = time.monotonic_ns()
+        self._t0_host_ns = host_time_ns()
+        self._thread = threading.Thread(target=self._run, name="ndi-tracker", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the thread and close both ends of the pseudo-terminal (twice is harmless)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            if self._thread.is_alive():
+                log.error("ndi tracker thread did not stop within 5 s")
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                os.close(fd)
+        self._master = self._slave = None
+
+    def __enter__(self) -> NDITracker:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def port(self) -> str:
+        """Device path of the slave side, for the driver's ``port`` option."""
+        if self._slave is None:
+            raise RuntimeError("NDITracker not started")
+        return os.ttyname(self._slave)
+
+    # -- ground truth ----------------------------------------------------------------------------------
+    def frame_time_ns(self, frame: int) -> int:
+        """Host time (ns) at which frame number ``frame`` was exposed (frames counted from :meth:`start`)."""
+        k = (frame - self.first_frame) % (1 << 32)
+        return self._t0_host_ns + round(k * 1e9 / self.rate_hz)
+
+    def _frame_now(self) -> int:
+        elapsed = time.monotonic_ns() - self._t0_mono_ns - self.latency_ns
+        k = max(0, math.floor(elapsed * self.rate_hz / 1e9))
+        return (self.first_frame + k) % (1 << 32)
+
+    # -- fault injection -------------------------------------------------------------------------------
+    def corrupt_reply(self, number: int) -> None:
+        """Send reply number ``number`` (1 = the first reply since start) with a wrong CRC."""
+        with self._lock:
+            self._corrupt.add(int(number))
+
+    def corrupt_next(self, count: int = 1) -> None:
+        """Send the next ``count`` replies with a wrong CRC."""
+        with self._lock:
+            first = self.stats.replies + 1
+            self._corrupt.update(range(first, first + int(count)))
+
+    def hide_tool(self, duration_s: float, start_in_s: float = 0.0) -> None:
+        """Report the tool MISSING for frames exposed in ``[now + start_in_s, now + start_in_s + duration_s)``."""
+        start = host_time_ns() + round(start_in_s * 1e9)
+        with self._lock:
+            self._hidden.append((start, start + round(duration_s * 1e9)))
+
+    def restart_frame_counter(self, frame: int = 0) -> None:
+        """Restart the frame counter at ``frame`` now, as a device power glitch would."""
+        with self._lock:
+            self.first_frame = int(frame) % (1 << 32)
+            self._t0_mono_ns = time.monotonic_ns()
+            self._t0_host_ns = host_time_ns()
+
+    def stall(self, duration_s: float = math.inf) -> None:
+        """Swallow every command without a reply for ``duration_s`` (forever by default)."""
+        until = math.inf if math.isinf(duration_s) else time.monotonic_ns() + duration_s * 1e9
+        with self._lock:
+            self._stall_until_mono = until
+
+    # -- the thread ------------------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                master = self._master
+                if master is None:
+                    return
+                readable, _, _ = select.select([master], [], [], 0.05)
+                if not readable:
+                    continue
+                try:
+                    chunk = os.read(master, 4096)
+                except (BlockingIOError, InterruptedError):
+                    continue
+                except OSError:  # EIO: no slave open at the moment
+                    time.sleep(0.01)
+                    continue
+                self._buffer += chunk
+                while b"\r" in self._buffer:
+                    line, self._buffer = self._buffer.split(b"\r", 1)
+                    self._on_line(line)
+                if len(self._buffer) > _MAX_LINE:
+                    self._buffer = b""
+        except Exception:
+            log.exception("ndi tracker thread failed")
+            raise
+
+    def _on_line(self, line: bytes) -> None:
+        self.stats.commands += 1
+        with self._lock:
+            stalled = time.monotonic_ns() < self._stall_until_mono
+        if stalled:
+            self.stats.stalled_commands += 1
+            return
+        line = line.lstrip(b"\n\x00 ")
+        if not line:
+            return
+        try:
+            name, params = proto.decode_command(line)
+            data = self._execute(name, params)
+        except proto.NDICRCError:
+            data = "ERROR04"
+        except proto.NDIProtocolError:
+            data = "ERROR01"
+        if data.startswith("ERROR"):
+            self.stats.errors += 1
+            log.debug("ndi tracker: %r -> %s", line, data)
+        self._reply(data)
+
+    def _reply(self, data: str) -> None:
+        frame = proto.encode_reply(data)
+        with self._lock:
+            self.stats.replies += 1
+            corrupt = self.stats.replies in self._corrupt
+            self._corrupt.discard(self.stats.replies)
+        if corrupt:
+            crc = int(frame[-5:-1], 16) ^ 0x1D0F
+            frame = frame[:-5] + f"{crc:04X}".encode("ascii") + b"\r"
+            self.stats.corrupted += 1
+        try:
+            if self._master is not None:
+                os.write(self._master, frame)
+        except (BlockingIOError, OSError) as exc:
+            self.stats.dropped_writes += 1
+            log.debug("ndi tracker: reply dropped (%s)", exc)
+
+    def _execute(self, name: str, params: str) -> str:
+        if name == "INIT":
+            if self.mode == "tracking":
+                return "ERROR0C"
+            self.mode = "setup"
+            return "OKAY"
+        if name == "COMM":
+            return "OKAY" if len(params) == 5 and params.isdigit() else "ERROR07"
+        if name == "BEEP":
+            return "1" if params.isdigit() and 1 <= int(params) <= 9 else "ERROR07"
+        if name == "VER":
+            return "NDI-STYLE TRACKER TWIN\nSIMULATED DEVICE\nFIRMWARE 001.000\n"
+        if self.mode == "reset":
+            return "ERROR0C"
+        if name == "PHSR":
+            return self._phsr(params)
+        if name == "PINIT":
+            if self._parse_handle(params) != self.handle:
+                return "ERROR08"
+            self._handle_state = max(self._handle_state, 3)
+            return "OKAY"
+        if name == "PENA":
+            if len(params) != 3 or params[2] not in "SDB" or self._parse_handle(params[:2]) != self.handle:
+                return "ERROR08" if len(params) == 3 else "ERROR07"
+            if self._handle_state < 3:
+                return "ERROR14"
+            self._handle_state = 4
+            return "OKAY"
+        if name == "TSTART":
+            if self.mode != "setup":
+                return "ERROR0C"
+            self.mode = "tracking"
+            return "OKAY"
+        if name == "TSTOP":
+            if self.mode != "tracking":
+                return "ERROR0C"
+            self.mode = "setup"
+            return "OKAY"
+        if name == "TX":
+            if self.mode != "tracking":
+                return "ERROR0C"
+            return proto.encode_tx(self._tx())
+        return "ERROR01"
+
+    @staticmethod
+    def _parse_handle(text: str) -> int | None:
+        try:
+            return int(text[:2], 16) if len(text) >= 2 else None
+        except ValueError:
+            return None
+
+    def _phsr(self, params: str) -> str:
+        wanted = {"": 0, "00": 0, "01": 1, "02": 2, "03": 3, "04": 4}.get(params)
+        if wanted is None:
+            return "ERROR07"
+        listed = wanted == 0 or self._handle_state == wanted
+        # handle status (3 hex): 0x001 occupied, 0x010 initialized, 0x020 enabled
+        status = {2: 0x001, 3: 0x011, 4: 0x031}[self._handle_state]
+        return f"01{self.handle:02X}{status:03X}" if listed else "00"
+
+    def _tx(self) -> proto.TXReply:
+        frame = self._frame_now()
+        if self._handle_state < 4:
+            record = proto.HandleRecord(self.handle, "disabled", None, None, None, proto.PORT_OCCUPIED, frame)
+            return proto.TXReply(handles=(record,), system_status=0)
+        t_ns = self.frame_time_ns(frame)
+        with self._lock:
+            hidden = any(a <= t_ns < b for a, b in self._hidden)
+        if hidden:
+            self.stats.missing_replies += 1
+            record = proto.HandleRecord(self.handle, "missing", None, None, None, _PORT_TRACKING, frame)
+            return proto.TXReply(handles=(record,), system_status=0)
+        position, quat = self.pose_at(t_ns / 1e9)
+        pos_mm = np.asarray(position, dtype=np.float64).reshape(3) * 1000.0
+        q = np.asarray(quat, dtype=np.float64).reshape(4)
+        q = q / np.linalg.norm(q)
+        record = proto.HandleRecord(
+            handle=self.handle,
+            status="ok",
+            quat_wxyz=(float(q[3]), float(q[0]), float(q[1]), float(q[2])),
+            translation_mm=(float(pos_mm[0]), float(pos_mm[1]), float(pos_mm[2])),
+            rms_mm=self.rms_mm,
+            port_status=_PORT_TRACKING,
+            frame=frame,
+        )
+        return proto.TXReply(handles=(record,), system_status=0)
