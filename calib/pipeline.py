@@ -43,6 +43,9 @@ DEFAULT_METHOD = "refined"
 #: default search range of the time offset (s): streams recorded by one host are rarely more than a few hundred
 #: milliseconds apart, and a wider search over long, repetitive motion only invites ambiguous peaks
 DEFAULT_MAX_OFFSET_S = 10.0
+#: the time-offset estimate's refusal thresholds in strict mode (those of :func:`calib.sync.estimate_time_offset`)
+STRICT_MIN_PEAK = 0.5
+STRICT_MAX_AMBIGUITY = 0.9
 
 
 @dataclass(frozen=True)
@@ -164,6 +167,7 @@ def calibrate(
     time_offset_s: float | None = None,
     estimate_drift: bool = False,
     min_rotation_deg: float = 2.0,
+    strict: bool = True,
 ) -> Calibration:
     """Calibrate hand_T_eye and the time offset from two free-running pose streams.
 
@@ -177,6 +181,8 @@ def calibrate(
     time_offset_s : a known offset: skips the estimation and keeps it fixed (the reference "true offset" run).
     estimate_drift : also estimate a linear clock drift (``refined`` only).
     min_rotation_deg : motion pairs rotating less are not used by the relative-motion solvers.
+    strict : refuse a weak or ambiguous correlation peak (:class:`TimeOffsetError`); False takes the highest
+        peak anyway and reports the problem in ``quality.warnings`` (the CLI's ``--force``).
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -191,7 +197,21 @@ def calibrate(
     if time_offset_s is None:
         if max_offset_s is None:
             max_offset_s = min(DEFAULT_MAX_OFFSET_S, 0.5 * min(hand.duration_s, eye.duration_s))
-        offset_est = estimate_time_offset(hand, eye, max_offset_s=max_offset_s)
+        if strict:
+            offset_est = estimate_time_offset(
+                hand, eye, max_offset_s=max_offset_s, min_peak=STRICT_MIN_PEAK, max_ambiguity=STRICT_MAX_AMBIGUITY
+            )
+        else:
+            offset_est = estimate_time_offset(
+                hand, eye, max_offset_s=max_offset_s, min_peak=0.0, max_ambiguity=float("inf")
+            )
+            if offset_est.peak < STRICT_MIN_PEAK:
+                warnings.append(f"correlation peak {offset_est.peak:.2f} is below {STRICT_MIN_PEAK}: offset unreliable")
+            if offset_est.ambiguity > STRICT_MAX_AMBIGUITY:
+                warnings.append(
+                    f"second correlation peak is {offset_est.ambiguity:.2f} of the main peak "
+                    f"(above {STRICT_MAX_AMBIGUITY}): offset ambiguous"
+                )
         offset = float(offset_est.offset_s)
     else:
         offset = float(time_offset_s)

@@ -109,3 +109,19 @@ def test_single_axis_rotation_is_refused_or_warned() -> None:
         assert "axes" in str(exc) or "axis" in str(exc)
     else:
         assert any("axes" in w for w in cal.quality.warnings)
+
+
+def test_ambiguous_offset_refused_unless_not_strict() -> None:
+    # Motion that repeats every 4 s, searched over +-6 s: several equally good peaks.
+    t = np.arange(0, 40, 1 / 100)
+    w = 2 * np.pi / 4.0
+    rv = np.column_stack([0.5 * np.sin(w * t), 0.4 * np.sin(2 * w * t + 1), 0.3 * np.cos(w * t)])
+    pos = np.column_stack([0.1 * np.sin(w * t), 0.1 * np.cos(w * t), 0.05 * np.sin(2 * w * t)])
+    world = World()
+    hand_poses = se3.matrix_from_pos_rotvec(pos, rv)
+    hand = PoseStream.from_seconds(t, hand_poses, "hand")
+    eye = PoseStream.from_seconds(t[::3] - 0.05, se3.inv(world.target_pose) @ hand_poses[::3] @ world.X, "eye")
+    with pytest.raises(TimeOffsetError, match="peak"):
+        calibrate(hand, eye, max_offset_s=6.0)
+    cal = calibrate(hand, eye, max_offset_s=6.0, strict=False)
+    assert any("ambiguous" in w for w in cal.quality.warnings)
