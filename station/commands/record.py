@@ -1,0 +1,122 @@
+"""``station record --config configs/sim.toml --duration 30 --out run.mcap``: record the devices into MCAP."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+DEFAULT_CONFIG = Path("configs/sim.toml")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help=f"station TOML (default {DEFAULT_CONFIG})")
+    parser.add_argument("--duration", type=float, metavar="S", help="seconds to record (default: until Ctrl-C)")
+    parser.add_argument("--out", type=Path, help="output .mcap (default: <out_dir>/<name>-<time>.mcap)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. devices.camera.options.width=640 (repeatable)",
+    )
+
+
+@contextmanager
+def _stop_on_signals(stop: Any) -> Iterator[None]:
+    """SIGINT / SIGTERM stop the recording cleanly instead of raising (main thread only)."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        print(f"\nstopping ({signal.Signals(signum).name}): finalising the recording...", file=sys.stderr)
+        stop()
+        # a second Ctrl-C interrupts the finalising (the file stays readable with --recover)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def run(args: argparse.Namespace) -> int:
+    from station.config import load_config
+    from station.errors import ConfigError, StationError
+    from station.recorder import Recorder
+    from station.recording import RecordingWriter
+    from station.simstation import open_station
+
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration must be positive, got {args.duration}")
+    config = load_config(args.config, args.set)
+    out: Path = args.out or Path(config.out_dir) / f"{config.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    if out.is_dir():
+        raise ConfigError(f"--out {out} is a directory; give a file name")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    rc = config.recorder
+    writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, compression=rc.compression, force=args.force)
+    try:
+        station = open_station(config)
+    except BaseException:
+        writer.close()
+        out.unlink(missing_ok=True)  # nothing was recorded: leave no empty file behind
+        raise
+    with station:
+        recorder = Recorder(
+            station.streams,
+            writer,
+            station.metadata,
+            queue_size=rc.queue_size,
+            read_timeout_s=rc.read_timeout_s,
+            stall_timeout_s=rc.stall_timeout_s,
+            flush_interval_s=rc.flush_interval_s,
+            fsync_interval_s=rc.fsync_interval_s,
+        )
+        until = f"{args.duration:g} s" if args.duration else "Ctrl-C"
+        print(f"recording {', '.join(s.topics.main for s in station.streams)} to {out} until {until}", flush=True)
+        with _stop_on_signals(recorder.request_stop):
+            try:
+                result = recorder.run(args.duration, progress=_print_progress)
+            except StationError:
+                if writer.messages == 0:
+                    out.unlink(missing_ok=True)
+                raise
+    print(format_result(result.streams, result.duration_s, out))
+    if result.error is not None:
+        raise StationError(result.error)
+    return 0
+
+
+def _print_progress(elapsed_s: float, snapshot: dict[str, dict[str, Any]]) -> None:
+    parts = [f"{topic} {s['samples']}" + (f" ({s['dropped_queue_full']} dropped)" if s["dropped_queue_full"] else "")
+             for topic, s in snapshot.items()]  # fmt: skip
+    print(f"  {elapsed_s:6.1f} s: " + ", ".join(parts), file=sys.stderr, flush=True)
+
+
+def format_result(streams: dict[str, dict[str, Any]], duration_s: float, path: Path) -> str:
+    """The end-of-recording table: per stream samples, rate vs nominal, gaps, drops."""
+    lines = [f"recorded {duration_s:.1f} s to {path}"]
+    lines.append(
+        f"  {'stream':<16} {'samples':>8} {'rate Hz':>9} {'nominal':>8} {'%':>7} {'gaps':>5} {'max gap':>9} "
+        f"{'drops':>6}"
+    )
+    for topic, s in streams.items():
+        nominal = s.get("nominal_rate_hz")
+        pct = s.get("rate_pct_of_nominal")
+        drops = s.get("dropped_queue_full", 0) + s.get("driver", {}).get("dropped", 0)
+        lines.append(
+            f"  {topic:<16} {s.get('samples', 0):>8} {s.get('rate_hz', 0.0):>9.2f} "
+            f"{'-' if nominal is None else f'{nominal:g}':>8} {'-' if pct is None else f'{pct:.1f}':>7} "
+            f"{s.get('gaps', 0):>5} {1000 * s.get('max_gap_s', 0.0):>7.1f}ms {drops:>6}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,478 @@
+"""Station configurations: TOML files read with :mod:`tomllib` into checked dataclasses.
+
+A configuration has ``[station]`` (name, output directory), ``[target]`` (the calibration board as printed),
+``[[devices]]`` (name, driver, role ``"hand"`` or ``"eye"``, driver ``options``), optional ``[recorder]``
+(queue and crash-safety parameters) and, for a simulated station, ``[sim]`` (seed and the twins' latencies and
+clock errors). Unknown keys are refused, so a typo never passes silently; every problem is a
+:class:`~station.errors.ConfigError` whose message names the file and the key.
+
+``overrides`` (``--set devices.camera.options.width=640``) change values after parsing: the path is dotted, a
+device is addressed by its name, and the value is parsed as a TOML value (a bare word is a string).
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import math
+import re
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from station.errors import ConfigError
+
+#: drivers that only exist inside a simulated station (they need the simulated world)
+SIM_ONLY_DRIVERS = frozenset({"sim_camera"})
+ROLES = ("hand", "eye")
+
+_DICTIONARIES = re.compile(r"^DICT_(4X4|5X5|6X6|7X7)_(50|100|250|1000)$|^DICT_ARUCO_ORIGINAL$|^DICT_APRILTAG_\w+$")
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    """The calibration target: ``charuco`` (squares, marker length, OpenCV dictionary) or ``chessboard``."""
+
+    type: str
+    squares_x: int = 0
+    squares_y: int = 0
+    square_length_m: float = 0.0
+    marker_length_m: float = 0.0
+    dictionary: str = ""
+    inner_corners_x: int = 0
+    inner_corners_y: int = 0
+
+    def as_metadata(self) -> dict[str, Any]:
+        """The ``calibration_target`` metadata record (only the fields of this target type)."""
+        keys: tuple[str, ...] = ("inner_corners_x", "inner_corners_y", "square_length_m")
+        if self.type == "charuco":
+            keys = ("squares_x", "squares_y", "square_length_m", "marker_length_m", "dictionary")
+        return {"type": self.type, **{k: getattr(self, k) for k in keys}}
+
+    @property
+    def center_m(self) -> tuple[float, float, float]:
+        """Centre of the board in the target frame (origin at the outer top-left corner), metres."""
+        if self.type == "charuco":
+            nx, ny = self.squares_x, self.squares_y
+        else:
+            nx, ny = self.inner_corners_x + 1, self.inner_corners_y + 1
+        return (nx * self.square_length_m / 2.0, ny * self.square_length_m / 2.0, 0.0)
+
+
+@dataclass(frozen=True)
+class IntrinsicsConfig:
+    """Known camera intrinsics: ``K`` (3, 3) in pixels, plumb_bob ``D`` (5,), image size."""
+
+    K: tuple[tuple[float, float, float], ...]
+    D: tuple[float, ...]
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """One device: registry ``driver`` name, ``role``, driver ``options`` and recording details."""
+
+    name: str
+    driver: str
+    role: str
+    options: dict[str, Any] = field(default_factory=dict)
+    namespace: str | None = None  # topic namespace; default from recording.default_namespace
+    rate_hz: float | None = None  # nominal rate for the statistics; default from options frequency/fps
+    intrinsics: IntrinsicsConfig | None = None
+
+    @property
+    def nominal_rate_hz(self) -> float | None:
+        if self.rate_hz is not None:
+            return self.rate_hz
+        for key in ("frequency", "fps", "rate_hz"):
+            value = self.options.get(key)
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0:
+                return float(value)
+        return None
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """Recorder parameters (see :class:`station.recorder.Recorder`)."""
+
+    queue_size: int = 2048
+    chunk_size_kib: int = 256
+    compression: str = "zstd"
+    flush_interval_s: float = 0.4
+    fsync_interval_s: float = 1.0
+    read_timeout_s: float = 0.25
+    stall_timeout_s: float = 5.0
+
+
+@dataclass(frozen=True)
+class SimHandConfig:
+    """The hand twin: poses are ``latency_s`` old when sent; the device clock reads ``clock_offset_s`` at start."""
+
+    latency_s: float = 0.004
+    clock_offset_s: float = 3600.0
+
+
+@dataclass(frozen=True)
+class SimEyeConfig:
+    """The eye twin.
+
+    ``latency_s`` is exposure to host delivery; ``stamp_error_s`` is how much later than the true exposure the
+    camera's stamps are (the error the calibration's time offset absorbs); ``clock_offset_s`` and
+    ``drift_ppm`` describe the camera's own clock; ``K`` / ``D`` the simulated lens (default: 70 deg field of
+    view, no distortion).
+    """
+
+    latency_s: float = 0.045
+    stamp_error_s: float = 0.012
+    clock_offset_s: float = 100.0
+    drift_ppm: float = 15.0
+    K: tuple[tuple[float, float, float], ...] | None = None
+    D: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """A simulated station: world seed and the twins' errors (``random_world``: random X and target pose)."""
+
+    seed: int = 0
+    random_world: bool = True
+    hand: SimHandConfig = field(default_factory=SimHandConfig)
+    eye: SimEyeConfig = field(default_factory=SimEyeConfig)
+
+
+@dataclass(frozen=True)
+class StationConfig:
+    """A whole station configuration as read from ``source``."""
+
+    source: str
+    name: str
+    out_dir: str
+    target: TargetConfig
+    devices: tuple[DeviceConfig, ...]
+    recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    sim: SimConfig | None = None
+    raw: dict[str, Any] = field(default_factory=dict)
+
+    def device(self, role: str) -> DeviceConfig:
+        """The device with ``role`` (``"hand"`` or ``"eye"``)."""
+        for d in self.devices:
+            if d.role == role:
+                return d
+        raise ConfigError(f"{self.source}: no device with role '{role}'")
+
+
+# -- reading ---------------------------------------------------------------------------------------------------
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> StationConfig:
+    """Read, override and validate the configuration at ``path``.
+
+    Raises
+    ------
+    ConfigError
+        Missing file, TOML syntax error, unknown key, wrong type or value, unknown driver, bad driver option.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"no configuration file at {p}") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read configuration {p}: {exc.strerror}") from None
+    return parse_config(text, str(p), overrides)
+
+
+def parse_config(text: str, source: str = "<config>", overrides: Sequence[str] = ()) -> StationConfig:
+    """Parse configuration ``text`` (see :func:`load_config`)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    for item in overrides:
+        _apply_override(raw, item, source)
+    return _build(raw, source)
+
+
+def _apply_override(raw: dict[str, Any], item: str, source: str) -> None:
+    key, sep, value_text = item.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"override {item!r} must look like section.key=value")
+    try:
+        value = tomllib.loads(f"v = {value_text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = value_text.strip()  # a bare word is a string
+    parts = key.strip().split(".")
+    node: Any = raw
+    for i, part in enumerate(parts[:-1]):
+        if isinstance(node, list):  # [[devices]] addressed by device name
+            match = [d for d in node if isinstance(d, dict) and d.get("name") == part]
+            if not match:
+                names = [d.get("name") for d in node if isinstance(d, dict)]
+                raise ConfigError(f"override {item!r}: no device named '{part}' in {source} (devices: {names})")
+            node = match[0]
+        else:
+            node = node.setdefault(part, {})
+        if not isinstance(node, (dict, list)):
+            raise ConfigError(f"override {item!r}: {'.'.join(parts[: i + 1])} is not a table")
+    if not isinstance(node, dict):
+        raise ConfigError(f"override {item!r}: {'.'.join(parts[:-1])} is not a table")
+    node[parts[-1]] = value
+
+
+class _Table:
+    """Typed access to one TOML table that remembers which keys were used, to refuse the others."""
+
+    def __init__(self, data: Any, where: str, source: str) -> None:
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: [{where}] must be a table, got {type(data).__name__}")
+        self.data, self.where, self.source = data, where, source
+        self.used: set[str] = set()
+
+    def _err(self, key: str, msg: str) -> ConfigError:
+        return ConfigError(f"{self.source}: [{self.where}] {key}: {msg}")
+
+    def get(self, key: str, kind: type | tuple[type, ...], default: Any = None, *, required: bool = False) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if required:
+                raise ConfigError(f"{self.source}: [{self.where}] needs '{key}'")
+            return default
+        value = self.data[key]
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        if float in kinds and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+            names = " or ".join(k.__name__ for k in kinds)
+            raise self._err(key, f"expected {names}, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise self._err(key, f"must be finite, got {value}")
+        return value
+
+    def number(self, key: str, default: float, lo: float, hi: float) -> float:
+        value = float(self.get(key, float, default))
+        if not lo <= value <= hi:
+            raise self._err(key, f"must be in [{lo}, {hi}], got {value}")
+        return value
+
+    def integer(self, key: str, default: int, lo: int, hi: int, *, required: bool = False) -> int:
+        value = int(self.get(key, int, default, required=required))
+        if not lo <= value <= hi:
+            raise self._err(key, f"must be in [{lo}, {hi}], got {value}")
+        return value
+
+    def table(self, key: str) -> _Table:
+        self.used.add(key)
+        return _Table(self.data.get(key, {}), f"{self.where}.{key}", self.source)
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            known = ", ".join(sorted(self.used))
+            raise ConfigError(f"{self.source}: [{self.where}] unknown key '{unknown[0]}' (known: {known})")
+
+
+def _build(raw: dict[str, Any], source: str) -> StationConfig:
+    root = _Table(raw, "root", source)
+    station = root.table("station")
+    name = station.get("name", str, "station")
+    out_dir = station.get("out_dir", str, "recordings")
+    station.done()
+    target = _target(root.table("target"))
+    devices_raw = root.get("devices", list, [])
+    devices = tuple(_device(d, i, source) for i, d in enumerate(devices_raw))
+    recorder = _recorder(root.table("recorder"))
+    sim = _sim(root.table("sim")) if "sim" in raw else None
+    root.used.add("sim")
+    root.done()
+    _check_devices(devices, sim, source)
+    return StationConfig(source, name, out_dir, target, devices, recorder, sim, raw)
+
+
+def _target(t: _Table) -> TargetConfig:
+    kind = t.get("type", str, required=True)
+    if kind == "charuco":
+        sx = t.integer("squares_x", 0, 2, 100, required=True)
+        sy = t.integer("squares_y", 0, 2, 100, required=True)
+        square = t.number("square_length_m", 0.0, 1e-4, 1.0)
+        marker = t.number("marker_length_m", 0.0, 1e-4, 1.0)
+        dictionary = t.get("dictionary", str, required=True)
+        if not marker < square:
+            raise t._err("marker_length_m", f"must be below square_length_m ({square}), got {marker}")
+        if not _DICTIONARIES.match(dictionary):
+            raise t._err(
+                "dictionary", f"expected an OpenCV ArUco dictionary name like DICT_5X5_100, got {dictionary!r}"
+            )
+        t.done()
+        return TargetConfig("charuco", sx, sy, square, marker, dictionary)
+    if kind == "chessboard":
+        cx = t.integer("inner_corners_x", 0, 2, 100, required=True)
+        cy = t.integer("inner_corners_y", 0, 2, 100, required=True)
+        square = t.number("square_length_m", 0.0, 1e-4, 1.0)
+        t.done()
+        return TargetConfig("chessboard", square_length_m=square, inner_corners_x=cx, inner_corners_y=cy)
+    raise t._err("type", f"must be 'charuco' or 'chessboard', got {kind!r}")
+
+
+def _intrinsics(t: _Table) -> IntrinsicsConfig:
+    K = _matrix33(t, "K", required=True)
+    D = _floats(t, "D", (4, 5, 8)) or (0.0,) * 5
+    width = t.integer("width", 0, 1, 100_000, required=True)
+    height = t.integer("height", 0, 1, 100_000, required=True)
+    t.done()
+    assert K is not None  # required above
+    return IntrinsicsConfig(K, D, width, height)
+
+
+def _matrix33(t: _Table, key: str, *, required: bool = False) -> tuple[tuple[float, float, float], ...] | None:
+    value = t.get(key, list, None, required=required)
+    if value is None:
+        return None
+    try:
+        rows = tuple(tuple(float(v) for v in row) for row in value)
+    except (TypeError, ValueError):
+        raise t._err(key, f"expected a 3x3 array of numbers, got {value!r}") from None
+    if len(rows) != 3 or any(len(r) != 3 for r in rows) or not all(math.isfinite(v) for r in rows for v in r):
+        raise t._err(key, f"expected a finite 3x3 array, got {value!r}")
+    if rows[0][0] <= 0 or rows[1][1] <= 0 or rows[2] != (0.0, 0.0, 1.0):
+        raise t._err(
+            key, f"expected a camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {value}"
+        )
+    return rows  # type: ignore[return-value]
+
+
+def _floats(t: _Table, key: str, sizes: tuple[int, ...]) -> tuple[float, ...] | None:
+    value = t.get(key, list, None)
+    if value is None:
+        return None
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise t._err(key, f"expected numbers, got {value!r}") from None
+    if len(out) not in sizes or not all(math.isfinite(v) for v in out):
+        raise t._err(key, f"expected {' or '.join(map(str, sizes))} finite numbers, got {value!r}")
+    return out
+
+
+def _device(data: Any, index: int, source: str) -> DeviceConfig:
+    label = data.get("name", f"#{index + 1}") if isinstance(data, dict) else f"#{index + 1}"
+    t = _Table(data, f"devices.{label}", source)
+    name = t.get("name", str, required=True)
+    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]{0,31}", name):
+        raise t._err("name", f"must be a short identifier (letters, digits, _ or -), got {name!r}")
+    driver = t.get("driver", str, required=True)
+    role = t.get("role", str, required=True)
+    if role not in ROLES:
+        raise t._err("role", f"must be 'hand' or 'eye', got {role!r}")
+    options = dict(t.get("options", dict, {}))
+    namespace = t.get("namespace", str, None)
+    rate = t.get("rate_hz", float, None)
+    if rate is not None and not 0 < rate <= 100_000:
+        raise t._err("rate_hz", f"must be in (0, 100000], got {rate}")
+    intrinsics = _intrinsics(t.table("intrinsics")) if "intrinsics" in data else None
+    t.used.add("intrinsics")
+    t.done()
+    return DeviceConfig(name, driver, role, options, namespace, rate, intrinsics)
+
+
+def _recorder(t: _Table) -> RecorderConfig:
+    d = RecorderConfig()
+    cfg = RecorderConfig(
+        queue_size=t.integer("queue_size", d.queue_size, 16, 1_000_000),
+        chunk_size_kib=t.integer("chunk_size_kib", d.chunk_size_kib, 4, 65536),
+        compression=t.get("compression", str, d.compression),
+        flush_interval_s=t.number("flush_interval_s", d.flush_interval_s, 0.05, 1.0),
+        fsync_interval_s=t.number("fsync_interval_s", d.fsync_interval_s, 0.05, 60.0),
+        read_timeout_s=t.number("read_timeout_s", d.read_timeout_s, 0.01, 5.0),
+        stall_timeout_s=t.number("stall_timeout_s", d.stall_timeout_s, 0.1, 600.0),
+    )
+    if cfg.compression not in ("zstd", "lz4", "none"):
+        raise t._err("compression", f"must be zstd, lz4 or none, got {cfg.compression!r}")
+    t.done()
+    return cfg
+
+
+def _sim(t: _Table) -> SimConfig:
+    seed = t.integer("seed", 0, 0, 2**63 - 1)
+    random_world = t.get("random_world", bool, True)
+    h = t.table("hand")
+    dh = SimHandConfig()
+    hand = SimHandConfig(
+        latency_s=h.number("latency_s", dh.latency_s, 0.0, 1.0),
+        clock_offset_s=h.number("clock_offset_s", dh.clock_offset_s, 0.0, 1e9),
+    )
+    h.done()
+    e = t.table("eye")
+    de = SimEyeConfig()
+    eye = SimEyeConfig(
+        latency_s=e.number("latency_s", de.latency_s, 0.0, 1.0),
+        stamp_error_s=e.number("stamp_error_s", de.stamp_error_s, -1.0, 1.0),
+        clock_offset_s=e.number("clock_offset_s", de.clock_offset_s, 0.0, 1e9),
+        drift_ppm=e.number("drift_ppm", de.drift_ppm, -1000.0, 1000.0),
+        K=_matrix33(e, "K"),
+        D=_floats(e, "D", (4, 5, 8)),
+    )
+    e.done()
+    t.done()
+    return SimConfig(seed, random_world, hand, eye)
+
+
+def _check_devices(devices: tuple[DeviceConfig, ...], sim: SimConfig | None, source: str) -> None:
+    from drivers import registry
+
+    known = {e.name for e in registry.entries()}
+    names = [d.name for d in devices]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{source}: device names must be unique, got {names}")
+    for role in ROLES:
+        n = sum(d.role == role for d in devices)
+        if n != 1:
+            raise ConfigError(f"{source}: need exactly one device with role '{role}', got {n}")
+    for d in devices:
+        if d.driver not in known:
+            raise ConfigError(
+                f"{source}: device '{d.name}': unknown driver '{d.driver}' (known: {', '.join(sorted(known))})"
+            )
+        if d.driver in SIM_ONLY_DRIVERS and sim is None:
+            raise ConfigError(f"{source}: device '{d.name}': driver '{d.driver}' needs a [sim] section")
+        _check_options(d, source)
+
+
+def documented_options(driver: str) -> set[str] | None:
+    """Option names a driver documents in its class docstring's ``Options`` section, or None when unknown.
+
+    Importing the driver class is cheap (the registry imports vendor packages only in ``open``); when it fails
+    (vendor package missing) the options cannot be checked here and None is returned.
+    """
+    from drivers import registry
+
+    entry = next((e for e in registry.entries() if e.name == driver), None)
+    if entry is None:
+        return None
+    module_name, cls_name = entry.target.split(":")
+    try:
+        cls = getattr(importlib.import_module(module_name), cls_name)
+    except Exception:  # unavailable driver: checked when it is created
+        return None
+    doc = inspect.getdoc(cls) or ""
+    match = re.search(r"^Options\n-+\n(.*?)(?:\n\n(?=\S)|\Z)", doc, re.S | re.M)
+    if match is None:
+        return None
+    names: set[str] = set()
+    for line in match.group(1).splitlines():
+        head, sep, _ = line.partition(" : ")
+        if sep and not line.startswith(" "):
+            names.update(n.strip() for n in head.split(","))
+    return names or None
+
+
+def _check_options(d: DeviceConfig, source: str) -> None:
+    documented = documented_options(d.driver)
+    if documented is None:
+        return
+    unknown = sorted(set(d.options) - documented)
+    if unknown:
+        raise ConfigError(
+            f"{source}: device '{d.name}': driver {d.driver} has no option '{unknown[0]}' "
+            f"(options: {', '.join(sorted(documented))})"
+        )

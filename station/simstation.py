@@ -1,0 +1,379 @@
+"""Building a station from a configuration: real drivers, or simulated twins fed by the one simulated world.
+
+For a configuration with ``[sim]``, the hand device talks to its twin serving ``World.base_T_hand``: ``ur_rtde`` to
+a fake UR controller (its own process, real RTDE on the device's loopback address), ``kuka_udp`` to a simulated
+controller streaming datagrams to the driver's loopback address, ``ndi_serial`` to a simulated tracker on a
+pseudo-terminal. The eye device ``sim_camera`` renders the configured board from ``World.target_T_eye``. The
+world's epoch is the station's start on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``.
+
+Time errors of the twins and the ground-truth time offset (docs/recording_format.md has the derivation): the
+fake controller sends, at host time ``t``, the pose true at ``t - hand.latency_s``; the driver maps the controller
+clock onto the host clock, so hand stamps are ``true time + e_h`` with ``e_h = hand.latency_s`` (less the driver's
+own ``latency_s`` option for ``kuka_udp`` / ``ndi_serial``, which subtract it). The camera
+frame exposed at true time ``t`` is stamped ``t + e_e`` with ``e_e = eye.stamp_error_s``. Then an eye sample
+stamped ``s`` was taken at true time ``s - e_e``, which the hand stream stamps ``s - e_e + e_h``:
+``time_offset_s = e_h - e_e``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import ipaddress
+import logging
+import os
+import platform
+import signal
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import metadata as importlib_metadata
+from typing import Any
+
+import numpy as np
+
+from calib import se3
+from calib.simulation import World
+from drivers import registry
+from drivers.base import Driver, host_time_ns
+from drivers.errors import DriverError
+from station import __version__
+from station.config import DeviceConfig, StationConfig
+from station.errors import ConfigError, StationError
+from station.recorder import Intrinsics, StreamSpec
+from station.recording import (
+    FORMAT_VERSION,
+    META_GROUND_TRUTH,
+    META_STATION,
+    META_TARGET,
+    StreamTopics,
+    default_namespace,
+)
+
+log = logging.getLogger(__name__)
+
+#: drivers that have a simulated twin here
+SIM_HAND_DRIVERS = frozenset({"ur_rtde", "kuka_udp", "ndi_serial"})
+#: hand drivers with a ``latency_s`` option (a known delay they subtract from their stamps)
+_LATENCY_OPTION_DRIVERS = frozenset({"kuka_udp", "ndi_serial"})
+SIM_EYE_DRIVERS = frozenset({"sim_camera"})
+_SIM_CAMERA_RESERVED = frozenset(
+    {"pose_at", "K", "D", "squares_x", "squares_y", "square_length_m", "marker_length_m", "dictionary"}
+)
+_SIM_CAMERA_RESERVED |= {"drift_ppm", "device_offset_s", "latency_s"}
+_VERSIONED: tuple[str, ...] = ("numpy", "scipy", "opencv-contrib-python-headless", "mcap", "mcap-protobuf-support")
+_VERSIONED += ("foxglove-schemas-protobuf", "protobuf", "ur-rtde")
+
+
+def versions() -> dict[str, str]:
+    """Versions of the station, Python and the packages a recording depends on."""
+    out = {"station": __version__, "python": platform.python_version(), "format": str(FORMAT_VERSION)}
+    for name in _VERSIONED:
+        try:
+            out[name] = importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def build_world(config: StationConfig, epoch_ns: int) -> World:
+    """The simulated world of ``config`` (its ``[sim]`` seed), looking at the centre of the configured board."""
+    if config.sim is None:
+        raise ConfigError(f"{config.source}: no [sim] section")
+    center = config.target.center_m
+    if config.sim.random_world:
+        return World.random(np.random.default_rng(config.sim.seed), epoch_ns=epoch_ns, target_center=center)
+    return World(epoch_ns=epoch_ns, target_center=center)
+
+
+def hand_stamp_error_s(config: StationConfig) -> float:
+    """``e_h``: how late the hand stamps are, the twin's latency less what the driver subtracts itself."""
+    if config.sim is None:
+        raise ConfigError(f"{config.source}: no [sim] section")
+    hand = config.device("hand")
+    known = float(hand.options.get("latency_s", 0.0)) if hand.driver in _LATENCY_OPTION_DRIVERS else 0.0
+    return config.sim.hand.latency_s - known
+
+
+def ground_truth(config: StationConfig, world: World) -> dict[str, Any]:
+    """The ``ground_truth`` metadata: hand_T_eye, base_T_target and ``time_offset_s = e_h - e_e`` (module doc)."""
+    if config.sim is None:
+        raise ConfigError(f"{config.source}: no [sim] section")
+    e_h = hand_stamp_error_s(config)
+    e_e = config.sim.eye.stamp_error_s
+    return {
+        "hand_T_eye": world.X.tolist(),
+        "base_T_target": world.target_pose.tolist(),
+        "time_offset_s": e_h - e_e,
+        "hand_stamp_error_s": e_h,
+        "eye_stamp_error_s": e_e,
+        "convention": "an eye sample stamped t was taken at hand-stream time t + time_offset_s",
+        "seed": config.sim.seed,
+        "world": world.to_params(),
+    }
+
+
+@dataclass
+class Station:
+    """The devices of a configuration, ready to record, and the twins behind them; close it when done."""
+
+    config: StationConfig
+    streams: list[StreamSpec]
+    metadata: dict[str, dict[str, Any]]
+    world: World | None = None
+    _twins: list[Any] = field(default_factory=list)
+
+    def close(self) -> None:
+        """Stop the twins (drivers are closed by the recorder); harmless twice."""
+        while self._twins:
+            twin = self._twins.pop()
+            try:
+                twin.stop()
+            except Exception as exc:  # stopping one twin must not keep the others running
+                log.warning("stopping %s: %s", type(twin).__name__, exc)
+
+    def __enter__(self) -> Station:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_station(config: StationConfig) -> Station:
+    """Create the drivers of ``config`` (not opened) and start the twins of a simulated station.
+
+    Raises
+    ------
+    ConfigError
+        A driver is unavailable or refuses its options, or a device has no twin in a simulated station.
+    StationError
+        A twin did not start.
+    """
+    epoch_ns = host_time_ns()
+    world = build_world(config, epoch_ns) if config.sim is not None else None
+    station = Station(config, [], {}, world)
+    try:
+        for device in config.devices:
+            driver = _create(config, device, world, station)
+            station.streams.append(_stream_spec(device, driver))
+    except BaseException:
+        station.close()
+        raise
+    station.metadata = _metadata(config, world)
+    return station
+
+
+def _metadata(config: StationConfig, world: World | None) -> dict[str, dict[str, Any]]:
+    meta: dict[str, dict[str, Any]] = {
+        META_TARGET: config.target.as_metadata(),
+        META_STATION: {
+            "name": config.name,
+            "config_source": config.source,
+            "config": config.raw,
+            "versions": versions(),
+            "format_version": FORMAT_VERSION,
+            "simulated": world is not None,
+        },
+    }
+    if world is not None:
+        meta[META_GROUND_TRUTH] = ground_truth(config, world)
+    return meta
+
+
+def _stream_spec(device: DeviceConfig, driver: Driver) -> StreamSpec:
+    namespace = device.namespace or default_namespace(device.driver, device.role)
+    intrinsics = None
+    if device.intrinsics is not None:
+        i = device.intrinsics
+        intrinsics = Intrinsics(np.array(i.K, dtype=np.float64), np.array(i.D, dtype=np.float64), i.width, i.height)
+    elif callable(getattr(driver, "intrinsics", None)):
+        K, D, width, height = driver.intrinsics()  # type: ignore[attr-defined]
+        intrinsics = Intrinsics(np.asarray(K, dtype=np.float64), np.asarray(D, dtype=np.float64), width, height)
+    return StreamSpec(device.name, device.role, driver, StreamTopics(namespace, driver.kind), device.nominal_rate_hz,
+                      intrinsics)  # fmt: skip
+
+
+def _create(config: StationConfig, device: DeviceConfig, world: World | None, station: Station) -> Driver:
+    options = dict(device.options)
+    hand_world: World | None = None
+    if world is not None:
+        if device.driver in SIM_HAND_DRIVERS and device.role == "hand":
+            hand_world = world
+            if device.driver == "kuka_udp":  # the simulated controller sends from the driver's own address
+                options.update(peer_host=_sim_host(device, "127.0.0.1"), peer_port=None)
+            elif device.driver == "ndi_serial":
+                options["port"] = "(the simulated tracker's pseudo-terminal)"
+        elif device.driver in SIM_EYE_DRIVERS and device.role == "eye":
+            options.update(_sim_camera_options(config, device, world))
+        else:
+            raise ConfigError(
+                f"{config.source}: device '{device.name}' ({device.driver}, {device.role}) has no simulated twin; "
+                f"a [sim] station supports hand {sorted(SIM_HAND_DRIVERS)} and eye {sorted(SIM_EYE_DRIVERS)}"
+            )
+    try:  # creating a driver checks its options without touching the device
+        driver = registry.create(device.driver, **options)
+    except DriverError as exc:  # unavailable, or the driver refused an option value
+        raise ConfigError(f"device '{device.name}' ({device.driver}): {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"device '{device.name}' ({device.driver}): bad option: {exc}") from None
+    if hand_world is not None:
+        if device.driver == "ur_rtde":
+            _start_fake_ur(config, device, hand_world, station)
+        elif device.driver == "kuka_udp":
+            _start_kuka(config, device, hand_world, station)
+        else:
+            port = _start_ndi(config, device, hand_world, station)
+            driver = registry.create(device.driver, **{**options, "port": port})
+    return driver
+
+
+def _sim_host(device: DeviceConfig, default: str) -> str:
+    """The device's ``host`` option, which must be a loopback IPv4 address in a simulated station."""
+    host = str(device.options.get("host", default))
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError:
+        raise ConfigError(
+            f"device '{device.name}': a simulated device needs a loopback IP host, got {host!r}"
+        ) from None
+    if not ip.is_loopback or ip.version != 4:
+        raise ConfigError(f"device '{device.name}': a simulated device needs a loopback host (127.x.x.x), got {host}")
+    return host
+
+
+def _hand_pose_function(world: World) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+    """``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))`` of ``base_T_hand`` for the in-process twins."""
+    epoch_s = world.epoch_ns / 1e9
+
+    def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
+        pos, quat = se3.pos_quat_from_matrix(world.base_T_hand(t_host_s - epoch_s)[0])
+        return pos, quat
+
+    return pose_at
+
+
+def _start_kuka(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:
+    from drivers.sim.kuka_streamer import KukaStreamer
+
+    assert config.sim is not None  # checked by the caller
+    host = _sim_host(device, "127.0.0.1")
+    port = int(device.options.get("port", 30200))
+    rate = device.nominal_rate_hz or 250.0
+    try:
+        streamer = KukaStreamer(
+            (host, port),
+            _hand_pose_function(world),
+            period_s=1.0 / rate,
+            clock_offset_s=config.sim.hand.clock_offset_s,
+            latency_s=config.sim.hand.latency_s,
+            bind=(host, 0),
+        ).start()
+    except (OSError, ValueError) as exc:
+        raise StationError(f"device '{device.name}': simulated KUKA controller did not start: {exc}") from None
+    station._twins.append(streamer)
+
+
+def _start_ndi(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> str:
+    from drivers.sim.ndi_tracker import NDITracker
+
+    assert config.sim is not None  # checked by the caller
+    try:
+        tracker = NDITracker(
+            _hand_pose_function(world),
+            rate_hz=float(device.options.get("rate_hz", 60.0)),
+            latency_s=config.sim.hand.latency_s,
+        ).start()
+    except (OSError, ValueError) as exc:
+        raise StationError(f"device '{device.name}': simulated tracker did not start: {exc}") from None
+    station._twins.append(tracker)
+    return tracker.port
+
+
+def ur_world_with_parent_watch(
+    world_params: dict[str, Any], parent_pid: int, latency_s: float = 0.0
+) -> Callable[[Any], np.ndarray]:
+    """World factory of the fake UR controller process: the world's pose function, and die with the parent.
+
+    A recorder killed with ``kill -9`` cannot stop its twins; without this the controller process would keep
+    serving (and holding its address) forever. Linux ``PR_SET_PDEATHSIG`` kills it with its parent.
+    """
+    from station.sim_ur import ur_pose_function
+
+    _die_with_parent(parent_pid)
+    return ur_pose_function(world_params, latency_s)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError) as exc:  # not Linux: the controller outlives a killed recorder
+        log.debug("PR_SET_PDEATHSIG unavailable: %s", exc)
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:
+    from drivers.sim.ur_controller import RTDE_PORT, FakeURController
+
+    assert config.sim is not None  # checked by the caller
+    host = _sim_host(device, "127.0.0.1")
+    if host == "127.0.0.1":
+        raise ConfigError(
+            f"device '{device.name}': the fake UR controller needs a loopback address other than 127.0.0.1 "
+            f"(its port 30004 may be taken), e.g. 127.0.0.42; got {host}"
+        )
+    frequency = float(device.options.get("frequency", 500.0))
+    try:
+        controller = FakeURController(
+            host,
+            RTDE_PORT,
+            frequency,
+            world_factory="station.simstation:ur_world_with_parent_watch",
+            world_args={"world_params": world.to_params(), "parent_pid": os.getpid()},
+            latency_s=config.sim.hand.latency_s,
+            timestamp_origin_s=config.sim.hand.clock_offset_s,
+        ).start()
+    except DriverError as exc:
+        raise StationError(f"device '{device.name}': fake UR controller on {host} did not start: {exc}") from None
+    station._twins.append(controller)
+    log.info("fake UR controller serving the simulated world on %s at %.0f Hz", host, frequency)
+
+
+def _sim_camera_options(config: StationConfig, device: DeviceConfig, world: World) -> dict[str, Any]:
+    assert config.sim is not None  # checked by the caller
+    reserved = sorted(_SIM_CAMERA_RESERVED & set(device.options))
+    if reserved:
+        raise ConfigError(
+            f"{config.source}: device '{device.name}': set '{reserved[0]}' in [sim.eye] or [target], not in options"
+        )
+    eye = config.sim.eye
+    target = config.target
+    if target.type != "charuco":
+        raise ConfigError(
+            f"{config.source}: the simulated camera renders ChArUco boards only, [target] is {target.type}"
+        )
+    epoch_s = world.epoch_ns / 1e9
+    stamp_error_s = eye.stamp_error_s
+
+    def pose_at(t_host_s: float) -> np.ndarray:
+        # The frame stamped t_host_s was truly exposed stamp_error_s earlier (the error the calibration finds).
+        target_T_eye = world.target_T_eye(t_host_s - epoch_s - stamp_error_s)[0]
+        return se3.inv(target_T_eye)
+
+    options: dict[str, Any] = {
+        "pose_at": pose_at,
+        "latency_s": eye.latency_s,
+        "drift_ppm": eye.drift_ppm,
+        "device_offset_s": eye.clock_offset_s,
+        "squares_x": target.squares_x,
+        "squares_y": target.squares_y,
+        "square_length_m": target.square_length_m,
+        "marker_length_m": target.marker_length_m,
+        "dictionary": target.dictionary,
+        "seed": int(device.options.get("seed", config.sim.seed)),
+    }
+    if eye.K is not None:
+        options["K"] = np.array(eye.K, dtype=np.float64)
+    if eye.D is not None:
+        options["D"] = np.array(eye.D, dtype=np.float64)
+    return options

@@ -1,0 +1,315 @@
+"""``station record`` / ``inspect`` / ``drivers`` end to end: every config, the simulated station, kill -9, Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from calib import se3
+from calib.simulation import World
+from station import cli
+from station.config import load_config, parse_config
+from station.errors import ConfigError
+from station.recording import CAMERA_IMAGE, ROBOT_POSE, open_recording
+from tests.station.test_recording import run_checker
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = sorted((ROOT / "configs").glob("*.toml"))
+SIM = ROOT / "configs" / "sim.toml"
+# small camera and own loopback addresses, so these tests stay fast and never meet another test's controller
+SMALL = ["devices.camera.options.width=640", "devices.camera.options.height=480"]
+
+
+def sim_args(host: str) -> list[str]:
+    args = []
+    for item in [*SMALL, f"devices.robot.options.host={host}"]:
+        args += ["--set", item]
+    return args
+
+
+def test_there_are_configs_and_sim_is_the_default() -> None:
+    names = {p.name for p in CONFIGS}
+    assert {"sim.toml", "ur_e_series_v4l2.toml", "kuka_fri_v4l2.toml", "ndi_tracker_v4l2.toml"} <= names
+    from station.commands.record import DEFAULT_CONFIG
+
+    assert DEFAULT_CONFIG.name == "sim.toml"
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_every_config_parses_and_validates(path: Path) -> None:
+    config = load_config(path)
+    assert {d.role for d in config.devices} == {"hand", "eye"}
+    assert config.target.as_metadata()["type"] in ("charuco", "chessboard")
+    assert (config.sim is not None) == (path.name == "sim.toml")
+    for device in config.devices:
+        assert device.nominal_rate_hz is not None, f"{device.name} has no nominal rate"
+
+
+def test_bad_configs_fail_with_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text = SIM.read_text()
+    cases = {
+        "unknown driver": (text.replace('driver = "ur_rtde"', 'driver = "ur_rtdx"'), "unknown driver 'ur_rtdx'"),
+        "bad role": (text.replace('role = "hand"', 'role = "foot"'), "must be 'hand' or 'eye'"),
+        "typo": (text.replace("[station]\n", "[station]\nnmae = 'x'\n"), "unknown key 'nmae'"),
+        "toml": (text + "\n[[broken\n", "not valid TOML"),
+        "dictionary": (text.replace("DICT_5X5_100", "5x5"), "OpenCV ArUco dictionary"),
+        "two hands": (text.replace('role = "eye"', 'role = "hand"'), "exactly one device with role 'hand', got 2"),
+    }
+    for name, (body, message) in cases.items():
+        with pytest.raises(ConfigError, match=message):
+            parse_config(body, name)
+    with pytest.raises(ConfigError, match="has no option 'hostt'"):
+        load_config(SIM, ["devices.robot.options.hostt=127.0.0.42"])
+    with pytest.raises(ConfigError, match="no device named 'arm'"):
+        load_config(SIM, ["devices.arm.options.host=127.0.0.42"])
+    with pytest.raises(ConfigError, match="must be in"):
+        load_config(SIM, ["sim.eye.latency_s=-1"])
+    assert cli.main(["record", "--config", str(tmp_path / "none.toml"), "--duration", "1"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "no configuration file at" in err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    out = tmp_path / "x.mcap"
+    args = ["record", "--config", str(bad), "--out", str(out), "--set", "devices.robot.options.frequency=5000"]
+    assert cli.main(args) == 1
+    err = capsys.readouterr().err.strip()
+    assert "frequency must be in [1, 500] Hz" in err and err.count("\n") == 0
+    assert not out.exists()  # nothing recorded: no empty file left behind
+    args = ["record", "--config", str(bad), "--out", str(out), "--set", "devices.robot.options.host=127.0.0.1"]
+    assert cli.main(args) == 1
+    assert "other than 127.0.0.1" in capsys.readouterr().err
+
+
+def test_refuses_to_overwrite(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run.mcap"
+    out.write_bytes(b"keep me")
+    assert cli.main(["record", "--config", str(SIM), "--duration", "1", "--out", str(out)]) == 1
+    assert "exists (use --force to overwrite)" in capsys.readouterr().err
+    assert out.read_bytes() == b"keep me"
+
+
+def test_record_the_simulated_station_then_inspect(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run.mcap"
+    out.write_bytes(b"old")
+    argv = ["record", "--config", str(SIM), "--duration", "2", "--out", str(out), "--force", *sim_args("127.0.0.161")]
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert ROBOT_POSE in printed and CAMERA_IMAGE in printed
+    rec = open_recording(out)
+    assert rec.topics[ROBOT_POSE].count > 200 and rec.topics[CAMERA_IMAGE].count > 20
+    truth = rec.ground_truth()
+    assert truth is not None and truth.time_offset_s == pytest.approx(0.004 - 0.012)
+    intr = rec.camera_intrinsics()
+    assert intr is not None and (intr.width, intr.height) == (640, 480)
+    first = next(rec.iter_images())
+    assert first.decode().shape[:2] == (480, 640)
+    assert rec.calibration_target() == {
+        "type": "charuco",
+        "squares_x": 8,
+        "squares_y": 6,
+        "square_length_m": 0.03,
+        "marker_length_m": 0.022,
+        "dictionary": "DICT_5X5_100",
+    }
+    assert rec.metadata_json("station")["versions"]["station"]
+    check = run_checker(out)
+    assert check.returncode == 0, check.stderr
+
+    assert cli.main(["inspect", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "complete" in text and "/robot/pose" in text and "clock relations" in text and "time_offset_s" in text
+    assert cli.main(["inspect", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    topics = {t["topic"]: t for t in report["topics"]}
+    assert topics[ROBOT_POSE]["count"] == rec.topics[ROBOT_POSE].count
+    assert topics[CAMERA_IMAGE]["latency_ms_median"] == pytest.approx(45.0, abs=5.0)  # the camera's latency_s
+    assert topics["/robot/raw"]["clock"]["samples"] == rec.topics[ROBOT_POSE].count
+    assert report["ground_truth"]["time_offset_s"] == pytest.approx(-0.008)
+    check_ground_truth_conventions(out)
+
+
+def check_hand_convention(path: Path, max_error_deg: float) -> None:
+    """Recorded hand poses match the world's ``base_T_hand`` at ``stamp - e_h``, and clearly not at ``stamp``."""
+    rec = open_recording(path)
+    truth = rec.ground_truth()
+    assert truth is not None and rec.hand_topic is not None
+    world = World.from_params(truth.values["world"])
+    e_h = truth.values["hand_stamp_error_s"]
+    hand = rec.read_pose_stream(rec.hand_topic)
+    settled = slice(len(hand.t_ns) // 3, None)  # after the driver's clock mapping has settled
+
+    def hand_error_deg(shift_s: float) -> float:
+        ref = world.base_T_hand((hand.t_ns[settled] - world.epoch_ns) / 1e9 - shift_s)
+        return float(np.degrees(np.median(se3.rotation_error_rad(ref, hand.poses[settled]))))
+
+    assert hand_error_deg(e_h) < max_error_deg and hand_error_deg(e_h) < 0.3 * hand_error_deg(0.0)
+
+
+def check_ground_truth_conventions(path: Path) -> None:
+    """The recorded streams follow the ground truth: hand stamps are ``e_h`` late, eye stamps ``e_e`` late.
+
+    Hand: recorded poses against the world's ``base_T_hand`` at ``stamp - e_h`` (and, to show the check can fail,
+    without the shift). Eye: ChArUco pose by solvePnP on recorded images against ``inv(target_T_eye)`` at
+    ``stamp - e_e``, with the recorded intrinsics and target.
+    """
+    rec = open_recording(path)
+    truth = rec.ground_truth()
+    assert truth is not None
+    world = World.from_params(truth.values["world"])
+    e_h, e_e = truth.values["hand_stamp_error_s"], truth.values["eye_stamp_error_s"]
+    assert truth.time_offset_s == pytest.approx(e_h - e_e)
+    np.testing.assert_allclose(truth.hand_T_eye, world.X)
+    check_hand_convention(path, max_error_deg=0.02)
+    intr, target = rec.camera_intrinsics(), rec.calibration_target()
+    assert intr is not None and target is not None
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, target["dictionary"]))
+    board = cv2.aruco.CharucoBoard(
+        (target["squares_x"], target["squares_y"]), target["square_length_m"], target["marker_length_m"], dictionary
+    )
+    detector = cv2.aruco.CharucoDetector(board)
+    errors: dict[float, list[float]] = {0.0: [], e_e: []}
+    for i, image in enumerate(rec.iter_images(rec.eye_topic or CAMERA_IMAGE)):
+        if i % 5:
+            continue
+        corners, ids, _, _ = detector.detectBoard(image.decode())
+        if ids is None or len(ids) < 8:
+            continue
+        obj, img = board.matchImagePoints(corners, ids)
+        ok, rvec, tvec = cv2.solvePnP(obj, img, intr.K, intr.D)
+        assert ok
+        eye_T_target = se3.matrix_from_pos_rotvec(tvec.ravel(), rvec.ravel())
+        for shift in errors:
+            ref = se3.inv(world.target_T_eye((image.t_ns - world.epoch_ns) / 1e9 - shift)[0])
+            errors[shift].append(float(np.degrees(se3.rotation_error_rad(ref, eye_T_target))))
+    assert len(errors[e_e]) >= 5, "the board was not detected in the simulated images"
+    right, wrong = np.median(errors[e_e]), np.median(errors[0.0])
+    assert right < 0.1 and right < 0.5 * wrong
+
+
+def test_drivers_lists_every_registry_driver(capsys: pytest.CaptureFixture[str]) -> None:
+    from drivers import registry
+
+    assert cli.main(["drivers", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["name"] for r in rows] == [e.name for e in registry.entries()]
+    assert all(isinstance(r["available"], bool) and r["reason"] for r in rows)
+    assert cli.main(["drivers"]) == 0
+    assert "ur_rtde" in capsys.readouterr().out
+
+
+# -- the recorder as a process: kill -9 and Ctrl-C -----------------------------------------------------------------
+def start_recorder(out: Path, host: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    cmd = [sys.executable, "-m", "station.cli", "record", "--config", str(SIM), "--duration", "60", "--out", str(out)]
+    proc = subprocess.Popen(
+        [*cmd, *sim_args(host)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], 60.0)
+    line = proc.stdout.readline() if ready else ""
+    if "recording" not in line:
+        proc.kill()
+        _, err = proc.communicate(timeout=10)
+        pytest.fail(f"recorder did not start: {line!r} {err}")
+    return proc
+
+
+def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
+    out = tmp_path / "killed.mcap"
+    proc = start_recorder(out, "127.0.0.162")
+    time.sleep(3.0)
+    kill_ns = time.time_ns()
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+    rec = open_recording(out, recover=True)
+    assert not rec.complete
+    for topic in (ROBOT_POSE, CAMERA_IMAGE):
+        info = rec.topics[topic]
+        assert info.count > 0 and info.last_log_ns is not None
+        lost_s = (kill_ns - info.last_log_ns) / 1e9
+        assert lost_s < 1.0, f"{topic}: last recovered sample {lost_s:.3f} s before the kill"
+    assert rec.ground_truth() is not None  # metadata written at the start survives
+    check = run_checker(out, "--recover")
+    assert check.returncode == 0, check.stderr
+
+
+def test_ctrl_c_finalises_a_readable_file(tmp_path: Path) -> None:
+    out = tmp_path / "interrupted.mcap"
+    proc = start_recorder(out, "127.0.0.163")
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 0, stderr
+    assert "finalising" in stderr and "recorded" in stdout
+    rec = open_recording(out)  # complete: no recovery needed
+    assert rec.complete and rec.topics[ROBOT_POSE].count > 100
+    stats = rec.stats()
+    assert stats is not None and stats[ROBOT_POSE]["samples"] == rec.topics[ROBOT_POSE].count
+    check = run_checker(out)
+    assert check.returncode == 0, check.stderr
+
+
+def test_a_real_config_without_its_devices_fails_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "real.mcap"
+    config = ROOT / "configs" / "ur_e_series_v4l2.toml"
+    # loopback only: nobody serves RTDE on this address, so the robot refuses at once
+    argv = ["record", "--config", str(config), "--duration", "1", "--out", str(out)]
+    argv += ["--set", "devices.robot.options.host=127.0.0.164", "--set", "devices.robot.options.connect_timeout_s=1"]
+    assert cli.main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "device 'robot' (ur_rtde) did not open" in err and "127.0.0.164" in err
+    assert not out.exists()
+
+
+HAND_TWINS = {
+    "kuka_udp": 'driver = "kuka_udp"\nrole = "hand"\nrate_hz = 250\n[devices.options]\nhost = "127.0.0.165"\n'
+    "port = 30311\nlatency_s = 0.001\n",
+    "ndi_serial": 'driver = "ndi_serial"\nrole = "hand"\n[devices.options]\nport = "/dev/ttyUSB0"\nrate_hz = 60\n',
+}
+
+
+@pytest.mark.parametrize("driver", sorted(HAND_TWINS))
+def test_other_hand_twins_record_the_same_world(
+    tmp_path: Path, driver: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = SIM.read_text()
+    start = text.index('driver = "ur_rtde"')
+    end = text.index("[[devices]]", start)
+    config = tmp_path / f"{driver}.toml"
+    config.write_text(text[:start] + HAND_TWINS[driver] + "\n" + text[end:])
+    out = tmp_path / f"{driver}.mcap"
+    argv = [
+        "record",
+        "--config",
+        str(config),
+        "--duration",
+        "2.5",
+        "--out",
+        str(out),
+        "--set",
+        "sim.hand.latency_s=0.02",
+    ]
+    for item in SMALL:
+        argv += ["--set", item]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    rec = open_recording(out)
+    assert rec.hand_topic == ("/tracker/pose" if driver == "ndi_serial" else ROBOT_POSE)
+    assert rec.topics[rec.hand_topic].count > 50
+    truth = rec.ground_truth()
+    expected_e_h = 0.02 - (0.001 if driver == "kuka_udp" else 0.0)
+    assert truth is not None and truth.values["hand_stamp_error_s"] == pytest.approx(expected_e_h)
+    # the tracker's stamps come from 60 Hz frame numbers polled over a serial line: a looser bound
+    check_hand_convention(out, max_error_deg=0.05 if driver == "kuka_udp" else 0.15)
