@@ -51,20 +51,34 @@ def _stop_on_signals(stop: Any) -> Iterator[None]:
 
 def run(args: argparse.Namespace) -> int:
     from station.config import load_config
-    from station.errors import ConfigError, StationError
-    from station.recorder import Recorder
-    from station.recording import RecordingWriter
-    from station.simstation import open_station
+    from station.errors import ConfigError
 
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"--duration must be positive, got {args.duration}")
     config = load_config(args.config, args.set)
     out: Path = args.out or Path(config.out_dir) / f"{config.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    record_session(config, out, args.duration, force=args.force)
+    return 0
+
+
+def record_session(
+    config: Any, out: Path, duration_s: float | None, *, force: bool = False, progress: Any = None, quiet: bool = False
+) -> Any:
+    """Record the configured station into ``out`` until ``duration_s`` (or Ctrl-C); returns the recorder's result.
+
+    Shared by ``station record`` and ``station demo``. Raises :class:`StationError` when a device failed (the
+    file keeps what was recorded).
+    """
+    from station.errors import ConfigError, StationError
+    from station.recorder import Recorder
+    from station.recording import RecordingWriter
+    from station.simstation import open_station
+
     if out.is_dir():
         raise ConfigError(f"--out {out} is a directory; give a file name")
     out.parent.mkdir(parents=True, exist_ok=True)
     rc = config.recorder
-    writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, compression=rc.compression, force=args.force)
+    writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, compression=rc.compression, force=force)
     try:
         station = open_station(config)
     except BaseException:
@@ -82,19 +96,21 @@ def run(args: argparse.Namespace) -> int:
             flush_interval_s=rc.flush_interval_s,
             fsync_interval_s=rc.fsync_interval_s,
         )
-        until = f"{args.duration:g} s" if args.duration else "Ctrl-C"
-        print(f"recording {', '.join(s.topics.main for s in station.streams)} to {out} until {until}", flush=True)
+        until = f"{duration_s:g} s" if duration_s else "Ctrl-C"
+        if not quiet:
+            print(f"recording {', '.join(s.topics.main for s in station.streams)} to {out} until {until}", flush=True)
         with _stop_on_signals(recorder.request_stop):
             try:
-                result = recorder.run(args.duration, progress=_print_progress)
+                result = recorder.run(duration_s, progress=progress if progress is not None else _print_progress)
             except StationError:
                 if writer.messages == 0:
                     out.unlink(missing_ok=True)
                 raise
-    print(format_result(result.streams, result.duration_s, out))
+    if not quiet:
+        print(format_result(result.streams, result.duration_s, out))
     if result.error is not None:
         raise StationError(result.error)
-    return 0
+    return result
 
 
 def _print_progress(elapsed_s: float, snapshot: dict[str, dict[str, Any]]) -> None:
