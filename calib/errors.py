@@ -25,3 +25,7 @@ class TimeOffsetError(CalibrationError):
 
 class NotConvergedError(CalibrationError):
     """An iterative solver did not converge."""
+
+
+class DetectionError(CalibrationError):
+    """The calibration target cannot be used: bad board description, no usable detections, or poor intrinsics."""
