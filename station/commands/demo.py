@@ -1,8 +1,10 @@
-"""``station demo``: simulate a station with known ground truth, calibrate, and score the result.
+"""``station demo``: the whole station on simulated hardware, scored against its ground truth.
 
-This version simulates the two pose streams directly from the project's simulated world (a robot at 500 Hz, a
-camera pose stream at 30 Hz with eq. (17) noise, timestamp jitter and an unknown offset), writes them as pose
-files, runs the same path as ``station calibrate-poses`` and prints estimate, truth and errors.
+Starts the simulated station of ``configs/sim.toml`` (a fake UR controller process served over RTDE to the real
+``ur_rtde`` client, and a synthetic camera rendering a ChArUco board), records about 20 s to a temporary MCAP,
+calibrates it (board detection, CHESS, refinement, validation), writes the report, and prints estimate, ground
+truth and errors. ``--poses-only`` skips the devices and images: it simulates the two pose streams directly and
+runs the ``calibrate-poses`` path.
 """
 
 from __future__ import annotations
@@ -12,37 +14,73 @@ import tempfile
 import time
 from pathlib import Path
 
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim.toml"
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--duration", type=float, default=20.0, help="seconds of simulated motion (default 20)")
-    parser.add_argument("--seed", type=int, default=None, help="random seed (default: a new one each run)")
-    parser.add_argument("--hand-rate", type=float, default=500.0, help="robot rate in Hz (default 500)")
-    parser.add_argument("--eye-rate", type=float, default=30.0, help="camera rate in Hz (default 30)")
-    parser.add_argument("--keep", type=Path, help="keep the simulated pose files in this folder")
+    parser.add_argument("--duration", type=float, default=20.0, help="seconds to record (default 20)")
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="station configuration (default sim)")
+    parser.add_argument("--report", type=Path, default=Path("demo-report"), help="report folder (default demo-report)")
+    parser.add_argument("--keep", type=Path, metavar="FILE", help="keep the recording (or pose files) here")
+    parser.add_argument("--poses-only", action="store_true", help="simulate pose streams only (no devices)")
+    parser.add_argument("--seed", type=int, help="random seed of the simulated world (--poses-only)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from station.errors import ConfigError
+
+    if not 5.0 <= args.duration <= 600.0:
+        raise ConfigError(f"--duration must be between 5 and 600 s, got {args.duration}")
+    if args.poses_only:
+        return _poses_only(args)
+    return _station(args)
+
+
+def _station(args: argparse.Namespace) -> int:
+    from station.calibrate_recording import calibrate_recording
+    from station.commands.calibrate import present
+    from station.commands.record import record_session
+    from station.config import load_config
+    from station.errors import ConfigError
+    from station.progress import ProgressLine
+
+    config = load_config(args.config, [])
+    if config.sim is None:
+        raise ConfigError(f"{args.config} has no [sim] section: the demo needs simulated devices")
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = args.keep or Path(tmp) / "demo.mcap"
+        print(f"1/2 recording {args.duration:.0f} s from the simulated station ({args.config.name}) ...", flush=True)
+        record_session(config, path, args.duration, force=args.keep is not None, progress=_quiet)
+        recorded = time.perf_counter()
+        print(f"2/2 calibrating {path.name if args.keep is None else path} ...", flush=True)
+        result = calibrate_recording(path, progress=ProgressLine())
+        print()
+        code = present(result, None, args.report, None, force=True)
+    print(f"\nrecorded in {recorded - started:.1f} s, calibrated in {time.perf_counter() - recorded:.1f} s")
+    return code
+
+
+def _quiet(elapsed_s: float, snapshot: object) -> None:
+    return None
+
+
+def _poses_only(args: argparse.Namespace) -> int:
     import numpy as np
 
     from calib.pipeline import calibrate
     from calib.posefile import read_pose_file, write_pose_file
     from calib.simulation import World, simulate_streams
-    from station.errors import ConfigError
     from station.report_text import format_calibration
     from station.scoring import format_comparison
 
-    if not 5.0 <= args.duration <= 3600.0:
-        raise ConfigError(f"--duration must be between 5 and 3600 s, got {args.duration}")
     seed = args.seed if args.seed is not None else int(np.random.default_rng().integers(2**31))
     rng = np.random.default_rng(seed)
     world = World.random(rng)
     offset = float(rng.uniform(-0.5, 0.5))
-    print(f"simulating {args.duration:.0f} s: robot {args.hand_rate:.0f} Hz, camera {args.eye_rate:.0f} Hz, "
-          f"eye noise 0.2 deg / 0.5 mm, jitter 0.5 ms, seed {seed}")  # fmt: skip
-    hand, eye, truth = simulate_streams(
-        world, rng, hand_rate_hz=args.hand_rate, eye_rate_hz=args.eye_rate, duration_s=args.duration,
-        time_offset_s=offset, eye_jitter_s=0.0005,
-    )  # fmt: skip
+    print(f"simulating {args.duration:.0f} s: robot 500 Hz, camera poses 30 Hz, eye noise 0.2 deg / 0.5 mm, "
+          f"jitter 0.5 ms, seed {seed}")  # fmt: skip
+    hand, eye, truth = simulate_streams(world, rng, duration_s=args.duration, time_offset_s=offset, eye_jitter_s=0.0005)
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,131 @@
+"""``station calibrate run.mcap``: board detection, intrinsics, CHESS, validation, report and exports."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from station.calibrate_recording import RecordingCalibration
+
+EXIT_UNRELIABLE = 3
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from calib.pipeline import DEFAULT_METHOD, METHODS
+
+    parser.add_argument("recording", type=Path, help="an MCAP recording made by `station record`")
+    parser.add_argument("--out", type=Path, help="write the result as JSON here")
+    parser.add_argument("--report", type=Path, metavar="DIR", help="write the HTML report (and figures) here")
+    parser.add_argument("--exports", type=Path, metavar="DIR", help="write ROS / URDF / UR / 4x4 exports here")
+    parser.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD, help=f"default: {DEFAULT_METHOD}")
+    parser.add_argument("--max-offset", type=float, metavar="S", help="search the time offset within ±S seconds")
+    parser.add_argument("--drift", action="store_true", help="also estimate a linear clock drift (refined only)")
+    parser.add_argument("--hand-topic", help="hand pose topic (default: /robot/pose or /tracker/pose)")
+    parser.add_argument("--eye-topic", help="camera image topic (default: /camera/image)")
+    parser.add_argument(
+        "--intrinsics",
+        type=Path,
+        metavar="FILE",
+        help="camera intrinsics (OpenCV YAML/XML or this tool's JSON) when the recording has none",
+    )
+    parser.add_argument("--processes", type=int, help="detection worker processes (default: all cores)")
+    parser.add_argument("--recover", action="store_true", help="read a recording whose recorder was killed")
+    parser.add_argument("--force", action="store_true", help="give the result even when it is unreliable")
+    parser.add_argument("--hand-frame", default="tool0", help="hand frame name in the exports (default tool0)")
+    parser.add_argument("--eye-frame", default="camera_optical_frame", help="eye frame name in the exports")
+
+
+def run(args: argparse.Namespace) -> int:
+    from station.calibrate_recording import calibrate_recording
+    from station.errors import ConfigError
+    from station.progress import ProgressLine
+
+    if args.max_offset is not None and not args.max_offset > 0:
+        raise ConfigError(f"--max-offset must be positive, got {args.max_offset}")
+    if args.processes is not None and args.processes < 1:
+        raise ConfigError(f"--processes must be at least 1, got {args.processes}")
+    if args.out is not None and args.out.is_dir():
+        raise ConfigError(f"--out {args.out} is a directory; give a file name")
+    if not args.recording.is_file():
+        raise ConfigError(f"{args.recording}: no such recording")
+    result = calibrate_recording(
+        args.recording,
+        method=args.method,
+        hand_topic=args.hand_topic,
+        eye_topic=args.eye_topic,
+        intrinsics_path=args.intrinsics,
+        max_offset_s=args.max_offset,
+        estimate_drift=args.drift,
+        strict=not args.force,
+        recover=args.recover,
+        processes=args.processes,
+        progress=ProgressLine(),
+    )
+    return present(result, args.out, args.report, args.exports, args.force, args.hand_frame, args.eye_frame)
+
+
+def present(
+    result: RecordingCalibration,
+    out: Path | None,
+    report: Path | None,
+    exports_dir: Path | None,
+    force: bool,
+    hand_frame: str = "tool0",
+    eye_frame: str = "camera_optical_frame",
+) -> int:
+    """Print the summary, write JSON / report / exports; returns the exit code (3 when unreliable, not forced)."""
+    from station.exports import export_texts, write_exports
+    from station.report_text import format_calibration
+    from station.scoring import format_comparison
+
+    cal = result.calibration
+    det = result.detections
+    print(f"recording  {result.path}  ({result.hand_topic}, {result.eye_topic})")
+    print(f"detection  {det.summary()}, {det.frames_per_s:.1f} frames/s on {det.processes} processes")
+    intr = result.intrinsics
+    rms = f", RMS {intr.rms_px:.3f} px" if intr.rms_px == intr.rms_px else ""
+    print(f"intrinsics {result.intrinsics_source}: fx {intr.fx:.1f} fy {intr.fy:.1f} px{rms}")
+    print(format_calibration(cal))
+    if result.prediction is not None:
+        for h in result.prediction.summary():
+            print(
+                f"eq. (18)   {h['horizon_s']:.1f} s ahead: rotation median {h['rotation_deg']['median']:.3f} deg, "
+                f"translation median {h['translation_mm']['median']:.2f} mm ({h['pairs']} predictions)"
+            )
+    if result.reprojection is not None:
+        r = result.reprojection.summary()
+        print(
+            f"reprojection through the chain: overall rms {r['overall_rms_px']:.2f} px, "
+            f"per-frame median {r['frame_rms_px']['median']:.2f} px over {r['frames']} frames"
+        )
+    texts = export_texts(cal.hand_T_eye, hand_frame, eye_frame)
+    print("exports")
+    for name in ("ros2_static_tf", "ur_tcp"):
+        if name in texts:
+            print(f"  {texts[name]}")
+    if result.truth is not None:
+        print("\nagainst the recording's ground truth:")
+        print(format_comparison(cal.hand_T_eye, cal.time_offset_s, result.truth.hand_T_eye, result.truth.time_offset_s))
+    unreliable = bool(result.problems)
+    for problem in result.problems:
+        print(f"UNRELIABLE: {problem}", file=sys.stderr)
+    if report is not None:
+        from station.report import write_report
+
+        path = write_report(report, cal, exports=texts, **result.report_inputs())
+        print(f"report     {path}")
+    if exports_dir is not None:
+        write_exports(exports_dir, cal.hand_T_eye, hand_frame, eye_frame)
+        print(f"exports    {exports_dir}")
+    if unreliable and not force:
+        print("refusing the result (it would be written with --force)", file=sys.stderr)
+        return EXIT_UNRELIABLE
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result.to_dict(), indent=2) + "\n", encoding="utf-8")
+        print(f"result     {out}")
+    return 0

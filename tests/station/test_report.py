@@ -1,0 +1,179 @@
+"""The HTML calibration report: every section present, figures embedded and saved, with and without options."""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import html
+import io
+import re
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import matplotlib.image
+import numpy as np
+import pytest
+
+from calib import se3
+from calib.pipeline import Calibration, calibrate
+from calib.simulation import GroundTruth, World, simulate_streams
+from calib.streams import PoseStream
+from calib.validation import (
+    PredictionValidation,
+    ReprojectionValidation,
+    eye_times_on_hand_clock,
+    predict_from_streams,
+    reprojection_through_chain,
+)
+from station.exports import export_texts
+from station.report import SECTIONS, write_report
+
+FIGURE_SECTIONS = ("sync", "correlation", "recovery", "residuals", "prediction", "coverage")
+K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+D = np.zeros(5)
+
+
+@pytest.fixture(scope="module")
+def sim() -> tuple[PoseStream, PoseStream, GroundTruth, World]:
+    world = World()
+    hand, eye, truth = simulate_streams(
+        world, np.random.default_rng(11), duration_s=15.0, hand_rate_hz=250.0, time_offset_s=0.025
+    )
+    return hand, eye, truth, world
+
+
+@pytest.fixture(scope="module")
+def refined(sim: tuple[PoseStream, PoseStream, GroundTruth, World]) -> Calibration:
+    hand, eye, _, _ = sim
+    return calibrate(hand, eye, "refined")
+
+
+def _validations(
+    cal: Calibration, sim: tuple[PoseStream, PoseStream, GroundTruth, World]
+) -> tuple[PredictionValidation, ReprojectionValidation]:
+    hand, eye, truth, world = sim
+    pred = predict_from_streams(hand, eye, cal.hand_T_eye, cal.time_offset_s)
+    board = np.column_stack([np.stack(np.meshgrid(np.arange(7), np.arange(5)), -1).reshape(-1, 2) * 0.03,
+                             np.zeros(35)])  # fmt: skip
+    origin = int(hand.t_ns[0])
+    t_img = eye_times_on_hand_clock(eye.t_ns[::10], origin, truth.time_offset_s)
+    objs, imgs = [], []
+    for pose in world.target_T_eye((origin - world.epoch_ns) / 1e9 + t_img):
+        e = se3.inv(pose)
+        pts, _ = cv2.projectPoints(board, cv2.Rodrigues(e[:3, :3])[0], e[:3, 3], K, D)
+        objs.append(board)
+        imgs.append(pts.reshape(-1, 2))
+    t_est = eye_times_on_hand_clock(eye.t_ns[::10], origin, cal.time_offset_s)
+    hands = se3.interpolate_poses(hand.t_s(origin), hand.poses, t_est)
+    rep = reprojection_through_chain(hands, cal.hand_T_eye, cal.base_T_target, K, D, objs, imgs, t_s=t_est)
+    return pred, rep
+
+
+def _sections(page: str) -> dict[str, str]:
+    found = dict(re.findall(r'<section id="([a-z]+)">(.*?)</section>', page, flags=re.S))
+    assert list(found) == list(SECTIONS)
+    return found
+
+
+def _check_png(data: bytes) -> None:
+    assert data.startswith(b"\x89PNG\r\n\x1a\n")
+    img = matplotlib.image.imread(io.BytesIO(data), format="png")
+    assert img.shape[0] > 200 and img.shape[1] > 800
+    assert float(np.std(img)) > 0.01  # not a blank canvas
+
+
+def _embedded(body: str) -> bytes | None:
+    m = re.search(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', body)
+    return None if m is None else base64.b64decode(m.group(1))
+
+
+def _self_contained(page: str) -> None:
+    for ref in re.findall(r'(?:src|href)="([^"]*)"', page):
+        assert ref.startswith(("data:image/png;base64,", "#")), ref
+    assert "http://" not in page and "https://" not in page and "<link" not in page
+
+
+def test_full_report_has_every_section_figure_and_export(
+    tmp_path: Path, refined: Calibration, sim: tuple[PoseStream, PoseStream, GroundTruth, World]
+) -> None:
+    pred, rep = _validations(refined, sim)
+    exports = export_texts(refined.hand_T_eye, "flange", "cam")
+    detections = {"frames_total": 450, "frames_ok": 431, "reasons": Counter({"board not found": 15, "blur": 4}),
+                  "throughput_fps": 61.5}  # fmt: skip
+    index = write_report(
+        tmp_path / "rep", refined, detections=detections, intrinsics={"K": K, "D": D, "rms": 0.27},
+        prediction=pred, reprojection=rep, truth=sim[2], exports=exports,
+    )  # fmt: skip
+    assert index == tmp_path / "rep" / "index.html"
+    page = index.read_text(encoding="utf-8")
+    _self_contained(page)
+    sections = _sections(page)
+    for key in FIGURE_SECTIONS:
+        data = _embedded(sections[key])
+        assert data is not None, f"section {key} has no figure: {sections[key][:300]}"
+        _check_png(data)
+        assert (tmp_path / "rep" / f"fig_{key}.png").read_bytes() == data
+    for text in exports.values():
+        assert f"<pre>{html.escape(text)}</pre>" in sections["exports"]
+    result = sections["result"]
+    assert "Errors against the ground truth" in result and "Reprojection through the chain" in result
+    assert "board not found" in result and "0.270 px" in result and "431 of 450" in result
+    assert "Camera-pose prediction (eq. 18)" in result
+    assert '<header class="ok">' in page and ">OK<" in page  # clean simulated data: no warnings
+
+
+def test_minimal_report_says_what_is_missing(tmp_path: Path, refined: Calibration) -> None:
+    page = write_report(tmp_path, refined).read_text(encoding="utf-8")
+    _self_contained(page)
+    sections = _sections(page)
+    assert _embedded(sections["prediction"]) is None and "not computed" in sections["prediction"]
+    for key in ("sync", "correlation", "recovery", "residuals", "coverage"):
+        assert _embedded(sections[key]) is not None, key
+    assert not (tmp_path / "fig_prediction.png").exists()
+    assert "ros2 run tf2_ros static_transform_publisher" in sections["exports"]  # default exports
+    assert "ground truth" not in sections["result"]
+
+
+def test_classic_and_fixed_offset_results(
+    tmp_path: Path, sim: tuple[PoseStream, PoseStream, GroundTruth, World]
+) -> None:
+    hand, eye, truth, _ = sim
+    classic = calibrate(hand, eye, "tsai")
+    sections = _sections(write_report(tmp_path / "tsai", classic, truth=truth).read_text(encoding="utf-8"))
+    assert "does not recover" in sections["recovery"] and _embedded(sections["recovery"]) is None
+    for key in ("sync", "correlation", "residuals", "coverage"):
+        assert _embedded(sections[key]) is not None, key
+    fixed = calibrate(hand, eye, "chess", time_offset_s=truth.time_offset_s)
+    assert fixed.offset_estimate is None and fixed.refinement is None
+    sections = _sections(write_report(tmp_path / "fixed", fixed).read_text(encoding="utf-8"))
+    assert "kept fixed" in sections["correlation"] and _embedded(sections["correlation"]) is None
+    for key in ("sync", "recovery", "residuals", "coverage"):  # sync from the streams themselves
+        assert _embedded(sections[key]) is not None, key
+    assert "(given, not estimated)" in sections["result"]
+
+
+def test_warnings_are_prominent(
+    tmp_path: Path, refined: Calibration, sim: tuple[PoseStream, PoseStream, GroundTruth, World]
+) -> None:
+    quality = dataclasses.replace(refined.quality, warnings=("the hand's rotation axes span only 3.0 deg",))
+    cal = dataclasses.replace(refined, quality=quality)
+    _, rep = _validations(refined, sim)
+    bad = dataclasses.replace(rep, overall_rms_px=3.5)
+    page = write_report(tmp_path, cal, reprojection=bad, detections={"frames_total": 100, "frames_ok": 20}).read_text(
+        encoding="utf-8"
+    )
+    assert '<header class="warn">' in page and "3 warnings" in page
+    box = re.search(r'<div class="warnings">(.*?)</div>', page, flags=re.S)
+    assert box is not None
+    assert "span only 3.0 deg" in box.group(1) and "3.50 px RMS" in box.group(1) and "20 of 100" in box.group(1)
+    assert "intrinsics" not in box.group(1)
+
+
+def test_result_without_streams_still_reports(tmp_path: Path, refined: Calibration) -> None:
+    bare = dataclasses.replace(refined, hand=None, eye=None, offset_estimate=None, recovered=None, refinement=None)
+    page = write_report(tmp_path, bare).read_text(encoding="utf-8")
+    sections = _sections(page)
+    for key in ("sync", "recovery", "coverage", "correlation"):
+        assert _embedded(sections[key]) is None and '<p class="note">' in sections[key], key
+    assert _embedded(sections["residuals"]) is not None
