@@ -30,7 +30,7 @@ from calib.errors import CalibrationError, InsufficientMotionError
 from calib.handeye import estimate_base_T_target, solve_handeye_screw
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
 from calib.recovery import RecoveredPoses, interpolate_linear, recover_screw_consistent
-from calib.refine import RefinementResult, refine_jointly
+from calib.refine import RefinementResult, interpolation_gap_s, refine_jointly
 from calib.streams import NS_PER_S, PoseStream
 from calib.sync import TimeOffsetEstimate, estimate_time_offset
 
@@ -310,7 +310,7 @@ def synchronised_samples(
     """
     fast, slow = (hand, eye_sync) if slow_name == "eye" else (eye_sync, hand)
     fast_t, slow_t = fast.t_s(origin_ns), slow.t_s(origin_ns)
-    ok = _gap_free(fast_t, slow_t, 2.5 / fast.rate_hz)
+    ok = _gap_free(fast_t, slow_t, interpolation_gap_s(fast.rate_hz))
     if np.count_nonzero(ok) < 3:
         raise InsufficientMotionError(
             f"only {np.count_nonzero(ok)} {slow_name} samples overlap the other stream after synchronisation"
@@ -335,7 +335,7 @@ def recover_slow_stream(
     if method == "chess-linear":
         rec = interpolate_linear(slow_t, slow.poses, fast_t)
     else:
-        ok = _gap_free(fast_t, slow_t, 2.5 / fast.rate_hz)
+        ok = _gap_free(fast_t, slow_t, interpolation_gap_s(fast.rate_hz))
         fast_at_slow = se3.interpolate_poses(fast_t, fast.poses, slow_t[ok])
         rec = recover_screw_consistent(slow_t[ok], slow.poses[ok], fast_at_slow, fast_t, fast.poses)
     valid = rec.valid

@@ -153,6 +153,16 @@ def smooth_poses(t_s: FloatArray, poses: FloatArray, window_s: float = 0.15, gap
     return out
 
 
+def interpolation_gap_s(rate_hz: float) -> float:
+    """Longest hole a dense stream is interpolated across: 2.5 sample periods, but at least 25 ms.
+
+    Linear interpolation over a hole of h seconds errs by about ``alpha h^2 / 8`` for an angular acceleration
+    alpha: below 1e-4 rad for h = 25 ms at 1 rad/s^2, far below camera noise, so a few lost 500 Hz packets need
+    not cost the camera frames around them.
+    """
+    return max(2.5 / rate_hz, 0.025)
+
+
 #: a fast stream noisier than this (rad, m per axis) is smoothed before it is interpolated
 SMOOTH_ABOVE_NOISE = (2e-4, 5e-5)
 
@@ -171,6 +181,7 @@ def refine_jointly(
     smooth_fast: bool | None = None,
     max_samples: int = 20000,
     max_offset_change_s: float = 0.05,
+    coverage_margin_s: float = 0.01,
     jacobian: Literal["analytic", "numeric"] = "analytic",
 ) -> RefinementResult:
     """Refine X, base_T_target and the time offset jointly; see the module docstring.
@@ -184,8 +195,10 @@ def refine_jointly(
     slow : stream whose samples carry the residuals; default the one with the lower rate (eye when equal).
     huber_sigmas : Huber threshold in units of the estimated noise.
     max_samples : evenly thin the slow stream to at most this many residual samples (speed on long recordings).
-    max_offset_change_s : the fast stream must cover each residual instant within this margin (kept fixed
-        during the fit so the residual set does not change).
+    max_offset_change_s : the refinement may move the offset at most this far from ``time_offset_s`` (else the
+        start was outside its basin: :class:`NotConvergedError`).
+    coverage_margin_s : the fast stream must cover each residual instant, gap-free, within this margin (kept
+        fixed during the fit so the residual set does not change).
     jacobian : ``"numeric"`` uses finite differences instead of the analytic first-order Jacobian (for checks).
     smooth_fast : smooth the fast stream (:func:`smooth_poses`) before interpolating it; default: when its
         noise (:func:`stream_noise`) exceeds :data:`SMOOTH_ABOVE_NOISE`.
@@ -202,7 +215,7 @@ def refine_jointly(
         log.debug("fast stream noise %.2e rad, %.2e m: smoothing %s", noise_r, noise_t, smooth_fast)
     if smooth_fast:
         fast_poses = smooth_poses(fast_t, fast_poses)
-    interp = _FastInterpolator(fast_t, fast_poses, gap_s=2.5 / fast_stream.rate_hz)
+    interp = _FastInterpolator(fast_t, fast_poses, gap_s=interpolation_gap_s(fast_stream.rate_hz))
     slow_t_all = slow_stream.t_s(origin_ns)
     drift_ref_ns = int(np.median(eye.t_ns))
     drift_ref_s = (drift_ref_ns - origin_ns) / NS_PER_S
@@ -213,7 +226,7 @@ def refine_jointly(
         # hand time t -> eye stamp s solving t = s + offset + drift (s - s_ref)
         return (slow_t - offset + drift * drift_ref_s) / (1.0 + drift)
 
-    ok = interp.covered(fast_times(slow_t_all, time_offset_s, 0.0), max_offset_change_s)
+    ok = interp.covered(fast_times(slow_t_all, time_offset_s, 0.0), coverage_margin_s)
     index = np.flatnonzero(ok)
     if len(index) > max_samples:
         index = index[np.linspace(0, len(index) - 1, max_samples).round().astype(int)]
