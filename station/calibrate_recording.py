@@ -198,10 +198,15 @@ def calibrate_recording(
     timings["detection"] = time.perf_counter() - clock
     problems = _detection_problems(detections)
     if len(detections) < 10:
-        raise CalibrationError(f"too few board detections to calibrate: {detections.summary()}")
+        raise CalibrationError(f"too few detections to calibrate: {detections.summary()}")
     eye = detections.to_stream(eye_topic)
     clock = time.perf_counter()
-    cal = calibrate(hand, eye, method, max_offset_s=max_offset_s, estimate_drift=estimate_drift, strict=strict)
+    try:
+        cal = calibrate(hand, eye, method, max_offset_s=max_offset_s, estimate_drift=estimate_drift, strict=strict)
+    except CalibrationError as exc:
+        if problems:  # the detection problem is the cause to report
+            raise CalibrationError(f"{'; '.join(problems)}; the calibration failed: {exc}") from exc
+        raise
     timings["calibration"] = time.perf_counter() - clock
     problems += _motion_problems(cal, hand)
     problems += [w for w in cal.quality.warnings if "correlation" in w]

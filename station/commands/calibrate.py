@@ -104,7 +104,7 @@ def present(
         )
     texts = export_texts(cal.hand_T_eye, hand_frame, eye_frame)
     print("exports")
-    for name in ("ros2_static_tf", "ur_tcp"):
+    for name in ("ros2", "ur_tcp"):
         if name in texts:
             print(f"  {texts[name]}")
     if result.truth is not None:

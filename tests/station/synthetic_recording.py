@@ -1,0 +1,78 @@
+"""Offline synthetic recordings for the calibrate-from-recording tests (no devices, no real time).
+
+Poses and rendered board images from the project's simulated world, written through the recording module with
+the station's topics and metadata, so ``station calibrate`` reads them like a real recording.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from calib import se3
+from calib.simulation import World
+from drivers.sim.render import BoardRenderer, CharucoSpec, default_intrinsics, encode_jpeg
+from station.recording import (
+    CAMERA_CALIBRATION,
+    CAMERA_IMAGE,
+    META_GROUND_TRUTH,
+    META_STATION,
+    META_TARGET,
+    ROBOT_POSE,
+    RecordingWriter,
+)
+
+SPEC = CharucoSpec()  # 8 x 6 squares of 30 mm, 22 mm markers, DICT_5X5_100
+WIDTH, HEIGHT = 640, 480
+
+
+def write_synthetic_recording(
+    path: Path,
+    world: World,
+    *,
+    duration_s: float = 8.0,
+    hand_rate_hz: float = 100.0,
+    fps: float = 15.0,
+    time_offset_s: float = -0.03,
+    visible_s: tuple[float, float] | None = None,
+    with_calibration: bool = True,
+    seed: int = 0,
+) -> None:
+    """Write a recording: robot poses at ``hand_rate_hz`` and camera frames at ``fps`` rendered from the world.
+
+    Camera frames stamped ``s`` show the world at hand time ``s + time_offset_s`` (the calibration convention).
+    Outside ``visible_s`` (start, stop seconds into the recording) the frames show no board (it was out of view).
+    """
+    rng = np.random.default_rng(seed)
+    K = default_intrinsics(WIDTH, HEIGHT)
+    renderer = BoardRenderer(SPEC, K, WIDTH, HEIGHT, noise_sigma=1.0, rng=rng)
+    t0 = world.epoch_ns + 5 * 1_000_000_000
+    t_hand = t0 + np.arange(0, duration_s, 1 / hand_rate_hz) * 1e9
+    t_cam = t0 + np.arange(0.2, duration_s - 0.2, 1 / fps) * 1e9
+    writer = RecordingWriter(path, force=True, chunk_size=64 * 1024)
+    writer.write_metadata(META_TARGET, SPEC.as_dict())
+    writer.write_metadata(
+        META_STATION, {"name": "synthetic", "hand_topic": ROBOT_POSE, "eye_topic": CAMERA_IMAGE, "simulated": True}
+    )
+    writer.write_metadata(
+        META_GROUND_TRUTH,
+        {"hand_T_eye": world.X.tolist(), "base_T_target": world.target_pose.tolist(), "time_offset_s": time_offset_s},
+    )
+    hand_poses = world.base_T_hand((t_hand - world.epoch_ns) / 1e9)
+    pos, quat = se3.pos_quat_from_matrix(hand_poses)
+    eye_poses = world.target_T_eye((t_cam - world.epoch_ns) / 1e9 + time_offset_s)
+    rel_s = (t_cam - t0) / 1e9
+    blank = np.zeros(len(t_cam), bool) if visible_s is None else (rel_s < visible_s[0]) | (rel_s > visible_s[1])
+    events = [(int(t), 0, k) for k, t in enumerate(t_hand)] + [(int(t), 1, k) for k, t in enumerate(t_cam)]
+    for stamp, kind, k in sorted(events):
+        if kind == 0:
+            writer.write_pose(ROBOT_POSE, stamp + 2_000_000, stamp, k, "base", pos[k], quat[k])
+            continue
+        if k == 0 and with_calibration:
+            writer.write_calibration(CAMERA_CALIBRATION, stamp, stamp, "camera", K, [0.0] * 5, WIDTH, HEIGHT)
+        image = renderer.render(se3.inv(eye_poses[k]))
+        if blank[k]:
+            image = np.full_like(image, 150)
+        writer.write_image(CAMERA_IMAGE, stamp + 40_000_000, stamp, k, "camera", "jpeg", encode_jpeg(image))
+    writer.finish()

@@ -1,0 +1,120 @@
+"""``station calibrate`` end to end on synthetic recordings, each refusal with its message, and the exports."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib import se3
+from calib.simulation import World
+from station.cli import main
+from station.exports import (
+    EXPORT_FILES,
+    parse_matrix_text,
+    parse_ros1_static_tf,
+    parse_ros2_static_tf,
+    parse_ur_tcp,
+    parse_urdf_joint,
+)
+from tests.station.synthetic_recording import write_synthetic_recording
+
+OFFSET = -0.03
+
+
+@pytest.fixture(scope="module")
+def good_recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, World]:
+    world = World.random(np.random.default_rng(31))
+    path = tmp_path_factory.mktemp("rec") / "good.mcap"
+    write_synthetic_recording(path, world, time_offset_s=OFFSET)
+    return path, world
+
+
+def test_calibrate_recording_end_to_end(good_recording, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    path, world = good_recording
+    out, report, exports = tmp_path / "result.json", tmp_path / "report", tmp_path / "exports"
+    rc = main(["calibrate", str(path), "--out", str(out), "--report", str(report), "--exports", str(exports),
+               "--processes", "1"])  # fmt: skip
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    for expected in ("detection", "intrinsics /camera/calibration", "eq. (18)", "reprojection", "ground truth"):
+        assert expected in text
+    doc = json.loads(out.read_text())
+    assert {"hand_T_eye", "base_T_target", "time_offset_s", "method", "quality", "intrinsics", "detection"} <= set(doc)
+    assert abs(doc["time_offset_s"] - OFFSET) < 1e-3
+    x = np.array(doc["hand_T_eye"])
+    assert se3.rotation_error_rad(x, world.X) < np.deg2rad(0.2)
+    assert se3.translation_error(x, world.X) < 2e-3
+    assert doc["detection"]["frames_used"] > 0.9 * doc["detection"]["frames_total"]
+    assert doc["quality"]["reprojection_px"]["overall_rms_px"] < 2.0
+    assert (report / "index.html").is_file()
+    # Every export parses back to the calibrated transform.
+    parsers = {
+        "ros2": parse_ros2_static_tf,
+        "ros1": parse_ros1_static_tf,
+        "urdf": parse_urdf_joint,
+        "ur_tcp": parse_ur_tcp,
+        "matrix": parse_matrix_text,
+    }
+    assert set(parsers) == set(EXPORT_FILES)
+    for key, parse in parsers.items():
+        np.testing.assert_allclose(parse((exports / EXPORT_FILES[key]).read_text()), x, atol=1e-9)
+
+
+def test_too_few_detections_refused_unless_forced(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "blank.mcap"
+    # The board is in view for 3 s of 16 s: 45 usable frames, 19 % of them.
+    world = World.random(np.random.default_rng(32))
+    write_synthetic_recording(path, world, duration_s=16.0, visible_s=(6.0, 9.0), seed=3)
+    out = tmp_path / "r.json"
+    assert main(["calibrate", str(path), "--out", str(out), "--processes", "1"]) == 3
+    err = capsys.readouterr().err
+    assert "too few detections" in err and "no board" in err
+    assert not out.exists()
+    assert main(["calibrate", str(path), "--out", str(out), "--processes", "1", "--force"]) == 0
+    assert out.exists()
+
+
+def test_parallel_rotation_axes_refused(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    # No tilt: the camera only rolls about its optical axis, so every rotation axis is the same.
+    world = World(tilt_rad=0.0, roll_rad=0.6)
+    path = tmp_path / "roll.mcap"
+    write_synthetic_recording(path, world, seed=4)
+    rc = main(["calibrate", str(path), "--processes", "1"])
+    err = capsys.readouterr().err
+    assert rc in (1, 3)
+    assert "axes" in err and "deg" in err, err
+
+
+def test_intrinsics_from_file_or_from_the_recording(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    world = World.random(np.random.default_rng(33))
+    path = tmp_path / "nocal.mcap"
+    write_synthetic_recording(path, world, with_calibration=False, seed=5, duration_s=10.0)
+    out = tmp_path / "r.json"
+    assert main(["calibrate", str(path), "--out", str(out), "--processes", "1"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["intrinsics"]["source"].startswith("calibrated from")
+    assert doc["intrinsics"]["rms_px"] < 1.0
+    assert se3.rotation_error_rad(np.array(doc["hand_T_eye"]), world.X) < np.deg2rad(0.5)
+    intr = tmp_path / "cam.json"
+    intr.write_text(json.dumps({k: doc["intrinsics"][k] for k in ("K", "D", "width", "height")}))
+    assert main(["calibrate", str(path), "--intrinsics", str(intr), "--out", str(out), "--processes", "1"]) == 0
+    assert json.loads(out.read_text())["intrinsics"]["source"] == str(intr)
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda p: None, "no such recording"),
+        (lambda p: p.write_bytes(b"not an mcap file at all"), "not an MCAP file"),
+    ],
+)
+def test_bad_recordings_give_one_line(tmp_path, capsys, make, message) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "x.mcap"
+    make(path)
+    assert main(["calibrate", str(path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
