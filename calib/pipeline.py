@@ -44,8 +44,10 @@ DEFAULT_METHOD = "refined"
 #: milliseconds apart, and a wider search over long, repetitive motion only invites ambiguous peaks
 DEFAULT_MAX_OFFSET_S = 10.0
 #: the time-offset estimate's refusal thresholds in strict mode (those of :func:`calib.sync.estimate_time_offset`)
-STRICT_MIN_PEAK = 0.5
+STRICT_MIN_PEAK = 0.3
 STRICT_MAX_AMBIGUITY = 0.9
+#: a correlation peak below this is accepted (above STRICT_MIN_PEAK) but reported as weak
+WEAK_PEAK = 0.5
 
 
 @dataclass(frozen=True)
@@ -205,7 +207,7 @@ def calibrate(
             offset_est = estimate_time_offset(
                 hand, eye, max_offset_s=max_offset_s, min_peak=0.0, max_ambiguity=float("inf")
             )
-            if offset_est.peak < STRICT_MIN_PEAK:
+            if offset_est.peak < STRICT_MIN_PEAK:  # below WEAK_PEAK too: one warning is enough
                 warnings.append(f"correlation peak {offset_est.peak:.2f} is below {STRICT_MIN_PEAK}: offset unreliable")
             if offset_est.ambiguity > STRICT_MAX_AMBIGUITY:
                 warnings.append(
@@ -213,6 +215,11 @@ def calibrate(
                     f"(above {STRICT_MAX_AMBIGUITY}): offset ambiguous"
                 )
         offset = float(offset_est.offset_s)
+        if STRICT_MIN_PEAK <= offset_est.peak < WEAK_PEAK:
+            warnings.append(
+                f"weak correlation peak {offset_est.peak:.2f} (below {WEAK_PEAK}): noisy streams; the joint "
+                "refinement decides the offset"
+            )
     else:
         offset = float(time_offset_s)
     timings["time_offset"] = time.perf_counter() - clock
@@ -251,8 +258,9 @@ def calibrate(
         if method == "refined":
             clock = time.perf_counter()
             refinement = refine_jointly(
-                hand, eye, x, y, offset, estimate_offset=time_offset_s is None, estimate_drift=estimate_drift
-            )
+                hand, eye, x, y, offset, estimate_offset=time_offset_s is None, estimate_drift=estimate_drift,
+                max_offset_change_s=_refinement_basin_s(offset_est, hand, eye),
+            )  # fmt: skip
             x, y, offset = refinement.hand_T_eye, refinement.base_T_target, refinement.time_offset_s
             drift = refinement.clock_drift
             drift_ref = refinement.drift_ref_ns if estimate_drift else None
@@ -284,6 +292,14 @@ def calibrate(
         hand=hand,
         eye=eye,
     )
+
+
+def _refinement_basin_s(est: TimeOffsetEstimate | None, hand: PoseStream, eye: PoseStream) -> float:
+    """How far the refinement may move the cross-correlation's offset: 50 ms, or 6 of its sigmas, or 6 periods
+    of the slower stream, whichever is largest (at low rates and high noise the correlation is off by tens of ms,
+    and the refinement, which uses every sample, finds the offset from there)."""
+    sigma = 0.0 if est is None or not np.isfinite(est.sigma_s) else float(est.sigma_s)
+    return max(0.05, 6.0 * sigma, 6.0 / min(hand.rate_hz, eye.rate_hz))
 
 
 def _stats_dict(stats: PairSelectionStats | None) -> dict[str, Any]:

@@ -125,3 +125,19 @@ def test_ambiguous_offset_refused_unless_not_strict() -> None:
         calibrate(hand, eye, max_offset_s=6.0)
     cal = calibrate(hand, eye, max_offset_s=6.0, strict=False)
     assert any("ambiguous" in w for w in cal.quality.warnings)
+
+
+def test_low_rates_and_heavy_noise_the_refinement_recovers_the_offset() -> None:
+    # The paper's simulation at its noisiest: 25 Hz robot, 33 Hz camera, 1 mm / 1 deg on every pose of both.
+    # The correlation is tens of ms off and weak; the refinement, using every sample, still finds the offset.
+    rng = np.random.default_rng(1)
+    noise = (np.deg2rad(1.0), 0.001)
+    hand, eye, truth = simulate_streams(
+        World.random(rng), rng, hand_rate_hz=25, eye_rate_hz=100 / 3, duration_s=30, time_offset_s=-0.3,
+        hand_noise=noise, eye_noise=noise,
+    )  # fmt: skip
+    cal = calibrate(hand, eye, max_offset_s=2.0)
+    assert cal.offset_estimate is not None
+    assert abs(cal.offset_estimate.offset_s - truth.time_offset_s) > 0.01  # the correlation alone is off
+    assert abs(cal.time_offset_s - truth.time_offset_s) < 2e-3
+    assert any("weak correlation peak" in w for w in cal.quality.warnings)
