@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "drivers": ("drivers", "list the available drivers and why others are not"),
     "calibrate": ("calibrate", "calibrate from a recording (board detection, intrinsics, CHESS, report)"),
     "demo": ("demo", "simulate a station, calibrate, and score the result against ground truth"),
+    "bench": ("bench", "reproduce the paper's experiments and measure speed"),
 }
 
 

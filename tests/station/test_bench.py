@@ -1,0 +1,119 @@
+"""``station bench``: a quick mode of every experiment produces its tables and figures, and the methods rank as
+the full runs say (with margins the quick runs meet reliably; every run is seeded, so this is deterministic)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import pytest
+
+from station.cli import main
+from station.commands.bench import EXPERIMENTS, _load_script
+
+
+@pytest.fixture(scope="module")
+def script() -> ModuleType:
+    return _load_script()
+
+
+@pytest.fixture(scope="module")
+def quick(script: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, str, Path]:
+    figures = tmp_path_factory.mktemp("figures")
+    report = script.run_all(None, runs=2, quick=True, jobs=2, fig_dir=figures, command="station bench --quick")
+    return report, script.render_markdown(report, script.machine_line()), figures
+
+
+def _overall(res: Any, method: str, metric: str) -> float:
+    return float(np.nanmedian(res.medians(method, metric)))
+
+
+def test_every_experiment_has_its_section_and_figure(quick: tuple[Any, str, Path]) -> None:
+    report, text, figures = quick
+    for name in EXPERIMENTS:
+        assert name in report.sections, name
+    for title in ("Increasing noise", "Increasing time delay", "sampling interval", "time-delay estimate",
+                  "Station rates", "Real data", "Speed", "claims hold"):  # fmt: skip
+        assert title in text
+    for fig in ("exp_noise", "exp_delay", "exp_interval", "exp_delay_error", "exp_realistic", "speed_scaling"):
+        path = figures / f"{fig}.png"
+        assert path.is_file() and 5_000 < path.stat().st_size < 200_000, fig
+        assert f"figures/{fig}.png" in text
+    # the method tables: one row per setting, one column per method
+    assert "| noise [mm] / [deg] | chess | refined | chess-linear | batch | ethz | true-offset |" in text
+    assert "fitted exponent" in text and "975 s" in text
+
+
+def test_tables_hold_every_method_for_every_setting(quick: tuple[Any, str, Path], script: ModuleType) -> None:
+    report = quick[0]
+    for name in ("noise", "delay", "interval", "realistic"):
+        res = report.results[name]
+        for m in script.METHODS:
+            ok = sum(len(v) for v in res.values[m]["rot_deg"])
+            failed = sum(res.failures[m])
+            assert ok + failed == 2 * len(res.experiment.settings), (name, m)
+            assert ok > 0, (name, m)
+
+
+def test_realistic_rates_rank_as_in_the_full_runs(quick: tuple[Any, str, Path]) -> None:
+    res = quick[0].results["realistic"]
+    for metric in ("rot_deg", "trans_mm"):
+        refined, linear = res.medians("refined", metric), res.medians("chess-linear", metric)
+        assert np.all(refined < linear), metric  # the refinement beats linear interpolation at every rate pair
+        assert _overall(res, "refined", metric) < 0.5 * _overall(res, "chess-linear", metric)
+        # knowing the true offset helps little: the offset estimate is that good
+        assert _overall(res, "true-offset", metric) <= 1.5 * _overall(res, "refined", metric)
+        # the correspondence-free method is far off when the rates differ (the paper's point)
+        assert np.all(res.medians("batch", metric) > 10 * res.medians("chess", metric))
+        assert _overall(res, "ethz", metric) > 2 * _overall(res, "refined", metric)
+
+
+def test_paper_experiments_rank_as_in_the_full_runs(quick: tuple[Any, str, Path]) -> None:
+    report = quick[0]
+    for name in ("noise", "delay", "interval"):
+        res = report.results[name]
+        for metric in ("rot_deg", "trans_mm"):
+            assert _overall(res, "refined", metric) < 0.5 * _overall(res, "chess", metric), (name, metric)
+            # The paper's claim is a ranking: linear interpolation beats Batch when the rates differ, in every
+            # setting (the full runs show it by 30x and more; the quick run's 2 runs per setting are noisier).
+            batch, linear = res.medians("batch", metric), res.medians("chess-linear", metric)
+            assert np.all(np.asarray(batch) > np.asarray(linear)), (name, metric, batch, linear)
+    # the time-offset estimate of the refinement is finer than the GCC peak of CHESS
+    res = report.results["delay"]
+    assert _overall(res, "refined", "offset_ms") < _overall(res, "chess", "offset_ms")
+
+
+def test_claims_section_states_the_numbers(quick: tuple[Any, str, Path]) -> None:
+    claims = quick[0].sections["claims"]
+    assert "CHESS better than linear interpolation" in claims
+    assert "Batch method when the rates differ" in claims
+    assert "ratio of medians" in claims
+
+
+def test_cli_writes_the_document(tmp_path: Path) -> None:
+    doc = tmp_path / "out" / "benchmarks.md"
+    assert main(["bench", "--quick", "--only", "real", "--doc", str(doc)]) == 0
+    text = doc.read_text(encoding="utf-8")
+    assert "## 6. Real data" in text and "station bench --quick --only real" in text
+
+
+def test_cli_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--runs", "0"]) == 1
+    assert "--runs must be at least 1, got 0" in capsys.readouterr().err
+    assert main(["bench", "--doc", str(tmp_path)]) == 1
+    assert "is a directory" in capsys.readouterr().err
+
+
+def test_station_and_script_accept_the_same_options(script: ModuleType) -> None:
+    import argparse
+
+    from station.commands import bench
+
+    a, b = argparse.ArgumentParser(), argparse.ArgumentParser()
+    bench.add_arguments(a)
+    script.add_arguments(b)
+    opts = {o for act in a._actions for o in act.option_strings} - {"--progress"}
+    assert opts == {o for act in b._actions for o in act.option_strings} - {"--verbose"}
+    assert tuple(bench.EXPERIMENTS) == tuple(script.EXPERIMENTS)
