@@ -11,6 +11,13 @@ that time mapped onto the host clock by :class:`drivers.clock.ClockMapper`; ``se
 counter of requested periods since open: it advances by one per packet and by the missed
 count over a gap, so ``seq`` differences minus one are the dropped packets.
 
+Polling is cheap on purpose: a poll is one ``getTimestamp()`` (the pose and joints are read only for a new
+packet, the connection is checked only after two periods without one), then ``time.sleep`` of a quarter period.
+Each gap is attributed in :meth:`URRTDEDriver.describe`: ``gaps_poller_late`` when this poller went longer than half a
+period between two polls (it may have missed the packets), ``gaps_upstream`` when it polled at least every half
+period and still missed them: they were in the client's state for less than that, arriving bunched (the client's
+receive thread, or the controller, was late).
+
 The pose is ``base_T_tcp`` as UR reports it: ``actual_TCP_pose = [x, y, z, rx, ry, rz]`` (m, rotation vector in
 rad, robot base frame), converted to ``quat_xyzw``; the rotation vector and the joint angles ``actual_q`` (rad)
 ride along in ``PosePayload.extra``.
@@ -52,6 +59,8 @@ class URRTDEDriver(Driver):
     reconnect_attempts : tries after the connection drops before :class:`DriverConnectionError` (default 3).
     reconnect_interval_s : pause between those tries (default 0.5).
     poll_factor : polls per robot period (default 4).
+    rt_priority : real-time (``SCHED_FIFO``) priority of the client's receive thread, 1..99, or 0 to leave the
+        scheduling alone (default 0; needs the privilege to set real-time priorities).
     """
 
     name = "ur_rtde"
@@ -67,6 +76,9 @@ class URRTDEDriver(Driver):
         self.reconnect_attempts = int(options.get("reconnect_attempts", 3))
         self.reconnect_interval_s = float(options.get("reconnect_interval_s", 0.5))
         poll_factor = float(options.get("poll_factor", 4.0))
+        self.rt_priority = int(options.get("rt_priority", 0))
+        if not 0 <= self.rt_priority <= 99:
+            raise DriverError(f"ur_rtde: rt_priority must be in 0..99, got {self.rt_priority}")
         if not 1.0 <= self.frequency <= 500.0:
             raise DriverError(f"ur_rtde: frequency must be in [1, 500] Hz, got {self.frequency}")
         if self.reconnect_attempts < 0 or self.reconnect_interval_s < 0 or self.connect_timeout_s <= 0:
@@ -83,6 +95,15 @@ class URRTDEDriver(Driver):
         self._seen_ts: float | None = None
         self._seq = -1
         self._warned_rate = False
+        self._reset_poll_stats()
+
+    def _reset_poll_stats(self) -> None:
+        self._last_packet = time.monotonic()
+        self._last_poll = math.inf  # the wait before the first read() after open is no poll gap
+        self._poll_gap_max = 0.0  # longest interval between two polls since the last packet, s
+        self._poll_gap_max_all = 0.0
+        self._gaps_poller_late = 0
+        self._gaps_upstream = 0
 
     # -- lifecycle -------------------------------------------------------------------------------------
     def _open(self) -> None:
@@ -96,7 +117,9 @@ class URRTDEDriver(Driver):
         variables = list(VARIABLES if self.joints else VARIABLES[:2])
         try:
             # (hostname, frequency, variables, verbose, use_upper_range_registers, rt_priority)
-            rtde = rtde_receive.RTDEReceiveInterface(self.host, self.frequency, variables, False, False, 0)
+            rtde = rtde_receive.RTDEReceiveInterface(
+                self.host, self.frequency, variables, False, False, self.rt_priority
+            )
         except RuntimeError as exc:
             raise DriverConnectionError(f"ur_rtde: could not start RTDE with {self.host}:{RTDE_PORT}: {exc}") from None
         if not rtde.isConnected():
@@ -106,6 +129,7 @@ class URRTDEDriver(Driver):
         self._clock = ClockMapper()
         self._last_ts = self._seen_ts = None
         self._seq = -1
+        self._reset_poll_stats()
         logger.info("ur_rtde: connected to %s:%d at %.0f Hz", self.host, RTDE_PORT, self.frequency)
 
     def _check_reachable(self) -> None:
@@ -154,27 +178,48 @@ class URRTDEDriver(Driver):
 
     # -- reading ---------------------------------------------------------------------------------------
     def _read(self, timeout_s: float) -> Sample | None:
+        # The hot loop: a poll is one getTimestamp() and one monotonic(); the pose is read only for a new
+        # packet, and the connection checked only after two periods without one.
         rtde = self._rtde
-        deadline = time.monotonic() + timeout_s
+        get_timestamp = rtde.getTimestamp
+        monotonic = time.monotonic
+        sleep = time.sleep
+        interval = self.poll_interval_s
+        stale_s = 2.0 / self.frequency
+        deadline = monotonic() + timeout_s
         while True:
-            if not rtde.isConnected():
-                self._reconnect()
+            now = monotonic()
+            poll_gap = now - self._last_poll
+            self._last_poll = now
+            if poll_gap > self._poll_gap_max:
+                self._poll_gap_max = poll_gap  # since the last packet; judges the next gap (_accept)
             try:
-                ts = rtde.getTimestamp()
-                pose = rtde.getActualTCPPose()
-                q = rtde.getActualQ() if self.joints else None
-                ts_after = rtde.getTimestamp()
+                ts = get_timestamp()
             except RuntimeError as exc:  # no state yet after a reconnect
                 logger.debug("ur_rtde: state not readable yet: %s", exc)
-                ts = ts_after = math.nan
-            host_ns = host_time_ns()
-            if ts == ts_after and ts != self._seen_ts:
+                ts = math.nan
+            if ts != self._seen_ts and ts == ts:  # a new packet (NaN: nothing readable)
+                host_ns = host_time_ns()
+                try:
+                    pose = rtde.getActualTCPPose()
+                    q = rtde.getActualQ() if self.joints else None
+                    ts_after = get_timestamp()
+                except RuntimeError as exc:
+                    logger.debug("ur_rtde: state not readable yet: %s", exc)
+                    ts_after = math.nan
+                if ts_after != ts:  # the next packet landed while reading: pose and time may differ, re-read
+                    continue
                 self._seen_ts = ts  # judge each packet once, however often it is polled
+                self._last_packet = now
                 if self._accept(ts):
                     return self._sample(ts, pose, q, host_ns)
-            if time.monotonic() >= deadline:
+            elif now - self._last_packet > stale_s and not rtde.isConnected():
+                self._reconnect()
+                self._last_packet = monotonic()
+                continue
+            if now >= deadline:
                 return None
-            time.sleep(self.poll_interval_s)
+            sleep(interval)
 
     def _accept(self, ts: float) -> bool:
         """Update gap statistics for a new controller timestamp ``ts``; False for a packet not to emit."""
@@ -201,7 +246,16 @@ class URRTDEDriver(Driver):
                 self.stats.gaps += 1
                 self.stats.dropped += missed
                 self._seq += missed
-                logger.debug("ur_rtde: gap of %.4f s (%d packets) at controller time %.3f s", step, missed, ts)
+                # Polled at least once a period throughout: the packets never reached the client's state (its
+                # receive thread or the controller was late); else this poller may have missed them.
+                if self._poll_gap_max > 0.5 * period:
+                    self._gaps_poller_late += 1
+                else:
+                    self._gaps_upstream += 1
+                logger.debug("ur_rtde: gap of %.4f s (%d packets) at controller time %.3f s, longest poll gap "
+                             "%.2f ms", step, missed, ts, 1e3 * self._poll_gap_max)  # fmt: skip
+        self._poll_gap_max_all = max(self._poll_gap_max_all, self._poll_gap_max)
+        self._poll_gap_max = 0.0
         self._last_ts = ts
         self._seq += 1
         return True
@@ -228,6 +282,10 @@ class URRTDEDriver(Driver):
             frequency_hz=self.frequency,
             variables=",".join(VARIABLES if self.joints else VARIABLES[:2]),
             stats=self.stats.as_dict(),
+            poll_interval_ms=1e3 * self.poll_interval_s,
+            poll_gap_max_ms=1e3 * self._poll_gap_max_all,
+            gaps_poller_late=self._gaps_poller_late,
+            gaps_upstream=self._gaps_upstream,
         )
         if self._last_ts is not None:
             info["clock_offset_ns"] = round(self._clock.offset_ns)

@@ -17,13 +17,9 @@ stamped ``s`` was taken at true time ``s - e_e``, which the hand stream stamps `
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import ipaddress
 import logging
-import os
 import platform
-import signal
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
@@ -121,6 +117,11 @@ class Station:
     metadata: dict[str, dict[str, Any]]
     world: World | None = None
     _twins: list[Any] = field(default_factory=list)
+
+    @property
+    def twins(self) -> tuple[Any, ...]:
+        """The running simulated devices (fake controllers, trackers), in start order; empty once closed."""
+        return tuple(self._twins)
 
     def close(self) -> None:
         """Stop the twins (drivers are closed by the recorder); harmless twice."""
@@ -288,32 +289,9 @@ def _start_ndi(config: StationConfig, device: DeviceConfig, world: World, statio
     return tracker.port
 
 
-def ur_world_with_parent_watch(
-    world_params: dict[str, Any], parent_pid: int, latency_s: float = 0.0
-) -> Callable[[Any], np.ndarray]:
-    """World factory of the fake UR controller process: the world's pose function, and die with the parent.
-
-    A recorder killed with ``kill -9`` cannot stop its twins; without this the controller process would keep
-    serving (and holding its address) forever. Linux ``PR_SET_PDEATHSIG`` kills it with its parent.
-    """
-    from station.sim_ur import ur_pose_function
-
-    _die_with_parent(parent_pid)
-    return ur_pose_function(world_params, latency_s)
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
-    except (OSError, AttributeError) as exc:  # not Linux: the controller outlives a killed recorder
-        log.debug("PR_SET_PDEATHSIG unavailable: %s", exc)
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
-        os._exit(1)
-
-
 def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:
     from drivers.sim.ur_controller import RTDE_PORT, FakeURController
+    from station.sim_ur import FACTORY as UR_WORLD_FACTORY
 
     assert config.sim is not None  # checked by the caller
     host = _sim_host(device, "127.0.0.1")
@@ -324,14 +302,19 @@ def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World, st
         )
     frequency = float(device.options.get("frequency", 500.0))
     try:
+        # The controller process dies with this one (FakeURController's die_with_parent): a recorder killed with
+        # kill -9 cannot stop its twins, and the controller would keep serving and holding its address.
         controller = FakeURController(
             host,
             RTDE_PORT,
             frequency,
-            world_factory="station.simstation:ur_world_with_parent_watch",
-            world_args={"world_params": world.to_params(), "parent_pid": os.getpid()},
+            world_factory=UR_WORLD_FACTORY,
+            world_args={"world_params": world.to_params()},
             latency_s=config.sim.hand.latency_s,
             timestamp_origin_s=config.sim.hand.clock_offset_s,
+            die_with_parent=True,
+            # the client's real-time priority, if asked for, also goes to the twin of the hard real-time controller
+            rt_priority=int(device.options.get("rt_priority", 0)),
         ).start()
     except DriverError as exc:
         raise StationError(f"device '{device.name}': fake UR controller on {host} did not start: {exc}") from None
@@ -371,6 +354,9 @@ def _sim_camera_options(config: StationConfig, device: DeviceConfig, world: Worl
         "marker_length_m": target.marker_length_m,
         "dictionary": target.dictionary,
         "seed": int(device.options.get("seed", config.sim.seed)),
+        # Render in a worker process: rendering in a thread here competes for the GIL and a core with the
+        # polling drivers (ur_rtde loses a packet whenever its poller is 2 ms late).
+        "render_process": bool(device.options.get("render_process", True)),
     }
     if eye.K is not None:
         options["K"] = np.array(eye.K, dtype=np.float64)

@@ -224,7 +224,7 @@ class BoardRenderer:
     # -- geometry ----------------------------------------------------------------------------------------
     def board_homography(self, eye_T_target: ArrayLike) -> FloatArray:
         """Homography (3, 3) from board-plane metres (x, y, 1) to final image pixels (ideal pinhole)."""
-        pose = _as_pose(eye_T_target)
+        pose = as_pose(eye_T_target)
         return self.K @ pose[:3, [0, 1, 3]]
 
     def _texture_homography(self, plane_H: FloatArray, level: int) -> FloatArray:
@@ -269,7 +269,7 @@ class BoardRenderer:
 
         Returns (H, W) uint8, or (H, W, 3) BGR when ``color`` is set.
         """
-        pose = _as_pose(eye_T_target)
+        pose = as_pose(eye_T_target)
         frame = np.full((self.height, self.width), self.background, np.uint8)
         outline = self._visible_outline(pose)
         if outline is not None:
@@ -418,7 +418,9 @@ def _u8(image: Any) -> ImageU8:
     return np.asarray(image, dtype=np.uint8)
 
 
-def _as_pose(eye_T_target: ArrayLike) -> FloatArray:
+def as_pose(eye_T_target: ArrayLike) -> FloatArray:
+    """``eye_T_target`` as a float64 (4, 4) array (16 values in any shape are accepted); ``ValueError`` unless
+    it is finite."""
     pose = np.asarray(eye_T_target, dtype=np.float64)
     if pose.size == 16:
         pose = pose.reshape(4, 4)

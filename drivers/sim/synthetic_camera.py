@@ -3,10 +3,20 @@
 Frames tick on the camera's own clock, ``device_ns = device_offset + k / fps``, which runs ``drift_ppm`` fast
 relative to the host clock. Frame ``k`` is exposed at the host instant its device tick corresponds to (its
 ``stamp_ns``), rendered from ``pose_at(stamp_ns / 1e9)`` and delivered ``latency_s`` later (``host_ns``), or when
-rendering finished if that is later. A render thread keeps to the frame clock; when it falls behind it skips to
+rendering finished if that is later. A clock thread keeps to the frame clock; when it falls behind it skips to
 the newest frame and counts the skipped ones as dropped. Delivered frames wait in a bounded queue; when the
 consumer is slow the oldest are dropped and counted. Dropped frames leave gaps in ``seq``; nothing is delayed
-silently.
+silently. ``stats.dropped`` counts the frames missing between two frames read, when the later one is read (as
+the robot drivers count packets); frames lost before the first read (the camera runs from ``open``, the queue
+keeps the newest) are ``dropped_before_first_read`` in :meth:`SyntheticCameraDriver.describe`, and its
+``render_dropped`` / ``queue_dropped`` count every lost frame by cause, also before the first read and after the
+last.
+
+Rendering happens in the clock thread (``render_process=False``, the default) or in a worker process
+(``render_process=True``, :mod:`drivers.sim.render_worker`; the station's choice): the thread evaluates the pose
+at each capture instant and sends it to the worker, which renders and JPEG-encodes the frame off this process's
+GIL and CPU share. At most ``max_in_flight`` frames wait for the worker; a frame due while that many are pending
+is dropped and counted like a frame the thread was too late for.
 """
 
 from __future__ import annotations
@@ -24,7 +34,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from drivers.base import Driver, ImagePayload, Sample, host_time_ns
 from drivers.errors import DriverError, DriverIOError
-from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, default_intrinsics, encode_jpeg
+from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, as_pose, default_intrinsics, encode_jpeg
+from drivers.sim.render_worker import RenderParams, RenderWorker
 
 logger = logging.getLogger(__name__)
 
@@ -65,6 +76,11 @@ class SyntheticCameraDriver(Driver):
     queue_size : delivered frames kept for the consumer before the oldest are dropped (4).
     seed : seed of the noise generator (0).
     frame_id : ``"camera"``.
+    render_process : render and encode in a worker process instead of a thread of this process (False).
+    max_in_flight : frames the worker may have pending before a due frame is dropped (3, process mode).
+    start_timeout_s : how long :meth:`open` waits for the worker process to be ready (20 s).
+    render_nice : niceness of the worker process, 0..19 (10: it yields the CPU to the robot link at once).
+    render_threads : OpenCV threads of the worker process (1).
     """
 
     name = "sim_camera"
@@ -92,6 +108,17 @@ class SyntheticCameraDriver(Driver):
         self.jpeg_quality = int(o.pop("jpeg_quality", 90))
         self.queue_size = int(o.pop("queue_size", 4))
         self.frame_id = str(o.pop("frame_id", "camera"))
+        self.render_process = bool(o.pop("render_process", False))
+        self.max_in_flight = int(o.pop("max_in_flight", 3))
+        self.start_timeout_s = float(o.pop("start_timeout_s", 20.0))
+        render_nice = int(o.pop("render_nice", 10))
+        render_threads = int(o.pop("render_threads", 1))
+        if self.max_in_flight < 1 or not self.start_timeout_s > 0 or not 0 <= render_nice <= 19 or render_threads < 1:
+            raise DriverError(
+                f"sim_camera: need max_in_flight >= 1, start_timeout_s > 0, 0 <= render_nice <= 19 and "
+                f"render_threads >= 1, got {self.max_in_flight}, {self.start_timeout_s}, {render_nice}, "
+                f"{render_threads}"
+            )
         if self.latency_s < 0 or abs(self.drift_ppm) > 1e4 or self.queue_size < 1 or not 1 <= self.jpeg_quality <= 100:
             raise DriverError(
                 f"sim_camera: need latency_s >= 0, |drift_ppm| <= 1e4, queue_size >= 1, 1 <= jpeg_quality <= 100; got"
@@ -120,11 +147,15 @@ class SyntheticCameraDriver(Driver):
             render_opts = {k: o.pop(k) for k in render_keys if k in o}
             if o:
                 raise DriverError(f"sim_camera: unknown options {sorted(o)}")
-            self._renderer = BoardRenderer(
-                self.spec, self.K, self.width, self.height, self.D, rng=np.random.default_rng(seed), **render_opts
-            )
+            self._params = RenderParams(
+                self.spec, self.K, self.D, self.width, self.height, self.jpeg_quality, seed, render_opts,
+                render_nice, render_threads,
+            )  # fmt: skip
+            # Built here in both modes: creating the driver checks every option; the worker rebuilds it.
+            renderer: BoardRenderer | None = self._params.build()
         except ValueError as exc:
             raise DriverError(f"sim_camera: {exc}") from exc
+        self._renderer = None if self.render_process else renderer
         self._cond = threading.Condition()
         self._frames: deque[_Frame] = deque()
         self._stop = threading.Event()
@@ -132,8 +163,16 @@ class SyntheticCameraDriver(Driver):
         self._error: BaseException | None = None
         self._render_dropped = 0
         self._queue_dropped = 0
+        self._last_read_seq: int | None = None  # seq of the last frame read (None: nothing read since open)
+        self._dropped_before_read = 0
         self._host_open_ns = 0
         self._device_open_ns = 0
+        self._ready = threading.Event()
+        self._start_error: DriverError | None = None
+        self._worker_pid: int | None = None
+        self._worker_cpu_s: float | None = None
+        self._worker_render_s = 0.0
+        self._worker_frames = 0
 
     # -- metadata --------------------------------------------------------------------------------------
     def intrinsics(self) -> tuple[NDArray[np.float64], NDArray[np.float64], int, int]:
@@ -160,8 +199,22 @@ class SyntheticCameraDriver(Driver):
             board=self.board_spec(),
             render_dropped=self._render_dropped,
             queue_dropped=self._queue_dropped,
+            dropped_before_first_read=self._dropped_before_read,
+            render_process=self.render_process,
         )
+        if self.render_process:
+            info.update(
+                max_in_flight=self.max_in_flight,
+                worker_pid=self._worker_pid,
+                worker_cpu_s=self._worker_cpu_s,
+                worker_render_ms_mean=1e3 * self._worker_render_s / max(self._worker_frames, 1),
+            )
         return info
+
+    @property
+    def worker_pid(self) -> int | None:
+        """Process id of the render worker while open in process mode, else None."""
+        return self._worker_pid
 
     # -- the camera clock ------------------------------------------------------------------------------
     def _device_tick_ns(self, k: int) -> int:
@@ -181,15 +234,33 @@ class SyntheticCameraDriver(Driver):
         self._stop.clear()
         self._frames.clear()
         self._error = None
-        self._host_open_ns = host_time_ns()
         self._device_open_ns = round(self.device_offset_s * 1e9)
-        self._thread = threading.Thread(target=self._run, name=f"{self.name}-render", daemon=True)
-        self._thread.start()
+        self._ready.clear()
+        self._last_read_seq = None
+        self._dropped_before_read = 0
+        self._start_error = None
+        self._worker_pid = self._worker_cpu_s = None
+        if self.render_process:
+            # The clock thread starts and owns the worker: on Linux the worker dies with the thread that
+            # started it, and this one lives exactly as long as the worker is needed.
+            self._thread = threading.Thread(target=self._run_process, name=f"{self.name}-clock", daemon=True)
+            self._thread.start()
+            if not self._ready.wait(self.start_timeout_s + 5.0) or self._start_error is not None:
+                error = self._start_error or DriverError(
+                    f"sim_camera: render worker not started within {self.start_timeout_s + 5.0:.1f} s"
+                )
+                self._close()
+                raise error
+        else:
+            self._host_open_ns = host_time_ns()
+            self._thread = threading.Thread(target=self._run, name=f"{self.name}-render", daemon=True)
+            self._thread.start()
         logger.info(
-            "sim_camera: %dx%d at %.3f fps, latency %.3f s, drift %.1f ppm, board %s",
+            "sim_camera: %dx%d at %.3f fps (rendering in a %s), latency %.3f s, drift %.1f ppm, board %s",
             self.width,
             self.height,
             self.fps,
+            "worker process" if self.render_process else "thread",
             self.latency_s,
             self.drift_ppm,
             self.spec,
@@ -207,37 +278,107 @@ class SyntheticCameraDriver(Driver):
         with self._cond:
             self._frames.clear()
 
-    # -- the render thread -----------------------------------------------------------------------------
+    # -- the clock thread ------------------------------------------------------------------------------
+    def _skip_to_newest(self, k: int, now_ns: int) -> int:
+        """Frame index to produce next at ``now_ns``: ``k``, or the newest exposed frame when ``k + 1`` is due
+        already (the frames in between are counted as dropped)."""
+        if now_ns <= self._host_of_device(self._device_tick_ns(k + 1)):
+            return k
+        newest = self._latest_frame_at(now_ns)
+        if newest <= k:
+            return k
+        self._count_render_drops(newest - k)
+        logger.debug("sim_camera: fell behind the frame clock, skipped frames %d..%d", k, newest - 1)
+        return newest
+
+    def _count_render_drops(self, n: int) -> None:
+        with self._cond:
+            self._render_dropped += n
+
+    def _fail(self, exc: BaseException) -> None:
+        with self._cond:
+            self._error = exc
+            self._cond.notify_all()
+
+    def _pose_and_gain(self, capture_ns: int) -> tuple[NDArray[np.float64], float]:
+        pose = as_pose(self._pose_at(capture_ns / 1e9))
+        gain = 1.0 if self._gain_at is None else float(self._gain_at((capture_ns - self._host_open_ns) / 1e9))
+        return pose, gain
+
     def _run(self) -> None:
+        """Thread mode: render each frame here at its capture instant."""
         k = 0
+        renderer = self._renderer or self._params.build()
         try:
             while not self._stop.is_set():
-                capture_ns = self._host_of_device(self._device_tick_ns(k))
                 now = host_time_ns()
-                if now > self._host_of_device(self._device_tick_ns(k + 1)):
-                    newest = self._latest_frame_at(now)
-                    if newest > k:  # too late for frame k and more: skip to the newest frame
-                        with self._cond:
-                            self._render_dropped += newest - k
-                            self.stats.dropped += newest - k
-                        logger.debug("sim_camera: rendering fell behind, skipped frames %d..%d", k, newest - 1)
-                        k = newest
-                        capture_ns = self._host_of_device(self._device_tick_ns(k))
-                elif capture_ns > now and self._stop.wait((capture_ns - now) / 1e9):
+                k = self._skip_to_newest(k, now)
+                capture_ns = self._host_of_device(self._device_tick_ns(k))
+                if capture_ns > now and self._stop.wait((capture_ns - now) / 1e9):
                     break
-                self._emit(k, capture_ns)
+                pose, gain = self._pose_and_gain(capture_ns)
+                data = encode_jpeg(renderer.render(pose, gain), self.jpeg_quality)
+                self._deliver(k, capture_ns, data)
                 k += 1
         except Exception as exc:  # shown to the reader by read(), never swallowed
             logger.exception("sim_camera: render thread failed")
-            with self._cond:
-                self._error = exc
-                self._cond.notify_all()
+            self._fail(exc)
 
-    def _emit(self, k: int, capture_ns: int) -> None:
-        pose = np.asarray(self._pose_at(capture_ns / 1e9), dtype=np.float64)
-        gain = 1.0 if self._gain_at is None else float(self._gain_at((capture_ns - self._host_open_ns) / 1e9))
-        image = self._renderer.render(pose, gain)
-        data = encode_jpeg(image, self.jpeg_quality)
+    def _run_process(self) -> None:
+        """Process mode: start the worker, then send it each frame's pose at its capture instant and collect."""
+        worker = RenderWorker(self._params, name=f"{self.name}-render")
+        try:
+            worker.start(self.start_timeout_s)
+        except Exception as exc:  # open() raises it; anything else would leave open() waiting
+            self._start_error = exc if isinstance(exc, DriverError) else DriverError(f"sim_camera: {exc!r}")
+            self._ready.set()
+            return
+        self._worker_pid = worker.pid
+        self._host_open_ns = host_time_ns()  # the frame clock starts once the worker can render
+        self._ready.set()
+        pending: deque[tuple[int, int]] = deque()  # (index, capture_ns) sent to the worker, oldest first
+        k = 0
+        try:
+            while not self._stop.is_set():
+                now = host_time_ns()
+                k = self._skip_to_newest(k, now)
+                capture_ns = self._host_of_device(self._device_tick_ns(k))
+                if capture_ns > now:  # wait for the capture instant, collecting finished frames meanwhile
+                    if worker.poll(min((capture_ns - now) / 1e9, 0.05)):
+                        self._collect(worker, pending)
+                    continue
+                if len(pending) >= self.max_in_flight:  # the worker is behind: frame k is lost, and counted
+                    self._count_render_drops(1)
+                    logger.debug("sim_camera: %d frames pending in the render worker, dropped frame %d",
+                                 len(pending), k)  # fmt: skip
+                else:
+                    pose, gain = self._pose_and_gain(capture_ns)
+                    worker.submit(k, pose, gain)
+                    pending.append((k, capture_ns))
+                k += 1
+        except Exception as exc:  # worker errors and bugs alike: shown to the reader by read()
+            logger.error("sim_camera: rendering in the worker process failed: %s", exc)
+            self._fail(exc)
+        finally:
+            worker.stop()
+            self._worker_cpu_s = worker.cpu_s
+            self._worker_pid = None
+
+    def _collect(self, worker: RenderWorker, pending: deque[tuple[int, int]]) -> None:
+        """Take every frame the worker has finished (without waiting)."""
+        while True:
+            index, data, render_ns = worker.receive()
+            if not pending or pending[0][0] != index:
+                expected = pending[0][0] if pending else None
+                raise DriverIOError(f"sim_camera: render worker returned frame {index}, expected {expected}")
+            _, capture_ns = pending.popleft()
+            self._worker_render_s += render_ns / 1e9
+            self._worker_frames += 1
+            self._deliver(index, capture_ns, data)
+            if not worker.poll(0.0):
+                return
+
+    def _deliver(self, k: int, capture_ns: int, data: bytes) -> None:
         deliver_ns = max(capture_ns + round(self.latency_s * 1e9), host_time_ns())
         frame = _Frame(k, capture_ns, self._device_tick_ns(k), deliver_ns, data)
         with self._cond:
@@ -252,7 +393,6 @@ class SyntheticCameraDriver(Driver):
             self._frames.popleft()
             delivered -= 1
             self._queue_dropped += 1
-            self.stats.dropped += 1
 
     # -- reading ---------------------------------------------------------------------------------------
     def _read(self, timeout_s: float) -> Sample | None:
@@ -260,13 +400,20 @@ class SyntheticCameraDriver(Driver):
         with self._cond:
             while True:
                 if self._error is not None:
-                    raise DriverIOError(f"sim_camera: render thread failed: {self._error!r}") from self._error
+                    if isinstance(self._error, DriverIOError):
+                        raise DriverIOError(str(self._error)) from self._error
+                    raise DriverIOError(f"sim_camera: rendering failed: {self._error!r}") from self._error
                 if self._stop.is_set():
                     raise DriverError("sim_camera: closed while a read() was waiting")
                 now = host_time_ns()
                 self._drop_stale(now)
                 if self._frames and self._frames[0].deliver_ns <= now:
                     frame = self._frames.popleft()
+                    if self._last_read_seq is None:
+                        self._dropped_before_read = frame.seq
+                    else:
+                        self.stats.dropped += frame.seq - self._last_read_seq - 1
+                    self._last_read_seq = frame.seq
                     break
                 wake_ns = deadline_ns if not self._frames else min(deadline_ns, self._frames[0].deliver_ns)
                 if now >= deadline_ns:

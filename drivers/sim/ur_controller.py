@@ -30,13 +30,18 @@ including ``timestamp_origin_s``), each fires once. Clients requesting a rate be
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import dataclasses
 import importlib
 import ipaddress
 import logging
 import math
 import multiprocessing
 import multiprocessing.connection
+import os
 import select
+import signal
 import socket
 import time
 from collections.abc import Callable, Sequence
@@ -70,6 +75,9 @@ _STATUS_VALUES: dict[str, Any] = {
     "joint_temperatures": (30.0,) * 6,
 }
 _POSE_VARIABLES = ("actual_TCP_pose", "target_TCP_pose")
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+#: seconds between checks that the parent process still lives (when the death signal is unavailable)
+_PARENT_CHECK_S = 0.25
 _JOINT_VARIABLES = ("actual_q", "target_q")
 
 
@@ -105,6 +113,8 @@ class ControllerConfig:
     latency_s: float = 0.0
     version: rp.ControllerVersion | None = None  # default: 5.11 at 500 Hz (e-Series), 3.15 below (CB3)
     log_level: int = logging.WARNING  # of the child process (stderr)
+    parent_pid: int | None = None  # die with this process (see die_with_parent); None: outlive it
+    rt_priority: int = 0  # SCHED_FIFO priority of the process (a real controller is hard real-time); 0: off
 
     def controller_version(self) -> rp.ControllerVersion:
         if self.version is not None:
@@ -120,6 +130,44 @@ def check_loopback(address: str) -> None:
         raise DriverConnectionError(f"fake UR controller address {address!r} is not an IP address") from None
     if ip.version != 4 or not ip.is_loopback:
         raise DriverConnectionError(f"fake UR controller serves loopback only (127.0.0.0/8), got {address}")
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Make the calling (child) process die with its parent ``parent_pid``, even after ``kill -9`` of the parent.
+
+    Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)``: the kernel kills this process when the parent goes. The kernel
+    counts the parent *thread* that started this process, so start children from a thread that outlives them
+    (the main thread, or a thread owning the child). Also ignores ``SIGINT``: a Ctrl-C in the terminal reaches
+    the whole process group, and the parent decides when its children stop. Elsewhere the signal part is
+    unavailable; callers that loop should also compare ``os.getppid()`` with ``parent_pid`` now and then.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+            logger.debug("PR_SET_PDEATHSIG failed: errno %d", ctypes.get_errno())
+    except (OSError, AttributeError) as exc:  # not Linux: the child outlives a killed parent until it notices
+        logger.debug("PR_SET_PDEATHSIG unavailable: %s", exc)
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def set_realtime_priority(priority: int, what: str) -> bool:
+    """Give the calling thread ``SCHED_FIFO`` priority ``priority`` (1..99); False, with a warning, if not allowed.
+
+    Linux applies it to the calling thread only (the process's main thread when called at its start).
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:  # no privilege, or not Linux
+        logger.warning("%s: cannot set real-time priority %d: %s", what, priority, exc)
+        return False
+    return True
+
+
+def parent_alive(parent_pid: int | None) -> bool:
+    """False once the process ``parent_pid`` that started this one has gone (this one was re-parented)."""
+    return parent_pid is None or os.getppid() == parent_pid
 
 
 def static_pose_function(
@@ -198,12 +246,19 @@ class _Server:
     def run(self, stop: Any) -> None:
         k = 0
         last_send = -math.inf
+        parent_pid = self.config.parent_pid
+        next_parent_check = -math.inf
         while not stop.is_set():
             nominal = self.start_mono + k * self.period_s
             # Catch up after a scheduling hiccup by sending at half-period spacing, never in a burst: the client
             # keeps only the newest of back-to-back packages, which a hard real-time controller never causes.
             deadline = max(nominal, last_send + 0.5 * self.period_s)
             now = time.monotonic()
+            if now >= next_parent_check:
+                next_parent_check = now + _PARENT_CHECK_S
+                if not parent_alive(parent_pid):
+                    logger.warning("parent process %s is gone; stopping", parent_pid)
+                    return
             if now >= deadline:
                 lag = int((now - nominal) / self.period_s)
                 if lag > self.MAX_LAG_TICKS:
@@ -400,6 +455,10 @@ class _Server:
 def _serve(config: ControllerConfig, stop: Any, conn: multiprocessing.connection.Connection) -> None:
     """Child-process entry point: listen, report readiness (or the error) through ``conn``, serve until ``stop``."""
     logging.basicConfig(level=config.log_level, format="%(asctime)s fake-ur %(levelname)s %(message)s")
+    if config.parent_pid is not None:
+        die_with_parent(config.parent_pid)
+    if config.rt_priority > 0:
+        set_realtime_priority(config.rt_priority, "fake UR controller")
     listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     try:
         listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -418,7 +477,10 @@ def _serve(config: ControllerConfig, stop: Any, conn: multiprocessing.connection
     finally:
         server.close()
         listener.close()
-        conn.send(("stats", {**server.stats, "cpu_ms": round(time.process_time() * 1e3)}))
+        try:
+            conn.send(("stats", {**server.stats, "cpu_ms": round(time.process_time() * 1e3)}))
+        except OSError:  # the parent is gone
+            pass
         conn.close()
 
 
@@ -438,6 +500,12 @@ class FakeURController:
     latency_s : age of the pose when it is sent.
     version : controller version to report (default 5.11 at >125 Hz, else 3.15).
     ready_timeout_s : how long :meth:`start` waits for the port to listen.
+    die_with_parent : the controller process dies with the process that started it, even after ``kill -9``
+        (:func:`die_with_parent`; call :meth:`start` from a thread that outlives the controller, e.g. the main
+        thread). Default True.
+    rt_priority : ``SCHED_FIFO`` priority of the controller process, 1..99 (0, the default: normal scheduling).
+        The real controller is a hard real-time machine; on a loaded host the simulated one is late without it.
+        Needs the privilege; without it the controller runs normally and logs a warning.
     """
 
     def __init__(
@@ -453,8 +521,12 @@ class FakeURController:
         version: rp.ControllerVersion | None = None,
         ready_timeout_s: float = 20.0,
         log_level: int = logging.WARNING,
+        die_with_parent: bool = True,
+        rt_priority: int = 0,
     ) -> None:
         check_loopback(address)
+        if not 0 <= rt_priority <= 99:
+            raise DriverError(f"fake UR controller rt_priority must be in 0..99, got {rt_priority}")
         if not 1.0 <= frequency_hz <= 1000.0:
             raise DriverError(f"fake UR controller frequency must be in [1, 1000] Hz, got {frequency_hz}")
         if latency_s < 0 or not math.isfinite(timestamp_origin_s):
@@ -464,6 +536,8 @@ class FakeURController:
             float(timestamp_origin_s), float(latency_s), version, log_level,
         )  # fmt: skip
         self.ready_timeout_s = ready_timeout_s
+        self.die_with_parent = bool(die_with_parent)
+        self.rt_priority = int(rt_priority)
         self.start_host_ns: int | None = None
         self.stats: dict[str, int] = {}
         self._process: Any = None
@@ -479,6 +553,11 @@ class FakeURController:
         return self.config.port
 
     @property
+    def pid(self) -> int | None:
+        """Process id of the controller process while started, else None."""
+        return None if self._process is None else self._process.pid
+
+    @property
     def is_alive(self) -> bool:
         return self._process is not None and self._process.is_alive()
 
@@ -490,8 +569,11 @@ class FakeURController:
         parent_conn, child_conn = ctx.Pipe(duplex=False)
         self._stop = ctx.Event()
         self._conn = parent_conn
+        config = dataclasses.replace(
+            self.config, parent_pid=os.getpid() if self.die_with_parent else None, rt_priority=self.rt_priority
+        )
         self._process = ctx.Process(
-            target=_serve, args=(self.config, self._stop, child_conn), name=f"fake-ur-{self.address}", daemon=True
+            target=_serve, args=(config, self._stop, child_conn), name=f"fake-ur-{self.address}", daemon=True
         )
         self._process.start()
         child_conn.close()

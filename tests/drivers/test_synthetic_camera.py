@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,7 +18,11 @@ from drivers import registry
 from drivers.base import Driver, Sample
 from drivers.errors import DriverError, DriverIOError
 from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, default_intrinsics, encode_jpeg
+from drivers.sim.render_worker import RenderParams, RenderWorker
 from drivers.sim.synthetic_camera import SyntheticCameraDriver
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+MODES = pytest.mark.parametrize("render_process", [False, True], ids=["thread", "process"])
 
 SPEC = CharucoSpec()
 CENTER = np.array([0.12, 0.09, 0.0])  # middle of the default 240 x 180 mm board
@@ -162,11 +171,13 @@ def read_for(driver: Driver, duration_s: float) -> list[Sample]:
     return samples
 
 
-def test_frames_at_the_set_rate_stamped_at_capture_and_delivered_after_the_latency() -> None:
+@MODES
+def test_frames_at_the_set_rate_stamped_at_capture_and_delivered_after_the_latency(render_process: bool) -> None:
     pose_at = RecordingPose()
     driver = registry.create(
-        "sim_camera", pose_at=pose_at, width=640, height=480, fps=30.0, latency_s=0.06, drift_ppm=200.0
-    )
+        "sim_camera", pose_at=pose_at, width=640, height=480, fps=30.0, latency_s=0.06, drift_ppm=200.0,
+        render_process=render_process,
+    )  # fmt: skip
     with driver:
         samples = read_for(driver, 1.5)
     assert not driver.is_open
@@ -200,9 +211,11 @@ def test_frames_at_the_set_rate_stamped_at_capture_and_delivered_after_the_laten
     assert errors[0.0] < 0.3 and errors[0.0] < min(errors[-2 / 30], errors[2 / 30])
 
 
-def test_slow_consumer_drops_the_oldest_frames_and_counts_them() -> None:
+@MODES
+def test_slow_consumer_drops_the_oldest_frames_and_counts_them(render_process: bool) -> None:
     pose_at = RecordingPose()
-    with SyntheticCameraDriver(pose_at=pose_at, width=320, height=240, fps=60.0, latency_s=0.0, queue_size=2) as d:
+    with SyntheticCameraDriver(pose_at=pose_at, width=320, height=240, fps=60.0, latency_s=0.0, queue_size=2,
+                               render_process=render_process) as d:  # fmt: skip
         first = d.read(1.0)
         time.sleep(0.3)  # about 18 frames arrive, 2 are kept
         after = d.read(1.0)
@@ -210,8 +223,8 @@ def test_slow_consumer_drops_the_oldest_frames_and_counts_them() -> None:
         info = d.describe()
     gap = after.seq - first.seq - 1
     assert gap >= 10
-    assert gap <= dropped <= gap + 2  # every lost frame is counted (a frame may drop between the two lines)
-    assert info["queue_dropped"] >= 10
+    assert dropped == gap  # every lost frame is counted, when the next one is read
+    assert info["queue_dropped"] >= gap
 
 
 def test_rendering_that_cannot_keep_up_drops_frames() -> None:
@@ -254,13 +267,144 @@ def test_metadata_and_option_errors() -> None:
         SyntheticCameraDriver(pose_at=RecordingPose(), squares_x=20, squares_y=20)
 
 
-def test_a_failing_pose_callable_surfaces_in_read() -> None:
+@MODES
+def test_a_failing_pose_callable_surfaces_in_read(render_process: bool) -> None:
     def broken(t_s: float) -> np.ndarray:
         return np.eye(3)
 
-    with SyntheticCameraDriver(pose_at=broken, width=160, height=120) as driver:
+    with SyntheticCameraDriver(pose_at=broken, width=160, height=120, render_process=render_process) as driver:
         with pytest.raises(DriverIOError, match="eye_T_target must be a finite"):
             driver.read(1.0)
+
+
+@MODES
+def test_frames_lost_before_the_first_read_are_not_stream_drops(render_process: bool) -> None:
+    with SyntheticCameraDriver(pose_at=RecordingPose(), width=160, height=120, fps=60.0, latency_s=0.0,
+                               queue_size=3, render_process=render_process) as driver:  # fmt: skip
+        time.sleep(0.4)  # about 24 frames, the newest 3 kept
+        first = driver.read(1.0)
+        dropped_at_first = driver.stats.dropped
+        info = driver.describe()
+    assert first.seq >= 8
+    assert dropped_at_first == 0
+    assert info["dropped_before_first_read"] == first.seq  # every older frame, and none counted twice
+
+
+# -- rendering in a worker process -------------------------------------------------------------------------
+def test_process_mode_renders_off_this_process_and_reports_the_worker() -> None:
+    pose_at = RecordingPose()
+    with SyntheticCameraDriver(pose_at=pose_at, width=320, height=240, fps=30.0, render_process=True) as driver:
+        pid = driver.worker_pid
+        assert pid is not None and pid != os.getpid()
+        samples = [driver.read(1.0) for _ in range(6)]
+    info = driver.describe()
+    assert driver.worker_pid is None  # stopped with the driver
+    assert info["render_process"] is True and info["worker_cpu_s"] > 0 and info["worker_render_ms_mean"] > 0
+    # the pose of each frame is evaluated here, at its capture instant (pose_at never crosses the process)
+    asked = np.array(pose_at.times_s)
+    assert all(np.min(np.abs(asked - s.stamp_ns / 1e9)) < 1e-6 for s in samples)
+
+
+def test_process_mode_counts_the_frames_a_slow_worker_cannot_take() -> None:
+    # 1280 x 720 at 4x supersampling takes several 5 ms frame periods in the worker: with at most one frame
+    # pending, the frames due meanwhile are dropped and counted, never queued up and delivered late.
+    with SyntheticCameraDriver(pose_at=RecordingPose(), fps=200.0, supersample=4, latency_s=0.0, max_in_flight=1,
+                               render_process=True) as driver:  # fmt: skip
+        samples = [driver.read(2.0) for _ in range(8)]
+        dropped = driver.stats.dropped
+        info = driver.describe()
+    steps = np.diff([s.seq for s in samples])
+    assert np.all(steps >= 2)
+    gaps = int(np.sum(steps - 1))
+    assert dropped == gaps
+    assert info["queue_dropped"] == 0 and info["render_dropped"] >= gaps  # and the frames after the last read
+    assert all(s.host_ns >= s.stamp_ns for s in samples)
+    image = cv2.imdecode(np.frombuffer(samples[-1].payload.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert image is not None and image.shape == (720, 1280)
+
+
+def test_a_killed_worker_surfaces_in_read() -> None:
+    driver = SyntheticCameraDriver(pose_at=RecordingPose(), width=160, height=120, render_process=True)
+    with driver:
+        driver.read(1.0)
+        assert driver.worker_pid is not None
+        os.kill(driver.worker_pid, signal.SIGKILL)
+        with pytest.raises(DriverIOError, match=r"render worker exited \(exit code -9\)"):
+            for _ in range(20):
+                driver.read(1.0)
+    assert not driver.is_open
+
+
+def _params(**options: object) -> RenderParams:
+    return RenderParams(SPEC, default_intrinsics(160, 120), np.zeros(5), 160, 120, options=dict(options))
+
+
+def test_worker_errors_surface_as_driver_errors() -> None:
+    with pytest.raises(DriverError, match=r"render worker did not start: ValueError: supersample must be in 1\.\.8"):
+        RenderWorker(_params(supersample=9)).start()
+    worker = RenderWorker(_params()).start()
+    try:
+        worker.submit(0, look_at_board(np.zeros(3), 0.4), 1.0)
+        assert worker.poll(10.0)
+        index, data, render_ns = worker.receive()
+        assert index == 0 and data[:2] == b"\xff\xd8" and render_ns > 0
+        bad = np.full((4, 4), np.nan)  # the driver checks poses first; the worker must still fail cleanly
+        worker.submit(1, bad, 1.0)
+        assert worker.poll(10.0)
+        with pytest.raises(DriverIOError, match="render worker failed: ValueError: eye_T_target must be a finite"):
+            worker.receive()
+    finally:
+        worker.stop()
+        worker.stop()  # harmless twice
+
+
+_ORPHAN = """
+import sys, time
+import numpy as np
+from drivers.sim.synthetic_camera import SyntheticCameraDriver
+
+def pose_at(t_s):
+    pose = np.eye(4)
+    pose[:3, 3] = (-0.12, -0.09, 0.4)
+    return pose
+
+if __name__ == "__main__":
+    driver = SyntheticCameraDriver(pose_at=pose_at, width=160, height=120, render_process=True)
+    driver.open()
+    print(driver.worker_pid, flush=True)
+    time.sleep(60)
+"""
+
+
+def process_gone(pid: int) -> bool:
+    """True when ``pid`` no longer runs (exited, or a zombie nobody reaped)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
+def test_the_worker_dies_with_a_killed_parent() -> None:
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN], cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE,
+                              text=True)  # fmt: skip
+    try:
+        assert parent.stdout is not None
+        worker_pid = int(parent.stdout.readline())
+        assert not process_gone(worker_pid)
+    finally:
+        parent.kill()  # kill -9: no cleanup runs in the parent
+        parent.wait(10.0)
+        if parent.stdout is not None:
+            parent.stdout.close()
+    deadline = time.monotonic() + 10.0
+    while not process_gone(worker_pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert process_gone(worker_pid)
 
 
 def test_encode_jpeg_roundtrip() -> None:

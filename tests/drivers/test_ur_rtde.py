@@ -5,9 +5,13 @@ Each test uses its own loopback address so it never meets a real RTDE server on 
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,6 +29,7 @@ from station.sim_ur import start_fake_ur, ur_pose_function
 rtde_receive = pytest.importorskip("rtde_receive")
 
 RATE_HZ = 500.0
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
@@ -125,6 +130,9 @@ def test_driver_streams_at_500_hz_end_to_end(world: World) -> None:
     sent_ns = np.array([controller.host_ns_of(t) for t in ts]) + round(latency_s * 1e9)
     assert np.median(np.abs(np.array([s.stamp_ns for s in samples]) - sent_ns)) < 5e6
     assert info["frequency_hz"] == RATE_HZ and "clock_offset_ns" in info
+    # every gap is attributed once: to this poller being late, or to packets that never reached the client
+    assert info["gaps_poller_late"] + info["gaps_upstream"] == stats.gaps
+    assert info["poll_gap_max_ms"] > 0
 
 
 def test_driver_at_125_hz_from_an_e_series_controller_survives_a_reconnect(world: World) -> None:
@@ -168,6 +176,8 @@ def test_stall_times_out_the_read_then_counts_one_gap(world: World) -> None:
     missed = round((ts[i] - ts[i - 1]) * RATE_HZ) - 1
     assert missed >= 300
     assert driver.stats.gaps >= 1 and driver.stats.dropped >= missed
+    info = driver.describe()
+    assert info["gaps_poller_late"] + info["gaps_upstream"] == driver.stats.gaps
 
 
 def test_disconnect_reconnects_once_then_fails_when_the_controller_is_gone(world: World) -> None:
@@ -205,6 +215,8 @@ def test_registry_and_option_checks() -> None:
     assert isinstance(driver, URRTDEDriver) and driver.frequency == 125.0
     with pytest.raises(DriverError, match="frequency must be in"):
         URRTDEDriver(frequency=1000)
+    with pytest.raises(DriverError, match=r"rt_priority must be in 0\.\.99, got 120"):
+        URRTDEDriver(rt_priority=120)
     with pytest.raises(DriverError, match="read\\(\\) on a driver that is not open"):
         driver.read(0.1)
 
@@ -213,3 +225,45 @@ def test_registry_and_option_checks() -> None:
 def test_fake_controller_serves_loopback_only(address: str) -> None:
     with pytest.raises(DriverConnectionError, match=r"loopback only|not an IP address"):
         FakeURController(address)
+
+
+_ORPHAN = """
+import time
+from drivers.sim.ur_controller import FakeURController
+
+if __name__ == "__main__":
+    controller = FakeURController("127.0.0.49").start()
+    print(controller.pid, flush=True)
+    time.sleep(60)
+"""
+
+
+def process_gone(pid: int) -> bool:
+    """True when ``pid`` no longer runs (exited, or a zombie nobody reaped)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
+def test_fake_controller_dies_with_a_killed_parent() -> None:
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN], cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE,
+                              text=True)  # fmt: skip
+    try:
+        assert parent.stdout is not None
+        controller_pid = int(parent.stdout.readline())
+        assert not process_gone(controller_pid)
+    finally:
+        parent.kill()  # kill -9: the parent cannot stop its controller
+        parent.wait(10.0)
+        if parent.stdout is not None:
+            parent.stdout.close()
+    deadline = time.monotonic() + 10.0
+    while not process_gone(controller_pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert process_gone(controller_pid)
