@@ -46,6 +46,8 @@ DEFAULT_MAX_OFFSET_S = 10.0
 #: the time-offset estimate's refusal thresholds in strict mode (those of :func:`calib.sync.estimate_time_offset`)
 STRICT_MIN_PEAK = 0.3
 STRICT_MAX_AMBIGUITY = 0.9
+#: ``refined`` runs CHESS on at most this many instants of the faster stream (60 s at 500 Hz) as its start
+REFINED_MAX_RECOVERY_INSTANTS = 30_000
 #: a correlation peak below this is accepted (above STRICT_MIN_PEAK) but reported as weak
 WEAK_PEAK = 0.5
 
@@ -243,7 +245,9 @@ def calibrate(
     else:
         clock = time.perf_counter()
         base_method = "chess-linear" if method == "chess-linear" else "chess"
-        hand_q, eye_q, t_q, recovered = recover_slow_stream(hand, eye_sync, origin_ns, slow_name, base_method)
+        # CHESS only starts the refinement: on long recordings a thinned set of instants is plenty for that.
+        cap = REFINED_MAX_RECOVERY_INSTANTS if method == "refined" else None
+        hand_q, eye_q, t_q, recovered = recover_slow_stream(hand, eye_sync, origin_ns, slow_name, base_method, cap)
         timings["recovery"] = time.perf_counter() - clock
         clock = time.perf_counter()
         pairs = select_motion_pairs(hand_q, eye_q, t_q, min_rotation_rad=np.deg2rad(min_rotation_deg))
@@ -339,14 +343,22 @@ def synchronised_samples(
 
 
 def recover_slow_stream(
-    hand: PoseStream, eye_sync: PoseStream, origin_ns: int, slow_name: str, method: str
+    hand: PoseStream,
+    eye_sync: PoseStream,
+    origin_ns: int,
+    slow_name: str,
+    method: str,
+    max_instants: int | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, RecoveredPoses]:
     """Poses of both streams at the faster stream's instants: measured for the fast one, recovered for the slow.
 
     ``method`` is ``"chess"`` (screw-constrained, eqs. 8-12) or ``"chess-linear"`` (SLERP + lerp baseline).
+    ``max_instants`` evenly thins the faster stream's instants to at most that many (None: all of them).
     Returns ``base_T_hands``, ``target_T_eyes``, times since ``origin_ns`` and the recovery result.
     """
     fast, slow = (hand, eye_sync) if slow_name == "eye" else (eye_sync, hand)
+    if max_instants is not None and len(fast) > max_instants:
+        fast = fast.select(np.linspace(0, len(fast) - 1, max_instants).round().astype(np.intp))
     fast_t, slow_t = fast.t_s(origin_ns), slow.t_s(origin_ns)
     if method == "chess-linear":
         rec = interpolate_linear(slow_t, slow.poses, fast_t)
