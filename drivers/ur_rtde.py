@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import socket
 import time
 from typing import Any
@@ -59,8 +60,9 @@ class URRTDEDriver(Driver):
     reconnect_attempts : tries after the connection drops before :class:`DriverConnectionError` (default 3).
     reconnect_interval_s : pause between those tries (default 0.5).
     poll_factor : polls per robot period (default 4).
-    rt_priority : real-time (``SCHED_FIFO``) priority of the client's receive thread, 1..99, or 0 to leave the
-        scheduling alone (default 0; needs the privilege to set real-time priorities).
+    rt_priority : real-time (``SCHED_FIFO``) priority, 1..99, of the client's receive threads and of the thread
+        that calls :meth:`read` (it polls: a late poll loses a packet), or 0 to leave the scheduling alone
+        (default 0; needs the privilege to set real-time priorities, else a warning is logged).
     """
 
     name = "ur_rtde"
@@ -77,6 +79,7 @@ class URRTDEDriver(Driver):
         self.reconnect_interval_s = float(options.get("reconnect_interval_s", 0.5))
         poll_factor = float(options.get("poll_factor", 4.0))
         self.rt_priority = int(options.get("rt_priority", 0))
+        self._poller_rt = False
         if not 0 <= self.rt_priority <= 99:
             raise DriverError(f"ur_rtde: rt_priority must be in 0..99, got {self.rt_priority}")
         if not 1.0 <= self.frequency <= 500.0:
@@ -115,6 +118,7 @@ class URRTDEDriver(Driver):
             ) from None
         self._check_reachable()
         variables = list(VARIABLES if self.joints else VARIABLES[:2])
+        threads_before = _thread_ids()
         try:
             # (hostname, frequency, variables, verbose, use_upper_range_registers, rt_priority)
             rtde = rtde_receive.RTDEReceiveInterface(
@@ -126,6 +130,11 @@ class URRTDEDriver(Driver):
             self._release(rtde)
             raise DriverConnectionError(f"ur_rtde: {self.host}:{RTDE_PORT} closed RTDE before the first data package")
         self._rtde = rtde
+        if self.rt_priority:
+            # ur_rtde 1.6 ignores its rt_priority argument here: raise its receive threads ourselves.
+            for tid in _thread_ids() - threads_before:
+                _set_fifo(tid, self.rt_priority)
+            self._poller_rt = False  # the reading thread is raised on its first read()
         self._clock = ClockMapper()
         self._last_ts = self._seen_ts = None
         self._seq = -1
@@ -181,6 +190,9 @@ class URRTDEDriver(Driver):
         # The hot loop: a poll is one getTimestamp() and one monotonic(); the pose is read only for a new
         # packet, and the connection checked only after two periods without one.
         rtde = self._rtde
+        if self.rt_priority and not self._poller_rt:
+            _set_fifo(0, self.rt_priority)  # once: a refusal is logged, not retried
+            self._poller_rt = True
         get_timestamp = rtde.getTimestamp
         monotonic = time.monotonic
         sleep = time.sleep
@@ -291,3 +303,21 @@ class URRTDEDriver(Driver):
             info["clock_offset_ns"] = round(self._clock.offset_ns)
             info["clock_drift"] = self._clock.drift
         return info
+
+
+def _thread_ids() -> set[int]:
+    """Kernel thread ids of this process (Linux; empty elsewhere)."""
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+
+
+def _set_fifo(tid: int, priority: int) -> bool:
+    """Give thread ``tid`` (0: the calling thread) SCHED_FIFO ``priority``; False (logged) where not permitted."""
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (OSError, AttributeError) as exc:
+        logger.warning("ur_rtde: cannot give thread %d real-time priority %d: %s", tid, priority, exc)
+        return False

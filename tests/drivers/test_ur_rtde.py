@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -267,3 +268,41 @@ def test_fake_controller_dies_with_a_killed_parent() -> None:
     while not process_gone(controller_pid) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert process_gone(controller_pid)
+
+
+def _may_use_fifo() -> bool:
+    try:
+        os.sched_setscheduler(os.getpid(), os.sched_getscheduler(os.getpid()), os.sched_getparam(os.getpid()))
+        return hasattr(os, "SCHED_FIFO") and os.geteuid() == 0
+    except (OSError, AttributeError):
+        return False
+
+
+@pytest.mark.skipif(not _may_use_fifo(), reason="needs the privilege to set real-time priorities")
+def test_rt_priority_raises_the_receive_threads_and_the_reader(world: World) -> None:
+    result: dict[str, Any] = {}
+
+    def reader() -> None:
+        # A thread of its own: the real-time policy stays with the thread that reads.
+        with URRTDEDriver(host="127.0.0.50", frequency=RATE_HZ, rt_priority=7) as driver:
+            before = {int(t) for t in os.listdir("/proc/self/task")}
+            driver.read(timeout_s=2.0)
+            result["reader"] = os.sched_getscheduler(0)
+            result["fifo_threads"] = [
+                tid for tid in before if _scheduler_of(tid) == os.SCHED_FIFO and tid != threading.get_native_id()
+            ]
+
+    with start_fake_ur(world, "127.0.0.50", RATE_HZ):
+        thread = threading.Thread(target=reader, name="rt-reader")
+        thread.start()
+        thread.join(30.0)
+    assert result["reader"] == os.SCHED_FIFO
+    assert result["fifo_threads"], "no ur_rtde receive thread was given SCHED_FIFO"
+    assert os.sched_getscheduler(0) != os.SCHED_FIFO  # the test's own thread is untouched
+
+
+def _scheduler_of(tid: int) -> int:
+    try:
+        return os.sched_getscheduler(tid)
+    except OSError:
+        return -1
