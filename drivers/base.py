@@ -173,4 +173,11 @@ class Driver(abc.ABC):
 
     def describe(self) -> dict[str, Any]:
         """Configuration and measured properties for the recording's metadata."""
-        return {"driver": self.name, "kind": self.kind, **{k: str(v) for k, v in self.options.items()}}
+        info: dict[str, Any] = {"driver": self.name, "kind": self.kind, **{k: str(v) for k, v in self.options.items()}}
+        info["stats"] = self.stats.as_dict()
+        info.update(self.link_stats())
+        return info
+
+    def link_stats(self) -> dict[str, Any]:
+        """Counters of the link beyond :class:`DriverStats` (round-trip times, clock estimate, ...); none here."""
+        return {}

@@ -67,6 +67,12 @@ class ClockMapper:
         """Current relative drift estimate (dimensionless; 1e-6 = 1 ppm)."""
         return self._estimate()[1]
 
+    def summary(self) -> dict[str, float]:
+        """``clock_offset_s`` and ``clock_drift_ppm`` of the current estimate (empty before any update)."""
+        if self._ref_ns is None:
+            return {}
+        return {"clock_offset_s": self.offset_ns * 1e-9, "clock_drift_ppm": self.drift * 1e6}
+
     def _estimate(self) -> tuple[float, float]:
         if self._fit is None:
             ref = self._ref_ns or 0

@@ -360,12 +360,5 @@ class KukaUDPDriver(Driver):
             "kernel_timestamps": self._kernel_stamps,
         }
         if self.stats.samples:
-            extra["clock_offset_s"] = self._clock.offset_ns * 1e-9
-            extra["clock_drift_ppm"] = self._clock.drift * 1e6
+            extra.update(self._clock.summary())
         return extra
-
-    def describe(self) -> dict[str, Any]:
-        info = super().describe()
-        info["stats"] = self.stats.as_dict()
-        info.update(self.link_stats())
-        return info

@@ -293,7 +293,6 @@ class URRTDEDriver(Driver):
             port=RTDE_PORT,
             frequency_hz=self.frequency,
             variables=",".join(VARIABLES if self.joints else VARIABLES[:2]),
-            stats=self.stats.as_dict(),
             poll_interval_ms=1e3 * self.poll_interval_s,
             poll_gap_max_ms=1e3 * self._poll_gap_max_all,
             gaps_poller_late=self._gaps_poller_late,
