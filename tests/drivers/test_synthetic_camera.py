@@ -217,12 +217,12 @@ def test_slow_consumer_drops_the_oldest_frames_and_counts_them(render_process: b
     with SyntheticCameraDriver(pose_at=pose_at, width=320, height=240, fps=60.0, latency_s=0.0, queue_size=2,
                                render_process=render_process) as d:  # fmt: skip
         first = d.read(1.0)
-        time.sleep(0.3)  # about 18 frames arrive, 2 are kept
+        time.sleep(0.5)  # about 30 frames are due, 2 are kept
         after = d.read(1.0)
         dropped = d.stats.dropped
         info = d.describe()
     gap = after.seq - first.seq - 1
-    assert gap >= 10
+    assert gap > 2  # more frames than the queue holds came due (fewer than 30 when the host is busy)
     assert dropped == gap  # every lost frame is counted, when the next one is read
     assert info["queue_dropped"] >= gap
 

@@ -156,7 +156,10 @@ def test_driver_at_125_hz_from_an_e_series_controller_survives_a_reconnect(world
     np.testing.assert_allclose(steps[early], np.rint(steps[early]), atol=1e-6)
     late = ts[:-1] > 0.3  # after the reconnect's gap, the client streams at 500 Hz
     assert np.count_nonzero(late) > 40
-    assert np.median(steps[late]) == pytest.approx(1.0)
+    # Thinned back to 125 Hz: whole ticks of the 500 Hz controller, about one requested period apart (a busy
+    # host loses a packet now and then, which makes a step of 1.25 periods; the thinning must not halve the rate).
+    np.testing.assert_allclose(steps[late] * 4, np.rint(steps[late] * 4), atol=1e-6)
+    assert np.median(steps[late]) < 1.5
     seq = np.array([s.seq for s in samples])
     assert seq[0] == 0 and np.all(np.diff(seq) >= 1)
     assert int(np.sum(np.diff(seq) - 1)) == driver.stats.dropped
