@@ -1,0 +1,77 @@
+"""The whole station on simulated hardware: record, calibrate, score against the ground truth.
+
+    python benchmarks/bench_station.py [--duration 60] [--runs 4] [--seed 0]
+
+Each run records ``--duration`` s from ``configs/sim.toml`` (500 Hz UR robot through the real ur_rtde client and
+the fake controller, 30 fps 1280x720 camera rendering a ChArUco board), with the camera's latency drawn
+uniformly in 0-200 ms: frames are stamped on delivery, so the latency is all time offset. Then ``station
+calibrate``'s service runs on the file. Prints per run: latency, true offset, the errors of offset and
+hand_T_eye, detection throughput and the end-to-end time of the calibration; then the medians and maxima.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from calib import se3  # noqa: E402
+from station.calibrate_recording import calibrate_recording  # noqa: E402
+from station.commands.record import record_session  # noqa: E402
+from station.config import load_config  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--runs", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "sim.toml")
+    args = parser.parse_args()
+    rng = np.random.default_rng(args.seed)
+    print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; {args.duration:.0f} s per run\n")
+    header = (f"{'run':>3} {'latency ms':>10} {'true off ms':>11} {'off err ms':>10} {'rot err deg':>11} "
+              f"{'trans err mm':>12} {'frames':>6} {'used':>5} {'detect fps':>10} {'calibrate s':>11} "
+              f"{'robot %':>7}")  # fmt: skip
+    print(header)
+    print("-" * len(header))
+    rows = []
+    for run in range(args.runs):
+        latency = float(rng.uniform(0.0, 0.2))
+        overrides = [f"sim.eye.latency_s={latency}", f"sim.eye.stamp_error_s={latency}", f"sim.seed={run + 1}"]
+        config = load_config(args.config, overrides)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "run.mcap"
+            rec = record_session(config, path, args.duration, quiet=True, progress=lambda *_: None)
+            started = time.perf_counter()
+            result = calibrate_recording(path)
+            elapsed = time.perf_counter() - started
+        cal, truth, det = result.calibration, result.truth, result.detections
+        if truth is None:
+            raise SystemExit("the recording has no ground truth: use a [sim] configuration")
+        off_err = (cal.time_offset_s - truth.time_offset_s) * 1e3
+        rot = float(np.rad2deg(se3.rotation_error_rad(cal.hand_T_eye, truth.hand_T_eye)))
+        trans = float(se3.translation_error(cal.hand_T_eye, truth.hand_T_eye) * 1e3)
+        robot = next(iter(rec.streams.values())).get("rate_pct_of_nominal", float("nan"))
+        rows.append((abs(off_err), rot, trans, det.frames_per_s, elapsed))
+        print(f"{run:>3} {latency * 1e3:>10.1f} {truth.time_offset_s * 1e3:>11.2f} {off_err:>+10.3f} {rot:>11.4f} "
+              f"{trans:>12.3f} {det.frames_total:>6} {len(det):>5} {det.frames_per_s:>10.1f} {elapsed:>11.1f} "
+              f"{robot:>7.1f}")  # fmt: skip
+    arr = np.array(rows)
+    print(f"\nmedian: |offset error| {np.median(arr[:, 0]):.3f} ms, rotation {np.median(arr[:, 1]):.4f} deg, "
+          f"translation {np.median(arr[:, 2]):.3f} mm, detection {np.median(arr[:, 3]):.0f} frames/s, "
+          f"calibrate {np.median(arr[:, 4]):.1f} s")  # fmt: skip
+    print(f"max:    |offset error| {arr[:, 0].max():.3f} ms, rotation {arr[:, 1].max():.4f} deg, "
+          f"translation {arr[:, 2].max():.3f} mm   (targets: 0.5 ms, 0.1 deg, 1 mm)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
