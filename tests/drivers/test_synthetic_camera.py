@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,8 +18,8 @@ from drivers.errors import DriverError, DriverIOError
 from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, default_intrinsics, encode_jpeg
 from drivers.sim.render_worker import RenderParams, RenderWorker
 from drivers.sim.synthetic_camera import SyntheticCameraDriver
+from tests.processes import child_dies_with_killed_parent
 
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 MODES = pytest.mark.parametrize("render_process", [False, True], ids=["thread", "process"])
 
 SPEC = CharucoSpec()
@@ -376,35 +374,9 @@ if __name__ == "__main__":
 """
 
 
-def process_gone(pid: int) -> bool:
-    """True when ``pid`` no longer runs (exited, or a zombie nobody reaped)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
-    except FileNotFoundError:
-        return True
-    except OSError:
-        return False
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
 def test_the_worker_dies_with_a_killed_parent() -> None:
-    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
-    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN], cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE,
-                              text=True)  # fmt: skip
-    try:
-        assert parent.stdout is not None
-        worker_pid = int(parent.stdout.readline())
-        assert not process_gone(worker_pid)
-    finally:
-        parent.kill()  # kill -9: no cleanup runs in the parent
-        parent.wait(10.0)
-        if parent.stdout is not None:
-            parent.stdout.close()
-    deadline = time.monotonic() + 10.0
-    while not process_gone(worker_pid) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert process_gone(worker_pid)
+    assert child_dies_with_killed_parent(_ORPHAN)
 
 
 def test_encode_jpeg_roundtrip() -> None:

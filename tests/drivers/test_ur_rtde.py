@@ -6,13 +6,11 @@ Each test uses its own loopback address so it never meets a real RTDE server on 
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,11 +24,11 @@ from drivers.errors import DriverConnectionError, DriverError, DriverTimeoutErro
 from drivers.sim.ur_controller import Disconnect, FakeURController, Stall
 from drivers.ur_rtde import URRTDEDriver
 from station.sim_ur import start_fake_ur, ur_pose_function
+from tests.processes import child_dies_with_killed_parent
 
 rtde_receive = pytest.importorskip("rtde_receive")
 
 RATE_HZ = 500.0
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
@@ -242,35 +240,9 @@ if __name__ == "__main__":
 """
 
 
-def process_gone(pid: int) -> bool:
-    """True when ``pid`` no longer runs (exited, or a zombie nobody reaped)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
-    except FileNotFoundError:
-        return True
-    except OSError:
-        return False
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
 def test_fake_controller_dies_with_a_killed_parent() -> None:
-    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
-    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN], cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE,
-                              text=True)  # fmt: skip
-    try:
-        assert parent.stdout is not None
-        controller_pid = int(parent.stdout.readline())
-        assert not process_gone(controller_pid)
-    finally:
-        parent.kill()  # kill -9: the parent cannot stop its controller
-        parent.wait(10.0)
-        if parent.stdout is not None:
-            parent.stdout.close()
-    deadline = time.monotonic() + 10.0
-    while not process_gone(controller_pid) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert process_gone(controller_pid)
+    assert child_dies_with_killed_parent(_ORPHAN)
 
 
 def _may_use_fifo() -> bool:
