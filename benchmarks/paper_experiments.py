@@ -762,7 +762,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_cli(args, cmd.strip())
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def add_arguments(parser: argparse.ArgumentParser, progress_flag: str = "--verbose") -> None:
+    """The options of this script and of ``station bench`` (which names the progress flag ``--progress``)."""
     parser.add_argument("--runs", type=int, help="seeded runs per setting (default 20; 2 with --quick)")
     parser.add_argument("--quick", action="store_true", help="few runs, fewer settings, short records")
     parser.add_argument(
@@ -771,7 +772,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=1, help="worker processes for the simulated runs (default 1)")
     parser.add_argument("--doc", type=Path, help="write the markdown document here (e.g. docs/benchmarks.md)")
     parser.add_argument("--figures", type=Path, help="directory for the PNG figures (default: next to --doc, figures/)")
-    parser.add_argument("--verbose", action="store_true", help="log progress")
+    parser.add_argument(progress_flag, dest="verbose", action="store_true", help="log progress per experiment")
 
 
 def run_cli(args: argparse.Namespace, command: str) -> int:

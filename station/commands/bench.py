@@ -1,7 +1,7 @@
 """``station bench``: reproduce the CHESS paper's experiments side by side with its baselines, and measure speed.
 
-A thin front to ``benchmarks/paper_experiments.py`` (same options). The benchmark scripts live in the source
-tree, not in the installed package, so this command works from a checkout of the project.
+A thin front to ``benchmarks/paper_experiments.py`` (its options, loaded from the script). The benchmark scripts
+live in the source tree, not in the installed package, so this command works from a checkout of the project.
 """
 
 from __future__ import annotations
@@ -14,9 +14,6 @@ from pathlib import Path
 from types import ModuleType
 
 from station.errors import ConfigError
-
-#: the experiments, mirrored here so that ``--help`` and argument checking need no heavy import
-EXPERIMENTS = ("noise", "delay", "interval", "delay-error", "realistic", "real", "speed")
 
 
 def _script_path() -> Path:
@@ -41,16 +38,8 @@ def _load_script() -> ModuleType:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--runs", type=int, help="seeded runs per setting (default 20; 2 with --quick)")
-    parser.add_argument("--quick", action="store_true", help="few runs, fewer settings, short records")
-    parser.add_argument(
-        "--only", nargs="+", choices=EXPERIMENTS, metavar="NAME", help=f"any of: {', '.join(EXPERIMENTS)}"
-    )
-    parser.add_argument("--jobs", type=int, default=1, help="worker processes for the simulated runs (default 1)")
-    parser.add_argument("--doc", type=Path, help="write the markdown document here (e.g. docs/benchmarks.md)")
-    parser.add_argument("--figures", type=Path, help="directory for the PNG figures (default: next to --doc, figures/)")
-    # not --verbose: that name belongs to the station command's global -v
-    parser.add_argument("--progress", action="store_true", help="log progress per experiment")
+    # The script's own options; not --verbose, which belongs to the station command's global -v.
+    _load_script().add_arguments(parser, progress_flag="--progress")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     if args.doc is not None and args.doc.is_dir():
         raise ConfigError(f"--doc {args.doc} is a directory; give a file name")
     script = _load_script()
-    if args.progress:
+    if args.verbose:
         logging.getLogger("paper_experiments").setLevel(logging.INFO)
     parts = ["station bench"]
     if args.quick:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from station.cli import main
-from station.commands.bench import EXPERIMENTS, _load_script
+from station.commands.bench import _load_script
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def _overall(res: Any, method: str, metric: str) -> float:
 
 def test_every_experiment_has_its_section_and_figure(quick: tuple[Any, str, Path]) -> None:
     report, text, figures = quick
-    for name in EXPERIMENTS:
+    for name in _load_script().EXPERIMENTS:
         assert name in report.sections, name
     for title in ("Increasing noise", "Increasing time delay", "sampling interval", "time-delay estimate",
                   "Station rates", "Real data", "Speed", "claims hold"):  # fmt: skip
@@ -104,16 +104,3 @@ def test_cli_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "--runs must be at least 1, got 0" in capsys.readouterr().err
     assert main(["bench", "--doc", str(tmp_path)]) == 1
     assert "is a directory" in capsys.readouterr().err
-
-
-def test_station_and_script_accept_the_same_options(script: ModuleType) -> None:
-    import argparse
-
-    from station.commands import bench
-
-    a, b = argparse.ArgumentParser(), argparse.ArgumentParser()
-    bench.add_arguments(a)
-    script.add_arguments(b)
-    opts = {o for act in a._actions for o in act.option_strings} - {"--progress"}
-    assert opts == {o for act in b._actions for o in act.option_strings} - {"--verbose"}
-    assert tuple(bench.EXPERIMENTS) == tuple(script.EXPERIMENTS)
