@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("calibrate", "calibrate from a recording (board detection, intrinsics, CHESS, report)"),
     "demo": ("demo", "simulate a station, calibrate, and score the result against ground truth"),
     "bench": ("bench", "reproduce the paper's experiments and measure speed"),
+    "tui": ("tui", "terminal UI for guided capture: live streams, record, calibrate"),
 }
 
 
@@ -55,7 +56,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from station.errors import USER_ERRORS
 
     args_list = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(args_list)
+    try:
+        parser = build_parser(args_list)
+    except USER_ERRORS as exc:
+        print(f"station: error: {exc}", file=sys.stderr)
+        return 1
     args = parser.parse_args(args_list)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")

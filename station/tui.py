@@ -1,0 +1,946 @@
+"""The terminal UI for guided capture: live streams, record, calibrate (``station tui``).
+
+A thin layer over the services the headless commands use: :func:`station.simstation.open_station` builds the
+devices, :class:`station.recorder.Recorder` records them through :class:`station.recording.RecordingWriter`,
+:func:`station.calibrate_recording.calibrate_recording` calibrates and :func:`station.report.write_report`
+writes the report.
+
+Threads: :class:`CaptureSession` runs one recorder after another in a worker thread: a *preview* recorder that
+writes to a discarding sink (so the stream panel is live before anything is recorded) and, on ``r``, a recorder
+into an MCAP file. Every device is wrapped in a :class:`StreamTap` that keeps, under a lock, a short window of
+stamps for the rates and latencies and (while recording) the hand poses thinned to 100 Hz for the coach. Driver
+threads never touch a widget: the session posts small event dataclasses through a callback the app turns into
+Textual messages, and the app's timers read the counters and redraw at 5 Hz (stream panel) and 1 Hz (coach).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import io
+import logging
+import sys
+import threading
+import time
+from array import array
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib import se3
+from drivers.base import Driver, ImagePayload, PosePayload, Sample
+from station.config import StationConfig
+from station.errors import StationError
+from station.recorder import Recorder, RecordingResult, StreamSpec
+from station.recording import RecordingWriter
+from station.simstation import Station
+
+log = logging.getLogger(__name__)
+
+#: the coach keeps hand poses at most this often (ns): 100 Hz is plenty for its guidance numbers
+COACH_POSE_INTERVAL_NS = 10_000_000
+#: seconds of stamps kept per stream for the live rate and latency
+LIVE_WINDOW_S = 2.0
+#: wait before the preview is tried again after it failed (a device that is off, unplugged, ...)
+PREVIEW_RETRY_S = 3.0
+
+
+# -- the tap on each device ---------------------------------------------------------------------------------------
+class StreamTap(Driver):
+    """A driver that reads through ``inner`` and keeps live numbers for the UI (the recorder sees no difference).
+
+    Parameters
+    ----------
+    inner : the device's driver (opened and closed through the tap, its ``stats`` shared).
+    nominal_rate_hz : the device's nominal rate; a gap is a stamp step above 1.5 nominal periods.
+    """
+
+    def __init__(self, inner: Driver, nominal_rate_hz: float | None) -> None:
+        super().__init__(**inner.options)
+        self.inner = inner
+        self.name = inner.name
+        self.kind = inner.kind
+        self.stats = inner.stats
+        self.nominal_rate_hz = nominal_rate_hz
+        size = int(max(16, min(4096, LIVE_WINDOW_S * (nominal_rate_hz or 500.0))))
+        self._tap_lock = threading.Lock()
+        self._host: deque[int] = deque(maxlen=size)
+        self._stamp: deque[int] = deque(maxlen=size)
+        self._gap_ns = int(1.5e9 / nominal_rate_hz) if nominal_rate_hz else None
+        self._last_stamp: int | None = None
+        self._last_mono: float | None = None
+        self.gaps = 0
+        self.max_gap_ns = 0
+        self._collect = False
+        self._pose_t = array("q")
+        self._pose_v = array("d")  # x y z qx qy qz qw per pose
+        self._latest_image: tuple[int, ImagePayload] | None = None
+
+    # the device itself
+    def _open(self) -> None:
+        self.inner.open()
+
+    def _close(self) -> None:
+        self.inner.close()
+
+    def read(self, timeout_s: float = 1.0) -> Sample:
+        sample = self.inner.read(timeout_s)
+        self._observe(sample)
+        return sample
+
+    def _read(self, timeout_s: float) -> Sample | None:  # pragma: no cover - read() is overridden
+        return self.inner.read(timeout_s)
+
+    def describe(self) -> dict[str, Any]:
+        return self.inner.describe()
+
+    def link_stats(self) -> dict[str, Any]:
+        return self.inner.link_stats()
+
+    # the live numbers
+    def _observe(self, sample: Sample) -> None:
+        payload = sample.payload
+        with self._tap_lock:
+            self._host.append(sample.host_ns)
+            self._stamp.append(sample.stamp_ns)
+            last = self._last_stamp
+            if last is not None:
+                step = sample.stamp_ns - last
+                if self._gap_ns is not None and step > self._gap_ns:
+                    self.gaps += 1
+                self.max_gap_ns = max(self.max_gap_ns, step)
+            self._last_stamp = sample.stamp_ns
+            self._last_mono = time.monotonic()
+            if isinstance(payload, ImagePayload):
+                self._latest_image = (sample.seq, payload)
+            elif self._collect and isinstance(payload, PosePayload):
+                if not self._pose_t or sample.stamp_ns >= self._pose_t[-1] + COACH_POSE_INTERVAL_NS:
+                    self._pose_t.append(sample.stamp_ns)
+                    self._pose_v.extend(payload.position_m)
+                    self._pose_v.extend(payload.quat_xyzw)
+
+    def reset_window(self) -> None:
+        """Forget the window and the gap counters (a new recorder run starts)."""
+        with self._tap_lock:
+            self._host.clear()
+            self._stamp.clear()
+            self._last_stamp = self._last_mono = None
+            self.gaps = self.max_gap_ns = 0
+
+    def collect_poses(self, on: bool) -> None:
+        """Start (clearing what was kept) or stop keeping poses for the coach; stopping keeps them."""
+        with self._tap_lock:
+            if on:
+                self._pose_t = array("q")
+                self._pose_v = array("d")
+            self._collect = on
+
+    def live(self) -> dict[str, Any]:
+        """Rate (Hz, from the stamps of the window), median latency (ms), gaps, max gap (ms), age of the last (s)."""
+        from station.tui_widgets import window_stats
+
+        with self._tap_lock:
+            host = np.fromiter(self._host, np.int64, len(self._host))
+            stamp = np.fromiter(self._stamp, np.int64, len(self._stamp))
+            last, gaps, max_gap = self._last_mono, self.gaps, self.max_gap_ns
+        rate, latency = window_stats(host, stamp)
+        return {
+            "rate_hz": rate,
+            "latency_ms": latency,
+            "gaps": gaps,
+            "max_gap_ms": max_gap / 1e6,
+            "age_s": None if last is None else time.monotonic() - last,
+        }
+
+    def hand_poses(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """The kept poses: ``t_ns`` (N,) int64 and ``base_T_hands`` (N, 4, 4)."""
+        with self._tap_lock:
+            t = np.frombuffer(self._pose_t, np.int64).copy() if self._pose_t else np.zeros(0, np.int64)
+            v = np.frombuffer(self._pose_v, np.float64).copy() if self._pose_v else np.zeros(0)
+        v = v[: 7 * len(t)].reshape(-1, 7)
+        if len(t) == 0:
+            return t, np.zeros((0, 4, 4))
+        return t, se3.matrix_from_pos_quat(v[:, :3], v[:, 3:])
+
+    def latest_image(self) -> tuple[int, ImagePayload] | None:
+        """(sequence number, payload) of the newest image, or None before the first."""
+        with self._tap_lock:
+            return self._latest_image
+
+
+class _DiscardSink(io.BytesIO):
+    """A binary stream that counts and forgets what is written (the preview recorder's file)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._written = 0
+
+    def write(self, data: Any) -> int:
+        n = memoryview(data).nbytes
+        self._written += n
+        return n
+
+    def tell(self) -> int:
+        return self._written
+
+
+# -- the session: one recorder after another ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class RecorderStarted:
+    """A recorder run began: ``mode`` is ``preview`` or ``recording`` (then ``path`` is the MCAP file)."""
+
+    mode: str
+    path: Path | None
+
+
+@dataclass(frozen=True)
+class RecordingFinished:
+    """A recording ended; ``error`` says why when a device, the disk or the start failed (the file is kept)."""
+
+    path: Path
+    result: RecordingResult | None
+    error: str | None
+    kept: bool
+
+
+@dataclass(frozen=True)
+class SessionProblem:
+    """The preview (or creating an output file) failed: one line for the error panel."""
+
+    message: str
+
+
+SessionEvent = RecorderStarted | RecordingFinished | SessionProblem
+
+
+class CaptureSession:
+    """Runs the station's recorders one after another (:meth:`run`, in one worker thread) until :meth:`shutdown`.
+
+    Between recordings a preview recorder keeps the devices streaming into a discarding sink. Events are passed
+    to ``emit`` from the session's thread; everything else here is safe to call from any thread.
+    """
+
+    def __init__(self, station: Station, emit: Callable[[SessionEvent], None], *, preview: bool = True) -> None:
+        self.station = station
+        self._emit = emit
+        self._preview = preview
+        self.taps: dict[str, StreamTap] = {}
+        self._specs: list[StreamSpec] = []
+        for spec in station.streams:
+            tap = StreamTap(spec.driver, spec.nominal_rate_hz)
+            self.taps[spec.topics.main] = tap
+            self._specs.append(dataclasses.replace(spec, driver=tap))
+        self.hand_topic = next((s.topics.main for s in station.streams if s.role == "hand"), None)
+        self.eye_topic = next((s.topics.main for s in station.streams if s.role == "eye"), None)
+        self._lock = threading.Lock()
+        self._changed = threading.Event()
+        self._quit = threading.Event()
+        self._done = threading.Event()
+        self._wanted: Path | None = None
+        self._recorder: Recorder | None = None
+        self._mode = "starting"
+        self._started = time.monotonic()
+        self._last_problem: str | None = None
+
+    # -- control (any thread) -----------------------------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        """``starting``, ``preview``, ``recording``, ``idle`` (preview off or failed) or ``closed``."""
+        return self._mode
+
+    @property
+    def recording_path(self) -> Path | None:
+        return self._wanted if self._mode == "recording" else None
+
+    def elapsed_s(self) -> float:
+        """Seconds since the current recorder run started."""
+        return time.monotonic() - self._started
+
+    def nominal_rate_hz(self, topic: str) -> float | None:
+        return self.taps[topic].nominal_rate_hz
+
+    def start_recording(self, path: Path) -> None:
+        """Record into ``path`` (a new file) from now on; the preview stops first."""
+        with self._lock:
+            if self._quit.is_set():
+                raise StationError("the session is shutting down")
+            if self._wanted is not None:
+                raise StationError(f"already recording to {self._wanted}")
+            self._wanted = path
+            if self._recorder is not None:
+                self._recorder.request_stop()
+        self._changed.set()
+
+    def stop_recording(self) -> None:
+        """Stop the recording (the file is finalised by the session's thread); no-op when not recording."""
+        with self._lock:
+            self._wanted = None
+            if self._recorder is not None and self._mode == "recording":
+                self._recorder.request_stop()
+        self._changed.set()
+
+    def set_preview(self, on: bool) -> None:
+        """Stream between recordings (``on``) or leave the devices closed (e.g. while a calibration runs)."""
+        with self._lock:
+            self._preview = on
+            if not on and self._recorder is not None and self._mode == "preview":
+                self._recorder.request_stop()
+        self._changed.set()
+
+    def shutdown(self) -> None:
+        """Stop whatever runs (a recording is finalised) and end :meth:`run`."""
+        with self._lock:
+            self._quit.set()
+            self._wanted = None
+            if self._recorder is not None:
+                self._recorder.request_stop()
+        self._changed.set()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Wait for :meth:`run` to end; True when it did."""
+        return self._done.wait(timeout_s)
+
+    def snapshot(self) -> dict[str, dict[str, Any]]:
+        """The running recorder's :meth:`~station.recorder.Recorder.snapshot` (empty between runs)."""
+        recorder = self._recorder
+        return recorder.snapshot() if recorder is not None else {}
+
+    # -- the session's thread -----------------------------------------------------------------------------------
+    def run(self) -> None:
+        """Run recorders until :meth:`shutdown` (blocking; call it from one worker thread)."""
+        try:
+            while not self._quit.is_set():
+                self._changed.clear()
+                started = self._start_next()
+                if started is None:  # nothing to run: wait for a request
+                    self._mode = "idle"
+                    self._changed.wait(PREVIEW_RETRY_S)
+                    continue
+                recorder, writer, path = started
+                ok = self._run_one(recorder, writer, path)
+                if not ok and path is None and not self._quit.is_set():
+                    self._mode = "idle"
+                    self._changed.wait(PREVIEW_RETRY_S)
+        finally:
+            self._recorder = None
+            self._mode = "closed"
+            for tap in self.taps.values():
+                tap.close()  # the recorder closed the devices already; harmless again
+            self._done.set()
+
+    def _start_next(self) -> tuple[Recorder, RecordingWriter, Path | None] | None:
+        rc = self.station.config.recorder
+        with self._lock:
+            if self._quit.is_set():
+                return None
+            path = self._wanted
+            if path is None and not self._preview:
+                return None
+            try:
+                if path is None:
+                    writer = RecordingWriter(_DiscardSink(), chunk_size=rc.chunk_size_kib * 1024, compression="none")
+                else:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    writer = RecordingWriter(path, chunk_size=rc.chunk_size_kib * 1024, compression=rc.compression)
+            except (StationError, OSError) as exc:
+                self._wanted = None
+                self._emit(SessionProblem(f"cannot record to {path}: {exc}"))
+                return None
+            recorder = Recorder(
+                self._specs, writer, self.station.metadata,
+                queue_size=rc.queue_size, read_timeout_s=rc.read_timeout_s, stall_timeout_s=rc.stall_timeout_s,
+                flush_interval_s=rc.flush_interval_s, fsync_interval_s=rc.fsync_interval_s,
+            )  # fmt: skip
+            self._recorder = recorder
+            self._mode = "preview" if path is None else "recording"
+            self._started = time.monotonic()
+        for tap in self.taps.values():
+            tap.reset_window()
+        if path is not None and self.hand_topic is not None:
+            self.taps[self.hand_topic].collect_poses(True)
+        self._emit(RecorderStarted(self._mode, path))
+        return recorder, writer, path
+
+    def _run_one(self, recorder: Recorder, writer: RecordingWriter, path: Path | None) -> bool:
+        error: str | None = None
+        result: RecordingResult | None = None
+        try:
+            result = recorder.run(None)
+            error = result.error
+        except StationError as exc:  # a device did not open, the output could not be written
+            error = str(exc)
+        finally:
+            with self._lock:
+                self._recorder = None
+                if path is not None and self._wanted == path:
+                    self._wanted = None  # the recording ended by itself (device failure): back to the preview
+            if path is not None and self.hand_topic is not None:
+                self.taps[self.hand_topic].collect_poses(False)
+        if path is None:
+            if error is not None and error != self._last_problem:  # a device that stays off is said once
+                self._emit(SessionProblem(f"preview stopped: {error}"))
+            self._last_problem = error
+            return error is None
+        kept = path.is_file()
+        if kept and writer.messages == 0 and result is None:
+            path.unlink(missing_ok=True)  # nothing was recorded: leave no empty file behind
+            kept = False
+        self._emit(RecordingFinished(path, result, error, kept))
+        return error is None
+
+
+def recording_path(out_dir: Path, name: str) -> Path:
+    """A new file ``out_dir/<name>-<YYYYmmdd-HHMMSS>.mcap`` (``-2``, ``-3``... when taken)."""
+    stem = f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    path = out_dir / f"{stem}.mcap"
+    n = 2
+    while path.exists():
+        path = out_dir / f"{stem}-{n}.mcap"
+        n += 1
+    return path
+
+
+# -- the Textual app ------------------------------------------------------------------------------------------------
+# Textual is imported here, below the services, so that the session above reads without it.
+from rich.text import Text  # noqa: E402
+from textual import work  # noqa: E402
+from textual.app import App, ComposeResult  # noqa: E402
+from textual.binding import Binding, BindingType  # noqa: E402
+from textual.containers import Horizontal, VerticalScroll  # noqa: E402
+from textual.message import Message  # noqa: E402
+from textual.widgets import Footer, Header, ProgressBar, Static  # noqa: E402
+from textual.worker import Worker, WorkerState, get_current_worker  # noqa: E402
+
+from station.tui_widgets import (  # noqa: E402
+    BoardCoverage,
+    CalibrationOutcome,
+    CoachPanel,
+    MotionCoverage,
+    ResultPanel,
+    StreamPanel,
+    calibrate_and_report,
+    coach_lines,
+    motion_coverage,
+    stream_row,
+)
+
+#: redraw rate of the stream panel and the progress bar (Hz): high-rate counters are merged, never drawn per sample.
+#: Redrawing takes the GIL from the drivers: on 2 cores the 500 Hz ur_rtde client lost ~6-12 packets/s at 10 Hz,
+#: ~2 packets/s at 5 Hz (headless `station record`: ~1/s).
+REDRAW_HZ = 5.0
+#: the coach (pose coverage, one board detection) runs this often (s)
+COACH_INTERVAL_S = 1.0
+
+
+@dataclass(eq=False)
+class SessionMessage(Message):
+    """A :data:`SessionEvent` from the session's thread."""
+
+    event: SessionEvent
+
+
+@dataclass(eq=False)
+class StationOpened(Message):
+    """The station is open (``station``) or did not open (``error``)."""
+
+    station: Station | None
+    error: str | None
+
+
+@dataclass(eq=False)
+class CoachUpdate(Message):
+    """The coach worker's numbers: pose coverage, corners in the newest frame (None: no frame) and its identity."""
+
+    motion: MotionCoverage | None
+    corners: int | None
+    frame_id: int | None
+    error: str | None = None
+
+
+@dataclass(eq=False)
+class CalibrationProgress(Message):
+    """``progress(stage, done, total)`` of :func:`station.calibrate_recording.calibrate_recording`."""
+
+    stage: str
+    done: int
+    total: int
+
+
+@dataclass(eq=False)
+class CalibrationFinished(Message):
+    """The calibration worker ended with an ``outcome`` or a one-line ``error`` (refused, unreadable file...)."""
+
+    path: Path
+    outcome: CalibrationOutcome | None
+    error: str | None
+
+
+@dataclass(eq=False)
+class LogLine(Message):
+    """A log record of level WARNING or above, formatted (from any thread)."""
+
+    level: int
+    text: str
+
+
+class _UILogHandler(logging.Handler):
+    """Sends WARNING+ records to the app (not the app's own: those are shown already)."""
+
+    def __init__(self, app: App[Any]) -> None:
+        super().__init__(logging.WARNING)
+        self.app = app
+        self.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+        self.addFilter(lambda record: record.name != __name__)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.app.post_message(LogLine(record.levelno, self.format(record)))
+        except Exception:  # logging must never raise into the code that logs
+            self.handleError(record)
+
+
+def _writes_to_terminal(handler: logging.Handler) -> bool:
+    stream = getattr(handler, "stream", None)
+    return type(handler) is logging.StreamHandler and stream in (sys.stderr, sys.stdout, sys.__stderr__, sys.__stdout__)
+
+
+class _Cancelled(Exception):
+    """Raised from the calibration's progress callback when the app quits (detection stops, its pool is shut)."""
+
+
+class StationApp(App[int]):
+    """Guided capture: live stream statistics, a coach, record (``r``), calibrate (``c``), quit (``q``).
+
+    Parameters
+    ----------
+    config : the station configuration (:func:`station.config.load_config`).
+    out_dir : where recordings (``<name>-<time>.mcap``) and reports (``report-<recording>/``) go.
+    processes : board-detection worker processes (default: all cores).
+    preview : stream the devices between recordings (into a discarding sink) so the panels are live.
+    station_factory : builds the station from ``config`` (default :func:`station.simstation.open_station`).
+    """
+
+    TITLE = "hand-eye station"
+    CSS = """
+    #status { height: 1; padding: 0 1; background: $boost; }
+    #streams { height: auto; border: round $primary; padding: 0 1; }
+    #coach { height: auto; border: round $secondary; padding: 0 1; }
+    #calib_row { height: 1; padding: 0 1; }
+    #calib_label { width: auto; padding-right: 1; }
+    #result_box { height: 1fr; border: round $accent; }
+    #result { padding: 0 1; }
+    #errors { height: auto; border: heavy $error; padding: 0 1; color: $text; display: none; }
+    #errors.shown { display: block; }
+    """
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("r", "toggle_record", "record / stop"),
+        Binding("c", "calibrate", "calibrate last recording"),
+        Binding("q", "quit", "quit"),
+    ]
+
+    def __init__(
+        self,
+        config: StationConfig,
+        out_dir: Path,
+        *,
+        processes: int | None = None,
+        preview: bool = True,
+        station_factory: Callable[[StationConfig], Station] | None = None,
+    ) -> None:
+        super().__init__()
+        self.station_factory = station_factory
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self.processes = processes
+        self.preview = preview
+        self.session: CaptureSession | None = None
+        self.last_recording: Path | None = None
+        self.outcome: CalibrationOutcome | None = None
+        self.errors: list[str] = []
+        self._messages: list[Text] = []
+        self._station: Station | None = None
+        self._station_lock = threading.Lock()
+        self._quitting = False
+        self._jobs: dict[str, Worker[Any]] = {}
+        self._motion: MotionCoverage | None = None
+        self._corners: int | None = None
+        self._board = BoardCoverage(0, 0, 0, 0)
+        self._last_frame: int | None = None
+        self._coach_busy = False
+        self._detector: Any = None
+        self._progress: tuple[str, int, int] | None = None
+        self._frames_recorded = 0
+        self._progress_posted = 0.0
+        self.sub_title = f"{config.name} ({config.source})"
+        self._log_handler = _UILogHandler(self)
+        self._muted: list[logging.Handler] = []
+        # Textual replaces sys.stderr by an object without a file descriptor while it runs, and multiprocessing
+        # hands sys.stderr's descriptor to its resource tracker when it first starts one (the fake controller,
+        # the camera's render worker, the detection pool): start it now, while stderr is still the real one.
+        from multiprocessing import resource_tracker
+
+        resource_tracker.ensure_running()
+
+    # -- layout -----------------------------------------------------------------------------------------------------
+    def compose(self) -> ComposeResult:
+        yield Header()
+        yield Static("starting the station...", id="status")
+        yield StreamPanel(id="streams")
+        yield CoachPanel(id="coach")
+        with Horizontal(id="calib_row"):
+            yield Static("calibration: press c after a recording", id="calib_label")
+            yield ProgressBar(total=None, show_eta=False, id="calib_bar")
+        with VerticalScroll(id="result_box"):
+            yield ResultPanel("no calibration yet", id="result")
+        yield Static(id="errors")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        # log records would be written over the screen: while the app runs, warnings go to the messages panel
+        root = logging.getLogger()
+        self._muted = [h for h in root.handlers if _writes_to_terminal(h)]
+        for h in self._muted:
+            root.removeHandler(h)
+        root.addHandler(self._log_handler)
+        self.query_one("#streams", StreamPanel).border_title = "streams"
+        self.query_one("#coach", CoachPanel).border_title = "capture coach"
+        self.query_one("#result_box").border_title = "calibration"
+        self.query_one("#calib_bar", ProgressBar).display = False
+        self.query_one("#errors").border_title = "messages"
+        self._show_coach()
+        self.set_interval(1.0 / REDRAW_HZ, self._redraw)
+        self.set_interval(COACH_INTERVAL_S, self._tick_coach)
+        self._jobs["open"] = self._open_station()
+
+    # -- errors: shown, never swallowed ---------------------------------------------------------------------------
+    def show_error(self, message: str) -> None:
+        """One line in the messages panel (the newest few are kept) and a notification."""
+        log.error("%s", message)
+        self.errors.append(message)
+        self._add_message(Text(message, style="bold red"))
+        self.notify(message, severity="error", timeout=8)
+
+    def _add_message(self, line: Text) -> None:
+        self._messages.append(line)
+        del self._messages[:-4]
+        panel = self.query_one("#errors", Static)
+        panel.update(Text("\n").join(self._messages))
+        panel.add_class("shown")
+
+    # -- the station and the session ------------------------------------------------------------------------------
+    @work(thread=True, group="open", exit_on_error=True)
+    def _open_station(self) -> None:
+        from station.errors import USER_ERRORS
+        from station.simstation import open_station
+
+        try:
+            station = (self.station_factory or open_station)(self.config)
+        except USER_ERRORS as exc:
+            self.post_message(StationOpened(None, str(exc)))
+            return
+        with self._station_lock:
+            if self._quitting:  # quit while it opened: close it here, nobody else will
+                station.close()
+                return
+            self._station = station
+        self.post_message(StationOpened(station, None))
+
+    def on_station_opened(self, message: StationOpened) -> None:
+        if message.station is None:
+            self._set_status(Text(f"the station did not open: {message.error}", style="bold red"))
+            self.show_error(f"the station did not open: {message.error}")
+            return
+        if self._quitting:
+            return
+        self.session = CaptureSession(message.station, self.post_session_event, preview=self.preview)
+        self._jobs["session"] = self._run_session(self.session)
+
+    def post_session_event(self, event: SessionEvent) -> None:
+        """The session's callback (its own thread): hand the event to the UI thread."""
+        self.post_message(SessionMessage(event))
+
+    @work(thread=True, group="session", exit_on_error=True)
+    def _run_session(self, session: CaptureSession) -> None:
+        session.run()
+
+    def on_session_message(self, message: SessionMessage) -> None:
+        event = message.event
+        if isinstance(event, SessionProblem):
+            self.show_error(event.message)
+        elif isinstance(event, RecorderStarted):
+            if event.mode == "recording":
+                self._motion = None
+                self._board = BoardCoverage(0, 0, 0, 0)
+                self.notify(f"recording to {event.path}")
+        elif isinstance(event, RecordingFinished):
+            r = event.result
+            if event.kept:
+                self.last_recording = event.path
+                eye = self.session.eye_topic if self.session is not None else None
+                self._frames_recorded = int(r.streams.get(eye, {}).get("samples", 0)) if r and eye else 0
+            if event.error is not None:
+                kept = f"; {event.path} kept ({r.messages if r else 0} messages)" if event.kept else ""
+                self.show_error(f"recording stopped: {event.error}{kept}")
+            elif r is not None:
+                self.notify(f"recorded {r.duration_s:.1f} s, {r.messages} messages to {event.path.name}")
+            self._tick_coach()  # the final coverage of this recording
+
+    # -- key bindings -------------------------------------------------------------------------------------------
+    def action_toggle_record(self) -> None:
+        session = self.session
+        if session is None or self._quitting:
+            self.notify("the station is not open yet", severity="warning")
+            return
+        if session.recording_path is not None or session.mode == "recording":
+            session.stop_recording()
+            self._set_status("stopping the recording: finalising the file...")
+            return
+        try:
+            session.start_recording(recording_path(self.out_dir, self.config.name))
+        except StationError as exc:
+            self.show_error(str(exc))
+
+    def action_calibrate(self) -> None:
+        if self.session is not None and self.session.mode == "recording":
+            self.notify("stop the recording first (r)", severity="warning")
+            return
+        if self.last_recording is None:
+            self.notify("nothing recorded yet: press r to record", severity="warning")
+            return
+        running = self._jobs.get("calibrate")
+        if running is not None and running.state in (WorkerState.PENDING, WorkerState.RUNNING):
+            self.notify("the calibration is still running", severity="warning")
+            return
+        path = self.last_recording
+        self._progress = ("start", 0, 0)
+        self.query_one("#calib_bar", ProgressBar).update(total=None, progress=0)
+        self.query_one("#result", ResultPanel).show_text(Text(f"calibrating {path.name}...", style="italic"))
+        if self.session is not None:
+            self.session.set_preview(False)  # the detection needs the cores more than the preview does
+        self.query_one("#calib_bar", ProgressBar).display = True
+        self._jobs["calibrate"] = self._calibrate(path)
+
+    async def action_quit(self) -> None:
+        """Stop a recording cleanly (the file is finalised), stop the workers, close the station, exit."""
+        if self._quitting:
+            return
+        with self._station_lock:
+            self._quitting = True
+        self._set_status("quitting: finalising and closing the devices...")
+        if self.session is not None:
+            self.session.shutdown()
+        calibrating = self._jobs.get("calibrate")
+        if calibrating is not None:
+            calibrating.cancel()
+        for worker in list(self._jobs.values()):
+            try:
+                await worker.wait()
+            except Exception as exc:  # a failed worker was reported when it failed
+                log.debug("worker %s: %s", worker.name, exc)
+        await asyncio.to_thread(self._close_station)
+        self.exit(0)
+
+    def _close_station(self) -> None:
+        if self.session is not None and not self.session.wait(15.0):
+            log.error("the recording session did not stop within 15 s")
+        with self._station_lock:
+            self._quitting = True
+            station, self._station = self._station, None
+        if station is not None:
+            station.close()
+
+    def on_unmount(self) -> None:
+        # however the app ends (q, an error, the test harness): no recording, device or twin outlives it
+        if self.session is not None:
+            self.session.shutdown()
+        self._close_station()
+        root = logging.getLogger()
+        root.removeHandler(self._log_handler)
+        for h in self._muted:
+            root.addHandler(h)
+        self._muted = []
+
+    def on_log_line(self, message: LogLine) -> None:
+        style = "bold red" if message.level >= logging.ERROR else "yellow"
+        self._add_message(Text(message.text, style=style))
+
+    # -- calibration ----------------------------------------------------------------------------------------------
+    @work(thread=True, group="calibrate", exit_on_error=True)
+    def _calibrate(self, path: Path) -> None:
+        from station.errors import USER_ERRORS
+
+        worker = get_current_worker()
+
+        def progress(stage: str, done: int, total: int) -> None:
+            if worker.is_cancelled:
+                raise _Cancelled
+            now = time.monotonic()
+            if now - self._progress_posted >= 0.05 or done >= total > 0:  # merged: at most 20 messages a second
+                self._progress_posted = now
+                self.post_message(CalibrationProgress(stage, done, total))
+
+        try:
+            outcome = calibrate_and_report(path, self.out_dir, processes=self.processes, progress=progress)
+        except _Cancelled:
+            return
+        except USER_ERRORS as exc:
+            self.post_message(CalibrationFinished(path, None, str(exc)))
+            return
+        self.post_message(CalibrationFinished(path, outcome, None))
+
+    def on_calibration_progress(self, message: CalibrationProgress) -> None:
+        # the detection reads the frames lazily and does not know their number: the recorder does
+        self._progress = (message.stage, message.done, message.total or self._frames_recorded)
+
+    def on_calibration_finished(self, message: CalibrationFinished) -> None:
+        self.query_one("#calib_bar", ProgressBar).display = False
+        self._progress = None
+        if self.session is not None and self.preview:
+            self.session.set_preview(True)
+        panel = self.query_one("#result", ResultPanel)
+        label = self.query_one("#calib_label", Static)
+        if message.outcome is None:
+            label.update(Text(f"calibration of {message.path.name} refused", style="bold red"))
+            text = Text(f"CALIBRATION REFUSED: {message.error}\n\n", style="bold red")
+            text.append("record again, longer and with more varied rotations (see the coach), then press c")
+            panel.show_text(text)
+            self.show_error(f"calibration of {message.path.name}: {message.error}")
+            return
+        o = message.outcome
+        self.outcome = o
+        label.update(Text(f"calibrated {o.path.name}", style="bold green" if not o.problems else "bold yellow"))
+        text = Text()
+        if o.problems:
+            text.append("UNRELIABLE (station calibrate would refuse this result without --force):\n", "bold red")
+            for p in o.problems:
+                text.append(f"  - {p}\n", "bold red")
+        if o.report is not None:
+            text.append(f"report     {o.report}\n", "bold")
+        if o.result_json is not None:
+            text.append(f"result     {o.result_json}\n", "bold")
+        elif o.report is not None:
+            text.append("result.json not written: the result is unreliable\n", "yellow")
+        if o.report_error is not None:
+            text.append(o.report_error + "\n", "bold red")
+            self.show_error(o.report_error)
+        if o.comparison is not None:
+            text.append("against the recording's ground truth:\n", "bold")
+            text.append(o.comparison + "\n")
+        text.append("\n" + o.summary + "\n")
+        text.append("exports\n", "bold")
+        for line in o.exports:
+            text.append(f"  {line}\n")
+        panel.show_text(text)
+
+    # -- the coach ------------------------------------------------------------------------------------------------
+    def _tick_coach(self) -> None:
+        session = self.session
+        if session is None or self._coach_busy or self._quitting:
+            return
+        self._coach_busy = True
+        self._jobs["coach"] = self._coach(session, session.mode == "recording")
+
+    @work(thread=True, group="coach", exit_on_error=True)
+    def _coach(self, session: CaptureSession, recording: bool) -> None:
+        from calib.errors import CalibrationError
+
+        try:
+            motion = None
+            if session.hand_topic is not None:
+                t_ns, poses = session.taps[session.hand_topic].hand_poses()
+                motion = motion_coverage(t_ns, poses) if len(t_ns) else None
+            corners = frame_id = None
+            latest = session.taps[session.eye_topic].latest_image() if session.eye_topic else None
+            if latest is not None and latest[0] != self._last_frame:
+                frame_id = latest[0]
+                corners = self._detect(session, latest[1])
+            self.post_message(CoachUpdate(motion, corners, frame_id))
+        except CalibrationError as exc:
+            self.post_message(CoachUpdate(None, None, None, f"coach: {exc}"))
+
+    def _detect(self, session: CaptureSession, image: ImagePayload) -> int:
+        """Corners of the board found in one frame (0 when it is not usable)."""
+        if self._detector is None:
+            from calib.board import BoardSpec
+            from calib.detection import TargetDetector
+
+            spec = next(s for s in session.station.streams if s.topics.main == session.eye_topic)
+            k = spec.intrinsics
+            self._detector = TargetDetector(BoardSpec.from_metadata(self.config.target.as_metadata()),
+                                            None if k is None else k.K, None if k is None else k.D)  # fmt: skip
+        det = self._detector.detect(image.data)
+        return det.n_corners if det.ok else 0
+
+    def on_coach_update(self, message: CoachUpdate) -> None:
+        self._coach_busy = False
+        if message.error is not None:
+            self.show_error(message.error)
+            return
+        session = self.session
+        recording = session is not None and session.mode == "recording"
+        if message.motion is not None:
+            self._motion = message.motion
+        if message.corners is not None and message.frame_id != self._last_frame:
+            self._last_frame = message.frame_id
+            self._corners = message.corners
+            if recording:
+                b = self._board
+                self._board = BoardCoverage(b.checked + 1, b.seen + (message.corners > 0), message.corners,
+                                            b.frames_recorded)  # fmt: skip
+        if recording and session is not None and session.eye_topic is not None:
+            frames = int(session.snapshot().get(session.eye_topic, {}).get("samples", 0))
+            self._board = dataclasses.replace(self._board, frames_recorded=frames)
+        self._show_coach()
+
+    def _show_coach(self) -> None:
+        recording = self.session is not None and self.session.mode == "recording"
+        board = self._board if self._board.checked else None
+        lines = coach_lines(self._motion, board, recording, camera_corners=self._corners)
+        self.query_one("#coach", CoachPanel).show(lines, self._motion)
+
+    # -- the redraw -----------------------------------------------------------------------------------------
+    def _set_status(self, text: str | Text) -> None:
+        self.query_one("#status", Static).update(text, layout=False)  # one line, always
+
+    def _redraw(self) -> None:
+        if self._progress is not None:
+            stage, done, total = self._progress
+            bar = self.query_one("#calib_bar", ProgressBar)
+            bar.update(total=total or None, progress=done)
+            what = {"detect": "detecting the board", "intrinsics": "calibrating the camera"}.get(stage, stage)
+            self.query_one("#calib_label", Static).update(f"calibration: {what} {done}/{total or '?'}")
+        session = self.session
+        if session is None or self._quitting:
+            return
+        snap = session.snapshot()
+        rows = []
+        for spec in session.station.streams:
+            topic = spec.topics.main
+            tap = session.taps[topic]
+            rows.append(stream_row(topic, snap.get(topic, {"device": spec.name}), tap.live(), tap.nominal_rate_hz))
+        mode = session.mode
+        panel = self.query_one("#streams", StreamPanel)
+        panel.show(rows)
+        title = f"streams: {mode}" + (" (into a discarding sink)" if mode == "preview" else "")
+        if panel.border_title != title:
+            panel.border_title = title
+        if mode == "recording":
+            path = session.recording_path
+            status = Text("● REC ", style="bold red")
+            status.append(f"{session.elapsed_s():6.1f} s  {path}   ", style="bold")
+            status.append("r: stop", style="dim")
+        elif mode == "preview":
+            status = Text("preview (not recording)  ", style="bold green")
+            last = f"last recording {self.last_recording.name}   " if self.last_recording else ""
+            status.append(f"{last}r: record  c: calibrate  q: quit   out: {self.out_dir}", style="dim")
+        else:
+            calibrating = self._progress is not None
+            status = Text("preview paused while the calibration runs" if calibrating else mode, style="bold yellow")
+            if self.errors and not calibrating:
+                status.append(f"  {self.errors[-1]}", style="red")
+        self._set_status(status)

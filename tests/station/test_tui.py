@@ -1,0 +1,335 @@
+"""The terminal UI: the coach and stream statistics as pure functions, the capture session against in-test
+drivers, and the Textual app driven by its Pilot (simulated station: preview, record, calibrate, quit; a device
+that fails while recording)."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib import se3
+from drivers.base import Sample
+from drivers.errors import DriverIOError
+from station.calibrate_recording import MIN_AXIS_SPREAD_DEG, MIN_ROTATION_RANGE_DEG
+from station.config import StationConfig, load_config
+from station.recording import open_recording
+from station.simstation import Station
+from station.tui import CaptureSession, RecorderStarted, RecordingFinished, StationApp, StreamTap, recording_path
+from station.tui_widgets import (
+    BAD,
+    OK,
+    TODO,
+    BoardCoverage,
+    CoachPanel,
+    MotionCoverage,
+    ResultPanel,
+    StreamPanel,
+    coach_lines,
+    motion_coverage,
+    stream_row,
+    window_stats,
+)
+from tests.station.test_recorder import TickDriver, camera, robot
+
+ROOT = Path(__file__).resolve().parents[2]
+SIM_CONFIG = ROOT / "configs" / "sim.toml"
+# light and on its own loopback address (other suites use the config's 127.0.0.42)
+LIGHT = [
+    "devices.camera.options.width=640",
+    "devices.camera.options.height=480",
+    "devices.camera.options.fps=15",
+    "devices.robot.options.frequency=125",
+    "devices.robot.options.rt_priority=0",
+    'devices.robot.options.host="127.0.0.77"',
+]
+
+
+# -- pure functions -----------------------------------------------------------------------------------------------
+def _trajectory(rotvecs: np.ndarray, rate_hz: float = 100.0) -> tuple[np.ndarray, np.ndarray]:
+    n = len(rotvecs)
+    t_ns = (np.arange(n) * 1e9 / rate_hz).astype(np.int64) + 10**18
+    pos = np.zeros((n, 3))
+    poses = se3.matrix_from_pos_quat(pos, Rotation.from_rotvec(rotvecs).as_quat())
+    return t_ns, poses
+
+
+def test_motion_coverage_single_axis_has_no_spread() -> None:
+    t = np.linspace(0.0, 10.0, 1000)
+    amplitude = np.deg2rad(20.0)
+    rv = np.zeros((len(t), 3))
+    rv[:, 2] = amplitude * np.sin(2 * np.pi * 0.3 * t)
+    m = motion_coverage(*_trajectory(rv))
+    assert m.axis_spread_deg < 1.0
+    assert m.rotation_range_deg == pytest.approx(40.0, abs=1.0)  # twice the 20 deg amplitude
+    assert m.duration_s == pytest.approx(9.99, abs=0.02)
+    assert m.poses == 1000
+
+
+def test_motion_coverage_many_axes_and_messy_stamps() -> None:
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 20.0, 2000)
+    phases = rng.uniform(0, 2 * np.pi, 3)
+    rv = 0.4 * np.sin(np.outer(t, [0.5, 0.8, 1.1]) + phases)
+    t_ns, poses = _trajectory(rv)
+    # the tap sees samples in arrival order: a repeated and a late stamp are dropped, not fatal
+    t_ns = np.concatenate([t_ns[:10], t_ns[9:10], t_ns[5:6], t_ns[10:]])
+    poses = np.concatenate([poses[:10], poses[9:10], poses[5:6], poses[10:]])
+    m = motion_coverage(t_ns, poses)
+    assert m.poses == 2000
+    assert m.axis_spread_deg > MIN_AXIS_SPREAD_DEG
+    assert m.rotation_range_deg > MIN_ROTATION_RANGE_DEG
+
+
+def test_motion_coverage_degenerate_input() -> None:
+    assert motion_coverage(np.zeros(0, np.int64), np.zeros((0, 4, 4))) == MotionCoverage(0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="expected"):
+        motion_coverage(np.zeros(3, np.int64), np.zeros((2, 4, 4)))
+
+
+def _levels(lines: list[Any]) -> dict[str, str]:
+    return {line.label: line.level for line in lines}
+
+
+def test_coach_before_recording_says_press_r() -> None:
+    lines = coach_lines(None, None, recording=False)
+    assert [line.label for line in lines] == ["record"]
+    assert "press r" in lines[0].text
+    lines = coach_lines(None, None, recording=False, camera_corners=0)
+    assert _levels(lines)["camera"] == BAD and "point the camera" in lines[0].text
+
+
+def test_coach_parallel_axes_asks_for_more_axes() -> None:
+    early = coach_lines(MotionCoverage(500, 8.0, 3.2, 45.0), None, recording=True)
+    levels = _levels(early)
+    assert levels["axes"] == TODO and levels["rotation"] == OK and levels["duration"] == TODO
+    axes = next(line for line in early if line.label == "axes")
+    assert "rotate about more different axes" in axes.text and "3.2 deg" in axes.text
+    assert early[-1].label == "verdict" and early[-1].level == TODO and "axes" in early[-1].text
+    # long enough but still parallel axes and little rotation: now a problem, not a to-do
+    late = _levels(coach_lines(MotionCoverage(3000, 30.0, 3.2, 12.0), None, recording=True))
+    assert late["axes"] == BAD and late["rotation"] == BAD and late["duration"] == OK
+
+
+def test_coach_enough_motion() -> None:
+    board = BoardCoverage(checked=25, seen=24, last_corners=35, frames_recorded=750)
+    lines = coach_lines(MotionCoverage(3000, 25.0, 38.0, 90.0), board, recording=True, camera_corners=35)
+    assert all(line.level == OK for line in lines), lines
+    assert "enough motion" in lines[-1].text
+    assert board.expected_detections == 720
+    # after the recording stopped, a short one is said to fall short
+    short = coach_lines(MotionCoverage(300, 4.0, 38.0, 90.0), None, recording=False)
+    assert short[-1].level == TODO and "short of the guide" in short[-1].text
+    poor = coach_lines(MotionCoverage(3000, 30.0, 4.0, 90.0), None, recording=False)
+    assert poor[-1].level == BAD and "falls short" in poor[-1].text
+
+
+def test_coach_board_out_of_view() -> None:
+    board = BoardCoverage(checked=10, seen=1, last_corners=0, frames_recorded=300)
+    levels = _levels(coach_lines(MotionCoverage(3000, 25.0, 38.0, 90.0), board, recording=True))
+    assert levels["board"] == BAD and levels["verdict"] == TODO
+
+
+def test_window_stats_and_stream_row() -> None:
+    stamp = (np.arange(101) * 2_000_000).astype(np.int64)  # 500 Hz
+    rate, latency = window_stats(stamp + 3_000_000, stamp)
+    assert rate == pytest.approx(500.0) and latency == pytest.approx(3.0)
+    assert window_stats(np.zeros(0, np.int64), np.zeros(0, np.int64)) == (None, None)
+    snap = {"device": "robot", "samples": 10, "dropped_queue_full": 2, "malformed": 1, "driver": {"dropped": 3}}
+    row = stream_row("/robot/pose", snap, {"rate_hz": 499.0, "gaps": 4, "max_gap_ms": 6.0}, 500.0)
+    assert (row.samples, row.drops, row.gaps, row.rate_hz, row.nominal_rate_hz) == (10, 6, 4, 499.0, 500.0)
+    stale = stream_row("/robot/pose", snap, {"rate_hz": 499.0, "age_s": 3.0}, 500.0)
+    assert stale.rate_hz is None  # a stream that stopped shows no rate
+
+
+class _Steps(TickDriver):
+    """A tick driver whose pose stamps advance ``step_ns`` per sample, with one gap of ``gap_ns`` at ``gap_at``."""
+
+    def __init__(self, step_ns: int, gap_at: int, gap_ns: int) -> None:
+        super().__init__("pose", rate_hz=5000.0)
+        self.step_ns, self.gap_at, self.gap_ns = step_ns, gap_at, gap_ns
+
+    def _read(self, timeout_s: float) -> Sample | None:
+        s = super()._read(timeout_s)
+        if s is None:
+            return None
+        k = self.emitted - 1
+        stamp = 10**18 + k * self.step_ns + (self.gap_ns if k >= self.gap_at else 0)
+        return Sample(s.host_ns, stamp, s.device_ns, s.seq, s.kind, s.payload)
+
+
+def test_stream_tap_counts_gaps_and_thins_poses() -> None:
+    inner = _Steps(step_ns=2_000_000, gap_at=50, gap_ns=20_000_000)  # 500 Hz stamps, one 22 ms step
+    tap = StreamTap(inner, nominal_rate_hz=500.0)
+    with tap:
+        tap.collect_poses(True)
+        for _ in range(200):
+            tap.read(1.0)
+        live = tap.live()
+        t_ns, poses = tap.hand_poses()
+    assert inner.stats is tap.stats and tap.stats.samples == 200
+    assert live["gaps"] == 1 and live["max_gap_ms"] == pytest.approx(22.0)
+    assert live["rate_hz"] == pytest.approx(199 / (0.398 + 0.020), rel=1e-6)
+    # kept at most every 10 ms: (398 + 20) ms of stamps -> about 42 poses
+    assert 38 <= len(t_ns) <= 44 and np.all(np.diff(t_ns) >= 10_000_000)
+    assert poses.shape == (len(t_ns), 4, 4)
+    tap.reset_window()
+    assert tap.live()["gaps"] == 0 and tap.live()["rate_hz"] is None
+
+
+def test_recording_path_never_reuses_a_name(tmp_path: Path) -> None:
+    first = recording_path(tmp_path, "sim")
+    first.write_bytes(b"")
+    second = recording_path(tmp_path, "sim")
+    assert second != first and second.name.startswith(first.stem)
+
+
+# -- the session against in-test drivers ----------------------------------------------------------------------------
+class _Pluggable(TickDriver):
+    """A tick driver that fails with an I/O error once ``unplugged`` is set (and on every open after that)."""
+
+    name = "tick"
+
+    def __init__(self, kind: str = "pose", rate_hz: float = 200.0) -> None:
+        super().__init__(kind, rate_hz=rate_hz)
+        self.unplugged = threading.Event()
+
+    def _read(self, timeout_s: float) -> Sample | None:
+        if self.unplugged.is_set():
+            raise DriverIOError("tick: cable pulled (read returned EIO)")
+        return super()._read(timeout_s)
+
+
+def _fake_station(config: StationConfig) -> tuple[Station, _Pluggable]:
+    hand = _Pluggable("pose", 200.0)
+    eye = TickDriver("image", rate_hz=30.0)
+    return Station(config, [robot(hand), camera(eye)], {}), hand
+
+
+def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.02)
+
+
+def test_session_device_failure_stops_the_recording_and_keeps_the_file(tmp_path: Path) -> None:
+    station, hand = _fake_station(load_config(SIM_CONFIG))
+    events: list[Any] = []
+    session = CaptureSession(station, events.append)
+    thread = threading.Thread(target=session.run, name="test-session")
+    thread.start()
+    try:
+        _wait(lambda: session.mode == "preview" and session.snapshot().get("/robot/pose", {}).get("samples", 0) > 20,
+              10.0, "the preview")  # fmt: skip
+        path = tmp_path / "run.mcap"
+        session.start_recording(path)
+        _wait(lambda: session.mode == "recording" and session.snapshot()["/robot/pose"]["samples"] > 100, 10.0,
+              "the recording")  # fmt: skip
+        hand.unplugged.set()
+        _wait(lambda: any(isinstance(e, RecordingFinished) for e in events), 10.0, "the end of the recording")
+    finally:
+        session.shutdown()
+        thread.join(10.0)
+    assert not thread.is_alive() and session.mode == "closed"
+    started = [e for e in events if isinstance(e, RecorderStarted)]
+    assert started[0].mode == "preview" and started[1] == RecorderStarted("recording", path)
+    finished = next(e for e in events if isinstance(e, RecordingFinished))
+    assert finished.kept and finished.path == path
+    assert finished.error is not None and "device 'robot' (tick) failed: tick: cable pulled" in finished.error
+    rec = open_recording(path)  # finalised, readable without --recover
+    poses = rec.read_pose_stream("/robot/pose")
+    assert len(poses.t_ns) > 100
+    t_ns, _ = session.taps["/robot/pose"].hand_poses()
+    assert len(t_ns) > 0  # the coach kept (thinned) poses of the recording
+
+
+# -- the app --------------------------------------------------------------------------------------------------------
+async def _until(pilot: Any, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        await pilot.pause(0.1)
+
+
+def _rows(app: StationApp) -> list[Any]:
+    return list(getattr(app.query_one("#streams", StreamPanel), "rows", []))
+
+
+@pytest.mark.slow
+def test_app_guided_capture_on_the_simulated_station(tmp_path: Path) -> None:
+    config = load_config(SIM_CONFIG, LIGHT)
+    app = StationApp(config, tmp_path, processes=1)
+
+    async def scenario() -> None:
+        async with app.run_test(size=(160, 48)) as pilot:
+            await _until(pilot, lambda: len(_rows(app)) == 2 and all((r.rate_hz or 0) > 0 for r in _rows(app)),
+                         30.0, "live rates in the preview")  # fmt: skip
+            assert {r.topic for r in _rows(app)} == {"/robot/pose", "/camera/image"}
+            await pilot.press("r")
+            session = app.session
+            assert session is not None
+            await _until(pilot, lambda: session.mode == "recording", 10.0, "the recording to start")
+            await _until(pilot, lambda: app._motion is not None and app._motion.duration_s >= 4.0, 20.0,
+                         "4 s of hand poses")  # fmt: skip
+            coach = app.query_one("#coach", CoachPanel).plain
+            assert "rotation axes spread" in coach and "duration" in coach
+            await pilot.press("r")
+            await _until(pilot, lambda: app.last_recording is not None, 15.0, "the recording to be finalised")
+            path = app.last_recording
+            assert path is not None and path.parent == tmp_path and path.suffix == ".mcap"
+            rec = open_recording(path)
+            assert len(rec.read_pose_stream("/robot/pose").t_ns) > 300  # 125 Hz for about 4 s
+            await pilot.press("c")
+            worker = app._jobs["calibrate"]
+            await _until(pilot, lambda: worker.is_finished, 45.0, "the calibration worker")
+            await pilot.pause(0.2)
+            shown = app.query_one("#result", ResultPanel).plain
+            assert "time offset" in shown or "CALIBRATION REFUSED" in shown, shown
+            if app.outcome is not None:
+                assert app.outcome.report is not None and app.outcome.report.is_file()
+                assert app.outcome.report.parent == tmp_path / f"report-{path.stem}"
+                assert "against the recording's ground truth" in shown  # a simulated recording has the truth
+            await pilot.press("q")
+            await _until(pilot, lambda: not app.is_running, 20.0, "the app to quit")
+        assert app.return_code == 0
+        assert app.session is not None and app.session.mode == "closed"
+
+    asyncio.run(scenario())
+
+
+def test_app_shows_a_device_failure_and_keeps_the_file(tmp_path: Path) -> None:
+    config = load_config(SIM_CONFIG)
+    station, hand = _fake_station(config)
+    app = StationApp(config, tmp_path, processes=1, station_factory=lambda c: station)
+
+    async def scenario() -> None:
+        async with app.run_test(size=(160, 48)) as pilot:
+            await _until(pilot, lambda: app.session is not None and app.session.mode == "preview", 10.0, "preview")
+            await pilot.press("c")  # nothing recorded yet: a warning, no worker
+            assert "calibrate" not in app._jobs
+            await pilot.press("r")
+            await _until(pilot, lambda: app.session is not None and app.session.mode == "recording", 10.0, "rec")
+            await pilot.pause(0.5)
+            hand.unplugged.set()
+            await _until(pilot, lambda: app.last_recording is not None, 10.0, "the recording to end")
+            await _until(pilot, lambda: any("recording stopped" in e for e in app.errors), 5.0, "the error")
+            error = next(e for e in app.errors if "recording stopped" in e)
+            assert "device 'robot' (tick) failed" in error and "kept" in error
+            # the error panel shows it (one line per error)
+            assert app.query_one("#errors").has_class("shown")
+            await pilot.press("q")
+            await _until(pilot, lambda: not app.is_running, 20.0, "the app to quit")
+
+    asyncio.run(scenario())
+    assert app.last_recording is not None and len(open_recording(app.last_recording).read_pose_stream(
+        "/robot/pose").t_ns) > 0  # fmt: skip
