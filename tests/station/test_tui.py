@@ -19,10 +19,11 @@ from calib import se3
 from drivers.base import Sample
 from drivers.errors import DriverIOError
 from station.calibrate_recording import MIN_AXIS_SPREAD_DEG, MIN_ROTATION_RANGE_DEG
+from station.capture import CaptureSession, RecorderStarted, RecordingFinished, StreamTap, recording_path
 from station.config import StationConfig, load_config
 from station.recording import open_recording
 from station.simstation import Station
-from station.tui import CaptureSession, RecorderStarted, RecordingFinished, StationApp, StreamTap, recording_path
+from station.tui import StationApp
 from station.tui_widgets import (
     BAD,
     OK,
