@@ -199,7 +199,7 @@ def solve_handeye_screw(
     t = _translation(hand_rotations(rot), t_a, t_b, rot, w)  # eq. (15)
     converged = False
     iterations = 0
-    d_rot = d_t = float("inf")
+    d_rot = d_t = previous_step = float("inf")
     for iterations in range(1, max_iter + 1):  # noqa: B007 - the count is reported
         # eqs. (14) + (16) with t fixed: R omega_B = omega_A and R t_B = (R_A - I) t + t_A
         u_a = np.einsum("nij,j->ni", hand_rotations(rot) - np.eye(3), t) + t_a
@@ -212,9 +212,13 @@ def solve_handeye_screw(
         d_rot = float(se3.rotation_error_rad(rot, new_rot))
         d_t = float(np.linalg.norm(new_t - t))
         rot, t = new_rot, new_t
-        if d_rot < tol and d_t < tol:
+        step = max(d_rot, d_t)
+        # Converged below tol, or stalled at the floating-point floor (a step near tol that no longer shrinks:
+        # on noise-free data the reweighting jitters at ~1e-9 and never gets below a 1e-10 tolerance).
+        if step < tol or (step < 100 * tol and step >= 0.5 * previous_step):
             converged = True
             break
+        previous_step = step
     x = se3.make_poses(rot, t)
     if not converged:
         msg = (
