@@ -24,14 +24,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from calib import se3
 from calib.errors import InsufficientMotionError, PoseDataError
+from calib.stats import mad_sigma
 
 logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-#: Normal-consistency factor of the MAD (MAD * 1.4826 estimates the standard deviation of Gaussian noise).
-_MAD_TO_SIGMA = 1.4826
 
 
 @dataclass(frozen=True)
@@ -107,8 +105,7 @@ class MotionPairs:
 def _robust_outliers(residual: FloatArray, k: float, floor: float) -> tuple[NDArray[np.bool_], float]:
     """``|r - median| > max(k * 1.4826 * MAD, floor)``; returns the mask and the tolerance used."""
     med = float(np.median(residual))
-    mad = float(np.median(np.abs(residual - med)))
-    tol = max(k * _MAD_TO_SIGMA * mad, floor)
+    tol = max(k * mad_sigma(residual), floor)
     return np.abs(residual - med) > tol, tol
 
 

@@ -31,7 +31,8 @@ from calib.handeye import estimate_base_T_target, solve_handeye_screw
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
 from calib.recovery import RecoveredPoses, interpolate_linear, recover_screw_consistent
 from calib.refine import RefinementResult, interpolation_gap_s, refine_jointly
-from calib.streams import NS_PER_S, PoseStream
+from calib.stats import summary_stats
+from calib.streams import NS_PER_S, PoseStream, gap_free
 from calib.sync import TimeOffsetEstimate, estimate_time_offset
 
 log = logging.getLogger(__name__)
@@ -82,8 +83,8 @@ class Quality:
         rot_deg = np.rad2deg(self.rotation_residual_rad)
         trans_mm = self.translation_residual_m * 1e3
         return {
-            "residual_rotation_deg": _stats(rot_deg),
-            "residual_translation_mm": _stats(trans_mm),
+            "residual_rotation_deg": summary_stats(rot_deg, 6),
+            "residual_translation_mm": summary_stats(trans_mm, 6),
             "residual_samples": int(len(rot_deg)),
             "motions_used": self.motions_used,
             "motion_pairs": self.motion_stats,
@@ -93,17 +94,6 @@ class Quality:
             "warnings": list(self.warnings),
             "elapsed_s": {k: round(v, 4) for k, v in self.elapsed_s.items()},
         }
-
-
-def _stats(values: FloatArray) -> dict[str, float]:
-    if len(values) == 0:
-        return {"median": float("nan"), "rms": float("nan"), "p95": float("nan"), "max": float("nan")}
-    return {
-        "median": round(float(np.median(values)), 6),
-        "rms": round(float(np.sqrt(np.mean(values**2))), 6),
-        "p95": round(float(np.percentile(values, 95)), 6),
-        "max": round(float(np.max(values)), 6),
-    }
 
 
 @dataclass(frozen=True)
@@ -314,13 +304,6 @@ def _stats_dict(stats: PairSelectionStats | None) -> dict[str, Any]:
     return out
 
 
-def _gap_free(t_s: FloatArray, query: FloatArray, gap_s: float) -> NDArray[np.bool_]:
-    """Queries inside ``t_s``'s span that do not fall in an interval longer than ``gap_s``."""
-    inside = (query >= t_s[0]) & (query <= t_s[-1])
-    k = np.clip(np.searchsorted(t_s, query, side="right") - 1, 0, len(t_s) - 2)
-    return inside & (t_s[k + 1] - t_s[k] <= gap_s)
-
-
 def synchronised_samples(
     hand: PoseStream, eye_sync: PoseStream, origin_ns: int, slow_name: str
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -330,7 +313,7 @@ def synchronised_samples(
     """
     fast, slow = (hand, eye_sync) if slow_name == "eye" else (eye_sync, hand)
     fast_t, slow_t = fast.t_s(origin_ns), slow.t_s(origin_ns)
-    ok = _gap_free(fast_t, slow_t, interpolation_gap_s(fast.rate_hz))
+    ok = gap_free(fast_t, slow_t, interpolation_gap_s(fast.rate_hz))
     if np.count_nonzero(ok) < 3:
         raise InsufficientMotionError(
             f"only {np.count_nonzero(ok)} {slow_name} samples overlap the other stream after synchronisation"
@@ -363,7 +346,7 @@ def recover_slow_stream(
     if method == "chess-linear":
         rec = interpolate_linear(slow_t, slow.poses, fast_t)
     else:
-        ok = _gap_free(fast_t, slow_t, interpolation_gap_s(fast.rate_hz))
+        ok = gap_free(fast_t, slow_t, interpolation_gap_s(fast.rate_hz))
         fast_at_slow = se3.interpolate_poses(fast_t, fast.poses, slow_t[ok])
         rec = recover_screw_consistent(slow_t[ok], slow.poses[ok], fast_at_slow, fast_t, fast.poses)
     valid = rec.valid

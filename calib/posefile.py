@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.errors import PoseDataError
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import NS_PER_S, PoseStream, time_order
 
 log = logging.getLogger(__name__)
 
@@ -153,15 +153,9 @@ def _clean(rows: NDArray[np.float64], t_exact_ns: NDArray[np.int64], name: str, 
     base = math.floor(float(t.min()))
     t_ns = np.int64(base) * NS_PER_S + np.rint((t - base) * NS_PER_S).astype(np.int64)
     t_ns = np.where(t_exact_ns >= 0, t_exact_ns, t_ns)
-    steps = np.diff(t_ns)
-    if np.any(steps < 0):
-        notes.append(f"sorted by time: {np.count_nonzero(steps < 0)} timestamps went backwards")
-    order = np.argsort(t_ns, kind="stable")
+    order, order_notes = time_order(t_ns, "rows")
+    notes += order_notes
     t_ns, quat, pos = t_ns[order], quat[order], rows[order, 1:4]
-    dup = np.concatenate([[False], np.diff(t_ns) == 0])
-    if np.any(dup):
-        notes.append(f"dropped {np.count_nonzero(dup)} rows with a duplicate timestamp (kept the first)")
-        t_ns, quat, pos = t_ns[~dup], quat[~dup], pos[~dup]
     if len(t_ns) < MIN_POSES:
         raise PoseDataError(f"{where}: only {len(t_ns)} poses with distinct timestamps (need {MIN_POSES})")
     stream = PoseStream(t_ns, se3.matrix_from_pos_quat(pos, quat), name)

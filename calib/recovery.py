@@ -34,6 +34,7 @@ from scipy.spatial.transform import Rotation
 
 from calib import se3
 from calib.errors import PoseDataError
+from calib.streams import gap_free
 
 logger = logging.getLogger(__name__)
 
@@ -144,11 +145,8 @@ def _check_poses(poses: FloatArray, n: int, name: str) -> None:
 def _coverage(slow_t: FloatArray, query_t: FloatArray, gap_s: float | None) -> tuple[BoolArray, float]:
     steps = np.diff(slow_t)
     gap = float(2.5 * np.median(steps)) if gap_s is None else float(gap_s)
-    inside = (query_t >= slow_t[0]) & (query_t <= slow_t[-1])
-    idx = np.clip(np.searchsorted(slow_t, query_t, side="right") - 1, 0, len(slow_t) - 2)
-    on_sample = np.isin(query_t, slow_t)
-    valid = inside & ((steps[idx] <= gap) | on_sample)
-    return valid, gap
+    # A query on a sample itself is valid even beside a gap.
+    return gap_free(slow_t, query_t, gap) | np.isin(query_t, slow_t), gap
 
 
 def _prepare_slow(slow_t_s: ArrayLike, slow_poses: ArrayLike, query_t_s: ArrayLike) -> tuple[FloatArray, ...]:

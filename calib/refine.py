@@ -31,12 +31,11 @@ from scipy.spatial.transform import Rotation
 
 from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError
+from calib.stats import mad_sigma
 from calib.streams import NS_PER_S, PoseStream
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
-
-_MAD_TO_SIGMA = 1.4826
 
 
 @dataclass(frozen=True)
@@ -125,7 +124,7 @@ def stream_noise(poses: FloatArray) -> tuple[float, float]:
     pos = poses[:, :3, 3]
     d2_rot = rv - rv_prev
     d2_pos = pos[2:] - 2 * pos[1:-1] + pos[:-2]
-    return _robust_sigma(d2_rot, 0.0) / np.sqrt(6.0), _robust_sigma(d2_pos, 0.0) / np.sqrt(6.0)
+    return mad_sigma(d2_rot) / np.sqrt(6.0), mad_sigma(d2_pos) / np.sqrt(6.0)
 
 
 def smooth_poses(t_s: FloatArray, poses: FloatArray, window_s: float = 0.15, gap_s: float | None = None) -> FloatArray:
@@ -314,7 +313,7 @@ def refine_jointly(
 
     p = np.zeros(n_par)
     rot_err, pos_err, _ = model(p, False)
-    sig_r, sig_t = _robust_sigma(rot_err, 1e-6), _robust_sigma(pos_err, 1e-7)
+    sig_r, sig_t = max(mad_sigma(rot_err), 1e-6), max(mad_sigma(pos_err), 1e-7)
     nfev = 0
     success = False
     message = ""
@@ -326,7 +325,7 @@ def refine_jointly(
         )  # fmt: skip
         p, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
         rot_err, pos_err, _ = model(p, False)
-        sig_r, sig_t = _robust_sigma(rot_err, 1e-6), _robust_sigma(pos_err, 1e-7)
+        sig_r, sig_t = max(mad_sigma(rot_err), 1e-6), max(mad_sigma(pos_err), 1e-7)
     if not success:
         raise NotConvergedError(f"joint refinement did not converge: {message}")
     x, y, offset, drift = unpack(p)
@@ -365,12 +364,6 @@ def refine_jointly(
         iterations=nfev,
         converged=success,
     )
-
-
-def _robust_sigma(err: FloatArray, floor: float) -> float:
-    """Per-component noise level from the median absolute deviation of residual components."""
-    values = err.ravel()
-    return max(float(_MAD_TO_SIGMA * np.median(np.abs(values - np.median(values)))), floor)
 
 
 def _covariance(jac: FloatArray, residuals: FloatArray, huber: float) -> FloatArray:

@@ -110,3 +110,27 @@ class PoseStream:
         """Indices ``i`` where the interval ``t[i] -> t[i+1]`` exceeds ``factor`` nominal periods."""
         steps = np.diff(self.t_ns)
         return np.flatnonzero(steps > factor * np.median(steps)).astype(np.int64)
+
+
+def gap_free(t_s: NDArray[np.float64], query_s: ArrayLike, gap_s: float) -> NDArray[np.bool_]:
+    """Queries inside the span of ``t_s`` (increasing) whose bracketing interval is at most ``gap_s`` long."""
+    q = np.asarray(query_s, dtype=np.float64)
+    inside = (q >= t_s[0]) & (q <= t_s[-1])
+    k = np.clip(np.searchsorted(t_s, q, side="right") - 1, 0, len(t_s) - 2)
+    return inside & (t_s[k + 1] - t_s[k] <= gap_s)
+
+
+def time_order(t_ns: NDArray[np.int64], noun: str = "samples") -> tuple[NDArray[np.intp], list[str]]:
+    """Indices that sort ``t_ns`` (stable) and drop repeated timestamps (keeping the first), and what was done.
+
+    For samples read from files and recordings, whose time stamps may go backwards or repeat.
+    """
+    notes = []
+    backwards = int(np.count_nonzero(np.diff(t_ns) < 0))
+    if backwards:
+        notes.append(f"sorted by time: {backwards} timestamps went backwards")
+    order = np.argsort(t_ns, kind="stable")
+    dup = np.concatenate([[False], np.diff(t_ns[order]) == 0])
+    if np.any(dup):
+        notes.append(f"dropped {int(np.count_nonzero(dup))} {noun} with a duplicate timestamp (kept the first)")
+    return order[~dup], notes

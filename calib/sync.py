@@ -42,6 +42,7 @@ from scipy.signal import resample_poly
 
 from calib.errors import InsufficientMotionError, TimeOffsetError
 from calib.screw import GAP_FACTOR, ScrewSignal, screw_invariants
+from calib.stats import mad_sigma
 from calib.streams import PoseStream
 
 log = logging.getLogger(__name__)
@@ -49,7 +50,6 @@ FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 BoolArray = NDArray[np.bool_]
 
-_MAD_TO_SIGMA = 1.4826
 #: Half length of scipy's default resample_poly FIR, in zero crossings of the upsampled rate.
 _FIR_HALF_ZEROS = 10
 
@@ -161,12 +161,6 @@ class TimeOffsetEstimate:
     eye_signal: ScrewSignal
 
 
-def _robust_spread(x: FloatArray) -> float:
-    if x.size == 0:
-        return 0.0
-    return float(_MAD_TO_SIGMA * np.median(np.abs(x - np.median(x))))
-
-
 def _noise_density(x: FloatArray, valid: BoolArray, rate_hz: float) -> float:
     """Noise power density (variance x seconds) of a rate signal, from robust second differences.
 
@@ -207,7 +201,7 @@ def screw_scale(
             return float(np.sqrt(n_theta / n_d))
     theta = np.concatenate([sig_hand.theta_rate[sig_hand.valid], sig_eye.theta_rate[sig_eye.valid]])
     d = np.concatenate([s.translation_rate(translation)[s.valid] for s in (sig_hand, sig_eye)])
-    s_theta, s_d = _robust_spread(theta), _robust_spread(d)
+    s_theta, s_d = mad_sigma(theta), mad_sigma(d)
     if s_d <= 1e-12 * s_theta or s_d == 0.0:
         return 0.0
     return s_theta / s_d

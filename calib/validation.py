@@ -45,7 +45,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from calib import se3
 from calib.errors import CalibrationError, PoseDataError
-from calib.streams import NS_PER_S, PoseStream
+from calib.stats import summary_stats
+from calib.streams import NS_PER_S, PoseStream, gap_free
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -53,17 +54,6 @@ IntArray = NDArray[np.int64]
 
 #: Default prediction horizons (s): one to a few camera frames, a typical motion segment, a long motion.
 DEFAULT_HORIZONS_S = (0.1, 0.5, 2.0)
-
-
-def _stats(values: FloatArray) -> dict[str, float]:
-    if len(values) == 0:
-        return {"median": float("nan"), "rms": float("nan"), "p95": float("nan"), "max": float("nan")}
-    return {
-        "median": float(np.median(values)),
-        "rms": float(np.sqrt(np.mean(values**2))),
-        "p95": float(np.percentile(values, 95)),
-        "max": float(np.max(values)),
-    }
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,8 +92,8 @@ class HorizonPrediction:
         return {
             "horizon_s": self.horizon_s,
             "pairs": len(self),
-            "rotation_deg": _stats(self.rotation_error_deg),
-            "translation_mm": _stats(self.translation_error_mm),
+            "rotation_deg": summary_stats(self.rotation_error_deg),
+            "translation_mm": summary_stats(self.translation_error_mm),
             "motion_rotation_deg_median": float(np.median(self.motion_rotation_deg)) if len(self) else float("nan"),
             "motion_translation_mm_median": float(np.median(self.motion_translation_mm)) if len(self) else float("nan"),
         }
@@ -161,8 +151,8 @@ class ReprojectionValidation:
             "points": int(self.n_points.sum()),
             "behind_camera": int(self.behind_camera.sum()),
             "overall_rms_px": self.overall_rms_px,
-            "frame_rms_px": _stats(finite),
-            "point_error_px": _stats(self.point_errors_px),
+            "frame_rms_px": summary_stats(finite),
+            "point_error_px": summary_stats(self.point_errors_px),
         }
 
 
@@ -194,13 +184,6 @@ def _check_stream(t_s: ArrayLike, poses: ArrayLike, name: str) -> tuple[FloatArr
             f"{name}: times must increase strictly; sample {i + 1} at {t[i + 1]:.6f} s after {t[i]:.6f} s"
         )
     return t, p
-
-
-def _covered(t: FloatArray, q: FloatArray, gap_s: float) -> NDArray[np.bool_]:
-    """Queries inside ``t``'s span whose bracketing interval is not longer than ``gap_s``."""
-    inside = (q >= t[0]) & (q <= t[-1])
-    k = np.clip(np.searchsorted(t, q, side="right") - 1, 0, len(t) - 2)
-    return inside & (t[k + 1] - t[k] <= gap_s)
 
 
 def eye_times_on_hand_clock(
@@ -267,7 +250,7 @@ def predict_camera_poses(
     tol = 0.6 * float(np.median(np.diff(t_e))) if tolerance_s is None else float(tolerance_s)
     gap = 2.5 * float(np.median(np.diff(t_h))) if gap_s is None else float(gap_s)
 
-    ok_eye = _covered(t_h, t_e, gap)
+    ok_eye = gap_free(t_h, t_e, gap)
     hand_at_eye = se3.interpolate_poses(t_h, hands, t_e)
     x_inv = se3.inv(x)
     results = []

@@ -25,7 +25,7 @@ from calib.detection import DetectionSet, detect_stream
 from calib.errors import CalibrationError
 from calib.intrinsics import Intrinsics, calibrate_intrinsics, load_intrinsics
 from calib.pipeline import Calibration, calibrate
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import NS_PER_S, PoseStream, time_order
 from calib.validation import (
     PredictionValidation,
     ReprojectionValidation,
@@ -109,15 +109,8 @@ class RecordingCalibration:
 
 def _clean_pose_stream(t_ns: NDArray[np.int64], poses: NDArray[np.float64], name: str) -> PoseStream:
     """A stream from recorded samples: sorted by time, duplicate stamps dropped (and said so)."""
-    notes = []
-    order = np.argsort(t_ns, kind="stable")
-    if np.any(np.diff(t_ns) < 0):
-        notes.append(f"sorted by time: {int(np.count_nonzero(np.diff(t_ns) < 0))} timestamps went backwards")
-    t_ns, poses = t_ns[order], poses[order]
-    dup = np.concatenate([[False], np.diff(t_ns) == 0])
-    if np.any(dup):
-        notes.append(f"dropped {int(np.count_nonzero(dup))} samples with a duplicate timestamp")
-    return PoseStream(t_ns[~dup], poses[~dup], name, tuple(notes))
+    order, notes = time_order(t_ns)
+    return PoseStream(t_ns[order], poses[order], name, tuple(notes))
 
 
 def resolve_intrinsics(

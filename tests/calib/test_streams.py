@@ -50,3 +50,35 @@ def test_rate_and_gaps() -> None:
     s = PoseStream(t, _poses(len(t)))
     assert s.rate_hz == pytest.approx(500.0)
     assert list(s.gaps()) == [99]
+
+
+def test_time_order_sorts_and_drops_repeats() -> None:
+    from calib.streams import time_order
+
+    order, notes = time_order(np.array([30, 10, 20, 20, 40]), "rows")
+    assert list(order) == [1, 2, 0, 4]  # the first of the two stamps 20 is kept
+    assert notes == [
+        "sorted by time: 1 timestamps went backwards",
+        "dropped 1 rows with a duplicate timestamp (kept the first)",
+    ]
+    assert time_order(np.arange(5))[1] == []
+
+
+def test_gap_free() -> None:
+    from calib.streams import gap_free
+
+    t = np.array([0.0, 1.0, 2.0, 5.0, 6.0])
+    assert list(gap_free(t, [-0.1, 0.5, 1.5, 3.0, 5.5, 6.0, 6.1], 1.5)) == [False, True, True, False, True, True, False]
+
+
+def test_robust_statistics() -> None:
+    from calib.stats import mad_sigma, summary_stats
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.0, 2.0, 20000)
+    x[:100] = 1e6  # outliers do not move it
+    assert mad_sigma(x) == pytest.approx(2.0, rel=0.03)
+    assert mad_sigma([]) == 0.0
+    s = summary_stats([3.0, 4.0], digits=3)
+    assert s == {"median": 3.5, "rms": round(np.sqrt(12.5), 3), "p95": 3.95, "max": 4.0}
+    assert np.isnan(summary_stats([])["median"])
