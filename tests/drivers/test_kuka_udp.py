@@ -144,6 +144,7 @@ def test_seq_delta_wraps() -> None:
 
 
 # -- driver against the twin -----------------------------------------------------------------------------
+@pytest.mark.realtime
 def test_stream_matches_pose_at_and_maps_the_clock() -> None:
     offset_s, latency_s = -37.25, 0.003
     pose_at = _world_pose_at(seed=1)

@@ -19,6 +19,7 @@ from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, default
 from drivers.sim.render_worker import RenderParams, RenderWorker
 from drivers.sim.synthetic_camera import SyntheticCameraDriver
 from tests.processes import child_dies_with_killed_parent
+from tests.waiting import wait_until
 
 MODES = pytest.mark.parametrize("render_process", [False, True], ids=["thread", "process"])
 
@@ -169,6 +170,7 @@ def read_for(driver: Driver, duration_s: float) -> list[Sample]:
     return samples
 
 
+@pytest.mark.realtime
 @MODES
 def test_frames_at_the_set_rate_stamped_at_capture_and_delivered_after_the_latency(render_process: bool) -> None:
     pose_at = RecordingPose()
@@ -215,14 +217,19 @@ def test_slow_consumer_drops_the_oldest_frames_and_counts_them(render_process: b
     with SyntheticCameraDriver(pose_at=pose_at, width=320, height=240, fps=60.0, latency_s=0.0, queue_size=2,
                                render_process=render_process) as d:  # fmt: skip
         first = d.read(1.0)
-        time.sleep(0.5)  # about 30 frames are due, 2 are kept
+        before = d.describe()
+        # the consumer is slow: it reads again only once more frames came due than the queue holds
+        wait_until(lambda: d.describe()["queue_dropped"] - before["queue_dropped"] >= 3, 10.0, "3 queue drops")
         after = d.read(1.0)
         dropped = d.stats.dropped
         info = d.describe()
     gap = after.seq - first.seq - 1
-    assert gap > 2  # more frames than the queue holds came due (fewer than 30 when the host is busy)
+    assert gap > 2
     assert dropped == gap  # every lost frame is counted, when the next one is read
-    assert info["queue_dropped"] >= gap
+    # each lost frame has one cause: dropped from the full queue, or never rendered because rendering fell
+    # behind (a busy host); the counters may already include a frame or two after ``after``
+    lost = (info["queue_dropped"] - before["queue_dropped"]) + (info["render_dropped"] - before["render_dropped"])
+    assert lost >= gap
 
 
 def test_rendering_that_cannot_keep_up_drops_frames() -> None:
@@ -279,11 +286,12 @@ def test_a_failing_pose_callable_surfaces_in_read(render_process: bool) -> None:
 def test_frames_lost_before_the_first_read_are_not_stream_drops(render_process: bool) -> None:
     with SyntheticCameraDriver(pose_at=RecordingPose(), width=160, height=120, fps=60.0, latency_s=0.0,
                                queue_size=3, render_process=render_process) as driver:  # fmt: skip
-        time.sleep(0.4)  # about 24 frames, the newest 3 kept
+        # frames come due before anyone reads: the queue fills and then drops its oldest
+        wait_until(lambda: driver.describe()["queue_dropped"] >= 5, 10.0, "5 frames dropped before the first read")
         first = driver.read(1.0)
         dropped_at_first = driver.stats.dropped
         info = driver.describe()
-    assert first.seq >= 8
+    assert first.seq >= 5  # the five dropped frames came first
     assert dropped_at_first == 0
     assert info["dropped_before_first_read"] == first.seq  # every older frame, and none counted twice
 

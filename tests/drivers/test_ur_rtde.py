@@ -100,6 +100,7 @@ def test_real_client_reads_the_simulated_trajectory(world: World) -> None:
                                rtol=0, atol=1e-12)  # fmt: skip
 
 
+@pytest.mark.realtime
 def test_driver_streams_at_500_hz_end_to_end(world: World) -> None:
     latency_s = 0.004
     with start_fake_ur(world, "127.0.0.43", RATE_HZ, latency_s=latency_s) as controller:

@@ -19,9 +19,10 @@ from calib import se3
 from calib.simulation import World
 from station import cli
 from station.config import load_config, parse_config
-from station.errors import ConfigError
+from station.errors import ConfigError, RecordingFormatError
 from station.recording import CAMERA_IMAGE, ROBOT_POSE, open_recording
 from tests.station.test_recording import run_checker
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = sorted((ROOT / "configs").glob("*.toml"))
@@ -225,10 +226,26 @@ def start_recorder(out: Path, host: str) -> subprocess.Popen[str]:
     return proc
 
 
+def recovered_count(path: Path, topic: str) -> int:
+    """Samples of ``topic`` readable so far from the recording being written at ``path``."""
+    try:
+        info = open_recording(path, recover=True).topics.get(topic)
+    except RecordingFormatError:  # nothing flushed yet
+        return 0
+    return 0 if info is None else info.count
+
+
+def wait_for_samples(path: Path, counts: dict[str, int], timeout_s: float = 30.0) -> None:
+    """Wait until the running recorder has flushed at least ``counts[topic]`` samples of each topic."""
+    wait_until(lambda: all(recovered_count(path, t) >= n for t, n in counts.items()), timeout_s,
+               f"{counts} samples in {path.name}", poll_s=0.2)  # fmt: skip
+
+
+@pytest.mark.realtime
 def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     out = tmp_path / "killed.mcap"
     proc = start_recorder(out, "127.0.0.162")
-    time.sleep(3.0)
+    wait_for_samples(out, {ROBOT_POSE: 500, CAMERA_IMAGE: 15})
     kill_ns = time.time_ns()
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=10)
@@ -248,7 +265,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
 def test_ctrl_c_finalises_a_readable_file(tmp_path: Path) -> None:
     out = tmp_path / "interrupted.mcap"
     proc = start_recorder(out, "127.0.0.163")
-    time.sleep(2.0)
+    wait_for_samples(out, {ROBOT_POSE: 101})
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=30)
     assert proc.returncode == 0, stderr

@@ -169,6 +169,7 @@ class SlowWriter(RecordingWriter):
         super().write_pose(*args, **kwargs)
 
 
+@pytest.mark.realtime
 def test_a_slow_writer_drops_and_counts_but_never_blocks_the_device(tmp_path: Path) -> None:
     driver = TickDriver("pose", 1000.0, count=800)
     rec = Recorder([robot(driver, 1000.0)], SlowWriter(tmp_path / "slow.mcap"), queue_size=16)
@@ -177,6 +178,47 @@ def test_a_slow_writer_drops_and_counts_but_never_blocks_the_device(tmp_path: Pa
     assert driver.emitted == 800  # the device thread kept reading at full rate
     assert s["dropped_queue_full"] > 100
     assert s["received"] == 800 and s["samples"] + s["dropped_queue_full"] == 800
+
+
+class CountingSlowWriter(SlowWriter):
+    """A slow writer that counts the poses it wrote."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.poses_written = 0
+
+    def write_pose(self, *args: Any, **kwargs: Any) -> None:
+        super().write_pose(*args, **kwargs)
+        self.poses_written += 1
+
+
+class FailsWhileQueued(TickDriver):
+    """Fails after ``fail_after`` samples and notes how many the writer had written at that moment."""
+
+    def __init__(self, writer: CountingSlowWriter, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.writer = writer
+        self.written_at_failure: int | None = None
+
+    def _read(self, timeout_s: float) -> Sample | None:
+        if self.fail_after is not None and self.emitted >= self.fail_after and self.written_at_failure is None:
+            self.written_at_failure = self.writer.poses_written
+        return super()._read(timeout_s)
+
+
+def test_samples_queued_when_a_device_fails_are_all_written(tmp_path: Path) -> None:
+    path = tmp_path / "queued.mcap"
+    writer = CountingSlowWriter(path)
+    driver = FailsWhileQueued(writer, kind="pose", rate_hz=1000.0, fail_after=300)
+    rec = Recorder([robot(driver, 1000.0)], writer, queue_size=1000)
+    result = rec.run(duration_s=30.0)
+    assert result.stop_reason == "device"
+    assert driver.written_at_failure is not None and driver.written_at_failure < 300  # most were still queued
+    s = result.streams[ROBOT_POSE]
+    assert s["received"] == 300 and s["dropped_queue_full"] == 0
+    r = open_recording(path)  # finalised: no recovery needed
+    assert r.topics[ROBOT_POSE].count == 300
+    np.testing.assert_array_equal(r.read_pose_stream(ROBOT_POSE).seq, np.arange(300))
 
 
 class DiskFullFile(io.RawIOBase):

@@ -39,6 +39,7 @@ from station.tui_widgets import (
     window_stats,
 )
 from tests.station.test_recorder import TickDriver, camera, robot
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_CONFIG = ROOT / "configs" / "sim.toml"
@@ -214,14 +215,6 @@ def _fake_station(config: StationConfig) -> tuple[Station, _Pluggable]:
     return Station(config, [robot(hand), camera(eye)], {}), hand
 
 
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.02)
-
-
 def test_session_device_failure_stops_the_recording_and_keeps_the_file(tmp_path: Path) -> None:
     station, hand = _fake_station(load_config(SIM_CONFIG))
     events: list[Any] = []
@@ -229,14 +222,14 @@ def test_session_device_failure_stops_the_recording_and_keeps_the_file(tmp_path:
     thread = threading.Thread(target=session.run, name="test-session")
     thread.start()
     try:
-        _wait(lambda: session.mode == "preview" and session.snapshot().get("/robot/pose", {}).get("samples", 0) > 20,
-              10.0, "the preview")  # fmt: skip
+        wait_until(lambda: session.mode == "preview" and session.snapshot().get("/robot/pose", {}).get("samples", 0)
+                   > 20, 10.0, "the preview")  # fmt: skip
         path = tmp_path / "run.mcap"
         session.start_recording(path)
-        _wait(lambda: session.mode == "recording" and session.snapshot()["/robot/pose"]["samples"] > 100, 10.0,
-              "the recording")  # fmt: skip
+        wait_until(lambda: session.mode == "recording" and session.snapshot()["/robot/pose"]["samples"] > 100, 10.0,
+                   "the recording")  # fmt: skip
         hand.unplugged.set()
-        _wait(lambda: any(isinstance(e, RecordingFinished) for e in events), 10.0, "the end of the recording")
+        wait_until(lambda: any(isinstance(e, RecordingFinished) for e in events), 10.0, "the end of the recording")
     finally:
         session.shutdown()
         thread.join(10.0)
@@ -293,7 +286,8 @@ def test_app_guided_capture_on_the_simulated_station(tmp_path: Path) -> None:
             await pilot.press("c")
             worker = app._jobs["calibrate"]
             await _until(pilot, lambda: worker.is_finished, 45.0, "the calibration worker")
-            await pilot.pause(0.2)
+            await _until(pilot, lambda: not app.query_one("#result", ResultPanel).plain.startswith("calibrating "),
+                         10.0, "the result on screen")  # fmt: skip
             shown = app.query_one("#result", ResultPanel).plain
             assert "time offset" in shown or "CALIBRATION REFUSED" in shown, shown
             if app.outcome is not None:
@@ -319,8 +313,11 @@ def test_app_shows_a_device_failure_and_keeps_the_file(tmp_path: Path) -> None:
             await pilot.press("c")  # nothing recorded yet: a warning, no worker
             assert "calibrate" not in app._jobs
             await pilot.press("r")
-            await _until(pilot, lambda: app.session is not None and app.session.mode == "recording", 10.0, "rec")
-            await pilot.pause(0.5)
+            session = app.session
+            assert session is not None
+            # unplug only once the recording recorder has received robot samples (it replaces the preview's)
+            await _until(pilot, lambda: session.mode == "recording"
+                         and session.snapshot().get("/robot/pose", {}).get("samples", 0) > 20, 10.0, "rec")  # fmt: skip
             hand.unplugged.set()
             await _until(pilot, lambda: app.last_recording is not None, 10.0, "the recording to end")
             await _until(pilot, lambda: any("recording stopped" in e for e in app.errors), 5.0, "the error")
@@ -332,5 +329,10 @@ def test_app_shows_a_device_failure_and_keeps_the_file(tmp_path: Path) -> None:
             await _until(pilot, lambda: not app.is_running, 20.0, "the app to quit")
 
     asyncio.run(scenario())
-    assert app.last_recording is not None and len(open_recording(app.last_recording).read_pose_stream(
-        "/robot/pose").t_ns) > 0  # fmt: skip
+    assert app.last_recording is not None
+    rec = open_recording(app.last_recording)  # finalised: no recovery needed
+    stats = rec.stats()
+    # every sample the recorder received before the failure is in the file
+    assert stats is not None and stats["/robot/pose"]["received"] > 20
+    robot_stats = stats["/robot/pose"]
+    assert rec.topics["/robot/pose"].count == robot_stats["received"] - robot_stats["dropped_queue_full"]
