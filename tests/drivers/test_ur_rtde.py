@@ -77,7 +77,7 @@ def test_real_client_reads_the_simulated_trajectory(world: World) -> None:
     with start_fake_ur(world, "127.0.0.42", RATE_HZ, latency_s=0.004, timestamp_origin_s=origin_s) as controller:
         readings: list[tuple[float, list[float]]] = []
         with real_client("127.0.0.42", RATE_HZ, ["timestamp", "actual_TCP_pose", "actual_q"]) as client:
-            deadline = time.monotonic() + 2.0
+            deadline = time.monotonic() + 20.0
             while len(readings) < 25 and time.monotonic() < deadline:
                 ts, pose, ts_after = client.getTimestamp(), client.getActualTCPPose(), client.getTimestamp()
                 if ts == ts_after and (not readings or ts != readings[-1][0]):

@@ -19,6 +19,7 @@ from station.errors import StationError
 from station.recorder import Intrinsics, Recorder, StreamSpec, timing_summary
 from station.recording import CAMERA_IMAGE, ROBOT_POSE, RecordingWriter, StreamTopics, open_recording
 from tests.station.test_recording import run_checker
+from tests.waiting import wait_until
 
 
 class TickDriver(Driver):
@@ -126,10 +127,15 @@ def test_records_every_sample_of_every_device(tmp_path: Path) -> None:
 def test_request_stop_from_another_thread(tmp_path: Path) -> None:
     path = tmp_path / "stop.mcap"
     rec = Recorder([robot(TickDriver())], RecordingWriter(path))
-    timer = threading.Timer(0.5, rec.request_stop)
-    timer.start()
+
+    def stop_once_recording() -> None:
+        wait_until(lambda: rec.snapshot()[ROBOT_POSE]["received"] > 10, 30.0, "11 samples received")
+        rec.request_stop()
+
+    stopper = threading.Thread(target=stop_once_recording, name="test-stopper")
+    stopper.start()
     result = rec.run(duration_s=None)
-    timer.join()
+    stopper.join()
     assert result.ok and result.stop_reason == "stopped"
     assert open_recording(path).topics[ROBOT_POSE].count > 10
 
