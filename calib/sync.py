@@ -472,7 +472,10 @@ def estimate_time_offset(
         max_offset_s = 0.5 * min(hand.duration_s, eye.duration_s)
     max_lag = int(np.floor(max_offset_s * fs + 1e-9))
     if max_lag < 2:
-        raise ValueError(f"max_offset_s {max_offset_s} s spans fewer than 2 grid periods at {fs:.1f} Hz")
+        raise TimeOffsetError(
+            f"the offset search range of +-{max_offset_s:g} s spans fewer than 2 periods of the {fs:.1f} Hz "
+            f"correlation grid: search at least +-{2.0 / fs:.3f} s, or give the offset if it is known"
+        )
     min_overlap = max(3, int(np.ceil(min_overlap_fraction * min(n_h, n_e))))
     lags, rho, overlap = masked_ncc(pair.hand, pair.hand_valid, pair.eye, pair.eye_valid, max_lag, min_overlap)
     lags_s = lags / fs

@@ -57,6 +57,7 @@ def test_method_and_search_range_options(pose_files, capsys) -> None:  # type: i
     [
         (["missing.csv", "{eye}"], "no such file"),
         (["{hand}", "{eye}", "--max-offset", "-1"], "--max-offset must be positive"),
+        (["{hand}", "{eye}", "--max-offset", "0.001"], "spans fewer than 2 periods"),
         (["{bad}", "{eye}"], "expected 8 columns"),
         (["{hand}", "{eye}", "--out", "{tmp}"], "is a directory"),
     ],
