@@ -1,10 +1,11 @@
 """Calibrate from a recording: the service behind ``station calibrate``, ``station demo`` and the terminal UI.
 
-Reads the MCAP through :mod:`station.recording`, detects the target in every frame (:mod:`calib.detection`),
-takes the intrinsics from the recording, a file, or calibrates them from the recording's own board views
-(:mod:`calib.intrinsics`), runs the CHESS pipeline (:func:`calib.pipeline.calibrate`) and validates the result
-(eq. 18 prediction and reprojection through the chain, :mod:`calib.validation`). Reliability problems are
-collected with their numbers; the caller decides whether to refuse.
+Reads the file through :mod:`station.sources` (the station's MCAP, any MCAP, ROS 2 and ROS 1 bags), detects
+the target in every frame (:mod:`calib.detection`), takes the intrinsics from the recording, a file, or
+calibrates them from the recording's own board views (:mod:`calib.intrinsics`), runs the CHESS pipeline
+(:func:`calib.pipeline.calibrate`) and validates the result (eq. 18 prediction and reprojection through the
+chain, :mod:`calib.validation`). Reliability problems are collected with their numbers; the caller decides
+whether to refuse.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from calib import se3
 from calib.board import BoardSpec
@@ -25,15 +25,15 @@ from calib.detection import DetectionSet, detect_stream
 from calib.errors import CalibrationError
 from calib.intrinsics import Intrinsics, calibrate_intrinsics, load_intrinsics
 from calib.pipeline import Calibration, calibrate
-from calib.streams import NS_PER_S, PoseStream, time_order
+from calib.streams import NS_PER_S, PoseStream
 from calib.validation import (
     PredictionValidation,
     ReprojectionValidation,
     predict_from_streams,
     reprojection_through_chain,
 )
-from station.errors import RecordingFormatError
-from station.recording import GroundTruthRecord, Recording, open_recording
+from station.recording import GroundTruthRecord
+from station.sources import RecordingInputs, open_inputs
 
 log = logging.getLogger(__name__)
 
@@ -60,12 +60,17 @@ class RecordingCalibration:
     truth: GroundTruthRecord | None
     problems: tuple[str, ...]
     timings_s: dict[str, float] = field(default_factory=dict)
+    #: the kind of file, which stamps were used, and what was chosen without being asked (station.sources)
+    source_kind: str = ""
+    stamps: str = "header"
+    input_notes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """The result JSON: the fields of ``calibrate-poses`` plus intrinsics, detection and validation."""
         doc = self.calibration.to_dict()
         det = self.detections
         doc["recording"] = {"file": str(self.path), "hand_topic": self.hand_topic, "eye_topic": self.eye_topic}
+        doc["recording"].update(kind=self.source_kind, stamps=self.stamps, notes=list(self.input_notes))
         doc["intrinsics"] = {"source": self.intrinsics_source, **self.intrinsics.to_dict()}
         doc["detection"] = {
             "frames_total": det.frames_total,
@@ -107,34 +112,23 @@ class RecordingCalibration:
         }
 
 
-def _clean_pose_stream(t_ns: NDArray[np.int64], poses: NDArray[np.float64], name: str) -> PoseStream:
-    """A stream from recorded samples: sorted by time, duplicate stamps dropped (and said so)."""
-    order, notes = time_order(t_ns)
-    return PoseStream(t_ns[order], poses[order], name, tuple(notes))
-
-
 def resolve_intrinsics(
-    rec: Recording, eye_topic: str, intrinsics_path: Path | None, spec: BoardSpec, processes: int | None,
+    inputs: RecordingInputs, intrinsics_path: Path | None, spec: BoardSpec, processes: int | None,
     progress: Callable[[int, int], None] | None,
 ) -> tuple[Intrinsics, str, DetectionSet | None]:  # fmt: skip
-    """Intrinsics from the recording's ``/camera/calibration``, else ``intrinsics_path``, else calibrated from the
-    recording's own board views (then the corner-only detections are returned too)."""
-    from station.recording import CAMERA_CALIBRATION
-
-    cam = rec.camera_intrinsics(CAMERA_CALIBRATION) if CAMERA_CALIBRATION in rec.topics else None
+    """Intrinsics from the recording's calibration topic (``/camera/calibration``, a ``CameraInfo``), else
+    ``intrinsics_path``, else calibrated from the recording's own board views (then the corner-only detections
+    are returned too)."""
+    cam = inputs.camera
     if cam is not None:
-        return Intrinsics.from_matrix(cam.K, cam.D, (cam.width, cam.height)), CAMERA_CALIBRATION, None
+        return Intrinsics.from_matrix(cam.K, cam.D, (cam.width, cam.height)), str(inputs.camera_topic), None
     if intrinsics_path is not None:
         return load_intrinsics(intrinsics_path), str(intrinsics_path), None
-    corners = detect_stream(_frames(rec, eye_topic), spec, processes=processes, progress=progress)
+    corners = detect_stream(inputs.frames(), spec, processes=processes, progress=progress)
     if corners.image_size is None:
         raise CalibrationError(f"no usable board views to calibrate the camera from: {corners.summary()}")
     intr = calibrate_intrinsics(corners.views(), corners.image_size)
     return intr, f"calibrated from {len(intr.views_used)} of the recording's board views", corners
-
-
-def _frames(rec: Recording, topic: str) -> Any:
-    return ((img.t_ns, img.data) for img in rec.iter_images(topic))
 
 
 def calibrate_recording(
@@ -150,49 +144,39 @@ def calibrate_recording(
     recover: bool = False,
     processes: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    hand_frames: tuple[str, str] | None = None,
+    stamps: str = "header",
+    target_path: str | Path | None = None,
 ) -> RecordingCalibration:
-    """Calibrate hand_T_eye and the time offset from a station recording (see the module docstring).
+    """Calibrate hand_T_eye and the time offset from a recording (see the module docstring).
 
+    ``hand_frames``, ``stamps`` and ``target_path`` are those of :func:`station.sources.open_inputs`.
     ``progress(stage, done, total)`` is called during detection (stage ``"detect"``, and ``"intrinsics"`` when
     the camera is calibrated from the recording).
     """
     timings: dict[str, float] = {}
     p = Path(path)
-    rec = open_recording(p, recover=recover)
-    hand_topic = hand_topic or rec.hand_topic
-    eye_topic = eye_topic or rec.eye_topic
-    if hand_topic is None or hand_topic not in rec.topics:
-        raise RecordingFormatError(
-            f"{p}: no hand pose topic {'(' + hand_topic + ')' if hand_topic else ''} "
-            f"(topics: {', '.join(sorted(rec.topics))}); give --hand-topic"
-        )
-    if eye_topic is None or eye_topic not in rec.topics:
-        raise RecordingFormatError(
-            f"{p}: no camera image topic (topics: {', '.join(sorted(rec.topics))}); give --eye-topic"
-        )
-    target = rec.calibration_target()
-    if target is None:
-        raise RecordingFormatError(f"{p}: no calibration_target metadata: which board was used is unknown")
-    spec = BoardSpec.from_metadata(target)
-    hand_data = rec.read_pose_stream(hand_topic)
-    hand = _clean_pose_stream(hand_data.t_ns, hand_data.poses, hand_topic)
+    inputs = open_inputs(p, hand_topic=hand_topic, eye_topic=eye_topic, hand_frames=hand_frames, stamps=stamps,
+                         target_path=target_path, recover=recover)  # fmt: skip
+    spec = inputs.board()
+    hand = inputs.hand
 
     def stage(name: str) -> Callable[[int, int], None] | None:
         return None if progress is None else (lambda done, total: progress(name, done, total))
 
     clock = time.perf_counter()
     intr, source, _ = resolve_intrinsics(
-        rec, eye_topic, Path(intrinsics_path) if intrinsics_path else None, spec, processes, stage("intrinsics")
+        inputs, Path(intrinsics_path) if intrinsics_path else None, spec, processes, stage("intrinsics")
     )
     timings["intrinsics"] = time.perf_counter() - clock
     clock = time.perf_counter()
-    detections = detect_stream(_frames(rec, eye_topic), spec, intr.K, intr.D, processes=processes,
+    detections = detect_stream(inputs.frames(), spec, intr.K, intr.D, processes=processes,
                                progress=stage("detect"))  # fmt: skip
     timings["detection"] = time.perf_counter() - clock
     problems = _detection_problems(detections)
     if len(detections) < 10:
         raise CalibrationError(f"too few detections to calibrate: {detections.summary()}")
-    eye = detections.to_stream(eye_topic)
+    eye = detections.to_stream(inputs.eye_topic)
     clock = time.perf_counter()
     try:
         cal = calibrate(hand, eye, method, max_offset_s=max_offset_s, estimate_drift=estimate_drift, strict=strict)
@@ -208,8 +192,9 @@ def calibrate_recording(
     timings["validation"] = time.perf_counter() - clock
     return RecordingCalibration(
         path=p, calibration=cal, detections=detections, intrinsics=intr, intrinsics_source=source,
-        hand_topic=hand_topic, eye_topic=eye_topic, prediction=prediction, reprojection=reprojection,
-        truth=rec.ground_truth(), problems=tuple(problems), timings_s=timings,
+        hand_topic=inputs.hand_topic, eye_topic=inputs.eye_topic, prediction=prediction, reprojection=reprojection,
+        truth=inputs.truth, problems=tuple(problems), timings_s=timings, source_kind=inputs.kind,
+        stamps=inputs.stamps, input_notes=inputs.notes,
     )  # fmt: skip
 
 

@@ -183,6 +183,28 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> StationConfi
     return parse_config(text, str(p), overrides)
 
 
+def load_target(path: str | Path) -> TargetConfig:
+    """The ``[target]`` table of a TOML file (a station configuration, or a file with only that table).
+
+    Raises
+    ------
+    ConfigError
+        Missing file, TOML syntax error, no ``[target]`` table, or a bad value in it.
+    """
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"no target file at {p}") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read target file {p}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    if "target" not in raw:
+        raise ConfigError(f"{p}: no [target] table (write it as in configs/sim.toml)")
+    return _target(_Table(raw["target"], "target", str(p)))
+
+
 def parse_config(text: str, source: str = "<config>", overrides: Sequence[str] = ()) -> StationConfig:
     """Parse configuration ``text`` (see :func:`load_config`)."""
     try:

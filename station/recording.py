@@ -667,9 +667,14 @@ class Recording:
         if cls is None:
             dec = decoders.get(ch.id)
             if dec is None:
-                from mcap_protobuf.decoder import DecoderFactory
+                if ch.message_encoding == "cdr":  # ROS 2 messages (ros2msg / ros2idl schemas) written by other tools
+                    from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
-                dec = DecoderFactory().decoder_for(ch.message_encoding, schema)
+                    dec = Ros2DecoderFactory().decoder_for(ch.message_encoding, schema)
+                else:
+                    from mcap_protobuf.decoder import DecoderFactory
+
+                    dec = DecoderFactory().decoder_for(ch.message_encoding, schema)
                 if dec is None:
                     raise RecordingFormatError(f"{ch.topic}: no decoder for {ch.message_encoding} / {name}")
                 decoders[ch.id] = dec

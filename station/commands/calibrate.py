@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from station.calibrate_recording import RecordingCalibration
@@ -17,15 +17,16 @@ EXIT_UNRELIABLE = 3
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from calib.pipeline import DEFAULT_METHOD, METHODS
 
-    parser.add_argument("recording", type=Path, help="an MCAP recording made by `station record`")
+    parser.add_argument(
+        "recording", type=Path, help="a recording: the station's MCAP, any MCAP, a ROS 2 bag (folder) or a ROS 1 .bag"
+    )
     parser.add_argument("--out", type=Path, help="write the result as JSON here")
     parser.add_argument("--report", type=Path, metavar="DIR", help="write the HTML report (and figures) here")
     parser.add_argument("--exports", type=Path, metavar="DIR", help="write ROS / URDF / UR / 4x4 exports here")
     parser.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD, help=f"default: {DEFAULT_METHOD}")
     parser.add_argument("--max-offset", type=float, metavar="S", help="search the time offset within ±S seconds")
     parser.add_argument("--drift", action="store_true", help="also estimate a linear clock drift (refined only)")
-    parser.add_argument("--hand-topic", help="hand pose topic (default: /robot/pose or /tracker/pose)")
-    parser.add_argument("--eye-topic", help="camera image topic (default: /camera/image)")
+    add_input_arguments(parser)
     parser.add_argument(
         "--intrinsics",
         type=Path,
@@ -39,6 +40,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eye-frame", default="camera_optical_frame", help="eye frame name in the exports")
 
 
+def add_input_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options that say what to read from a recording (shared with ``station export``)."""
+    parser.add_argument("--hand-topic", help="hand pose topic (default: the recording's, else the only pose topic)")
+    parser.add_argument("--eye-topic", help="camera image topic (default: the recording's, else the only one)")
+    parser.add_argument(
+        "--hand-frames", nargs=2, metavar=("PARENT", "CHILD"), help="hand pose PARENT_T_CHILD from a TF tree (/tf)"
+    )
+    parser.add_argument(
+        "--stamp", choices=("header", "log"), default="header", help="message header stamps (default) or receive times"
+    )
+    parser.add_argument("--target", type=Path, metavar="TOML", help="the board: a [target] table as in configs/*.toml")
+
+
+def input_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Keyword arguments of :func:`station.sources.open_inputs` from :func:`add_input_arguments`' options."""
+    return {
+        "hand_topic": args.hand_topic,
+        "eye_topic": args.eye_topic,
+        "hand_frames": tuple(args.hand_frames) if args.hand_frames else None,
+        "stamps": args.stamp,
+        "target_path": args.target,
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     from station.calibrate_recording import calibrate_recording
     from station.errors import ConfigError
@@ -50,13 +75,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--processes must be at least 1, got {args.processes}")
     if args.out is not None and args.out.is_dir():
         raise ConfigError(f"--out {args.out} is a directory; give a file name")
-    if not args.recording.is_file():
+    if not args.recording.exists():
         raise ConfigError(f"{args.recording}: no such recording")
     result = calibrate_recording(
         args.recording,
         method=args.method,
-        hand_topic=args.hand_topic,
-        eye_topic=args.eye_topic,
         intrinsics_path=args.intrinsics,
         max_offset_s=args.max_offset,
         estimate_drift=args.drift,
@@ -64,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         recover=args.recover,
         processes=args.processes,
         progress=ProgressLine(),
+        **input_options(args),
     )
     return present(result, args.out, args.report, args.exports, args.force, args.hand_frame, args.eye_frame)
 
@@ -84,7 +108,10 @@ def present(
 
     cal = result.calibration
     det = result.detections
-    print(f"recording  {result.path}  ({result.hand_topic}, {result.eye_topic})")
+    kind = f"{result.source_kind}: " if result.source_kind else ""
+    print(f"recording  {result.path}  ({kind}{result.hand_topic}, {result.eye_topic})")
+    for note in result.input_notes:
+        print(f"  {note}")
     print(f"detection  {det.summary()}, {det.frames_per_s:.1f} frames/s on {det.processes} processes")
     intr = result.intrinsics
     rms = f", RMS {intr.rms_px:.3f} px" if intr.rms_px == intr.rms_px else ""

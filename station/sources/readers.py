@@ -1,0 +1,174 @@
+"""Message sources: one interface over MCAP files (any tool's: Foxglove protobuf or ROS 2 cdr) and ROS bags.
+
+- MCAP files go through :mod:`station.recording` (record-by-record scan with CRC checks, ``--recover`` for a file
+  cut short); ROS 2 messages in them are decoded by mcap-ros2-support from the schemas the file carries.
+- ROS 2 bag folders (``metadata.yaml`` with ``.db3`` or ``.mcap`` storage) and ROS 1 ``.bag`` files are read with
+  rosbags, which needs no ROS installation; message definitions come from the bag, else from rosbags' own store.
+
+What kind a path is follows from what it is (a folder with ``metadata.yaml``) and from its first bytes, not only
+from its name.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Collection, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from station.errors import RecordingFormatError
+from station.recording import GroundTruthRecord, Recording, open_recording
+from station.sources.schemas import normalise_schema
+
+log = logging.getLogger(__name__)
+
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_ROS1_MAGIC = b"#ROSBAG V2.0"
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+@dataclass(frozen=True)
+class TopicMeta:
+    """A topic as a reader sees it: normalised schema name, message encoding, message count."""
+
+    topic: str
+    schema: str
+    encoding: str
+    count: int
+
+
+class MessageSource(Protocol):
+    """What the input layer needs from a file: its topics and their decoded messages, in file order."""
+
+    path: Path
+    kind: str
+
+    @property
+    def topics(self) -> dict[str, TopicMeta]: ...
+
+    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
+        """``(topic, log_ns, message)``: ``log_ns`` is the receive (log) time, int64 ns."""
+        ...
+
+    def station_metadata(self) -> StationMetadata: ...
+
+
+@dataclass(frozen=True)
+class StationMetadata:
+    """What a station recording says about itself (all None for files of other tools)."""
+
+    hand_topic: str | None = None
+    eye_topic: str | None = None
+    target: dict[str, Any] | None = None
+    truth: GroundTruthRecord | None = None
+
+
+class McapSource:
+    """Any MCAP file, through :class:`station.recording.Recording`."""
+
+    def __init__(self, path: Path, recover: bool) -> None:
+        self.path = path
+        self.recording: Recording = open_recording(path, recover=recover)
+        encodings = {t.message_encoding for t in self.recording.topics.values()}
+        if self.recording.hand_topic is not None:
+            self.kind = "station recording (MCAP)"
+        elif "cdr" in encodings:
+            self.kind = "ROS 2 MCAP (cdr)"
+        else:
+            self.kind = "MCAP"
+
+    @property
+    def topics(self) -> dict[str, TopicMeta]:
+        return {
+            name: TopicMeta(name, normalise_schema(t.schema), t.message_encoding, t.count)
+            for name, t in self.recording.topics.items()
+        }
+
+    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
+        for m in self.recording.iter_messages(list(topics)):
+            yield m.topic, m.log_ns, m.message
+
+    def station_metadata(self) -> StationMetadata:
+        rec = self.recording
+        return StationMetadata(rec.hand_topic, rec.eye_topic, rec.calibration_target(), rec.ground_truth())
+
+
+class RosbagSource:
+    """A ROS 1 ``.bag`` file or a ROS 2 bag folder, through rosbags' ``AnyReader``."""
+
+    def __init__(self, path: Path, kind: str) -> None:
+        self.path = path
+        self.kind = kind
+        self._topics: dict[str, TopicMeta] = {}
+        reader = self._reader()
+        try:
+            for c in reader.connections:
+                fmt = "ros1" if kind.startswith("ROS 1") else "cdr"
+                prev = self._topics.get(c.topic)
+                count = c.msgcount + (prev.count if prev else 0)
+                self._topics[c.topic] = TopicMeta(c.topic, normalise_schema(c.msgtype), fmt, count)
+        finally:
+            reader.close()
+
+    def _reader(self) -> Any:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        try:
+            reader = AnyReader([self.path], default_typestore=get_typestore(Stores.LATEST))
+            reader.open()
+        except Exception as exc:  # rosbags raises its own ReaderError family, and OSError / KeyError on bad files
+            detail = f"{type(exc).__name__}: {exc}"
+            raise RecordingFormatError(f"{self.path}: not a readable {self.kind} ({detail})") from None
+        return reader
+
+    @property
+    def topics(self) -> dict[str, TopicMeta]:
+        return dict(self._topics)
+
+    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
+        wanted = set(topics)
+        reader = self._reader()
+        try:
+            connections = [c for c in reader.connections if c.topic in wanted]
+            for c, log_ns, raw in reader.messages(connections=connections):
+                try:
+                    msg = reader.deserialize(raw, c.msgtype)
+                except Exception as exc:
+                    raise RecordingFormatError(
+                        f"{self.path}: a {c.msgtype} message on {c.topic} at {log_ns} ns does not decode ({exc})"
+                    ) from None
+                yield c.topic, int(log_ns), msg
+        finally:
+            reader.close()
+
+    def station_metadata(self) -> StationMetadata:
+        return StationMetadata()
+
+
+def open_source(path: str | Path, *, recover: bool = False) -> MessageSource:
+    """The reader for ``path``: an MCAP file, a ROS 1 bag, or a ROS 2 bag (its folder, ``metadata.yaml`` or a
+    ``.db3`` file in it)."""
+    p = Path(path)
+    if p.is_dir():
+        if not (p / "metadata.yaml").is_file():
+            raise RecordingFormatError(f"{p} is a folder without metadata.yaml: not a ROS 2 bag")
+        return RosbagSource(p, "ROS 2 bag")
+    if not p.is_file():
+        raise RecordingFormatError(f"no recording at {p}")
+    if p.name == "metadata.yaml":
+        return RosbagSource(p.parent, "ROS 2 bag")
+    with open(p, "rb") as f:
+        head = f.read(16)
+    if head.startswith(_ROS1_MAGIC):
+        return RosbagSource(p, "ROS 1 bag")
+    if head.startswith(_SQLITE_MAGIC):
+        if not (p.parent / "metadata.yaml").is_file():
+            raise RecordingFormatError(
+                f"{p} is a ROS 2 .db3 file without the bag's metadata.yaml beside it; give the bag folder"
+            )
+        return RosbagSource(p.parent, "ROS 2 bag")
+    if not head.startswith(_MCAP_MAGIC) and p.suffix == ".bag":
+        raise RecordingFormatError(f"{p} is not a ROS 1 bag (it does not start with '#ROSBAG V2.0')")
+    return McapSource(p, recover)
