@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -168,15 +169,19 @@ def _clean(rows: NDArray[np.float64], t_exact_ns: NDArray[np.int64], name: str, 
     return PoseStream(stream.t_ns, stream.poses, name, tuple(notes))
 
 
-def write_pose_file(path: str | Path, stream: PoseStream, fmt: str = "tum") -> None:
-    """Write ``stream`` as TUM (default) or CSV with a header; times in seconds with nanosecond digits."""
+def write_pose_file(path: str | Path, stream: PoseStream, fmt: str = "tum", comments: Sequence[str] = ()) -> None:
+    """Write ``stream`` as TUM (default) or CSV with a header; times in seconds with nanosecond digits.
+
+    ``comments`` are written first, each as a ``# `` line (both formats read them back as comments).
+    """
     if fmt not in ("tum", "csv"):
         raise ValueError(f"unknown pose file format {fmt!r} (tum or csv)")
     pos, quat = se3.pos_quat_from_matrix(stream.poses)
     sec = stream.t_ns // NS_PER_S
     frac = stream.t_ns % NS_PER_S
     sep = " " if fmt == "tum" else ","
-    lines = ["# t tx ty tz qx qy qz qw" if fmt == "tum" else "t,x,y,z,qx,qy,qz,qw"]
+    lines = [f"# {c}".rstrip() for text in comments for c in text.splitlines()]
+    lines.append("# t tx ty tz qx qy qz qw" if fmt == "tum" else "t,x,y,z,qx,qy,qz,qw")
     for s, f, p, q in zip(sec, frac, pos, quat, strict=True):
         values = [f"{s}.{f:09d}", *(f"{v:.9f}" for v in p), *(f"{v:.12f}" for v in q)]
         lines.append(sep.join(values))
