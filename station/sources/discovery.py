@@ -98,9 +98,9 @@ def choose_topics(
     notes: list[str] = []
     hand_kinds = (TRANSFORM,) if hand_frames else (POSE, TRANSFORM)
     if hand_topic is not None:
-        hand = _check_given(source, hand_topic, hand_kinds, "--hand-topic", "hand pose")
+        hand = _check_given(source, hand_topic, (POSE, TRANSFORM), "--hand-topic", "hand pose")
     elif meta.hand_topic is not None and meta.hand_topic in source.topics:
-        hand = _check_given(source, meta.hand_topic, hand_kinds, "--hand-topic", "hand pose")
+        hand = _check_given(source, meta.hand_topic, (POSE, TRANSFORM), "--hand-topic", "hand pose")
     else:
         hand = _discover(source, hand_kinds, "--hand-topic", "hand pose")
         notes.append(f"hand poses: {hand.topic} ({hand.schema}), the only {'transform' if hand_frames else 'pose'} "

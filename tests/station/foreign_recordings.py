@@ -86,6 +86,11 @@ class RosMessages:
 
         self.ros1 = ros1
         self.store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+        if "tf2_msgs/msg/TFMessage" not in self.store.types:  # rosbags' ROS 1 store lacks it: as in tf2_msgs
+            from rosbags.typesys import get_types_from_msg
+
+            self.store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
+                                                   "tf2_msgs/msg/TFMessage"))  # fmt: skip
         self.T = self.store.types
 
     def serialize(self, msg: Any, msgtype: str) -> bytes:
@@ -252,7 +257,9 @@ def write_ros2_mcap(path: Path, content: Content, **kw: Any) -> Path:
     return path
 
 
-def write_foreign_mcap(path: Path, content: Content, *, extra_pose_topic: str | None = None) -> Path:
+def write_foreign_mcap(
+    path: Path, content: Content, *, extra_pose_topic: str | None = None, extra_image_topic: str | None = None
+) -> Path:
     """An MCAP file of another tool: Foxglove schemas, the station's topic names, no station metadata."""
     writer = RecordingWriter(path, force=True)
     c = content
@@ -269,5 +276,7 @@ def write_foreign_mcap(path: Path, content: Content, *, extra_pose_topic: str | 
             writer.write_calibration("/camera/calibration", log_ns, int(c.image_t_ns[k]), "camera", c.K, [0.0] * 5,
                                      c.width, c.height)  # fmt: skip
         writer.write_image("/camera/image", log_ns, int(c.image_t_ns[k]), k, "camera", "jpeg", c.jpegs[k])
+        if extra_image_topic:
+            writer.write_image(extra_image_topic, log_ns, int(c.image_t_ns[k]), k, "camera", "jpeg", c.jpegs[k])
     writer.finish()
     return path
