@@ -264,3 +264,91 @@ def test_schema_names_normalised() -> None:
     assert normalise_schema("geometry_msgs/PoseStamped") == "geometry_msgs/msg/PoseStamped"
     assert normalise_schema("foxglove_msgs/msg/PoseInFrame") == "foxglove.PoseInFrame"
     assert normalise_schema("foxglove.FrameTransforms") == "foxglove.FrameTransforms"
+
+
+def test_foxglove_frame_transforms_and_poses_in_frame(content, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
+    from mcap_protobuf.writer import Writer
+
+    from calib import se3
+
+    def fill(msg, t_ns, pose, position="translation", orientation="rotation"):  # type: ignore[no-untyped-def]
+        if position == "translation":  # a FrameTransform; a Pose has no stamp of its own
+            msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(t_ns), 1_000_000_000)
+        pos, quat = se3.pos_quat_from_matrix(pose)
+        p, o = getattr(msg, position), getattr(msg, orientation)
+        p.x, p.y, p.z = pos
+        o.x, o.y, o.z, o.w = quat
+
+    path = tmp_path / "fox.mcap"
+    l1_T_b = fr.link1_T_bases(content.hand_t_ns)
+    with open(path, "wb") as f:
+        w = Writer(f)
+        for k, t in enumerate(content.hand_t_ns):
+            msg = FrameTransforms()
+            for parent, child, pose in (("base", "link1", se3.inv(l1_T_b[k])),
+                                        ("link1", "tool0", l1_T_b[k] @ content.base_T_hands[k])):  # fmt: skip
+                tr = msg.transforms.add(parent_frame_id=parent, child_frame_id=child)
+                fill(tr, t, pose)
+            w.write_message("/tf", msg, log_time=int(t), publish_time=int(t))
+            poses = PosesInFrame(frame_id="base")
+            poses.timestamp.seconds, poses.timestamp.nanos = divmod(int(t), 1_000_000_000)
+            fill(poses.poses.add(), t, content.base_T_hands[k], "position", "orientation")
+            w.write_message("/marker", poses, log_time=int(t), publish_time=int(t))
+        for k, t in enumerate(content.image_t_ns):
+            img = CompressedImage(frame_id="cam", format="png", data=content.jpegs[k])
+            img.timestamp.seconds, img.timestamp.nanos = divmod(int(t), 1_000_000_000)
+            w.write_message("/cam", img, log_time=int(t), publish_time=int(t))
+        w.finish()
+    with pytest.raises(
+        RecordingFormatError,
+        match=r"2 topics could be the hand poses: /tf \(foxglove.FrameTransforms\), /marker \(foxglove.PosesInFrame\)",
+    ):
+        open_inputs(path)
+    tf = open_inputs(path, hand_frames=("base", "tool0"))  # only transform topics are candidates then
+    assert tf.hand_topic == "/tf"
+    np.testing.assert_allclose(tf.hand.poses, content.base_T_hands, atol=1e-9)
+    marker = open_inputs(path, hand_topic="/marker")
+    np.testing.assert_allclose(marker.hand.poses, content.base_T_hands, atol=1e-9)
+    assert [bytes(d) for _, d in marker.frames()] == content.jpegs
+
+
+def test_tf_chain_interpolates_transforms_of_other_rates_and_never_across_their_gaps() -> None:
+    from calib import se3
+    from station.sources.tf import TransformTree
+
+    rng = np.random.default_rng(3)
+    ms = 1_000_000
+
+    def smooth(t_ns):  # type: ignore[no-untyped-def]
+        """Constant velocity about a fixed axis: SLERP + lerp between any two samples are exact."""
+        t = t_ns / 1e9
+        pos, rotvec = np.stack([0.1 * t, 0.2 * t, 0 * t], 1), np.stack([0.2 * t, 0 * t, 0.1 * t], 1)
+        return se3.matrix_from_pos_rotvec(pos, rotvec)
+
+    fast = np.arange(0, 2000 * ms, 2 * ms)  # 500 Hz: the driver
+    slow = np.arange(0, 2001 * ms, 10 * ms)  # 100 Hz, interpolated at the fast stamps
+    slow = slow[(slow < 800 * ms) | (slow > 1000 * ms)]  # a 0.2 s gap
+    fixed = se3.matrix_from_pos_rotvec(rng.normal(size=3), rng.normal(size=3))
+    a_T_b = se3.matrix_from_pos_rotvec(rng.normal(size=(len(fast), 3)), rng.normal(size=(len(fast), 3)))
+    samples = []
+    for k, t in enumerate(fast):
+        p, q = se3.pos_quat_from_matrix(a_T_b[k])
+        samples.append(((int(t), "a", "b", tuple(p), tuple(q)), False))
+    for t, pose in zip(slow, smooth(slow), strict=True):
+        p, q = se3.pos_quat_from_matrix(pose)
+        samples.append(((int(t), "b", "c", tuple(p), tuple(q)), False))
+    p, q = se3.pos_quat_from_matrix(fixed)
+    samples.append(((0, "c", "d", tuple(p), tuple(q)), True))
+    chain = TransformTree(samples).chain("a", "d")
+    assert chain.path == ("a", "b", "c", "d")
+    # the slow samples around the gap are at 790 and 1010 ms: stamps in [790, 1010) lie in that interval
+    inside = (fast < 790 * ms) | (fast >= 1010 * ms)
+    np.testing.assert_array_equal(chain.t_ns, fast[inside])
+    keep = np.flatnonzero(inside)
+    expected = a_T_b[keep] @ smooth(fast[keep]) @ fixed
+    assert np.max(se3.rotation_error_rad(chain.poses, expected)) < 1e-9
+    assert np.max(se3.translation_error(chain.poses, expected)) < 1e-9
+    assert any("dropped" in n and "a -> b" in n for n in chain.notes)
