@@ -31,6 +31,7 @@ from calib.handeye import estimate_base_T_target, solve_handeye_screw
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
 from calib.recovery import RecoveredPoses, interpolate_linear, recover_screw_consistent
 from calib.refine import RefinementResult, interpolation_gap_s, refine_jointly
+from calib.setups import EYE_IN_HAND, frames
 from calib.stats import summary_stats
 from calib.streams import NS_PER_S, PoseStream, gap_free
 from calib.sync import TimeOffsetEstimate, estimate_time_offset
@@ -106,6 +107,8 @@ class Calibration:
     base_T_target : (4, 4) pose of the target in the hand stream's fixed frame.
     time_offset_s : an eye sample stamped t was taken at hand-stream time ``t + time_offset_s``.
     clock_drift : relative eye-clock rate error (0 unless estimated), holding around ``drift_ref_ns``.
+    setup : ``eye-in-hand``, or ``eye-to-hand`` where X is ``base_T_camera`` and Y ``flange_T_target`` (the
+        pipeline's form of that set-up, :mod:`calib.setups`); ``hand`` / ``eye`` are the streams solved.
     """
 
     hand_T_eye: FloatArray
@@ -122,12 +125,15 @@ class Calibration:
     refinement: RefinementResult | None = None
     hand: PoseStream | None = None
     eye: PoseStream | None = None
+    setup: str = EYE_IN_HAND
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON document ``calibrate-poses --out`` writes."""
+        names = frames(self.setup)
         out: dict[str, Any] = {
-            "hand_T_eye": np.round(self.hand_T_eye, 12).tolist(),
-            "base_T_target": np.round(self.base_T_target, 12).tolist(),
+            names.x_name: np.round(self.hand_T_eye, 12).tolist(),
+            names.y_name: np.round(self.base_T_target, 12).tolist(),
+            "setup": self.setup,
             "time_offset_s": self.time_offset_s,
             "time_offset_convention": "an eye sample stamped t was taken at hand-stream time t + time_offset_s",
             "method": self.method,
@@ -143,6 +149,7 @@ class Calibration:
                 "rotation_deg": np.rad2deg(u.rotation_rad).round(6).tolist(),
                 "translation_mm": (u.translation_m * 1e3).round(6).tolist(),
                 "clock_drift": u.clock_drift,
+                "axes": f"{names.x_parent} frame",
             }
         if self.hand is not None and self.eye is not None:
             out["inputs"] = {

@@ -6,6 +6,11 @@ Everything simulated in the project (test generators, benchmarks, every simulate
 The camera (eye) orbits the calibration target so that the target stays in view, rolling about its optical
 axis; the flange (hand) follows rigidly through ``hand_T_eye``. This gives rotation about many axes, which the
 hand-eye problem needs, at angular speeds of a slow, careful hand-guided capture (below about 1 rad/s).
+
+An eye-to-hand world (``setup="eye-to-hand"``: camera on a stand, board on the flange) has the same relative
+camera-board motion; its X and Y are the pipeline's form of that set-up (:mod:`calib.setups`), ``base_T_camera``
+and ``flange_T_target``, and the flange follows ``base_T_flange(t) = base_T_camera @ camera_T_target(t) @
+inv(flange_T_target)``.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from calib import se3
+from calib.setups import EYE_IN_HAND, EYE_TO_HAND, frames
 from calib.streams import NS_PER_S, PoseStream
 
 FloatArray = NDArray[np.float64]
@@ -36,6 +42,25 @@ def _default_base_T_target() -> list[list[float]]:
     return pose.tolist()
 
 
+#: the board centre of the default target (0.12, 0.09, 0) sits this far in front of the flange (eye-to-hand)
+_BOARD_STANDOFF_M = 0.04
+
+
+def _flange_T_target(rotvec: ArrayLike, center: ArrayLike, offset_m: ArrayLike = (0.0, 0.0, 0.0)) -> FloatArray:
+    """A board on the flange: rotated by ``rotvec``, its centre ``_BOARD_STANDOFF_M`` along the flange's z."""
+    rot = Rotation.from_rotvec(np.asarray(rotvec, dtype=np.float64)).as_matrix()
+    pos = np.array([0.0, 0.0, _BOARD_STANDOFF_M]) + np.asarray(offset_m) - rot @ np.asarray(center, dtype=np.float64)
+    return se3.make_poses(rot, pos)
+
+
+def eye_to_hand_defaults(target_center: ArrayLike = (0.12, 0.09, 0.0)) -> dict[str, list[list[float]]]:
+    """Default ``hand_T_eye`` (= base_T_camera) and ``base_T_target`` (= flange_T_target) of an eye-to-hand world:
+    a camera on a stand 0.9 m from the base, a board 4 cm in front of the flange."""
+    camera = se3.matrix_from_pos_rotvec([0.55, -0.62, 0.48], [-1.9, 0.3, 0.25])
+    board = _flange_T_target([0.05, -0.04, 0.6], target_center)
+    return {"hand_T_eye": camera.tolist(), "base_T_target": board.tolist()}
+
+
 @dataclass(frozen=True)
 class World:
     """Ground truth of a simulated station.
@@ -49,6 +74,8 @@ class World:
     tilt_rad, roll_rad : amplitudes of the orbit (tilt about two axes) and of the roll about the optical axis.
     frequencies_hz : five incommensurate frequencies driving tilt x, tilt y, roll, distance, look-at wobble.
     phases_rad : five phases (randomised per seed by :meth:`random`).
+    setup : ``eye-in-hand``, or ``eye-to-hand`` where ``hand_T_eye`` is ``base_T_camera`` and ``base_T_target`` is
+        ``flange_T_target`` (module docstring; :func:`eye_to_hand_defaults` has realistic ones).
     """
 
     hand_T_eye: list[list[float]] = field(default_factory=_default_hand_T_eye)
@@ -62,14 +89,29 @@ class World:
     frequencies_hz: tuple[float, float, float, float, float] = (0.131, 0.173, 0.097, 0.059, 0.211)
     phases_rad: tuple[float, float, float, float, float] = (0.0, 1.1, 2.3, 0.7, 4.0)
     epoch_ns: int = DEFAULT_EPOCH_NS
+    setup: str = EYE_IN_HAND
+
+    def __post_init__(self) -> None:
+        frames(self.setup)  # refuses an unknown set-up
 
     @classmethod
     def random(cls, rng: np.random.Generator, **overrides: Any) -> World:
-        """A world with random X, target pose and motion phases (for property-style simulations)."""
-        x = se3.matrix_from_pos_rotvec(rng.uniform(-0.1, 0.1, 3), Rotation.random(rng=rng).as_rotvec())
-        target = se3.matrix_from_pos_rotvec(
-            rng.uniform([0.4, -0.3, -0.1], [0.8, 0.3, 0.2]), Rotation.random(rng=rng).as_rotvec()
-        )
+        """A world with random X, target pose and motion phases (for property-style simulations).
+
+        With ``setup="eye-to-hand"`` among the overrides: a random camera pose 0.45 to 1.1 m from the base and a
+        random board orientation on the flange, its centre about 4 cm in front of it.
+        """
+        if overrides.get("setup", EYE_IN_HAND) == EYE_TO_HAND:
+            x = se3.matrix_from_pos_rotvec(
+                rng.uniform([0.4, -0.6, 0.2], [0.9, 0.6, 0.8]), Rotation.random(rng=rng).as_rotvec()
+            )
+            center = overrides.get("target_center", cls.target_center)
+            target = _flange_T_target(Rotation.random(rng=rng).as_rotvec(), center, rng.uniform(-0.03, 0.03, 3))
+        else:
+            x = se3.matrix_from_pos_rotvec(rng.uniform(-0.1, 0.1, 3), Rotation.random(rng=rng).as_rotvec())
+            target = se3.matrix_from_pos_rotvec(
+                rng.uniform([0.4, -0.3, -0.1], [0.8, 0.3, 0.2]), Rotation.random(rng=rng).as_rotvec()
+            )
         params: dict[str, Any] = {
             "hand_T_eye": x.tolist(),
             "base_T_target": target.tolist(),
@@ -92,6 +134,7 @@ class World:
             "frequencies_hz": list(self.frequencies_hz),
             "phases_rad": list(self.phases_rad),
             "epoch_ns": self.epoch_ns,
+            "setup": self.setup,
         }
 
     @classmethod
@@ -131,18 +174,29 @@ class World:
         return se3.make_poses(rot, position)
 
     def base_T_hand(self, t_s: ArrayLike) -> FloatArray:
-        """Flange pose in the robot base frame at world times ``t_s``, (N, 4, 4)."""
+        """The pipeline's hand pose ``Y @ target_T_eye(t) @ inv(X)`` at world times ``t_s``, (N, 4, 4): the flange
+        pose in the robot base frame (eye-in-hand), ``flange_T_base`` (eye-to-hand)."""
         return self.target_pose @ self.target_T_eye(t_s) @ se3.inv(self.X)
+
+    def base_T_flange(self, t_s: ArrayLike) -> FloatArray:
+        """Flange pose in the robot base frame at world times ``t_s`` (what the robot reports), (N, 4, 4)."""
+        poses = self.base_T_hand(t_s)
+        return poses if self.setup == EYE_IN_HAND else se3.inv(poses)
+
+    def camera_T_target(self, t_s: ArrayLike) -> FloatArray:
+        """Board pose in the camera frame at world times ``t_s`` (what ``solvePnP`` sees), (N, 4, 4)."""
+        return se3.inv(self.target_T_eye(t_s))
 
 
 @dataclass(frozen=True)
 class GroundTruth:
     """What a simulated pair of streams was made from, in the conventions of the calibration result."""
 
-    hand_T_eye: FloatArray
-    base_T_target: FloatArray
+    hand_T_eye: FloatArray  # base_T_camera for eye-to-hand
+    base_T_target: FloatArray  # flange_T_target for eye-to-hand
     time_offset_s: float
     clock_drift: float = 0.0
+    setup: str = EYE_IN_HAND
 
 
 def perturb_poses(poses: ArrayLike, sigma_rot_rad: float, sigma_trans: float, rng: np.random.Generator) -> FloatArray:
@@ -180,6 +234,9 @@ def simulate_streams(
     ``hand_span_s`` / ``eye_span_s`` are (start, stop) in seconds relative to ``start_s`` for streams that
     start and stop at different times (default: the whole ``duration_s``). Noise is eq. (17) on each pose,
     ``*_noise = (sigma_rot_rad, sigma_trans_m)``; jitter is Gaussian noise on the timestamps.
+
+    The streams are what the set-up's devices measure: ``base_T_hand`` and ``target_T_eye`` (eye-in-hand), or
+    ``base_T_flange`` and ``camera_T_target`` (eye-to-hand; :func:`calib.setups.solver_streams` converts them).
     """
     hs = hand_span_s or (0.0, duration_s)
     es = eye_span_s or (0.0, duration_s)
@@ -189,15 +246,15 @@ def simulate_streams(
     t_eye_true = s_eye_nominal + time_offset_s + clock_drift * s_eye_nominal
     hand_stamp = t_hand + hand_jitter_s * rng.standard_normal(t_hand.shape)
     eye_stamp = s_eye_nominal + eye_jitter_s * rng.standard_normal(s_eye_nominal.shape)
-    hand_poses = world.base_T_hand(t_hand)
-    eye_poses = world.target_T_eye(t_eye_true)
+    hand_poses = world.base_T_flange(t_hand)
+    eye_poses = world.target_T_eye(t_eye_true) if world.setup == EYE_IN_HAND else world.camera_T_target(t_eye_true)
     if hand_noise[0] > 0 or hand_noise[1] > 0:
         hand_poses = perturb_poses(hand_poses, hand_noise[0], hand_noise[1], rng)
     if eye_noise[0] > 0 or eye_noise[1] > 0:
         eye_poses = perturb_poses(eye_poses, eye_noise[0], eye_noise[1], rng)
     hand = _stream(world, hand_stamp, hand_poses, "sim-hand")
     eye = _stream(world, eye_stamp, eye_poses, "sim-eye")
-    truth = GroundTruth(world.X, world.target_pose, time_offset_s, clock_drift)
+    truth = GroundTruth(world.X, world.target_pose, time_offset_s, clock_drift, world.setup)
     return hand, eye, truth
 
 

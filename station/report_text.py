@@ -6,6 +6,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from calib.pipeline import Calibration
+from calib.setups import frames
 from calib.streams import PoseStream
 
 METHOD_TITLES = {
@@ -44,7 +45,8 @@ def format_calibration(cal: Calibration) -> str:
     x = cal.hand_T_eye
     t_mm = x[:3, 3] * 1e3
     rot = Rotation.from_matrix(x[:3, :3])
-    lines.append("hand_T_eye (pose of the eye in the hand frame)")
+    names = frames(cal.setup)
+    lines.append(f"{names.x_name} ({names.x_meaning}; uncertainties along the {names.x_parent} frame's axes)")
     t_line = "  translation  [" + ", ".join(f"{v:9.3f}" for v in t_mm) + "] mm"
     if u is not None:
         t_line += "  ± [" + ", ".join(f"{v:.3f}" for v in u.translation_m * 1e3) + "]"
@@ -58,6 +60,12 @@ def format_calibration(cal: Calibration) -> str:
     lines.append(r_line)
     lines.append("  quaternion   [x y z w] = [" + ", ".join(f"{v:.8f}" for v in rot.as_quat(canonical=True)) + "]")
     lines.append("  rpy (xyz)    [" + ", ".join(f"{v:.4f}" for v in rot.as_euler("xyz", degrees=True)) + "] deg")
+    if cal.setup != "eye-in-hand":  # Y is a second result worth reading here (the board on the flange)
+        y = cal.base_T_target
+        y_rv = Rotation.from_matrix(y[:3, :3]).as_rotvec(degrees=True)
+        lines.append(f"{names.y_name} ({names.y_meaning})")
+        lines.append("  translation  [" + ", ".join(f"{v:9.3f}" for v in y[:3, 3] * 1e3) + "] mm")
+        lines.append("  rotation vec [" + ", ".join(f"{v:.4f}" for v in y_rv) + "] deg")
     summary = q.summary()
     rr, tr = summary["residual_rotation_deg"], summary["residual_translation_mm"]
     lines.append(

@@ -9,9 +9,21 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from calib.pipeline import DEFAULT_METHOD, METHODS
+    from calib.setups import EYE_IN_HAND, SETUPS
 
-    parser.add_argument("hand_file", type=Path, help="hand poses base_T_hand (TUM or CSV: t x y z qx qy qz qw)")
-    parser.add_argument("eye_file", type=Path, help="eye poses target_T_eye (TUM or CSV)")
+    parser.add_argument(
+        "hand_file", type=Path, help="hand poses base_T_hand / base_T_flange (TUM or CSV: t x y z qx qy qz qw)"
+    )
+    parser.add_argument(
+        "eye_file", type=Path, help="eye poses target_T_eye (eye-in-hand) or camera_T_target (eye-to-hand)"
+    )
+    parser.add_argument(
+        "--setup",
+        choices=SETUPS,
+        default=EYE_IN_HAND,
+        help="eye-in-hand (camera on the flange, default) or eye-to-hand (camera fixed, board on the flange: "
+        "the result is base_T_camera and flange_T_target)",
+    )
     parser.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD, help=f"default: {DEFAULT_METHOD}")
     parser.add_argument(
         "--max-offset",
@@ -28,8 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib.pipeline import calibrate
     from calib.posefile import read_pose_file
+    from calib.setups import calibrate_setup
     from station.errors import ConfigError
     from station.report_text import format_calibration
 
@@ -39,9 +51,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {args.out} is a directory; give a file name")
     hand = read_pose_file(args.hand_file).stream
     eye = read_pose_file(args.eye_file).stream
-    cal = calibrate(
+    cal = calibrate_setup(
         hand,
         eye,
+        args.setup,
         method=args.method,
         max_offset_s=args.max_offset,
         time_offset_s=args.time_offset,

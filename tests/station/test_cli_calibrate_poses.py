@@ -80,3 +80,24 @@ def test_console_entry_point_runs(pose_files) -> None:  # type: ignore[no-untype
     assert proc.returncode == 1
     assert proc.stderr.strip().startswith("station calibrate-poses: error:")
     assert "Traceback" not in proc.stderr
+
+
+def test_eye_to_hand_pose_files_give_base_T_camera_and_flange_T_target(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    # hand file base_T_flange, eye file camera_T_target as solvePnP returns it
+    rng = np.random.default_rng(22)
+    world = World.random(rng, setup="eye-to-hand")
+    hand, eye, truth = simulate_streams(world, rng, duration_s=15, time_offset_s=-0.081, eye_jitter_s=0.0005)
+    write_pose_file(tmp_path / "base_T_flange.tum", hand, "tum")
+    write_pose_file(tmp_path / "camera_T_target.csv", eye, "csv")
+    out = tmp_path / "result.json"
+    args = ["calibrate-poses", str(tmp_path / "base_T_flange.tum"), str(tmp_path / "camera_T_target.csv")]
+    assert main([*args, "--setup", "eye-to-hand", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "base_T_camera (pose of the fixed camera in the robot base frame" in text
+    assert "flange_T_target" in text and "hand_T_eye" not in text
+    doc = json.loads(out.read_text())
+    assert doc["setup"] == "eye-to-hand" and "hand_T_eye" not in doc
+    assert se3.rotation_error_rad(np.array(doc["base_T_camera"]), truth.hand_T_eye) < np.deg2rad(0.1)
+    assert se3.translation_error(np.array(doc["base_T_camera"]), truth.hand_T_eye) < 1e-3
+    assert se3.translation_error(np.array(doc["flange_T_target"]), truth.base_T_target) < 1e-3
+    assert abs(doc["time_offset_s"] - truth.time_offset_s) < 1e-3
