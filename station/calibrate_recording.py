@@ -9,6 +9,7 @@ collected with their numbers; the caller decides whether to refuse.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -25,6 +26,7 @@ from calib.detection import DetectionSet, detect_stream
 from calib.errors import CalibrationError
 from calib.intrinsics import Intrinsics, calibrate_intrinsics, load_intrinsics
 from calib.pipeline import Calibration, calibrate
+from calib.setups import EYE_IN_HAND, EYE_TO_HAND, frames, inverted
 from calib.streams import NS_PER_S, PoseStream, time_order
 from calib.validation import (
     PredictionValidation,
@@ -150,15 +152,19 @@ def calibrate_recording(
     recover: bool = False,
     processes: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    setup: str | None = None,
 ) -> RecordingCalibration:
     """Calibrate hand_T_eye and the time offset from a station recording (see the module docstring).
 
     ``progress(stage, done, total)`` is called during detection (stage ``"detect"``, and ``"intrinsics"`` when
-    the camera is calibrated from the recording).
+    the camera is calibrated from the recording). ``setup``: ``eye-in-hand`` or ``eye-to-hand`` (the board on
+    the flange, the camera fixed: the result is base_T_camera and flange_T_target); default: the recording's
+    ``station`` metadata, else eye-in-hand.
     """
     timings: dict[str, float] = {}
     p = Path(path)
     rec = open_recording(p, recover=recover)
+    setup = _resolve_setup(setup, rec.setup)
     hand_topic = hand_topic or rec.hand_topic
     eye_topic = eye_topic or rec.eye_topic
     if hand_topic is None or hand_topic not in rec.topics:
@@ -192,16 +198,21 @@ def calibrate_recording(
     problems = _detection_problems(detections)
     if len(detections) < 10:
         raise CalibrationError(f"too few detections to calibrate: {detections.summary()}")
+    # Detections are target_T_camera: the eye-in-hand eye stream, and eye-to-hand's solver-form eye (calib.setups).
     eye = detections.to_stream(eye_topic)
+    flange = hand
+    if setup == EYE_TO_HAND:
+        hand = inverted(hand, hand.name, "inverted to flange_T_base (eye-to-hand)")
     clock = time.perf_counter()
     try:
         cal = calibrate(hand, eye, method, max_offset_s=max_offset_s, estimate_drift=estimate_drift, strict=strict)
+        cal = dataclasses.replace(cal, setup=setup)
     except CalibrationError as exc:
         if problems:  # the detection problem is the cause to report
             raise CalibrationError(f"{'; '.join(problems)}; the calibration failed: {exc}") from exc
         raise
     timings["calibration"] = time.perf_counter() - clock
-    problems += _motion_problems(cal, hand)
+    problems += _motion_problems(cal, flange)
     problems += [w for w in cal.quality.warnings if "correlation" in w]
     clock = time.perf_counter()
     prediction, reprojection = _validate(cal, hand, eye, detections, intr)
@@ -211,6 +222,15 @@ def calibrate_recording(
         hand_topic=hand_topic, eye_topic=eye_topic, prediction=prediction, reprojection=reprojection,
         truth=rec.ground_truth(), problems=tuple(problems), timings_s=timings,
     )  # fmt: skip
+
+
+def _resolve_setup(given: str | None, recorded: str | None) -> str:
+    """The command line's set-up, else the recording's, else eye-in-hand (a disagreement is logged)."""
+    if given is not None and recorded is not None and given != recorded:
+        log.warning("the recording says setup %s; calibrating as %s (given)", recorded, given)
+    setup = given or recorded or EYE_IN_HAND
+    frames(setup)  # refuses an unknown one
+    return setup
 
 
 def _detection_problems(det: DetectionSet) -> list[str]:

@@ -1,6 +1,7 @@
 """Station configurations: TOML files read with :mod:`tomllib` into checked dataclasses.
 
-A configuration has ``[station]`` (name, output directory), ``[target]`` (the calibration board as printed),
+A configuration has ``[station]`` (name, output directory, ``setup`` = ``"eye-in-hand"`` or ``"eye-to-hand"``),
+``[target]`` (the calibration board as printed),
 ``[[devices]]`` (name, driver, role ``"hand"`` or ``"eye"``, driver ``options``), optional ``[recorder]``
 (queue and crash-safety parameters) and, for a simulated station, ``[sim]`` (seed and the twins' latencies and
 clock errors). Unknown keys are refused, so a typo never passes silently; every problem is a
@@ -155,6 +156,7 @@ class StationConfig:
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     sim: SimConfig | None = None
     raw: dict[str, Any] = field(default_factory=dict)
+    setup: str = "eye-in-hand"  # or "eye-to-hand": camera fixed, board on the flange ([station] setup)
 
     def device(self, role: str) -> DeviceConfig:
         """The device with ``role`` (``"hand"`` or ``"eye"``)."""
@@ -277,6 +279,11 @@ def _build(raw: dict[str, Any], source: str) -> StationConfig:
     station = root.table("station")
     name = station.get("name", str, "station")
     out_dir = station.get("out_dir", str, "recordings")
+    from calib.setups import SETUPS
+
+    setup = station.get("setup", str, SETUPS[0])
+    if setup not in SETUPS:
+        raise ConfigError(f"{source}: [station] setup: must be one of {', '.join(SETUPS)}, got {setup!r}")
     station.done()
     target = _target(root.table("target"))
     devices_raw = root.get("devices", list, [])
@@ -286,7 +293,7 @@ def _build(raw: dict[str, Any], source: str) -> StationConfig:
     root.used.add("sim")
     root.done()
     _check_devices(devices, sim, source)
-    return StationConfig(source, name, out_dir, target, devices, recorder, sim, raw)
+    return StationConfig(source, name, out_dir, target, devices, recorder, sim, raw, setup)
 
 
 def _target(t: _Table) -> TargetConfig:

@@ -1,5 +1,7 @@
 """hand_T_eye in the forms users paste into their robot stack, each with a parser back to the 4x4 pose.
 
+An eye-to-hand result exports ``base_T_camera`` the same way (parent the robot base frame, child the camera).
+
 ``hand_T_eye`` maps eye (camera optical frame) coordinates to hand coordinates, ``p_hand = hand_T_eye @ p_eye``:
 it is the pose of the eye frame in the hand frame, i.e. the transform from the parent ``hand_frame`` to the
 child ``eye_frame`` in tf terms.
@@ -33,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from calib import se3
+from calib.setups import EYE_IN_HAND, frames
 from station.errors import StationError
 
 log = logging.getLogger(__name__)
@@ -269,14 +272,16 @@ def parse_ur_tcp(text: str) -> FloatArray:
 # --- matrix text --------------------------------------------------------------------------------------------------
 
 
-def matrix_text(hand_T_eye: ArrayLike, hand_frame: str = "tool0", eye_frame: str = "camera_optical_frame") -> str:
+def matrix_text(
+    hand_T_eye: ArrayLike, hand_frame: str = "tool0", eye_frame: str = "camera_optical_frame", name: str = "hand_T_eye"
+) -> str:
     """The 4x4 matrix, one row per line, full precision, with ``#`` comment lines saying what it is."""
     pose = _checked(hand_T_eye)
     cells = [[_num(v) for v in row] for row in pose]
     width = max(len(c) for row in cells for c in row)
     rows = [" ".join(c.rjust(width) for c in row) for row in cells]
     header = [
-        f"# hand_T_eye: pose of {eye_frame} in {hand_frame} (p_{hand_frame} = T @ p_{eye_frame}), metres",
+        f"# {name}: pose of {eye_frame} in {hand_frame} (p_{hand_frame} = T @ p_{eye_frame}), metres",
         "# numpy: T = np.loadtxt(path)",
     ]
     return "\n".join([*header, *rows])
@@ -297,16 +302,23 @@ def parse_matrix_text(text: str) -> FloatArray:
 
 
 def export_texts(
-    hand_T_eye: ArrayLike, hand_frame: str = "tool0", eye_frame: str = "camera_optical_frame"
+    hand_T_eye: ArrayLike, hand_frame: str = "tool0", eye_frame: str = "camera_optical_frame", setup: str = EYE_IN_HAND
 ) -> dict[str, str]:
-    """Every export of ``hand_T_eye``, keyed as in :data:`EXPORT_FILES`."""
-    return {
+    """Every export of ``hand_T_eye``, keyed as in :data:`EXPORT_FILES`.
+
+    For ``setup="eye-to-hand"`` the transform is ``base_T_camera`` (parent the base frame, child the camera): the
+    ROS lines publish base -> camera, and there is no UR TCP offset (the camera is not on the flange).
+    """
+    texts = {
         "ros2": ros2_static_tf(hand_T_eye, hand_frame, eye_frame),
         "ros1": ros1_static_tf(hand_T_eye, hand_frame, eye_frame),
         "urdf": urdf_joint(hand_T_eye, hand_frame, eye_frame),
         "ur_tcp": ur_tcp(hand_T_eye),
-        "matrix": matrix_text(hand_T_eye, hand_frame, eye_frame),
+        "matrix": matrix_text(hand_T_eye, hand_frame, eye_frame, frames(setup).x_name),
     }
+    if setup != EYE_IN_HAND:
+        del texts["ur_tcp"]
+    return texts
 
 
 #: Export name -> parser back to the 4x4 pose.
@@ -324,17 +336,20 @@ def write_exports(
     hand_T_eye: ArrayLike,
     hand_frame: str = "tool0",
     eye_frame: str = "camera_optical_frame",
+    setup: str = EYE_IN_HAND,
 ) -> dict[str, Path]:
     """Write every export into ``folder`` (created if needed); returns export name -> file written.
 
-    The files hold exactly :func:`export_texts` (plus a final newline), which is what the report shows.
+    The files hold exactly :func:`export_texts` (plus a final newline), which is what the report shows; the
+    matrix file is named after the transform (``base_T_camera.txt`` for eye-to-hand).
     """
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
-    texts = export_texts(hand_T_eye, hand_frame, eye_frame)
+    texts = export_texts(hand_T_eye, hand_frame, eye_frame, setup)
+    names = {**EXPORT_FILES, "matrix": f"{frames(setup).x_name}.txt"}
     paths: dict[str, Path] = {}
     for key, text in texts.items():
-        path = out / EXPORT_FILES[key]
+        path = out / names[key]
         path.write_text(text + "\n", encoding="utf-8")
         paths[key] = path
     log.info("wrote %d hand-eye exports to %s", len(paths), out)

@@ -485,12 +485,20 @@ class CameraIntrinsics:
 
 @dataclass(frozen=True)
 class GroundTruthRecord:
-    """The ``ground_truth`` metadata of a simulated recording (see docs for the time-offset convention)."""
+    """The ``ground_truth`` metadata of a simulated recording (see docs for the time-offset convention).
+
+    ``hand_T_eye`` / ``base_T_target`` are the pipeline's X and Y: ``base_T_camera`` / ``flange_T_target`` of an
+    eye-to-hand recording (``setup``).
+    """
 
     hand_T_eye: NDArray[np.float64]
     base_T_target: NDArray[np.float64]
     time_offset_s: float
     values: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def setup(self) -> str:
+        return str(self.values.get("setup", "eye-in-hand"))
 
 
 def _timestamp_ns(msg: Any) -> int:
@@ -602,6 +610,11 @@ class Recording:
         """Main topic of the eye device, as the ``station`` metadata names it."""
         return self.metadata.get(META_STATION, {}).get("eye_topic")
 
+    @property
+    def setup(self) -> str | None:
+        """``eye-in-hand`` or ``eye-to-hand`` as the ``station`` metadata says (None when it does not)."""
+        return self.metadata.get(META_STATION, {}).get("setup")
+
     def calibration_target(self) -> dict[str, Any] | None:
         """The ``calibration_target`` record, numbers decoded, or None when the recording has none."""
         if META_TARGET not in self.metadata:
@@ -614,8 +627,9 @@ class Recording:
             return None
         values = self.metadata_json(META_GROUND_TRUTH)
         try:
-            x = np.array(values["hand_T_eye"], dtype=np.float64)
-            target = np.array(values["base_T_target"], dtype=np.float64)
+            eye_to_hand = values.get("setup") == "eye-to-hand"
+            x = np.array(values["base_T_camera" if eye_to_hand else "hand_T_eye"], dtype=np.float64)
+            target = np.array(values["flange_T_target" if eye_to_hand else "base_T_target"], dtype=np.float64)
             offset = float(values["time_offset_s"])
         except (KeyError, TypeError, ValueError) as exc:
             raise RecordingFormatError(f"{self.path}: ground_truth metadata is malformed ({exc})") from None

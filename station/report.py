@@ -30,6 +30,7 @@ from calib import se3
 from calib.pipeline import Calibration
 from calib.recovery import interpolate_linear
 from calib.screw import ScrewSignal, screw_invariants
+from calib.setups import EYE_IN_HAND, frames
 from calib.streams import NS_PER_S
 from calib.sync import default_span_s
 from calib.validation import PredictionValidation, ReprojectionValidation
@@ -382,7 +383,8 @@ def _result_rows(cal: Calibration) -> list[tuple[str, str]]:
     t_line = _vec(x[:3, 3] * 1e3, 3) + " mm"
     if u is not None:
         t_line += "  ± " + _vec(u.translation_m * 1e3, 3)
-    rows.append(("translation (hand frame)", t_line + f"   |t| = {np.linalg.norm(x[:3, 3]) * 1e3:.3f} mm"))
+    names = frames(cal.setup)
+    rows.append((f"translation ({names.x_parent} frame)", t_line + f"   |t| = {np.linalg.norm(x[:3, 3]) * 1e3:.3f} mm"))
     rot = Rotation.from_matrix(x[:3, :3])
     rv = rot.as_rotvec(degrees=True)
     angle = float(np.linalg.norm(rv))
@@ -393,6 +395,10 @@ def _result_rows(cal: Calibration) -> list[tuple[str, str]]:
     rows.append(("rotation", r_line))
     rows.append(("quaternion [x y z w]", _vec(rot.as_quat(canonical=True), 8)))
     rows.append(("URDF rpy (fixed-axis)", _vec(np.rad2deg(rpy_from_matrix(x[:3, :3])), 4) + " deg"))
+    if cal.setup != EYE_IN_HAND:  # eye-to-hand: Y is the board on the flange, a result of its own
+        y = cal.base_T_target
+        rows.append((f"{names.y_name} ({names.y_meaning})", _vec(y[:3, 3] * 1e3, 3) + " mm, rotation vector "
+                     + _vec(np.rad2deg(se3.rotvec_from_matrix(y[:3, :3])), 4) + " deg"))  # fmt: skip
     off = f"{cal.time_offset_s * 1e3:+.3f} ms"
     sigma = u.time_offset_s if u is not None else (cal.offset_estimate.sigma_s if cal.offset_estimate else None)
     if sigma:
@@ -552,7 +558,7 @@ def write_report(
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     truth_d = _truth_dict(truth)
-    export_map = dict(exports) if exports is not None else export_texts(cal.hand_T_eye)
+    export_map = dict(exports) if exports is not None else export_texts(cal.hand_T_eye, setup=cal.setup)
     warnings = _checks(cal, detections, intrinsics, reprojection)
 
     figures = [
@@ -650,7 +656,7 @@ def _page(
         parts.append(f'<div class="warnings"><h2>Warnings</h2><ul>{items}</ul></div>')
     result = [
         tiles(_tiles(cal, prediction, reprojection, truth)),
-        "<h3>hand_T_eye — pose of the eye (camera) in the hand frame</h3>",
+        f"<h3>{frames(cal.setup).x_name} — {html.escape(frames(cal.setup).x_meaning)}</h3>",
         kv_table(_result_rows(cal)),
     ]
     if truth:

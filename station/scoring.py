@@ -28,15 +28,19 @@ def score(
 
 
 def format_comparison(
-    hand_T_eye: NDArray[np.float64], time_offset_s: float, true_hand_T_eye: NDArray[np.float64], true_offset_s: float
+    hand_T_eye: NDArray[np.float64],
+    time_offset_s: float,
+    true_hand_T_eye: NDArray[np.float64],
+    true_offset_s: float,
+    name: str = "hand_T_eye",
 ) -> str:
-    """Estimate, truth and errors side by side."""
+    """Estimate, truth and errors side by side (``name``: what X is, e.g. ``base_T_camera``)."""
     s = score(hand_T_eye, time_offset_s, true_hand_T_eye, true_offset_s)
     est_t, true_t = hand_T_eye[:3, 3] * 1e3, true_hand_T_eye[:3, 3] * 1e3
     est_r = se3.rotvec_from_matrix(hand_T_eye[:3, :3])
     true_r = se3.rotvec_from_matrix(true_hand_T_eye[:3, :3])
     rows = [
-        f"{'':22}{'estimate':>34}{'ground truth':>34}{'error':>14}",
+        f"{name:22}{'estimate':>34}{'ground truth':>34}{'error':>14}",
         f"{'translation [mm]':22}{_vec(est_t, 2):>34}{_vec(true_t, 2):>34}{s.translation_error_mm:>11.3f} mm",
         f"{'rotation vector [deg]':22}{_vec(np.rad2deg(est_r), 3):>34}{_vec(np.rad2deg(true_r), 3):>34}"
         f"{s.rotation_error_deg:>10.4f} deg",

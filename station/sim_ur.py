@@ -42,7 +42,7 @@ def ur_pose_function(
     def pose_at(host_ns: ArrayLike) -> NDArray[np.float64]:
         # Subtract in integers first: float seconds since 1970 would lose sub-microsecond resolution.
         rel_ns = np.atleast_1d(np.asarray(host_ns, dtype=np.int64)) - (epoch_ns + latency_ns)
-        base_T_hands = world.base_T_hand(rel_ns / NS_PER_S)
+        base_T_hands = world.base_T_flange(rel_ns / NS_PER_S)
         return np.concatenate([base_T_hands[:, :3, 3], se3.rotvec_from_matrix(base_T_hands[:, :3, :3])], axis=1)
 
     return pose_at

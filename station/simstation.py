@@ -1,10 +1,12 @@
 """Building a station from a configuration: real drivers, or simulated twins fed by the one simulated world.
 
-For a configuration with ``[sim]``, the hand device talks to its twin serving ``World.base_T_hand``: ``ur_rtde`` to
-a fake UR controller (its own process, real RTDE on the device's loopback address), ``kuka_udp`` to a simulated
+For a configuration with ``[sim]``, the hand device talks to its twin serving ``World.base_T_flange``: ``ur_rtde``
+to a fake UR controller (its own process, real RTDE on the device's loopback address), ``kuka_udp`` to a simulated
 controller streaming datagrams to the driver's loopback address, ``ndi_serial`` to a simulated tracker on a
-pseudo-terminal. The eye device ``sim_camera`` renders the configured board from ``World.target_T_eye``. The
-world's epoch is the station's start on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``.
+pseudo-terminal. The eye device ``sim_camera`` renders the configured board from ``World.camera_T_target``. The
+world's epoch is the station's start on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``. With
+``[station] setup = "eye-to-hand"`` the world is an eye-to-hand one: the camera twin stands still and the board
+is rendered where the flange carries it (the same relative motion, :mod:`calib.simulation`).
 
 Time errors of the twins and the ground-truth time offset (docs/recording_format.md has the derivation): the
 fake controller sends, at host time ``t``, the pose true at ``t - hand.latency_s``; the driver maps the controller
@@ -28,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from calib import se3
-from calib.simulation import World
+from calib.setups import EYE_TO_HAND, frames
+from calib.simulation import World, eye_to_hand_defaults
 from drivers import registry
 from drivers.base import Driver, host_time_ns
 from drivers.errors import DriverError
@@ -76,8 +79,14 @@ def build_world(config: StationConfig, epoch_ns: int) -> World:
     if config.sim is None:
         raise ConfigError(f"{config.source}: no [sim] section")
     center = config.target.center_m
+    setup = config.setup  # eye-to-hand: the camera twin stands still, the board rides on the flange
     if config.sim.random_world:
-        return World.random(np.random.default_rng(config.sim.seed), epoch_ns=epoch_ns, target_center=center)
+        return World.random(
+            np.random.default_rng(config.sim.seed), epoch_ns=epoch_ns, target_center=center, setup=setup
+        )
+    if setup == EYE_TO_HAND:
+        poses = eye_to_hand_defaults(center)
+        return World(poses["hand_T_eye"], poses["base_T_target"], center, epoch_ns=epoch_ns, setup=setup)
     return World(epoch_ns=epoch_ns, target_center=center)
 
 
@@ -96,9 +105,11 @@ def ground_truth(config: StationConfig, world: World) -> dict[str, Any]:
         raise ConfigError(f"{config.source}: no [sim] section")
     e_h = hand_stamp_error_s(config)
     e_e = config.sim.eye.stamp_error_s
+    names = frames(world.setup)
     return {
-        "hand_T_eye": world.X.tolist(),
-        "base_T_target": world.target_pose.tolist(),
+        names.x_name: world.X.tolist(),
+        names.y_name: world.target_pose.tolist(),
+        "setup": world.setup,
         "time_offset_s": e_h - e_e,
         "hand_stamp_error_s": e_h,
         "eye_stamp_error_s": e_e,
@@ -173,6 +184,7 @@ def _metadata(config: StationConfig, world: World | None) -> dict[str, dict[str,
             "versions": versions(),
             "format_version": FORMAT_VERSION,
             "simulated": world is not None,
+            "setup": config.setup,
         },
     }
     if world is not None:
@@ -242,11 +254,11 @@ def _sim_host(device: DeviceConfig, default: str) -> str:
 
 
 def _hand_pose_function(world: World) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
-    """``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))`` of ``base_T_hand`` for the in-process twins."""
+    """``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))`` of ``base_T_flange`` for the in-process twins."""
     epoch_s = world.epoch_ns / 1e9
 
     def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
-        pos, quat = se3.pos_quat_from_matrix(world.base_T_hand(t_host_s - epoch_s)[0])
+        pos, quat = se3.pos_quat_from_matrix(world.base_T_flange(t_host_s - epoch_s)[0])
         return pos, quat
 
     return pose_at
@@ -340,8 +352,7 @@ def _sim_camera_options(config: StationConfig, device: DeviceConfig, world: Worl
 
     def pose_at(t_host_s: float) -> np.ndarray:
         # The frame stamped t_host_s was truly exposed stamp_error_s earlier (the error the calibration finds).
-        target_T_eye = world.target_T_eye(t_host_s - epoch_s - stamp_error_s)[0]
-        return se3.inv(target_T_eye)
+        return world.camera_T_target(t_host_s - epoch_s - stamp_error_s)[0]
 
     options: dict[str, Any] = {
         "pose_at": pose_at,

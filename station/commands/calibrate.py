@@ -35,8 +35,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--processes", type=int, help="detection worker processes (default: all cores)")
     parser.add_argument("--recover", action="store_true", help="read a recording whose recorder was killed")
     parser.add_argument("--force", action="store_true", help="give the result even when it is unreliable")
-    parser.add_argument("--hand-frame", default="tool0", help="hand frame name in the exports (default tool0)")
+    parser.add_argument(
+        "--hand-frame", help="parent frame name in the exports (default tool0; base_link for eye-to-hand)"
+    )
     parser.add_argument("--eye-frame", default="camera_optical_frame", help="eye frame name in the exports")
+    parser.add_argument(
+        "--setup",
+        choices=("eye-in-hand", "eye-to-hand"),
+        help="eye-in-hand (camera on the flange) or eye-to-hand (camera fixed, board on the flange); "
+        "default: the recording's, else eye-in-hand",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         recover=args.recover,
         processes=args.processes,
         progress=ProgressLine(),
+        setup=args.setup,
     )
     return present(result, args.out, args.report, args.exports, args.force, args.hand_frame, args.eye_frame)
 
@@ -74,17 +83,23 @@ def present(
     report: Path | None,
     exports_dir: Path | None,
     force: bool,
-    hand_frame: str = "tool0",
+    hand_frame: str | None = None,
     eye_frame: str = "camera_optical_frame",
 ) -> int:
-    """Print the summary, write JSON / report / exports; returns the exit code (3 when unreliable, not forced)."""
+    """Print the summary, write JSON / report / exports; returns the exit code (3 when unreliable, not forced).
+
+    ``hand_frame``: the exports' parent frame (default ``tool0``, ``base_link`` for an eye-to-hand result).
+    """
+    from calib.setups import frames
     from station.exports import export_texts, write_exports
     from station.report_text import format_calibration
     from station.scoring import format_comparison
 
     cal = result.calibration
+    names = frames(cal.setup)
+    hand_frame = hand_frame or names.x_parent_frame
     det = result.detections
-    print(f"recording  {result.path}  ({result.hand_topic}, {result.eye_topic})")
+    print(f"recording  {result.path}  ({result.hand_topic}, {result.eye_topic}, {cal.setup})")
     print(f"detection  {det.summary()}, {det.frames_per_s:.1f} frames/s on {det.processes} processes")
     intr = result.intrinsics
     rms = f", RMS {intr.rms_px:.3f} px" if intr.rms_px == intr.rms_px else ""
@@ -102,14 +117,15 @@ def present(
             f"reprojection through the chain: overall rms {r['overall_rms_px']:.2f} px, "
             f"per-frame median {r['frame_rms_px']['median']:.2f} px over {r['frames']} frames"
         )
-    texts = export_texts(cal.hand_T_eye, hand_frame, eye_frame)
+    texts = export_texts(cal.hand_T_eye, hand_frame, eye_frame, cal.setup)
     print("exports")
     for name in ("ros2", "ur_tcp"):
         if name in texts:
             print(f"  {texts[name]}")
     if result.truth is not None:
         print("\nagainst the recording's ground truth:")
-        print(format_comparison(cal.hand_T_eye, cal.time_offset_s, result.truth.hand_T_eye, result.truth.time_offset_s))
+        print(format_comparison(cal.hand_T_eye, cal.time_offset_s, result.truth.hand_T_eye, result.truth.time_offset_s,
+                                names.x_name))  # fmt: skip
     unreliable = bool(result.problems)
     for problem in result.problems:
         print(f"UNRELIABLE: {problem}", file=sys.stderr)
@@ -119,7 +135,7 @@ def present(
         path = write_report(report, cal, exports=texts, **result.report_inputs())
         print(f"report     {path}")
     if exports_dir is not None:
-        write_exports(exports_dir, cal.hand_T_eye, hand_frame, eye_frame)
+        write_exports(exports_dir, cal.hand_T_eye, hand_frame, eye_frame, cal.setup)
         print(f"exports    {exports_dir}")
     if unreliable and not force:
         print("refusing the result (it would be written with --force)", file=sys.stderr)

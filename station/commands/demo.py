@@ -4,7 +4,8 @@ Starts the simulated station of ``configs/sim.toml`` (a fake UR controller proce
 ``ur_rtde`` client, and a synthetic camera rendering a ChArUco board), records about 20 s to a temporary MCAP,
 calibrates it (board detection, CHESS, refinement, validation), writes the report, and prints estimate, ground
 truth and errors. ``--poses-only`` skips the devices and images: it simulates the two pose streams directly and
-runs the ``calibrate-poses`` path.
+runs the ``calibrate-poses`` path. ``--setup eye-to-hand`` does the same for a camera on a stand and the board on
+the flange (``configs/sim_eye_to_hand.toml``), scoring ``base_T_camera``.
 """
 
 from __future__ import annotations
@@ -15,11 +16,21 @@ import time
 from pathlib import Path
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim.toml"
+#: the simulated station of ``--setup eye-to-hand``: the camera on a stand, the board on the flange
+EYE_TO_HAND_CONFIG = DEFAULT_CONFIG.with_name("sim_eye_to_hand.toml")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="seconds to record (default 20)")
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="station configuration (default sim)")
+    parser.add_argument(
+        "--config", type=Path, help="station configuration (default sim.toml; sim_eye_to_hand.toml for eye-to-hand)"
+    )
+    parser.add_argument(
+        "--setup",
+        choices=("eye-in-hand", "eye-to-hand"),
+        default="eye-in-hand",
+        help="eye-to-hand: a fixed camera and the board on the flange (result base_T_camera, flange_T_target)",
+    )
     parser.add_argument("--report", type=Path, default=Path("demo-report"), help="report folder (default demo-report)")
     parser.add_argument("--keep", type=Path, metavar="FILE", help="keep the recording (or pose files) here")
     parser.add_argument("--poses-only", action="store_true", help="simulate pose streams only (no devices)")
@@ -44,7 +55,11 @@ def _station(args: argparse.Namespace) -> int:
     from station.errors import ConfigError
     from station.progress import ProgressLine
 
+    if args.config is None:
+        args.config = EYE_TO_HAND_CONFIG if args.setup == "eye-to-hand" else DEFAULT_CONFIG
     config = load_config(args.config, [])
+    if config.setup != args.setup and args.setup == "eye-to-hand":
+        raise ConfigError(f"{args.config} is an {config.setup} station; give an eye-to-hand one or no --config")
     if config.sim is None:
         raise ConfigError(f"{args.config} has no [sim] section: the demo needs simulated devices")
     started = time.perf_counter()
@@ -68,18 +83,18 @@ def _quiet(elapsed_s: float, snapshot: object) -> None:
 def _poses_only(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from calib.pipeline import calibrate
     from calib.posefile import read_pose_file, write_pose_file
+    from calib.setups import calibrate_setup, frames
     from calib.simulation import World, simulate_streams
     from station.report_text import format_calibration
     from station.scoring import format_comparison
 
     seed = args.seed if args.seed is not None else int(np.random.default_rng().integers(2**31))
     rng = np.random.default_rng(seed)
-    world = World.random(rng)
+    world = World.random(rng, setup=args.setup)
     offset = float(rng.uniform(-0.5, 0.5))
-    print(f"simulating {args.duration:.0f} s: robot 500 Hz, camera poses 30 Hz, eye noise 0.2 deg / 0.5 mm, "
-          f"jitter 0.5 ms, seed {seed}")  # fmt: skip
+    print(f"simulating {args.duration:.0f} s {args.setup}: robot 500 Hz, camera poses 30 Hz, eye noise 0.2 deg / "
+          f"0.5 mm, jitter 0.5 ms, seed {seed}")  # fmt: skip
     hand, eye, truth = simulate_streams(world, rng, duration_s=args.duration, time_offset_s=offset, eye_jitter_s=0.0005)
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.keep or Path(tmp)
@@ -87,10 +102,12 @@ def _poses_only(args: argparse.Namespace) -> int:
         write_pose_file(folder / "hand.tum", hand, "tum")
         write_pose_file(folder / "eye.tum", eye, "tum")
         started = time.perf_counter()
-        cal = calibrate(read_pose_file(folder / "hand.tum").stream, read_pose_file(folder / "eye.tum").stream)
+        hand_file, eye_file = read_pose_file(folder / "hand.tum").stream, read_pose_file(folder / "eye.tum").stream
+        cal = calibrate_setup(hand_file, eye_file, args.setup)
         elapsed = time.perf_counter() - started
     print(format_calibration(cal))
     print()
-    print(format_comparison(cal.hand_T_eye, cal.time_offset_s, truth.hand_T_eye, truth.time_offset_s))
+    names = frames(args.setup)
+    print(format_comparison(cal.hand_T_eye, cal.time_offset_s, truth.hand_T_eye, truth.time_offset_s, names.x_name))
     print(f"\ncalibrated in {elapsed:.2f} s" + (f"; pose files kept in {args.keep}" if args.keep else ""))
     return 0

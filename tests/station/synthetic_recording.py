@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from calib import se3
+from calib.setups import frames
 from calib.simulation import World
 from drivers.sim.render import BoardRenderer, CharucoSpec, default_intrinsics, encode_jpeg
 from station.recording import (
@@ -52,14 +53,17 @@ def write_synthetic_recording(
     t_cam = t0 + np.arange(0.2, duration_s - 0.2, 1 / fps) * 1e9
     writer = RecordingWriter(path, force=True, chunk_size=64 * 1024)
     writer.write_metadata(META_TARGET, SPEC.as_dict())
-    writer.write_metadata(
-        META_STATION, {"name": "synthetic", "hand_topic": ROBOT_POSE, "eye_topic": CAMERA_IMAGE, "simulated": True}
-    )
+    station = {"name": "synthetic", "hand_topic": ROBOT_POSE, "eye_topic": CAMERA_IMAGE, "simulated": True}
+    if world.setup != "eye-in-hand":  # eye-to-hand: the camera stands still, the board rides on the flange
+        station["setup"] = world.setup
+    writer.write_metadata(META_STATION, station)
+    names = frames(world.setup)
     writer.write_metadata(
         META_GROUND_TRUTH,
-        {"hand_T_eye": world.X.tolist(), "base_T_target": world.target_pose.tolist(), "time_offset_s": time_offset_s},
-    )
-    hand_poses = world.base_T_hand((t_hand - world.epoch_ns) / 1e9)
+        {names.x_name: world.X.tolist(), names.y_name: world.target_pose.tolist(), "time_offset_s": time_offset_s,
+         "setup": world.setup},
+    )  # fmt: skip
+    hand_poses = world.base_T_flange((t_hand - world.epoch_ns) / 1e9)
     pos, quat = se3.pos_quat_from_matrix(hand_poses)
     eye_poses = world.target_T_eye((t_cam - world.epoch_ns) / 1e9 + time_offset_s)
     rel_s = (t_cam - t0) / 1e9
@@ -71,7 +75,7 @@ def write_synthetic_recording(
             continue
         if k == 0 and with_calibration:
             writer.write_calibration(CAMERA_CALIBRATION, stamp, stamp, "camera", K, [0.0] * 5, WIDTH, HEIGHT)
-        image = renderer.render(se3.inv(eye_poses[k]))
+        image = renderer.render(se3.inv(eye_poses[k]))  # camera_T_target
         if blank[k]:
             image = np.full_like(image, 150)
         writer.write_image(CAMERA_IMAGE, stamp + 40_000_000, stamp, k, "camera", "jpeg", encode_jpeg(image))

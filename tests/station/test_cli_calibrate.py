@@ -118,3 +118,31 @@ def test_bad_recordings_give_one_line(tmp_path, capsys, make, message) -> None: 
     assert main(["calibrate", str(path)]) == 1
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_eye_to_hand_recording_gives_base_T_camera_and_base_to_camera_exports(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    # The camera stands still, the board is rendered where the flange carries it; the recording says eye-to-hand.
+    world = World.random(np.random.default_rng(33), setup="eye-to-hand")
+    path = tmp_path / "e2h.mcap"
+    write_synthetic_recording(path, world, time_offset_s=OFFSET, seed=4)
+    out, exports, report = tmp_path / "result.json", tmp_path / "exports", tmp_path / "report"
+    rc = main(["calibrate", str(path), "--out", str(out), "--exports", str(exports), "--report", str(report),
+               "--processes", "1"])  # fmt: skip
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "base_T_camera" in text and "flange_T_target" in text and "hand_T_eye" not in text
+    doc = json.loads(out.read_text())
+    assert doc["setup"] == "eye-to-hand" and "hand_T_eye" not in doc and "base_T_target" not in doc
+    x, y = np.array(doc["base_T_camera"]), np.array(doc["flange_T_target"])
+    assert se3.rotation_error_rad(x, world.X) < np.deg2rad(0.2)
+    assert se3.translation_error(x, world.X) < 2e-3
+    assert se3.translation_error(y, world.target_pose) < 2e-3
+    assert abs(doc["time_offset_s"] - OFFSET) < 1e-3
+    assert doc["quality"]["reprojection_px"]["overall_rms_px"] < 2.0
+    # ROS publishes base -> camera; no UR TCP offset for a camera that is not on the flange
+    ros2 = (exports / EXPORT_FILES["ros2"]).read_text()
+    assert "--frame-id base_link --child-frame-id camera_optical_frame" in ros2
+    np.testing.assert_allclose(parse_ros2_static_tf(ros2), x, atol=1e-9)
+    np.testing.assert_allclose(parse_matrix_text((exports / "base_T_camera.txt").read_text()), x, atol=1e-9)
+    assert not (exports / EXPORT_FILES["ur_tcp"]).exists()
+    assert "base_T_camera" in (report / "index.html").read_text()

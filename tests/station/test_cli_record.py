@@ -50,7 +50,7 @@ def test_every_config_parses_and_validates(path: Path) -> None:
     config = load_config(path)
     assert {d.role for d in config.devices} == {"hand", "eye"}
     assert config.target.as_metadata()["type"] in ("charuco", "chessboard")
-    assert (config.sim is not None) == (path.name == "sim.toml")
+    assert (config.sim is not None) == path.name.startswith("sim")
     for device in config.devices:
         assert device.nominal_rate_hz is not None, f"{device.name} has no nominal rate"
 
