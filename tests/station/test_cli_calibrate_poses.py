@@ -101,3 +101,14 @@ def test_eye_to_hand_pose_files_give_base_T_camera_and_flange_T_target(tmp_path,
     assert se3.translation_error(np.array(doc["base_T_camera"]), truth.hand_T_eye) < 1e-3
     assert se3.translation_error(np.array(doc["flange_T_target"]), truth.base_T_target) < 1e-3
     assert abs(doc["time_offset_s"] - truth.time_offset_s) < 1e-3
+
+
+def test_demo_poses_only_eye_to_hand_scores_base_T_camera(capsys) -> None:  # type: ignore[no-untyped-def]
+    assert main(["demo", "--poses-only", "--setup", "eye-to-hand", "--seed", "3", "--duration", "10"]) == 0
+    text = capsys.readouterr().out
+    assert "eye-to-hand" in text and "flange_T_target" in text
+    rows = {line.split("[")[0].strip(): line for line in text.splitlines() if line.startswith(("translation [", "rot"))}
+    assert text.count("base_T_camera") >= 2  # the result and the comparison with the truth
+    trans_err_mm = float(rows["translation"].split()[-2])
+    rot_err_deg = float(rows["rotation vector"].split()[-2])
+    assert trans_err_mm < 1.0 and rot_err_deg < 0.1

@@ -140,7 +140,7 @@ def test_record_the_simulated_station_then_inspect(tmp_path: Path, capsys: pytes
 
 
 def check_hand_convention(path: Path, max_error_deg: float) -> None:
-    """Recorded hand poses match the world's ``base_T_hand`` at ``stamp - e_h``, and clearly not at ``stamp``."""
+    """Recorded hand poses match the world's ``base_T_flange`` at ``stamp - e_h``, and clearly not at ``stamp``."""
     rec = open_recording(path)
     truth = rec.ground_truth()
     assert truth is not None and rec.hand_topic is not None
@@ -150,17 +150,34 @@ def check_hand_convention(path: Path, max_error_deg: float) -> None:
     settled = slice(len(hand.t_ns) // 3, None)  # after the driver's clock mapping has settled
 
     def hand_error_deg(shift_s: float) -> float:
-        ref = world.base_T_hand((hand.t_ns[settled] - world.epoch_ns) / 1e9 - shift_s)
+        ref = world.base_T_flange((hand.t_ns[settled] - world.epoch_ns) / 1e9 - shift_s)
         return float(np.degrees(np.median(se3.rotation_error_rad(ref, hand.poses[settled]))))
 
     assert hand_error_deg(e_h) < max_error_deg and hand_error_deg(e_h) < 0.3 * hand_error_deg(0.0)
 
 
+def test_record_the_simulated_eye_to_hand_station(tmp_path: Path) -> None:
+    # The camera twin stands still and renders the board where the simulated robot's flange carries it.
+    out = tmp_path / "e2h.mcap"
+    config = ROOT / "configs" / "sim_eye_to_hand.toml"
+    argv = ["record", "--config", str(config), "--duration", "2", "--out", str(out), *sim_args("127.0.0.166")]
+    assert cli.main(argv) == 0
+    rec = open_recording(out)
+    assert rec.setup == "eye-to-hand"
+    truth = rec.ground_truth()
+    assert truth is not None and truth.setup == "eye-to-hand"
+    np.testing.assert_allclose(truth.hand_T_eye, truth.values["base_T_camera"])
+    np.testing.assert_allclose(truth.base_T_target, truth.values["flange_T_target"])
+    world = World.from_params(truth.values["world"])
+    assert world.setup == "eye-to-hand"
+    check_ground_truth_conventions(out)
+
+
 def check_ground_truth_conventions(path: Path) -> None:
     """The recorded streams follow the ground truth: hand stamps are ``e_h`` late, eye stamps ``e_e`` late.
 
-    Hand: recorded poses against the world's ``base_T_hand`` at ``stamp - e_h`` (and, to show the check can fail,
-    without the shift). Eye: ChArUco pose by solvePnP on recorded images against ``inv(target_T_eye)`` at
+    Hand: recorded poses against the world's ``base_T_flange`` at ``stamp - e_h`` (and, to show the check can fail,
+    without the shift). Eye: ChArUco pose by solvePnP on recorded images against ``camera_T_target`` at
     ``stamp - e_e``, with the recorded intrinsics and target.
     """
     rec = open_recording(path)
@@ -190,7 +207,7 @@ def check_ground_truth_conventions(path: Path) -> None:
         assert ok
         eye_T_target = se3.matrix_from_pos_rotvec(tvec.ravel(), rvec.ravel())
         for shift in errors:
-            ref = se3.inv(world.target_T_eye((image.t_ns - world.epoch_ns) / 1e9 - shift)[0])
+            ref = world.camera_T_target((image.t_ns - world.epoch_ns) / 1e9 - shift)[0]
             errors[shift].append(float(np.degrees(se3.rotation_error_rad(ref, eye_T_target))))
     assert len(errors[e_e]) >= 5, "the board was not detected in the simulated images"
     right, wrong = np.median(errors[e_e]), np.median(errors[0.0])
