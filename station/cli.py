@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "inspect": ("inspect", "summarise a recording: topics, counts, rates, gaps, clocks"),
     "drivers": ("drivers", "list the available drivers and why others are not"),
     "calibrate": ("calibrate", "calibrate from a recording (board detection, intrinsics, CHESS, report)"),
+    "calibrate-many": ("calibrate_many", "calibrate many recordings in parallel on Dask (local or a cluster)"),
     "demo": ("demo", "simulate a station, calibrate, and score the result against ground truth"),
     "bench": ("bench", "reproduce the paper's experiments and measure speed"),
     "tui": ("tui", "terminal UI for guided capture: live streams, record, calibrate"),

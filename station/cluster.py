@@ -1,0 +1,76 @@
+"""The Dask executor behind ``station calibrate-many`` and the paper-experiment sweeps (``--scheduler``).
+
+Without a scheduler address, a local cluster of worker processes (one thread each) bound to 127.0.0.1 with no
+dashboard; with one, a client of that existing ``dask.distributed`` scheduler, whose workers need this project
+installed and, for files, the same paths. Either is closed when the ``with`` block ends.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from station.errors import StationError
+
+if TYPE_CHECKING:
+    from dask.distributed import Client
+
+log = logging.getLogger(__name__)
+
+#: how long connecting to a given scheduler may take before the command gives up
+CONNECT_TIMEOUT_S = 10.0
+
+
+class ClusterError(StationError):
+    """The Dask scheduler cannot be reached, or the local cluster does not start."""
+
+
+@contextmanager
+def dask_client(
+    scheduler: str | None = None, workers: int | None = None, *, upload: Sequence[Path] = ()
+) -> Iterator[Client]:
+    """A ``dask.distributed`` client: of ``scheduler`` (an address such as ``tcp://10.0.0.5:8786``), else of a
+    local cluster of ``workers`` processes (default: one per core). ``upload``: source files sent to every worker
+    and imported there (a script's module that the workers cannot import otherwise)."""
+    from dask.distributed import Client, LocalCluster
+
+    # distributed logs every connection at INFO; the station's -vv (DEBUG) still shows them
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+    cluster = None
+    try:
+        if scheduler is None:
+            n = workers or os.cpu_count() or 1
+            # Loopback only, any free port, and no dashboard (its HTTP server, for health checks, also on loopback).
+            cluster = LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
+                dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False}, worker_dashboard_address=None,
+                silence_logs=logging.ERROR,
+            )  # fmt: skip
+            client = Client(cluster)
+            log.info("local Dask cluster of %d worker processes at %s", n, cluster.scheduler_address)
+        else:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+            log.info("connected to the Dask scheduler at %s", scheduler)
+    except OSError as exc:  # also TimeoutError: no scheduler there
+        if cluster is not None:
+            cluster.close()
+        where = f"the Dask scheduler at {scheduler}" if scheduler else "a local Dask cluster"
+        raise ClusterError(f"cannot use {where}: {exc}") from None
+    try:
+        for path in upload:
+            client.upload_file(str(path))
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def worker_count(client: Client) -> int:
+    """Workers the client's scheduler has now."""
+    return len(client.scheduler_info().get("workers", {}))

@@ -1,0 +1,138 @@
+"""``station calibrate-many`` on Dask: a 2-worker local cluster and an existing scheduler, with broken files.
+
+The command runs in a subprocess: a Dask client keeps threads of its own for the life of the interpreter, which
+the suite's leak check would rightly flag in this one. Everything binds to 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib import se3
+from calib.simulation import World
+from station.cli import main
+from tests.station.synthetic_recording import write_synthetic_recording
+
+STATION = [sys.executable, "-m", "station.cli"]
+TIMEOUT_S = 300.0
+OFFSETS = (-0.03, 0.02)
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Path], list[World], Path]:
+    folder = tmp_path_factory.mktemp("many")
+    worlds = [World.random(np.random.default_rng(51)), World.random(np.random.default_rng(52), setup="eye-to-hand")]
+    paths = []
+    for i, (world, offset) in enumerate(zip(worlds, OFFSETS, strict=True)):
+        paths.append(folder / f"run{i}.mcap")
+        write_synthetic_recording(paths[-1], world, duration_s=6.0, time_offset_s=offset, seed=i)
+    broken = folder / "broken.mcap"
+    broken.write_bytes(paths[0].read_bytes()[:5000])  # a recording cut short, no summary and no footer
+    return paths, worlds, broken
+
+
+def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*STATION, *args], cwd=cwd, capture_output=True, text=True, timeout=TIMEOUT_S, check=False)
+
+
+def _check_result(path: Path, world: World, offset: float) -> None:
+    doc = json.loads(path.read_text())
+    name = "base_T_camera" if world.setup == "eye-to-hand" else "hand_T_eye"
+    x = np.array(doc[name])
+    assert se3.rotation_error_rad(x, world.X) < np.deg2rad(0.2)
+    assert se3.translation_error(x, world.X) < 2e-3
+    assert abs(doc["time_offset_s"] - offset) < 1e-3
+    assert doc["detection"]["frames_used"] > 0.9 * doc["detection"]["frames_total"]
+
+
+@pytest.mark.slow
+def test_two_local_workers_calibrate_the_good_files_and_report_the_broken_one(recordings, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    paths, worlds, broken = recordings
+    out = tmp_path / "results"
+    proc = _run(["calibrate-many", str(paths[0]), str(broken), str(paths[1]), "--workers", "2", "--out-dir", str(out)],
+                tmp_path)  # fmt: skip
+    assert proc.returncode == 1, proc.stderr  # one file failed
+    assert "on a local cluster of 2 worker processes" in proc.stdout
+    table = proc.stdout.splitlines()
+    rows = {line.split()[0]: line for line in table if line.startswith(("run", "broken"))}
+    assert set(rows) == {"run0.mcap", "run1.mcap", "broken.mcap"}
+    assert rows["run0.mcap"].rstrip().endswith("ok") and rows["run1.mcap"].rstrip().endswith("ok")
+    assert "(base_T_camera)" in rows["run1.mcap"]
+    assert "failed:" in rows["broken.mcap"]
+    assert f"FAILED: {broken.resolve()}" in proc.stderr
+    assert "3/3 files  1 failed" in proc.stderr  # the progress bar's last state
+    assert "2 ok, 0 unreliable, 1 failed; 2 results in" in proc.stdout
+    assert sorted(p.name for p in out.iterdir()) == ["run0.json", "run1.json"]
+    for path, world, offset in zip(paths, worlds, OFFSETS, strict=True):
+        _check_result(out / f"{path.stem}.json", world, offset)
+
+
+HELPER = """
+import sys
+from dask.distributed import LocalCluster
+with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", scheduler_port=0,
+                  dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False}) as cluster:
+    print(cluster.scheduler_address, flush=True)
+    sys.stdin.read()  # until the test closes our stdin
+"""
+
+
+@pytest.mark.slow
+def test_an_existing_scheduler_runs_the_files(recordings, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    paths, worlds, _ = recordings
+    cluster = subprocess.Popen([sys.executable, "-c", HELPER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                               stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+    try:
+        assert cluster.stdout is not None
+        address = cluster.stdout.readline().strip()  # the helper prints it once the cluster is up (or exits)
+        assert address.startswith("tcp://127.0.0.1:"), address
+        out = tmp_path / "results"
+        missing = tmp_path / "missing.mcap"
+        proc = _run(["calibrate-many", str(paths[0]), str(missing), "--scheduler", address, "--out-dir", str(out)],
+                    tmp_path)  # fmt: skip
+        assert proc.returncode == 1, proc.stderr
+        assert f"on {address}" in proc.stdout
+        assert f"FAILED: {missing}" in proc.stderr and "no recording at" in proc.stderr
+        _check_result(out / "run0.json", worlds[0], OFFSETS[0])
+    finally:
+        assert cluster.stdin is not None
+        cluster.stdin.close()
+        try:
+            cluster.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            cluster.kill()
+            cluster.wait()
+        if cluster.stdout is not None:
+            cluster.stdout.close()
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    code = (
+        "import sys, station.cluster as c; c.CONNECT_TIMEOUT_S = 1.0; from station.cli import main; "
+        f"sys.exit(main(['calibrate-many', 'x.mcap', '--scheduler', 'tcp://127.0.0.1:9']))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=TIMEOUT_S, check=False)  # fmt: skip
+    assert proc.returncode == 1
+    err = proc.stderr.strip().splitlines()
+    assert err[-1].startswith("station calibrate-many: error: cannot use the Dask scheduler at tcp://127.0.0.1:9")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--workers", "0"], "--workers must be at least 1"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:9"], "--workers is for the local cluster"),
+        (["--max-offset", "-1"], "--max-offset must be positive"),
+    ],
+)
+def test_bad_options_are_one_line(args, message, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    assert main(["calibrate-many", str(tmp_path / "x.mcap"), *args]) == 1
+    err = capsys.readouterr().err.strip()
+    assert message in err and err.count("\n") == 0
