@@ -115,7 +115,7 @@ def test_an_existing_scheduler_runs_the_files(recordings, tmp_path) -> None:  # 
 def test_unreachable_scheduler_is_one_line(tmp_path) -> None:  # type: ignore[no-untyped-def]
     code = (
         "import sys, station.cluster as c; c.CONNECT_TIMEOUT_S = 1.0; from station.cli import main; "
-        f"sys.exit(main(['calibrate-many', 'x.mcap', '--scheduler', 'tcp://127.0.0.1:9']))"
+        "sys.exit(main(['calibrate-many', 'x.mcap', '--scheduler', 'tcp://127.0.0.1:9']))"
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
                           timeout=TIMEOUT_S, check=False)  # fmt: skip
