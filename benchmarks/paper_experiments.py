@@ -1,6 +1,6 @@
 """The CHESS paper's experiments (section IV) side by side with its baselines and a peer tool.
 
-    python benchmarks/paper_experiments.py [--runs 20] [--quick] [--only noise delay ...] [--jobs 2]
+    python benchmarks/paper_experiments.py [--runs 20] [--quick] [--only noise delay ...] [--jobs 2 | --scheduler ADDR]
     station bench ...                                  (the same, through the station command)
 
 Methods, all on identical inputs per run:
@@ -25,8 +25,9 @@ import logging
 import sys
 import time
 import zlib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -230,7 +231,34 @@ def run_task(task: Task) -> TrialResult:
     return result
 
 
+#: the Dask client of ``--scheduler`` while :func:`dask_executor` is active (``station calibrate-many``'s executor)
+EXECUTOR: Any = None
+
+
+@contextmanager
+def dask_executor(scheduler: str | None) -> Iterator[None]:
+    """Send :func:`run_tasks`' runs to the ``dask.distributed`` scheduler at ``scheduler`` (None: nothing)."""
+    global EXECUTOR
+    if scheduler is None:
+        yield
+        return
+    from station.cluster import dask_client
+
+    # this script is not importable on the workers: its functions travel with the tasks
+    by_value = [sys.modules[__name__]] if __name__ != "__main__" else []
+    with dask_client(scheduler, pickle_by_value=by_value) as client:
+        EXECUTOR = client
+        try:
+            yield
+        finally:
+            EXECUTOR = None
+
+
 def run_tasks(tasks: list[Task], jobs: int) -> list[TrialResult]:
+    if EXECUTOR is not None:
+        from station.cluster import map_by_value
+
+        return map_by_value(EXECUTOR, run_task, tasks)
     if jobs <= 1 or len(tasks) <= 1:
         return [run_task(t) for t in tasks]
     with ProcessPoolExecutor(max_workers=jobs) as pool:
@@ -770,6 +798,8 @@ def add_arguments(parser: argparse.ArgumentParser, progress_flag: str = "--verbo
         "--only", nargs="+", choices=EXPERIMENTS, metavar="NAME", help=f"any of: {', '.join(EXPERIMENTS)}"
     )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes for the simulated runs (default 1)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="run the simulated runs on this dask.distributed "
+                        "scheduler instead (its workers need the project installed)")  # fmt: skip
     parser.add_argument("--doc", type=Path, help="write the markdown document here (e.g. docs/benchmarks.md)")
     parser.add_argument("--figures", type=Path, help="directory for the PNG figures (default: next to --doc, figures/)")
     parser.add_argument(progress_flag, dest="verbose", action="store_true", help="log progress per experiment")
@@ -782,7 +812,8 @@ def run_cli(args: argparse.Namespace, command: str) -> int:
     if args.jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
     fig_dir = args.figures or ((args.doc.parent / "figures") if args.doc else ROOT / "docs" / "figures")
-    report = run_all(args.only, runs=runs, quick=args.quick, jobs=args.jobs, fig_dir=fig_dir, command=command)
+    with dask_executor(args.scheduler):
+        report = run_all(args.only, runs=runs, quick=args.quick, jobs=args.jobs, fig_dir=fig_dir, command=command)
     text = render_markdown(report, machine_line())
     if args.doc:
         args.doc.parent.mkdir(parents=True, exist_ok=True)

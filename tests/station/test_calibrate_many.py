@@ -17,6 +17,7 @@ import pytest
 from calib import se3
 from calib.simulation import World
 from station.cli import main
+from tests.station.dask_cluster import external_scheduler
 from tests.station.synthetic_recording import write_synthetic_recording
 
 STATION = [sys.executable, "-m", "station.cli"]
@@ -73,43 +74,46 @@ def test_two_local_workers_calibrate_the_good_files_and_report_the_broken_one(re
         _check_result(out / f"{path.stem}.json", world, offset)
 
 
-HELPER = """
-import sys
-from dask.distributed import LocalCluster
-with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", scheduler_port=0,
-                  dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False}) as cluster:
-    print(cluster.scheduler_address, flush=True)
-    sys.stdin.read()  # until the test closes our stdin
-"""
-
-
 @pytest.mark.slow
 def test_an_existing_scheduler_runs_the_files(recordings, tmp_path) -> None:  # type: ignore[no-untyped-def]
     paths, worlds, _ = recordings
-    cluster = subprocess.Popen([sys.executable, "-c", HELPER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                               stderr=subprocess.DEVNULL, text=True)  # fmt: skip
-    try:
-        assert cluster.stdout is not None
-        address = cluster.stdout.readline().strip()  # the helper prints it once the cluster is up (or exits)
-        assert address.startswith("tcp://127.0.0.1:"), address
+    with external_scheduler() as address:
         out = tmp_path / "results"
         missing = tmp_path / "missing.mcap"
         proc = _run(["calibrate-many", str(paths[0]), str(missing), "--scheduler", address, "--out-dir", str(out)],
                     tmp_path)  # fmt: skip
-        assert proc.returncode == 1, proc.stderr
-        assert f"on {address}" in proc.stdout
-        assert f"FAILED: {missing}" in proc.stderr and "no recording at" in proc.stderr
-        _check_result(out / "run0.json", worlds[0], OFFSETS[0])
-    finally:
-        assert cluster.stdin is not None
-        cluster.stdin.close()
-        try:
-            cluster.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            cluster.kill()
-            cluster.wait()
-        if cluster.stdout is not None:
-            cluster.stdout.close()
+    assert proc.returncode == 1, proc.stderr
+    assert f"on {address}" in proc.stdout
+    assert f"FAILED: {missing}" in proc.stderr and "no recording at" in proc.stderr
+    _check_result(out / "run0.json", worlds[0], OFFSETS[0])
+
+
+BENCH = """
+import os, sys
+from station.commands.bench import _load_script
+pe = _load_script()
+setting = pe.paper_setting(0.5, duration_s=10.0)
+tasks = [pe.Task("noise", 0, run, setting, ("chess", "refined"), False) for run in range(2)]
+alone = [pe.run_task(t) for t in tasks]
+with pe.dask_executor(sys.argv[1]):
+    assert pe.EXECUTOR.submit(os.getpid, pure=False).result() != os.getpid()  # the runs go to the cluster's workers
+    on_dask = pe.run_tasks(tasks, 1)
+assert pe.EXECUTOR is None
+for a, b in zip(alone, on_dask, strict=True):
+    assert type(b) is pe.TrialResult and a.task == b.task and a.failures == b.failures
+    assert {m: e[:3] for m, e in a.errors.items()} == {m: e[:3] for m, e in b.errors.items()}  # seeded: identical
+print(len(on_dask), "runs identical")
+"""
+
+
+@pytest.mark.slow
+def test_paper_experiment_runs_on_the_same_executor(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # benchmarks/paper_experiments.py --scheduler: the seeded runs give the same numbers on the cluster
+    with external_scheduler() as address:
+        proc = subprocess.run([sys.executable, "-c", BENCH, address], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=TIMEOUT_S, check=False)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "2 runs identical" in proc.stdout
 
 
 def test_unreachable_scheduler_is_one_line(tmp_path) -> None:  # type: ignore[no-untyped-def]
