@@ -232,13 +232,13 @@ def run_task(task: Task) -> TrialResult:
 
 
 #: the Dask client of ``--scheduler`` while :func:`dask_executor` is active (``station calibrate-many``'s executor)
-EXECUTOR: Any = None
+DASK_CLIENT: Any = None
 
 
 @contextmanager
 def dask_executor(scheduler: str | None) -> Iterator[None]:
     """Send :func:`run_tasks`' runs to the ``dask.distributed`` scheduler at ``scheduler`` (None: nothing)."""
-    global EXECUTOR
+    global DASK_CLIENT
     if scheduler is None:
         yield
         return
@@ -247,18 +247,18 @@ def dask_executor(scheduler: str | None) -> Iterator[None]:
     # this script is not importable on the workers: its functions travel with the tasks
     by_value = [sys.modules[__name__]] if __name__ != "__main__" else []
     with dask_client(scheduler, pickle_by_value=by_value) as client:
-        EXECUTOR = client
+        DASK_CLIENT = client
         try:
             yield
         finally:
-            EXECUTOR = None
+            DASK_CLIENT = None
 
 
 def run_tasks(tasks: list[Task], jobs: int) -> list[TrialResult]:
-    if EXECUTOR is not None:
+    if DASK_CLIENT is not None:
         from station.cluster import map_by_value
 
-        return map_by_value(EXECUTOR, run_task, tasks)
+        return map_by_value(DASK_CLIENT, run_task, tasks)
     if jobs <= 1 or len(tasks) <= 1:
         return [run_task(t) for t in tasks]
     with ProcessPoolExecutor(max_workers=jobs) as pool:

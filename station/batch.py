@@ -12,7 +12,7 @@ import json
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -57,8 +57,7 @@ class FileOutcome:
     sigma_rotation_deg: list[float] | None = None
     document: dict[str, Any] | None = None
     elapsed_s: float = 0.0
-    worker: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
+    worker: str = ""  # host:pid of the worker process that ran it
 
 
 def calibrate_file(path: str, options: CalibrationOptions) -> FileOutcome:

@@ -95,8 +95,3 @@ def map_by_value(client: Client, fn: Callable[[T], R], items: Sequence[T]) -> li
     payloads = [cloudpickle.dumps((fn, item)) for item in items]
     futures = client.map(_call_pickled, payloads, pure=False)
     return [cloudpickle.loads(f.result()) for f in futures]
-
-
-def worker_count(client: Client) -> int:
-    """Workers the client's scheduler has now."""
-    return len(client.scheduler_info().get("workers", {}))

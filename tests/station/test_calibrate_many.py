@@ -96,9 +96,9 @@ setting = pe.paper_setting(0.5, duration_s=10.0)
 tasks = [pe.Task("noise", 0, run, setting, ("chess", "refined"), False) for run in range(2)]
 alone = [pe.run_task(t) for t in tasks]
 with pe.dask_executor(sys.argv[1]):
-    assert pe.EXECUTOR.submit(os.getpid, pure=False).result() != os.getpid()  # the runs go to the cluster's workers
+    assert pe.DASK_CLIENT.submit(os.getpid, pure=False).result() != os.getpid()  # the runs go to the cluster's workers
     on_dask = pe.run_tasks(tasks, 1)
-assert pe.EXECUTOR is None
+assert pe.DASK_CLIENT is None
 for a, b in zip(alone, on_dask, strict=True):
     assert type(b) is pe.TrialResult and a.task == b.task and a.failures == b.failures
     assert {m: e[:3] for m, e in a.errors.items()} == {m: e[:3] for m, e in b.errors.items()}  # seeded: identical
