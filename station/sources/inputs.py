@@ -60,6 +60,7 @@ class RecordingInputs:
     truth: GroundTruthRecord | None
     hand_frames: tuple[str, str] | None
     notes: tuple[str, ...]
+    setup: str | None  # the recording's set-up (station metadata), None when it does not say
     source: MessageSource = field(repr=False)
 
     def frames(self) -> Iterator[Frame]:
@@ -112,7 +113,8 @@ def open_inputs(
         path=p, kind=source.kind, hand=hand_poses, hand_topic=choice.hand_topic, eye_topic=choice.eye_topic,
         eye_count=source.topics[choice.eye_topic].count, stamps=stamps, camera=camera,
         camera_topic=choice.calibration_topic if camera is not None else None, target=target,
-        target_source=target_source, truth=meta.truth, hand_frames=hand_frames, notes=tuple(notes), source=source,
+        target_source=target_source, truth=meta.truth, hand_frames=hand_frames, notes=tuple(notes), setup=meta.setup,
+        source=source,
     )  # fmt: skip
 
 

@@ -62,6 +62,7 @@ class StationMetadata:
     eye_topic: str | None = None
     target: dict[str, Any] | None = None
     truth: GroundTruthRecord | None = None
+    setup: str | None = None  # eye-in-hand / eye-to-hand, as the station recorded it
 
 
 class McapSource:
@@ -91,7 +92,7 @@ class McapSource:
 
     def station_metadata(self) -> StationMetadata:
         rec = self.recording
-        return StationMetadata(rec.hand_topic, rec.eye_topic, rec.calibration_target(), rec.ground_truth())
+        return StationMetadata(rec.hand_topic, rec.eye_topic, rec.calibration_target(), rec.ground_truth(), rec.setup)
 
 
 class RosbagSource:
