@@ -1,14 +1,16 @@
 """Mapping a device clock onto the host clock from (device time, host receive time) pairs.
 
 Transport delay is never negative, so ``host - device`` is bounded below by the clock offset. The mapper keeps
-the minimum of ``host - device`` per bucket of device time (the lower envelope) and fits a line through the
-recent bucket minima: the intercept is the offset, the slope the relative drift. This is the usual
-"convex-hull / minimum-delay" clock synchronisation, made robust to the odd late packet by construction.
+the minimum of ``host - device`` per bucket of device time and fits the lower envelope of the recent bucket
+minima, a line below all of them (the linear-programming estimate of Moon, Skelly and Towsley): the intercept is
+the offset, the slope the relative drift. Late packets, even a whole bucket of them, lie above the envelope and
+cannot move it.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from itertools import pairwise
 
 import numpy as np
 
@@ -79,12 +81,36 @@ class ClockMapper:
             dev = np.array([b[1] - ref for b in self._buckets], dtype=np.float64)
             dly = np.array([b[2] for b in self._buckets], dtype=np.float64)
             if len(dev) >= 3 and np.ptp(dev) > 0:
-                # Fit the lower envelope: a line, then keep only points on or below it and fit again.
-                slope, icpt = np.polyfit(dev, dly, 1)
-                below = dly <= icpt + slope * dev
-                if np.count_nonzero(below) >= 2 and np.ptp(dev[below]) > 0:
-                    slope, icpt = np.polyfit(dev[below], dly[below], 1)
-                self._fit = (float(icpt), float(slope))
+                self._fit = _lower_envelope_line(dev, dly)
             else:
                 self._fit = (float(dly.min()), 0.0)
         return self._fit
+
+
+def _lower_envelope_line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """``(intercept, slope)`` of the line below every point that minimises the summed distance to them.
+
+    The linear-programming skew estimate of Moon, Skelly and Towsley (INFOCOM 1999): its optimum is the edge of
+    the lower convex hull that spans the mean of ``x``. Points above the envelope (a bucket whose every packet
+    was late, such as datagrams queued while the reader was not yet reading) cannot move it, unlike a
+    least-squares fit.
+    """
+    order = np.argsort(x, kind="stable")
+    hull: list[tuple[float, float]] = []  # Andrew's monotone chain, lower half
+    for px, py in zip(x[order].tolist(), y[order].tolist(), strict=True):
+        while len(hull) >= 2:
+            (ax, ay), (bx, by) = hull[-2], hull[-1]
+            if (bx - ax) * (py - ay) - (by - ay) * (px - ax) > 0:  # b is strictly below a-p: keep it
+                break
+            hull.pop()
+        if hull and hull[-1][0] == px:  # equal x: the lower point is already kept
+            continue
+        hull.append((px, py))
+    if len(hull) < 2:
+        return (float(y.min()), 0.0)
+    mean_x = float(x.mean())
+    for (ax, ay), (bx, by) in pairwise(hull):
+        if bx >= mean_x:
+            slope = (by - ay) / (bx - ax)
+            return (ay - slope * ax, slope)
+    raise AssertionError("unreachable: the hull spans every x")  # pragma: no cover

@@ -46,8 +46,11 @@ _LINUX_GENERIC_ABI = sys.platform.startswith("linux") and platform.machine() in 
     "riscv64",
 }
 _SO_TIMESTAMPNS: int | None = getattr(socket, "SO_TIMESTAMPNS", 35 if _LINUX_GENERIC_ABI else None)
-#: a kernel stamp further than this from the host clock at read time is not believed
-_STAMP_SANITY_NS = 5 * 1_000_000_000
+#: a kernel stamp older than this at read time is not believed. Queued datagrams are as old as the reader was
+#: late (seconds while the other devices of a station open), so the bound is loose; a stamp from the future
+#: (beyond a millisecond) is never believed.
+_STAMP_MAX_AGE_NS = 120 * 1_000_000_000
+_STAMP_MAX_AHEAD_NS = 1_000_000
 #: RTT samples above this are treated as a stale echo (e.g. after a pause), not as a measurement
 _RTT_MAX_NS = 10 * fri_format.NS_PER_S
 _RTT_WINDOW = 1000
@@ -207,7 +210,8 @@ class KukaUDPDriver(Driver):
                         sec, nsec = _TIMESPEC.unpack_from(cdata)
                         arrival = sec * fri_format.NS_PER_S + nsec
                 now_ns = host_time_ns()
-                host_ns = arrival if arrival is not None and abs(now_ns - arrival) < _STAMP_SANITY_NS else now_ns
+                believed = arrival is not None and -_STAMP_MAX_AHEAD_NS < now_ns - arrival < _STAMP_MAX_AGE_NS
+                host_ns = arrival if believed and arrival is not None else now_ns
             else:
                 data, addr = sock.recvfrom(2048)
                 host_ns = host_time_ns()

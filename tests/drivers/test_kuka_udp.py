@@ -187,6 +187,22 @@ def test_stream_matches_pose_at_and_maps_the_clock() -> None:
     assert samples[-1].payload.extra["session_state"] == fri_format.SessionState.MONITORING_READY
 
 
+def test_kernel_stamps_of_datagrams_queued_for_seconds_are_kept(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A reader that starts late (the station's other devices still opening) finds seconds of queued datagrams:
+    # their kernel arrival stamps are true and must not be replaced by the (much later) read time.
+    import drivers.kuka_udp as kuka_udp
+
+    real_host_time_ns = kuka_udp.host_time_ns
+    with _link(seed=2) as (driver, _):
+        if not driver.describe()["kernel_timestamps"]:
+            pytest.skip("no kernel receive timestamps on this platform")
+        first = driver.read(timeout_s=2.0)
+        monkeypatch.setattr(kuka_udp, "host_time_ns", lambda: real_host_time_ns() + 10_000_000_000)
+        late = _read(driver, 5)
+    assert first.host_ns < late[0].host_ns < real_host_time_ns()  # the kernel's stamps, not the read time
+    assert all(s.host_ns - s.stamp_ns < 1_000_000_000 for s in late)
+
+
 def test_lost_datagrams_counted() -> None:
     with _link(drop_every=10) as (driver, streamer):
         samples = _read(driver, 200)
