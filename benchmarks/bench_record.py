@@ -8,6 +8,7 @@ summary over the runs; writes a plot of the inter-sample intervals of the last r
     python benchmarks/bench_record.py --duration 60
     python benchmarks/bench_record.py --duration 30 --runs 3 --camera-mode thread   # rendering in-process
     python benchmarks/bench_record.py --duration 30 --switch-interval default       # Python's 5 ms
+    python benchmarks/bench_record.py --duration 30 --config configs/sim_kuka.toml  # another simulated station
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=60.0, help="seconds to record per run (default 60)")
     ap.add_argument("--runs", type=int, default=1, help="how many recordings (default 1)")
+    ap.add_argument("--config", type=Path, default=ROOT / "configs" / "sim.toml",
+                    help="simulated station to record (default configs/sim.toml)")  # fmt: skip
     ap.add_argument("--host", default="127.0.0.199", help="loopback address of the fake UR controller")
     ap.add_argument("--width", type=int, default=1280)
     ap.add_argument("--height", type=int, default=720)
@@ -92,9 +95,12 @@ def _one_run(args: argparse.Namespace, *, plot: bool) -> RunResult:
     from station.recording import RecordingWriter, open_recording
     from station.simstation import open_station
 
-    overrides = [
-        f"devices.robot.options.host={args.host}",
-        f"devices.robot.options.rt_priority={args.rt_priority}",
+    hand = load_config(args.config).device("hand")
+    overrides = []
+    if hand.driver == "ur_rtde":
+        overrides += [f"devices.{hand.name}.options.host={args.host}",
+                      f"devices.{hand.name}.options.rt_priority={args.rt_priority}"]  # fmt: skip
+    overrides += [
         f"devices.camera.options.width={args.width}",
         f"devices.camera.options.height={args.height}",
         f"devices.camera.options.fps={args.fps}",
@@ -102,7 +108,7 @@ def _one_run(args: argparse.Namespace, *, plot: bool) -> RunResult:
     ]
     if args.camera_mode == "process":
         overrides.append(f"devices.camera.options.render_nice={args.render_nice}")
-    config = load_config(ROOT / "configs" / "sim.toml", overrides)
+    config = load_config(args.config, overrides)
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.keep or Path(tmp) / "bench.mcap"
@@ -136,15 +142,22 @@ def _one_run(args: argparse.Namespace, *, plot: bool) -> RunResult:
             f"{s.get('rate_pct_of_nominal') or 0:>7.1f} {s.get('gaps', 0):>5} {1000 * s.get('max_gap_s', 0):>7.1f}ms "
             f"{s['dropped_queue_full']:>8} {s['driver']['dropped']:>9} {s.get('latency_ms_median', 0):>7.2f}ms"
         )
-    robot, camera = _find(drivers, "ur_rtde"), _find(drivers, "sim_camera")
+    robot, camera = _find(drivers, hand.driver), _find(drivers, "sim_camera")
     if robot is not None:
+        st = robot.get("stats", {})
+        received, lost = st.get("samples", 0), st.get("dropped", 0)
+        print(f"hand ({hand.driver}): received {received} of {received + lost} sent while recording "
+              f"({100 * received / max(received + lost, 1):.2f} %), {st.get('gaps', 0)} gaps")  # fmt: skip
+    if robot is not None and hand.driver == "ur_rtde":
         print(f"robot gaps: {robot.get('gaps_poller_late', '?')} with the poller late (> half a period between "
               f"polls), {robot.get('gaps_upstream', '?')} upstream (polled throughout, packets arrived bunched: "
               f"ur_rtde's receive thread or the controller late); longest poll gap "
               f"{robot.get('poll_gap_max_ms', 0):.1f} ms")  # fmt: skip
     for twin in twins:
         st = getattr(twin, "stats", {})
-        if "late_max_us" in st:
+        if not isinstance(st, dict):  # the in-process twins (KUKA streamer, NDI tracker) keep a dataclass
+            print(f"{type(twin).__name__}: {', '.join(f'{k} {v}' for k, v in vars(st).items())}")
+        elif "late_max_us" in st:
             print(f"fake controller: {st['packages']} packages, {st['late_over_half_period']} ticks sent > half a "
                   f"period late (max {st['late_max_us'] / 1000:.1f} ms), {st['skipped_ticks']} skipped, "
                   f"CPU {st.get('cpu_ms', 0) / 1000:.1f} s = {st.get('cpu_ms', 0) / 10 / wall:.1f} %")  # fmt: skip
@@ -160,7 +173,7 @@ def _one_run(args: argparse.Namespace, *, plot: bool) -> RunResult:
         print(f"ERROR: {result.error}")
     if plot:
         _plot(intervals, args.plot)
-    robot_s = _stream(result.streams, drivers, "ur_rtde")
+    robot_s = _stream(result.streams, drivers, hand.driver)
     camera_s = _stream(result.streams, drivers, "sim_camera")
     return RunResult(
         load_before,

@@ -7,13 +7,16 @@ clock errors). Unknown keys are refused, so a typo never passes silently; every 
 :class:`~station.errors.ConfigError` whose message names the file and the key.
 
 ``overrides`` (``--set devices.camera.options.width=640``) change values after parsing: the path is dotted, a
-device is addressed by its name, and the value is parsed as a TOML value (a bare word is a string).
+device is addressed by its name, and the value is parsed as a TOML value (a bare word is a string). An override
+that replaces a device's driver (``--set devices.robot.driver=kuka_udp``) drops the options the new driver does
+not take (they were written for the old one; a warning names them), unless they are overridden too.
 """
 
 from __future__ import annotations
 
 import importlib
 import inspect
+import logging
 import math
 import re
 import tomllib
@@ -24,6 +27,7 @@ from typing import Any
 
 from station.errors import ConfigError
 
+log = logging.getLogger(__name__)
 #: drivers that only exist inside a simulated station (they need the simulated world)
 SIM_ONLY_DRIVERS = frozenset({"sim_camera"})
 ROLES = ("hand", "eye")
@@ -189,9 +193,43 @@ def parse_config(text: str, source: str = "<config>", overrides: Sequence[str] =
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    drivers_before = _device_drivers(raw)
     for item in overrides:
         _apply_override(raw, item, source)
+    _drop_options_of_replaced_drivers(raw, drivers_before, overrides)
     return _build(raw, source)
+
+
+def _device_drivers(raw: dict[str, Any]) -> dict[Any, Any]:
+    """``{device name: driver}`` of the raw ``[[devices]]`` (whatever their types; checked later)."""
+    devices = raw.get("devices")
+    if not isinstance(devices, list):
+        return {}
+    return {d.get("name"): d.get("driver") for d in devices if isinstance(d, dict)}
+
+
+def _drop_options_of_replaced_drivers(
+    raw: dict[str, Any], drivers_before: dict[str, Any], overrides: Sequence[str]
+) -> None:
+    """After ``--set devices.NAME.driver=NEW``: remove the options NEW does not document, unless set by an override."""
+    for name, driver in _device_drivers(raw).items():
+        if name not in drivers_before or driver == drivers_before[name] or not isinstance(driver, str):
+            continue
+        device = next(d for d in raw["devices"] if isinstance(d, dict) and d.get("name") == name)
+        options = device.get("options")
+        documented = documented_options(driver)
+        if not isinstance(options, dict) or documented is None:
+            continue
+        prefix = f"devices.{name}.options."
+        explicit = {o.partition("=")[0].strip()[len(prefix) :] for o in overrides if o.strip().startswith(prefix)}
+        dropped = sorted(k for k in options if k not in documented and k not in explicit)
+        for key in dropped:
+            del options[key]
+        if dropped:
+            log.warning(
+                "device '%s': driver %s replaced by %s; dropped the options %s does not take: %s (it takes: %s)",
+                name, drivers_before[name], driver, driver, ", ".join(dropped), ", ".join(sorted(documented)),
+            )  # fmt: skip
 
 
 def _apply_override(raw: dict[str, Any], item: str, source: str) -> None:
@@ -473,6 +511,14 @@ def _check_options(d: DeviceConfig, source: str) -> None:
     unknown = sorted(set(d.options) - documented)
     if unknown:
         raise ConfigError(
-            f"{source}: device '{d.name}': driver {d.driver} has no option '{unknown[0]}' "
-            f"(options: {', '.join(sorted(documented))})"
+            f"{source}: device '{d.name}': driver {d.driver} has no option '{unknown[0]}'{_owners(unknown[0], d)} "
+            f"(options of {d.driver}: {', '.join(sorted(documented))})"
         )
+
+
+def _owners(option: str, d: DeviceConfig) -> str:
+    """`` ("frequency" is an option of ur_rtde)`` when other drivers take ``option``: a config for another driver."""
+    from drivers import registry
+
+    others = [e.name for e in registry.entries() if e.name != d.driver and option in (documented_options(e.name) or ())]
+    return f" ('{option}' is an option of {', '.join(others)})" if others else ""

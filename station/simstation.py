@@ -199,8 +199,8 @@ def _create(config: StationConfig, device: DeviceConfig, world: World | None, st
     if world is not None:
         if device.driver in SIM_HAND_DRIVERS and device.role == "hand":
             hand_world = world
-            if device.driver == "kuka_udp":  # the simulated controller sends from the driver's own address
-                options.update(peer_host=_sim_host(device, "127.0.0.1"), peer_port=None)
+            if device.driver == "kuka_udp":  # the simulated controller sends from its own loopback address
+                options.update(host=_sim_host(device, "127.0.0.1"), peer_host=_kuka_peer_host(device), peer_port=None)
             elif device.driver == "ndi_serial":
                 options["port"] = "(the simulated tracker's pseudo-terminal)"
         elif device.driver in SIM_EYE_DRIVERS and device.role == "eye":
@@ -227,18 +227,23 @@ def _create(config: StationConfig, device: DeviceConfig, world: World | None, st
     return driver
 
 
-def _sim_host(device: DeviceConfig, default: str) -> str:
-    """The device's ``host`` option, which must be a loopback IPv4 address in a simulated station."""
-    host = str(device.options.get("host", default))
+def _sim_host(device: DeviceConfig, default: str, key: str = "host") -> str:
+    """The device's ``key`` option, which must be a loopback IPv4 address in a simulated station."""
+    host = str(device.options.get(key, default))
     try:
         ip = ipaddress.ip_address(host)
     except ValueError:
         raise ConfigError(
-            f"device '{device.name}': a simulated device needs a loopback IP host, got {host!r}"
+            f"device '{device.name}': a simulated device needs a loopback IP {key}, got {host!r}"
         ) from None
     if not ip.is_loopback or ip.version != 4:
-        raise ConfigError(f"device '{device.name}': a simulated device needs a loopback host (127.x.x.x), got {host}")
+        raise ConfigError(f"device '{device.name}': a simulated device needs a loopback {key} (127.x.x.x), got {host}")
     return host
+
+
+def _kuka_peer_host(device: DeviceConfig) -> str:
+    """The simulated KUKA controller's address: the ``peer_host`` option (loopback), else the driver's ``host``."""
+    return _sim_host(device, _sim_host(device, "127.0.0.1"), "peer_host")
 
 
 def _hand_pose_function(world: World) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
@@ -266,7 +271,7 @@ def _start_kuka(config: StationConfig, device: DeviceConfig, world: World, stati
             period_s=1.0 / rate,
             clock_offset_s=config.sim.hand.clock_offset_s,
             latency_s=config.sim.hand.latency_s,
-            bind=(host, 0),
+            bind=(_kuka_peer_host(device), 0),
         ).start()
     except (OSError, ValueError) as exc:
         raise StationError(f"device '{device.name}': simulated KUKA controller did not start: {exc}") from None

@@ -18,7 +18,7 @@ import pytest
 from calib import se3
 from calib.simulation import World
 from station import cli
-from station.config import load_config, parse_config
+from station.config import SIM_ONLY_DRIVERS, documented_options, load_config, parse_config
 from station.errors import ConfigError
 from station.recording import CAMERA_IMAGE, ROBOT_POSE, open_recording
 from tests.station.test_recording import run_checker
@@ -40,6 +40,7 @@ def sim_args(host: str) -> list[str]:
 def test_there_are_configs_and_sim_is_the_default() -> None:
     names = {p.name for p in CONFIGS}
     assert {"sim.toml", "ur_e_series_v4l2.toml", "kuka_fri_v4l2.toml", "ndi_tracker_v4l2.toml"} <= names
+    assert {"sim_kuka.toml", "sim_ndi.toml"} <= names
     from station.commands.record import DEFAULT_CONFIG
 
     assert DEFAULT_CONFIG.name == "sim.toml"
@@ -50,9 +51,31 @@ def test_every_config_parses_and_validates(path: Path) -> None:
     config = load_config(path)
     assert {d.role for d in config.devices} == {"hand", "eye"}
     assert config.target.as_metadata()["type"] in ("charuco", "chessboard")
-    assert (config.sim is not None) == (path.name == "sim.toml")
+    assert (config.sim is not None) == path.name.startswith("sim")
     for device in config.devices:
         assert device.nominal_rate_hz is not None, f"{device.name} has no nominal rate"
+        if device.driver not in SIM_ONLY_DRIVERS:  # its options were checked against the documented ones
+            assert documented_options(device.driver), f"{device.driver} documents no options"
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_every_config_passes_the_cli(path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # An --out that is a folder is refused after the configuration was read and checked, before any device opens.
+    assert cli.main(["record", "--config", str(path), "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == f"station record: error: --out {tmp_path} is a directory; give a file name"
+
+
+def test_switching_the_hand_driver_drops_the_options_of_the_old_one(caplog: pytest.LogCaptureFixture) -> None:
+    config = load_config(SIM, ["devices.robot.driver=kuka_udp"])
+    robot = config.device("hand")
+    assert robot.driver == "kuka_udp" and robot.options == {"host": "127.0.0.42"}
+    assert "dropped the options kuka_udp does not take: frequency, rt_priority" in caplog.text
+    assert "frequency" not in config.raw["devices"][0]["options"]  # the recorded configuration is the one used
+    # an option set together with the new driver is not dropped: refused, naming the driver it belongs to
+    with pytest.raises(ConfigError, match=r"no option 'frequency' \('frequency' is an option of ur_rtde\) "
+                       r"\(options of kuka_udp: clock_bucket_s, "):  # fmt: skip
+        load_config(SIM, ["devices.robot.driver=kuka_udp", "devices.robot.options.frequency=1000"])
 
 
 def test_bad_configs_fail_with_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

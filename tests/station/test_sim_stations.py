@@ -1,0 +1,98 @@
+"""Every simulated station in ``configs/`` (UR over RTDE, KUKA FRI-like UDP, NDI tracker on a pty) records and
+calibrates to its ground truth."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib import se3
+from station.calibrate_recording import calibrate_recording
+from station.config import load_config
+from station.errors import ConfigError
+from station.recorder import Recorder, RecordingResult
+from station.recording import RecordingWriter, open_recording
+from station.simstation import open_station
+
+ROOT = Path(__file__).resolve().parents[2]
+SIM_CONFIGS = sorted((ROOT / "configs").glob("sim*.toml"))
+# a small camera and loopback addresses of these tests' own, so no other test's twin is ever met
+OVERRIDES = {
+    "ur_rtde": ["devices.robot.options.host=127.0.0.171"],
+    "kuka_udp": [
+        "devices.robot.options.host=127.0.0.172",
+        "devices.robot.options.peer_host=127.0.0.173",
+        "devices.robot.options.port=30313",
+    ],
+    "ndi_serial": [],
+}
+SMALL = ["devices.camera.options.width=640", "devices.camera.options.height=480"]
+MOTION_S = 12.0  # of hand motion seen by the camera: enough rotation about enough axes to calibrate
+DEADLINE_S = 180.0
+
+
+def test_there_is_a_simulated_station_per_hand_driver() -> None:
+    drivers = {load_config(p).device("hand").driver for p in SIM_CONFIGS}
+    assert drivers == {"ur_rtde", "kuka_udp", "ndi_serial"}
+
+
+def _record_until_enough(config_path: Path, out: Path) -> RecordingResult:
+    """Record the station until both streams hold ``MOTION_S`` seconds of samples (deadline ``DEADLINE_S``)."""
+    base = load_config(config_path)
+    config = load_config(config_path, [*OVERRIDES[base.device("hand").driver], *SMALL])
+    with open_station(config) as station:
+        recorder = Recorder(station.streams, RecordingWriter(out), station.metadata)
+        need = {s.topics.main: MOTION_S * (s.nominal_rate_hz or 1.0) * 0.9 for s in station.streams}
+        done: list[RecordingResult] = []
+        thread = threading.Thread(target=lambda: done.append(recorder.run(None)), name="test-recorder")
+        thread.start()
+        deadline = time.monotonic() + DEADLINE_S
+        try:
+            while thread.is_alive() and time.monotonic() < deadline:
+                counts = {topic: s["samples"] for topic, s in recorder.snapshot().items()}
+                if all(counts[topic] >= n for topic, n in need.items()):
+                    break
+                thread.join(0.2)
+        finally:
+            recorder.request_stop()
+            thread.join(30.0)
+    assert done, "the recorder did not finish"
+    result = done[0]
+    assert result.ok, result.error
+    assert all(result.streams[topic]["samples"] >= n for topic, n in need.items()), (
+        f"not enough samples within {DEADLINE_S} s: {result.streams}"
+    )
+    return result
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config_path", SIM_CONFIGS, ids=lambda p: p.name)
+def test_simulated_station_records_and_calibrates(config_path: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run.mcap"
+    result = _record_until_enough(config_path, out)
+    rec = open_recording(out)
+    assert rec.complete and rec.hand_topic is not None
+    hand = result.streams[rec.hand_topic]
+    assert hand["samples"] == rec.topics[rec.hand_topic].count  # what the recorder counted is in the file
+    cal = calibrate_recording(out, processes=1)
+    truth = cal.truth
+    assert truth is not None
+    rot_deg = float(np.degrees(se3.rotation_error_rad(cal.calibration.hand_T_eye, truth.hand_T_eye)))
+    trans_mm = float(se3.translation_error(cal.calibration.hand_T_eye, truth.hand_T_eye) * 1e3)
+    offset_ms = (cal.calibration.time_offset_s - truth.time_offset_s) * 1e3
+    # The hand stamps also carry the link's least delay, which no ground truth knows: about 0.2 ms over UDP,
+    # about 1 ms for a TX poll answered over the pty.
+    assert rot_deg < 0.1 and trans_mm < 1.0 and abs(offset_ms) < 2.0, (rot_deg, trans_mm, offset_ms)
+
+
+@pytest.mark.parametrize(
+    ("option", "value"), [("host", "0.0.0.0"), ("peer_host", "192.168.1.2"), ("peer_host", "controller")]
+)
+def test_the_kuka_twin_and_its_driver_stay_on_loopback(option: str, value: str) -> None:
+    config = load_config(ROOT / "configs" / "sim_kuka.toml", [f"devices.robot.options.{option}={value}"])
+    with pytest.raises(ConfigError, match=f"a simulated device needs a loopback (IP )?{option}.*{value}"):
+        open_station(config)
