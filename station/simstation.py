@@ -2,9 +2,10 @@
 
 For a configuration with ``[sim]``, the hand device talks to its twin serving ``World.base_T_hand``: ``ur_rtde`` to
 a fake UR controller (its own process, real RTDE on the device's loopback address), ``kuka_udp`` to a simulated
-controller streaming datagrams to the driver's loopback address, ``ndi_serial`` to a simulated tracker on a
-pseudo-terminal. The eye device ``sim_camera`` renders the configured board from ``World.target_T_eye``. The
-world's epoch is the station's start on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``.
+controller (its own process) streaming datagrams from its loopback address (``peer_host``, default the driver's
+``host``) to the driver's, ``ndi_serial`` to a simulated tracker on a pseudo-terminal. The eye device
+``sim_camera`` renders the configured board from ``World.target_T_eye``. The world's epoch is the station's start
+on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``.
 
 Time errors of the twins and the ground-truth time offset (docs/recording_format.md has the derivation): the
 fake controller sends, at host time ``t``, the pose true at ``t - hand.latency_s``; the driver maps the controller
@@ -257,25 +258,34 @@ def _hand_pose_function(world: World) -> Callable[[float], tuple[np.ndarray, np.
     return pose_at
 
 
+def hand_pose_function(world_params: dict[str, Any]) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+    """The ``world_factory`` of a hand twin in its own process: :func:`_hand_pose_function` of the world."""
+    return _hand_pose_function(World.from_params(world_params))
+
+
 def _start_kuka(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:
-    from drivers.sim.kuka_streamer import KukaStreamer
+    from drivers.sim.kuka_process import KukaStreamerProcess
 
     assert config.sim is not None  # checked by the caller
     host = _sim_host(device, "127.0.0.1")
     port = int(device.options.get("port", 30200))
     rate = device.nominal_rate_hz or 250.0
     try:
-        streamer = KukaStreamer(
+        # its own process, as the controller is its own machine: at 1 kHz a thread here would compete with the
+        # driver for this interpreter
+        streamer = KukaStreamerProcess(
             (host, port),
-            _hand_pose_function(world),
+            f"{__name__}:hand_pose_function",
+            {"world_params": world.to_params()},
             period_s=1.0 / rate,
             clock_offset_s=config.sim.hand.clock_offset_s,
             latency_s=config.sim.hand.latency_s,
             bind=(_kuka_peer_host(device), 0),
         ).start()
-    except (OSError, ValueError) as exc:
+    except (DriverError, ValueError) as exc:
         raise StationError(f"device '{device.name}': simulated KUKA controller did not start: {exc}") from None
     station._twins.append(streamer)
+    log.info("simulated KUKA controller streaming the simulated world to %s:%d at %.0f Hz", host, port, rate)
 
 
 def _start_ndi(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> str:
