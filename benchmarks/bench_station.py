@@ -33,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 from scipy.optimize import minimize_scalar  # noqa: E402
 
 from calib import se3  # noqa: E402
+from calib.errors import CalibrationError  # noqa: E402
 from calib.simulation import World  # noqa: E402
 from station.calibrate_recording import calibrate_recording  # noqa: E402
 from station.commands.record import record_session  # noqa: E402
@@ -64,6 +65,7 @@ def _bench_config(path: Path, args: argparse.Namespace) -> str:
     print(header)
     print("-" * len(header))
     rows = []
+    failures = 0
     for run in range(args.runs):
         latency = float(rng.uniform(0.0, 0.2))
         overrides = [f"sim.eye.latency_s={latency}", f"sim.eye.stamp_error_s={latency}", f"sim.seed={run + 1}"]
@@ -72,7 +74,13 @@ def _bench_config(path: Path, args: argparse.Namespace) -> str:
             mcap = Path(tmp) / "run.mcap"
             rec = record_session(config, mcap, args.duration, quiet=True, progress=lambda *_: None)
             started = time.perf_counter()
-            result = calibrate_recording(mcap)
+            try:
+                result = calibrate_recording(mcap)
+            except CalibrationError as exc:  # a failed run is a result too: count it, say why, go on
+                hand = next(iter(rec.streams.values())).get("rate_pct_of_nominal", float("nan"))
+                print(f"{run:>3} {latency * 1e3:>10.1f} FAILED ({hand:.1f} % of the hand samples): {exc}")
+                failures += 1
+                continue
             elapsed = time.perf_counter() - started
             link_ms = _hand_link_delay_s(mcap) * 1e3
         cal, truth, det = result.calibration, result.truth, result.detections
@@ -86,6 +94,8 @@ def _bench_config(path: Path, args: argparse.Namespace) -> str:
         print(f"{run:>3} {latency * 1e3:>10.1f} {truth.time_offset_s * 1e3:>11.2f} {off_err:>+10.3f} {rot:>11.4f} "
               f"{trans:>12.3f} {det.frames_total:>6} {len(det):>5} {det.frames_per_s:>10.1f} {elapsed:>11.1f} "
               f"{robot:>7.1f} {link_ms:>7.3f} {off_err - link_ms:>+9.3f}")  # fmt: skip
+    if not rows:
+        return f"{path.name:<16} all {failures} runs failed"
     arr = np.array(rows)
     print(f"\nmedian: |offset error| {np.median(arr[:, 0]):.3f} ms, rotation {np.median(arr[:, 1]):.4f} deg, "
           f"translation {np.median(arr[:, 2]):.3f} mm, detection {np.median(arr[:, 3]):.0f} frames/s, "
@@ -95,7 +105,8 @@ def _bench_config(path: Path, args: argparse.Namespace) -> str:
     print(f"|offset error| against the recorded hand stamps (link delay taken out): median "
           f"{np.median(arr[:, 5]):.3f} ms, max {arr[:, 5].max():.3f} ms\n")  # fmt: skip
     med = np.median(arr, axis=0)
-    return f"{path.name:<16} {med[0]:>12.3f} {med[5]:>9.3f} {med[1]:>8.4f} {med[2]:>8.3f}"
+    failed = f"   ({failures} of {args.runs} runs failed)" if failures else ""
+    return f"{path.name:<16} {med[0]:>12.3f} {med[5]:>9.3f} {med[1]:>8.4f} {med[2]:>8.3f}{failed}"
 
 
 def _hand_link_delay_s(path: Path) -> float:
