@@ -113,10 +113,16 @@ class RecorderConfig:
 
 @dataclass(frozen=True)
 class SimHandConfig:
-    """The hand twin: poses are ``latency_s`` old when sent; the device clock reads ``clock_offset_s`` at start."""
+    """The hand twin: poses are ``latency_s`` old when sent; the device clock reads ``clock_offset_s`` at start.
+
+    ``rt_priority`` (1..99, 0: normal scheduling) runs the simulated KUKA controller's process ``SCHED_FIFO``, as
+    the real controller is a hard real-time machine (needs the privilege; without it a warning). The fake UR
+    controller takes the ``ur_rtde`` device's own ``rt_priority`` option instead.
+    """
 
     latency_s: float = 0.004
     clock_offset_s: float = 3600.0
+    rt_priority: int = 0
 
 
 @dataclass(frozen=True)
@@ -438,6 +444,7 @@ def _sim(t: _Table) -> SimConfig:
     hand = SimHandConfig(
         latency_s=h.number("latency_s", dh.latency_s, 0.0, 1.0),
         clock_offset_s=h.number("clock_offset_s", dh.clock_offset_s, 0.0, 1e9),
+        rt_priority=h.integer("rt_priority", dh.rt_priority, 0, 99),
     )
     h.done()
     e = t.table("eye")

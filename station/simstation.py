@@ -281,6 +281,7 @@ def _start_kuka(config: StationConfig, device: DeviceConfig, world: World, stati
             clock_offset_s=config.sim.hand.clock_offset_s,
             latency_s=config.sim.hand.latency_s,
             bind=(_kuka_peer_host(device), 0),
+            rt_priority=config.sim.hand.rt_priority,
         ).start()
     except (DriverError, ValueError) as exc:
         raise StationError(f"device '{device.name}': simulated KUKA controller did not start: {exc}") from None

@@ -23,7 +23,7 @@ import numpy as np
 
 from drivers.errors import DriverConnectionError
 from drivers.sim.kuka_streamer import KukaStreamer, StreamerStats
-from drivers.sim.ur_controller import die_with_parent, load_world, parent_alive
+from drivers.sim.ur_controller import die_with_parent, load_world, parent_alive, set_realtime_priority
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +53,7 @@ class _ChildConfig:
     latency_s: float = 0.0
     parent_pid: int | None = None
     log_level: int = logging.WARNING
+    rt_priority: int = 0
 
 
 def _stream(config: _ChildConfig, stop: Any, conn: multiprocessing.connection.Connection) -> None:
@@ -60,6 +61,8 @@ def _stream(config: _ChildConfig, stop: Any, conn: multiprocessing.connection.Co
     logging.basicConfig(level=config.log_level, format="%(asctime)s kuka-twin %(levelname)s %(message)s")
     if config.parent_pid is not None:
         die_with_parent(config.parent_pid)
+    if config.rt_priority > 0:  # before the streamer's thread starts: it inherits the policy
+        set_realtime_priority(config.rt_priority, "simulated KUKA controller")
     try:
         pose_at, _ = load_world(config.world_factory, config.world_args)
         streamer = KukaStreamer(
@@ -98,6 +101,9 @@ class KukaStreamerProcess:
     period_s, clock_offset_s, latency_s : as for :class:`KukaStreamer`.
     bind : (address, port) the datagrams are sent from; loopback only, port 0 picks a free one.
     ready_timeout_s : how long :meth:`start` waits for the child to stream.
+    rt_priority : ``SCHED_FIFO`` priority of the child, 1..99 (0, the default: normal scheduling). The real
+        controller is a hard real-time machine; on a loaded host the simulated one is late without it. Needs the
+        privilege; without it the child runs normally and logs a warning.
 
     ``stats`` holds the streamer's :class:`StreamerStats` once stopped.
     """
@@ -113,6 +119,7 @@ class KukaStreamerProcess:
         latency_s: float = 0.0,
         bind: tuple[str, int] = ("127.0.0.1", 0),
         ready_timeout_s: float = 30.0,
+        rt_priority: int = 0,
     ) -> None:
         for address in (target[0], bind[0]):
             try:
@@ -121,11 +128,11 @@ class KukaStreamerProcess:
                 loopback = False
             if not loopback:
                 raise DriverConnectionError(f"the simulated KUKA controller uses loopback only, got {address!r}")
-        if not 0.001 <= period_s <= 0.01:
-            raise ValueError(f"period_s must be in [0.001, 0.01] s, got {period_s}")
+        if not 0.001 <= period_s <= 0.01 or not 0 <= rt_priority <= 99:
+            raise ValueError(f"need period_s in [0.001, 0.01] s, rt_priority in 0..99; got {period_s}, {rt_priority}")
         self.config = _ChildConfig(
             (str(target[0]), int(target[1])), (str(bind[0]), int(bind[1])), world_factory, dict(world_args or {}),
-            float(period_s), float(clock_offset_s), float(latency_s),
+            float(period_s), float(clock_offset_s), float(latency_s), rt_priority=int(rt_priority),
         )  # fmt: skip
         self.ready_timeout_s = ready_timeout_s
         self.stats = StreamerStats()
