@@ -155,9 +155,9 @@ def _one_run(args: argparse.Namespace, *, plot: bool) -> RunResult:
               f"{robot.get('poll_gap_max_ms', 0):.1f} ms")  # fmt: skip
     for twin in twins:
         st = getattr(twin, "stats", {})
-        if not isinstance(st, dict):  # the in-process twins (KUKA streamer, NDI tracker) keep a dataclass
-            print(f"{type(twin).__name__}: {', '.join(f'{k} {v}' for k, v in vars(st).items())}")
-        elif "late_max_us" in st:
+        if "late_max_us" not in st:  # the simulated KUKA controller, the simulated tracker
+            print(f"{getattr(twin, 'name', 'twin')}: {', '.join(f'{k} {v}' for k, v in st.items())}")
+        else:
             print(f"fake controller: {st['packages']} packages, {st['late_over_half_period']} ticks sent > half a "
                   f"period late (max {st['late_max_us'] / 1000:.1f} ms), {st['skipped_ticks']} skipped, "
                   f"CPU {st.get('cpu_ms', 0) / 1000:.1f} s = {st.get('cpu_ms', 0) / 10 / wall:.1f} %")  # fmt: skip

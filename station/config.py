@@ -115,9 +115,9 @@ class RecorderConfig:
 class SimHandConfig:
     """The hand twin: poses are ``latency_s`` old when sent; the device clock reads ``clock_offset_s`` at start.
 
-    ``rt_priority`` (1..99, 0: normal scheduling) runs the simulated KUKA controller's process ``SCHED_FIFO``, as
-    the real controller is a hard real-time machine (needs the privilege; without it a warning). The fake UR
-    controller takes the ``ur_rtde`` device's own ``rt_priority`` option instead.
+    ``rt_priority`` (1..99, 0: normal scheduling) runs the process of the simulated KUKA controller or tracker
+    ``SCHED_FIFO``, as the real device is a hard real-time machine (needs the privilege; without it a warning).
+    The fake UR controller takes the ``ur_rtde`` device's own ``rt_priority`` option instead.
     """
 
     latency_s: float = 0.004

@@ -3,7 +3,8 @@
 For a configuration with ``[sim]``, the hand device talks to its twin serving ``World.base_T_hand``: ``ur_rtde`` to
 a fake UR controller (its own process, real RTDE on the device's loopback address), ``kuka_udp`` to a simulated
 controller (its own process) streaming datagrams from its loopback address (``peer_host``, default the driver's
-``host``) to the driver's, ``ndi_serial`` to a simulated tracker on a pseudo-terminal. The eye device
+``host``) to the driver's, ``ndi_serial`` to a simulated tracker (its own process) on a pseudo-terminal. The
+eye device
 ``sim_camera`` renders the configured board from ``World.target_T_eye``. The world's epoch is the station's start
 on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``.
 
@@ -264,45 +265,52 @@ def hand_pose_function(world_params: dict[str, Any]) -> Callable[[float], tuple[
 
 
 def _start_kuka(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:
-    from drivers.sim.kuka_process import KukaStreamerProcess
+    from drivers.sim.twin_process import TwinProcess
 
     assert config.sim is not None  # checked by the caller
     host = _sim_host(device, "127.0.0.1")
     port = int(device.options.get("port", 30200))
     rate = device.nominal_rate_hz or 250.0
+    options = {
+        "target": (host, port),
+        "bind": (_kuka_peer_host(device), 0),
+        "world_factory": f"{__name__}:hand_pose_function",
+        "world_args": {"world_params": world.to_params()},
+        "period_s": 1.0 / rate,
+        "clock_offset_s": config.sim.hand.clock_offset_s,
+        "latency_s": config.sim.hand.latency_s,
+    }
+    # its own process, as the controller is its own machine: at 1 kHz a thread here would compete with the
+    # driver for this interpreter
+    twin = TwinProcess("drivers.sim.twin_process:kuka_streamer", options, name="simulated KUKA controller",
+                       rt_priority=config.sim.hand.rt_priority)  # fmt: skip
     try:
-        # its own process, as the controller is its own machine: at 1 kHz a thread here would compete with the
-        # driver for this interpreter
-        streamer = KukaStreamerProcess(
-            (host, port),
-            f"{__name__}:hand_pose_function",
-            {"world_params": world.to_params()},
-            period_s=1.0 / rate,
-            clock_offset_s=config.sim.hand.clock_offset_s,
-            latency_s=config.sim.hand.latency_s,
-            bind=(_kuka_peer_host(device), 0),
-            rt_priority=config.sim.hand.rt_priority,
-        ).start()
-    except (DriverError, ValueError) as exc:
-        raise StationError(f"device '{device.name}': simulated KUKA controller did not start: {exc}") from None
-    station._twins.append(streamer)
+        twin.start()
+    except DriverError as exc:
+        raise StationError(f"device '{device.name}': {exc}") from None
+    station._twins.append(twin)
     log.info("simulated KUKA controller streaming the simulated world to %s:%d at %.0f Hz", host, port, rate)
 
 
 def _start_ndi(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> str:
-    from drivers.sim.ndi_tracker import NDITracker
+    from drivers.sim.twin_process import TwinProcess
 
     assert config.sim is not None  # checked by the caller
+    options = {
+        "world_factory": f"{__name__}:hand_pose_function",
+        "world_args": {"world_params": world.to_params()},
+        "rate_hz": float(device.options.get("rate_hz", 60.0)),
+        "latency_s": config.sim.hand.latency_s,
+    }
+    # its own process, as the tracker is its own device; the driver opens the pseudo-terminal it serves
+    twin = TwinProcess("drivers.sim.twin_process:ndi_tracker", options, name="simulated tracker",
+                       rt_priority=config.sim.hand.rt_priority)  # fmt: skip
     try:
-        tracker = NDITracker(
-            _hand_pose_function(world),
-            rate_hz=float(device.options.get("rate_hz", 60.0)),
-            latency_s=config.sim.hand.latency_s,
-        ).start()
-    except (OSError, ValueError) as exc:
-        raise StationError(f"device '{device.name}': simulated tracker did not start: {exc}") from None
-    station._twins.append(tracker)
-    return tracker.port
+        twin.start()
+    except DriverError as exc:
+        raise StationError(f"device '{device.name}': {exc}") from None
+    station._twins.append(twin)
+    return str(twin.reach)
 
 
 def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:

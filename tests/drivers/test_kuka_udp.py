@@ -20,8 +20,8 @@ from drivers import fri_format, registry
 from drivers.base import Sample
 from drivers.errors import DriverConnectionError, DriverTimeoutError
 from drivers.kuka_udp import KukaUDPDriver
-from drivers.sim.kuka_process import KukaStreamerProcess
 from drivers.sim.kuka_streamer import KukaStreamer
+from drivers.sim.twin_process import TwinProcess
 from tests.processes import child_dies_with_killed_parent, process_gone
 
 DRIVER_HOST = "127.0.0.43"
@@ -350,25 +350,30 @@ def test_streamer_rejects_bad_parameters() -> None:
 def test_the_twin_in_its_own_process_streams_at_1khz_and_reports_its_stats() -> None:
     driver = KukaUDPDriver(host=DRIVER_HOST, port=0, peer_host=STREAMER_HOST)
     with driver:
-        twin = KukaStreamerProcess(driver.local_address, world_args={"position_m": (0.5, 0.0, 0.2)},
-                                   period_s=0.001, clock_offset_s=-12.5, bind=(STREAMER_HOST, 0))  # fmt: skip
-        with twin:
+        options = {"target": driver.local_address, "bind": (STREAMER_HOST, 0), "period_s": 0.001,
+                   "world_args": {"position_m": (0.5, 0.0, 0.2)}, "clock_offset_s": -12.5}  # fmt: skip
+        with TwinProcess("drivers.sim.twin_process:kuka_streamer", options, name="kuka twin") as twin:
             pid = twin.pid
+            assert twin.reach[0] == STREAMER_HOST
             samples = _read(driver, 300)
     assert pid is not None and process_gone(pid)
     assert [s.payload.position_m for s in samples[-1:]] == [(0.5, 0.0, 0.2)]
-    assert twin.stats.sent >= len(samples) and twin.stats.replies >= 1
+    assert twin.stats["sent"] >= len(samples) and twin.stats["replies"] >= 1
     n, dropped = len(samples), driver.stats.dropped  # a starved twin skips cycles; the counter stays on schedule
     assert driver.stats.rate_hz * (n - 1 + dropped) / (n - 1) == pytest.approx(1000.0, rel=1e-3)
+    bad = TwinProcess(
+        "drivers.sim.twin_process:kuka_streamer", {"target": ("192.168.1.5", 30200), "bind": (STREAMER_HOST, 0)}
+    )
     with pytest.raises(DriverConnectionError, match="loopback only"):
-        KukaStreamerProcess(("192.168.1.5", 30200))
+        bad.start()
 
 
 _ORPHAN = f"""
-from drivers.sim.kuka_process import KukaStreamerProcess
+from drivers.sim.twin_process import TwinProcess
 
 if __name__ == "__main__":
-    twin = KukaStreamerProcess(("{DRIVER_HOST}", 9), bind=("{STREAMER_HOST}", 0)).start()
+    options = {{"target": ("{DRIVER_HOST}", 9), "bind": ("{STREAMER_HOST}", 0)}}
+    twin = TwinProcess("drivers.sim.twin_process:kuka_streamer", options).start()
     print(twin.pid, flush=True)
     import time
     time.sleep(60)

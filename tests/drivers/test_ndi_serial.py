@@ -21,6 +21,8 @@ from drivers.base import Sample
 from drivers.errors import DriverConnectionError, DriverIOError, DriverTimeoutError
 from drivers.ndi_serial import NDISerialDriver
 from drivers.sim.ndi_tracker import NDITracker
+from drivers.sim.twin_process import TwinProcess
+from tests.processes import process_gone
 
 QUAT_TOL = 2e-4  # 4 decimals per component, then renormalised
 POS_TOL_M = 0.005e-3 + 1e-12  # half a step of 0.01 mm
@@ -346,3 +348,14 @@ def test_registry_creates_the_driver() -> None:
             info = driver.describe()
     assert sample.payload.frame_id == "polaris"
     assert info["handle"] == "0A" and info["firmware"].startswith("NDI-STYLE")
+
+
+def test_the_twin_in_its_own_process_serves_its_pseudo_terminal() -> None:
+    options = {"world_args": {"position_m": (0.1, -0.2, 1.5)}, "rate_hz": 60.0}
+    with TwinProcess("drivers.sim.twin_process:ndi_tracker", options, name="tracker twin") as twin:
+        pid = twin.pid
+        with NDISerialDriver(port=twin.reach, rate_hz=60.0) as driver:
+            samples = _read_for(driver, 0.5)
+    assert pid is not None and process_gone(pid)
+    assert len(samples) >= 10 and samples[-1].payload.position_m == pytest.approx((0.1, -0.2, 1.5), abs=1e-5)
+    assert twin.stats["replies"] >= len(samples) and twin.stats["errors"] == 0

@@ -1,0 +1,226 @@
+"""Simulated devices in their own processes, as the real ones are separate machines.
+
+At 1 kHz a twin's send thread, and the pose it computes for every datagram, would otherwise compete for the
+recorder's interpreter with the driver it feeds. :class:`TwinProcess` runs a twin in a ``spawn`` child: the child
+calls ``factory`` (``"module:function"``) with ``kwargs``; the function returns the started twin (an object with
+``stop()`` and a dataclass ``stats``) and what the parent needs to reach it. The child reports that, serves until
+asked to stop, and sends the twin's ``stats`` back. It dies with its parent, even after ``kill -9``.
+
+The factories here build the twin's ``pose_at`` from a ``world_factory`` (``"module:function"`` called with
+``world_args``), so the one simulated world feeds it without ``drivers`` importing ``calib``:
+:func:`kuka_streamer` (reached at its ``local_address``) and :func:`ndi_tracker` (reached at its pseudo-terminal).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import ipaddress
+import logging
+import multiprocessing
+import multiprocessing.connection
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from drivers.errors import DriverConnectionError
+from drivers.sim.ur_controller import die_with_parent, load_world, parent_alive, set_realtime_priority
+
+log = logging.getLogger(__name__)
+
+PoseAt = Callable[[float], tuple[np.ndarray, np.ndarray]]
+
+
+def static_pose_function(
+    position_m: Sequence[float] = (0.4, 0.1, 0.3), quat_xyzw: Sequence[float] = (1.0, 0.0, 0.0, 0.0)
+) -> PoseAt:
+    """A ``world_factory``: the flange (or tool) standing still at ``position_m`` (m), ``quat_xyzw``."""
+    position, quat = np.asarray(position_m, dtype=np.float64), np.asarray(quat_xyzw, dtype=np.float64)
+    if position.shape != (3,) or quat.shape != (4,) or not abs(np.linalg.norm(quat) - 1.0) < 1e-6:
+        raise ValueError(f"need a position (3,) and a unit quaternion (4,), got {position_m!r}, {quat_xyzw!r}")
+
+    def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
+        return position, quat
+
+    return pose_at
+
+
+def _pose_at(world_factory: str, world_args: dict[str, Any] | None) -> PoseAt:
+    pose_at, _ = load_world(world_factory, dict(world_args or {}))
+    return pose_at  # type: ignore[return-value]  # the factory's contract: pose_at(t_host_s) -> (position, quat)
+
+
+def _check_loopback(address: str, what: str) -> None:
+    try:
+        ip = ipaddress.ip_address(address)
+    except ValueError:
+        ip = None
+    if ip is None or ip.version != 4 or not ip.is_loopback:
+        raise DriverConnectionError(f"{what} uses loopback only (127.0.0.0/8), got {address!r}")
+
+
+def kuka_streamer(
+    target: tuple[str, int],
+    bind: tuple[str, int],
+    world_factory: str = f"{__name__}:static_pose_function",
+    world_args: dict[str, Any] | None = None,
+    **options: Any,
+) -> tuple[Any, tuple[str, int]]:
+    """A started :class:`~drivers.sim.kuka_streamer.KukaStreamer` sending to ``target`` from ``bind`` (loopback);
+    ``options`` as for it. Returns the twin and the (address, port) it sends from."""
+    from drivers.sim.kuka_streamer import KukaStreamer
+
+    for address in (target[0], bind[0]):
+        _check_loopback(address, "the simulated KUKA controller")
+    to, source = (str(target[0]), int(target[1])), (str(bind[0]), int(bind[1]))
+    streamer = KukaStreamer(to, _pose_at(world_factory, world_args), bind=source, **options)
+    return streamer.start(), streamer.local_address
+
+
+def ndi_tracker(
+    world_factory: str = f"{__name__}:static_pose_function", world_args: dict[str, Any] | None = None, **options: Any
+) -> tuple[Any, str]:
+    """A started :class:`~drivers.sim.ndi_tracker.NDITracker` (``options`` as for it) and its pseudo-terminal."""
+    from drivers.sim.ndi_tracker import NDITracker
+
+    tracker = NDITracker(_pose_at(world_factory, world_args), **options).start()
+    return tracker, tracker.port
+
+
+def _serve(factory: str, kwargs: dict[str, Any], parent_pid: int, rt_priority: int, log_level: int,
+           stop: Any, conn: multiprocessing.connection.Connection) -> None:  # fmt: skip
+    """Child entry point: start the twin, report ``ready`` (or the error), serve until ``stop``, send its stats."""
+    logging.basicConfig(level=log_level, format="%(asctime)s twin %(levelname)s %(message)s")
+    die_with_parent(parent_pid)
+    if rt_priority > 0:  # before the twin's threads start: they inherit the policy
+        set_realtime_priority(rt_priority, factory)
+    try:
+        twin, reach = load_factory(factory)(**kwargs)
+    except Exception as exc:  # reported to the parent, which raises it as a project error
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        conn.close()
+        return
+    conn.send(("ready", reach))
+    try:
+        while not stop.wait(0.2) and parent_alive(parent_pid):
+            pass
+    finally:
+        twin.stop()
+        try:
+            conn.send(("stats", dataclasses.asdict(twin.stats)))
+        except OSError:  # the parent is gone
+            pass
+        conn.close()
+
+
+def load_factory(factory: str) -> Callable[..., Any]:
+    """The function named ``"module:function"``."""
+    import importlib
+
+    module_name, sep, func_name = factory.partition(":")
+    if not sep or not module_name or not func_name:
+        raise ValueError(f"factory must be 'module:function', got {factory!r}")
+    func: Callable[..., Any] = getattr(importlib.import_module(module_name), func_name)
+    return func
+
+
+class TwinProcess:
+    """A simulated device served from a child process; a context manager (``stop`` twice is harmless).
+
+    Parameters
+    ----------
+    factory : ``"module:function"`` returning ``(started twin, how to reach it)``, e.g. :func:`kuka_streamer`.
+    kwargs : its keyword arguments (picklable).
+    name : what the messages call the twin.
+    rt_priority : ``SCHED_FIFO`` priority of the child, 1..99 (0, the default: normal scheduling). Real devices
+        run on their own hard real-time machines; on a loaded host the simulated one is late without it. Needs
+        the privilege; without it the child runs normally and logs a warning.
+    ready_timeout_s : how long :meth:`start` waits for the child to serve.
+
+    After :meth:`start`, ``reach`` is how to reach the twin (an address, a device path); after :meth:`stop`,
+    ``stats`` holds the twin's statistics as a dict.
+    """
+
+    def __init__(
+        self,
+        factory: str,
+        kwargs: dict[str, Any] | None = None,
+        *,
+        name: str = "twin",
+        rt_priority: int = 0,
+        ready_timeout_s: float = 30.0,
+    ) -> None:
+        if not 0 <= rt_priority <= 99:
+            raise ValueError(f"rt_priority must be in 0..99, got {rt_priority}")
+        self.factory, self.kwargs, self.name = factory, dict(kwargs or {}), name
+        self.rt_priority = int(rt_priority)
+        self.ready_timeout_s = ready_timeout_s
+        self.reach: Any = None
+        self.stats: dict[str, Any] = {}
+        self._process: Any = None
+        self._conn: multiprocessing.connection.Connection | None = None
+        self._stop: Any = None
+
+    @property
+    def pid(self) -> int | None:
+        """Process id of the child while started, else None."""
+        return None if self._process is None else self._process.pid
+
+    def start(self) -> TwinProcess:
+        """Start the child and wait until it serves; :class:`DriverConnectionError` if it cannot."""
+        if self._process is not None:
+            return self
+        ctx = multiprocessing.get_context("spawn")
+        parent_conn, child_conn = ctx.Pipe(duplex=False)
+        self._stop = ctx.Event()
+        self._conn = parent_conn
+        args = (self.factory, self.kwargs, os.getpid(), self.rt_priority, logging.getLogger().level, self._stop,
+                child_conn)  # fmt: skip
+        self._process = ctx.Process(target=_serve, args=args, daemon=True, name=self.name)
+        self._process.start()
+        child_conn.close()
+        what, detail = self._wait_message(self.ready_timeout_s)
+        if what != "ready":
+            self.stop()
+            raise DriverConnectionError(f"{self.name} did not start: {detail}")
+        self.reach = detail
+        log.info("%s serving in process %d (%s)", self.name, self._process.pid, detail)
+        return self
+
+    def _wait_message(self, timeout_s: float) -> tuple[str, Any]:
+        assert self._conn is not None
+        try:
+            if self._conn.poll(timeout_s):
+                message: tuple[str, Any] = self._conn.recv()
+                return message
+        except (EOFError, OSError):
+            code = self._process.exitcode if self._process is not None else None
+            return "error", f"process exited (exit code {code})"
+        return "error", f"no answer within {timeout_s:.1f} s"
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the twin and join the child (kill it if it does not exit)."""
+        if self._process is None:
+            return
+        process, self._process = self._process, None
+        self._stop.set()
+        if self._conn is not None and process.exitcode is None:
+            what, detail = self._wait_message(timeout_s)
+            if what == "stats":
+                self.stats = dict(detail)
+        process.join(timeout_s)
+        if process.exitcode is None:
+            log.warning("%s pid %d did not exit within %.1f s; killing it", self.name, process.pid, timeout_s)
+            process.kill()
+            process.join(1.0)
+        process.close()
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def __enter__(self) -> TwinProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
