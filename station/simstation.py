@@ -4,9 +4,8 @@ For a configuration with ``[sim]``, the hand device talks to its twin serving ``
 a fake UR controller (its own process, real RTDE on the device's loopback address), ``kuka_udp`` to a simulated
 controller (its own process) streaming datagrams from its loopback address (``peer_host``, default the driver's
 ``host``) to the driver's, ``ndi_serial`` to a simulated tracker (its own process) on a pseudo-terminal. The
-eye device
-``sim_camera`` renders the configured board from ``World.target_T_eye``. The world's epoch is the station's start
-on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``.
+eye device ``sim_camera`` renders the configured board from ``World.target_T_eye``. The world's epoch is the
+station's start on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``.
 
 Time errors of the twins and the ground-truth time offset (docs/recording_format.md has the derivation): the
 fake controller sends, at host time ``t``, the pose true at ``t - hand.latency_s``; the driver maps the controller
