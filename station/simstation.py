@@ -2,9 +2,10 @@
 
 For a configuration with ``[sim]``, the hand device talks to its twin serving ``World.base_T_flange``: ``ur_rtde``
 to a fake UR controller (its own process, real RTDE on the device's loopback address), ``kuka_udp`` to a simulated
-controller streaming datagrams to the driver's loopback address, ``ndi_serial`` to a simulated tracker on a
-pseudo-terminal. The eye device ``sim_camera`` renders the configured board from ``World.camera_T_target``. The
-world's epoch is the station's start on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``. With
+controller (its own process) streaming datagrams from its loopback address (``peer_host``, default the driver's
+``host``) to the driver's, ``ndi_serial`` to a simulated tracker (its own process) on a pseudo-terminal. The eye
+device ``sim_camera`` renders the configured board from ``World.camera_T_target``. The world's epoch is the
+station's start on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``. With
 ``[station] setup = "eye-to-hand"`` the world is an eye-to-hand one: the camera twin stands still and the board
 is rendered where the flange carries it (the same relative motion, :mod:`calib.simulation`).
 
@@ -211,8 +212,8 @@ def _create(config: StationConfig, device: DeviceConfig, world: World | None, st
     if world is not None:
         if device.driver in SIM_HAND_DRIVERS and device.role == "hand":
             hand_world = world
-            if device.driver == "kuka_udp":  # the simulated controller sends from the driver's own address
-                options.update(peer_host=_sim_host(device, "127.0.0.1"), peer_port=None)
+            if device.driver == "kuka_udp":  # the simulated controller sends from its own loopback address
+                options.update(host=_sim_host(device, "127.0.0.1"), peer_host=_kuka_peer_host(device), peer_port=None)
             elif device.driver == "ndi_serial":
                 options["port"] = "(the simulated tracker's pseudo-terminal)"
         elif device.driver in SIM_EYE_DRIVERS and device.role == "eye":
@@ -239,18 +240,23 @@ def _create(config: StationConfig, device: DeviceConfig, world: World | None, st
     return driver
 
 
-def _sim_host(device: DeviceConfig, default: str) -> str:
-    """The device's ``host`` option, which must be a loopback IPv4 address in a simulated station."""
-    host = str(device.options.get("host", default))
+def _sim_host(device: DeviceConfig, default: str, key: str = "host") -> str:
+    """The device's ``key`` option, which must be a loopback IPv4 address in a simulated station."""
+    host = str(device.options.get(key, default))
     try:
         ip = ipaddress.ip_address(host)
     except ValueError:
         raise ConfigError(
-            f"device '{device.name}': a simulated device needs a loopback IP host, got {host!r}"
+            f"device '{device.name}': a simulated device needs a loopback IP {key}, got {host!r}"
         ) from None
     if not ip.is_loopback or ip.version != 4:
-        raise ConfigError(f"device '{device.name}': a simulated device needs a loopback host (127.x.x.x), got {host}")
+        raise ConfigError(f"device '{device.name}': a simulated device needs a loopback {key} (127.x.x.x), got {host}")
     return host
+
+
+def _kuka_peer_host(device: DeviceConfig) -> str:
+    """The simulated KUKA controller's address: the ``peer_host`` option (loopback), else the driver's ``host``."""
+    return _sim_host(device, _sim_host(device, "127.0.0.1"), "peer_host")
 
 
 def _hand_pose_function(world: World) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
@@ -264,41 +270,58 @@ def _hand_pose_function(world: World) -> Callable[[float], tuple[np.ndarray, np.
     return pose_at
 
 
+def hand_pose_function(world_params: dict[str, Any]) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+    """The ``world_factory`` of a hand twin in its own process: :func:`_hand_pose_function` of the world."""
+    return _hand_pose_function(World.from_params(world_params))
+
+
 def _start_kuka(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:
-    from drivers.sim.kuka_streamer import KukaStreamer
+    from drivers.sim.twin_process import TwinProcess
 
     assert config.sim is not None  # checked by the caller
     host = _sim_host(device, "127.0.0.1")
     port = int(device.options.get("port", 30200))
     rate = device.nominal_rate_hz or 250.0
+    options = {
+        "target": (host, port),
+        "bind": (_kuka_peer_host(device), 0),
+        "world_factory": f"{__name__}:hand_pose_function",
+        "world_args": {"world_params": world.to_params()},
+        "period_s": 1.0 / rate,
+        "clock_offset_s": config.sim.hand.clock_offset_s,
+        "latency_s": config.sim.hand.latency_s,
+    }
+    # its own process, as the controller is its own machine: at 1 kHz a thread here would compete with the
+    # driver for this interpreter
+    twin = TwinProcess("drivers.sim.twin_process:kuka_streamer", options, name="simulated KUKA controller",
+                       rt_priority=config.sim.hand.rt_priority)  # fmt: skip
     try:
-        streamer = KukaStreamer(
-            (host, port),
-            _hand_pose_function(world),
-            period_s=1.0 / rate,
-            clock_offset_s=config.sim.hand.clock_offset_s,
-            latency_s=config.sim.hand.latency_s,
-            bind=(host, 0),
-        ).start()
-    except (OSError, ValueError) as exc:
-        raise StationError(f"device '{device.name}': simulated KUKA controller did not start: {exc}") from None
-    station._twins.append(streamer)
+        twin.start()
+    except DriverError as exc:
+        raise StationError(f"device '{device.name}': {exc}") from None
+    station._twins.append(twin)
+    log.info("simulated KUKA controller streaming the simulated world to %s:%d at %.0f Hz", host, port, rate)
 
 
 def _start_ndi(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> str:
-    from drivers.sim.ndi_tracker import NDITracker
+    from drivers.sim.twin_process import TwinProcess
 
     assert config.sim is not None  # checked by the caller
+    options = {
+        "world_factory": f"{__name__}:hand_pose_function",
+        "world_args": {"world_params": world.to_params()},
+        "rate_hz": float(device.options.get("rate_hz", 60.0)),
+        "latency_s": config.sim.hand.latency_s,
+    }
+    # its own process, as the tracker is its own device; the driver opens the pseudo-terminal it serves
+    twin = TwinProcess("drivers.sim.twin_process:ndi_tracker", options, name="simulated tracker",
+                       rt_priority=config.sim.hand.rt_priority)  # fmt: skip
     try:
-        tracker = NDITracker(
-            _hand_pose_function(world),
-            rate_hz=float(device.options.get("rate_hz", 60.0)),
-            latency_s=config.sim.hand.latency_s,
-        ).start()
-    except (OSError, ValueError) as exc:
-        raise StationError(f"device '{device.name}': simulated tracker did not start: {exc}") from None
-    station._twins.append(tracker)
-    return tracker.port
+        twin.start()
+    except DriverError as exc:
+        raise StationError(f"device '{device.name}': {exc}") from None
+    station._twins.append(twin)
+    return str(twin.reach)
 
 
 def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:

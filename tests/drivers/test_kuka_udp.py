@@ -21,6 +21,8 @@ from drivers.base import Sample
 from drivers.errors import DriverConnectionError, DriverTimeoutError
 from drivers.kuka_udp import KukaUDPDriver
 from drivers.sim.kuka_streamer import KukaStreamer
+from drivers.sim.twin_process import TwinProcess
+from tests.processes import child_dies_with_killed_parent, process_gone
 
 DRIVER_HOST = "127.0.0.43"
 STREAMER_HOST = "127.0.0.44"
@@ -188,6 +190,22 @@ def test_stream_matches_pose_at_and_maps_the_clock() -> None:
     assert samples[-1].payload.extra["session_state"] == fri_format.SessionState.MONITORING_READY
 
 
+def test_kernel_stamps_of_datagrams_queued_for_seconds_are_kept(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A reader that starts late (the station's other devices still opening) finds seconds of queued datagrams:
+    # their kernel arrival stamps are true and must not be replaced by the (much later) read time.
+    import drivers.kuka_udp as kuka_udp
+
+    real_host_time_ns = kuka_udp.host_time_ns
+    with _link(seed=2) as (driver, _):
+        if not driver.describe()["kernel_timestamps"]:
+            pytest.skip("no kernel receive timestamps on this platform")
+        first = driver.read(timeout_s=2.0)
+        monkeypatch.setattr(kuka_udp, "host_time_ns", lambda: real_host_time_ns() + 10_000_000_000)
+        late = _read(driver, 5)
+    assert first.host_ns < late[0].host_ns < real_host_time_ns()  # the kernel's stamps, not the read time
+    assert all(s.host_ns - s.stamp_ns < 1_000_000_000 for s in late)
+
+
 def test_lost_datagrams_counted() -> None:
     with _link(drop_every=10) as (driver, streamer):
         samples = _read(driver, 200)
@@ -328,3 +346,40 @@ def test_streamer_rejects_bad_parameters() -> None:
         KukaStreamer((DRIVER_HOST, 30200), pose_at, latency_s=-1.0)
     with pytest.raises(ValueError, match="malformed kind"):
         KukaStreamer((DRIVER_HOST, 30200), pose_at).send_malformed("garbled")
+
+
+def test_the_twin_in_its_own_process_streams_at_1khz_and_reports_its_stats() -> None:
+    driver = KukaUDPDriver(host=DRIVER_HOST, port=0, peer_host=STREAMER_HOST)
+    with driver:
+        options = {"target": driver.local_address, "bind": (STREAMER_HOST, 0), "period_s": 0.001,
+                   "world_args": {"position_m": (0.5, 0.0, 0.2)}, "clock_offset_s": -12.5}  # fmt: skip
+        with TwinProcess("drivers.sim.twin_process:kuka_streamer", options, name="kuka twin") as twin:
+            pid = twin.pid
+            assert twin.reach[0] == STREAMER_HOST
+            samples = _read(driver, 300)
+    assert pid is not None and process_gone(pid)
+    assert [s.payload.position_m for s in samples[-1:]] == [(0.5, 0.0, 0.2)]
+    assert twin.stats["sent"] >= len(samples) and twin.stats["replies"] >= 1
+    n, dropped = len(samples), driver.stats.dropped  # a starved twin skips cycles; the counter stays on schedule
+    assert driver.stats.rate_hz * (n - 1 + dropped) / (n - 1) == pytest.approx(1000.0, rel=1e-3)
+    bad = TwinProcess(
+        "drivers.sim.twin_process:kuka_streamer", {"target": ("192.168.1.5", 30200), "bind": (STREAMER_HOST, 0)}
+    )
+    with pytest.raises(DriverConnectionError, match="loopback only"):
+        bad.start()
+
+
+_ORPHAN = f"""
+from drivers.sim.twin_process import TwinProcess
+
+if __name__ == "__main__":
+    options = {{"target": ("{DRIVER_HOST}", 9), "bind": ("{STREAMER_HOST}", 0)}}
+    twin = TwinProcess("drivers.sim.twin_process:kuka_streamer", options).start()
+    print(twin.pid, flush=True)
+    import time
+    time.sleep(60)
+"""
+
+
+def test_the_twin_process_dies_with_a_killed_parent() -> None:
+    assert child_dies_with_killed_parent(_ORPHAN)
