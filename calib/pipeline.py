@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.classic import CLASSIC_METHODS, solve_classic
+from calib.crossval import DEFAULT_FOLDS, CrossValidation, cross_validate
 from calib.errors import CalibrationError, InsufficientMotionError
 from calib.handeye import estimate_base_T_target, solve_handeye_screw
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
@@ -34,6 +35,7 @@ from calib.refine import RefinementResult, interpolation_gap_s, refine_jointly
 from calib.stats import summary_stats
 from calib.streams import NS_PER_S, PoseStream, gap_free
 from calib.sync import TimeOffsetEstimate, estimate_time_offset
+from calib.uncertainty import HAND_FRAME_ORDER, hand_frame_covariance
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -61,6 +63,36 @@ class Uncertainty:
     rotation_rad: FloatArray  # (3,) about the hand frame's axes
     translation_m: FloatArray  # (3,) along the hand frame's axes
     clock_drift: float = 0.0
+    #: how: "hac-sandwich" (robust, serial correlation; calib.uncertainty), the white-noise ones as a diagnostic
+    method: str = "hac-sandwich"
+    white_time_offset_s: float = 0.0
+    white_rotation_rad: FloatArray | None = None
+    white_translation_m: FloatArray | None = None
+    effective_samples: float = float("nan")
+    hac_bandwidth_samples: int = 0
+    #: (7, 7) covariance of X (rotation, translation along the hand axes; rad, m) and the offset (s)
+    covariance: FloatArray | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready digest (``quality.uncertainty``)."""
+        out: dict[str, Any] = {
+            "time_offset_s": self.time_offset_s,
+            "rotation_deg": np.rad2deg(self.rotation_rad).round(6).tolist(),
+            "translation_mm": (self.translation_m * 1e3).round(6).tolist(),
+            "clock_drift": self.clock_drift,
+            "method": self.method,
+            "effective_samples": None if not np.isfinite(self.effective_samples) else round(self.effective_samples, 1),
+            "hac_bandwidth_samples": self.hac_bandwidth_samples,
+        }
+        if self.covariance is not None:
+            out["covariance"] = {"order": list(HAND_FRAME_ORDER), "matrix": self.covariance.tolist()}
+        if self.white_rotation_rad is not None and self.white_translation_m is not None:
+            out["white_noise"] = {
+                "time_offset_s": self.white_time_offset_s,
+                "rotation_deg": np.rad2deg(self.white_rotation_rad).round(6).tolist(),
+                "translation_mm": (self.white_translation_m * 1e3).round(6).tolist(),
+            }
+        return out
 
 
 @dataclass(frozen=True)
@@ -77,6 +109,7 @@ class Quality:
     rotation_axis_spread_deg: float
     warnings: tuple[str, ...]
     elapsed_s: dict[str, float] = field(default_factory=dict)
+    cross_validation: CrossValidation | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready digest."""
@@ -93,6 +126,7 @@ class Quality:
             "rotation_axis_spread_deg": self.rotation_axis_spread_deg,
             "warnings": list(self.warnings),
             "elapsed_s": {k: round(v, 4) for k, v in self.elapsed_s.items()},
+            "cross_validation": None if self.cross_validation is None else self.cross_validation.summary(),
         }
 
 
@@ -137,13 +171,7 @@ class Calibration:
             out["clock_drift"] = self.clock_drift
             out["clock_drift_reference_s"] = None if self.drift_ref_ns is None else self.drift_ref_ns / NS_PER_S
         if self.uncertainty is not None:
-            u = self.uncertainty
-            out["quality"]["uncertainty"] = {
-                "time_offset_s": u.time_offset_s,
-                "rotation_deg": np.rad2deg(u.rotation_rad).round(6).tolist(),
-                "translation_mm": (u.translation_m * 1e3).round(6).tolist(),
-                "clock_drift": u.clock_drift,
-            }
+            out["quality"]["uncertainty"] = self.uncertainty.summary()
         if self.hand is not None and self.eye is not None:
             out["inputs"] = {
                 name: {"name": s.name, "poses": len(s), "rate_hz": round(s.rate_hz, 4), "notes": list(s.notes)}
@@ -162,6 +190,7 @@ def calibrate(
     estimate_drift: bool = False,
     min_rotation_deg: float = 2.0,
     strict: bool = True,
+    folds: int = DEFAULT_FOLDS,
 ) -> Calibration:
     """Calibrate hand_T_eye and the time offset from two free-running pose streams.
 
@@ -177,6 +206,7 @@ def calibrate(
     min_rotation_deg : motion pairs rotating less are not used by the relative-motion solvers.
     strict : refuse a weak or ambiguous correlation peak (:class:`TimeOffsetError`); False takes the highest
         peak anyway and reports the problem in ``quality.warnings`` (the CLI's ``--force``).
+    folds : contiguous time folds of the cross-validation (:mod:`calib.crossval`, ``refined`` only); 0: none.
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -220,6 +250,7 @@ def calibrate(
     eye_sync = eye.shifted(int(round(offset * NS_PER_S)))
     slow_name = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
     recovered = pairs = refinement = None
+    cross_validation: CrossValidation | None = None
     uncertainty = None
     drift = 0.0
     drift_ref: int | None = None
@@ -258,18 +289,19 @@ def calibrate(
             x, y, offset = refinement.hand_T_eye, refinement.base_T_target, refinement.time_offset_s
             drift = refinement.clock_drift
             drift_ref = refinement.drift_ref_ns if estimate_drift else None
-            uncertainty = Uncertainty(
-                refinement.sigma_offset_s,
-                refinement.sigma_rotation_rad,
-                refinement.sigma_translation_m,
-                refinement.sigma_drift,
-            )
+            uncertainty = _uncertainty(refinement)
             timings["refinement"] = time.perf_counter() - clock
+            if folds >= 2:
+                cross_validation = cross_validate(hand, eye, refinement, folds=folds,
+                                                  estimate_offset=time_offset_s is None)  # fmt: skip
+                timings["cross_validation"] = time.perf_counter() - clock - timings["refinement"]
 
     quality = _quality(
         hand, eye, x, y, offset, drift, refinement, origin_ns, motions_used, motion_stats, offset_est, warnings,
         timings, slow_name,
     )  # fmt: skip
+    if cross_validation is not None:
+        quality = dataclasses.replace(quality, cross_validation=cross_validation)
     return Calibration(
         hand_T_eye=x,
         base_T_target=y,
@@ -286,6 +318,17 @@ def calibrate(
         hand=hand,
         eye=eye,
     )
+
+
+def _uncertainty(r: RefinementResult) -> Uncertainty:
+    return Uncertainty(
+        r.sigma_offset_s, r.sigma_rotation_rad, r.sigma_translation_m, r.sigma_drift,
+        white_time_offset_s=r.white_sigma_offset_s, white_rotation_rad=r.white_sigma_rotation_rad,
+        white_translation_m=r.white_sigma_translation_m, effective_samples=r.effective_samples,
+        hac_bandwidth_samples=r.hac_bandwidth_samples,
+        covariance=None if r.covariance is None else hand_frame_covariance(
+            r.covariance, r.hand_T_eye[:3, :3], 12 if "time_offset_s" in r.parameters else None),
+    )  # fmt: skip
 
 
 def _refinement_basin_s(est: TimeOffsetEstimate | None, hand: PoseStream, eye: PoseStream) -> float:

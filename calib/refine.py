@@ -12,15 +12,17 @@ and symmetrically with the hand slower. Unlike the relative-motion solvers this 
 (no differencing, which doubles the noise and correlates residuals), interpolates only the dense stream, and
 lets the offset move continuously, so it reaches sub-sample offsets. The noise levels sigma_r, sigma_t are
 estimated robustly from the residuals (MAD) and the fit is repeated once with them; a Huber loss bounds the
-influence of outliers (bad board detections). One-sigma uncertainties come from the Gauss-Newton covariance
-``s^2 (J^T J)^-1`` at the solution.
+influence of outliers (bad board detections). One-sigma uncertainties come from a robust sandwich covariance
+with a HAC (Newey-West) middle over the samples in time order (:mod:`calib.uncertainty`, docs/uncertainty.md),
+which holds for serially correlated and heavy-tailed residuals; the Gauss-Newton ``s^2 (J^T W J)^-1``, which
+assumes white residuals, is kept as a diagnostic.
 """
 
 from __future__ import annotations
 
 import itertools
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -33,6 +35,7 @@ from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError
 from calib.stats import mad_sigma
 from calib.streams import NS_PER_S, PoseStream
+from calib.uncertainty import hand_frame_sigmas, sandwich_covariance
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -55,6 +58,16 @@ class RefinementResult:
     inliers : (K,) samples whose scaled residual is within the Huber threshold.
     noise_rotation_rad, noise_translation_m : robust per-axis noise estimates of the slow stream.
     slow : which stream the residuals are taken on (``"eye"`` or ``"hand"``).
+    parameters : names of the parameters in the order of ``covariance`` and ``information``
+        (:func:`parameter_names`).
+    covariance : (n, n) the honest (HAC sandwich, :mod:`calib.uncertainty`) covariance the sigmas come from.
+    information : (n, n) ``J^T W J`` of the final problem: residuals scaled by the noise levels, Huber weights W.
+    white_sigma_offset_s, white_sigma_rotation_rad, white_sigma_translation_m : the Gauss-Newton sigmas that
+        assume white residuals (a diagnostic: honest / white is the inflation by correlated residuals).
+    hac_bandwidth_samples : HAC bandwidth in slow-stream samples; effective_samples : ``K / inflation^2``.
+    scaled_jacobian, scaled_residuals : (K, 6, n) and (K, 6) per-sample Jacobian (for a right perturbation of X
+        and base_T_target at the solution, then offset and drift) and residuals at the solution, both divided by
+        the noise levels: what a linearised refit on a subset of the samples needs (:mod:`calib.crossval`).
     """
 
     hand_T_eye: FloatArray
@@ -77,6 +90,16 @@ class RefinementResult:
     smoothed_fast: bool
     iterations: int
     converged: bool
+    parameters: tuple[str, ...] = ()
+    covariance: FloatArray | None = None
+    information: FloatArray | None = None
+    white_sigma_offset_s: float = 0.0
+    white_sigma_rotation_rad: FloatArray | None = None
+    white_sigma_translation_m: FloatArray | None = None
+    hac_bandwidth_samples: int = 0
+    effective_samples: float = float("nan")
+    scaled_jacobian: FloatArray | None = field(default=None, repr=False)
+    scaled_residuals: FloatArray | None = field(default=None, repr=False)
 
 
 class _FastInterpolator:
@@ -335,11 +358,15 @@ def refine_jointly(
             f"(more than {max_offset_change_s * 1e3:.0f} ms): the initial offset was not in its basin"
         )
     final = scaled(p, sig_r, sig_t)
-    cov = _covariance(scaled_jac(p, sig_r, sig_t), final, huber_sigmas)
-    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    scaled_j, scaled_r = _scaled_per_sample(model(p, True)[2], final, sig_r, sig_t)
+    est = sandwich_covariance(scaled_j, scaled_r, huber_sigmas)
+    cov, sd = est.covariance, np.sqrt(np.clip(np.diag(est.covariance), 0.0, None))
+    sd_white = np.sqrt(np.clip(np.diag(est.white_covariance), 0.0, None))
     k = 12
     sigma_offset = float(sd[k]) if estimate_offset else 0.0
     sigma_drift = float(sd[k + int(estimate_offset)]) if estimate_drift else 0.0
+    sigma_rot, sigma_trans = hand_frame_sigmas(cov, x[:3, :3])
+    white_rot, white_trans = hand_frame_sigmas(est.white_covariance, x[:3, :3])
     per_sample = np.sqrt((final.reshape(2, -1, 3) ** 2).sum(axis=2)).max(axis=0)
     return RefinementResult(
         hand_T_eye=x,
@@ -349,9 +376,9 @@ def refine_jointly(
         drift_ref_ns=drift_ref_ns,
         sigma_offset_s=sigma_offset,
         sigma_drift=sigma_drift,
-        # X = X0 exp(xi): the twist is in the hand_T_eye's eye frame; express the spread in the hand frame.
-        sigma_rotation_rad=np.abs(x[:3, :3]) @ sd[3:6],
-        sigma_translation_m=np.abs(x[:3, :3]) @ sd[0:3],
+        # X = X0 exp(xi): the twist is in the hand_T_eye's eye frame; the spread is given in the hand frame.
+        sigma_rotation_rad=sigma_rot,
+        sigma_translation_m=sigma_trans,
         origin_ns=origin_ns,
         residual_t_s=slow_t,
         rotation_residual_rad=np.linalg.norm(rot_err, axis=1),
@@ -363,16 +390,36 @@ def refine_jointly(
         smoothed_fast=bool(smooth_fast),
         iterations=nfev,
         converged=success,
+        parameters=parameter_names(estimate_offset, estimate_drift),
+        covariance=cov,
+        information=est.information,
+        white_sigma_offset_s=float(sd_white[k]) if estimate_offset else 0.0,
+        white_sigma_rotation_rad=white_rot,
+        white_sigma_translation_m=white_trans,
+        hac_bandwidth_samples=est.bandwidth_samples,
+        effective_samples=est.effective_samples,
+        scaled_jacobian=scaled_j,
+        scaled_residuals=scaled_r,
     )
 
 
-def _covariance(jac: FloatArray, residuals: FloatArray, huber: float) -> FloatArray:
-    """Gauss-Newton covariance with the residual variance of the inliers (Huber-weighted)."""
-    weights = np.minimum(1.0, huber / np.maximum(np.abs(residuals), 1e-300))
-    jw = jac * np.sqrt(weights)[:, None]
-    dof = max(len(residuals) - jac.shape[1], 1)
-    s2 = float(np.sum(weights * residuals**2) / dof)
-    try:
-        return np.asarray(s2 * np.linalg.inv(jw.T @ jw), dtype=np.float64)
-    except np.linalg.LinAlgError:
-        return np.full((jac.shape[1], jac.shape[1]), np.inf)
+def parameter_names(estimate_offset: bool, estimate_drift: bool) -> tuple[str, ...]:
+    """Order of the refinement's parameters (rows of ``covariance`` and ``information``).
+
+    ``X = hand_T_eye0 @ exp(xi_X)`` and ``Y = base_T_target0 @ exp(xi_Y)``, twists ``(v, omega)`` in the eye and
+    the target frame (m, rad); then the offset (s) and the drift (dimensionless) when estimated.
+    """
+    names = [f"hand_T_eye.{c}" for c in ("vx", "vy", "vz", "wx", "wy", "wz")]
+    names += [f"base_T_target.{c}" for c in ("vx", "vy", "vz", "wx", "wy", "wz")]
+    return (*names, *(["time_offset_s"] if estimate_offset else []), *(["clock_drift"] if estimate_drift else []))
+
+
+def _scaled_per_sample(
+    jac: FloatArray | None, final: FloatArray, sig_r: float, sig_t: float
+) -> tuple[FloatArray, FloatArray]:
+    """The (K, 6, n) Jacobian and (K, 6) residuals per sample, divided by the noise levels (rotation first)."""
+    if jac is None:  # pragma: no cover - model always returns it when asked
+        raise RuntimeError("model returned no Jacobian")
+    scale = np.array([sig_r] * 3 + [sig_t] * 3)
+    residuals = final.reshape(2, -1, 3).transpose(1, 0, 2).reshape(-1, 6)
+    return jac / scale[None, :, None], residuals

@@ -155,6 +155,33 @@ def perturb_poses(poses: ArrayLike, sigma_rot_rad: float, sigma_trans: float, rn
     return poses @ noise
 
 
+def ar1_normal(n: int, dim: int, dt_s: float, correlation_s: float, rng: np.random.Generator) -> FloatArray:
+    """(n, dim) unit-variance Gaussian AR(1) samples ``dt_s`` apart with correlation time ``correlation_s``.
+
+    ``x_k = phi x_{k-1} + sqrt(1 - phi^2) e_k`` with ``phi = exp(-dt_s / correlation_s)``: the sampled
+    Ornstein-Uhlenbeck process, stationary from the first sample. ``correlation_s = 0`` gives white noise.
+    """
+    e = rng.standard_normal((n, dim))
+    if correlation_s <= 0 or n == 0:
+        return e
+    phi = float(np.exp(-dt_s / correlation_s))
+    scale = np.sqrt(1.0 - phi**2)
+    out = np.empty_like(e)
+    out[0] = e[0]
+    for k in range(1, n):  # a plain recursion; n is a few thousand camera frames
+        out[k] = phi * out[k - 1] + scale * e[k]
+    return out
+
+
+def random_walk_frame(t_s: FloatArray, step: tuple[float, float], rng: np.random.Generator) -> FloatArray:
+    """(N, 4, 4) poses of a fixed frame that drifts as a random walk (rad/sqrt(s), m/sqrt(s)) from identity."""
+    dt = np.diff(t_s, prepend=t_s[0])
+    incr = rng.standard_normal((len(t_s), 6)) * np.sqrt(dt)[:, None]
+    incr[:, :3] *= step[1]
+    incr[:, 3:] *= step[0]
+    return se3.exp(np.cumsum(incr, axis=0))
+
+
 def simulate_streams(
     world: World,
     rng: np.random.Generator,
@@ -171,6 +198,8 @@ def simulate_streams(
     eye_span_s: tuple[float, float] | None = None,
     clock_drift: float = 0.0,
     start_s: float = 5.0,
+    eye_noise_correlation_s: float = 0.0,
+    eye_frame_walk: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[PoseStream, PoseStream, GroundTruth]:
     """Sample the world into a hand stream and an eye stream with the project's time-offset convention.
 
@@ -180,6 +209,12 @@ def simulate_streams(
     ``hand_span_s`` / ``eye_span_s`` are (start, stop) in seconds relative to ``start_s`` for streams that
     start and stop at different times (default: the whole ``duration_s``). Noise is eq. (17) on each pose,
     ``*_noise = (sigma_rot_rad, sigma_trans_m)``; jitter is Gaussian noise on the timestamps.
+
+    Noise of real eye streams that the white model lacks: ``eye_noise_correlation_s > 0`` makes the eye noise an
+    AR(1) process over the frames with that correlation time (same per-sample std, :func:`ar1_normal`), as board
+    detections errors persist over frames; ``eye_frame_walk = (rad/sqrt(s), m/sqrt(s))`` lets the eye stream's
+    fixed frame drift as a random walk (``target_T_eye`` measured as ``D(t) @ target_T_eye``), as the world
+    frame of odometry or a re-localising tracker does. Both draw from ``rng`` only when enabled.
     """
     hs = hand_span_s or (0.0, duration_s)
     es = eye_span_s or (0.0, duration_s)
@@ -193,7 +228,12 @@ def simulate_streams(
     eye_poses = world.target_T_eye(t_eye_true)
     if hand_noise[0] > 0 or hand_noise[1] > 0:
         hand_poses = perturb_poses(hand_poses, hand_noise[0], hand_noise[1], rng)
-    if eye_noise[0] > 0 or eye_noise[1] > 0:
+    if eye_frame_walk[0] > 0 or eye_frame_walk[1] > 0:
+        eye_poses = random_walk_frame(t_eye_true, eye_frame_walk, rng) @ eye_poses
+    if eye_noise_correlation_s > 0 and (eye_noise[0] > 0 or eye_noise[1] > 0):
+        v = ar1_normal(len(eye_poses), 6, 1.0 / eye_rate_hz, eye_noise_correlation_s, rng)
+        eye_poses = eye_poses @ se3.matrix_from_pos_rotvec(eye_noise[1] * v[:, 3:], eye_noise[0] * v[:, :3])
+    elif eye_noise[0] > 0 or eye_noise[1] > 0:
         eye_poses = perturb_poses(eye_poses, eye_noise[0], eye_noise[1], rng)
     hand = _stream(world, hand_stamp, hand_poses, "sim-hand")
     eye = _stream(world, eye_stamp, eye_poses, "sim-eye")

@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("demo", "simulate a station, calibrate, and score the result against ground truth"),
     "bench": ("bench", "reproduce the paper's experiments and measure speed"),
     "tui": ("tui", "terminal UI for guided capture: live streams, record, calibrate"),
+    "compare": ("compare", "compare calibration results of one rig in combined sigmas (exit 3 if inconsistent)"),
 }
 
 

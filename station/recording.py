@@ -621,7 +621,30 @@ class Recording:
             raise RecordingFormatError(f"{self.path}: ground_truth metadata is malformed ({exc})") from None
         if x.shape != (4, 4) or target.shape != (4, 4):
             raise RecordingFormatError(f"{self.path}: ground_truth poses must be 4x4, got {x.shape}, {target.shape}")
+        measured = self._measured_hand_stamp_error_s(values)
+        if measured is not None:
+            # The configured e_h misses the driver's clock-mapping delay (about 0.1-0.2 ms on loopback).
+            values["hand_stamp_error_nominal_s"] = values.get("hand_stamp_error_s")
+            values["hand_stamp_error_s"] = measured
+            offset = measured - float(values["eye_stamp_error_s"])
+            values["time_offset_s"] = offset
         return GroundTruthRecord(x, target, offset, values)
+
+    def _measured_hand_stamp_error_s(self, values: Mapping[str, Any]) -> float | None:
+        """Median ``stamp - true time`` of the hand samples, when the twin recorded how device time maps to the
+        world's time (``hand_true_minus_device_ns``) and the hand's raw topic has the device times."""
+        if "hand_true_minus_device_ns" not in values or "eye_stamp_error_s" not in values or not self.hand_topic:
+            return None
+        raw_topic = self.hand_topic.rsplit("/", 1)[0] + "/raw"
+        if raw_topic not in self.topics:
+            return None
+        true_minus_device = int(values["hand_true_minus_device_ns"])
+        errors = [
+            int(m.message["stamp_ns"]) - int(m.message["device_ns"]) - true_minus_device
+            for m in self.iter_messages([raw_topic])
+            if m.message.get("device_ns") is not None
+        ]
+        return float(np.median(errors)) / NS_PER_S if errors else None
 
     def stats(self) -> dict[str, Any] | None:
         """The recorder's final per-stream statistics (``recording_stats``), or the last ``/station/stats``."""

@@ -252,6 +252,25 @@ def _residuals_figure(cal: Calibration, reprojection: ReprojectionValidation | N
     )
 
 
+def _cross_validation_figure(cal: Calibration) -> Figure | str:
+    cv = cal.quality.cross_validation
+    if cv is None or len(cv.folds) < 2 or cal.uncertainty is None:
+        return "no cross-validation (method without refinement, or too few samples for the folds)"
+    u = cal.uncertainty
+    folds = cv.folds
+    t = np.array([0.5 * (f.t_start_s + f.t_stop_s) for f in folds])
+    return figs.cross_validation_figure(
+        t,
+        np.array([(f.time_offset_s - cal.time_offset_s) * 1e3 for f in folds]),
+        np.array([f.sigma_offset_s * 1e3 for f in folds]),
+        np.array([f.translation_delta_m * 1e3 for f in folds]),
+        np.array([f.sigma_translation_m * 1e3 for f in folds]),
+        np.rad2deg(np.array([f.rotation_delta_rad for f in folds])),
+        np.rad2deg(np.array([f.sigma_rotation_rad for f in folds])),
+        (u.time_offset_s * 1e3, u.translation_m * 1e3, np.rad2deg(u.rotation_rad)),
+    )
+
+
 def rotation_axes(cal: Calibration, span_s: float = 0.5, max_points: int = 4000) -> tuple[FloatArray, FloatArray]:
     """Unit rotation axes (hand frame) and angular speeds (deg/s) of the hand's relative motions over ``span_s``.
 
@@ -429,6 +448,26 @@ def _result_rows(cal: Calibration) -> list[tuple[str, str]]:
             f"noise {np.rad2deg(r.noise_rotation_rad):.3f} deg / {r.noise_translation_m * 1e3:.3f} mm per axis "
             f"({r.slow} stream)",
         ))  # fmt: skip
+    if u is not None and u.white_rotation_rad is not None and u.white_translation_m is not None:
+        rows.append((
+            "uncertainty",
+            f"robust HAC sandwich over the samples in time order (serially correlated, heavy-tailed residuals): "
+            f"worth {u.effective_samples:.0f} independent samples; the white-noise sigma would be "
+            f"{u.white_time_offset_s * 1e3:.3f} ms, {_vec(u.white_translation_m * 1e3, 3)} mm, "
+            f"{_vec(np.rad2deg(u.white_rotation_rad), 4)} deg",
+        ))  # fmt: skip
+    cv = cal.quality.cross_validation
+    if cv is not None and len(cv.folds) >= 2:
+        held = np.median([f.heldout_rotation_rms_deg for f in cv.folds])
+        held_t = np.median([f.heldout_translation_rms_mm for f in cv.folds])
+        rows.append((
+            "cross-validation",
+            f"{len(cv.folds)} time folds; fold-implied sigma {cv.fold_sigma_offset_s * 1e3:.3f} ms, "
+            f"{_vec(cv.fold_sigma_translation_m * 1e3, 3)} mm, {_vec(np.rad2deg(cv.fold_sigma_rotation_rad), 4)} deg;"
+            f" fold differences in their sigmas (rms) "
+            + ", ".join(f"{k} {v:.2f}" for k, v in cv.fold_z_rms.items())
+            + f"; held-out residual rms {held:.4f} deg / {held_t:.3f} mm",
+        ))  # fmt: skip
     if cal.quality.elapsed_s:
         rows.append(("compute time", ", ".join(f"{k} {v:.2f} s" for k, v in cal.quality.elapsed_s.items())))
     return rows
@@ -581,6 +620,12 @@ def write_report(
                 "the offset; a flat floor is the camera's own pose noise.",
                 (lambda: figs.prediction_figure(prediction)) if prediction is not None
                 else (lambda: "not computed (pass prediction=predict_from_streams(...))")),
+        _render("cross_validation", "Cross-validation over time folds",
+                "Each contiguous time fold calibrated alone: its estimate minus the full result, with its own "
+                "one-sigma error bar (HAC). The band is the full result's one-sigma. Honest sigmas: the fold "
+                "estimates scatter about zero by about their error bars; a fold far out marks a stretch of the "
+                "recording that disagrees with the rest.",
+                lambda: _cross_validation_figure(cal)),
         _render("coverage", "Motion coverage",
                 "Rotation axes of the hand's relative motions over 0.5 s on both hemispheres (equal-area "
                 "projection, hand frame). Axes bunched in one spot leave part of X unobservable; spread them by "

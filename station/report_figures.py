@@ -417,3 +417,47 @@ def coverage_figure(
     fig.suptitle(f"Motion coverage: rotation axes of the relative motions, {frame_name} frame",
                  fontweight="bold", fontsize=11)  # fmt: skip
     return fig
+
+
+# --- cross-validation --------------------------------------------------------------------------------------------
+
+
+def cross_validation_figure(
+    fold_t_s: FloatArray,
+    offset_ms: FloatArray,
+    sigma_offset_ms: FloatArray,
+    translation_mm: FloatArray,
+    sigma_translation_mm: FloatArray,
+    rotation_deg: FloatArray,
+    sigma_rotation_deg: FloatArray,
+    full_sigmas: tuple[float, FloatArray, FloatArray],
+) -> Figure:
+    """Fold estimates with their one-sigma error bars against the full result (line) and its sigma (band).
+
+    ``fold_t_s`` : (k,) fold mid-times; offsets relative to the full offset (ms); translations (k, 3) in mm and
+    rotation differences (k, 3) in deg relative to the full result (hand frame). ``full_sigmas`` = the full
+    result's one-sigma: offset (ms), translation (3,) mm, rotation (3,) deg.
+    """
+    sig_off, sig_t, sig_r = full_sigmas
+    fig = new_figure(11.0, 3.4)
+    axes = _styled(fig, 1, 3)[0]
+    width = 0.12 * (float(np.ptp(fold_t_s)) if len(fold_t_s) > 1 else 1.0) / 3
+    ax = axes[0]
+    ax.axhspan(-sig_off, sig_off, color=ACCENT, alpha=0.18, lw=0)
+    ax.axhline(0.0, color=ACCENT, lw=1)
+    ax.errorbar(fold_t_s, offset_ms, yerr=sigma_offset_ms, fmt="o", color=MEASURED, capsize=3)
+    ax.set_title("time offset: fold - full (ms)")
+    for ax, values, sigmas, full_sig, title in (
+        (axes[1], translation_mm, sigma_translation_mm, sig_t, "X translation: fold - full (mm)"),
+        (axes[2], rotation_deg, sigma_rotation_deg, sig_r, "X rotation: fold - full (deg)"),
+    ):
+        for i, name in enumerate("xyz"):
+            dx = (i - 1) * width
+            ax.errorbar(fold_t_s + dx, values[:, i], yerr=sigmas[:, i], fmt="o", color=XYZ[i], capsize=3,
+                        label=f"{name} (full ± {full_sig[i]:.3g})")  # fmt: skip
+        ax.axhline(0.0, color=ACCENT, lw=1)
+        ax.set_title(title)
+        ax.legend(loc="best")
+    for ax in axes:
+        ax.set_xlabel("fold mid-time (s)")
+    return fig

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from calib.crossval import CrossValidation
 from calib.pipeline import Calibration
 from calib.streams import PoseStream
 
@@ -58,6 +59,15 @@ def format_calibration(cal: Calibration) -> str:
     lines.append(r_line)
     lines.append("  quaternion   [x y z w] = [" + ", ".join(f"{v:.8f}" for v in rot.as_quat(canonical=True)) + "]")
     lines.append("  rpy (xyz)    [" + ", ".join(f"{v:.4f}" for v in rot.as_euler("xyz", degrees=True)) + "] deg")
+    if u is not None and u.white_rotation_rad is not None and u.white_translation_m is not None:
+        eff = f"{u.effective_samples:.0f}" if np.isfinite(u.effective_samples) else "?"
+        lines.append(
+            f"uncertainty  robust HAC sandwich (serially correlated, heavy-tailed residuals): worth {eff} "
+            f"independent samples; white-noise sigma would be {u.white_time_offset_s * 1e3:.3f} ms, "
+            f"[{', '.join(f'{v:.3f}' for v in u.white_translation_m * 1e3)}] mm, "
+            f"[{', '.join(f'{v:.4f}' for v in np.rad2deg(u.white_rotation_rad))}] deg"
+        )
+    lines += format_cross_validation(q.cross_validation)
     summary = q.summary()
     rr, tr = summary["residual_rotation_deg"], summary["residual_translation_mm"]
     lines.append(
@@ -70,3 +80,26 @@ def format_calibration(cal: Calibration) -> str:
     for w in q.warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
+
+
+def format_cross_validation(cv: CrossValidation | None) -> list[str]:
+    """Console lines of the time-fold cross-validation: fold spread beside the sigma, held-out errors."""
+    if cv is None:
+        return []
+    n = len(cv.folds) + len(cv.failed)
+    if len(cv.folds) < 2:
+        return [f"cross-validation  {len(cv.folds)} of {n} time folds could be calibrated: no fold spread"]
+    held_r = np.median([f.heldout_rotation_rms_deg for f in cv.folds])
+    held_t = np.median([f.heldout_translation_rms_mm for f in cv.folds])
+    fit_r = np.median([f.fit_rotation_rms_deg for f in cv.folds])
+    fit_t = np.median([f.fit_translation_rms_mm for f in cv.folds])
+    z = ", ".join(f"{k} {v:.2f}" for k, v in cv.fold_z_rms.items())
+    return [
+        f"cross-validation  {len(cv.folds)} of {n} contiguous time folds; fold-implied sigma of the result: "
+        f"{cv.fold_sigma_offset_s * 1e3:.3f} ms, "
+        f"[{', '.join(f'{v:.3f}' for v in cv.fold_sigma_translation_m * 1e3)}] mm, "
+        f"[{', '.join(f'{v:.4f}' for v in np.rad2deg(cv.fold_sigma_rotation_rad))}] deg",
+        f"             fold differences in their sigmas (rms, about 1 if honest): {z}",
+        f"             held-out residual rms {held_r:.4f} deg / {held_t:.3f} mm (in-fold {fit_r:.4f} deg / "
+        f"{fit_t:.3f} mm)",
+    ]

@@ -160,6 +160,8 @@ def open_station(config: StationConfig) -> Station:
         station.close()
         raise
     station.metadata = _metadata(config, world)
+    if world is not None:
+        station.metadata[META_GROUND_TRUTH].update(_hand_clock_truth(config, station))
     return station
 
 
@@ -178,6 +180,21 @@ def _metadata(config: StationConfig, world: World | None) -> dict[str, dict[str,
     if world is not None:
         meta[META_GROUND_TRUTH] = ground_truth(config, world)
     return meta
+
+
+def _hand_clock_truth(config: StationConfig, station: Station) -> dict[str, Any]:
+    """``hand_true_minus_device_ns`` for a hand twin that knows it: a sample with device time ``d`` (ns) shows the
+    world at host time ``d + hand_true_minus_device_ns``. The driver's clock mapping stamps it later by the
+    minimum delay it sees (send lateness, loopback, polling), which the configuration cannot know: the reader
+    measures ``e_h`` from the recorded (stamp, device time) pairs (:meth:`station.recording.Recording.ground_truth`).
+    """
+    assert config.sim is not None  # checked by the caller
+    for twin in station.twins:
+        host_ns_of = getattr(twin, "host_ns_of", None)
+        if callable(host_ns_of):  # the fake UR controller: packet timestamp (s) -> host ns of its pose
+            origin_s = config.sim.hand.clock_offset_s
+            return {"hand_true_minus_device_ns": int(host_ns_of(origin_s)) - round(origin_s * 1e9)}
+    return {}
 
 
 def _stream_spec(device: DeviceConfig, driver: Driver) -> StreamSpec:

@@ -108,7 +108,9 @@ def test_record_the_simulated_station_then_inspect(tmp_path: Path, capsys: pytes
     rec = open_recording(out)
     assert rec.topics[ROBOT_POSE].count > 200 and rec.topics[CAMERA_IMAGE].count > 20
     truth = rec.ground_truth()
-    assert truth is not None and truth.time_offset_s == pytest.approx(0.004 - 0.012)
+    # configured 0.004 - 0.012, plus the hand driver's clock-mapping delay measured from the recording
+    assert truth is not None and truth.time_offset_s == pytest.approx(0.004 - 0.012, abs=1e-3)
+    assert truth.values["hand_stamp_error_nominal_s"] == 0.004
     intr = rec.camera_intrinsics()
     assert intr is not None and (intr.width, intr.height) == (640, 480)
     first = next(rec.iter_images())
@@ -135,8 +137,9 @@ def test_record_the_simulated_station_then_inspect(tmp_path: Path, capsys: pytes
     # The camera's latency_s (45 ms) is the least delay between capture and delivery; a busy host adds to it.
     assert topics[CAMERA_IMAGE]["latency_ms_median"] >= 45.0 - 0.5
     assert topics["/robot/raw"]["clock"]["samples"] == rec.topics[ROBOT_POSE].count
-    assert report["ground_truth"]["time_offset_s"] == pytest.approx(-0.008)
+    assert report["ground_truth"]["time_offset_s"] == pytest.approx(truth.time_offset_s, abs=1e-9)
     check_ground_truth_conventions(out)
+    check_hand_timing(out, max_shift_s=3e-5)
 
 
 def check_hand_convention(path: Path, max_error_deg: float) -> None:
@@ -154,6 +157,27 @@ def check_hand_convention(path: Path, max_error_deg: float) -> None:
         return float(np.degrees(np.median(se3.rotation_error_rad(ref, hand.poses[settled]))))
 
     assert hand_error_deg(e_h) < max_error_deg and hand_error_deg(e_h) < 0.3 * hand_error_deg(0.0)
+
+
+def check_hand_timing(path: Path, max_shift_s: float) -> None:
+    """The ground truth's ``e_h`` to within ``max_shift_s``: the recorded hand positions are the world's at
+    ``stamp - e_h``, to first order in the time shift ``((p_rec - p_world) . v) / |v|^2`` (median over samples).
+
+    Precise enough to see the hand driver's clock-mapping delay (0.1-0.2 ms), which a configured ``e_h`` misses
+    and which showed as a constant +0.1-0.2 ms "offset error" of every simulated calibration."""
+    rec = open_recording(path)
+    truth = rec.ground_truth()
+    assert truth is not None and rec.hand_topic is not None
+    world = World.from_params(truth.values["world"])
+    hand = rec.read_pose_stream(rec.hand_topic)
+    settled = slice(len(hand.t_ns) // 3, None)
+    t = (hand.t_ns[settled] - world.epoch_ns) / 1e9 - truth.values["hand_stamp_error_s"]
+    p_world = world.base_T_hand(t)[:, :3, 3]
+    velocity = (world.base_T_hand(t + 1e-4)[:, :3, 3] - p_world) / 1e-4
+    moving = np.linalg.norm(velocity, axis=1) > 0.01  # m/s: the shift is ill-defined at rest
+    d = hand.poses[settled][:, :3, 3] - p_world
+    shift = np.sum(d * velocity, axis=1)[moving] / np.sum(velocity**2, axis=1)[moving]
+    assert abs(float(np.median(shift))) < max_shift_s, f"hand stamps are off the ground truth by {np.median(shift)} s"
 
 
 def check_ground_truth_conventions(path: Path) -> None:

@@ -1,0 +1,380 @@
+"""Cross-validation over contiguous time folds: does the result repeat, and does it predict unseen time?
+
+The recording is cut into ``k`` contiguous folds of equal numbers of slow-stream samples. Each fold is calibrated
+alone by the joint refinement (:func:`calib.refine.refine_jointly`, warm-started at the full solution, so a fold
+costs about ``1/k`` of the full refinement), and its result is tested on the time it did not see:
+
+- the fold estimates of the offset and of ``hand_T_eye`` with their own (HAC) sigmas, and their spread. For
+  honest sigmas, ``(theta_i - theta_full) / sqrt(sigma_i^2 - sigma_full^2)`` has unit rms over folds (the full
+  estimate is close to the precision-weighted mean of the folds, so the difference's variance is the
+  difference of the variances): ``fold_z_rms``;
+- held-out residuals: the fold's X, base_T_target and offset predict the slow stream's poses in the other folds
+  (rms rotation and translation against the in-fold rms);
+- held-out eq. (18): the fold's X and offset predict the camera motion over 0.5 s in the other folds
+  (:func:`calib.validation.predict_from_streams`), which needs neither base_T_target nor the in-fold residuals.
+
+Folds are contiguous in time, not random samples: correlated errors are then shared within a fold and not
+between folds, which is what makes their spread an honest check of the sigma.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib import se3
+from calib.errors import CalibrationError
+from calib.refine import RefinementResult, interpolation_gap_s, refine_jointly
+from calib.streams import PoseStream, gap_free
+from calib.uncertainty import hand_frame_sigmas, sandwich_covariance
+from calib.validation import predict_from_streams
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+
+DEFAULT_FOLDS = 4
+#: fewer slow-stream samples than this in a fold: no cross-validation
+MIN_FOLD_SAMPLES = 30
+HELDOUT_HORIZON_S = 0.5
+#: the refinement's Huber threshold (in noise sigmas), for the linearised fold fits
+HUBER_SIGMAS = 3.0
+
+
+@dataclass(frozen=True)
+class FoldResult:
+    """One contiguous fold calibrated alone.
+
+    Attributes
+    ----------
+    index : fold number, 0 first in time.
+    t_start_s, t_stop_s : span on the hand clock (seconds since the hand stream's first sample).
+    samples : slow-stream samples in the fold's fit.
+    hand_T_eye : (4, 4); time_offset_s; sigma_* : the fold's own one-sigma (hand frame, like the full result).
+    rotation_delta_rad, translation_delta_m : (3,) fold minus full estimate, hand frame.
+    fit_rotation_rms_deg, fit_translation_rms_mm : residual rms in the fold's own samples.
+    heldout_rotation_rms_deg, heldout_translation_rms_mm : residual rms of the fold's result on the other folds.
+    heldout_prediction_rotation_deg, heldout_prediction_translation_mm : median eq. (18) error at
+        :data:`HELDOUT_HORIZON_S` on the other folds (NaN when no pairs).
+    """
+
+    index: int
+    t_start_s: float
+    t_stop_s: float
+    samples: int
+    hand_T_eye: FloatArray
+    time_offset_s: float
+    sigma_offset_s: float
+    sigma_rotation_rad: FloatArray
+    sigma_translation_m: FloatArray
+    rotation_delta_rad: FloatArray
+    translation_delta_m: FloatArray
+    fit_rotation_rms_deg: float
+    fit_translation_rms_mm: float
+    heldout_rotation_rms_deg: float
+    heldout_translation_rms_mm: float
+    heldout_prediction_rotation_deg: float
+    heldout_prediction_translation_mm: float
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "t_start_s": round(self.t_start_s, 4),
+            "t_stop_s": round(self.t_stop_s, 4),
+            "samples": self.samples,
+            "time_offset_s": self.time_offset_s,
+            "sigma_time_offset_s": self.sigma_offset_s,
+            "translation_mm": (self.hand_T_eye[:3, 3] * 1e3).round(4).tolist(),
+            "sigma_translation_mm": (self.sigma_translation_m * 1e3).round(4).tolist(),
+            "rotation_delta_deg": np.rad2deg(self.rotation_delta_rad).round(5).tolist(),
+            "sigma_rotation_deg": np.rad2deg(self.sigma_rotation_rad).round(5).tolist(),
+            "fit_residual_rms": {
+                "rotation_deg": round(self.fit_rotation_rms_deg, 5),
+                "translation_mm": round(self.fit_translation_rms_mm, 4),
+            },
+            "heldout_residual_rms": {
+                "rotation_deg": round(self.heldout_rotation_rms_deg, 5),
+                "translation_mm": round(self.heldout_translation_rms_mm, 4),
+            },
+            "heldout_prediction_median": {
+                "horizon_s": HELDOUT_HORIZON_S,
+                "rotation_deg": round(self.heldout_prediction_rotation_deg, 5),
+                "translation_mm": round(self.heldout_prediction_translation_mm, 4),
+            },
+        }
+
+
+@dataclass(frozen=True)
+class CrossValidation:
+    """Fold results and what they say about the full result's sigma.
+
+    Attributes
+    ----------
+    folds : the folds that could be calibrated, in time order; failed : (index, reason) of the others.
+    spread_offset_s, spread_rotation_rad (3,), spread_translation_m (3,) : standard deviation over the folds.
+    fold_sigma_offset_s, fold_sigma_rotation_rad, fold_sigma_translation_m : ``spread / sqrt(k)``, the sigma
+        of the full estimate the folds imply (beside the reported one).
+    fold_z_rms : rms over folds and components of the fold-minus-full differences in their sigmas (about 1 when
+        the sigmas are honest; module docstring), for the offset, rotation and translation.
+    elapsed_s : time the cross-validation took.
+    """
+
+    folds: tuple[FoldResult, ...]
+    failed: tuple[tuple[int, str], ...]
+    spread_offset_s: float
+    spread_rotation_rad: FloatArray
+    spread_translation_m: FloatArray
+    fold_sigma_offset_s: float
+    fold_sigma_rotation_rad: FloatArray
+    fold_sigma_translation_m: FloatArray
+    fold_z_rms: dict[str, float]
+    elapsed_s: float
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready digest (``quality.cross_validation``)."""
+        return {
+            "folds": len(self.folds) + len(self.failed),
+            "folds_calibrated": len(self.folds),
+            "failed": [{"index": i, "reason": r} for i, r in self.failed],
+            "spread": {
+                "time_offset_s": self.spread_offset_s,
+                "rotation_deg": np.rad2deg(self.spread_rotation_rad).round(5).tolist(),
+                "translation_mm": (self.spread_translation_m * 1e3).round(4).tolist(),
+            },
+            "fold_implied_sigma": {
+                "time_offset_s": self.fold_sigma_offset_s,
+                "rotation_deg": np.rad2deg(self.fold_sigma_rotation_rad).round(5).tolist(),
+                "translation_mm": (self.fold_sigma_translation_m * 1e3).round(4).tolist(),
+            },
+            "fold_z_rms": {k: round(v, 3) for k, v in self.fold_z_rms.items()},
+            "per_fold": [f.summary() for f in self.folds],
+            "elapsed_s": round(self.elapsed_s, 4),
+        }
+
+
+@dataclass(frozen=True)
+class _Fit:
+    hand_T_eye: FloatArray
+    base_T_target: FloatArray
+    time_offset_s: float
+    sigma_offset_s: float
+    sigma_rotation_rad: FloatArray
+    sigma_translation_m: FloatArray
+    rotation_residual_rad: FloatArray
+    translation_residual_m: FloatArray
+
+
+def _linear_fit(full: RefinementResult, rows: NDArray[np.bool_], estimate_offset: bool) -> _Fit:
+    """One robust Gauss-Newton step on the fold's rows of the full refinement's per-sample Jacobian."""
+    if full.scaled_jacobian is None or full.scaled_residuals is None:
+        raise CalibrationError("the refinement kept no Jacobian; cross-validate with refit=True")
+    jac, res = full.scaled_jacobian[rows], full.scaled_residuals[rows]
+    if len(res) < MIN_FOLD_SAMPLES:
+        raise CalibrationError(f"fold has {len(res)} samples (need {MIN_FOLD_SAMPLES})")
+    n = jac.shape[2]
+    w = np.minimum(1.0, HUBER_SIGMAS / np.maximum(np.abs(res), 1e-300))
+    flat_j, flat_r, flat_w = jac.reshape(-1, n), res.ravel(), w.ravel()
+    info = (flat_j * flat_w[:, None]).T @ flat_j
+    try:
+        step = -np.linalg.solve(info, flat_j.T @ (flat_w * flat_r))
+    except np.linalg.LinAlgError:
+        raise CalibrationError("the fold does not determine the parameters (singular information)") from None
+    new_res = res + np.einsum("kmn,n->km", jac, step)
+    bandwidth = max(1, min(full.hac_bandwidth_samples, len(res) // 4))  # the whole recording estimates it best
+    cov = sandwich_covariance(jac, new_res, HUBER_SIGMAS, bandwidth=bandwidth).covariance
+    x = full.hand_T_eye @ se3.exp(step[0:6])
+    y = full.base_T_target @ se3.exp(step[6:12])
+    offset = full.time_offset_s + (float(step[12]) if estimate_offset else 0.0)
+    sig_rot, sig_trans = hand_frame_sigmas(cov, x[:3, :3])
+    sig_off = float(np.sqrt(max(cov[12, 12], 0.0))) if estimate_offset else 0.0
+    rot = np.linalg.norm(new_res[:, 0:3], axis=1) * full.noise_rotation_rad
+    trans = np.linalg.norm(new_res[:, 3:6], axis=1) * full.noise_translation_m
+    return _Fit(x, y, offset, sig_off, sig_rot, sig_trans, rot, trans)
+
+
+def _window(stream: PoseStream, origin_ns: int, shift_s: float, a: float, b: float) -> PoseStream:
+    t = stream.t_s(origin_ns) + shift_s
+    return stream.select(np.flatnonzero((t >= a) & (t < b)))
+
+
+def slow_residuals(
+    hand: PoseStream, eye: PoseStream, x: FloatArray, y: FloatArray, offset_s: float, slow: str, origin_ns: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Residuals of the slow stream's samples against the fast one interpolated (SLERP + lerp) at them.
+
+    Returns times (hand clock, seconds since ``origin_ns``), rotation residuals (rad) and translation residuals
+    (m), like the refinement's, for the samples the fast stream covers.
+    """
+    eye_t = eye.t_s(origin_ns) + offset_s
+    hand_t = hand.t_s(origin_ns)
+    if slow == "eye":
+        ok = gap_free(hand_t, eye_t, interpolation_gap_s(hand.rate_hz))
+        hand_at = se3.interpolate_poses(hand_t, hand.poses, eye_t[ok])
+        pred, meas, t = se3.inv(y) @ hand_at @ x, eye.poses[ok], eye_t[ok]
+    else:
+        ok = gap_free(eye_t, hand_t, interpolation_gap_s(eye.rate_hz))
+        eye_at = se3.interpolate_poses(eye_t, eye.poses, hand_t[ok])
+        pred, meas, t = y @ eye_at @ se3.inv(x), hand.poses[ok], hand_t[ok]
+    return t, se3.rotation_error_rad(meas, pred), se3.translation_error(meas, pred)
+
+
+def _rms(v: FloatArray) -> float:
+    return float(np.sqrt(np.mean(v**2))) if len(v) else float("nan")
+
+
+def cross_validate(
+    hand: PoseStream,
+    eye: PoseStream,
+    full: RefinementResult,
+    *,
+    folds: int = DEFAULT_FOLDS,
+    estimate_offset: bool = True,
+    refit: bool = False,
+) -> CrossValidation | None:
+    """Calibrate ``folds`` contiguous time folds alone and test each on the others (module docstring).
+
+    ``full`` is the refinement on all the data (start of every fold's fit and the reference of the spread).
+    ``refit=False`` (default) fits each fold by one robust Gauss-Newton step from the full solution on the
+    fold's rows of the full refinement's Jacobian (nearly free: the full solution is within a few fold sigmas of
+    the fold's optimum, where the problem is close to linear); ``refit=True`` runs the whole refinement on each
+    fold (about as costly as the full refinement).
+    Returns None when the recording is too short for ``folds`` folds of :data:`MIN_FOLD_SAMPLES` samples.
+    """
+    started = time.perf_counter()
+    origin_ns = full.origin_ns
+    t_res = full.residual_t_s
+    if folds < 2 or len(t_res) < folds * MIN_FOLD_SAMPLES:
+        log.info("cross-validation skipped: %d samples for %d folds", len(t_res), folds)
+        return None
+    cuts = np.quantile(t_res, np.linspace(0.0, 1.0, folds + 1))
+    cuts[-1] = np.nextafter(cuts[-1], np.inf)
+    margin = 0.25 + 2.0 / min(hand.rate_hz, eye.rate_hz)  # fast-stream context beyond the fold's ends
+    r_full = full.hand_T_eye[:3, :3]
+    results: list[FoldResult] = []
+    failed: list[tuple[int, str]] = []
+    eye_shift = full.time_offset_s
+    for i in range(folds):
+        a, b = float(cuts[i]), float(cuts[i + 1])
+        slow_shift = eye_shift if full.slow == "eye" else 0.0
+        fast_shift = 0.0 if full.slow == "eye" else eye_shift
+        slow_stream, fast_stream = (eye, hand) if full.slow == "eye" else (hand, eye)
+        slow_f = _window(slow_stream, origin_ns, slow_shift, a, b)
+        fast_f = _window(fast_stream, origin_ns, fast_shift, a - margin, b + margin)
+        hand_f, eye_f = (fast_f, slow_f) if full.slow == "eye" else (slow_f, fast_f)
+        try:
+            if refit:
+                if len(hand_f) < 10 or len(eye_f) < 10:
+                    raise CalibrationError(f"fold has {len(hand_f)} hand and {len(eye_f)} eye samples")
+                r = refine_jointly(
+                    hand_f, eye_f, full.hand_T_eye, full.base_T_target, full.time_offset_s,
+                    estimate_offset=estimate_offset, slow=full.slow,  # type: ignore[arg-type]
+                    smooth_fast=full.smoothed_fast, max_offset_change_s=0.05,
+                )  # fmt: skip
+                fit = _Fit(r.hand_T_eye, r.base_T_target, r.time_offset_s, r.sigma_offset_s, r.sigma_rotation_rad,
+                           r.sigma_translation_m, r.rotation_residual_rad, r.translation_residual_m)  # fmt: skip
+            else:
+                fit = _linear_fit(full, (t_res >= a) & (t_res < b), estimate_offset)
+        except CalibrationError as exc:
+            failed.append((i, str(exc)))
+            log.info("cross-validation fold %d (%.1f-%.1f s) failed: %s", i, a, b, exc)
+            continue
+        # Held-out: the other folds' time, judged with this fold's result.
+        held_hand = hand if full.slow == "eye" else _outside(hand, origin_ns, 0.0, a, b)
+        held_eye = _outside(eye, origin_ns, eye_shift, a, b) if full.slow == "eye" else eye
+        _, h_rot, h_trans = slow_residuals(
+            held_hand, held_eye, fit.hand_T_eye, fit.base_T_target, fit.time_offset_s, full.slow, origin_ns
+        )
+        pred_rot, pred_trans = _heldout_prediction(hand, eye, fit, origin_ns, eye_shift, a, b)
+        rot_delta = se3.rotvec_from_matrix(fit.hand_T_eye[:3, :3] @ r_full.T)
+        results.append(
+            FoldResult(
+                index=i,
+                t_start_s=a,
+                t_stop_s=b,
+                samples=len(fit.rotation_residual_rad),
+                hand_T_eye=fit.hand_T_eye,
+                time_offset_s=fit.time_offset_s,
+                sigma_offset_s=fit.sigma_offset_s,
+                sigma_rotation_rad=fit.sigma_rotation_rad,
+                sigma_translation_m=fit.sigma_translation_m,
+                rotation_delta_rad=rot_delta,
+                translation_delta_m=fit.hand_T_eye[:3, 3] - full.hand_T_eye[:3, 3],
+                fit_rotation_rms_deg=float(np.rad2deg(_rms(fit.rotation_residual_rad))),
+                fit_translation_rms_mm=_rms(fit.translation_residual_m) * 1e3,
+                heldout_rotation_rms_deg=float(np.rad2deg(_rms(h_rot))),
+                heldout_translation_rms_mm=_rms(h_trans) * 1e3,
+                heldout_prediction_rotation_deg=pred_rot,
+                heldout_prediction_translation_mm=pred_trans,
+            )
+        )
+    return _summarise(results, failed, full, estimate_offset, time.perf_counter() - started)
+
+
+def _outside(stream: PoseStream, origin_ns: int, shift_s: float, a: float, b: float) -> PoseStream:
+    t = stream.t_s(origin_ns) + shift_s
+    return stream.select(np.flatnonzero((t < a) | (t >= b)))
+
+
+def _heldout_prediction(
+    hand: PoseStream, eye: PoseStream, r: _Fit, origin_ns: int, shift_s: float, a: float, b: float
+) -> tuple[float, float]:
+    held_eye = _outside(eye, origin_ns, shift_s, a, b)
+    if len(held_eye) < 3:
+        return float("nan"), float("nan")
+    try:
+        pred = predict_from_streams(hand, held_eye, r.hand_T_eye, r.time_offset_s, horizons_s=(HELDOUT_HORIZON_S,))
+    except CalibrationError:
+        return float("nan"), float("nan")
+    h = pred.horizons[0]
+    if len(h) == 0:
+        return float("nan"), float("nan")
+    return float(np.median(h.rotation_error_deg)), float(np.median(h.translation_error_mm))
+
+
+def _summarise(
+    folds: list[FoldResult],
+    failed: list[tuple[int, str]],
+    full: RefinementResult,
+    estimate_offset: bool,
+    elapsed_s: float,
+) -> CrossValidation:
+    nan3 = np.full(3, np.nan)
+    if len(folds) < 2:
+        return CrossValidation(tuple(folds), tuple(failed), float("nan"), nan3, nan3, float("nan"), nan3, nan3,
+                               {}, elapsed_s)  # fmt: skip
+    k = len(folds)
+    off = np.array([f.time_offset_s for f in folds])
+    rot = np.array([f.rotation_delta_rad for f in folds])
+    trans = np.array([f.translation_delta_m for f in folds])
+    spread_off = float(off.std(ddof=1))
+    spread_rot = rot.std(axis=0, ddof=1)
+    spread_trans = trans.std(axis=0, ddof=1)
+
+    def z_rms(delta: FloatArray, sig: FloatArray, sig_full: FloatArray | float) -> float:
+        var = np.maximum(sig**2 - np.asarray(sig_full) ** 2, 0.25 * sig**2)
+        return float(np.sqrt(np.mean(delta**2 / var)))
+
+    z = {
+        "rotation": z_rms(rot, np.array([f.sigma_rotation_rad for f in folds]), full.sigma_rotation_rad),
+        "translation": z_rms(trans, np.array([f.sigma_translation_m for f in folds]), full.sigma_translation_m),
+    }
+    if estimate_offset:
+        z["time_offset"] = z_rms(
+            off - full.time_offset_s, np.array([f.sigma_offset_s for f in folds]), full.sigma_offset_s
+        )
+    return CrossValidation(
+        folds=tuple(folds),
+        failed=tuple(failed),
+        spread_offset_s=spread_off,
+        spread_rotation_rad=spread_rot,
+        spread_translation_m=spread_trans,
+        fold_sigma_offset_s=spread_off / np.sqrt(k),
+        fold_sigma_rotation_rad=spread_rot / np.sqrt(k),
+        fold_sigma_translation_m=spread_trans / np.sqrt(k),
+        fold_z_rms=z,
+        elapsed_s=elapsed_s,
+    )
