@@ -7,8 +7,9 @@ over seeds of the z-scores ``(estimate - truth) / sigma`` of the offset and of e
 translation (hand frame), for the reported (HAC) sigma and for the white-noise sigma it replaces, and the
 cross-validation's fold z rms. Targets: white noise 0.7-1.4; AR(1) eye noise and a drifting eye frame <= 1.5.
 
-Real data: ``../shared/data/ethz_prime_sense_1`` cut into halves and into thirds in time, each part calibrated
-alone by the default pipeline; per pair of parts the difference of offset, rotation and translation in combined
+Real data: ``../shared/data/ethz_prime_sense_1`` (and ``ethz_robot_arm_real``): the whole recording with its
+sigmas and cross-validation, then cut into halves and into thirds in time, each part calibrated alone by the
+default pipeline; per pair of parts the difference of offset, rotation and translation in combined
 sigmas (:func:`calib.compare.compare_pair`). Target: within 2.
 """
 
@@ -27,12 +28,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from calib import se3
 from calib.compare import ResultSummary, compare_pair
 from calib.errors import CalibrationError
-from calib.pipeline import calibrate
+from calib.pipeline import Calibration, calibrate
 from calib.posefile import read_pose_file
 from calib.simulation import World, simulate_streams
 from calib.streams import PoseStream
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "ethz_prime_sense_1"
+DATA_ROOT = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+REAL_SETS = ("ethz_prime_sense_1", "ethz_robot_arm_real")
 
 
 @dataclass(frozen=True)
@@ -110,30 +112,74 @@ def _part(stream: PoseStream, a: float, b: float) -> PoseStream:
     return stream.select(np.flatnonzero((t >= a * span) & (t < b * span)))
 
 
-def real_splits() -> None:
-    hand_file = next(DATA.glob("*vicon*.csv"), None) if DATA.is_dir() else None
-    eye_file = next(DATA.glob("*camera*.csv"), None) if DATA.is_dir() else None
+def _describe(cal: Calibration) -> str:
+    u = cal.uncertainty
+    assert u is not None and u.white_translation_m is not None and u.white_rotation_rad is not None
+    x = cal.hand_T_eye
+    rv = np.rad2deg(se3.rotvec_from_matrix(x[:3, :3]))
+    lines = [
+        f"- offset {cal.time_offset_s * 1e3:+.2f} ± {u.time_offset_s * 1e3:.2f} ms "
+        f"(white-noise sigma {u.white_time_offset_s * 1e3:.2f} ms)",
+        f"- translation [{', '.join(f'{v:.2f}' for v in x[:3, 3] * 1e3)}] ± "
+        f"[{', '.join(f'{v:.2f}' for v in u.translation_m * 1e3)}] mm "
+        f"(white [{', '.join(f'{v:.2f}' for v in u.white_translation_m * 1e3)}])",
+        f"- rotation vector [{', '.join(f'{v:.3f}' for v in rv)}] deg ± "
+        f"[{', '.join(f'{v:.3f}' for v in np.rad2deg(u.rotation_rad))}] deg "
+        f"(white [{', '.join(f'{v:.3f}' for v in np.rad2deg(u.white_rotation_rad))}])",
+        f"- effective samples {u.effective_samples:.0f} of {len(cal.quality.residual_t_s)}, "
+        f"HAC bandwidth {u.hac_bandwidth_samples} samples",
+    ]
+    cv = cal.quality.cross_validation
+    if cv is not None and len(cv.folds) >= 2:
+        lines.append(
+            f"- {len(cv.folds)} folds: fold-implied sigma {cv.fold_sigma_offset_s * 1e3:.2f} ms, "
+            f"[{', '.join(f'{v:.2f}' for v in cv.fold_sigma_translation_m * 1e3)}] mm, "
+            f"[{', '.join(f'{v:.3f}' for v in np.rad2deg(cv.fold_sigma_rotation_rad))}] deg; fold z rms "
+            + ", ".join(f"{k} {v:.2f}" for k, v in cv.fold_z_rms.items())
+        )
+        held = np.median([f.heldout_translation_rms_mm for f in cv.folds])
+        fit = np.median([f.fit_translation_rms_mm for f in cv.folds])
+        pred = np.median([f.heldout_prediction_translation_mm for f in cv.folds])
+        pred_r = np.median([f.heldout_prediction_rotation_deg for f in cv.folds])
+        lines.append(
+            f"- held-out residual rms {held:.2f} mm (in-fold {fit:.2f} mm); held-out eq. (18) over 0.5 s: "
+            f"median {pred_r:.3f} deg / {pred:.2f} mm"
+        )
+    s = cal.quality.summary()
+    lines.append(
+        f"- residuals median {s['residual_rotation_deg']['median']:.3f} deg / "
+        f"{s['residual_translation_mm']['median']:.2f} mm, rms {s['residual_rotation_deg']['rms']:.3f} deg / "
+        f"{s['residual_translation_mm']['rms']:.2f} mm"
+    )
+    return "\n".join(lines)
+
+
+def real_splits(name: str) -> None:
+    folder = DATA_ROOT / name
+    files = sorted(folder.glob("*.csv")) if folder.is_dir() else []
+    hand_file = next((f for f in files if "vicon" in f.name or "base_link" in f.name), None)
+    eye_file = next((f for f in files if f is not hand_file), None)
     if hand_file is None or eye_file is None:
-        print("## Real data: ethz_prime_sense_1 not found, skipped\n")
+        print(f"## Real data: {name} not found, skipped\n")
         return
     hand = read_pose_file(hand_file).stream
     eye = read_pose_file(eye_file).stream
-    print("## Real data: ethz_prime_sense_1 split in time, each part calibrated alone (default pipeline)\n")
+    print(f"## Real data: {name}, the whole recording and its parts in time (default pipeline)\n")
     full = calibrate(hand, eye)
-    print(f"full: offset {full.time_offset_s * 1e3:+.2f} ms\n")
+    print(_describe(full) + "\n")
     print("| split | pair | d offset [ms] | d rot [deg] | d trans [mm] | z offset | z rot | z trans | "
           "white z offset | white z rot | white z trans |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     worst = 0.0
+    shift_ns = round(full.time_offset_s * 1e9)
     for parts in (2, 3):
-        results = []
+        results: list[Calibration | None] = []
         for k in range(parts):
             # the eye stream is cut on the hand clock (offset of the full result) so both parts see the same time
             h = _part(hand, k / parts, (k + 1) / parts)
-            e = eye.select(np.flatnonzero((eye.t_ns + round(full.time_offset_s * 1e9) >= h.t_ns[0])
-                                          & (eye.t_ns + round(full.time_offset_s * 1e9) <= h.t_ns[-1])))  # fmt: skip
+            keep = (eye.t_ns + shift_ns >= h.t_ns[0]) & (eye.t_ns + shift_ns <= h.t_ns[-1])
             try:
-                results.append(calibrate(h, e, max_offset_s=0.5))
+                results.append(calibrate(h, eye.select(np.flatnonzero(keep)), max_offset_s=0.5))
             except CalibrationError as exc:
                 print(f"| {parts} | part {k}: {exc} | | | | | | | | | |")
                 results.append(None)
@@ -165,7 +211,8 @@ def main() -> None:
     if not args.skip_sim:
         simulation(args.seeds, args.duration)
     if not args.skip_real:
-        real_splits()
+        for name in REAL_SETS:
+            real_splits(name)
 
 
 if __name__ == "__main__":

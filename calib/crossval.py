@@ -184,8 +184,10 @@ def _linear_fit(full: RefinementResult, rows: NDArray[np.bool_], estimate_offset
     except np.linalg.LinAlgError:
         raise CalibrationError("the fold does not determine the parameters (singular information)") from None
     new_res = res + np.einsum("kmn,n->km", jac, step)
-    bandwidth = max(1, min(full.hac_bandwidth_samples, len(res) // 4))  # the whole recording estimates it best
-    cov = sandwich_covariance(jac, new_res, HUBER_SIGMAS, bandwidth=bandwidth).covariance
+    # The fold's sigma from the residuals at the full solution, with the whole recording's bandwidth: at the
+    # fold's own optimum its scores sum to zero, which biases a HAC estimate over a short fold low.
+    bandwidth = max(1, min(full.hac_bandwidth_samples, len(res) // 2))
+    cov = sandwich_covariance(jac, res, HUBER_SIGMAS, bandwidth=bandwidth).covariance
     x = full.hand_T_eye @ se3.exp(step[0:6])
     y = full.base_T_target @ se3.exp(step[6:12])
     offset = full.time_offset_s + (float(step[12]) if estimate_offset else 0.0)
