@@ -59,7 +59,7 @@ def test_hand_frame_sigmas_rotate_the_eye_frame_twist() -> None:
 
 
 def test_calibration_reports_the_hac_sigma_and_the_white_one() -> None:
-    hand, eye, truth = simulate_streams(
+    hand, eye, _ = simulate_streams(
         World.random(np.random.default_rng(4)), np.random.default_rng(5), duration_s=30, time_offset_s=0.12,
         eye_noise_correlation_s=0.5,
     )  # fmt: skip
