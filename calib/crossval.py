@@ -54,7 +54,8 @@ class FoldResult:
     index : fold number, 0 first in time.
     t_start_s, t_stop_s : span on the hand clock (seconds since the hand stream's first sample).
     samples : slow-stream samples in the fold's fit.
-    hand_T_eye : (4, 4); time_offset_s; sigma_* : the fold's own one-sigma (hand frame, like the full result).
+    hand_T_eye, base_T_target : (4, 4); time_offset_s; sigma_* : the fold's own one-sigma (hand frame, like the
+        full result).
     rotation_delta_rad, translation_delta_m : (3,) fold minus full estimate, hand frame.
     fit_rotation_rms_deg, fit_translation_rms_mm : residual rms in the fold's own samples.
     heldout_rotation_rms_deg, heldout_translation_rms_mm : residual rms of the fold's result on the other folds.
@@ -67,6 +68,7 @@ class FoldResult:
     t_stop_s: float
     samples: int
     hand_T_eye: FloatArray
+    base_T_target: FloatArray
     time_offset_s: float
     sigma_offset_s: float
     sigma_rotation_rad: FloatArray
@@ -244,13 +246,15 @@ def cross_validate(
     fold's rows of the full refinement's Jacobian (nearly free: the full solution is within a few fold sigmas of
     the fold's optimum, where the problem is close to linear); ``refit=True`` runs the whole refinement on each
     fold (about as costly as the full refinement).
-    Returns None when the recording is too short for ``folds`` folds of :data:`MIN_FOLD_SAMPLES` samples.
+    Fewer folds when the recording is too short for ``folds`` folds of :data:`MIN_FOLD_SAMPLES` samples; None
+    when not even two fit.
     """
     started = time.perf_counter()
     origin_ns = full.origin_ns
     t_res = full.residual_t_s
-    if folds < 2 or len(t_res) < folds * MIN_FOLD_SAMPLES:
-        log.info("cross-validation skipped: %d samples for %d folds", len(t_res), folds)
+    folds = min(folds, len(t_res) // MIN_FOLD_SAMPLES)  # a short recording gets fewer folds
+    if folds < 2:
+        log.info("cross-validation skipped: %d samples are too few for 2 folds", len(t_res))
         return None
     cuts = np.quantile(t_res, np.linspace(0.0, 1.0, folds + 1))
     cuts[-1] = np.nextafter(cuts[-1], np.inf)
@@ -299,6 +303,7 @@ def cross_validate(
                 t_stop_s=b,
                 samples=len(fit.rotation_residual_rad),
                 hand_T_eye=fit.hand_T_eye,
+                base_T_target=fit.base_T_target,
                 time_offset_s=fit.time_offset_s,
                 sigma_offset_s=fit.sigma_offset_s,
                 sigma_rotation_rad=fit.sigma_rotation_rad,

@@ -60,6 +60,8 @@ class RecordingCalibration:
     truth: GroundTruthRecord | None
     problems: tuple[str, ...]
     timings_s: dict[str, float] = field(default_factory=dict)
+    #: per cross-validation fold: the reprojection (px) of the frames outside the fold through the fold's result
+    heldout_reprojection: tuple[dict[str, Any], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """The result JSON: the fields of ``calibrate-poses`` plus intrinsics, detection and validation."""
@@ -78,6 +80,8 @@ class RecordingCalibration:
             doc["quality"]["prediction_eq18"] = self.prediction.summary()
         if self.reprojection is not None:
             doc["quality"]["reprojection_px"] = self.reprojection.summary()
+        if self.heldout_reprojection and doc["quality"].get("cross_validation"):
+            doc["quality"]["cross_validation"]["heldout_reprojection_px"] = list(self.heldout_reprojection)
         doc["quality"]["problems"] = list(self.problems)
         doc["quality"]["elapsed_s"].update({k: round(v, 4) for k, v in self.timings_s.items()})
         return doc
@@ -205,11 +209,12 @@ def calibrate_recording(
     problems += [w for w in cal.quality.warnings if "correlation" in w]
     clock = time.perf_counter()
     prediction, reprojection = _validate(cal, hand, eye, detections, intr)
+    heldout = _heldout_reprojection(cal, hand, detections, intr)
     timings["validation"] = time.perf_counter() - clock
     return RecordingCalibration(
         path=p, calibration=cal, detections=detections, intrinsics=intr, intrinsics_source=source,
         hand_topic=hand_topic, eye_topic=eye_topic, prediction=prediction, reprojection=reprojection,
-        truth=rec.ground_truth(), problems=tuple(problems), timings_s=timings,
+        truth=rec.ground_truth(), problems=tuple(problems), timings_s=timings, heldout_reprojection=heldout,
     )  # fmt: skip
 
 
@@ -239,6 +244,47 @@ def _motion_problems(cal: Calibration, hand: PoseStream) -> list[str]:
             f"(need {MIN_ROTATION_RANGE_DEG / 2:.0f})"
         )
     return out
+
+
+def _chain_reprojection(
+    hand: PoseStream,
+    det: DetectionSet,
+    intr: Intrinsics,
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    t_rel: NDArray[np.float64],
+    use: NDArray[np.bool_],
+) -> ReprojectionValidation | None:
+    """Reprojection through the chain of the frames ``use`` (hand-clock times ``t_rel``) with X and Y."""
+    origin = int(hand.t_ns[0])
+    hand_t = hand.t_s(origin)
+    inside = use & (t_rel >= hand_t[0]) & (t_rel <= hand_t[-1])
+    if np.count_nonzero(inside) < 2:
+        return None
+    hands = se3.interpolate_poses(hand_t, hand.poses, t_rel[inside])
+    idx = np.flatnonzero(inside)
+    return reprojection_through_chain(
+        hands, x, y, intr.K, intr.D,
+        [det.object_points[i] for i in idx], [det.image_points[i] for i in idx], t_s=t_rel[inside],
+    )  # fmt: skip
+
+
+def _heldout_reprojection(
+    cal: Calibration, hand: PoseStream, det: DetectionSet, intr: Intrinsics
+) -> tuple[dict[str, Any], ...]:
+    """Each cross-validation fold's X, base_T_target and offset, reprojecting the frames outside the fold."""
+    cv = cal.quality.cross_validation
+    if cv is None:
+        return ()
+    origin = int(hand.t_ns[0])
+    out = []
+    for f in cv.folds:
+        t_rel = (det.t_ns - origin) / NS_PER_S + f.time_offset_s
+        outside = (t_rel < f.t_start_s) | (t_rel >= f.t_stop_s)
+        r = _chain_reprojection(hand, det, intr, f.hand_T_eye, f.base_T_target, t_rel, outside)
+        if r is not None:
+            out.append({"fold": f.index, "frames": len(r.per_frame_rms_px), "overall_rms_px": r.overall_rms_px})
+    return tuple(out)
 
 
 def _validate(

@@ -102,6 +102,9 @@ def present(
             f"reprojection through the chain: overall rms {r['overall_rms_px']:.2f} px, "
             f"per-frame median {r['frame_rms_px']['median']:.2f} px over {r['frames']} frames"
         )
+    if result.heldout_reprojection:
+        rms = ", ".join(f"{h['overall_rms_px']:.2f}" for h in result.heldout_reprojection)
+        print(f"held-out reprojection (each fold's result on the other folds' frames): rms {rms} px")
     texts = export_texts(cal.hand_T_eye, hand_frame, eye_frame)
     print("exports")
     for name in ("ros2", "ur_tcp"):

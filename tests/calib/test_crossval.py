@@ -54,4 +54,7 @@ def test_linearised_folds_match_full_refits(cal) -> None:  # type: ignore[no-unt
 def test_no_folds_when_asked_or_too_short(cal) -> None:  # type: ignore[no-untyped-def]
     c, _ = cal
     assert calibrate(c.hand, c.eye, folds=0).quality.cross_validation is None
-    assert cross_validate(c.hand, c.eye, c.refinement, folds=100) is None
+    many = cross_validate(c.hand, c.eye, c.refinement, folds=100)  # more than fit: as many as fit
+    assert many is not None and len(many.folds) == len(c.refinement.residual_t_s) // 30
+    short = calibrate(c.hand, c.eye.select(np.arange(50)))  # 50 samples: no two folds of 30
+    assert short.quality.cross_validation is None

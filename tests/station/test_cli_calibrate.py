@@ -49,7 +49,13 @@ def test_calibrate_recording_end_to_end(good_recording, tmp_path, capsys) -> Non
     assert se3.translation_error(x, world.X) < 2e-3
     assert doc["detection"]["frames_used"] > 0.9 * doc["detection"]["frames_total"]
     assert doc["quality"]["reprojection_px"]["overall_rms_px"] < 2.0
-    assert (report / "index.html").is_file()
+    # cross-validation: each time fold's result reprojects the frames it did not see about as well
+    cv = doc["quality"]["cross_validation"]
+    assert cv["folds_calibrated"] >= 2 and "held-out reprojection" in text
+    held = [h["overall_rms_px"] for h in cv["heldout_reprojection_px"]]
+    assert len(held) == cv["folds_calibrated"] and max(held) < 2.0 * doc["quality"]["reprojection_px"]["overall_rms_px"] + 0.2
+    assert doc["quality"]["uncertainty"]["method"] == "hac-sandwich"
+    assert (report / "index.html").is_file() and (report / "fig_cross_validation.png").is_file()
     # Every export parses back to the calibrated transform.
     parsers = {
         "ros2": parse_ros2_static_tf,
