@@ -53,7 +53,8 @@ def test_calibrate_recording_end_to_end(good_recording, tmp_path, capsys) -> Non
     cv = doc["quality"]["cross_validation"]
     assert cv["folds_calibrated"] >= 2 and "held-out reprojection" in text
     held = [h["overall_rms_px"] for h in cv["heldout_reprojection_px"]]
-    assert len(held) == cv["folds_calibrated"] and max(held) < 2.0 * doc["quality"]["reprojection_px"]["overall_rms_px"] + 0.2
+    in_sample = doc["quality"]["reprojection_px"]["overall_rms_px"]
+    assert len(held) == cv["folds_calibrated"] and max(held) < 2.0 * in_sample + 0.2
     assert doc["quality"]["uncertainty"]["method"] == "hac-sandwich"
     assert (report / "index.html").is_file() and (report / "fig_cross_validation.png").is_file()
     # Every export parses back to the calibrated transform.
