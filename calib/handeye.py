@@ -118,11 +118,15 @@ def _rotation_from_k(qa: FloatArray, qb: FloatArray, w: FloatArray) -> tuple[Flo
 
 
 def _translation(rot_a: FloatArray, t_a: FloatArray, t_b: FloatArray, rot: FloatArray, w: FloatArray) -> FloatArray:
-    """Least squares of eq. (15), finite form ``(R_A - I) t = R t_B - t_A``."""
+    """Least squares of eq. (15), finite form ``(R_A - I) t = R t_B - t_A``.
+
+    Minimum-norm along directions the motion leaves undetermined (translation along the common axis of parallel
+    rotation axes): those are left to the caller's observability analysis.
+    """
     c = rot_a - np.eye(3)
     rhs = t_b @ rot.T - t_a
     normal = np.einsum("n,nki,nkj->ij", w, c, c)
-    return np.linalg.solve(normal, np.einsum("n,nki,nk->i", w, c, rhs))
+    return np.asarray(np.linalg.lstsq(normal, np.einsum("n,nki,nk->i", w, c, rhs), rcond=1e-9)[0])
 
 
 def _procrustes(src: FloatArray, dst: FloatArray, w: FloatArray) -> FloatArray:

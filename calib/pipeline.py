@@ -28,6 +28,7 @@ from calib import se3
 from calib.classic import CLASSIC_METHODS, solve_classic
 from calib.errors import CalibrationError, InsufficientMotionError
 from calib.handeye import estimate_base_T_target, solve_handeye_screw
+from calib.observability import FixedComponent, Observability, analyse_observability, fixed_translation_map
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
 from calib.recovery import RecoveredPoses, interpolate_linear, recover_screw_consistent
 from calib.refine import RefinementResult, interpolation_gap_s, refine_jointly
@@ -77,6 +78,11 @@ class Quality:
     rotation_axis_spread_deg: float
     warnings: tuple[str, ...]
     elapsed_s: dict[str, float] = field(default_factory=dict)
+    observability: Observability | None = None
+
+    def problems(self) -> list[str]:
+        """Reasons to refuse the result (exit 3 in the CLI unless forced), each with its numbers."""
+        return [] if self.observability is None else self.observability.problems()
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready digest."""
@@ -93,6 +99,7 @@ class Quality:
             "rotation_axis_spread_deg": self.rotation_axis_spread_deg,
             "warnings": list(self.warnings),
             "elapsed_s": {k: round(v, 4) for k, v in self.elapsed_s.items()},
+            **({} if self.observability is None else {"observability": self.observability.summary()}),
         }
 
 
@@ -162,6 +169,7 @@ def calibrate(
     estimate_drift: bool = False,
     min_rotation_deg: float = 2.0,
     strict: bool = True,
+    fixed: tuple[FixedComponent, ...] = (),
 ) -> Calibration:
     """Calibrate hand_T_eye and the time offset from two free-running pose streams.
 
@@ -177,11 +185,15 @@ def calibrate(
     min_rotation_deg : motion pairs rotating less are not used by the relative-motion solvers.
     strict : refuse a weak or ambiguous correlation peak (:class:`TimeOffsetError`); False takes the highest
         peak anyway and reports the problem in ``quality.warnings`` (the CLI's ``--force``).
+    fixed : known translation components of X kept fixed (``--fix hand_T_eye.z=0.05``; ``refined`` only).
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if estimate_drift and method != "refined":
         raise CalibrationError("clock drift is estimated only by the 'refined' method")
+    if fixed and method != "refined":
+        raise CalibrationError("components of hand_T_eye are fixed (--fix) only by the 'refined' method")
+    fixed_map = fixed_translation_map(fixed)
     timings: dict[str, float] = {}
     warnings: list[str] = []
     origin_ns = int(hand.t_ns[0])
@@ -223,6 +235,7 @@ def calibrate(
     uncertainty = None
     drift = 0.0
     drift_ref: int | None = None
+    observability: Observability | None = None
 
     if method in CLASSIC_METHODS:
         clock = time.perf_counter()
@@ -241,7 +254,9 @@ def calibrate(
         timings["recovery"] = time.perf_counter() - clock
         clock = time.perf_counter()
         pairs = select_motion_pairs(hand_q, eye_q, t_q, min_rotation_rad=np.deg2rad(min_rotation_deg))
-        solution_13 = solve_handeye_screw(pairs, interpolated=slow_name)
+        # The refinement's information matrix judges degenerate motion (calib.observability): let it start there.
+        min_spread = 0.0 if method == "refined" else float(np.deg2rad(2.0))
+        solution_13 = solve_handeye_screw(pairs, interpolated=slow_name, min_axis_spread_rad=min_spread)
         if not solution_13.converged:
             warnings.append(f"the [13] solver stopped after {solution_13.iterations} iterations without converging")
         x = solution_13.hand_T_eye
@@ -253,7 +268,7 @@ def calibrate(
             clock = time.perf_counter()
             refinement = refine_jointly(
                 hand, eye, x, y, offset, estimate_offset=time_offset_s is None, estimate_drift=estimate_drift,
-                max_offset_change_s=_refinement_basin_s(offset_est, hand, eye),
+                max_offset_change_s=_refinement_basin_s(offset_est, hand, eye), fixed_translation_m=fixed_map,
             )  # fmt: skip
             x, y, offset = refinement.hand_T_eye, refinement.base_T_target, refinement.time_offset_s
             drift = refinement.clock_drift
@@ -265,11 +280,17 @@ def calibrate(
                 refinement.sigma_drift,
             )
             timings["refinement"] = time.perf_counter() - clock
+            if refinement.information is not None:
+                observability = analyse_observability(
+                    refinement.information, x, estimate_offset=time_offset_s is None, fixed=fixed
+                )
+                uncertainty = _honour_observability(uncertainty, observability)
 
     quality = _quality(
         hand, eye, x, y, offset, drift, refinement, origin_ns, motions_used, motion_stats, offset_est, warnings,
         timings, slow_name,
     )  # fmt: skip
+    quality = dataclasses.replace(quality, observability=observability)
     return Calibration(
         hand_T_eye=x,
         base_T_target=y,
@@ -286,6 +307,16 @@ def calibrate(
         hand=hand,
         eye=eye,
     )
+
+
+def _honour_observability(u: Uncertainty, obs: Observability) -> Uncertainty:
+    """Never report a sigma below what the information matrix allows along each hand axis (a direction the
+    motion does not determine shows as a huge sigma, not a small one); fixed components have none."""
+    trans = np.maximum(u.translation_m, obs.marginal_sigma_translation_m())
+    for f in obs.fixed:
+        trans[f.axis] = 0.0
+    rot = np.maximum(u.rotation_rad, obs.marginal_sigma_rotation_rad())
+    return dataclasses.replace(u, translation_m=trans, rotation_rad=rot)
 
 
 def _refinement_basin_s(est: TimeOffsetEstimate | None, hand: PoseStream, eye: PoseStream) -> float:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -55,6 +56,10 @@ class RefinementResult:
     inliers : (K,) samples whose scaled residual is within the Huber threshold.
     noise_rotation_rad, noise_translation_m : robust per-axis noise estimates of the slow stream.
     slow : which stream the residuals are taken on (``"eye"`` or ``"hand"``).
+    information : (n, n) inverse of the white-noise covariance of the parameters (X twist in X's eye frame
+        ``(v, omega)``, base_T_target twist, then offset and drift when estimated), Huber-weighted J^T J over the
+        residual variance; input to :mod:`calib.observability`.
+    fixed_translation_m : hand-frame translation components of X kept fixed (axis index -> metres).
     """
 
     hand_T_eye: FloatArray
@@ -77,6 +82,8 @@ class RefinementResult:
     smoothed_fast: bool
     iterations: int
     converged: bool
+    information: FloatArray | None = None
+    fixed_translation_m: Mapping[int, float] | None = None
 
 
 class _FastInterpolator:
@@ -164,6 +171,9 @@ def interpolation_gap_s(rate_hz: float) -> float:
 
 #: a fast stream noisier than this (rad, m per axis) is smoothed before it is interpolated
 SMOOTH_ABOVE_NOISE = (2e-4, 5e-5)
+#: a weak prior (one sigma: 1 m, 1 rad, 1 s in parameter units) holds directions the motion does not determine
+#: where they start instead of letting the solver wander along them; against the data's 1e8 or so it is nothing
+PRIOR_SIGMA = 1.0
 
 
 def refine_jointly(
@@ -182,6 +192,7 @@ def refine_jointly(
     max_offset_change_s: float = 0.05,
     coverage_margin_s: float = 0.01,
     jacobian: Literal["analytic", "numeric"] = "analytic",
+    fixed_translation_m: Mapping[int, float] | None = None,
 ) -> RefinementResult:
     """Refine X, base_T_target and the time offset jointly; see the module docstring.
 
@@ -201,6 +212,8 @@ def refine_jointly(
     jacobian : ``"numeric"`` uses finite differences instead of the analytic first-order Jacobian (for checks).
     smooth_fast : smooth the fast stream (:func:`smooth_poses`) before interpolating it; default: when its
         noise (:func:`stream_noise`) exceeds :data:`SMOOTH_ABOVE_NOISE`.
+    fixed_translation_m : translation components of X in the hand frame to keep at known values (axis 0-2 ->
+        metres), e.g. ``{2: 0.05}`` for a known mounting height that planar motion cannot determine.
     """
     if slow is None:
         slow = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
@@ -238,12 +251,18 @@ def refine_jointly(
     slow_rot = slow_stream.poses[index, :3, :3]
     slow_rot_t = np.swapaxes(slow_rot, 1, 2)
     slow_pos = slow_stream.poses[index, :3, 3]
-    x0 = se3.as_poses(hand_T_eye)
+    x0 = se3.as_poses(hand_T_eye).copy()
     y0 = se3.as_poses(base_T_target)
     n_par = 12 + int(estimate_offset) + int(estimate_drift)
+    fixed = dict(fixed_translation_m or {})
+    for axis, value in fixed.items():
+        x0[axis, 3] = value
+    free = _free_basis(n_par, x0[:3, :3], sorted(fixed))  # parameters = free @ q
 
     def unpack(p: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
         x = x0 @ se3.exp(p[0:6])
+        for axis, value in fixed.items():  # exact, whatever the rotation does
+            x[axis, 3] = value
         y = y0 @ se3.exp(p[6:12])
         offset = time_offset_s + (p[12] if estimate_offset else 0.0)
         drift = p[n_par - 1] if estimate_drift else 0.0
@@ -311,19 +330,30 @@ def refine_jointly(
             raise RuntimeError("model returned no Jacobian")
         return np.concatenate([jac[:, 0:3].reshape(-1, n_par) / sig_r, jac[:, 3:6].reshape(-1, n_par) / sig_t])
 
+    # The solver works on the free parameters q (p = free @ q) with the weak prior rows appended.
+    n_free = free.shape[1]
+
+    def solver_fun(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
+        return np.concatenate([scaled(free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
+
+    def solver_jac(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
+        return np.concatenate([scaled_jac(free @ q, sig_r, sig_t) @ free, np.eye(n_free) / PRIOR_SIGMA])
+
     p = np.zeros(n_par)
+    q = np.zeros(n_free)
     rot_err, pos_err, _ = model(p, False)
     sig_r, sig_t = max(mad_sigma(rot_err), 1e-6), max(mad_sigma(pos_err), 1e-7)
     nfev = 0
     success = False
     message = ""
-    jac: Any = scaled_jac if jacobian == "analytic" else "2-point"
+    jac: Any = solver_jac if jacobian == "analytic" else "2-point"
     for _ in range(2):  # fit, re-estimate the noise levels, fit again
         result = least_squares(
-            scaled, p, jac=jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
+            solver_fun, q, jac=jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
             x_scale="jac", xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=100,
         )  # fmt: skip
-        p, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
+        q, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
+        p = free @ q
         rot_err, pos_err, _ = model(p, False)
         sig_r, sig_t = max(mad_sigma(rot_err), 1e-6), max(mad_sigma(pos_err), 1e-7)
     if not success:
@@ -335,7 +365,9 @@ def refine_jointly(
             f"(more than {max_offset_change_s * 1e3:.0f} ms): the initial offset was not in its basin"
         )
     final = scaled(p, sig_r, sig_t)
-    cov = _covariance(scaled_jac(p, sig_r, sig_t), final, huber_sigmas)
+    jac_final = scaled_jac(p, sig_r, sig_t)
+    cov = free @ _covariance(jac_final @ free, final, huber_sigmas) @ free.T
+    information = _information(jac_final, final, huber_sigmas)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     k = 12
     sigma_offset = float(sd[k]) if estimate_offset else 0.0
@@ -363,7 +395,35 @@ def refine_jointly(
         smoothed_fast=bool(smooth_fast),
         iterations=nfev,
         converged=success,
+        information=information,
+        fixed_translation_m=fixed or None,
     )
+
+
+def _free_basis(n_par: int, rot_x: FloatArray, fixed_axes: list[int]) -> FloatArray:
+    """(n_par, n_free): the parameter directions left free when hand-frame translation axes of X are fixed.
+
+    X's translation parameter v lives in X's eye frame (X = X0 exp(v, omega)) and moves the hand-frame translation
+    by ``R_X v``; the free directions of v are those orthogonal to ``R_X^T e_axis`` for every fixed axis.
+    """
+    if not fixed_axes:
+        return np.eye(n_par)
+    blocked = rot_x.T[:, fixed_axes]  # (3, m) columns R_X^T e_axis
+    u, _, _ = np.linalg.svd(blocked, full_matrices=True)
+    keep = u[:, len(fixed_axes) :]  # orthonormal complement
+    basis = np.zeros((n_par, n_par - len(fixed_axes)))
+    basis[0:3, 0 : keep.shape[1]] = keep
+    basis[3:, keep.shape[1] :] = np.eye(n_par - 3)
+    return basis
+
+
+def _information(jac: FloatArray, residuals: FloatArray, huber: float) -> FloatArray:
+    """Huber-weighted ``J^T W J`` over the inliers' residual variance: the inverse white-noise covariance."""
+    weights = np.minimum(1.0, huber / np.maximum(np.abs(residuals), 1e-300))
+    jw = jac * np.sqrt(weights)[:, None]
+    dof = max(len(residuals) - jac.shape[1], 1)
+    s2 = max(float(np.sum(weights * residuals**2) / dof), 1e-300)
+    return np.asarray(jw.T @ jw / s2, dtype=np.float64)
 
 
 def _covariance(jac: FloatArray, residuals: FloatArray, huber: float) -> FloatArray:

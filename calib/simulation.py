@@ -6,6 +6,12 @@ Everything simulated in the project (test generators, benchmarks, every simulate
 The camera (eye) orbits the calibration target so that the target stays in view, rolling about its optical
 axis; the flange (hand) follows rigidly through ``hand_T_eye``. This gives rotation about many axes, which the
 hand-eye problem needs, at angular speeds of a slow, careful hand-guided capture (below about 1 rad/s).
+
+Two degenerate motions (``World(motion=...)``) model rigs whose motion leaves part of the hand-eye transform
+undetermined: ``"planar"`` (a ground robot, a drone or a SCARA arm: yaw about the base's vertical plus translation
+in the horizontal plane, so the translation of X along the common rotation axis is unobservable) and
+``"single-axis"`` (one revolute joint: rotation about one fixed line, so neither the rotation of X about that axis
+nor its translation along it is observable). For those the hand motion is defined first and the eye follows.
 """
 
 from __future__ import annotations
@@ -24,6 +30,11 @@ FloatArray = NDArray[np.float64]
 
 #: 2026-01-01T00:00:00Z: simulated streams carry realistic epoch timestamps so that float precision bugs show.
 DEFAULT_EPOCH_NS = 1_767_225_600 * NS_PER_S
+
+
+MOTIONS = ("orbit", "planar", "single-axis")
+_SINGLE_AXIS_PIVOT = (0.45, 0.05, 0.30)
+_SINGLE_AXIS_FLANGE = ((0.62, 0.12, 0.35), (2.6, 0.4, 0.3))
 
 
 def _default_hand_T_eye() -> list[list[float]]:
@@ -49,6 +60,7 @@ class World:
     tilt_rad, roll_rad : amplitudes of the orbit (tilt about two axes) and of the roll about the optical axis.
     frequencies_hz : five incommensurate frequencies driving tilt x, tilt y, roll, distance, look-at wobble.
     phases_rad : five phases (randomised per seed by :meth:`random`).
+    motion : ``"orbit"`` (default, well-conditioned), ``"planar"`` or ``"single-axis"`` (see the module docstring).
     """
 
     hand_T_eye: list[list[float]] = field(default_factory=_default_hand_T_eye)
@@ -62,6 +74,11 @@ class World:
     frequencies_hz: tuple[float, float, float, float, float] = (0.131, 0.173, 0.097, 0.059, 0.211)
     phases_rad: tuple[float, float, float, float, float] = (0.0, 1.1, 2.3, 0.7, 4.0)
     epoch_ns: int = DEFAULT_EPOCH_NS
+    motion: str = "orbit"
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTIONS:
+            raise ValueError(f"motion must be one of {', '.join(MOTIONS)}, got {self.motion!r}")
 
     @classmethod
     def random(cls, rng: np.random.Generator, **overrides: Any) -> World:
@@ -92,6 +109,7 @@ class World:
             "frequencies_hz": list(self.frequencies_hz),
             "phases_rad": list(self.phases_rad),
             "epoch_ns": self.epoch_ns,
+            "motion": self.motion,
         }
 
     @classmethod
@@ -110,10 +128,17 @@ class World:
     def target_pose(self) -> FloatArray:
         return np.array(self.base_T_target, dtype=np.float64)
 
+    def _phases(self, t_s: ArrayLike) -> FloatArray:
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        freq, phase = np.asarray(self.frequencies_hz)[:, None], np.asarray(self.phases_rad)[:, None]
+        return np.asarray(2.0 * np.pi * freq * t[None, :] + phase, dtype=np.float64)
+
     def target_T_eye(self, t_s: ArrayLike) -> FloatArray:
         """Camera pose in the target frame at world times ``t_s`` (seconds since ``epoch_ns``), (N, 4, 4)."""
+        if self.motion != "orbit":
+            return se3.inv(self.target_pose) @ self._degenerate_base_T_hand(t_s) @ self.X
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
-        w = 2.0 * np.pi * np.asarray(self.frequencies_hz)[:, None] * t[None, :] + np.asarray(self.phases_rad)[:, None]
+        w = self._phases(t)
         tilt_x = self.tilt_rad * np.sin(w[0])
         tilt_y = self.tilt_rad * np.sin(w[1])
         roll = self.roll_rad * np.sin(w[2])
@@ -132,7 +157,25 @@ class World:
 
     def base_T_hand(self, t_s: ArrayLike) -> FloatArray:
         """Flange pose in the robot base frame at world times ``t_s``, (N, 4, 4)."""
+        if self.motion != "orbit":
+            return self._degenerate_base_T_hand(t_s)
         return self.target_pose @ self.target_T_eye(t_s) @ se3.inv(self.X)
+
+    def _degenerate_base_T_hand(self, t_s: ArrayLike) -> FloatArray:
+        """Hand motion of the ``planar`` and ``single-axis`` worlds (the base's z axis is the rotation axis)."""
+        w = self._phases(t_s)
+        n = w.shape[1]
+        if self.motion == "planar":
+            # Yaw only, the body's z axis along the base's: translation of X along hand z is unobservable.
+            yaw = 2.0 * self.roll_rad * np.sin(w[2]) + self.tilt_rad * np.sin(w[0])
+            pos = np.stack([0.5 + 0.3 * np.sin(w[1]), 0.3 * np.sin(w[3]) + 0.1 * np.sin(w[4]), np.full(n, 0.3)], -1)
+            rot = Rotation.from_euler("z", yaw[:, None]).as_matrix()
+            return se3.make_poses(rot, pos)
+        # One revolute joint about the vertical line through PIVOT; the flange hangs tilted off that line.
+        angle = 2.0 * self.roll_rad * np.sin(w[2]) + self.tilt_rad * np.sin(w[0])
+        joint = se3.make_poses(Rotation.from_euler("z", angle[:, None]).as_matrix(), np.zeros((n, 3)))
+        pivot = se3.matrix_from_pos_rotvec(_SINGLE_AXIS_PIVOT, [0.0, 0.0, 0.0])
+        return pivot @ joint @ se3.inv(pivot) @ se3.matrix_from_pos_rotvec(*_SINGLE_AXIS_FLANGE)
 
 
 @dataclass(frozen=True)
@@ -170,6 +213,7 @@ def simulate_streams(
     hand_span_s: tuple[float, float] | None = None,
     eye_span_s: tuple[float, float] | None = None,
     clock_drift: float = 0.0,
+    eye_frame_drift: float = 0.0,
     start_s: float = 5.0,
 ) -> tuple[PoseStream, PoseStream, GroundTruth]:
     """Sample the world into a hand stream and an eye stream with the project's time-offset convention.
@@ -180,6 +224,11 @@ def simulate_streams(
     ``hand_span_s`` / ``eye_span_s`` are (start, stop) in seconds relative to ``start_s`` for streams that
     start and stop at different times (default: the whole ``duration_s``). Noise is eq. (17) on each pose,
     ``*_noise = (sigma_rot_rad, sigma_trans_m)``; jitter is Gaussian noise on the timestamps.
+
+    ``eye_frame_drift`` makes the eye stream's fixed frame drift like odometry or SLAM does: the measured pose is
+    ``D(t) @ target_T_eye(t)`` where ``D`` translates by ``eye_frame_drift`` times the distance the eye has
+    travelled (1e-2: 1 % of the distance) and rotates by ``eye_frame_drift`` rad per metre travelled, along and
+    about directions that turn slowly (random per ``rng``).
     """
     hs = hand_span_s or (0.0, duration_s)
     es = eye_span_s or (0.0, duration_s)
@@ -191,6 +240,8 @@ def simulate_streams(
     eye_stamp = s_eye_nominal + eye_jitter_s * rng.standard_normal(s_eye_nominal.shape)
     hand_poses = world.base_T_hand(t_hand)
     eye_poses = world.target_T_eye(t_eye_true)
+    if eye_frame_drift:
+        eye_poses = drift_fixed_frame(eye_poses, eye_frame_drift, rng)
     if hand_noise[0] > 0 or hand_noise[1] > 0:
         hand_poses = perturb_poses(hand_poses, hand_noise[0], hand_noise[1], rng)
     if eye_noise[0] > 0 or eye_noise[1] > 0:
@@ -199,6 +250,26 @@ def simulate_streams(
     eye = _stream(world, eye_stamp, eye_poses, "sim-eye")
     truth = GroundTruth(world.X, world.target_pose, time_offset_s, clock_drift)
     return hand, eye, truth
+
+
+def drift_fixed_frame(poses: FloatArray, drift_per_m: float, rng: np.random.Generator) -> FloatArray:
+    """``D_k @ poses[k]``: a fixed frame that drifts by ``drift_per_m`` (m and rad) per metre travelled.
+
+    The drift accumulates along the path: each step adds ``drift_per_m * step_length`` of translation and rotation
+    along unit directions that wander slowly (a random walk on the sphere, about 1 rad per 10 m).
+    """
+    pos = poses[:, :3, 3]
+    step = np.concatenate([[0.0], np.linalg.norm(np.diff(pos, axis=0), axis=1)])
+
+    def wandering_directions() -> FloatArray:
+        start = rng.standard_normal(3)
+        kicks = rng.standard_normal((len(step), 3)) * np.sqrt(0.1 * step)[:, None]
+        d = start / np.linalg.norm(start) + np.cumsum(kicks, axis=0)
+        return np.asarray(d / np.linalg.norm(d, axis=1, keepdims=True), dtype=np.float64)
+
+    trans = np.cumsum(drift_per_m * step[:, None] * wandering_directions(), axis=0)
+    rotvec = np.cumsum(drift_per_m * step[:, None] * wandering_directions(), axis=0)
+    return np.asarray(se3.matrix_from_pos_rotvec(trans, rotvec) @ poses, dtype=np.float64)
 
 
 def _stream(world: World, stamp_s: FloatArray, poses: FloatArray, name: str) -> PoseStream:

@@ -150,11 +150,13 @@ def calibrate_recording(
     recover: bool = False,
     processes: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    **calibrate_options: Any,
 ) -> RecordingCalibration:
     """Calibrate hand_T_eye and the time offset from a station recording (see the module docstring).
 
     ``progress(stage, done, total)`` is called during detection (stage ``"detect"``, and ``"intrinsics"`` when
-    the camera is calibrated from the recording).
+    the camera is calibrated from the recording). ``calibrate_options`` go to :func:`calib.pipeline.calibrate`
+    (``fixed`` components, pose conventions).
     """
     timings: dict[str, float] = {}
     p = Path(path)
@@ -195,7 +197,10 @@ def calibrate_recording(
     eye = detections.to_stream(eye_topic)
     clock = time.perf_counter()
     try:
-        cal = calibrate(hand, eye, method, max_offset_s=max_offset_s, estimate_drift=estimate_drift, strict=strict)
+        cal = calibrate(
+            hand, eye, method, max_offset_s=max_offset_s, estimate_drift=estimate_drift, strict=strict,
+            **calibrate_options,
+        )  # fmt: skip
     except CalibrationError as exc:
         if problems:  # the detection problem is the cause to report
             raise CalibrationError(f"{'; '.join(problems)}; the calibration failed: {exc}") from exc
@@ -203,6 +208,7 @@ def calibrate_recording(
     timings["calibration"] = time.perf_counter() - clock
     problems += _motion_problems(cal, hand)
     problems += [w for w in cal.quality.warnings if "correlation" in w]
+    problems += cal.quality.problems()
     clock = time.perf_counter()
     prediction, reprojection = _validate(cal, hand, eye, detections, intr)
     timings["validation"] = time.perf_counter() - clock

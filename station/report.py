@@ -306,7 +306,7 @@ def _checks(
     reprojection: ReprojectionValidation | None,
 ) -> list[str]:
     """The calibration's warnings plus the report's own threshold checks."""
-    out = list(cal.quality.warnings)
+    out = list(cal.quality.warnings) + cal.quality.problems()
     est = cal.offset_estimate
     if est is not None and est.peak < MIN_PEAK:
         out.append(f"the time-offset correlation peak is only {est.peak:.2f} (want >= {MIN_PEAK}): check the offset")
@@ -420,6 +420,8 @@ def _result_rows(cal: Calibration) -> list[tuple[str, str]]:
     detail = cal.quality.motion_stats.get("summary")
     rows.append(("motions used", f"{cal.quality.motions_used}" + (f" ({detail})" if detail else "")))
     rows.append(("rotation axis spread", f"{cal.quality.rotation_axis_spread_deg:.1f} deg"))
+    if cal.quality.observability is not None:
+        rows.append(("observability (one-sigma)", "; ".join(cal.quality.observability.items())))
     if cal.refinement is not None:
         r = cal.refinement
         rows.append((

@@ -67,6 +67,8 @@ def format_calibration(cal: Calibration) -> str:
     detail = q.motion_stats.get("summary")
     lines.append(f"motions used {q.motions_used}" + (f"  ({detail})" if detail else ""))
     lines.append(f"rotation axes spread {q.rotation_axis_spread_deg:.1f} deg")
+    if q.observability is not None:
+        lines += q.observability.describe()
     for w in q.warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines)

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from station import calib_options
+
 if TYPE_CHECKING:
     from station.calibrate_recording import RecordingCalibration
 
@@ -37,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="give the result even when it is unreliable")
     parser.add_argument("--hand-frame", default="tool0", help="hand frame name in the exports (default tool0)")
     parser.add_argument("--eye-frame", default="camera_optical_frame", help="eye frame name in the exports")
+    calib_options.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         recover=args.recover,
         processes=args.processes,
         progress=ProgressLine(),
+        **calib_options.calibrate_kwargs(args),
     )
     return present(result, args.out, args.report, args.exports, args.force, args.hand_frame, args.eye_frame)
 

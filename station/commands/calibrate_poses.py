@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
+
+from station import calib_options
+
+EXIT_UNRELIABLE = 3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,6 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--drift", action="store_true", help="also estimate a linear clock drift (refined only)")
     parser.add_argument("--min-rotation", type=float, default=2.0, metavar="DEG", help="smallest motion used")
     parser.add_argument("--out", type=Path, help="write the result as JSON here")
+    parser.add_argument("--force", action="store_true", help="write the result even when it is unreliable")
+    calib_options.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,8 +54,15 @@ def run(args: argparse.Namespace) -> int:
         time_offset_s=args.time_offset,
         estimate_drift=args.drift,
         min_rotation_deg=args.min_rotation,
+        **calib_options.calibrate_kwargs(args),
     )
     print(format_calibration(cal))
+    problems = cal.quality.problems()
+    for problem in problems:
+        print(f"UNRELIABLE: {problem}", file=sys.stderr)
+    if problems and not args.force:
+        print("refusing the result (it would be written with --force)", file=sys.stderr)
+        return EXIT_UNRELIABLE
     if args.out is not None:
         doc = cal.to_dict()
         doc["inputs"]["hand"]["file"] = str(args.hand_file)

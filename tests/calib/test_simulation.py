@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from calib import se3
 from calib.simulation import World, perturb_poses, simulate_streams
 
 
-def test_loop_closes() -> None:
-    w = World.random(np.random.default_rng(0))
+@pytest.mark.parametrize("motion", ["orbit", "planar", "single-axis"])
+def test_loop_closes(motion: str) -> None:
+    w = World.random(np.random.default_rng(0), motion=motion)
     t = np.linspace(0, 30, 50)
     lhs = w.base_T_hand(t) @ w.X
     rhs = w.target_pose @ w.target_T_eye(t)
@@ -48,3 +50,18 @@ def test_camera_keeps_the_target_in_front() -> None:
     centre = eye_T_target[:, :3, :3] @ np.asarray(w.target_center) + eye_T_target[:, :3, 3]
     assert np.all(centre[:, 2] > 0.3)  # in front of the camera
     assert np.all(np.hypot(centre[:, 0], centre[:, 1]) / centre[:, 2] < 0.2)  # near the optical axis
+
+
+def test_degenerate_motions_rotate_about_one_axis_direction() -> None:
+    for motion in ("planar", "single-axis"):
+        w = World.random(np.random.default_rng(3), motion=motion)
+        h = w.base_T_hand(np.linspace(0, 30, 300))
+        rv = se3.rotvec_from_matrix(np.swapaxes(h[:-1, :3, :3], 1, 2) @ h[1:, :3, :3])
+        eig = np.abs(np.linalg.eigvalsh(rv.T @ rv))
+        assert eig[-1] > 0.1 and max(eig[0], eig[1]) < 1e-12 * eig[-1], motion  # one axis in the hand frame
+    # Planar: the hand translates in the horizontal plane only; the single joint: on a circle about its line.
+    planar = World(motion="planar").base_T_hand(np.linspace(0, 30, 300))
+    assert np.ptp(planar[:, 2, 3]) < 1e-12 and np.ptp(planar[:, 0, 3]) > 0.2
+    with pytest.raises(ValueError, match="motion"):
+        World(motion="zigzag")
+    assert World.from_params(World(motion="planar").to_params()).motion == "planar"

@@ -80,3 +80,27 @@ def test_console_entry_point_runs(pose_files) -> None:  # type: ignore[no-untype
     assert proc.returncode == 1
     assert proc.stderr.strip().startswith("station calibrate-poses: error:")
     assert "Traceback" not in proc.stderr
+
+
+def test_planar_motion_refused_with_the_numbers_unless_fixed_or_forced(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(23)
+    world = World.random(rng, motion="planar")
+    hand, eye, truth = simulate_streams(world, rng, duration_s=20, time_offset_s=0.02)
+    write_pose_file(tmp_path / "hand.csv", hand, "csv")
+    write_pose_file(tmp_path / "eye.csv", eye, "csv")
+    files = [str(tmp_path / "hand.csv"), str(tmp_path / "eye.csv")]
+    out = tmp_path / "r.json"
+    assert main(["calibrate-poses", *files, "--out", str(out)]) == 3
+    captured = capsys.readouterr()
+    assert "translation of hand_T_eye along hand-frame" in captured.err and "--fix hand_T_eye.z=" in captured.err
+    assert "observability" in captured.out
+    assert not out.exists()
+    z = truth.hand_T_eye[2, 3]
+    assert main(["calibrate-poses", *files, "--out", str(out), "--fix", f"hand_T_eye.z={z}"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["hand_T_eye"][2][3] == pytest.approx(z)
+    assert doc["quality"]["observability"]["problems"] == []
+    assert main(["calibrate-poses", *files, "--out", str(out), "--force"]) == 0
+    assert json.loads(out.read_text())["quality"]["observability"]["translation_mm"]["unconstrained"]
+    assert main(["calibrate-poses", *files, "--fix", "hand_T_eye.w=1"]) == 1
+    assert "cannot read --fix" in capsys.readouterr().err
