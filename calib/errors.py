@@ -29,3 +29,12 @@ class NotConvergedError(CalibrationError):
 
 class DetectionError(CalibrationError):
     """The calibration target cannot be used: bad board description, no usable detections, or poor intrinsics."""
+
+
+class ConventionError(CalibrationError):
+    """The streams fit a rigid hand-eye transform only in other pose conventions; the message names the flags.
+
+    A refusal like an unreliable result: the CLI exits with :attr:`exit_code` 3.
+    """
+
+    exit_code = 3

@@ -16,8 +16,10 @@ The classic OpenCV solvers (``tsai``, ``park``, ...) run on the same synchronise
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,7 +28,18 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.classic import CLASSIC_METHODS, solve_classic
-from calib.errors import CalibrationError, InsufficientMotionError
+from calib.convention import (
+    SUSPICIOUS_RATIO,
+    ConventionCheck,
+    ConventionError,
+    ConventionFit,
+    apply_convention,
+    check_convention,
+    expected_residual,
+    flags_text,
+    per_axis_from_norms,
+)
+from calib.errors import CalibrationError, InsufficientMotionError, NotConvergedError
 from calib.handeye import estimate_base_T_target, solve_handeye_screw
 from calib.observability import FixedComponent, Observability, analyse_observability, fixed_translation_map
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
@@ -79,10 +92,12 @@ class Quality:
     warnings: tuple[str, ...]
     elapsed_s: dict[str, float] = field(default_factory=dict)
     observability: Observability | None = None
+    convention: ConventionCheck | None = None
 
     def problems(self) -> list[str]:
         """Reasons to refuse the result (exit 3 in the CLI unless forced), each with its numbers."""
-        return [] if self.observability is None else self.observability.problems()
+        out = [] if self.convention is None else self.convention.problems()
+        return out + ([] if self.observability is None else self.observability.problems())
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready digest."""
@@ -100,6 +115,7 @@ class Quality:
             "warnings": list(self.warnings),
             "elapsed_s": {k: round(v, 4) for k, v in self.elapsed_s.items()},
             **({} if self.observability is None else {"observability": self.observability.summary()}),
+            **({} if self.convention is None else {"convention": self.convention.summary()}),
         }
 
 
@@ -170,8 +186,136 @@ def calibrate(
     min_rotation_deg: float = 2.0,
     strict: bool = True,
     fixed: tuple[FixedComponent, ...] = (),
+    invert_hand: bool = False,
+    invert_eye: bool = False,
+    auto_convention: bool = False,
+    check_convention: bool = True,
 ) -> Calibration:
     """Calibrate hand_T_eye and the time offset from two free-running pose streams.
+
+    The parameters up to ``fixed`` are those of :func:`calibrate_streams`. Then the pose conventions
+    (:mod:`calib.convention`): ``invert_hand`` / ``invert_eye`` invert the stream first (files holding
+    ``hand_T_base`` / ``eye_T_target``); ``check_convention`` looks for another convention when no rigid X fits
+    (or when the roles of X and base_T_target look swapped); what it finds is refused (:class:`ConventionError`
+    when nothing could be calibrated, else a problem in ``quality.convention``) unless ``auto_convention``, which
+    recalibrates with the convention found and warns.
+    """
+    run = functools.partial(
+        calibrate_streams, method=method, max_offset_s=max_offset_s, time_offset_s=time_offset_s,
+        estimate_drift=estimate_drift, min_rotation_deg=min_rotation_deg, strict=strict, fixed=fixed,
+    )  # fmt: skip
+    given = (invert_hand, invert_eye)
+    hand_c, eye_c = apply_convention(hand, eye, *given)
+
+    def early_check(hand_q: FloatArray, eye_q: FloatArray, x: FloatArray, y: FloatArray) -> None:
+        """On CHESS's start: stop before the refinement when no rigid X fits and another convention does."""
+        step = max(1, len(hand_q) // 1000)
+        h, e = hand_q[::step], eye_q[::step]
+        pred = se3.inv(y) @ h @ x
+        lever = float(np.linalg.norm(x[:3, 3]))
+        noise = expected_residual(hand_c.poses, eye_c.poses, lever)
+        start = ConventionFit(
+            given[0], given[1], per_axis_from_norms(se3.rotation_error_rad(e, pred)),
+            per_axis_from_norms(se3.translation_error(e, pred)), noise[0], noise[1], lever,
+            float(np.linalg.norm(y[:3, 3])),
+        )  # fmt: skip
+        if start.ratio > SUSPICIOUS_RATIO:
+            found = _check_alternatives(hand_c, eye_c, given, hand_at=h, eye_at=e, result=start)
+            if found.suggested is not None and found.fits:
+                raise _ConventionFound(found)
+
+    failure: CalibrationError | None = None
+    early: ConventionCheck | None = None
+    try:
+        cal: Calibration | None = run(hand_c, eye_c, on_initial_solution=early_check if check_convention else None)
+    except (InsufficientMotionError, NotConvergedError) as exc:
+        if not check_convention:
+            raise
+        cal, failure = None, exc
+    except _ConventionFound as found:
+        cal, early = None, found.check
+    if not check_convention and cal is not None:
+        return cal
+    clock = time.perf_counter()
+    check = early or _check_convention(hand_c, eye_c, given, cal, time_offset_s, max_offset_s)
+    log.debug("convention check %.3f s: %s", time.perf_counter() - clock, check.reason)
+    if check.suggested is not None and auto_convention:
+        adopted = run(*apply_convention(hand, eye, *check.suggested))
+        note = f"pose convention: used {flags_text(*check.suggested)}, because {check.reason}"
+        q = dataclasses.replace(
+            adopted.quality,
+            convention=dataclasses.replace(check, adopted=True),
+            warnings=(*adopted.quality.warnings, note),
+        )
+        return dataclasses.replace(adopted, quality=q)
+    if cal is None:
+        if check.suggested is not None:
+            raise ConventionError(check.problems()[0]) from failure
+        if failure is None:  # pragma: no cover - early_check raises only with a suggestion
+            raise CalibrationError(check.reason)
+        raise failure
+    return dataclasses.replace(cal, quality=dataclasses.replace(cal.quality, convention=check))
+
+
+_check_alternatives = check_convention  # the name ``check_convention`` is a flag inside calibrate()
+
+
+class _ConventionFound(Exception):
+    """Raised from CHESS's start to skip the refinement when another convention fits (not a user error)."""
+
+    def __init__(self, check: ConventionCheck) -> None:
+        super().__init__(check.reason)
+        self.check = check
+
+
+def _check_convention(
+    hand: PoseStream,
+    eye: PoseStream,
+    given: tuple[bool, bool],
+    cal: Calibration | None,
+    time_offset_s: float | None,
+    max_offset_s: float | None,
+) -> ConventionCheck:
+    """:func:`calib.convention.check_convention` on the streams as used, with ``cal``'s own fit (None: failed)."""
+    result = None
+    if cal is not None:
+        lever = float(np.linalg.norm(cal.hand_T_eye[:3, 3]))
+        noise = expected_residual(hand.poses, eye.poses, lever)
+        result = ConventionFit(
+            given[0], given[1], per_axis_from_norms(cal.quality.rotation_residual_rad),
+            per_axis_from_norms(cal.quality.translation_residual_m), noise[0], noise[1], lever,
+            float(np.linalg.norm(cal.base_T_target[:3, 3])),
+        )  # fmt: skip
+        # The cross-correlation's offset: a refinement in the wrong convention may have dragged its own.
+        offset = cal.time_offset_s if cal.offset_estimate is None else float(cal.offset_estimate.offset_s)
+    elif time_offset_s is not None:
+        offset = time_offset_s
+    else:  # the offset does not depend on the conventions (screw invariants are inversion-invariant)
+        if max_offset_s is None:
+            max_offset_s = min(DEFAULT_MAX_OFFSET_S, 0.5 * min(hand.duration_s, eye.duration_s))
+        est = estimate_time_offset(hand, eye, max_offset_s=max_offset_s, min_peak=0.0, max_ambiguity=float("inf"))
+        offset = float(est.offset_s)
+    origin_ns = int(hand.t_ns[0])
+    slow_name = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
+    hand_at, eye_at, _ = synchronised_samples(hand, eye.shifted(int(round(offset * NS_PER_S))), origin_ns, slow_name)
+    step = max(1, len(hand_at) // 1000)
+    return check_convention(hand, eye, given, hand_at=hand_at[::step], eye_at=eye_at[::step], result=result)
+
+
+def calibrate_streams(
+    hand: PoseStream,
+    eye: PoseStream,
+    method: str = DEFAULT_METHOD,
+    *,
+    max_offset_s: float | None = None,
+    time_offset_s: float | None = None,
+    estimate_drift: bool = False,
+    min_rotation_deg: float = 2.0,
+    strict: bool = True,
+    fixed: tuple[FixedComponent, ...] = (),
+    on_initial_solution: Callable[[FloatArray, FloatArray, FloatArray, FloatArray], None] | None = None,
+) -> Calibration:
+    """Calibrate hand_T_eye and the time offset from two free-running pose streams, in the conventions given.
 
     Parameters
     ----------
@@ -186,6 +330,8 @@ def calibrate(
     strict : refuse a weak or ambiguous correlation peak (:class:`TimeOffsetError`); False takes the highest
         peak anyway and reports the problem in ``quality.warnings`` (the CLI's ``--force``).
     fixed : known translation components of X kept fixed (``--fix hand_T_eye.z=0.05``; ``refined`` only).
+    on_initial_solution : called with the synchronised ``base_T_hands``, ``target_T_eyes`` and CHESS's X and
+        base_T_target before the refinement (the convention check stops early from there).
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -261,6 +407,8 @@ def calibrate(
             warnings.append(f"the [13] solver stopped after {solution_13.iterations} iterations without converging")
         x = solution_13.hand_T_eye
         y = estimate_base_T_target(hand_q, eye_q, x)
+        if on_initial_solution is not None:
+            on_initial_solution(hand_q, eye_q, x, y)
         motions_used = len(pairs.A)
         motion_stats = _stats_dict(pairs.stats)
         timings["solve"] = time.perf_counter() - clock

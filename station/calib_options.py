@@ -19,6 +19,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="keep a known translation component of hand_T_eye (hand frame, metres) fixed, e.g. "
         "hand_T_eye.z=0.05 for a known mounting height that planar motion cannot determine (repeatable)",
     )
+    parser.add_argument(
+        "--invert-hand", action="store_true", help="the hand poses are hand_T_base (inverse convention): invert them"
+    )
+    parser.add_argument(
+        "--invert-eye",
+        action="store_true",
+        help="the eye poses are eye_T_target (inverse convention, as solvePnP returns): invert them",
+    )
+    parser.add_argument(
+        "--auto-convention",
+        action="store_true",
+        help="when another pose convention fits clearly better, use it (with a warning) instead of refusing",
+    )
 
 
 def calibrate_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -31,4 +44,9 @@ def calibrate_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(str(exc)) from None
     if fixed and args.method != "refined":
         raise ConfigError(f"--fix needs --method refined (got {args.method})")
-    return {"fixed": fixed}
+    return {
+        "fixed": fixed,
+        "invert_hand": args.invert_hand,
+        "invert_eye": args.invert_eye,
+        "auto_convention": args.auto_convention,
+    }

@@ -74,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(_load(args.command).run(args) or 0)
     except USER_ERRORS as exc:
         print(f"station {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+        return int(getattr(exc, "exit_code", 1))  # 3 for a refusal such as ConventionError
     except KeyboardInterrupt:
         print(f"station {args.command}: interrupted", file=sys.stderr)
         return 130

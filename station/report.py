@@ -422,6 +422,8 @@ def _result_rows(cal: Calibration) -> list[tuple[str, str]]:
     rows.append(("rotation axis spread", f"{cal.quality.rotation_axis_spread_deg:.1f} deg"))
     if cal.quality.observability is not None:
         rows.append(("observability (one-sigma)", "; ".join(cal.quality.observability.items())))
+    if cal.quality.convention is not None:
+        rows.append(("pose convention", "; ".join(cal.quality.convention.items())))
     if cal.refinement is not None:
         r = cal.refinement
         rows.append((

@@ -69,6 +69,8 @@ def format_calibration(cal: Calibration) -> str:
     lines.append(f"rotation axes spread {q.rotation_axis_spread_deg:.1f} deg")
     if q.observability is not None:
         lines += q.observability.describe()
+    if q.convention is not None:
+        lines += q.convention.describe()
     for w in q.warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines)

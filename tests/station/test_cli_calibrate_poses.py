@@ -104,3 +104,25 @@ def test_planar_motion_refused_with_the_numbers_unless_fixed_or_forced(tmp_path,
     assert json.loads(out.read_text())["quality"]["observability"]["translation_mm"]["unconstrained"]
     assert main(["calibrate-poses", *files, "--fix", "hand_T_eye.w=1"]) == 1
     assert "cannot read --fix" in capsys.readouterr().err
+
+
+def test_inverted_eye_file_refused_with_the_flag_to_use(pose_files, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from calib.posefile import read_pose_file
+    from calib.streams import PoseStream
+
+    hand, eye, _, x_true = pose_files
+    stream = read_pose_file(eye).stream
+    inverted = tmp_path / "eye_T_target.csv"
+    write_pose_file(inverted, PoseStream(stream.t_ns, se3.inv(stream.poses), "eye"), "csv")
+    out = tmp_path / "r.json"
+    assert main(["calibrate-poses", str(hand), str(inverted), "--out", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert "rerun with --invert-eye" in err and "own noise" in err
+    assert not out.exists()
+    assert main(["calibrate-poses", str(hand), str(inverted), "--invert-eye", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["quality"]["convention"]["given"] == {"invert_hand": False, "invert_eye": True}
+    assert se3.rotation_error_rad(np.array(doc["hand_T_eye"]), x_true) < np.deg2rad(0.1)
+    assert main(["calibrate-poses", str(hand), str(inverted), "--auto-convention", "--out", str(out)]) == 0
+    assert "USED: --invert-eye" in capsys.readouterr().out
+    assert json.loads(out.read_text())["quality"]["convention"]["adopted"] is True

@@ -1,0 +1,319 @@
+"""Pose conventions of the input streams: each may be given as meant (``base_T_hand``, ``target_T_eye``) or
+inverted (``hand_T_base``, ``eye_T_target``, as ``solvePnP`` returns and as many users' files hold).
+
+Inverting a stream does not change its screw invariants (a screw and its inverse have the same angle and pitch),
+so the time offset is found whatever the conventions; what breaks is the rigid loop. Two facts decide:
+
+* **Fit.** With one stream inverted no rigid ``X`` explains the data: the residuals are far above the streams'
+  own noise, measured from the streams themselves (the high-frequency part: third differences, which smooth motion
+  does not reach). Only then (cheap: nothing runs on good data) the other conventions are fitted on the
+  synchronised samples (OpenCV's Park on a well-spread subset, then the absolute residuals).
+* **Which of a pair.** The four conventions form two pairs that fit *equally well*: inverting both streams turns
+  ``inv(Y) H X = E`` into ``inv(X) inv(H) Y = inv(E)``, a perfect fit with the roles of ``hand_T_eye`` and
+  ``base_T_target`` swapped (the drone flights whose "hand-eye transform" came out 1-2 m long). Within a pair the
+  one whose ``hand_T_eye`` is the shorter is taken: a result with ``|t_X|`` over :data:`SWAP_MIN_M` and
+  :data:`SWAP_RATIO` times ``|t_Y|`` is what swapped roles produce, and is refused with the flags that swap back.
+
+The check reports the flags to use (relative to the files as read); :func:`calib.pipeline.calibrate` refuses
+(:class:`ConventionError`, or a quality problem when a result was computed) or, with ``auto_convention``, uses
+them and warns.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from calib import se3
+from calib.classic import solve_classic
+from calib.errors import CalibrationError, ConventionError
+from calib.stats import mad_sigma
+from calib.streams import PoseStream
+
+__all__ = ["ConventionError", "check_convention"]
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+
+#: residuals above this many times the streams' own noise are suspicious (the real ETH sets are at 1.3-1.5)
+SUSPICIOUS_RATIO = 5.0
+#: another convention is taken only when its residual-over-noise is this many times smaller
+CLEARLY_BETTER = 4.0
+#: a hand_T_eye longer than this and SWAP_RATIO times base_T_target looks like swapped roles
+SWAP_MIN_M = 0.25
+SWAP_RATIO = 2.0
+#: noise floors (per axis) so that noise-free simulations do not divide by zero
+_NOISE_FLOOR = (5e-5, 5e-6)
+#: the median of |v| for v ~ N(0, s^2 I_3) is 1.5382 s
+_MEDIAN_CHI3 = 1.5382
+
+
+def flags_text(invert_hand: bool, invert_eye: bool) -> str:
+    """The command-line flags for a convention (``"the files as given"`` for none)."""
+    flags = [f for f, on in (("--invert-hand", invert_hand), ("--invert-eye", invert_eye)) if on]
+    return " ".join(flags) if flags else "the files as given (no --invert-hand / --invert-eye)"
+
+
+def invert_stream(stream: PoseStream, flag: str) -> PoseStream:
+    """The stream with every pose inverted (``fixed_T_moving`` <-> ``moving_T_fixed``), noting why."""
+    return PoseStream(stream.t_ns, se3.inv(stream.poses), stream.name, (*stream.notes, f"inverted ({flag})"))
+
+
+def apply_convention(
+    hand: PoseStream, eye: PoseStream, invert_hand: bool, invert_eye: bool
+) -> tuple[PoseStream, PoseStream]:
+    return (
+        invert_stream(hand, "--invert-hand") if invert_hand else hand,
+        invert_stream(eye, "--invert-eye") if invert_eye else eye,
+    )
+
+
+def high_frequency_noise(poses: FloatArray) -> tuple[float, float]:
+    """Per-axis white noise of a pose stream (rad, m) from its third differences (std ``sqrt(20) s``).
+
+    Third differences cancel motion up to constant acceleration, so what remains at camera and robot rates is the
+    measurement noise; the MAD ignores outliers.
+    """
+    p = np.asarray(poses, dtype=np.float64)
+    if len(p) < 5:
+        return float("nan"), float("nan")
+    steps = se3.rotvec_from_matrix(np.swapaxes(p[:-1, :3, :3], 1, 2) @ p[1:, :3, :3])
+    d3_rot = steps[2:] - 2.0 * steps[1:-1] + steps[:-2]
+    x = p[:, :3, 3]
+    d3_pos = x[3:] - 3.0 * x[2:-1] + 3.0 * x[1:-2] - x[:-3]
+    return mad_sigma(d3_rot) / np.sqrt(20.0), mad_sigma(d3_pos) / np.sqrt(20.0)
+
+
+def expected_residual(hand_poses: FloatArray, eye_poses: FloatArray, lever_m: float) -> tuple[float, float]:
+    """Per-axis residual a rigid fit should reach given the streams' own noise (rad, m): both streams' noise,
+    and the hand's rotation noise on the lever arm ``lever_m = |t_X|``."""
+    hr, ht = high_frequency_noise(hand_poses)
+    er, et = high_frequency_noise(eye_poses)
+    lever = float(lever_m)
+    rot = max(float(np.hypot(hr, er)), _NOISE_FLOOR[0])
+    trans = max(float(np.sqrt(ht**2 + et**2 + (hr * lever) ** 2)), _NOISE_FLOOR[1])
+    return rot, trans
+
+
+def per_axis_from_norms(norms: FloatArray) -> float:
+    """Robust per-axis sigma from the magnitudes of 3-D residuals."""
+    return float(np.median(np.asarray(norms))) / _MEDIAN_CHI3 if len(norms) else float("nan")
+
+
+@dataclass(frozen=True)
+class ConventionFit:
+    """How one convention (flags relative to the files) fits: residual and expected noise per axis."""
+
+    invert_hand: bool
+    invert_eye: bool
+    residual_rotation_rad: float
+    residual_translation_m: float
+    noise_rotation_rad: float
+    noise_translation_m: float
+    hand_eye_m: float  # |t| of the fitted hand_T_eye
+    target_m: float  # |t| of the fitted base_T_target
+
+    @property
+    def ratio(self) -> float:
+        """Residual over expected noise (the worse of rotation and translation)."""
+        return max(
+            self.residual_rotation_rad / self.noise_rotation_rad,
+            self.residual_translation_m / self.noise_translation_m,
+        )
+
+    @property
+    def flags(self) -> str:
+        return flags_text(self.invert_hand, self.invert_eye)
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "invert_hand": self.invert_hand,
+            "invert_eye": self.invert_eye,
+            "residual_rotation_deg": round(float(np.rad2deg(self.residual_rotation_rad)), 5),
+            "residual_translation_mm": round(self.residual_translation_m * 1e3, 4),
+            "noise_rotation_deg": round(float(np.rad2deg(self.noise_rotation_rad)), 5),
+            "noise_translation_mm": round(self.noise_translation_m * 1e3, 4),
+            "residual_over_noise": round(self.ratio, 2),
+            "hand_T_eye_length_m": round(self.hand_eye_m, 4),
+            "base_T_target_length_m": round(self.target_m, 4),
+        }
+
+
+@dataclass(frozen=True)
+class ConventionCheck:
+    """Result of :func:`check_convention` (``quality.convention``).
+
+    ``given`` is the convention used (the user's flags), ``result`` its fit; ``fits`` the alternatives fitted
+    (empty when the residuals were not suspicious); ``suggested`` the flags to use instead, or None;
+    ``adopted`` whether the calibration was recomputed with them (``auto_convention``).
+    """
+
+    given: tuple[bool, bool]
+    result: ConventionFit | None
+    fits: tuple[ConventionFit, ...]
+    suggested: tuple[bool, bool] | None
+    reason: str
+    adopted: bool = False
+
+    @property
+    def checked(self) -> bool:
+        return bool(self.fits)
+
+    def problems(self) -> list[str]:
+        if self.suggested is None or self.adopted:
+            return []
+        return [
+            f"pose convention: {self.reason}; rerun with {flags_text(*self.suggested)} (or --auto-convention to use it)"
+        ]
+
+    def items(self) -> list[str]:
+        """Short statements: the fit as used, the alternatives when fitted, the suggestion."""
+        used = flags_text(*self.given)
+        if self.result is None:
+            out = [f"{used}: no rigid fit"]
+        else:
+            out = [f"{used}: residual {self.result.ratio:.1f} x the streams' own noise"]
+        if self.checked:
+            out.append("other conventions: " + ", ".join(f"{f.flags}: {f.ratio:.1f} x" for f in self.fits))
+        if self.suggested is not None:
+            verb = "USED" if self.adopted else "suggested"
+            out.append(f"{verb}: {flags_text(*self.suggested)} ({self.reason})")
+        return out
+
+    def describe(self) -> list[str]:
+        """Console lines."""
+        return [f"{'convention' if i == 0 else '':<13}  {item}" for i, item in enumerate(self.items())]
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "given": {"invert_hand": self.given[0], "invert_eye": self.given[1]},
+            "fit": None if self.result is None else self.result.summary(),
+            "checked_alternatives": [f.summary() for f in self.fits],
+            "suggested": None
+            if self.suggested is None
+            else {
+                "invert_hand": self.suggested[0],
+                "invert_eye": self.suggested[1],
+                "flags": flags_text(*self.suggested),
+            },
+            "adopted": self.adopted,
+            "reason": self.reason,
+            "thresholds": {
+                "suspicious_residual_over_noise": SUSPICIOUS_RATIO,
+                "clearly_better_factor": CLEARLY_BETTER,
+                "swap_min_m": SWAP_MIN_M,
+                "swap_ratio": SWAP_RATIO,
+            },
+        }
+
+
+def quick_fit(
+    base_T_hands: FloatArray,
+    target_T_eyes: FloatArray,
+    flags: tuple[bool, bool],
+    hand_stream: FloatArray,
+    eye_stream: FloatArray,
+) -> ConventionFit | None:
+    """Rigid fit of synchronised poses (already in the convention ``flags``): Park on a well-spread subset,
+    base_T_target by the chordal mean, per-axis residuals over all samples, against the expected noise of the
+    whole streams (``hand_stream``, ``eye_stream``, same convention). None when OpenCV cannot solve."""
+    try:
+        sol = solve_classic(base_T_hands, target_T_eyes, "park", max_poses=40)
+    except CalibrationError as exc:
+        log.debug("convention %s: no fit (%s)", flags, exc)
+        return None
+    noise = expected_residual(hand_stream, eye_stream, float(np.linalg.norm(sol.hand_T_eye[:3, 3])))
+    x, y = _polish(base_T_hands, target_T_eyes, sol.hand_T_eye, sol.base_T_target, noise)
+    pred = se3.inv(y) @ base_T_hands @ x
+    rot = per_axis_from_norms(se3.rotation_error_rad(target_T_eyes, pred))
+    trans = per_axis_from_norms(se3.translation_error(target_T_eyes, pred))
+    noise = expected_residual(hand_stream, eye_stream, float(np.linalg.norm(x[:3, 3])))
+    return ConventionFit(
+        flags[0], flags[1], rot, trans, noise[0], noise[1],
+        float(np.linalg.norm(x[:3, 3])), float(np.linalg.norm(y[:3, 3])),
+    )  # fmt: skip
+
+
+def _polish(
+    hands: FloatArray, eyes: FloatArray, x0: FloatArray, y0: FloatArray, noise: tuple[float, float]
+) -> tuple[FloatArray, FloatArray]:
+    """A few robust Gauss-Newton steps on the absolute residual ``inv(Y) H X`` vs ``E`` from Park's answer (which
+    minimises a relative-motion criterion), so that every convention is judged by the same residual."""
+    step = max(1, len(hands) // 150)
+    h, e = hands[::step], eyes[::step]
+    e_rot_t = np.swapaxes(e[:, :3, :3], 1, 2)
+
+    def residual(p: FloatArray) -> FloatArray:
+        x = x0 @ se3.exp(p[:6])
+        y = y0 @ se3.exp(p[6:])
+        pred = se3.inv(y) @ h @ x
+        rot = se3.rotvec_from_matrix(e_rot_t @ pred[:, :3, :3]) / noise[0]
+        return np.concatenate([rot.ravel(), ((pred[:, :3, 3] - e[:, :3, 3]) / noise[1]).ravel()])
+
+    res = least_squares(
+        residual, np.zeros(12), loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=15, tr_solver="lsmr"
+    )
+    return x0 @ se3.exp(res.x[:6]), y0 @ se3.exp(res.x[6:])
+
+
+def check_convention(
+    hand: PoseStream,
+    eye: PoseStream,
+    given: tuple[bool, bool],
+    *,
+    hand_at: FloatArray,
+    eye_at: FloatArray,
+    result: ConventionFit | None,
+) -> ConventionCheck:
+    """Decide whether another convention fits clearly better (see the module docstring).
+
+    Parameters
+    ----------
+    hand, eye : the streams in the convention ``given`` (used for their own noise).
+    given : the user's (invert_hand, invert_eye).
+    hand_at, eye_at : (K, 4, 4) synchronised samples of those streams (the faster interpolated at the slower).
+    result : the calibration's own fit in ``given`` (None when it failed).
+    """
+    flip = (not given[0], not given[1])
+    if result is not None and result.ratio <= SUSPICIOUS_RATIO:
+        if result.hand_eye_m > SWAP_MIN_M and result.hand_eye_m > SWAP_RATIO * result.target_m:
+            reason = (
+                f"hand_T_eye comes out {result.hand_eye_m:.2f} m long and base_T_target {result.target_m:.2f} m: "
+                "the fit is as good with both streams inverted and the two transforms' roles swapped"
+            )
+            return ConventionCheck(given, result, (), flip, reason)
+        return ConventionCheck(given, result, (), None, "the residuals match the streams' own noise")
+    fits: list[ConventionFit] = []
+    # Inverting both streams fits exactly as well as neither (module docstring): only the single flips are new,
+    # and the convention as used is fitted only when the calibration itself failed.
+    candidates = [(flip[0], given[1]), (given[0], flip[1])]
+    for flags in [given, *candidates] if result is None else candidates:
+        h = hand_at if flags[0] == given[0] else se3.inv(hand_at)
+        e = eye_at if flags[1] == given[1] else se3.inv(eye_at)
+        hs = hand.poses if flags[0] == given[0] else se3.inv(hand.poses)
+        es = eye.poses if flags[1] == given[1] else se3.inv(eye.poses)
+        fit = quick_fit(h, e, flags, hs, es)
+        if fit is not None:
+            fits.append(fit)
+    as_given = next((f for f in fits if (f.invert_hand, f.invert_eye) == given), None)
+    reference = as_given.ratio if as_given is not None else (result.ratio if result is not None else np.inf)
+    others = [f for f in fits if (f.invert_hand, f.invert_eye) not in (given, flip)]
+    if not others:
+        return ConventionCheck(given, result, tuple(fits), None, "no other convention could be fitted")
+    best_ratio = min(f.ratio for f in others)
+    if not best_ratio * CLEARLY_BETTER <= reference:
+        return ConventionCheck(
+            given, result, tuple(fits), None,
+            f"no other convention fits clearly better (best {best_ratio:.1f} x noise against {reference:.1f} x)",
+        )  # fmt: skip
+    # The two single inversions fit alike: take the one whose hand_T_eye is the shorter (the other swaps roles).
+    pick = min(others, key=lambda f: f.hand_eye_m / max(f.target_m, 1e-9))
+    reason = (
+        f"no rigid hand_T_eye fits the streams as used (residual {reference:.0f} x their own noise), "
+        f"with {pick.flags} it is {pick.ratio:.1f} x"
+    )
+    return ConventionCheck(given, result, tuple(fits), (pick.invert_hand, pick.invert_eye), reason)
