@@ -39,6 +39,7 @@ from calib.convention import (
     flags_text,
     per_axis_from_norms,
 )
+from calib.drift import FixedFrameDrift, RelativeRefinement, detect_fixed_frame_drift, refine_relative
 from calib.errors import CalibrationError, InsufficientMotionError, NotConvergedError
 from calib.handeye import estimate_base_T_target, solve_handeye_screw
 from calib.observability import FixedComponent, Observability, analyse_observability, fixed_translation_map
@@ -93,6 +94,7 @@ class Quality:
     elapsed_s: dict[str, float] = field(default_factory=dict)
     observability: Observability | None = None
     convention: ConventionCheck | None = None
+    fixed_frame_drift: FixedFrameDrift | None = None
 
     def problems(self) -> list[str]:
         """Reasons to refuse the result (exit 3 in the CLI unless forced), each with its numbers."""
@@ -116,6 +118,7 @@ class Quality:
             "elapsed_s": {k: round(v, 4) for k, v in self.elapsed_s.items()},
             **({} if self.observability is None else {"observability": self.observability.summary()}),
             **({} if self.convention is None else {"convention": self.convention.summary()}),
+            **({} if self.fixed_frame_drift is None else {"fixed_frame_drift": self.fixed_frame_drift.summary()}),
         }
 
 
@@ -382,6 +385,8 @@ def calibrate_streams(
     drift = 0.0
     drift_ref: int | None = None
     observability: Observability | None = None
+    frame_drift: FixedFrameDrift | None = None
+    relative: RelativeRefinement | None = None
 
     if method in CLASSIC_METHODS:
         clock = time.perf_counter()
@@ -433,12 +438,28 @@ def calibrate_streams(
                     refinement.information, x, estimate_offset=time_offset_s is None, fixed=fixed
                 )
                 uncertainty = _honour_observability(uncertainty, observability)
+            clock = time.perf_counter()
+            frame_drift, relative = _fixed_frame_drift(
+                hand, eye, x, offset, origin_ns, slow_name, estimate_offset=time_offset_s is None,
+                estimate_clock_drift=estimate_drift, fixed_map=fixed_map, warnings=warnings,
+            )  # fmt: skip
+            if relative is not None:
+                x, y, offset = relative.hand_T_eye, relative.base_T_target, relative.time_offset_s
+                uncertainty = Uncertainty(
+                    relative.sigma_offset_s, relative.sigma_rotation_rad, relative.sigma_translation_m, 0.0
+                )
+            timings["fixed_frame_drift"] = time.perf_counter() - clock
 
     quality = _quality(
         hand, eye, x, y, offset, drift, refinement, origin_ns, motions_used, motion_stats, offset_est, warnings,
         timings, slow_name,
     )  # fmt: skip
-    quality = dataclasses.replace(quality, observability=observability)
+    quality = dataclasses.replace(quality, observability=observability, fixed_frame_drift=frame_drift)
+    if relative is not None:  # the residuals are those of the relative motions the result was fitted on
+        quality = dataclasses.replace(
+            quality, rotation_residual_rad=relative.rotation_residual_rad,
+            translation_residual_m=relative.translation_residual_m, residual_t_s=relative.residual_t_s,
+        )  # fmt: skip
     return Calibration(
         hand_T_eye=x,
         base_T_target=y,
@@ -455,6 +476,44 @@ def calibrate_streams(
         hand=hand,
         eye=eye,
     )
+
+
+def _fixed_frame_drift(
+    hand: PoseStream,
+    eye: PoseStream,
+    x: FloatArray,
+    offset: float,
+    origin_ns: int,
+    slow_name: str,
+    *,
+    estimate_offset: bool,
+    estimate_clock_drift: bool,
+    fixed_map: dict[int, float],
+    warnings: list[str],
+) -> tuple[FixedFrameDrift | None, RelativeRefinement | None]:
+    """Test the refined result for an eye frame that drifts (:mod:`calib.drift`); when it does, refine on relative
+    motions over bounded spans instead (not with a clock drift: then the absolute result stays, with a warning)."""
+    hand_at, eye_at, t_s = synchronised_samples(hand, eye.shifted(int(round(offset * NS_PER_S))), origin_ns, slow_name)
+    found = detect_fixed_frame_drift(hand_at, eye_at, t_s, x)
+    if found is None or not found.detected:
+        return found, None
+    size = f"{found.translation_range_m * 1e3:.1f} mm, {np.rad2deg(found.rotation_range_rad):.2f} deg"
+    if estimate_clock_drift:
+        warnings.append(f"the eye stream's fixed frame drifts ({size}); with --drift the result assumes it fixed")
+        return found, None
+    try:
+        relative = refine_relative(hand, eye, x, offset, estimate_offset=estimate_offset, fixed_translation_m=fixed_map)
+    except CalibrationError as exc:
+        warnings.append(
+            f"the eye stream's fixed frame drifts ({size}) and the relative-motion refinement failed: {exc}"
+        )
+        return found, None
+    warnings.append(
+        f"the eye stream's fixed frame drifts ({size} over the recording, {found.percent_of_distance:.2f} % of the "
+        f"distance travelled): hand_T_eye and the offset come from relative motions over spans up to "
+        f"{relative.span_s:.1f} s; base_T_target is the mean of a drifting estimate"
+    )
+    return dataclasses.replace(found, method="relative-spans", span_s=relative.span_s), relative
 
 
 def _honour_observability(u: Uncertainty, obs: Observability) -> Uncertainty:

@@ -424,6 +424,8 @@ def _result_rows(cal: Calibration) -> list[tuple[str, str]]:
         rows.append(("observability (one-sigma)", "; ".join(cal.quality.observability.items())))
     if cal.quality.convention is not None:
         rows.append(("pose convention", "; ".join(cal.quality.convention.items())))
+    if cal.quality.fixed_frame_drift is not None:
+        rows.append(("eye fixed frame", "; ".join(cal.quality.fixed_frame_drift.items())))
     if cal.refinement is not None:
         r = cal.refinement
         rows.append((

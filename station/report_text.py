@@ -71,6 +71,8 @@ def format_calibration(cal: Calibration) -> str:
         lines += q.observability.describe()
     if q.convention is not None:
         lines += q.convention.describe()
+    if q.fixed_frame_drift is not None:
+        lines += q.fixed_frame_drift.describe()
     for w in q.warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
