@@ -19,6 +19,9 @@ bounded spans, the paper's ``A X = X B`` form: for slow-stream samples ``i < j``
 ``t = s + offset``. A drift that accumulates slowly enters a span only as its own small increment, and its sign
 follows the motion's back-and-forth, so it largely cancels where the absolute fit absorbs all of it. Pairs share
 samples, so the covariance is a cluster-robust sandwich over blocks of time (:data:`BLOCK_S`), not the white one.
+The drift's increments grow with the motion's speed, as the residual of an offset error does, so the offset stays
+biased by up to a few sigmas in simulation; the pipeline reports its one-sigma as at least the change between the
+absolute and the relative estimate.
 """
 
 from __future__ import annotations

@@ -444,10 +444,14 @@ def calibrate_streams(
                 estimate_clock_drift=estimate_drift, fixed_map=fixed_map, warnings=warnings,
             )  # fmt: skip
             if relative is not None:
+                # The drift's increments follow the motion's speed, as an offset error does: the offset is no
+                # better known than the two models of the target (fixed, drifting) agree on it.
+                sigma_offset = max(relative.sigma_offset_s, abs(relative.time_offset_s - offset))
                 x, y, offset = relative.hand_T_eye, relative.base_T_target, relative.time_offset_s
                 uncertainty = Uncertainty(
-                    relative.sigma_offset_s, relative.sigma_rotation_rad, relative.sigma_translation_m, 0.0
-                )
+                    sigma_offset if time_offset_s is None else 0.0, relative.sigma_rotation_rad,
+                    relative.sigma_translation_m, 0.0,
+                )  # fmt: skip
             timings["fixed_frame_drift"] = time.perf_counter() - clock
 
     quality = _quality(
