@@ -363,7 +363,11 @@ def _summarise(
 
     def z_rms(delta: FloatArray, sig: FloatArray, sig_full: FloatArray | float) -> float:
         var = np.maximum(sig**2 - np.asarray(sig_full) ** 2, 0.25 * sig**2)
-        return float(np.sqrt(np.mean(delta**2 / var)))
+        # a component kept fixed (sigma 0) or not determined at all (inf) says nothing about consistency
+        ok = np.isfinite(var) & (var > 0) & np.isfinite(delta)
+        if not np.any(ok):
+            return float("nan")
+        return float(np.sqrt(np.mean(delta[ok] ** 2 / var[ok])))
 
     z = {
         "rotation": z_rms(rot, np.array([f.sigma_rotation_rad for f in folds]), full.sigma_rotation_rad),

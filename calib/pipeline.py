@@ -16,8 +16,10 @@ The classic OpenCV solvers (``tsai``, ``park``, ...) run on the same synchronise
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,9 +28,22 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.classic import CLASSIC_METHODS, solve_classic
+from calib.convention import (
+    SUSPICIOUS_RATIO,
+    ConventionCheck,
+    ConventionError,
+    ConventionFit,
+    apply_convention,
+    check_convention,
+    expected_residual,
+    flags_text,
+    per_axis_from_norms,
+)
 from calib.crossval import DEFAULT_FOLDS, CrossValidation, cross_validate
-from calib.errors import CalibrationError, InsufficientMotionError
+from calib.drift import FixedFrameDrift, RelativeRefinement, detect_fixed_frame_drift, refine_relative
+from calib.errors import CalibrationError, InsufficientMotionError, NotConvergedError
 from calib.handeye import estimate_base_T_target, solve_handeye_screw
+from calib.observability import FixedComponent, Observability, analyse_observability, fixed_translation_map
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
 from calib.recovery import RecoveredPoses, interpolate_linear, recover_screw_consistent
 from calib.refine import RefinementResult, interpolation_gap_s, refine_jointly
@@ -111,6 +126,14 @@ class Quality:
     warnings: tuple[str, ...]
     elapsed_s: dict[str, float] = field(default_factory=dict)
     cross_validation: CrossValidation | None = None
+    observability: Observability | None = None
+    convention: ConventionCheck | None = None
+    fixed_frame_drift: FixedFrameDrift | None = None
+
+    def problems(self) -> list[str]:
+        """Reasons to refuse the result (exit 3 in the CLI unless forced), each with its numbers."""
+        out = [] if self.convention is None else self.convention.problems()
+        return out + ([] if self.observability is None else self.observability.problems())
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready digest."""
@@ -128,6 +151,9 @@ class Quality:
             "warnings": list(self.warnings),
             "elapsed_s": {k: round(v, 4) for k, v in self.elapsed_s.items()},
             "cross_validation": None if self.cross_validation is None else self.cross_validation.summary(),
+            **({} if self.observability is None else {"observability": self.observability.summary()}),
+            **({} if self.convention is None else {"convention": self.convention.summary()}),
+            **({} if self.fixed_frame_drift is None else {"fixed_frame_drift": self.fixed_frame_drift.summary()}),
         }
 
 
@@ -197,8 +223,145 @@ def calibrate(
     min_rotation_deg: float = 2.0,
     strict: bool = True,
     folds: int = DEFAULT_FOLDS,
+    fixed: tuple[FixedComponent, ...] = (),
+    invert_hand: bool = False,
+    invert_eye: bool = False,
+    auto_convention: bool = False,
+    check_convention: bool = True,
+    long_hand_eye: bool = False,
 ) -> Calibration:
     """Calibrate hand_T_eye and the time offset from two free-running pose streams.
+
+    The parameters up to ``folds`` are those of :func:`calibrate_streams`. Then the pose conventions
+    (:mod:`calib.convention`): ``invert_hand`` / ``invert_eye`` invert the stream first (files holding
+    ``hand_T_base`` / ``eye_T_target``); ``check_convention`` looks for another convention when no rigid X fits
+    (or when the roles of X and base_T_target look swapped); what it finds is refused (:class:`ConventionError`
+    when nothing could be calibrated, else a problem in ``quality.convention``) unless ``auto_convention``, which
+    recalibrates with the convention found and warns. ``long_hand_eye``: hand_T_eye is expected to be the longer
+    transform (eye-to-hand's solver form, :mod:`calib.setups`), which turns the size test for swapped roles round.
+    """
+    run = functools.partial(
+        calibrate_streams, method=method, max_offset_s=max_offset_s, time_offset_s=time_offset_s,
+        estimate_drift=estimate_drift, min_rotation_deg=min_rotation_deg, strict=strict, fixed=fixed,
+        folds=folds,
+    )  # fmt: skip
+    given = (invert_hand, invert_eye)
+    hand_c, eye_c = apply_convention(hand, eye, *given)
+
+    def early_check(hand_q: FloatArray, eye_q: FloatArray, x: FloatArray, y: FloatArray) -> None:
+        """On CHESS's start: stop before the refinement when no rigid X fits and another convention does."""
+        step = max(1, len(hand_q) // 1000)
+        h, e = hand_q[::step], eye_q[::step]
+        pred = se3.inv(y) @ h @ x
+        lever = float(np.linalg.norm(x[:3, 3]))
+        noise = expected_residual(hand_c.poses, eye_c.poses, lever)
+        start = ConventionFit(
+            given[0], given[1], per_axis_from_norms(se3.rotation_error_rad(e, pred)),
+            per_axis_from_norms(se3.translation_error(e, pred)), noise[0], noise[1], lever,
+            float(np.linalg.norm(y[:3, 3])),
+        )  # fmt: skip
+        if start.ratio > SUSPICIOUS_RATIO:
+            found = _check_alternatives(hand_c, eye_c, given, hand_at=h, eye_at=e, result=start,
+                                        long_hand_eye=long_hand_eye)  # fmt: skip
+            if found.suggested is not None and found.fits:
+                raise _ConventionFound(found)
+
+    failure: CalibrationError | None = None
+    early: ConventionCheck | None = None
+    try:
+        cal: Calibration | None = run(hand_c, eye_c, on_initial_solution=early_check if check_convention else None)
+    except (InsufficientMotionError, NotConvergedError) as exc:
+        if not check_convention:
+            raise
+        cal, failure = None, exc
+    except _ConventionFound as found:
+        cal, early = None, found.check
+    if not check_convention and cal is not None:
+        return cal
+    clock = time.perf_counter()
+    check = early or _check_convention(hand_c, eye_c, given, cal, time_offset_s, max_offset_s, long_hand_eye)
+    log.debug("convention check %.3f s: %s", time.perf_counter() - clock, check.reason)
+    if check.suggested is not None and auto_convention:
+        adopted = run(*apply_convention(hand, eye, *check.suggested))
+        note = f"pose convention: used {flags_text(*check.suggested)}, because {check.reason}"
+        q = dataclasses.replace(
+            adopted.quality,
+            convention=dataclasses.replace(check, adopted=True),
+            warnings=(*adopted.quality.warnings, note),
+        )
+        return dataclasses.replace(adopted, quality=q)
+    if cal is None:
+        if check.suggested is not None:
+            raise ConventionError(check.problems()[0]) from failure
+        if failure is None:  # pragma: no cover - early_check raises only with a suggestion
+            raise CalibrationError(check.reason)
+        raise failure
+    return dataclasses.replace(cal, quality=dataclasses.replace(cal.quality, convention=check))
+
+
+_check_alternatives = check_convention  # the name ``check_convention`` is a flag inside calibrate()
+
+
+class _ConventionFound(Exception):
+    """Raised from CHESS's start to skip the refinement when another convention fits (not a user error)."""
+
+    def __init__(self, check: ConventionCheck) -> None:
+        super().__init__(check.reason)
+        self.check = check
+
+
+def _check_convention(
+    hand: PoseStream,
+    eye: PoseStream,
+    given: tuple[bool, bool],
+    cal: Calibration | None,
+    time_offset_s: float | None,
+    max_offset_s: float | None,
+    long_hand_eye: bool,
+) -> ConventionCheck:
+    """:func:`calib.convention.check_convention` on the streams as used, with ``cal``'s own fit (None: failed)."""
+    result = None
+    if cal is not None:
+        lever = float(np.linalg.norm(cal.hand_T_eye[:3, 3]))
+        noise = expected_residual(hand.poses, eye.poses, lever)
+        result = ConventionFit(
+            given[0], given[1], per_axis_from_norms(cal.quality.rotation_residual_rad),
+            per_axis_from_norms(cal.quality.translation_residual_m), noise[0], noise[1], lever,
+            float(np.linalg.norm(cal.base_T_target[:3, 3])),
+        )  # fmt: skip
+        # The cross-correlation's offset: a refinement in the wrong convention may have dragged its own.
+        offset = cal.time_offset_s if cal.offset_estimate is None else float(cal.offset_estimate.offset_s)
+    elif time_offset_s is not None:
+        offset = time_offset_s
+    else:  # the offset does not depend on the conventions (screw invariants are inversion-invariant)
+        if max_offset_s is None:
+            max_offset_s = min(DEFAULT_MAX_OFFSET_S, 0.5 * min(hand.duration_s, eye.duration_s))
+        est = estimate_time_offset(hand, eye, max_offset_s=max_offset_s, min_peak=0.0, max_ambiguity=float("inf"))
+        offset = float(est.offset_s)
+    origin_ns = int(hand.t_ns[0])
+    slow_name = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
+    hand_at, eye_at, _ = synchronised_samples(hand, eye.shifted(int(round(offset * NS_PER_S))), origin_ns, slow_name)
+    step = max(1, len(hand_at) // 1000)
+    return check_convention(
+        hand, eye, given, hand_at=hand_at[::step], eye_at=eye_at[::step], result=result, long_hand_eye=long_hand_eye
+    )
+
+
+def calibrate_streams(
+    hand: PoseStream,
+    eye: PoseStream,
+    method: str = DEFAULT_METHOD,
+    *,
+    max_offset_s: float | None = None,
+    time_offset_s: float | None = None,
+    estimate_drift: bool = False,
+    min_rotation_deg: float = 2.0,
+    strict: bool = True,
+    fixed: tuple[FixedComponent, ...] = (),
+    folds: int = DEFAULT_FOLDS,
+    on_initial_solution: Callable[[FloatArray, FloatArray, FloatArray, FloatArray], None] | None = None,
+) -> Calibration:
+    """Calibrate hand_T_eye and the time offset from two free-running pose streams, in the conventions given.
 
     Parameters
     ----------
@@ -213,11 +376,17 @@ def calibrate(
     strict : refuse a weak or ambiguous correlation peak (:class:`TimeOffsetError`); False takes the highest
         peak anyway and reports the problem in ``quality.warnings`` (the CLI's ``--force``).
     folds : contiguous time folds of the cross-validation (:mod:`calib.crossval`, ``refined`` only); 0: none.
+    fixed : known translation components of X kept fixed (``--fix hand_T_eye.z=0.05``; ``refined`` only).
+    on_initial_solution : called with the synchronised ``base_T_hands``, ``target_T_eyes`` and CHESS's X and
+        base_T_target before the refinement (the convention check stops early from there).
     """
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if estimate_drift and method != "refined":
         raise CalibrationError("clock drift is estimated only by the 'refined' method")
+    if fixed and method != "refined":
+        raise CalibrationError("components of hand_T_eye are fixed (--fix) only by the 'refined' method")
+    fixed_map = fixed_translation_map(fixed)
     timings: dict[str, float] = {}
     warnings: list[str] = []
     origin_ns = int(hand.t_ns[0])
@@ -260,6 +429,9 @@ def calibrate(
     uncertainty = None
     drift = 0.0
     drift_ref: int | None = None
+    observability: Observability | None = None
+    frame_drift: FixedFrameDrift | None = None
+    relative: RelativeRefinement | None = None
 
     if method in CLASSIC_METHODS:
         clock = time.perf_counter()
@@ -278,11 +450,15 @@ def calibrate(
         timings["recovery"] = time.perf_counter() - clock
         clock = time.perf_counter()
         pairs = select_motion_pairs(hand_q, eye_q, t_q, min_rotation_rad=np.deg2rad(min_rotation_deg))
-        solution_13 = solve_handeye_screw(pairs, interpolated=slow_name)
+        # The refinement's information matrix judges degenerate motion (calib.observability): let it start there.
+        min_spread = 0.0 if method == "refined" else float(np.deg2rad(2.0))
+        solution_13 = solve_handeye_screw(pairs, interpolated=slow_name, min_axis_spread_rad=min_spread)
         if not solution_13.converged:
             warnings.append(f"the [13] solver stopped after {solution_13.iterations} iterations without converging")
         x = solution_13.hand_T_eye
         y = estimate_base_T_target(hand_q, eye_q, x)
+        if on_initial_solution is not None:
+            on_initial_solution(hand_q, eye_q, x, y)
         motions_used = len(pairs.A)
         motion_stats = _stats_dict(pairs.stats)
         timings["solve"] = time.perf_counter() - clock
@@ -290,7 +466,7 @@ def calibrate(
             clock = time.perf_counter()
             refinement = refine_jointly(
                 hand, eye, x, y, offset, estimate_offset=time_offset_s is None, estimate_drift=estimate_drift,
-                max_offset_change_s=_refinement_basin_s(offset_est, hand, eye),
+                max_offset_change_s=_refinement_basin_s(offset_est, hand, eye), fixed_translation_m=fixed_map,
             )  # fmt: skip
             x, y, offset = refinement.hand_T_eye, refinement.base_T_target, refinement.time_offset_s
             drift = refinement.clock_drift
@@ -301,6 +477,26 @@ def calibrate(
                 cross_validation = cross_validate(hand, eye, refinement, folds=folds,
                                                   estimate_offset=time_offset_s is None)  # fmt: skip
                 timings["cross_validation"] = time.perf_counter() - clock - timings["refinement"]
+            if refinement.information is not None:
+                observability = analyse_observability(
+                    refinement.information, x, estimate_offset=time_offset_s is None, fixed=fixed
+                )
+                uncertainty = _honour_observability(uncertainty, observability)
+            clock = time.perf_counter()
+            frame_drift, relative = _fixed_frame_drift(
+                hand, eye, x, offset, origin_ns, slow_name, estimate_offset=time_offset_s is None,
+                estimate_clock_drift=estimate_drift, fixed_map=fixed_map, warnings=warnings,
+            )  # fmt: skip
+            if relative is not None:
+                # The drift's increments follow the motion's speed, as an offset error does: the offset is no
+                # better known than the two models of the target (fixed, drifting) agree on it.
+                sigma_offset = max(relative.sigma_offset_s, abs(relative.time_offset_s - offset))
+                x, y, offset = relative.hand_T_eye, relative.base_T_target, relative.time_offset_s
+                uncertainty = Uncertainty(
+                    sigma_offset if time_offset_s is None else 0.0, relative.sigma_rotation_rad,
+                    relative.sigma_translation_m, 0.0,
+                )  # fmt: skip
+            timings["fixed_frame_drift"] = time.perf_counter() - clock
 
     quality = _quality(
         hand, eye, x, y, offset, drift, refinement, origin_ns, motions_used, motion_stats, offset_est, warnings,
@@ -308,6 +504,12 @@ def calibrate(
     )  # fmt: skip
     if cross_validation is not None:
         quality = dataclasses.replace(quality, cross_validation=cross_validation)
+    quality = dataclasses.replace(quality, observability=observability, fixed_frame_drift=frame_drift)
+    if relative is not None:  # the residuals are those of the relative motions the result was fitted on
+        quality = dataclasses.replace(
+            quality, rotation_residual_rad=relative.rotation_residual_rad,
+            translation_residual_m=relative.translation_residual_m, residual_t_s=relative.residual_t_s,
+        )  # fmt: skip
     return Calibration(
         hand_T_eye=x,
         base_T_target=y,
@@ -335,6 +537,54 @@ def _uncertainty(r: RefinementResult) -> Uncertainty:
         covariance=None if r.covariance is None else hand_frame_covariance(
             r.covariance, r.hand_T_eye[:3, :3], 12 if "time_offset_s" in r.parameters else None),
     )  # fmt: skip
+
+
+def _fixed_frame_drift(
+    hand: PoseStream,
+    eye: PoseStream,
+    x: FloatArray,
+    offset: float,
+    origin_ns: int,
+    slow_name: str,
+    *,
+    estimate_offset: bool,
+    estimate_clock_drift: bool,
+    fixed_map: dict[int, float],
+    warnings: list[str],
+) -> tuple[FixedFrameDrift | None, RelativeRefinement | None]:
+    """Test the refined result for an eye frame that drifts (:mod:`calib.drift`); when it does, refine on relative
+    motions over bounded spans instead (not with a clock drift: then the absolute result stays, with a warning)."""
+    hand_at, eye_at, t_s = synchronised_samples(hand, eye.shifted(int(round(offset * NS_PER_S))), origin_ns, slow_name)
+    found = detect_fixed_frame_drift(hand_at, eye_at, t_s, x)
+    if found is None or not found.detected:
+        return found, None
+    size = f"{found.translation_range_m * 1e3:.1f} mm, {np.rad2deg(found.rotation_range_rad):.2f} deg"
+    if estimate_clock_drift:
+        warnings.append(f"the eye stream's fixed frame drifts ({size}); with --drift the result assumes it fixed")
+        return found, None
+    try:
+        relative = refine_relative(hand, eye, x, offset, estimate_offset=estimate_offset, fixed_translation_m=fixed_map)
+    except CalibrationError as exc:
+        warnings.append(
+            f"the eye stream's fixed frame drifts ({size}) and the relative-motion refinement failed: {exc}"
+        )
+        return found, None
+    warnings.append(
+        f"the eye stream's fixed frame drifts ({size} over the recording, {found.percent_of_distance:.2f} % of the "
+        f"distance travelled): hand_T_eye and the offset come from relative motions over spans up to "
+        f"{relative.span_s:.1f} s; base_T_target is the mean of a drifting estimate"
+    )
+    return dataclasses.replace(found, method="relative-spans", span_s=relative.span_s), relative
+
+
+def _honour_observability(u: Uncertainty, obs: Observability) -> Uncertainty:
+    """Never report a sigma below what the information matrix allows along each hand axis (a direction the
+    motion does not determine shows as a huge sigma, not a small one); fixed components have none."""
+    trans = np.maximum(u.translation_m, obs.marginal_sigma_translation_m())
+    for f in obs.fixed:
+        trans[f.axis] = 0.0
+    rot = np.maximum(u.rotation_rad, obs.marginal_sigma_rotation_rad())
+    return dataclasses.replace(u, translation_m=trans, rotation_rad=rot)
 
 
 def _refinement_basin_s(est: TimeOffsetEstimate | None, hand: PoseStream, eye: PoseStream) -> float:

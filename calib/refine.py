@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -61,13 +62,15 @@ class RefinementResult:
     parameters : names of the parameters in the order of ``covariance`` and ``information``
         (:func:`parameter_names`).
     covariance : (n, n) the honest (HAC sandwich, :mod:`calib.uncertainty`) covariance the sigmas come from.
-    information : (n, n) ``J^T W J`` of the final problem: residuals scaled by the noise levels, Huber weights W.
+    information : (n, n) inverse of the white-noise covariance of the parameters, Huber-weighted ``J^T J`` over
+        the residual variance (all parameters, fixed ones included); input to :mod:`calib.observability`.
     white_sigma_offset_s, white_sigma_rotation_rad, white_sigma_translation_m : the Gauss-Newton sigmas that
         assume white residuals (a diagnostic: honest / white is the inflation by correlated residuals).
     hac_bandwidth_samples : HAC bandwidth in slow-stream samples; effective_samples : ``K / inflation^2``.
     scaled_jacobian, scaled_residuals : (K, 6, n) and (K, 6) per-sample Jacobian (for a right perturbation of X
         and base_T_target at the solution, then offset and drift) and residuals at the solution, both divided by
         the noise levels: what a linearised refit on a subset of the samples needs (:mod:`calib.crossval`).
+    fixed_translation_m : hand-frame translation components of X kept fixed (axis index -> metres).
     """
 
     hand_T_eye: FloatArray
@@ -100,6 +103,7 @@ class RefinementResult:
     effective_samples: float = float("nan")
     scaled_jacobian: FloatArray | None = field(default=None, repr=False)
     scaled_residuals: FloatArray | None = field(default=None, repr=False)
+    fixed_translation_m: Mapping[int, float] | None = None
 
 
 class _FastInterpolator:
@@ -187,6 +191,9 @@ def interpolation_gap_s(rate_hz: float) -> float:
 
 #: a fast stream noisier than this (rad, m per axis) is smoothed before it is interpolated
 SMOOTH_ABOVE_NOISE = (2e-4, 5e-5)
+#: a weak prior (one sigma: 1 m, 1 rad, 1 s in parameter units) holds directions the motion does not determine
+#: where they start instead of letting the solver wander along them; against the data's 1e8 or so it is nothing
+PRIOR_SIGMA = 1.0
 
 
 def refine_jointly(
@@ -205,6 +212,7 @@ def refine_jointly(
     max_offset_change_s: float = 0.05,
     coverage_margin_s: float = 0.01,
     jacobian: Literal["analytic", "numeric"] = "analytic",
+    fixed_translation_m: Mapping[int, float] | None = None,
 ) -> RefinementResult:
     """Refine X, base_T_target and the time offset jointly; see the module docstring.
 
@@ -224,6 +232,8 @@ def refine_jointly(
     jacobian : ``"numeric"`` uses finite differences instead of the analytic first-order Jacobian (for checks).
     smooth_fast : smooth the fast stream (:func:`smooth_poses`) before interpolating it; default: when its
         noise (:func:`stream_noise`) exceeds :data:`SMOOTH_ABOVE_NOISE`.
+    fixed_translation_m : translation components of X in the hand frame to keep at known values (axis 0-2 ->
+        metres), e.g. ``{2: 0.05}`` for a known mounting height that planar motion cannot determine.
     """
     if slow is None:
         slow = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
@@ -261,12 +271,18 @@ def refine_jointly(
     slow_rot = slow_stream.poses[index, :3, :3]
     slow_rot_t = np.swapaxes(slow_rot, 1, 2)
     slow_pos = slow_stream.poses[index, :3, 3]
-    x0 = se3.as_poses(hand_T_eye)
+    x0 = se3.as_poses(hand_T_eye).copy()
     y0 = se3.as_poses(base_T_target)
     n_par = 12 + int(estimate_offset) + int(estimate_drift)
+    fixed = dict(fixed_translation_m or {})
+    for axis, value in fixed.items():
+        x0[axis, 3] = value
+    free = _free_basis(n_par, x0[:3, :3], sorted(fixed))  # parameters = free @ q
 
     def unpack(p: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
         x = x0 @ se3.exp(p[0:6])
+        for axis, value in fixed.items():  # exact, whatever the rotation does
+            x[axis, 3] = value
         y = y0 @ se3.exp(p[6:12])
         offset = time_offset_s + (p[12] if estimate_offset else 0.0)
         drift = p[n_par - 1] if estimate_drift else 0.0
@@ -334,19 +350,30 @@ def refine_jointly(
             raise RuntimeError("model returned no Jacobian")
         return np.concatenate([jac[:, 0:3].reshape(-1, n_par) / sig_r, jac[:, 3:6].reshape(-1, n_par) / sig_t])
 
+    # The solver works on the free parameters q (p = free @ q) with the weak prior rows appended.
+    n_free = free.shape[1]
+
+    def solver_fun(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
+        return np.concatenate([scaled(free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
+
+    def solver_jac(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
+        return np.concatenate([scaled_jac(free @ q, sig_r, sig_t) @ free, np.eye(n_free) / PRIOR_SIGMA])
+
     p = np.zeros(n_par)
+    q = np.zeros(n_free)
     rot_err, pos_err, _ = model(p, False)
     sig_r, sig_t = max(mad_sigma(rot_err), 1e-6), max(mad_sigma(pos_err), 1e-7)
     nfev = 0
     success = False
     message = ""
-    jac: Any = scaled_jac if jacobian == "analytic" else "2-point"
+    jac: Any = solver_jac if jacobian == "analytic" else "2-point"
     for _ in range(2):  # fit, re-estimate the noise levels, fit again
         result = least_squares(
-            scaled, p, jac=jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
+            solver_fun, q, jac=jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
             x_scale="jac", xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=100,
         )  # fmt: skip
-        p, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
+        q, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
+        p = free @ q
         rot_err, pos_err, _ = model(p, False)
         sig_r, sig_t = max(mad_sigma(rot_err), 1e-6), max(mad_sigma(pos_err), 1e-7)
     if not success:
@@ -359,14 +386,18 @@ def refine_jointly(
         )
     final = scaled(p, sig_r, sig_t)
     scaled_j, scaled_r = _scaled_per_sample(model(p, True)[2], final, sig_r, sig_t)
-    est = sandwich_covariance(scaled_j, scaled_r, huber_sigmas)
-    cov, sd = est.covariance, np.sqrt(np.clip(np.diag(est.covariance), 0.0, None))
-    sd_white = np.sqrt(np.clip(np.diag(est.white_covariance), 0.0, None))
+    # the honest covariance on the free parameters (p = free @ q), mapped back to all of them
+    est = sandwich_covariance(scaled_j @ free, scaled_r, huber_sigmas)
+    cov = free @ est.covariance @ free.T
+    white_cov = free @ est.white_covariance @ free.T
+    information = _information(scaled_jac(p, sig_r, sig_t), final, huber_sigmas)
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    sd_white = np.sqrt(np.clip(np.diag(white_cov), 0.0, None))
     k = 12
     sigma_offset = float(sd[k]) if estimate_offset else 0.0
     sigma_drift = float(sd[k + int(estimate_offset)]) if estimate_drift else 0.0
     sigma_rot, sigma_trans = hand_frame_sigmas(cov, x[:3, :3])
-    white_rot, white_trans = hand_frame_sigmas(est.white_covariance, x[:3, :3])
+    white_rot, white_trans = hand_frame_sigmas(white_cov, x[:3, :3])
     per_sample = np.sqrt((final.reshape(2, -1, 3) ** 2).sum(axis=2)).max(axis=0)
     return RefinementResult(
         hand_T_eye=x,
@@ -392,7 +423,7 @@ def refine_jointly(
         converged=success,
         parameters=parameter_names(estimate_offset, estimate_drift),
         covariance=cov,
-        information=est.information,
+        information=information,
         white_sigma_offset_s=float(sd_white[k]) if estimate_offset else 0.0,
         white_sigma_rotation_rad=white_rot,
         white_sigma_translation_m=white_trans,
@@ -400,6 +431,7 @@ def refine_jointly(
         effective_samples=est.effective_samples,
         scaled_jacobian=scaled_j,
         scaled_residuals=scaled_r,
+        fixed_translation_m=fixed or None,
     )
 
 
@@ -423,3 +455,29 @@ def _scaled_per_sample(
     scale = np.array([sig_r] * 3 + [sig_t] * 3)
     residuals = final.reshape(2, -1, 3).transpose(1, 0, 2).reshape(-1, 6)
     return jac / scale[None, :, None], residuals
+
+
+def _free_basis(n_par: int, rot_x: FloatArray, fixed_axes: list[int]) -> FloatArray:
+    """(n_par, n_free): the parameter directions left free when hand-frame translation axes of X are fixed.
+
+    X's translation parameter v lives in X's eye frame (X = X0 exp(v, omega)) and moves the hand-frame translation
+    by ``R_X v``; the free directions of v are those orthogonal to ``R_X^T e_axis`` for every fixed axis.
+    """
+    if not fixed_axes:
+        return np.eye(n_par)
+    blocked = rot_x.T[:, fixed_axes]  # (3, m) columns R_X^T e_axis
+    u, _, _ = np.linalg.svd(blocked, full_matrices=True)
+    keep = u[:, len(fixed_axes) :]  # orthonormal complement
+    basis = np.zeros((n_par, n_par - len(fixed_axes)))
+    basis[0:3, 0 : keep.shape[1]] = keep
+    basis[3:, keep.shape[1] :] = np.eye(n_par - 3)
+    return basis
+
+
+def _information(jac: FloatArray, residuals: FloatArray, huber: float) -> FloatArray:
+    """Huber-weighted ``J^T W J`` over the inliers' residual variance: the inverse white-noise covariance."""
+    weights = np.minimum(1.0, huber / np.maximum(np.abs(residuals), 1e-300))
+    jw = jac * np.sqrt(weights)[:, None]
+    dof = max(len(residuals) - jac.shape[1], 1)
+    s2 = max(float(np.sum(weights * residuals**2) / dof), 1e-300)
+    return np.asarray(jw.T @ jw / s2, dtype=np.float64)

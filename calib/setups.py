@@ -108,5 +108,7 @@ def calibrate_setup(hand: PoseStream, eye: PoseStream, setup: str = EYE_IN_HAND,
     from calib.pipeline import calibrate
 
     hand_s, eye_s = solver_streams(hand, eye, setup)
+    if setup == EYE_TO_HAND:  # base_T_camera is the long one of the two transforms
+        options.setdefault("long_hand_eye", True)
     cal = calibrate(hand_s, eye_s, **options)
     return cal if setup == EYE_IN_HAND else dataclasses.replace(cal, setup=setup)

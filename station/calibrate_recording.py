@@ -155,6 +155,7 @@ def calibrate_recording(
     stamps: str = "header",
     target_path: str | Path | None = None,
     setup: str | None = None,
+    **calibrate_options: Any,
 ) -> RecordingCalibration:
     """Calibrate hand_T_eye and the time offset from a recording (see the module docstring).
 
@@ -162,7 +163,8 @@ def calibrate_recording(
     ``progress(stage, done, total)`` is called during detection (stage ``"detect"``, and ``"intrinsics"`` when
     the camera is calibrated from the recording). ``setup``: ``eye-in-hand`` or ``eye-to-hand`` (the board on
     the flange, the camera fixed: the result is base_T_camera and flange_T_target); default: the recording's
-    ``station`` metadata, else eye-in-hand.
+    ``station`` metadata, else eye-in-hand. ``calibrate_options`` go to :func:`calib.pipeline.calibrate`
+    (``fixed`` components, pose conventions).
     """
     timings: dict[str, float] = {}
     p = Path(path)
@@ -194,7 +196,10 @@ def calibrate_recording(
         hand = inverted(hand, hand.name, "inverted to flange_T_base (eye-to-hand)")
     clock = time.perf_counter()
     try:
-        cal = calibrate(hand, eye, method, max_offset_s=max_offset_s, estimate_drift=estimate_drift, strict=strict)
+        cal = calibrate(
+            hand, eye, method, max_offset_s=max_offset_s, estimate_drift=estimate_drift, strict=strict,
+            long_hand_eye=setup == EYE_TO_HAND, **calibrate_options,
+        )  # fmt: skip
         cal = dataclasses.replace(cal, setup=setup)
     except CalibrationError as exc:
         if problems:  # the detection problem is the cause to report
@@ -203,6 +208,7 @@ def calibrate_recording(
     timings["calibration"] = time.perf_counter() - clock
     problems += _motion_problems(cal, flange)
     problems += [w for w in cal.quality.warnings if "correlation" in w]
+    problems += cal.quality.problems()
     clock = time.perf_counter()
     prediction, reprojection = _validate(cal, hand, eye, detections, intr)
     heldout = _heldout_reprojection(cal, hand, detections, intr)

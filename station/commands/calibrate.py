@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from station import calib_options
+
 if TYPE_CHECKING:
     from station.calibrate_recording import RecordingCalibration
 
@@ -46,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="eye-in-hand (camera on the flange) or eye-to-hand (camera fixed, board on the flange); "
         "default: the recording's, else eye-in-hand",
     )
+    calib_options.add_arguments(parser)
 
 
 def add_input_arguments(parser: argparse.ArgumentParser) -> None:
@@ -97,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
         progress=ProgressLine(),
         setup=args.setup,
         **input_options(args),
+        **calib_options.calibrate_kwargs(args),
     )
     return present(result, args.out, args.report, args.exports, args.force, args.hand_frame, args.eye_frame)
 

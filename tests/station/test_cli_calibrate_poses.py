@@ -113,3 +113,49 @@ def test_demo_poses_only_eye_to_hand_scores_base_T_camera(capsys) -> None:  # ty
     trans_err_mm = float(rows["translation"].split()[-2])
     rot_err_deg = float(rows["rotation vector"].split()[-2])
     assert trans_err_mm < 1.0 and rot_err_deg < 0.1
+
+
+def test_planar_motion_refused_with_the_numbers_unless_fixed_or_forced(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(23)
+    world = World.random(rng, motion="planar")
+    hand, eye, truth = simulate_streams(world, rng, duration_s=20, time_offset_s=0.02)
+    write_pose_file(tmp_path / "hand.csv", hand, "csv")
+    write_pose_file(tmp_path / "eye.csv", eye, "csv")
+    files = [str(tmp_path / "hand.csv"), str(tmp_path / "eye.csv")]
+    out = tmp_path / "r.json"
+    assert main(["calibrate-poses", *files, "--out", str(out)]) == 3
+    captured = capsys.readouterr()
+    assert "translation of hand_T_eye along hand-frame" in captured.err and "--fix hand_T_eye.z=" in captured.err
+    assert "observability" in captured.out
+    assert not out.exists()
+    z = truth.hand_T_eye[2, 3]
+    assert main(["calibrate-poses", *files, "--out", str(out), "--fix", f"hand_T_eye.z={z}"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["hand_T_eye"][2][3] == pytest.approx(z)
+    assert doc["quality"]["observability"]["problems"] == []
+    assert main(["calibrate-poses", *files, "--out", str(out), "--force"]) == 0
+    assert json.loads(out.read_text())["quality"]["observability"]["translation_mm"]["unconstrained"]
+    assert main(["calibrate-poses", *files, "--fix", "hand_T_eye.w=1"]) == 1
+    assert "cannot read --fix" in capsys.readouterr().err
+
+
+def test_inverted_eye_file_refused_with_the_flag_to_use(pose_files, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from calib.posefile import read_pose_file
+    from calib.streams import PoseStream
+
+    hand, eye, _, x_true = pose_files
+    stream = read_pose_file(eye).stream
+    inverted = tmp_path / "eye_T_target.csv"
+    write_pose_file(inverted, PoseStream(stream.t_ns, se3.inv(stream.poses), "eye"), "csv")
+    out = tmp_path / "r.json"
+    assert main(["calibrate-poses", str(hand), str(inverted), "--out", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert "rerun with --invert-eye" in err and "own noise" in err
+    assert not out.exists()
+    assert main(["calibrate-poses", str(hand), str(inverted), "--invert-eye", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["quality"]["convention"]["given"] == {"invert_hand": False, "invert_eye": True}
+    assert se3.rotation_error_rad(np.array(doc["hand_T_eye"]), x_true) < np.deg2rad(0.1)
+    assert main(["calibrate-poses", str(hand), str(inverted), "--auto-convention", "--out", str(out)]) == 0
+    assert "USED: --invert-eye" in capsys.readouterr().out
+    assert json.loads(out.read_text())["quality"]["convention"]["adopted"] is True
