@@ -1,29 +1,46 @@
-"""Benchmark of steps 4-8: screw recovery vs linear interpolation, the CHESS solver vs OpenCV's classic solvers.
+"""Benchmark of step 4, the recovery of the slower stream: screw-constrained (eqs. 8-12) against linear.
 
-Simulated 60 s capture, hand 500 Hz (noise-free or eq. 17 noise), eye 30 Hz with eq. (17) noise, streams
-already on one time base (offset 0). Prints tables of time and accuracy against the simulated ground truth.
+A recovery is judged by what it is for, the hand-eye transform: every recovery feeds the same motion-pair
+selection and the solver of [13], and the tables give the error of the estimated X against the truth, and how
+well A X = X B holds for the recovered poses with the true X (the residual of ``inv(Y) base_T_hand X`` against
+``target_T_eye``, both streams at the faster stream's instants). Both streams are on the true time base, so
+this is recovery alone, without the error of the time offset. Also the speed at the paper's real-data size.
 
-    python benchmarks/bench_recovery.py [--seed N]
+    python benchmarks/bench_recovery.py [--runs 10] [--jobs 2] [--seed 0]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from calib import se3
-from calib.classic import CLASSIC_METHODS, solve_classic
-from calib.handeye import solve_handeye_screw
-from calib.pairs import select_motion_pairs
-from calib.recovery import interpolate_linear, recover_screw_consistent
-from calib.simulation import World, simulate_streams
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks.common import fmt_cell, machine_line, markdown_table  # noqa: E402
+from calib import se3  # noqa: E402
+from calib.errors import CalibrationError  # noqa: E402
+from calib.handeye import solve_handeye_screw  # noqa: E402
+from calib.pairs import select_motion_pairs  # noqa: E402
+from calib.recovery import (  # noqa: E402
+    RecoveredPoses,
+    interpolate_linear,
+    recover_screw_consistent,
+    synchronised_instants,
+)
+from calib.simulation import World, simulate_streams  # noqa: E402
 
 
-def best_time(fn: Callable[[], Any], repeat: int = 5) -> tuple[float, Any]:
+def best_time(fn: Callable[[], Any], repeat: int = 3) -> tuple[float, Any]:
     best, out = float("inf"), None
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -32,107 +49,161 @@ def best_time(fn: Callable[[], Any], repeat: int = 5) -> tuple[float, Any]:
     return best, out
 
 
-def rms_errors(poses: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    return (
-        float(np.sqrt(np.mean(se3.rotation_error_rad(poses, truth) ** 2))),
-        float(np.sqrt(np.mean(se3.translation_error(poses, truth) ** 2))),
-    )
+@dataclass(frozen=True)
+class Case:
+    label: str
+    hand_rate_hz: float
+    eye_rate_hz: float
+    speed: float
+    hand_noise: tuple[float, float]  # (deg, mm)
+    eye_noise: tuple[float, float]
 
 
-def pose_errors(x: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    return float(se3.rotation_error_rad(x, truth)), float(se3.translation_error(x, truth))
+#: the paper's grid (100 Hz base; robot every 4th sample = 25 Hz, the slow stream; camera every 3rd = 33.3 Hz),
+#: at the world's default speed and 10x faster, and station rates (robot 500 Hz, camera 30 Hz)
+CASES = (
+    *(
+        Case(f"25 / 33.3 Hz, speed x{v:g}, noise {n:g} deg / {n:g} mm", 25.0, 100 / 3, v, (n, n), (n, n))
+        for v in (1.0, 10.0)
+        for n in (0.0, 0.1, 0.5)
+    ),
+    *(
+        Case(f"500 / 30 Hz, speed x{v:g}, camera 0.2 deg / 0.5 mm", 500.0, 30.0, v, (0.01, 0.05), (0.2, 0.5))
+        for v in (1.0, 10.0)
+    ),
+)
+METHODS = ("linear", "screw", "screw-all-slow", "screw-2s")
+METHOD_NOTES = {
+    "linear": "SLERP + lerp between the bracketing slow samples (`chess-linear`)",
+    "screw": "eqs. (8)-(12) over the synchronised instants within 10 s, as `chess` (coincident samples only when "
+    "at least a fifth of the slow samples have one, else the fast stream interpolated at every slow sample)",
+    "screw-all-slow": "the same at every slow sample, the fast stream interpolated where it has no sample",
+    "screw-2s": "`screw` with the synchronised instants within 2 s only",
+}
 
 
-def speed_table(world: World) -> None:
-    print("\n## Speed (best of 5)")
-    print(f"{'case':58s} {'time ms':>9s}")
-    slow_t = np.arange(300) / 30.0
-    query_t = np.linspace(0.0, slow_t[-1], 7000)
-    args = (slow_t, world.target_T_eye(slow_t), world.base_T_hand(slow_t), query_t, world.base_T_hand(query_t))
-    for nb in (2, 3, 4):
-        dt, _ = best_time(lambda nb=nb: recover_screw_consistent(*args, neighbours=nb))
-        print(f"{f'screw recovery, 7000 queries / 300 slow, neighbours={nb}':58s} {dt * 1e3:9.1f}")
-    dt, _ = best_time(lambda: interpolate_linear(*args[:2], query_t))
-    print(f"{'linear interpolation, 7000 queries':58s} {dt * 1e3:9.1f}")
-    t = np.arange(0.0, 60.0, 1 / 30)
-    pairs = select_motion_pairs(world.base_T_hand(t), world.target_T_eye(t), t, max_pairs=10_000)
-    dt, sol = best_time(lambda: solve_handeye_screw(pairs))
-    print(f"{f'solver, {len(pairs)} pairs ({sol.iterations} iterations, noise-free)':58s} {dt * 1e3:9.1f}")
+def _recover(
+    method: str, slow_t: np.ndarray, slow: np.ndarray, fast_t: np.ndarray, fast: np.ndarray, query: np.ndarray
+) -> RecoveredPoses:
+    """Recover the slow stream at the fast samples ``query`` (a mask) with ``method``."""
+    if method == "linear":
+        return interpolate_linear(slow_t, slow, fast_t[query])
+    if method == "screw-all-slow":
+        fast_at_slow = se3.interpolate_poses(fast_t, fast, slow_t)
+        ok = (slow_t >= fast_t[0]) & (slow_t <= fast_t[-1])
+        return recover_screw_consistent(slow_t, slow, fast_at_slow, fast_t[query], fast[query], synchronised=ok)
+    sync = synchronised_instants(fast_t, fast, slow_t)
+    window = float(method.removeprefix("screw-").removesuffix("s")) if method.endswith("s") else 10.0
+    return recover_screw_consistent(
+        slow_t, slow, sync.fast_at_slow, fast_t[query], fast[query], synchronised=sync.use, window_s=window,
+        coincidence_s=sync.tolerance_s,
+    )  # fmt: skip
 
 
-def recovery_table(world: World, seed: int) -> None:
-    print("\n## Recovery of the 30 Hz eye at 100 Hz hand instants (RMS error against truth)")
-    print(f"{'noise on eye samples':24s} {'method':8s} {'rot deg':>10s} {'trans mm':>10s} {'time ms':>9s}")
-    for label, noise in (
-        ("none", (0.0, 0.0)),
-        ("0.02 deg / 0.05 mm", (np.deg2rad(0.02), 5e-5)),
-        ("0.2 deg / 0.5 mm", (np.deg2rad(0.2), 5e-4)),
-    ):
-        hand, eye, _ = simulate_streams(world, np.random.default_rng(seed), eye_noise=noise)
-        origin = world.epoch_ns
-        th, te = hand.t_s(origin), eye.t_s(origin)
-        query_t = th[(th > te[0]) & (th < te[-1])][::5]
-        fast_at_slow = se3.interpolate_poses(th, hand.poses, te)
-        fast_at_query = se3.interpolate_poses(th, hand.poses, query_t)
-        truth = world.target_T_eye(query_t)
-        dt_l, lin = best_time(lambda te=te, eye=eye, q=query_t: interpolate_linear(te, eye.poses, q), 3)
-        dt_s, rec = best_time(
-            lambda te=te, eye=eye, a=fast_at_slow, q=query_t, b=fast_at_query: recover_screw_consistent(
-                te, eye.poses, a, q, b
-            ),
-            3,
-        )
-        for name, r, dt in (("linear", lin, dt_l), ("screw", rec, dt_s)):
-            rot, trans = rms_errors(r.poses, truth)
-            print(f"{label:24s} {name:8s} {np.rad2deg(rot):10.5f} {trans * 1e3:10.5f} {dt * 1e3:9.1f}")
-
-
-def solver_table(world: World, seed: int) -> None:
-    print("\n## Hand-eye from synchronised streams (eye 0.2 deg / 0.5 mm, hand noise-free; error of X)")
-    print(f"{'pipeline':52s} {'pairs':>6s} {'rot deg':>9s} {'trans mm':>9s} {'time ms':>9s}")
-    hand, eye, truth = simulate_streams(world, np.random.default_rng(seed))
+def run_case(args: tuple[Case, int]) -> dict[str, tuple[float, float, float, float]]:
+    """One seeded run: per method (X rotation deg, X translation mm, A X = X B residual deg, mm)."""
+    case, seed = args
+    rng = np.random.default_rng([seed, int(case.hand_rate_hz), int(case.speed), int(case.eye_noise[0] * 10)])
+    world = World.random(rng).with_speed(case.speed)
+    hand, eye, truth = simulate_streams(
+        world, rng, hand_rate_hz=case.hand_rate_hz, eye_rate_hz=case.eye_rate_hz, duration_s=30.0,
+        hand_noise=(float(np.deg2rad(case.hand_noise[0])), case.hand_noise[1] * 1e-3),
+        eye_noise=(float(np.deg2rad(case.eye_noise[0])), case.eye_noise[1] * 1e-3),
+    )  # fmt: skip
     origin = world.epoch_ns
-    th, te = hand.t_s(origin), eye.t_s(origin)
-    inside = (te > th[0]) & (te < th[-1])
-    te, eye_poses = te[inside], eye.poses[inside]
-    hand_at_eye = se3.interpolate_poses(th, hand.poses, te)
+    slow_name = "hand" if hand.rate_hz < eye.rate_hz else "eye"
+    fast_s, slow_s = (eye, hand) if slow_name == "hand" else (hand, eye)
+    fast_t, slow_t = fast_s.t_s(origin), slow_s.t_s(origin)
+    inside = (fast_t > slow_t[0] + 0.5) & (fast_t < slow_t[-1] - 0.5)
+    out: dict[str, tuple[float, float, float, float]] = {}
+    for m in METHODS:
+        rec = _recover(m, slow_t, slow_s.poses, fast_t, fast_s.poses, inside)
+        ok = rec.valid
+        fast = fast_s.poses[inside]
+        hand_q, eye_q = (rec.poses[ok], fast[ok]) if slow_name == "hand" else (fast[ok], rec.poses[ok])
+        pred = se3.inv(truth.base_T_target) @ hand_q @ truth.hand_T_eye
+        cons_r = float(np.median(np.rad2deg(se3.rotation_error_rad(pred, eye_q))))
+        cons_t = float(np.median(se3.translation_error(pred, eye_q)) * 1e3)
+        try:
+            pairs = select_motion_pairs(hand_q, eye_q, fast_t[inside][ok])
+            x = solve_handeye_screw(pairs, interpolated=slow_name).hand_T_eye
+        except CalibrationError:
+            out[m] = (float("nan"), float("nan"), cons_r, cons_t)
+            continue
+        out[m] = (
+            float(np.rad2deg(se3.rotation_error_rad(x, truth.hand_T_eye))),
+            float(se3.translation_error(x, truth.hand_T_eye) * 1e3),
+            cons_r,
+            cons_t,
+        )
+    return out
 
-    def row(name: str, n: int, x: np.ndarray, dt: float) -> None:
-        rot, trans = pose_errors(x, truth.hand_T_eye)
-        print(f"{name:52s} {n:6d} {np.rad2deg(rot):9.5f} {trans * 1e3:9.4f} {dt * 1e3:9.1f}")
 
-    t0 = time.perf_counter()
-    pairs = select_motion_pairs(hand_at_eye, eye_poses, te)
-    sol = solve_handeye_screw(pairs, interpolated="hand")
-    row("CHESS solver, hand interpolated at eye instants", len(pairs), sol.hand_T_eye, time.perf_counter() - t0)
-
-    query_t = th[(th > te[0]) & (th < te[-1])][::5]
-    fast_at_slow = hand_at_eye
-    fast_at_query = se3.interpolate_poses(th, hand.poses, query_t)
-    for name, recover in (
-        ("screw", lambda: recover_screw_consistent(te, eye_poses, fast_at_slow, query_t, fast_at_query)),
-        ("linear", lambda: interpolate_linear(te, eye_poses, query_t)),
+def accuracy_tables(runs: int, jobs: int, seed: int) -> str:
+    tasks = [(c, seed + r) for c in CASES for r in range(runs)]
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            results = list(pool.map(run_case, tasks, chunksize=1))
+    else:
+        results = [run_case(t) for t in tasks]
+    parts = []
+    for k, title in (
+        (0, "rotation error of X [deg]"),
+        (1, "translation error of X [mm]"),
+        (2, "A X = X B residual with the true X, rotation [deg] (median over instants)"),
+        (3, "A X = X B residual with the true X, translation [mm]"),
     ):
-        t0 = time.perf_counter()
-        rec = recover()
-        pairs = select_motion_pairs(fast_at_query[rec.valid], rec.poses[rec.valid], query_t[rec.valid])
-        sol = solve_handeye_screw(pairs, interpolated="eye")
-        row(f"CHESS solver, eye {name}-recovered at 100 Hz", len(pairs), sol.hand_T_eye, time.perf_counter() - t0)
+        rows = []
+        for i, c in enumerate(CASES):
+            mine = results[i * runs : (i + 1) * runs]
+            rows.append([c.label, *(fmt_cell([r[m][k] for r in mine]) for m in METHODS)])
+        parts.append(f"**{title}**, median (IQR) over {runs} runs\n\n" + markdown_table(["setting", *METHODS], rows))
+    return "\n\n".join(parts)
 
-    for method in CLASSIC_METHODS:
-        t0 = time.perf_counter()
-        cl = solve_classic(hand_at_eye, eye_poses, method)
-        row(f"OpenCV {method} (80 diverse poses)", len(cl.used_indices), cl.hand_T_eye, time.perf_counter() - t0)
+
+def speed_table() -> str:
+    """The paper's real-data size: 7,000 poses of a 700 Hz stream, 300 of a 30 Hz one (10 s)."""
+    world = World()
+    rng = np.random.default_rng(3)
+    slow_t = np.arange(300) / 30.0
+    fast_t = np.arange(7000) / 700.0
+    fast = world.base_T_hand(fast_t)
+    rows = []
+    for noise_label, sigma in (("noise-free", 0.0), ("camera 0.2 deg / 0.5 mm", 1.0)):
+        slow = world.target_T_eye(slow_t)
+        if sigma:
+            from calib.simulation import perturb_poses
+
+            slow = perturb_poses(slow, np.deg2rad(0.2), 5e-4, rng)
+        sync = synchronised_instants(fast_t, fast, slow_t)
+        for label, window in (("all instants", None), ("within 10 s", 10.0), ("within 2 s", 2.0)):
+            dt, rec = best_time(
+                lambda slow=slow, sync=sync, window=window: recover_screw_consistent(
+                    slow_t, slow, sync.fast_at_slow, fast_t, fast, synchronised=sync.use, window_s=window,
+                    coincidence_s=sync.tolerance_s,
+                )
+            )  # fmt: skip
+            rows.append([f"screw, {label} ({rec.sync_instants} synchronised)", noise_label, f"{dt * 1e3:.0f}"])
+        dt, _ = best_time(lambda slow=slow: interpolate_linear(slow_t, slow, fast_t))
+        rows.append(["linear", noise_label, f"{dt * 1e3:.1f}"])
+    return (
+        "**Speed**, 7,000 query instants (700 Hz) / 300 slow samples (30 Hz), best of 3; the paper reports 975 s "
+        "for synchronisation and recovery at this size\n\n" + markdown_table(["recovery", "data", "time [ms]"], rows)
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=10, help="seeded runs per setting (default 10)")
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    world = World.random(np.random.default_rng(args.seed))
-    speed_table(world)
-    recovery_table(world, args.seed)
-    solver_table(world, args.seed)
+    t0 = time.perf_counter()
+    print(f"# Recovery benchmark ({machine_line()})\n")
+    print(markdown_table(["method", "what it is"], [[f"`{m}`", METHOD_NOTES[m]] for m in METHODS]) + "\n")
+    print(speed_table() + "\n")
+    print(accuracy_tables(args.runs, args.jobs, args.seed))
+    print(f"\n(total {time.perf_counter() - t0:.0f} s)")
 
 
 if __name__ == "__main__":

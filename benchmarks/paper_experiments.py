@@ -11,11 +11,14 @@ Methods, all on identical inputs per run:
 * ``batch``        the probabilistic, correspondence-free Batch method of [23] on the relative motions between
                    consecutive samples of each stream (:mod:`calib.batch`);
 * ``ethz``         angular-speed correlation + Daniilidis, after the ethz-asl tool (:mod:`calib.baselines`);
-* ``true-offset``  the refined solver fed the true time offset (the floor the time estimate could reach).
+* ``true-offset``  the refined solver fed the true time offset (the floor the time estimate could reach);
+* ``chess-true``, ``chess-linear-true``  ``chess`` and ``chess-linear`` fed the true time offset: the recovery
+                   alone, without the error of the cross-correlation.
 
 Experiments: ``noise``, ``delay``, ``interval`` (figs. 5-7), ``delay-error`` (fig. 8, from the runs of the first
-three), ``realistic`` (station rates, offsets up to 1 s, jitter, 50 ppm drift), ``real`` (the ETH recordings)
-and ``speed``. Results go to a markdown document and PNG figures.
+three), ``fast`` (fig. 5 with the motion 10x faster: interpolation bias comparable to the noise), ``realistic``
+(station rates, offsets up to 1 s, jitter, 50 ppm drift), ``real`` (the ETH recordings) and ``speed``. Results go
+to a markdown document and PNG figures.
 """
 
 from __future__ import annotations
@@ -49,8 +52,12 @@ from calib.streams import NS_PER_S, PoseStream  # noqa: E402
 
 log = logging.getLogger("paper_experiments")
 
-METHODS = ("chess", "refined", "chess-linear", "batch", "ethz", "true-offset")
-EXPERIMENTS = ("noise", "delay", "interval", "delay-error", "realistic", "real", "speed")
+METHODS = ("chess", "refined", "chess-linear", "batch", "ethz", "true-offset", "chess-true", "chess-linear-true")
+EXPERIMENTS = ("noise", "delay", "interval", "delay-error", "fast", "realistic", "real", "speed")
+#: the simulated experiments, in the order they run
+SIMULATED = ("noise", "delay", "interval", "fast", "realistic")
+#: motion speed of the ``fast`` experiment, in multiples of the simulated world's default speed
+FAST_SPEED = 10.0
 STYLES = {
     "chess": {"color": "tab:blue"},
     "refined": {"color": "tab:green"},
@@ -58,6 +65,8 @@ STYLES = {
     "batch": {"color": "tab:red"},
     "ethz": {"color": "tab:purple"},
     "true-offset": {"color": "black", "ls": "--"},
+    "chess-true": {"color": "tab:blue", "ls": ":"},
+    "chess-linear-true": {"color": "tab:orange", "ls": ":"},
 }
 #: every method searches the same offset range (s); the simulated world is quasi-periodic, so keep it finite
 MAX_OFFSET_S = 2.0
@@ -83,6 +92,7 @@ class Setting:
     hand_jitter_s: float = 0.0
     eye_jitter_s: float = 0.0
     clock_drift: float = 0.0
+    speed: float = 1.0  # motion speed, multiples of the world's default (:meth:`World.with_speed`)
 
 
 def paper_setting(
@@ -94,6 +104,7 @@ def paper_setting(
     hand_interval: int = 4,
     eye_interval: int = 3,
     duration_s: float = 30.0,
+    speed: float = 1.0,
 ) -> Setting:
     """The paper's simulation: a 100 Hz base trajectory; the camera keeps every ``eye_interval``-th sample, the
     robot every ``hand_interval``-th; the camera is delayed by ``delay_samples`` base samples; eq. (17) noise of
@@ -108,6 +119,7 @@ def paper_setting(
         offset_s=-delay_samples / BASE_RATE_HZ,  # eye stamps late: an eye stamp t was taken at hand time t - delay
         hand_noise=noise,
         eye_noise=noise,
+        speed=speed,
     )
 
 
@@ -153,6 +165,13 @@ def build_experiments(quick: bool) -> dict[str, Experiment]:
             "robot sampling interval [base samples]",
             tuple(paper_setting(i, hand_interval=i, duration_s=dur) for i in interval),
         ),
+        "fast": Experiment(
+            "fast",
+            f"Fig. 5 at {FAST_SPEED:g}x the motion speed: noise sigma_t [mm] = sigma_r [deg] on both streams; delay "
+            "30 samples; intervals 3 / 4",
+            "noise [mm] / [deg]",
+            tuple(paper_setting(n, noise_mm=n, noise_deg=n, duration_s=dur, speed=FAST_SPEED) for n in noise),
+        ),
         "realistic": Experiment(
             "realistic",
             "Station rates: offsets U(-1, 1) s, timestamp jitter, 50 ppm clock drift",
@@ -193,7 +212,7 @@ def run_task(task: Task) -> TrialResult:
     """Simulate one run of one setting (seeded by experiment, setting and run) and calibrate it with each method."""
     s = task.setting
     rng = np.random.default_rng([zlib.crc32(task.experiment.encode()), task.index, task.run])
-    world = World.random(rng)
+    world = World.random(rng).with_speed(s.speed)
     offset = float(rng.uniform(*s.offset_s)) if isinstance(s.offset_s, tuple) else float(s.offset_s)
     hand, eye, truth = simulate_streams(
         world, rng, hand_rate_hz=s.hand_rate_hz, eye_rate_hz=s.eye_rate_hz, duration_s=s.duration_s,
@@ -218,6 +237,8 @@ def run_task(task: Task) -> TrialResult:
                 x, off_err = base.hand_T_eye, abs(base.time_offset_s - true_offset) * 1e3
             elif m == "true-offset":
                 x = calibrate(hand, eye, "refined", time_offset_s=true_offset).hand_T_eye
+            elif m.endswith("-true"):
+                x = calibrate(hand, eye, m.removesuffix("-true"), time_offset_s=true_offset).hand_T_eye
             else:
                 drift = task.estimate_drift and m == "refined"
                 cal = calibrate(hand, eye, m, max_offset_s=MAX_OFFSET_S, estimate_drift=drift)
@@ -592,6 +613,38 @@ def claims_section(results: dict[str, ExperimentResult]) -> str:
             )
     lines.append(
         _claim_line(
+            "CHESS better than linear interpolation, both at the true offset (the recovery alone)",
+            _ratio_summary(results, "chess-true", "chess-linear-true", paper),
+            "chess-true",
+            "chess-linear-true",
+        )
+    )
+    lines.append(
+        _claim_line(
+            "CHESS better than linear interpolation, 10x faster motion",
+            _ratio_summary(results, "chess", "chess-linear", ("fast",)),
+            "chess",
+            "chess-linear",
+        )
+    )
+    lines.append(
+        _claim_line(
+            "CHESS better than linear interpolation, 10x faster motion, at the true offset",
+            _ratio_summary(results, "chess-true", "chess-linear-true", ("fast",)),
+            "chess-true",
+            "chess-linear-true",
+        )
+    )
+    lines.append(
+        _claim_line(
+            "`refined` against CHESS at the true offset, 10x faster motion",
+            _ratio_summary(results, "refined", "chess-true", ("fast",)),
+            "refined",
+            "chess-true",
+        )
+    )
+    lines.append(
+        _claim_line(
             "The project's best (`refined`) against CHESS as published, paper experiments",
             _ratio_summary(results, "refined", "chess", paper),
             "refined",
@@ -609,7 +662,7 @@ def claims_section(results: dict[str, ExperimentResult]) -> str:
     lines.append(
         _claim_line(
             "`ethz` baseline against CHESS, all simulations",
-            _ratio_summary(results, "ethz", "chess", (*paper, "realistic")),
+            _ratio_summary(results, "ethz", "chess", (*paper, "fast", "realistic")),
             "ethz",
             "chess",
         )
@@ -617,7 +670,7 @@ def claims_section(results: dict[str, ExperimentResult]) -> str:
     lines.append(
         _claim_line(
             "`refined` against the same solver fed the true offset, all simulations",
-            _ratio_summary(results, "refined", "true-offset", (*paper, "realistic")),
+            _ratio_summary(results, "refined", "true-offset", (*paper, "fast", "realistic")),
             "refined",
             "true-offset",
         )
@@ -665,7 +718,7 @@ def run_all(
     needed = set(wanted)
     if "delay-error" in needed:
         needed |= {"noise", "delay", "interval"} if not (needed & {"noise", "delay", "interval"}) else set()
-    for name in ("noise", "delay", "interval", "realistic"):
+    for name in SIMULATED:
         if name not in needed:
             continue
         res = run_experiment(exps[name], runs, jobs)
@@ -696,6 +749,7 @@ TITLES = {
     "delay": "2. Increasing time delay (paper Fig. 6)",
     "interval": "3. Increasing difference in sampling interval (paper Fig. 7)",
     "delay-error": "4. Error of the time-delay estimate (paper Fig. 8)",
+    "fast": "4b. Increasing noise with 10x faster motion (paper Fig. 5, fast)",
     "realistic": "5. Station rates, offsets up to 1 s, jitter and clock drift",
     "real": "6. Real data: the ETH recordings",
     "speed": "7. Speed",
@@ -703,8 +757,8 @@ TITLES = {
 }
 
 METHOD_NOTES = (
-    ("chess", "CHESS as published: GCC time offset on the screw signal, screw-constrained recovery (eqs. 8-12), "
-     "the solver of [13]"),
+    ("chess", "CHESS as published: GCC time offset on the screw signal, screw-constrained recovery (eqs. 8-12, "
+     "over all synchronised instants, no prior), the solver of [13]"),
     ("refined", "the project's default: `chess` followed by the joint robust refinement of X, the target pose and "
      "the offset (with clock drift in experiment 5)"),
     ("chess-linear", "CHESS with linear (SLERP + lerp) recovery instead of the screw-constrained one: the paper's "
@@ -714,6 +768,9 @@ METHOD_NOTES = (
     ("ethz", "angular-speed cross-correlation at integer lags + Daniilidis' dual-quaternion solver, after the "
      "ethz-asl hand_eye_calibration tool (`calib/baselines.py`; OpenCV's Daniilidis)"),
     ("true-offset", "the `refined` solver fed the true time offset: what a perfect time estimate would give"),
+    ("chess-true", "`chess` fed the true time offset: the screw-constrained recovery alone, without the "
+     "cross-correlation's offset error"),
+    ("chess-linear-true", "`chess-linear` fed the true time offset: linear recovery alone"),
 )  # fmt: skip
 
 INTRO = """# Benchmarks: the CHESS paper's experiments, side by side
@@ -730,6 +787,11 @@ every 3rd sample (33.3 Hz) and the robot every 4th (25 Hz) unless varied; the ca
 (0.3 s) unless varied; eq. (17) noise of the same size (0.5 mm / 0.5 deg unless varied) on every pose of both
 streams; 30 s records. Errors are those of the estimated hand_T_eye against the truth: median line with the
 interquartile band in the figures, `median (q25–q75)` in the tables. Every method searches the offset within ±2 s.
+At the true offset the two streams' samples coincide every 12 base samples (8.3 Hz), and `chess-true` takes the
+synchronised instants there, where both streams are measured; at an estimated offset nothing coincides and the
+faster stream is interpolated at the slower one's samples. Experiment 4b is experiment 1 with the world's motion
+10x faster (`World.with_speed`: angular speeds up to about 5 rad/s), where linear interpolation over the 40 ms
+robot interval errs by about as much as the noise.
 """
 
 
@@ -746,7 +808,7 @@ def render_markdown(report: Report, machine: str) -> str:
         "The machine was shared with other engineers' test runs while this ran, so the timings are noisy "
         "(accuracy numbers are not affected: every run is seeded).\n"
     )
-    for key in ("noise", "delay", "interval", "delay-error", "realistic", "real", "speed", "claims"):
+    for key in ("noise", "delay", "interval", "delay-error", "fast", "realistic", "real", "speed", "claims"):
         if key in report.sections:
             lines.append(f"## {TITLES[key]}\n\n{report.sections[key]}\n")
     return "\n".join(lines)

@@ -29,7 +29,7 @@ from calib.classic import CLASSIC_METHODS, solve_classic
 from calib.errors import CalibrationError, InsufficientMotionError
 from calib.handeye import estimate_base_T_target, solve_handeye_screw
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
-from calib.recovery import RecoveredPoses, interpolate_linear, recover_screw_consistent
+from calib.recovery import RecoveredPoses, interpolate_linear, recover_screw_consistent, synchronised_instants
 from calib.refine import RefinementResult, interpolation_gap_s, refine_jointly
 from calib.stats import summary_stats
 from calib.streams import NS_PER_S, PoseStream, gap_free
@@ -47,8 +47,11 @@ DEFAULT_MAX_OFFSET_S = 10.0
 #: the time-offset estimate's refusal thresholds in strict mode (those of :func:`calib.sync.estimate_time_offset`)
 STRICT_MIN_PEAK = 0.3
 STRICT_MAX_AMBIGUITY = 0.9
-#: ``refined`` runs CHESS on at most this many instants of the faster stream (60 s at 500 Hz) as its start
-REFINED_MAX_RECOVERY_INSTANTS = 30_000
+#: ``refined`` runs CHESS on at most this many instants of the faster stream as its start
+REFINED_MAX_RECOVERY_INSTANTS = 3_000
+#: ``chess`` recovers the slower stream at most at this many instants of the faster one (evenly thinned beyond:
+#: 20 s at 500 Hz; the motion pairs are capped at 10,000 anyway)
+CHESS_MAX_RECOVERY_INSTANTS = 10_000
 #: a correlation peak below this is accepted (above STRICT_MIN_PEAK) but reported as weak
 WEAK_PEAK = 0.5
 
@@ -236,7 +239,7 @@ def calibrate(
         clock = time.perf_counter()
         base_method = "chess-linear" if method == "chess-linear" else "chess"
         # CHESS only starts the refinement: on long recordings a thinned set of instants is plenty for that.
-        cap = REFINED_MAX_RECOVERY_INSTANTS if method == "refined" else None
+        cap = {"refined": REFINED_MAX_RECOVERY_INSTANTS, "chess": CHESS_MAX_RECOVERY_INSTANTS}.get(method)
         hand_q, eye_q, t_q, recovered = recover_slow_stream(hand, eye_sync, origin_ns, slow_name, base_method, cap)
         timings["recovery"] = time.perf_counter() - clock
         clock = time.perf_counter()
@@ -335,20 +338,26 @@ def recover_slow_stream(
 ) -> tuple[FloatArray, FloatArray, FloatArray, RecoveredPoses]:
     """Poses of both streams at the faster stream's instants: measured for the fast one, recovered for the slow.
 
-    ``method`` is ``"chess"`` (screw-constrained, eqs. 8-12) or ``"chess-linear"`` (SLERP + lerp baseline).
+    ``method`` is ``"chess"`` (screw-constrained, eqs. 8-12, over the synchronised instants) or
+    ``"chess-linear"`` (SLERP + lerp baseline).
     ``max_instants`` evenly thins the faster stream's instants to at most that many (None: all of them).
     Returns ``base_T_hands``, ``target_T_eyes``, times since ``origin_ns`` and the recovery result.
     """
     fast, slow = (hand, eye_sync) if slow_name == "eye" else (eye_sync, hand)
+    full = fast  # the synchronised instants are found among all of its samples
     if max_instants is not None and len(fast) > max_instants:
         fast = fast.select(np.linspace(0, len(fast) - 1, max_instants).round().astype(np.intp))
     fast_t, slow_t = fast.t_s(origin_ns), slow.t_s(origin_ns)
     if method == "chess-linear":
         rec = interpolate_linear(slow_t, slow.poses, fast_t)
     else:
-        ok = gap_free(fast_t, slow_t, interpolation_gap_s(fast.rate_hz))
-        fast_at_slow = se3.interpolate_poses(fast_t, fast.poses, slow_t[ok])
-        rec = recover_screw_consistent(slow_t[ok], slow.poses[ok], fast_at_slow, fast_t, fast.poses)
+        # eqs. (8)-(12) over the synchronised instants: where both streams are measured when their samples
+        # coincide often enough, else at every slow sample with the fast stream interpolated there
+        sync = synchronised_instants(full.t_s(origin_ns), full.poses, slow_t, gap_s=interpolation_gap_s(full.rate_hz))
+        rec = recover_screw_consistent(
+            slow_t, slow.poses, sync.fast_at_slow, fast_t, fast.poses, synchronised=sync.use,
+            coincidence_s=sync.tolerance_s,
+        )  # fmt: skip
     valid = rec.valid
     if np.count_nonzero(valid) < 10:
         raise InsufficientMotionError(

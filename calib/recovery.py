@@ -1,32 +1,33 @@
-"""Step 4 of CHESS: recover the slower stream's poses at the faster stream's instants, eqs. (7)-(12).
+"""Step 4 of CHESS: recover the slower stream's poses at the faster stream's instants (section III-B, eqs. 7-12).
 
-Both streams are on one time base (the caller synchronised them). For a query instant ``tau_b`` and a few
-slow samples ``tau_i`` around it, the relative motion of the slow stream ``inv(S(tau_i)) @ S(tau_b)`` and of
-the fast stream ``inv(F(tau_i)) @ F(tau_b)`` are conjugate through the rigid hand-eye transform, so their screw
-invariants are equal (eq. 3). Every neighbour gives two scalar equations in the unknown ``S(tau_b)``:
+Both streams are on one time base (the caller synchronised them). The *synchronised instants* ``tau_i`` are
+the slow stream's samples at which the fast stream is measured too (:func:`synchronised_instants`). For a query
+instant ``tau_b`` (a sample of the fast stream), the relative motion of the slow stream ``inv(S_i) @ S_b`` and
+that of the fast stream ``inv(F_i) @ F_b`` are conjugate through the rigid hand-eye transform, so their screw
+invariants are equal (eq. 3). Every synchronised instant gives one equation for the rotation of the unknown
+``S_b`` and, with the rotation known, one for its translation:
 
-* rotation, eq. (10): the scalar part of the relative rotation quaternion, ``s_i . q_b``, equals
-  ``+-cos(theta_F,i / 2)``. The sign is taken from the SLERP guess, so the equation is linear, ``b_i . q = c_i``.
-* translation, eqs. (11)-(12): the dual scalar part, up to the factor ``-1/2``, is
-  ``t_rel . vec(r_rel) = sin(theta / 2) d``. With the rotation known it is linear in ``t_b``:
-  ``(R_i vec(r_rel,i)) . (t_b - t_i) = sin(theta_F,i / 2) d_F,i``.
+* eq. (10): ``(s_i . q_b)^2 = cos^2(theta_F,i / 2)``, the squared scalar part of the relative rotation
+  quaternion (``s_i`` the slow stream's quaternion at ``tau_i``, ``q_b`` the unknown);
+* eqs. (11)-(12): the squared scalar part of the dual (translation) quaternion,
+  ``(1/2 (t_b - t_i) . R_i vec(conj(s_i) q_b))^2 = (1/2 d_F,i sin(theta_F,i / 2))^2``.
 
-Both use the "body" form ``inv(T_i) @ T_b`` for both streams (the paper's ``q(tau_i) q(tau_b)^-1`` for poses
-``cam_T_grid``): with ``base_T_hand = base_T_target @ target_T_eye @ inv(X)`` the hand's body motion is
+Both streams use the "body" form ``inv(T_i) @ T_b``: the paper's ``q(tau_i) q(tau_b)^-1`` for its poses
+``cam_T_grid`` and ``robot_T_base``, which are the inverses of this project's ``target_T_eye`` and
+``base_T_hand``. With ``base_T_hand = base_T_target @ target_T_eye @ inv(X)`` the hand's body motion is
 ``X @ (eye body motion) @ inv(X)``, a conjugation, whichever stream is the slow one.
 
-The neighbours of one instant lie along a short arc of the trajectory, so they pin the pose down well along the
-direction of motion and only weakly (through the curvature of the path) across it. Each solve is therefore a
-Tikhonov-regularised least squares that pulls the poorly constrained directions toward the SLERP/lerp guess; the
-regularisation weight is relative to the mean information the neighbours give (see
-:func:`recover_screw_consistent`). All query instants are solved at once with batched 3x3 systems.
+As in the paper, every query instant is solved from the equations of all synchronised instants (or of those
+within ``window_s`` of it), with no prior: the SLERP/lerp guess is only the starting point of the Gauss-Newton
+iterations. Their relative motions reach seconds into the trajectory and rotate about many different axes, which
+is what pins the pose down in every direction; equations from a few neighbouring samples only (nearly parallel
+axes) would not. All query instants are solved at once, in chunks, with batched 3x3 normal equations.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -40,11 +41,28 @@ logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
 
-#: Absolute floor in denominators.
-_TINY = 1e-30
-#: Equations are normalised by sin(theta/2); below this (about 0.1 deg) the neighbour barely moved.
-_MIN_SIN_HALF = 1e-3
+#: synchronised instants within this many seconds of a query instant constrain it (None: all of them)
+DEFAULT_WINDOW_S: float | None = None
+#: a fast sample within this fraction of the fast stream's median interval of a slow sample coincides with it
+COINCIDENCE_FRACTION = 0.01
+#: the recovery uses only the coincident instants when at least this fraction of the slow samples has one
+MIN_COINCIDENT_FRACTION = 0.2
+#: fewer synchronised instants than this around a query instant leave it undetermined
+MIN_EQUATIONS = 6
+#: at most this many synchronised instants per query instant: more are thinned evenly (the run time grows with
+#: their number, the accuracy hardly: they already span the whole window)
+DEFAULT_MAX_EQUATIONS = 300
+#: query instants solved per chunk x synchronised instants per query: bounds the memory (about 100 MB)
+_CHUNK_ROWS = 400_000
+#: largest Gauss-Newton step on the rotation (half-angle, rad) and a relative ridge for numerical safety
+_MAX_STEP = 0.25
+_RIDGE = 1e-12
+#: Gauss-Newton stops when every step is below this (rad, m)
+_STOP = 1e-10
+#: a normal matrix whose smallest eigenvalue is below this fraction of its largest leaves a direction free
+_MIN_CONDITION = 1e-10
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,11 +74,14 @@ class RecoveredPoses:
     t_s : (Q,) query instants, seconds on the common time base.
     poses : (Q, 4, 4) recovered ``fixed_T_moving`` of the slow stream (same frames as its samples).
     valid : (Q,) False where the instant lies outside the slow stream's coverage or inside a gap longer than
-        ``gap_s``; the pose there is a clamped guess and must not be used.
+        ``gap_s``, or (screw recovery) where the synchronised instants do not determine the pose; the pose
+        there is the SLERP/lerp guess and must not be used.
     method : ``"screw"`` or ``"linear"``.
-    rotation_rms : (Q,) or None, RMS over the neighbours of the eq. (10) residual expressed as the error of the
-        relative rotation angle (rad, after normalising each equation by ``sin(theta / 2) / 2``).
-    translation_rms_m : (Q,) or None, RMS of the eq. (12) residual as an error of ``d`` (metres).
+    rotation_rms : (Q,) or None, RMS over the synchronised instants of ``|s_i . q_b| - |cos(theta_F,i / 2)|``,
+        the eq. (10) residual before squaring (dimensionless, 0 when the constraints hold exactly).
+    translation_rms_m : (Q,) or None, RMS of the eq. (12) residual before squaring, as an error of
+        ``d sin(theta / 2)`` (metres).
+    sync_instants : synchronised instants the screw recovery used (0 for linear interpolation).
     """
 
     t_s: FloatArray
@@ -69,9 +90,35 @@ class RecoveredPoses:
     method: str
     rotation_rms: FloatArray | None = None
     translation_rms_m: FloatArray | None = None
+    sync_instants: int = 0
 
     def __len__(self) -> int:
         return len(self.t_s)
+
+
+@dataclass(frozen=True, eq=False)
+class SynchronisedInstants:
+    """The fast stream at the slow stream's sample instants.
+
+    Attributes
+    ----------
+    fast_at_slow : (M, 4, 4) the fast stream's pose at each slow sample: its own sample where one coincides,
+        else interpolated (SLERP + lerp) between the bracketing fast samples.
+    coincident : (M,) a fast sample lies within ``tolerance_s`` of the slow sample.
+    use : (M,) the instants the recovery should use: the coincident ones when there are enough of them
+        (:data:`MIN_COINCIDENT_FRACTION`), else every slow sample inside the fast stream's gap-free coverage.
+    tolerance_s : the coincidence tolerance.
+    """
+
+    fast_at_slow: FloatArray
+    coincident: BoolArray
+    use: BoolArray
+    tolerance_s: float
+
+    @property
+    def measured(self) -> bool:
+        """True when every instant in ``use`` has a measured (coincident) fast sample."""
+        return bool(np.all(self.coincident[self.use]))
 
 
 # --- quaternion helpers (x, y, z, w), batched over leading axes -------------------------------------------------
@@ -96,25 +143,6 @@ def _quat_conj_mul(p: FloatArray, q: FloatArray) -> FloatArray:
     return np.concatenate([vec, w], axis=-1)
 
 
-def _solve3(mat: FloatArray, rhs: FloatArray) -> FloatArray:
-    """Batched solve of symmetric positive definite 3x3 systems ``(Q, 3, 3) x = (Q, 3)`` by the adjugate.
-
-    The systems here are regularised normal matrices (eigenvalues >= lambda > 0), so Cramer's rule is stable
-    enough and several times faster than LAPACK on tiny batched matrices.
-    """
-    c0 = np.cross(mat[:, 1], mat[:, 2])
-    c1 = np.cross(mat[:, 2], mat[:, 0])
-    c2 = np.cross(mat[:, 0], mat[:, 1])
-    det = np.sum(mat[:, 0] * c0, axis=-1)
-    adj = np.stack([c0, c1, c2], axis=-1)  # inverse = adj / det (rows of mat crossed, as columns)
-    return (adj @ rhs[..., None])[..., 0] / det[:, None]
-
-
-def _bdot(x: FloatArray, y: FloatArray) -> FloatArray:
-    """``x[q, k] . y[q]`` for ``x`` (Q, K, n) and ``y`` (Q, n) -> (Q, K)."""
-    return (x @ y[..., None])[..., 0]
-
-
 def _tangent_basis(q: FloatArray) -> FloatArray:
     """(..., 4, 3) orthonormal basis of the tangent space of S^3 at unit ``q``: columns ``q (x) (e_j, 0)``."""
     qv, qw = q[..., :3], q[..., 3]
@@ -123,6 +151,11 @@ def _tangent_basis(q: FloatArray) -> FloatArray:
     basis[..., :3, :] = qw[..., None, None] * np.eye(3) + se3.hat(qv)
     basis[..., 3, :] = -qv
     return basis
+
+
+def _well_conditioned(normal: FloatArray) -> BoolArray:
+    eig = np.linalg.eigvalsh(normal)
+    return np.asarray(eig[:, 0] > _MIN_CONDITION * np.maximum(eig[:, -1], 1e-300))
 
 
 # --- input checks ------------------------------------------------------------------------------------------------
@@ -142,6 +175,13 @@ def _check_poses(poses: FloatArray, n: int, name: str) -> None:
         raise PoseDataError(f"{name}: {int(np.count_nonzero(~np.isfinite(poses).all(axis=(1, 2))))} non-finite poses")
 
 
+def _check_increasing(t: FloatArray, name: str) -> None:
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0))
+        raise PoseDataError(f"{name} must increase strictly; sample {k + 1} at {t[k + 1]:.6f} s follows {t[k]:.6f} s")
+
+
 def _coverage(slow_t: FloatArray, query_t: FloatArray, gap_s: float | None) -> tuple[BoolArray, float]:
     steps = np.diff(slow_t)
     gap = float(2.5 * np.median(steps)) if gap_s is None else float(gap_s)
@@ -157,14 +197,17 @@ def _prepare_slow(slow_t_s: ArrayLike, slow_poses: ArrayLike, query_t_s: ArrayLi
     _check_times(query_t, "query_t_s")
     if len(slow_t) < 2:
         raise PoseDataError(f"need at least 2 slow samples to interpolate, got {len(slow_t)}")
-    steps = np.diff(slow_t)
-    if np.any(steps <= 0):
-        k = int(np.argmax(steps <= 0))
-        raise PoseDataError(
-            f"slow_t_s must increase strictly; sample {k + 1} at {slow_t[k + 1]:.6f} s follows {slow_t[k]:.6f} s"
-        )
+    _check_increasing(slow_t, "slow_t_s")
     _check_poses(slow, len(slow_t), "slow_poses")
     return slow_t, slow, query_t
+
+
+def _nearest(t: FloatArray, query: FloatArray) -> tuple[IntArray, FloatArray]:
+    """Index of the sample of increasing ``t`` nearest to each ``query``, and the distance (s)."""
+    right = np.clip(np.searchsorted(t, query), 1, len(t) - 1)
+    left = right - 1
+    pick = np.where(np.abs(t[left] - query) <= np.abs(t[right] - query), left, right)
+    return pick.astype(np.intp), np.abs(t[pick] - query)
 
 
 # --- public API ----------------------------------------------------------------------------------------------------
@@ -188,51 +231,59 @@ def interpolate_linear(
     return RecoveredPoses(query_t, poses, valid, "linear")
 
 
-def _solve_rotation(
-    b: FloatArray, cos_half: FloatArray, weight: FloatArray, g_quat: FloatArray, lam: FloatArray, iterations: int
-) -> tuple[FloatArray, FloatArray]:
-    """Gauss-Newton on S^3 for ``min sum_i w_i (b_i . q - c_i)^2 + lam |E^T (q - g)|^2``, ``|q| = 1``, batched.
+def synchronised_instants(
+    fast_t_s: ArrayLike,
+    fast_poses: ArrayLike,
+    slow_t_s: ArrayLike,
+    *,
+    tolerance_s: float | None = None,
+    gap_s: float | None = None,
+) -> SynchronisedInstants:
+    """The fast stream at the slow stream's instants, measured where both streams have a sample.
 
-    Returns the unit quaternions ``(Q, 4)`` and the weighted residual sum of squares ``(Q,)``.
+    A slow sample is *coincident* when a fast sample lies within ``tolerance_s`` of it (default
+    :data:`COINCIDENCE_FRACTION` of the fast stream's median interval); the fast pose there is that sample, not
+    an interpolation, so the interpolation bias of the fast stream stays out of the screw constraints. When fewer
+    than :data:`MIN_COINCIDENT_FRACTION` of the slow samples coincide (free-running clocks, or an offset that is
+    not a multiple of the common period), the fast stream is interpolated at every slow sample inside its
+    coverage instead: the only choice left, with a bias of second order in the fast stream's interval.
+
+    Parameters
+    ----------
+    fast_t_s : (F,) strictly increasing times of the fast stream, seconds (common time base).
+    fast_poses : (F, 4, 4) its poses.
+    slow_t_s : (M,) strictly increasing times of the slow stream.
+    tolerance_s : coincidence tolerance (s).
+    gap_s : the fast stream is not interpolated across holes longer than this (default 2.5 median intervals).
     """
-    q = g_quat.copy()
-    eye3 = np.eye(3)
-    for _ in range(iterations):
-        basis = _tangent_basis(q)  # (Q, 4, 3); a step x rotates q by 2|x| about the body axis x
-        jac = b @ basis  # (Q, K, 3)
-        res = _bdot(b, q) - cos_half
-        wjac = weight[..., None] * jac
-        normal = np.swapaxes(wjac, 1, 2) @ jac
-        prior = -(g_quat[:, None, :] @ basis)[:, 0, :]  # E^T (q - g), as E^T q = 0
-        rhs = -(res[:, None, :] @ wjac)[:, 0, :] - lam[:, None] * prior
-        step = _solve3(normal + lam[:, None, None] * eye3, rhs)
-        q = q + (basis @ step[..., None])[..., 0]
-        q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    res = _bdot(b, q) - cos_half
-    return q, np.sum(weight * res**2, axis=1)
-
-
-def _solve_translation(
-    a: FloatArray, res0: FloatArray, weight: FloatArray, lam: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """``min sum_i w_i (a_i . delta - r_i)^2 + lam |delta|^2`` batched; returns ``delta (Q, 3)`` and the RSS."""
-    wa = weight[..., None] * a
-    normal = np.swapaxes(wa, 1, 2) @ a
-    rhs = (res0[:, None, :] @ wa)[:, 0, :]
-    delta = _solve3(normal + lam[:, None, None] * np.eye(3), rhs)
-    res = res0 - _bdot(a, delta)
-    return delta, np.sum(weight * res**2, axis=1)
-
-
-def _noise_variance(rss: FloatArray, dof: FloatArray, valid: BoolArray) -> float:
-    """Robust per-equation noise variance from per-instant residual sums of squares with ``dof`` degrees."""
-    use = valid & (dof >= 1)
-    if not np.any(use):
-        return 0.0
-    ratio = rss[use] / dof[use]
-    # median of chi2_k / k is below 1; correct with the Wilson-Hilferty approximation at the median dof
-    k = float(np.median(dof[use]))
-    return float(np.median(ratio) / (1.0 - 2.0 / (9.0 * k)) ** 3)
+    fast_t = np.asarray(fast_t_s, dtype=np.float64)
+    slow_t = np.asarray(slow_t_s, dtype=np.float64)
+    fast = np.asarray(fast_poses, dtype=np.float64)
+    _check_times(fast_t, "fast_t_s")
+    _check_times(slow_t, "slow_t_s")
+    if len(fast_t) < 2:
+        raise PoseDataError(f"need at least 2 fast samples, got {len(fast_t)}")
+    _check_increasing(fast_t, "fast_t_s")
+    _check_poses(fast, len(fast_t), "fast_poses")
+    step = float(np.median(np.diff(fast_t)))
+    tol = COINCIDENCE_FRACTION * step if tolerance_s is None else float(tolerance_s)
+    nearest, dist = _nearest(fast_t, slow_t)
+    coincident = dist <= tol
+    fast_at_slow = se3.interpolate_poses(fast_t, fast, slow_t)
+    fast_at_slow[coincident] = fast[nearest[coincident]]
+    if np.count_nonzero(coincident) >= MIN_COINCIDENT_FRACTION * len(slow_t):
+        use = coincident
+    else:
+        gap = 2.5 * step if gap_s is None else float(gap_s)
+        use = gap_free(fast_t, slow_t, gap) | coincident
+        logger.debug(
+            "only %d of %d slow samples have a fast sample within %.3g ms: the fast stream is interpolated at the "
+            "synchronised instants",
+            int(np.count_nonzero(coincident)),
+            len(slow_t),
+            tol * 1e3,
+        )
+    return SynchronisedInstants(fast_at_slow, coincident, use, tol)
 
 
 def recover_screw_consistent(
@@ -242,38 +293,36 @@ def recover_screw_consistent(
     query_t_s: ArrayLike,
     fast_at_query: ArrayLike,
     *,
-    neighbours: int = 3,
-    prior_weight: float | Literal["auto"] = "auto",
-    min_prior_weight: float = 1e-6,
-    iterations: int = 3,
+    synchronised: ArrayLike | None = None,
+    window_s: float | None = DEFAULT_WINDOW_S,
+    max_equations: int | None = DEFAULT_MAX_EQUATIONS,
+    coincidence_s: float = 1e-6,
+    iterations: int = 20,
     gap_s: float | None = None,
 ) -> RecoveredPoses:
-    """Screw-constrained recovery of the slow stream at the query instants, eqs. (7)-(12), vectorised.
+    """Screw-constrained recovery of the slow stream at the query instants, as the paper's eqs. (8)-(12).
+
+    Each query pose ``S_b`` minimises, from the SLERP/lerp guess, first eq. (10) over its rotation, then
+    eq. (12) over its translation, summed over the synchronised instants (the paper's ``||.||`` read as least
+    squares). Query instants on a slow sample (within ``coincidence_s``) return that sample.
 
     Parameters
     ----------
     slow_t_s : (M,) strictly increasing times of the slow stream's samples, seconds (common time base).
     slow_poses : (M, 4, 4) slow stream poses ``fixed_T_moving`` (``base_T_hand`` or ``target_T_eye``).
-    fast_at_slow : (M, 4, 4) the fast stream at ``slow_t_s`` (interpolated from the dense fast stream).
+    fast_at_slow : (M, 4, 4) the fast stream at ``slow_t_s``; only the rows marked ``synchronised`` are used
+        (from :func:`synchronised_instants`: measured where the streams' samples coincide).
     query_t_s : (Q,) instants to recover, seconds.
-    fast_at_query : (Q, 4, 4) the fast stream at ``query_t_s``.
-    neighbours : slow samples used on each side of every query instant (``2 * neighbours`` equations per
-        instant for the rotation and as many for the translation).
-    prior_weight : Tikhonov weight ``lambda`` toward the SLERP (rotation) and lerp (translation) guess. Every
-        equation is first divided by ``sin(theta_F,i / 2)``, so it reads "distance of the unknown from the
-        neighbour, along one direction" with unit gradient; ``lambda`` is then the ratio of the variance of one
-        equation to the variance of the guess per direction (a MAP estimate with a Gaussian prior at the guess).
-        ``"auto"`` (default) estimates both per instant: the equation noise from the residuals of a first,
-        weakly regularised pass (robust median over all instants), the guess variance as the interpolated noise
-        of the two bracketing samples plus the squared interpolation bias, which is taken from the fast stream
-        (SLERP is bi-invariant, so the SLERP error angle of the slow stream equals that of the fast stream
-        interpolated between the same instants; for translation it is a proxy). On noise-free data this gives
-        ``lambda -> min_prior_weight`` (follow the screw constraints); with noisy slow samples it grows toward 2
-        (stay near the guess across the motion, average the neighbours along it).
-    min_prior_weight : floor on ``lambda``; keeps the directions the neighbours barely constrain (across the
-        direction of motion, seen only through the path's curvature) well-posed.
-    iterations : Gauss-Newton steps on the unit sphere for the rotation (the constraint is quadratic in the
-        tangent step; 2-3 steps reach machine precision on noise-free data).
+    fast_at_query : (Q, 4, 4) the fast stream at ``query_t_s`` (its own samples).
+    synchronised : (M,) bool, the slow samples that are synchronised instants (default: all).
+    window_s : only synchronised instants within this many seconds of a query instant constrain it; None
+        (default) uses all of them, the paper's sum over i = 1..N. A short window loses accuracy: at the
+        simulated world's speed the rotation axes need tens of seconds to spread (``benchmarks/bench_recovery.py``).
+    max_equations : when more synchronised instants than this fall in a window, every k-th is used (evenly
+        thinned, so they still span the window); None uses all.
+    coincidence_s : a query this close to a slow sample takes the sample.
+    iterations : at most this many Gauss-Newton steps for the rotation and as many for the translation (they
+        converge quadratically from the guess; noise-free data reach machine precision in 4-6).
     gap_s : bracketing slow intervals longer than this make the instant invalid (default 2.5 median intervals).
 
     Returns
@@ -286,90 +335,171 @@ def recover_screw_consistent(
     f_query = np.asarray(fast_at_query, dtype=np.float64)
     _check_poses(f_slow, m, "fast_at_slow")
     _check_poses(f_query, nq, "fast_at_query")
-    if neighbours < 1:
-        raise ValueError(f"neighbours must be >= 1, got {neighbours}")
-    if prior_weight != "auto" and not (isinstance(prior_weight, int | float) and prior_weight >= 0):
-        raise ValueError(f"prior_weight must be 'auto' or a number >= 0, got {prior_weight!r}")
-    if min_prior_weight <= 0:
-        raise ValueError(f"min_prior_weight must be > 0, got {min_prior_weight}")
+    sync = np.ones(m, dtype=bool) if synchronised is None else np.asarray(synchronised, dtype=bool)
+    if sync.shape != (m,):
+        raise PoseDataError(f"synchronised: expected shape ({m},), got {sync.shape}")
+    if window_s is not None and not window_s > 0:
+        raise ValueError(f"window_s must be > 0 or None, got {window_s}")
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
 
     valid, _ = _coverage(slow_t, query_t, gap_s)
     guess = se3.interpolate_poses(slow_t, slow, query_t)
+    poses = guess.copy()
+    rot_rms = np.zeros(nq)
+    trans_rms = np.zeros(nq)
+    determined = np.zeros(nq, dtype=bool)
 
-    # Neighbour table (Q, K): slow samples left and right of each instant; out-of-range ones get weight 0.
-    left = np.searchsorted(slow_t, query_t, side="right") - 1
-    offsets = np.arange(-neighbours + 1, neighbours + 1)
-    raw = left[:, None] + offsets[None, :]
-    mask = ((raw >= 0) & (raw < m)).astype(np.float64)
-    nbr = np.clip(raw, 0, m - 1)
-    dof = mask.sum(axis=1) - 3.0
-
-    s_quat = _quat_from_matrix(slow[:, :3, :3])  # (M, 4)
-    f_quat_slow = _quat_from_matrix(f_slow[:, :3, :3])
-    f_quat_query = _quat_from_matrix(f_query[:, :3, :3])  # (Q, 4)
+    if max_equations is not None and max_equations < MIN_EQUATIONS:
+        raise ValueError(f"max_equations must be >= {MIN_EQUATIONS} or None, got {max_equations}")
+    idx_sync = np.flatnonzero(sync)
+    if max_equations is not None and len(idx_sync) > max_equations:
+        if window_s is None:
+            most = len(idx_sync)
+        else:
+            t_all = slow_t[idx_sync]
+            most = int(np.max(np.searchsorted(t_all, t_all + 2 * window_s, side="right") - np.arange(len(t_all))))
+        idx_sync = idx_sync[:: max(1, -(-most // max_equations))]
+    n_sync = len(idx_sync)
+    t_sync = slow_t[idx_sync]
+    # unit dual quaternions (real part r, dual part 1/2 t r) of the synchronised slow and fast poses and of the
+    # fast poses at the query instants, eq. (7)
+    s_real, s_dual = _dual_quat(slow[idx_sync])
+    f_real, f_dual = _dual_quat(f_slow[idx_sync])
+    fq_real, fq_dual = _dual_quat(f_query)
     g_quat = _quat_from_matrix(guess[:, :3, :3])
+    s_outer = (s_real[:, :, None] * s_real[:, None, :]).reshape(-1, 16)  # s_i s_i^T, flattened
 
-    # Fast relative motions inv(F_i) F_b, canonical sign (scalar >= 0): eq. (8).
-    f_rel = _quat_conj_mul(f_quat_slow[nbr], f_quat_query[:, None, :])  # (Q, K, 4)
-    f_rel *= np.where(f_rel[..., 3] < 0, -1.0, 1.0)[..., None]
-    cos_half = np.clip(f_rel[..., 3], -1.0, 1.0)  # cos(theta_F,i / 2)
-    sin_half = np.maximum(np.linalg.norm(f_rel[..., :3], axis=-1), _MIN_SIN_HALF)
-    weight = mask / sin_half**2  # unit-gradient equations (see prior_weight)
-
-    # Eq. (10) made linear: b_i . q = c_i with b_i = +-s_i, sign such that b_i . guess >= 0.
-    b = s_quat[nbr]  # (Q, K, 4)
-    b = b * np.where(_bdot(b, g_quat) < 0, -1.0, 1.0)[..., None]
-
-    # Translation, eqs. (11)-(12): (R_i vec(r_rel,i)) . (t_b - t_i) = t_F,rel . vec(f_rel,i) = sin(theta/2) d.
-    ff = f_slow[nbr]  # (Q, K, 4, 4)
-    t_f_rel = (np.swapaxes(ff[..., :3, :3], -1, -2) @ (f_query[:, None, :3, 3] - ff[..., :3, 3])[..., None])[..., 0]
-    e = np.sum(t_f_rel * f_rel[..., :3], axis=-1)
-    t_i = slow[nbr, :3, 3]
-    t_guess = guess[:, :3, 3]
-    rot_i = slow[nbr, :3, :3]  # (Q, K, 3, 3)
-
-    def translation_rows(q: FloatArray) -> tuple[FloatArray, FloatArray]:
-        r_rel = _quat_conj_mul(b, q[:, None, :])  # scalar part b_i . q >= 0: sign-consistent with eq. (10)
-        r_rel *= np.where(r_rel[..., 3] < 0, -1.0, 1.0)[..., None]
-        a = (rot_i @ r_rel[..., :3, None])[..., 0]  # sin(theta/2) * axis, slow fixed frame
-        # equations for the correction to the lerp guess: a_i . delta = e_i - a_i . (t_guess - t_i)
-        return a, e - np.sum(a * (t_guess[:, None, :] - t_i), axis=-1)
-
-    floor = np.full(nq, min_prior_weight)
-    if prior_weight == "auto":
-        q0, rss_r = _solve_rotation(b, cos_half, weight, g_quat, floor, iterations)
-        a0, res0 = translation_rows(q0)
-        _, rss_t = _solve_translation(a0, res0, weight, floor)
-        var_r = _noise_variance(rss_r, dof, valid)  # (half-angle rad)^2 per equation
-        var_t = _noise_variance(rss_t, dof, valid)  # m^2 per equation
-        # interpolation bias of the guess, measured on the fast stream between the same instants
-        f_lin = se3.interpolate_poses(slow_t, f_slow, query_t)
-        bias_r = 0.5 * se3.rotation_error_rad(f_lin, f_query)  # half-angle
-        bias_t = se3.translation_error(f_lin, f_query)
-        idx = np.clip(left, 0, m - 2)
-        frac = np.clip((query_t - slow_t[idx]) / (slow_t[idx + 1] - slow_t[idx]), 0.0, 1.0)
-        spread = (1.0 - frac) ** 2 + frac**2  # variance factor of a two-sample interpolation
-        lam_r = np.maximum(floor, var_r / (spread * var_r + bias_r**2 / 3.0 + _TINY))
-        lam_t = np.maximum(floor, var_t / (spread * var_t + bias_t**2 / 3.0 + _TINY))
-        logger.debug(
-            "screw recovery: equation noise %.3g rad / %.3g m; median prior weight %.3g / %.3g",
-            2.0 * np.sqrt(var_r),
-            np.sqrt(var_t),
-            float(np.median(lam_r)),
-            float(np.median(lam_t)),
-        )
+    # query instants on a slow sample keep it; the rest are solved
+    nearest, dist = _nearest(slow_t, query_t)
+    on_sample = dist <= coincidence_s
+    poses[on_sample] = slow[nearest[on_sample]]
+    determined[on_sample] = True
+    if window_s is None:
+        lo, hi = np.zeros(nq, dtype=np.intp), np.full(nq, n_sync, dtype=np.intp)
     else:
-        lam_r = lam_t = np.maximum(floor, float(prior_weight))
-
-    q, rss_r = _solve_rotation(b, cos_half, weight, g_quat, lam_r, iterations)
-    a, res0 = translation_rows(q)
-    delta, rss_t = _solve_translation(a, res0, weight, lam_t)
-    norm = np.maximum(mask.sum(axis=1), 1.0)
-
-    poses = se3.make_poses(_matrix_from_quat(q), t_guess + delta)
+        lo = np.searchsorted(t_sync, query_t - window_s, side="left")
+        hi = np.searchsorted(t_sync, query_t + window_s, side="right")
+    todo = np.flatnonzero(valid & ~on_sample & (hi - lo >= MIN_EQUATIONS))
+    todo = todo[np.argsort(query_t[todo], kind="stable")]  # chunks of neighbouring instants share their range
+    span = int(np.max(hi[todo] - lo[todo])) if len(todo) else 0
+    chunk = max(1, _CHUNK_ROWS // max(2 * span, 1))
+    start = 0
+    while start < len(todo):
+        size = chunk
+        while size > 1 and size * (hi[todo[min(start + size, len(todo)) - 1]] - lo[todo[start]]) > 2 * _CHUNK_ROWS:
+            size //= 2
+        sel = todo[start : start + size]
+        start += size
+        k0, k1 = int(np.min(lo[sel])), int(np.max(hi[sel]))
+        rng = slice(k0, k1)
+        cols = np.arange(k0, k1)[None, :]
+        w = ((cols >= lo[sel, None]) & (cols < hi[sel, None])).astype(np.float64)  # (C, K) the window
+        # eqs. (8)-(9) on the fast side: scalar parts of inv(F_i) F_b, of the rotation and of the dual quaternion
+        cos2 = (fq_real[sel] @ f_real[rng].T) ** 2
+        dual2 = (fq_dual[sel] @ f_real[rng].T + fq_real[sel] @ f_dual[rng].T) ** 2
+        q, t, ok, r_rms, t_rms = _solve_chunk(
+            s_real[rng], s_dual[rng], s_outer[rng], w, cos2, dual2, g_quat[sel], guess[sel, :3, 3], iterations
+        )
+        poses[sel] = se3.make_poses(_matrix_from_quat(q), t)
+        determined[sel] = ok
+        rot_rms[sel], trans_rms[sel] = r_rms, t_rms
+    undetermined = int(np.count_nonzero(valid & ~determined))
+    if undetermined:
+        logger.debug("screw recovery: %d of %d query instants not determined by the constraints", undetermined, nq)
     n_invalid = int(np.count_nonzero(~valid))
     if n_invalid:
         logger.debug("screw recovery: %d of %d query instants outside the slow stream's coverage", n_invalid, nq)
-    return RecoveredPoses(query_t, poses, valid, "screw", 2.0 * np.sqrt(rss_r / norm), np.sqrt(rss_t / norm))
+    return RecoveredPoses(query_t, poses, valid & determined, "screw", rot_rms, trans_rms, n_sync)
+
+
+def _dual_quat(poses: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Unit dual quaternions of poses (N, 4, 4): real part ``r`` (N, 4) and dual part ``1/2 (t, 0) r`` (N, 4)."""
+    real = _quat_from_matrix(poses[:, :3, :3])
+    return real, 0.5 * (_left_translation(real) @ poses[:, :3, 3, None])[..., 0]
+
+
+def _left_translation(q: FloatArray) -> FloatArray:
+    """(..., 4, 3) matrices ``L`` with ``(t, 0) (x) q = L t`` (Hamilton product, scalar last)."""
+    qv, qw = q[..., :3], q[..., 3]
+    mat = np.empty((*q.shape[:-1], 4, 3))
+    mat[..., :3, :] = qw[..., None, None] * np.eye(3) - se3.hat(qv)  # qw t + t x qv
+    mat[..., 3, :] = -qv
+    return mat
+
+
+def _solve_chunk(
+    s_real: FloatArray,
+    s_dual: FloatArray,
+    s_outer: FloatArray,
+    w: FloatArray,
+    cos2: FloatArray,
+    dual2: FloatArray,
+    q0: FloatArray,
+    t0: FloatArray,
+    iterations: int,
+) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray, FloatArray]:
+    """Eqs. (10) and (12) for C query instants against K synchronised instants.
+
+    ``s_real``, ``s_dual`` (K, 4): the slow dual quaternions at the synchronised instants, ``s_outer`` (K, 16)
+    their ``s_i s_i^T``; ``w`` (C, K): 1 where instant k constrains query c; ``cos2``, ``dual2`` (C, K): the
+    squared scalar parts of the fast relative motions; ``q0``, ``t0``: the guess. Every sum over k is a matrix
+    product. Returns quaternions (C, 4), translations (C, 3), whether both were determined, and the RMS residuals
+    before squaring.
+    """
+    n_eq = np.maximum(w.sum(axis=1), 1.0)
+    eye3 = np.eye(3)
+
+    def normal_and_grad(mat: FloatArray, alpha: FloatArray, beta: FloatArray) -> tuple[FloatArray, FloatArray]:
+        # J^T J = mat^T (sum_k alpha_k s_k s_k^T) mat and J^T r = mat^T sum_k beta_k s_k, for rows s_k^T mat
+        moment = (alpha @ s_outer).reshape(-1, 4, 4)
+        normal = np.swapaxes(mat, 1, 2) @ moment @ mat
+        grad = (np.swapaxes(mat, 1, 2) @ (beta @ s_real)[..., None])[..., 0]
+        return normal, grad
+
+    def solve(normal: FloatArray, grad: FloatArray) -> FloatArray:
+        ridge = (_RIDGE * np.trace(normal, axis1=1, axis2=2) + 1e-300)[:, None, None] * eye3
+        return np.asarray(-np.linalg.solve(normal + ridge, grad[..., None])[..., 0])
+
+    # eq. (10): sum_i ((s_i . q)^2 - cos^2(theta_F,i / 2))^2 over the unit quaternion q, from the SLERP guess.
+    # (s_i . q is the scalar part of conj(s_i) q, the rotation of inv(S_i) S_b.)
+    q = q0.copy()
+    for _ in range(iterations):
+        basis = _tangent_basis(q)  # (C, 4, 3); a step x turns q by 2|x| about the body axis x
+        dot = q @ s_real.T  # (C, K)
+        wdot = w * dot
+        normal, grad = normal_and_grad(basis, 4.0 * wdot * dot, 2.0 * wdot * (dot * dot - cos2))
+        step = solve(normal, grad)
+        norm = np.linalg.norm(step, axis=-1, keepdims=True)
+        step *= np.minimum(1.0, _MAX_STEP / np.maximum(norm, 1e-300))
+        q = q + (basis @ step[..., None])[..., 0]
+        q /= np.linalg.norm(q, axis=-1, keepdims=True)
+        if float(np.max(norm)) < _STOP:
+            break
+    dot = q @ s_real.T
+    normal, _ = normal_and_grad(_tangent_basis(q), 4.0 * w * dot**2, w * 0.0)
+    ok = _well_conditioned(normal)
+    rot_rms = np.sqrt(np.sum(w * (np.abs(dot) - np.sqrt(cos2)) ** 2, axis=1) / n_eq)
+
+    # eqs. (11)-(12) with the rotation known. The dual scalar of inv(S_i) S_b is r_i . d_b + d_i . r_b for dual
+    # quaternions (r, d), linear in t_b through d_b = 1/2 (t_b, 0) q. In the paper's terms it is eq. (11),
+    #   q_bi,t = 1/2 (t_b - t_i)^T (cos(theta_b/2) sin(theta_i/2) l_i - sin(theta_b/2) cos(theta_i/2) l_b
+    #                               - sin(theta_i/2) sin(theta_b/2) (l_i x l_b)),
+    # with the last term restored, which the paper leaves out (and theta_i where it prints theta_2): it belongs
+    # to the vector part of the quaternion product r_i r_b^-1 and is needed for the exact value.
+    lmat = 0.5 * _left_translation(q)  # d_b = lmat t_b
+    offset = q @ s_dual.T  # d_i . r_b, (C, K)
+    t = t0.copy()
+    for _ in range(iterations):
+        y = ((lmat @ t[..., None])[..., 0]) @ s_real.T + offset
+        wy = w * y
+        normal, grad = normal_and_grad(lmat, 4.0 * wy * y, 2.0 * wy * (y * y - dual2))
+        step = solve(normal, grad)
+        t = t + step
+        if float(np.max(np.abs(step))) < _STOP:
+            break
+    y = ((lmat @ t[..., None])[..., 0]) @ s_real.T + offset
+    normal, _ = normal_and_grad(lmat, 4.0 * w * y**2, w * 0.0)
+    ok &= _well_conditioned(normal)
+    trans_rms = 2.0 * np.sqrt(np.sum(w * (np.abs(y) - np.sqrt(dual2)) ** 2, axis=1) / n_eq)
+    return q, t, ok, rot_rms, trans_rms

@@ -10,7 +10,7 @@ hand-eye problem needs, at angular speeds of a slow, careful hand-guided capture
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -77,6 +77,14 @@ class World:
         }
         params.update(overrides)
         return cls(**params)
+
+    def with_speed(self, factor: float) -> World:
+        """The same world traversed ``factor`` times faster: every motion frequency scaled, amplitudes kept, so
+        angular speeds scale by ``factor`` and accelerations (the bias of linear interpolation) by its square."""
+        if not factor > 0:
+            raise ValueError(f"speed factor must be > 0, got {factor}")
+        f0, f1, f2, f3, f4 = (float(f) * factor for f in self.frequencies_hz)
+        return replace(self, frequencies_hz=(f0, f1, f2, f3, f4))
 
     def to_params(self) -> dict[str, Any]:
         """JSON-serialisable parameters; ``World(**params)`` rebuilds the same world."""

@@ -1,4 +1,4 @@
-"""Screw-constrained recovery (step 4, eqs. 7-12) against linear interpolation on the simulated world."""
+"""Screw-constrained recovery (step 4, eqs. 8-12) against linear interpolation on the simulated world."""
 
 from __future__ import annotations
 
@@ -9,8 +9,10 @@ from hypothesis import strategies as st
 
 from calib import se3
 from calib.errors import PoseDataError
-from calib.recovery import interpolate_linear, recover_screw_consistent
-from calib.simulation import World, perturb_poses
+from calib.handeye import solve_handeye_screw
+from calib.pairs import select_motion_pairs
+from calib.recovery import interpolate_linear, recover_screw_consistent, synchronised_instants
+from calib.simulation import World, perturb_poses, simulate_streams
 
 SLOW_HZ = 30.0
 FAST_HZ = 500.0
@@ -29,56 +31,99 @@ def _case(world: World, duration_s: float = 10.0) -> dict[str, np.ndarray]:
     }
 
 
-def _rms(rec_poses: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    rot = float(np.sqrt(np.mean(se3.rotation_error_rad(rec_poses, truth) ** 2)))
-    trans = float(np.sqrt(np.mean(se3.translation_error(rec_poses, truth) ** 2)))
-    return rot, trans
+def _max_errors(poses: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    return float(np.max(se3.rotation_error_rad(poses, truth))), float(np.max(se3.translation_error(poses, truth)))
 
 
-def test_noise_free_screw_recovery_beats_linear_interpolation() -> None:
-    """The paper's Fig. 4 point: with exact slow samples the screw constraints recover the in-between poses."""
-    c = _case(World())
-    lin = interpolate_linear(c["slow_t"], c["eye_slow"], c["query_t"])
-    rec = recover_screw_consistent(c["slow_t"], c["eye_slow"], c["hand_slow"], c["query_t"], c["hand_query"])
-    assert rec.valid.all() and lin.valid.all()
-    lin_rot, lin_t = _rms(lin.poses, c["eye_query"])
-    rec_rot, rec_t = _rms(rec.poses, c["eye_query"])
-    # measured: linear 4.5e-5 rad / 2.0e-5 m, screw 6e-6 rad / 9.5e-6 m
-    assert rec_rot < 0.3 * lin_rot, f"screw {rec_rot:.3g} rad vs linear {lin_rot:.3g} rad"
-    assert rec_t < 0.7 * lin_t, f"screw {rec_t:.3g} m vs linear {lin_t:.3g} m"
-    # the recovered motions satisfy the screw constraints they were built from
-    assert np.max(rec.rotation_rms) < 1e-6
-
-
-def test_recovery_of_the_hand_when_the_hand_is_the_slow_stream() -> None:
+@pytest.mark.parametrize("slow", ["eye", "hand"])
+def test_noise_free_recovery_is_exact(slow: str) -> None:
+    """Noise-free, on the world's motion (many screw axes, not a constant twist), eqs. (10)-(12) hold only at
+    the true pose: the recovery reaches it to 1e-8 where linear interpolation errs by its bias."""
     c = _case(World.random(np.random.default_rng(4)))
-    lin = interpolate_linear(c["slow_t"], c["hand_slow"], c["query_t"])
-    rec = recover_screw_consistent(c["slow_t"], c["hand_slow"], c["eye_slow"], c["query_t"], c["eye_query"])
-    lin_rot, lin_t = _rms(lin.poses, c["hand_query"])
-    rec_rot, rec_t = _rms(rec.poses, c["hand_query"])
-    assert rec_rot < 0.5 * lin_rot, f"screw {rec_rot:.3g} rad vs linear {lin_rot:.3g} rad"
-    assert rec_t < lin_t, f"screw {rec_t:.3g} m vs linear {lin_t:.3g} m"
+    fast = "hand" if slow == "eye" else "eye"
+    rec = recover_screw_consistent(c["slow_t"], c[f"{slow}_slow"], c[f"{fast}_slow"], c["query_t"], c[f"{fast}_query"])
+    lin = interpolate_linear(c["slow_t"], c[f"{slow}_slow"], c["query_t"])
+    assert rec.valid.all() and rec.method == "screw" and rec.sync_instants == len(c["slow_t"])
+    rot, trans = _max_errors(rec.poses, c[f"{slow}_query"])
+    assert rot < 1e-8 and trans < 1e-8, (rot, trans)
+    lin_rot, lin_trans = _max_errors(lin.poses, c[f"{slow}_query"])
+    assert lin_rot > 1e-5 and lin_trans > 1e-6, (lin_rot, lin_trans)  # the case is not trivial for linear
+    assert np.max(rec.rotation_rms) < 1e-10 and np.max(rec.translation_rms_m) < 1e-10
 
 
-def test_with_eq17_noise_screw_recovery_stays_near_linear() -> None:
-    """Honest bound under noise: measured rotation ~0.8x linear, translation ~1.5x linear (0.2 deg, 0.5 mm)."""
-    rng = np.random.default_rng(7)
-    c = _case(World())
-    noisy = perturb_poses(c["eye_slow"], np.deg2rad(0.2), 0.0005, rng)
-    lin = interpolate_linear(c["slow_t"], noisy, c["query_t"])
-    rec = recover_screw_consistent(c["slow_t"], noisy, c["hand_slow"], c["query_t"], c["hand_query"])
-    lin_rot, lin_t = _rms(lin.poses, c["eye_query"])
-    rec_rot, rec_t = _rms(rec.poses, c["eye_query"])
-    assert rec_rot < 1.0 * lin_rot, f"screw {rec_rot:.3g} rad vs linear {lin_rot:.3g} rad"
-    assert rec_t < 2.0 * lin_t, f"screw {rec_t:.3g} m vs linear {lin_t:.3g} m"
+def test_recovery_at_coincident_instants_is_the_measured_pose() -> None:
+    """Where the slow stream has a sample, the recovery returns it, noise and all."""
+    rng = np.random.default_rng(5)
+    c = _case(World(), duration_s=4.0)
+    noisy = perturb_poses(c["eye_slow"], np.deg2rad(0.5), 5e-4, rng)
+    query_t = np.sort(np.concatenate([c["slow_t"][10:-10:3], c["query_t"][::7]]))
+    fast_q = World().base_T_hand(query_t)
+    rec = recover_screw_consistent(c["slow_t"], noisy, c["hand_slow"], query_t, fast_q)
+    on = np.isin(query_t, c["slow_t"])
+    assert np.count_nonzero(on) >= 10 and rec.valid[on].all()
+    np.testing.assert_array_equal(rec.poses[on], noisy[np.searchsorted(c["slow_t"], query_t[on])])
+    assert np.max(se3.rotation_error_rad(rec.poses[~on], fast_q[~on])) > 0  # the others are solved
 
 
-def test_queries_on_slow_samples_return_the_samples() -> None:
-    c = _case(World(), duration_s=3.0)
-    q = c["slow_t"][5:-5]
-    rec = recover_screw_consistent(c["slow_t"], c["eye_slow"], c["hand_slow"], q, c["hand_slow"][5:-5])
-    assert np.max(se3.rotation_error_rad(rec.poses, c["eye_slow"][5:-5])) < 1e-9
-    assert np.max(se3.translation_error(rec.poses, c["eye_slow"][5:-5])) < 1e-9
+def test_synchronised_instants_are_the_coincident_samples_on_a_common_grid() -> None:
+    """The paper's grid: robot every 4th, camera every 3rd sample of 100 Hz; a third of the robot's samples
+    coincide with a camera sample, and those are used as measured; free-running clocks fall back to
+    interpolating the fast stream at every slow sample."""
+    world = World()
+    base = np.arange(0, 3000) / 100.0
+    slow_t, fast_t = base[::4], base[::3]
+    fast = world.target_T_eye(fast_t)
+    sync = synchronised_instants(fast_t, fast, slow_t)
+    assert sync.measured and np.count_nonzero(sync.use) == len(base[::12])
+    np.testing.assert_array_equal(sync.use, sync.coincident)
+    k = np.searchsorted(fast_t, slow_t[sync.use])
+    np.testing.assert_array_equal(sync.fast_at_slow[sync.use], fast[k])
+    jittered = slow_t + 0.0031  # never within 1 % of the 30 ms camera interval of a camera sample
+    free = synchronised_instants(fast_t, fast, jittered)
+    assert not free.measured and free.use[1:-1].all() and not free.coincident.any()
+
+
+def test_fast_motion_screw_recovery_gives_a_better_x_than_linear() -> None:
+    """The paper's claim where it applies: 10x the world's speed (interpolation bias comparable to the noise),
+    0.1 deg / 0.1 mm on both streams, the paper's rates, the true time base. Measured 0.2 mm against 5 mm."""
+    rng = np.random.default_rng(11)
+    world = World.random(rng).with_speed(10.0)
+    noise = (float(np.deg2rad(0.1)), 1e-4)
+    hand, eye, truth = simulate_streams(
+        world, rng, hand_rate_hz=25.0, eye_rate_hz=100 / 3, duration_s=30.0, hand_noise=noise, eye_noise=noise
+    )
+    th, te = hand.t_s(world.epoch_ns), eye.t_s(world.epoch_ns)
+    query = (te > th[0] + 0.5) & (te < th[-1] - 0.5)
+    sync = synchronised_instants(te, eye.poses, th)
+    assert sync.measured
+    screw = recover_screw_consistent(
+        th, hand.poses, sync.fast_at_slow, te[query], eye.poses[query], synchronised=sync.use,
+        coincidence_s=sync.tolerance_s,
+    )  # fmt: skip
+    linear = interpolate_linear(th, hand.poses, te[query])
+    errors = []
+    for rec in (screw, linear):
+        ok = rec.valid
+        pairs = select_motion_pairs(rec.poses[ok], eye.poses[query][ok], te[query][ok])
+        x = solve_handeye_screw(pairs, interpolated="hand").hand_T_eye
+        errors.append(float(se3.translation_error(x, truth.hand_T_eye)))
+    assert errors[0] < 0.25 * errors[1], errors
+
+
+def test_a_constant_twist_leaves_the_pose_undetermined() -> None:
+    """One screw axis: the translation across it is not constrained by any synchronised instant (for every
+    method); the recovery says so (invalid) instead of returning its starting guess as if solved."""
+    twist = np.array([0.01, -0.02, 0.03, 0.3, 0.1, -0.2])
+    slow_t = np.arange(0.0, 5.0, 1 / 30)
+    query_t = np.arange(0.5, 4.5, 1 / 200)
+    x = se3.matrix_from_pos_rotvec([0.03, 0.01, 0.08], [0.2, -0.4, 1.1])
+    eye = se3.exp(slow_t[:, None] * twist)
+    rec = recover_screw_consistent(
+        slow_t, eye, eye @ se3.inv(x), query_t, se3.exp(query_t[:, None] * twist) @ se3.inv(x)
+    )
+    on_sample = np.min(np.abs(query_t[:, None] - slow_t[None, :]), axis=1) < 1e-9
+    assert np.count_nonzero(~on_sample) > 500 and not rec.valid[~on_sample].any()
+    assert rec.valid[on_sample].all()  # the measured samples themselves are known
 
 
 def test_validity_outside_coverage_and_across_gaps() -> None:
@@ -95,20 +140,20 @@ def test_validity_outside_coverage_and_across_gaps() -> None:
 
 
 @settings(max_examples=15, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), neighbours=st.integers(1, 4))
-def test_batch_equals_loop(seed: int, neighbours: int) -> None:
+@given(seed=st.integers(0, 2**31 - 1), window=st.sampled_from([None, 0.5, 1.0]))
+def test_batch_equals_loop(seed: int, window: float | None) -> None:
     rng = np.random.default_rng(seed)
     world = World.random(rng)
     slow_t = np.arange(0.0, 2.0, 1 / 30)
     query_t = np.sort(rng.uniform(0.0, slow_t[-1], 6))
-    args = (slow_t, world.target_T_eye(slow_t), world.base_T_hand(slow_t))
+    eye = perturb_poses(world.target_T_eye(slow_t), np.deg2rad(0.2), 2e-4, rng)
+    args = (slow_t, eye, world.base_T_hand(slow_t))
     fast_q = world.base_T_hand(query_t)
-    batch = recover_screw_consistent(*args, query_t, fast_q, neighbours=neighbours, prior_weight=1e-3)
+    batch = recover_screw_consistent(*args, query_t, fast_q, window_s=window)
     for k in range(len(query_t)):
-        one = recover_screw_consistent(
-            *args, query_t[k : k + 1], fast_q[k : k + 1], neighbours=neighbours, prior_weight=1e-3
-        )
-        np.testing.assert_allclose(one.poses[0], batch.poses[k], atol=1e-12)
+        one = recover_screw_consistent(*args, query_t[k : k + 1], fast_q[k : k + 1], window_s=window)
+        np.testing.assert_allclose(one.poses[0], batch.poses[k], atol=1e-9)
+        assert one.valid[0] == batch.valid[k]
 
 
 def test_invalid_input_is_rejected() -> None:
@@ -122,5 +167,9 @@ def test_invalid_input_is_rejected() -> None:
     bad[2, 0, 3] = np.nan
     with pytest.raises(PoseDataError, match="non-finite"):
         recover_screw_consistent(t, bad, poses, t, poses)
-    with pytest.raises(ValueError, match="prior_weight"):
-        recover_screw_consistent(t, poses, poses, t, poses, prior_weight=-1.0)
+    with pytest.raises(PoseDataError, match="synchronised"):
+        recover_screw_consistent(t, poses, poses, t, poses, synchronised=np.ones(3, dtype=bool))
+    with pytest.raises(ValueError, match="window_s"):
+        recover_screw_consistent(t, poses, poses, t, poses, window_s=0.0)
+    with pytest.raises(PoseDataError, match="increase strictly"):
+        synchronised_instants(t[::-1], poses, t)
