@@ -72,13 +72,15 @@ CASES = (
         for v in (1.0, 10.0)
     ),
 )
-METHODS = ("linear", "screw", "screw-all-slow", "screw-2s")
+METHODS = ("linear", "screw", "screw-all-slow", "screw-5s")
+#: the slow stream is recovered at most at this many of the fast stream's instants (evenly thinned)
+MAX_QUERIES = 3000
 METHOD_NOTES = {
     "linear": "SLERP + lerp between the bracketing slow samples (`chess-linear`)",
-    "screw": "eqs. (8)-(12) over the synchronised instants within 10 s, as `chess` (coincident samples only when "
-    "at least a fifth of the slow samples have one, else the fast stream interpolated at every slow sample)",
+    "screw": "eqs. (8)-(12) over all synchronised instants, as `chess` (the coincident samples when at least a "
+    "fifth of the slow samples have one, else the fast stream interpolated at every slow sample)",
     "screw-all-slow": "the same at every slow sample, the fast stream interpolated where it has no sample",
-    "screw-2s": "`screw` with the synchronised instants within 2 s only",
+    "screw-5s": "`screw` with the synchronised instants within 5 s only",
 }
 
 
@@ -93,9 +95,9 @@ def _recover(
         ok = (slow_t >= fast_t[0]) & (slow_t <= fast_t[-1])
         return recover_screw_consistent(slow_t, slow, fast_at_slow, fast_t[query], fast[query], synchronised=ok)
     sync = synchronised_instants(fast_t, fast, slow_t)
-    window = float(method.removeprefix("screw-").removesuffix("s")) if method.endswith("s") else 10.0
     return recover_screw_consistent(
-        slow_t, slow, sync.fast_at_slow, fast_t[query], fast[query], synchronised=sync.use, window_s=window,
+        slow_t, slow, sync.fast_at_slow, fast_t[query], fast[query], synchronised=sync.use,
+        window_s=5.0 if method == "screw-5s" else None,
         coincidence_s=sync.tolerance_s,
     )  # fmt: skip
 
@@ -115,6 +117,9 @@ def run_case(args: tuple[Case, int]) -> dict[str, tuple[float, float, float, flo
     fast_s, slow_s = (eye, hand) if slow_name == "hand" else (hand, eye)
     fast_t, slow_t = fast_s.t_s(origin), slow_s.t_s(origin)
     inside = (fast_t > slow_t[0] + 0.5) & (fast_t < slow_t[-1] - 0.5)
+    keep = np.zeros_like(inside)
+    keep[np.flatnonzero(inside)[:: max(1, int(np.count_nonzero(inside)) // MAX_QUERIES)]] = True
+    inside = keep
     out: dict[str, tuple[float, float, float, float]] = {}
     for m in METHODS:
         rec = _recover(m, slow_t, slow_s.poses, fast_t, fast_s.poses, inside)

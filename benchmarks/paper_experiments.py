@@ -24,6 +24,7 @@ to a markdown document and PNG figures.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import time
@@ -695,6 +696,56 @@ class Report:
     command: str
     runs: int
     quick: bool
+    #: per section: the command that produced it and its wall time (s), when results are stored
+    origin: dict[str, tuple[str, float]] = field(default_factory=dict)
+
+
+def _store(path: Path, name: str, entry: dict[str, Any]) -> None:
+    data = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    data[name] = entry
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data), encoding="utf-8")
+
+
+def _store_result(path: Path, res: ExperimentResult, command: str, quick: bool) -> None:
+    values = {m: {k: [v.tolist() for v in lst] for k, lst in d.items()} for m, d in res.values.items()}
+    entry = {"command": command, "quick": quick, "runs": res.runs, "elapsed_s": res.elapsed_s}
+    entry |= {"methods": list(res.methods), "values": values, "failures": res.failures}
+    _store(path, res.experiment.name, entry)
+
+
+def load_results(
+    path: Path, exps: dict[str, Experiment], quick: bool
+) -> tuple[dict[str, ExperimentResult], dict[str, str], dict[str, tuple[str, float]]]:
+    """Results stored by earlier invocations (same mode): simulated experiments, text sections, and per
+    experiment the command that produced it with its wall time."""
+    if not path.is_file():
+        return {}, {}, {}
+    results: dict[str, ExperimentResult] = {}
+    texts: dict[str, str] = {}
+    origin: dict[str, tuple[str, float]] = {}
+    for name, e in json.loads(path.read_text(encoding="utf-8")).items():
+        if e.get("quick") != quick:
+            continue
+        if "text" in e:
+            texts[name] = e["text"]
+        elif name in exps and len(exps[name].settings) == len(next(iter(e["failures"].values()))):
+            values = {m: {k: [np.asarray(v) for v in lst] for k, lst in d.items()} for m, d in e["values"].items()}
+            results[name] = ExperimentResult(
+                exps[name], tuple(e["methods"]), values, e["failures"], int(e["runs"]), float(e["elapsed_s"])
+            )
+        else:
+            continue
+        origin[name] = (e["command"], float(e.get("elapsed_s", 0.0)))
+    return results, texts, origin
+
+
+def _section(res: ExperimentResult) -> str:
+    return (
+        f"![{res.experiment.name}](figures/exp_{res.experiment.name}.png)\n\n{res.experiment.title}. "
+        f"{res.runs} runs per setting; wall time of the experiment: {res.elapsed_s:.0f} s.\n\n"
+        f"{experiment_tables(res)}"
+    )
 
 
 def run_all(
@@ -705,8 +756,14 @@ def run_all(
     jobs: int = 1,
     fig_dir: Path = ROOT / "docs" / "figures",
     command: str = "",
+    results_path: Path | None = None,
 ) -> Report:
-    """Run the chosen experiments; figures go to ``fig_dir``; returns the markdown sections."""
+    """Run the chosen experiments; figures go to ``fig_dir``; returns the markdown sections.
+
+    With ``results_path``, every experiment's raw results are stored there as it finishes, and the report also
+    holds the experiments that earlier invocations stored (same mode): a full document can be built by several
+    shorter invocations with ``--only``.
+    """
     wanted = list(EXPERIMENTS) if not only else list(only)
     unknown = [w for w in wanted if w not in EXPERIMENTS]
     if unknown:
@@ -716,32 +773,45 @@ def run_all(
     results: dict[str, ExperimentResult] = {}
     sections: dict[str, str] = {}
     needed = set(wanted)
-    if "delay-error" in needed:
+    stored, texts, origin = load_results(results_path, exps, quick) if results_path else ({}, {}, {})
+    if "delay-error" in needed and not stored.keys() & {"noise", "delay", "interval"}:
         needed |= {"noise", "delay", "interval"} if not (needed & {"noise", "delay", "interval"}) else set()
     for name in SIMULATED:
         if name not in needed:
             continue
         res = run_experiment(exps[name], runs, jobs)
         results[name] = res
-        fig = fig_dir / f"exp_{name}.png"
-        plot_experiment(res, fig)
+        plot_experiment(res, fig_dir / f"exp_{name}.png")
         log.info("%s: %.0f s", name, res.elapsed_s)
+        if results_path:
+            _store_result(results_path, res, command, quick)
+            origin[name] = (command, res.elapsed_s)
         if name in wanted:
-            sections[name] = (
-                f"![{name}](figures/{fig.name})\n\n{exps[name].title}. Wall time of the experiment: "
-                f"{res.elapsed_s:.0f} s.\n\n{experiment_tables(res)}"
-            )
-    if "delay-error" in wanted:
+            sections[name] = _section(res)
+    for name, res in stored.items():  # from earlier invocations
+        if name not in results:
+            results[name] = res
+            sections[name] = _section(res)
+    for name in ("real", "speed"):
+        if name not in wanted:
+            continue
+        clock = time.perf_counter()
+        if name == "real":
+            texts[name] = real_data_section(1 if quick else 3)
+        else:
+            speed = speed_section(quick, fig_dir / "speed_scaling.png")
+            texts[name] = "![speed](figures/speed_scaling.png)\n\n" + speed
+        if results_path:
+            entry = {"command": command, "quick": quick, "text": texts[name], "elapsed_s": time.perf_counter() - clock}
+            _store(results_path, name, entry)
+            origin[name] = (command, time.perf_counter() - clock)
+    sections |= texts
+    if "delay-error" in wanted or (stored and results.keys() & {"noise", "delay", "interval"}):
         fig = fig_dir / "exp_delay_error.png"
         sections["delay-error"] = f"![delay-error](figures/{fig.name})\n\n" + delay_error_section(results, fig)
-    if "real" in wanted:
-        sections["real"] = real_data_section(1 if quick else 3)
-    if "speed" in wanted:
-        sections["speed"] = speed_section(quick, fig_dir / "speed_scaling.png")
-        sections["speed"] = "![speed](figures/speed_scaling.png)\n\n" + sections["speed"]
     if results:
         sections["claims"] = claims_section(results)
-    return Report(sections, results, time.perf_counter() - t0, command, runs, quick)
+    return Report(sections, results, time.perf_counter() - t0, command, runs, quick, origin)
 
 
 TITLES = {
@@ -803,11 +873,23 @@ def render_markdown(report: Report, machine: str) -> str:
     table = markdown_table(["name", "what it is"], [[f"`{m}`", d] for m, d in METHOD_NOTES])
     lines = [INTRO.replace("{methods_table}", table)]
     mode = "quick mode (few runs, small sizes)" if report.quick else f"{report.runs} seeded runs per setting"
-    lines.append(
-        f"**This run**: `{report.command}`: {mode}; total wall time {report.elapsed_s / 60:.1f} min on {machine}. "
-        "The machine was shared with other engineers' test runs while this ran, so the timings are noisy "
-        "(accuracy numbers are not affected: every run is seeded).\n"
-    )
+    commands: dict[str, list[str]] = {}
+    elapsed: dict[str, float] = {}
+    for name, (cmd, secs) in report.origin.items():
+        commands.setdefault(cmd, []).append(name)
+        elapsed[cmd] = elapsed.get(cmd, 0.0) + secs
+    if len(commands) > 1:
+        made = "; ".join(f"`{c}` ({', '.join(n)}; {elapsed[c] / 60:.1f} min)" for c, n in commands.items())
+        lines.append(
+            f"**These runs**, on {machine}: {made}. The machine was shared with other engineers' test runs while "
+            "they ran, so the timings are noisy (accuracy numbers are not affected: every run is seeded).\n"
+        )
+    else:
+        lines.append(
+            f"**This run**: `{report.command}`: {mode}; total wall time {report.elapsed_s / 60:.1f} min on "
+            f"{machine}. The machine was shared with other engineers' test runs while this ran, so the timings are "
+            "noisy (accuracy numbers are not affected: every run is seeded).\n"
+        )
     for key in ("noise", "delay", "interval", "delay-error", "fast", "realistic", "real", "speed", "claims"):
         if key in report.sections:
             lines.append(f"## {TITLES[key]}\n\n{report.sections[key]}\n")
@@ -834,6 +916,11 @@ def add_arguments(parser: argparse.ArgumentParser, progress_flag: str = "--verbo
     parser.add_argument("--jobs", type=int, default=1, help="worker processes for the simulated runs (default 1)")
     parser.add_argument("--doc", type=Path, help="write the markdown document here (e.g. docs/benchmarks.md)")
     parser.add_argument("--figures", type=Path, help="directory for the PNG figures (default: next to --doc, figures/)")
+    parser.add_argument(
+        "--results", type=Path,
+        help="raw results, kept across invocations so that --only runs add up to one document (default: next to "
+        "--doc, <doc>_results.json)",
+    )  # fmt: skip
     parser.add_argument(progress_flag, dest="verbose", action="store_true", help="log progress per experiment")
 
 
@@ -844,7 +931,11 @@ def run_cli(args: argparse.Namespace, command: str) -> int:
     if args.jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
     fig_dir = args.figures or ((args.doc.parent / "figures") if args.doc else ROOT / "docs" / "figures")
-    report = run_all(args.only, runs=runs, quick=args.quick, jobs=args.jobs, fig_dir=fig_dir, command=command)
+    results_path = args.results or (args.doc.with_name(args.doc.stem + "_results.json") if args.doc else None)
+    report = run_all(
+        args.only, runs=runs, quick=args.quick, jobs=args.jobs, fig_dir=fig_dir, command=command,
+        results_path=results_path,
+    )  # fmt: skip
     text = render_markdown(report, machine_line())
     if args.doc:
         args.doc.parent.mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,9 @@ invariants are equal (eq. 3). Every synchronised instant gives one equation for 
 * eq. (10): ``(s_i . q_b)^2 = cos^2(theta_F,i / 2)``, the squared scalar part of the relative rotation
   quaternion (``s_i`` the slow stream's quaternion at ``tau_i``, ``q_b`` the unknown);
 * eqs. (11)-(12): the squared scalar part of the dual (translation) quaternion,
-  ``(1/2 (t_b - t_i) . R_i vec(conj(s_i) q_b))^2 = (1/2 d_F,i sin(theta_F,i / 2))^2``.
+  ``(1/2 (t_b - t_i) . R_i vec(conj(s_i) q_b))^2 = (1/2 d_F,i sin(theta_F,i / 2))^2``. Eq. (11) as printed
+  lacks the term ``-sin(theta_i/2) sin(theta_b/2) (l_i x l_b)`` of that vector part (and writes ``theta_2`` for
+  ``theta_i``); the exact dual-quaternion scalar used here includes it (see :func:`_solve_chunk`).
 
 Both streams use the "body" form ``inv(T_i) @ T_b``: the paper's ``q(tau_i) q(tau_b)^-1`` for its poses
 ``cam_T_grid`` and ``robot_T_base``, which are the inverses of this project's ``target_T_eye`` and

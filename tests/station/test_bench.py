@@ -35,20 +35,25 @@ def test_every_experiment_has_its_section_and_figure(quick: tuple[Any, str, Path
     for name in _load_script().EXPERIMENTS:
         assert name in report.sections, name
     for title in ("Increasing noise", "Increasing time delay", "sampling interval", "time-delay estimate",
-                  "Station rates", "Real data", "Speed", "claims hold"):  # fmt: skip
+                  "faster motion", "Station rates", "Real data", "Speed", "claims hold"):  # fmt: skip
         assert title in text
-    for fig in ("exp_noise", "exp_delay", "exp_interval", "exp_delay_error", "exp_realistic", "speed_scaling"):
+    for fig in (
+        "exp_noise", "exp_delay", "exp_interval", "exp_delay_error", "exp_fast", "exp_realistic", "speed_scaling"
+    ):  # fmt: skip
         path = figures / f"{fig}.png"
         assert path.is_file() and 5_000 < path.stat().st_size < 200_000, fig
         assert f"figures/{fig}.png" in text
     # the method tables: one row per setting, one column per method
-    assert "| noise [mm] / [deg] | chess | refined | chess-linear | batch | ethz | true-offset |" in text
+    assert (
+        "| noise [mm] / [deg] | chess | refined | chess-linear | batch | ethz | true-offset | chess-true "
+        "| chess-linear-true |" in text
+    )
     assert "fitted exponent" in text and "975 s" in text
 
 
 def test_tables_hold_every_method_for_every_setting(quick: tuple[Any, str, Path], script: ModuleType) -> None:
     report = quick[0]
-    for name in ("noise", "delay", "interval", "realistic"):
+    for name in ("noise", "delay", "interval", "fast", "realistic"):
         res = report.results[name]
         for m in script.METHODS:
             ok = sum(len(v) for v in res.values[m]["rot_deg"])
@@ -83,6 +88,15 @@ def test_paper_experiments_rank_as_in_the_full_runs(quick: tuple[Any, str, Path]
     # the time-offset estimate of the refinement is finer than the GCC peak of CHESS
     res = report.results["delay"]
     assert _overall(res, "refined", "offset_ms") < _overall(res, "chess", "offset_ms")
+
+
+def test_fast_motion_ranks_as_in_the_full_runs(quick: tuple[Any, str, Path]) -> None:
+    """Where the motion is fast for the sampling rates, the screw-constrained recovery gives a better X
+    translation than linear interpolation, both at the true offset (the paper's claim, where it applies)."""
+    res = quick[0].results["fast"]
+    low = [i for i, s in enumerate(res.experiment.settings) if s.x <= 0.5]
+    screw, linear = res.medians("chess-true", "trans_mm"), res.medians("chess-linear-true", "trans_mm")
+    assert len(low) >= 2 and np.all(screw[low] < 0.5 * linear[low]), (screw, linear)
 
 
 def test_claims_section_states_the_numbers(quick: tuple[Any, str, Path]) -> None:
