@@ -79,7 +79,8 @@ METHOD_NOTES = {
     "linear": "SLERP + lerp between the bracketing slow samples (`chess-linear`)",
     "screw": "eqs. (8)-(12) over all synchronised instants, as `chess` (the coincident samples when at least a "
     "fifth of the slow samples have one, else the fast stream interpolated at every slow sample)",
-    "screw-all-slow": "the same at every slow sample, the fast stream interpolated where it has no sample",
+    "screw-all-slow": "the same at every slow sample (none thinned), the fast stream interpolated where it has no "
+    "sample",
     "screw-5s": "`screw` with the synchronised instants within 5 s only",
 }
 
@@ -93,7 +94,9 @@ def _recover(
     if method == "screw-all-slow":
         fast_at_slow = se3.interpolate_poses(fast_t, fast, slow_t)
         ok = (slow_t >= fast_t[0]) & (slow_t <= fast_t[-1])
-        return recover_screw_consistent(slow_t, slow, fast_at_slow, fast_t[query], fast[query], synchronised=ok)
+        return recover_screw_consistent(
+            slow_t, slow, fast_at_slow, fast_t[query], fast[query], synchronised=ok, max_equations=None
+        )
     sync = synchronised_instants(fast_t, fast, slow_t)
     return recover_screw_consistent(
         slow_t, slow, sync.fast_at_slow, fast_t[query], fast[query], synchronised=sync.use,

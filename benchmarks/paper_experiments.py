@@ -858,8 +858,9 @@ every 3rd sample (33.3 Hz) and the robot every 4th (25 Hz) unless varied; the ca
 streams; 30 s records. Errors are those of the estimated hand_T_eye against the truth: median line with the
 interquartile band in the figures, `median (q25–q75)` in the tables. Every method searches the offset within ±2 s.
 At the true offset the two streams' samples coincide every 12 base samples (8.3 Hz), and `chess-true` takes the
-synchronised instants there, where both streams are measured; at an estimated offset nothing coincides and the
-faster stream is interpolated at the slower one's samples. Experiment 4b is experiment 1 with the world's motion
+synchronised instants there, where both streams are measured; at an estimated offset the samples coincide only
+when the offset is within 1 % of the camera interval of the truth, otherwise the faster stream is interpolated at
+the slower one's samples. Experiment 4b is experiment 1 with the world's motion
 10x faster (`World.with_speed`: angular speeds up to about 5 rad/s), where linear interpolation over the 40 ms
 robot interval errs by about as much as the noise.
 """
