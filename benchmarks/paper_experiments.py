@@ -11,16 +11,20 @@ Methods, all on identical inputs per run:
 * ``batch``        the probabilistic, correspondence-free Batch method of [23] on the relative motions between
                    consecutive samples of each stream (:mod:`calib.batch`);
 * ``ethz``         angular-speed correlation + Daniilidis, after the ethz-asl tool (:mod:`calib.baselines`);
-* ``true-offset``  the refined solver fed the true time offset (the floor the time estimate could reach).
+* ``true-offset``  the refined solver fed the true time offset (the floor the time estimate could reach);
+* ``chess-true``, ``chess-linear-true``  ``chess`` and ``chess-linear`` fed the true time offset: the recovery
+                   alone, without the error of the cross-correlation.
 
 Experiments: ``noise``, ``delay``, ``interval`` (figs. 5-7), ``delay-error`` (fig. 8, from the runs of the first
-three), ``realistic`` (station rates, offsets up to 1 s, jitter, 50 ppm drift), ``real`` (the ETH recordings)
-and ``speed``. Results go to a markdown document and PNG figures.
+three), ``fast`` (fig. 5 with the motion 10x faster: interpolation bias comparable to the noise), ``realistic``
+(station rates, offsets up to 1 s, jitter, 50 ppm drift), ``real`` (the ETH recordings) and ``speed``. Results go
+to a markdown document and PNG figures.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import time
@@ -50,8 +54,12 @@ from calib.streams import NS_PER_S, PoseStream  # noqa: E402
 
 log = logging.getLogger("paper_experiments")
 
-METHODS = ("chess", "refined", "chess-linear", "batch", "ethz", "true-offset")
-EXPERIMENTS = ("noise", "delay", "interval", "delay-error", "realistic", "real", "speed")
+METHODS = ("chess", "refined", "chess-linear", "batch", "ethz", "true-offset", "chess-true", "chess-linear-true")
+EXPERIMENTS = ("noise", "delay", "interval", "delay-error", "fast", "realistic", "real", "speed")
+#: the simulated experiments, in the order they run
+SIMULATED = ("noise", "delay", "interval", "fast", "realistic")
+#: motion speed of the ``fast`` experiment, in multiples of the simulated world's default speed
+FAST_SPEED = 10.0
 STYLES = {
     "chess": {"color": "tab:blue"},
     "refined": {"color": "tab:green"},
@@ -59,6 +67,8 @@ STYLES = {
     "batch": {"color": "tab:red"},
     "ethz": {"color": "tab:purple"},
     "true-offset": {"color": "black", "ls": "--"},
+    "chess-true": {"color": "tab:blue", "ls": ":"},
+    "chess-linear-true": {"color": "tab:orange", "ls": ":"},
 }
 #: every method searches the same offset range (s); the simulated world is quasi-periodic, so keep it finite
 MAX_OFFSET_S = 2.0
@@ -84,6 +94,7 @@ class Setting:
     hand_jitter_s: float = 0.0
     eye_jitter_s: float = 0.0
     clock_drift: float = 0.0
+    speed: float = 1.0  # motion speed, multiples of the world's default (:meth:`World.with_speed`)
 
 
 def paper_setting(
@@ -95,6 +106,7 @@ def paper_setting(
     hand_interval: int = 4,
     eye_interval: int = 3,
     duration_s: float = 30.0,
+    speed: float = 1.0,
 ) -> Setting:
     """The paper's simulation: a 100 Hz base trajectory; the camera keeps every ``eye_interval``-th sample, the
     robot every ``hand_interval``-th; the camera is delayed by ``delay_samples`` base samples; eq. (17) noise of
@@ -109,6 +121,7 @@ def paper_setting(
         offset_s=-delay_samples / BASE_RATE_HZ,  # eye stamps late: an eye stamp t was taken at hand time t - delay
         hand_noise=noise,
         eye_noise=noise,
+        speed=speed,
     )
 
 
@@ -154,6 +167,13 @@ def build_experiments(quick: bool) -> dict[str, Experiment]:
             "robot sampling interval [base samples]",
             tuple(paper_setting(i, hand_interval=i, duration_s=dur) for i in interval),
         ),
+        "fast": Experiment(
+            "fast",
+            f"Fig. 5 at {FAST_SPEED:g}x the motion speed: noise sigma_t [mm] = sigma_r [deg] on both streams; delay "
+            "30 samples; intervals 3 / 4",
+            "noise [mm] / [deg]",
+            tuple(paper_setting(n, noise_mm=n, noise_deg=n, duration_s=dur, speed=FAST_SPEED) for n in noise),
+        ),
         "realistic": Experiment(
             "realistic",
             "Station rates: offsets U(-1, 1) s, timestamp jitter, 50 ppm clock drift",
@@ -194,7 +214,7 @@ def run_task(task: Task) -> TrialResult:
     """Simulate one run of one setting (seeded by experiment, setting and run) and calibrate it with each method."""
     s = task.setting
     rng = np.random.default_rng([zlib.crc32(task.experiment.encode()), task.index, task.run])
-    world = World.random(rng)
+    world = World.random(rng).with_speed(s.speed)
     offset = float(rng.uniform(*s.offset_s)) if isinstance(s.offset_s, tuple) else float(s.offset_s)
     hand, eye, truth = simulate_streams(
         world, rng, hand_rate_hz=s.hand_rate_hz, eye_rate_hz=s.eye_rate_hz, duration_s=s.duration_s,
@@ -219,6 +239,8 @@ def run_task(task: Task) -> TrialResult:
                 x, off_err = base.hand_T_eye, abs(base.time_offset_s - true_offset) * 1e3
             elif m == "true-offset":
                 x = calibrate(hand, eye, "refined", time_offset_s=true_offset).hand_T_eye
+            elif m.endswith("-true"):
+                x = calibrate(hand, eye, m.removesuffix("-true"), time_offset_s=true_offset).hand_T_eye
             else:
                 drift = task.estimate_drift and m == "refined"
                 cal = calibrate(hand, eye, m, max_offset_s=MAX_OFFSET_S, estimate_drift=drift)
@@ -620,6 +642,38 @@ def claims_section(results: dict[str, ExperimentResult]) -> str:
             )
     lines.append(
         _claim_line(
+            "CHESS better than linear interpolation, both at the true offset (the recovery alone)",
+            _ratio_summary(results, "chess-true", "chess-linear-true", paper),
+            "chess-true",
+            "chess-linear-true",
+        )
+    )
+    lines.append(
+        _claim_line(
+            "CHESS better than linear interpolation, 10x faster motion",
+            _ratio_summary(results, "chess", "chess-linear", ("fast",)),
+            "chess",
+            "chess-linear",
+        )
+    )
+    lines.append(
+        _claim_line(
+            "CHESS better than linear interpolation, 10x faster motion, at the true offset",
+            _ratio_summary(results, "chess-true", "chess-linear-true", ("fast",)),
+            "chess-true",
+            "chess-linear-true",
+        )
+    )
+    lines.append(
+        _claim_line(
+            "`refined` against CHESS at the true offset, 10x faster motion",
+            _ratio_summary(results, "refined", "chess-true", ("fast",)),
+            "refined",
+            "chess-true",
+        )
+    )
+    lines.append(
+        _claim_line(
             "The project's best (`refined`) against CHESS as published, paper experiments",
             _ratio_summary(results, "refined", "chess", paper),
             "refined",
@@ -637,7 +691,7 @@ def claims_section(results: dict[str, ExperimentResult]) -> str:
     lines.append(
         _claim_line(
             "`ethz` baseline against CHESS, all simulations",
-            _ratio_summary(results, "ethz", "chess", (*paper, "realistic")),
+            _ratio_summary(results, "ethz", "chess", (*paper, "fast", "realistic")),
             "ethz",
             "chess",
         )
@@ -645,7 +699,7 @@ def claims_section(results: dict[str, ExperimentResult]) -> str:
     lines.append(
         _claim_line(
             "`refined` against the same solver fed the true offset, all simulations",
-            _ratio_summary(results, "refined", "true-offset", (*paper, "realistic")),
+            _ratio_summary(results, "refined", "true-offset", (*paper, "fast", "realistic")),
             "refined",
             "true-offset",
         )
@@ -670,6 +724,56 @@ class Report:
     command: str
     runs: int
     quick: bool
+    #: per section: the command that produced it and its wall time (s), when results are stored
+    origin: dict[str, tuple[str, float]] = field(default_factory=dict)
+
+
+def _store(path: Path, name: str, entry: dict[str, Any]) -> None:
+    data = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    data[name] = entry
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data), encoding="utf-8")
+
+
+def _store_result(path: Path, res: ExperimentResult, command: str, quick: bool) -> None:
+    values = {m: {k: [v.tolist() for v in lst] for k, lst in d.items()} for m, d in res.values.items()}
+    entry = {"command": command, "quick": quick, "runs": res.runs, "elapsed_s": res.elapsed_s}
+    entry |= {"methods": list(res.methods), "values": values, "failures": res.failures}
+    _store(path, res.experiment.name, entry)
+
+
+def load_results(
+    path: Path, exps: dict[str, Experiment], quick: bool
+) -> tuple[dict[str, ExperimentResult], dict[str, str], dict[str, tuple[str, float]]]:
+    """Results stored by earlier invocations (same mode): simulated experiments, text sections, and per
+    experiment the command that produced it with its wall time."""
+    if not path.is_file():
+        return {}, {}, {}
+    results: dict[str, ExperimentResult] = {}
+    texts: dict[str, str] = {}
+    origin: dict[str, tuple[str, float]] = {}
+    for name, e in json.loads(path.read_text(encoding="utf-8")).items():
+        if e.get("quick") != quick:
+            continue
+        if "text" in e:
+            texts[name] = e["text"]
+        elif name in exps and len(exps[name].settings) == len(next(iter(e["failures"].values()))):
+            values = {m: {k: [np.asarray(v) for v in lst] for k, lst in d.items()} for m, d in e["values"].items()}
+            results[name] = ExperimentResult(
+                exps[name], tuple(e["methods"]), values, e["failures"], int(e["runs"]), float(e["elapsed_s"])
+            )
+        else:
+            continue
+        origin[name] = (e["command"], float(e.get("elapsed_s", 0.0)))
+    return results, texts, origin
+
+
+def _section(res: ExperimentResult) -> str:
+    return (
+        f"![{res.experiment.name}](figures/exp_{res.experiment.name}.png)\n\n{res.experiment.title}. "
+        f"{res.runs} runs per setting; wall time of the experiment: {res.elapsed_s:.0f} s.\n\n"
+        f"{experiment_tables(res)}"
+    )
 
 
 def run_all(
@@ -680,8 +784,14 @@ def run_all(
     jobs: int = 1,
     fig_dir: Path = ROOT / "docs" / "figures",
     command: str = "",
+    results_path: Path | None = None,
 ) -> Report:
-    """Run the chosen experiments; figures go to ``fig_dir``; returns the markdown sections."""
+    """Run the chosen experiments; figures go to ``fig_dir``; returns the markdown sections.
+
+    With ``results_path``, every experiment's raw results are stored there as it finishes, and the report also
+    holds the experiments that earlier invocations stored (same mode): a full document can be built by several
+    shorter invocations with ``--only``.
+    """
     wanted = list(EXPERIMENTS) if not only else list(only)
     unknown = [w for w in wanted if w not in EXPERIMENTS]
     if unknown:
@@ -691,32 +801,45 @@ def run_all(
     results: dict[str, ExperimentResult] = {}
     sections: dict[str, str] = {}
     needed = set(wanted)
-    if "delay-error" in needed:
+    stored, texts, origin = load_results(results_path, exps, quick) if results_path else ({}, {}, {})
+    if "delay-error" in needed and not stored.keys() & {"noise", "delay", "interval"}:
         needed |= {"noise", "delay", "interval"} if not (needed & {"noise", "delay", "interval"}) else set()
-    for name in ("noise", "delay", "interval", "realistic"):
+    for name in SIMULATED:
         if name not in needed:
             continue
         res = run_experiment(exps[name], runs, jobs)
         results[name] = res
-        fig = fig_dir / f"exp_{name}.png"
-        plot_experiment(res, fig)
+        plot_experiment(res, fig_dir / f"exp_{name}.png")
         log.info("%s: %.0f s", name, res.elapsed_s)
+        if results_path:
+            _store_result(results_path, res, command, quick)
+            origin[name] = (command, res.elapsed_s)
         if name in wanted:
-            sections[name] = (
-                f"![{name}](figures/{fig.name})\n\n{exps[name].title}. Wall time of the experiment: "
-                f"{res.elapsed_s:.0f} s.\n\n{experiment_tables(res)}"
-            )
-    if "delay-error" in wanted:
+            sections[name] = _section(res)
+    for name, res in stored.items():  # from earlier invocations
+        if name not in results:
+            results[name] = res
+            sections[name] = _section(res)
+    for name in ("real", "speed"):
+        if name not in wanted:
+            continue
+        clock = time.perf_counter()
+        if name == "real":
+            texts[name] = real_data_section(1 if quick else 3)
+        else:
+            speed = speed_section(quick, fig_dir / "speed_scaling.png")
+            texts[name] = "![speed](figures/speed_scaling.png)\n\n" + speed
+        if results_path:
+            entry = {"command": command, "quick": quick, "text": texts[name], "elapsed_s": time.perf_counter() - clock}
+            _store(results_path, name, entry)
+            origin[name] = (command, time.perf_counter() - clock)
+    sections |= texts
+    if "delay-error" in wanted or (stored and results.keys() & {"noise", "delay", "interval"}):
         fig = fig_dir / "exp_delay_error.png"
         sections["delay-error"] = f"![delay-error](figures/{fig.name})\n\n" + delay_error_section(results, fig)
-    if "real" in wanted:
-        sections["real"] = real_data_section(1 if quick else 3)
-    if "speed" in wanted:
-        sections["speed"] = speed_section(quick, fig_dir / "speed_scaling.png")
-        sections["speed"] = "![speed](figures/speed_scaling.png)\n\n" + sections["speed"]
     if results:
         sections["claims"] = claims_section(results)
-    return Report(sections, results, time.perf_counter() - t0, command, runs, quick)
+    return Report(sections, results, time.perf_counter() - t0, command, runs, quick, origin)
 
 
 TITLES = {
@@ -724,6 +847,7 @@ TITLES = {
     "delay": "2. Increasing time delay (paper Fig. 6)",
     "interval": "3. Increasing difference in sampling interval (paper Fig. 7)",
     "delay-error": "4. Error of the time-delay estimate (paper Fig. 8)",
+    "fast": "4b. Increasing noise with 10x faster motion (paper Fig. 5, fast)",
     "realistic": "5. Station rates, offsets up to 1 s, jitter and clock drift",
     "real": "6. Real data: the ETH recordings",
     "speed": "7. Speed",
@@ -731,8 +855,8 @@ TITLES = {
 }
 
 METHOD_NOTES = (
-    ("chess", "CHESS as published: GCC time offset on the screw signal, screw-constrained recovery (eqs. 8-12), "
-     "the solver of [13]"),
+    ("chess", "CHESS as published: GCC time offset on the screw signal, screw-constrained recovery (eqs. 8-12, "
+     "over all synchronised instants, no prior), the solver of [13]"),
     ("refined", "the project's default: `chess` followed by the joint robust refinement of X, the target pose and "
      "the offset (with clock drift in experiment 5)"),
     ("chess-linear", "CHESS with linear (SLERP + lerp) recovery instead of the screw-constrained one: the paper's "
@@ -742,6 +866,9 @@ METHOD_NOTES = (
     ("ethz", "angular-speed cross-correlation at integer lags + Daniilidis' dual-quaternion solver, after the "
      "ethz-asl hand_eye_calibration tool (`calib/baselines.py`; OpenCV's Daniilidis)"),
     ("true-offset", "the `refined` solver fed the true time offset: what a perfect time estimate would give"),
+    ("chess-true", "`chess` fed the true time offset: the screw-constrained recovery alone, without the "
+     "cross-correlation's offset error"),
+    ("chess-linear-true", "`chess-linear` fed the true time offset: linear recovery alone"),
 )  # fmt: skip
 
 INTRO = """# Benchmarks: the CHESS paper's experiments, side by side
@@ -758,6 +885,12 @@ every 3rd sample (33.3 Hz) and the robot every 4th (25 Hz) unless varied; the ca
 (0.3 s) unless varied; eq. (17) noise of the same size (0.5 mm / 0.5 deg unless varied) on every pose of both
 streams; 30 s records. Errors are those of the estimated hand_T_eye against the truth: median line with the
 interquartile band in the figures, `median (q25–q75)` in the tables. Every method searches the offset within ±2 s.
+At the true offset the two streams' samples coincide every 12 base samples (8.3 Hz), and `chess-true` takes the
+synchronised instants there, where both streams are measured; at an estimated offset the samples coincide only
+when the offset is within 1 % of the camera interval of the truth, otherwise the faster stream is interpolated at
+the slower one's samples. Experiment 4b is experiment 1 with the world's motion
+10x faster (`World.with_speed`: angular speeds up to about 5 rad/s), where linear interpolation over the 40 ms
+robot interval errs by about as much as the noise.
 """
 
 
@@ -769,12 +902,24 @@ def render_markdown(report: Report, machine: str) -> str:
     table = markdown_table(["name", "what it is"], [[f"`{m}`", d] for m, d in METHOD_NOTES])
     lines = [INTRO.replace("{methods_table}", table)]
     mode = "quick mode (few runs, small sizes)" if report.quick else f"{report.runs} seeded runs per setting"
-    lines.append(
-        f"**This run**: `{report.command}`: {mode}; total wall time {report.elapsed_s / 60:.1f} min on {machine}. "
-        "The machine was shared with other engineers' test runs while this ran, so the timings are noisy "
-        "(accuracy numbers are not affected: every run is seeded).\n"
-    )
-    for key in ("noise", "delay", "interval", "delay-error", "realistic", "real", "speed", "claims"):
+    commands: dict[str, list[str]] = {}
+    elapsed: dict[str, float] = {}
+    for name, (cmd, secs) in report.origin.items():
+        commands.setdefault(cmd, []).append(name)
+        elapsed[cmd] = elapsed.get(cmd, 0.0) + secs
+    if len(commands) > 1:
+        made = "; ".join(f"`{c}` ({', '.join(n)}; {elapsed[c] / 60:.1f} min)" for c, n in commands.items())
+        lines.append(
+            f"**These runs**, on {machine}: {made}. The machine was shared with other engineers' test runs while "
+            "they ran, so the timings are noisy (accuracy numbers are not affected: every run is seeded).\n"
+        )
+    else:
+        lines.append(
+            f"**This run**: `{report.command}`: {mode}; total wall time {report.elapsed_s / 60:.1f} min on "
+            f"{machine}. The machine was shared with other engineers' test runs while this ran, so the timings are "
+            "noisy (accuracy numbers are not affected: every run is seeded).\n"
+        )
+    for key in ("noise", "delay", "interval", "delay-error", "fast", "realistic", "real", "speed", "claims"):
         if key in report.sections:
             lines.append(f"## {TITLES[key]}\n\n{report.sections[key]}\n")
     return "\n".join(lines)
@@ -802,6 +947,11 @@ def add_arguments(parser: argparse.ArgumentParser, progress_flag: str = "--verbo
                         "scheduler instead (its workers need the project installed)")  # fmt: skip
     parser.add_argument("--doc", type=Path, help="write the markdown document here (e.g. docs/benchmarks.md)")
     parser.add_argument("--figures", type=Path, help="directory for the PNG figures (default: next to --doc, figures/)")
+    parser.add_argument(
+        "--results", type=Path,
+        help="raw results, kept across invocations so that --only runs add up to one document (default: next to "
+        "--doc, <doc>_results.json)",
+    )  # fmt: skip
     parser.add_argument(progress_flag, dest="verbose", action="store_true", help="log progress per experiment")
 
 
@@ -812,8 +962,12 @@ def run_cli(args: argparse.Namespace, command: str) -> int:
     if args.jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
     fig_dir = args.figures or ((args.doc.parent / "figures") if args.doc else ROOT / "docs" / "figures")
+    results_path = args.results or (args.doc.with_name(args.doc.stem + "_results.json") if args.doc else None)
     with dask_executor(args.scheduler):
-        report = run_all(args.only, runs=runs, quick=args.quick, jobs=args.jobs, fig_dir=fig_dir, command=command)
+        report = run_all(
+            args.only, runs=runs, quick=args.quick, jobs=args.jobs, fig_dir=fig_dir, command=command,
+            results_path=results_path,
+        )  # fmt: skip
     text = render_markdown(report, machine_line())
     if args.doc:
         args.doc.parent.mkdir(parents=True, exist_ok=True)
