@@ -1,7 +1,10 @@
 """The recorder: one reader thread per device, one writer thread, bounded queues, statistics, crash safety.
 
-Each device thread (``station-<device>``) blocks in ``driver.read`` and puts every sample into its own bounded
-queue without ever blocking: when the writer falls behind, the sample is counted as dropped. The writer thread
+Fed by an acquisition (``source``, :class:`station.acquisition.Acquisition`: each device read in a process of its
+own), the recorder opens no device and starts no reader thread: it subscribes to the acquisition's streams from
+``start_ns`` on and its queues are filled by the acquisition's receiver threads. Without one, each device thread
+(``station-<device>``) blocks in ``driver.read`` and puts every sample into its own bounded queue without ever
+blocking: when the writer falls behind, the sample is counted as dropped. The writer thread
 (``station-writer``) merges the queues by host receive time (holding samples back ``hold_s`` so the file is in
 ``log_time`` order), encodes them through :mod:`station.recording`, closes a chunk at least every
 ``flush_interval_s`` and ``fsync``s about once a second, so after a ``kill -9`` at most about a second of data
@@ -107,6 +110,7 @@ class _Stream:
         self.malformed = 0
         self.written = 0
         self.calibration_written = False
+        self.last_mono = 0.0
         self.host = array("q")
         self.stamp = array("q")
         self.seq = array("q")
@@ -166,7 +170,12 @@ class Recorder:
     flush_interval_s, fsync_interval_s, stats_interval_s : crash-safety and statistics cadence.
     switch_interval_s : the interpreter's thread switch interval while recording (``sys.setswitchinterval``;
         None leaves it). Polling drivers such as ``ur_rtde`` lose packets when another thread keeps the GIL
-        for Python's default 5 ms; restored when the run ends.
+        for Python's default 5 ms; restored when the run ends. Not changed when fed by a ``source``.
+    source : an open :class:`station.acquisition.Acquisition` to record from (``streams`` are then its
+        :attr:`~station.acquisition.Acquisition.streams`, or some of them); the recorder neither opens nor
+        closes the devices.
+    start_ns : with a ``source``: record the samples received at or after this host time (default: when
+        :meth:`run` starts).
     """
 
     def __init__(
@@ -183,6 +192,8 @@ class Recorder:
         fsync_interval_s: float = 1.0,
         stats_interval_s: float = 1.0,
         switch_interval_s: float | None = 0.0005,
+        source: Any = None,
+        start_ns: int | None = None,
     ) -> None:
         if not streams:
             raise StationError("nothing to record: no devices configured")
@@ -210,6 +221,11 @@ class Recorder:
         self._last_log_ns = 0
         self._thread_cpu_s: dict[str, float] = {}
         self._last_stats_ns = 0
+        self._source = source
+        self._start_ns = start_ns
+        self._by_topic = {s.spec.topics.main: s for s in self._streams}
+        if source is not None:
+            self._switch_interval_s = None
 
     # -- control ----------------------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -219,6 +235,22 @@ class Recorder:
     def snapshot(self) -> dict[str, dict[str, Any]]:
         """Live counters per main topic (cheap; for progress displays)."""
         return {s.spec.topics.main: s.snapshot() for s in self._streams}
+
+    # -- the sink of an acquisition (its receiver threads call these) ------------------------------------------
+    def put_sample(self, topic: str, sample: Sample) -> None:
+        s = self._by_topic.get(topic)
+        if s is None or self._stop.is_set():
+            return
+        s.received += 1
+        s.last_mono = time.monotonic()
+        try:
+            s.queue.put_nowait(sample)
+        except queue.Full:
+            s.dropped += 1
+
+    def device_failed(self, topic: str, message: str) -> None:
+        if topic in self._by_topic and not self._stop.is_set():
+            self._fail("device", message)
 
     def _fail(self, kind: str, message: str) -> None:
         with self._failure_lock:
@@ -257,7 +289,7 @@ class Recorder:
         t_start = time.monotonic()
         writer_thread: threading.Thread | None = None
         try:
-            for s in self._streams:
+            for s in self._streams if self._source is None else ():
                 try:
                     s.spec.driver.open()
                 except Exception as exc:  # driver errors and bugs alike end the start-up with one message
@@ -272,8 +304,13 @@ class Recorder:
             readers = [
                 threading.Thread(target=self._read_loop, args=(s,), name=f"station-{s.spec.name}", daemon=True)
                 for s in self._streams
+                if self._source is None
             ]
             t_start = time.monotonic()
+            for s in self._streams:
+                s.last_mono = t_start
+            if self._source is not None:
+                self._start_ns = self._source.subscribe(self, self._start_ns, list(self._by_topic))
             for t in readers:
                 t.start()
             deadline = None if duration_s is None else t_start + duration_s
@@ -286,15 +323,21 @@ class Recorder:
                 if progress is not None and now >= next_progress:
                     next_progress = now + progress_interval_s
                     progress(now - t_start, self.snapshot())
-                self._stop.wait(0.5 if remaining is None else min(remaining, 0.5))
+                if self._source is not None:
+                    self._check_stalls(now)
+                self._stop.wait(0.25 if remaining is None else min(remaining, 0.25))
             stopped_by_request = self._stop.is_set()
             self._stop.set()
+            if self._source is not None:
+                self._source.unsubscribe(self)
             for t in readers:
                 t.join(timeout=self.read_timeout_s * 4 + 2.0)
                 if t.is_alive():
                     log.warning("%s did not stop within its read timeout", t.name)
         except BaseException:  # a second Ctrl-C, or a failed start: stop, and still finalise if the writer runs
             self._stop.set()
+            if self._source is not None:
+                self._source.unsubscribe(self)
             self._writer_stop.set()
             self._wake.set()
             for d in opened:
@@ -348,6 +391,12 @@ class Recorder:
         for name, values in self._metadata.items():
             self._writer.write_metadata(name, values)
         self._writer.flush(fsync=True)
+
+    def _check_stalls(self, now: float) -> None:
+        for s in self._streams:
+            silent = now - s.last_mono
+            if silent > self.stall_timeout_s:
+                self._fail("device", f"device '{s.spec.name}' sent nothing for {silent:.1f} s")
 
     # -- device threads ---------------------------------------------------------------------------------------
     def _read_loop(self, s: _Stream) -> None:

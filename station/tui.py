@@ -5,12 +5,14 @@ devices, :class:`station.recorder.Recorder` records them through :class:`station
 :func:`station.calibrate_recording.calibrate_recording` calibrates and :func:`station.report.write_report`
 writes the report.
 
-Threads: :class:`CaptureSession` runs one recorder after another in a worker thread: a *preview* recorder that
-writes to a discarding sink (so the stream panel is live before anything is recorded) and, on ``r``, a recorder
-into an MCAP file. Every device is wrapped in a :class:`StreamTap` that keeps, under a lock, a short window of
-stamps for the rates and latencies and (while recording) the hand poses thinned to 100 Hz for the coach. Driver
-threads never touch a widget: the session posts small event dataclasses through a callback the app turns into
-Textual messages, and the app's timers read the counters and redraw at 5 Hz (stream panel) and 1 Hz (coach).
+Processes (``docs/architecture.md``): every device reads in a process of its own (:mod:`station.acquisition`);
+this process holds the UI, the recorder's writer and the coach, and reads live numbers and thinned hand poses
+from the acquisition's channel, never from a driver. :class:`CaptureSession` keeps the streams running from the
+start to the end of the app; ``r`` starts writing them to an MCAP file at once (nothing is reopened) and ``r``
+again stops writing. ``c`` calibrates in a niced process of its own (:mod:`station.background`), so the streams
+and a recording go on meanwhile. The session posts small event dataclasses through a callback the app turns
+into Textual messages, and the app's timers read the counters and redraw at 5 Hz (stream panel) and 1 Hz
+(coach).
 """
 
 from __future__ import annotations
@@ -54,7 +56,6 @@ from station.tui_widgets import (
     MotionCoverage,
     ResultPanel,
     StreamPanel,
-    calibrate_and_report,
     coach_lines,
     motion_coverage,
     stream_row,
@@ -64,8 +65,7 @@ log = logging.getLogger(__name__)
 
 
 #: redraw rate of the stream panel and the progress bar (Hz): high-rate counters are merged, never drawn per sample.
-#: Redrawing takes the GIL from the drivers: on 2 cores the 500 Hz ur_rtde client lost ~6-12 packets/s at 10 Hz,
-#: ~2 packets/s at 5 Hz (headless `station record`: ~1/s).
+#: (The drivers read in processes of their own: a redraw delays only the hand-over of already buffered samples.)
 REDRAW_HZ = 5.0
 #: the coach (pose coverage, one board detection) runs this often (s)
 COACH_INTERVAL_S = 1.0
@@ -141,10 +141,6 @@ class _UILogHandler(logging.Handler):
 def _writes_to_terminal(handler: logging.Handler) -> bool:
     stream = getattr(handler, "stream", None)
     return type(handler) is logging.StreamHandler and stream in (sys.stderr, sys.stdout, sys.__stderr__, sys.__stdout__)
-
-
-class _Cancelled(Exception):
-    """Raised from the calibration's progress callback when the app quits (detection stops, its pool is shut)."""
 
 
 class StationApp(App[int]):
@@ -340,9 +336,6 @@ class StationApp(App[int]):
             self.show_error(str(exc))
 
     def action_calibrate(self) -> None:
-        if self.session is not None and self.session.mode == "recording":
-            self.notify("stop the recording first (r)", severity="warning")
-            return
         if self.last_recording is None:
             self.notify("nothing recorded yet: press r to record", severity="warning")
             return
@@ -354,8 +347,6 @@ class StationApp(App[int]):
         self._progress = ("start", 0, 0)
         self.query_one("#calib_bar", ProgressBar).update(total=None, progress=0)
         self.query_one("#result", ResultPanel).show_text(Text(f"calibrating {path.name}...", style="italic"))
-        if self.session is not None:
-            self.session.set_preview(False)  # the detection needs the cores more than the preview does
         self.query_one("#calib_bar", ProgressBar).display = True
         self._jobs["calibrate"] = self._calibrate(path)
 
@@ -406,21 +397,21 @@ class StationApp(App[int]):
     # -- calibration ----------------------------------------------------------------------------------------------
     @work(thread=True, group="calibrate", exit_on_error=True)
     def _calibrate(self, path: Path) -> None:
+        from station.background import CalibrationCancelled, calibrate_in_background
         from station.errors import USER_ERRORS
 
         worker = get_current_worker()
 
         def progress(stage: str, done: int, total: int) -> None:
-            if worker.is_cancelled:
-                raise _Cancelled
             now = time.monotonic()
             if now - self._progress_posted >= 0.05 or done >= total > 0:  # merged: at most 20 messages a second
                 self._progress_posted = now
                 self.post_message(CalibrationProgress(stage, done, total))
 
         try:
-            outcome = calibrate_and_report(path, self.out_dir, processes=self.processes, progress=progress)
-        except _Cancelled:
+            outcome = calibrate_in_background(path, self.out_dir, processes=self.processes, progress=progress,
+                                              cancelled=lambda: worker.is_cancelled)  # fmt: skip
+        except CalibrationCancelled:
             return
         except USER_ERRORS as exc:
             self.post_message(CalibrationFinished(path, None, str(exc)))
@@ -434,8 +425,6 @@ class StationApp(App[int]):
     def on_calibration_finished(self, message: CalibrationFinished) -> None:
         self.query_one("#calib_bar", ProgressBar).display = False
         self._progress = None
-        if self.session is not None and self.preview:
-            self.session.set_preview(True)
         panel = self.query_one("#result", ResultPanel)
         label = self.query_one("#calib_label", Static)
         if message.outcome is None:
@@ -560,7 +549,7 @@ class StationApp(App[int]):
         mode = session.mode
         panel = self.query_one("#streams", StreamPanel)
         panel.show(rows)
-        title = f"streams: {mode}" + (" (into a discarding sink)" if mode == "preview" else "")
+        title = f"streams: {mode}" + (" (live, not recorded)" if mode == "preview" else "")
         if panel.border_title != title:
             panel.border_title = title
         if mode == "recording":
@@ -573,8 +562,7 @@ class StationApp(App[int]):
             last = f"last recording {self.last_recording.name}   " if self.last_recording else ""
             status.append(f"{last}r: record  c: calibrate  q: quit   out: {self.out_dir}", style="dim")
         else:
-            calibrating = self._progress is not None
-            status = Text("preview paused while the calibration runs" if calibrating else mode, style="bold yellow")
-            if self.errors and not calibrating:
+            status = Text(mode, style="bold yellow")
+            if self.errors:
                 status.append(f"  {self.errors[-1]}", style="red")
         self._set_status(status)

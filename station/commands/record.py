@@ -69,6 +69,7 @@ def record_session(
     Shared by ``station record`` and ``station demo``. Raises :class:`StationError` when a device failed (the
     file keeps what was recorded).
     """
+    from station.acquisition import Acquisition
     from station.errors import ConfigError, StationError
     from station.recorder import Recorder
     from station.recording import RecordingWriter
@@ -86,26 +87,37 @@ def record_session(
         out.unlink(missing_ok=True)  # nothing was recorded: leave no empty file behind
         raise
     with station:
-        recorder = Recorder(
-            station.streams,
-            writer,
-            station.metadata,
-            queue_size=rc.queue_size,
-            read_timeout_s=rc.read_timeout_s,
-            stall_timeout_s=rc.stall_timeout_s,
-            flush_interval_s=rc.flush_interval_s,
-            fsync_interval_s=rc.fsync_interval_s,
-        )
-        until = f"{duration_s:g} s" if duration_s else "Ctrl-C"
-        if not quiet:
-            print(f"recording {', '.join(s.topics.main for s in station.streams)} to {out} until {until}", flush=True)
-        with _stop_on_signals(recorder.request_stop):
-            try:
-                result = recorder.run(duration_s, progress=progress if progress is not None else _print_progress)
-            except StationError:
-                if writer.messages == 0:
-                    out.unlink(missing_ok=True)
-                raise
+        # each device reads in a process of its own (station.acquisition); started from this thread, which
+        # outlives them, so they die with this process even after kill -9
+        try:
+            acquisition = Acquisition(station.streams, read_timeout_s=rc.read_timeout_s).start()
+        except BaseException:
+            writer.close()
+            out.unlink(missing_ok=True)
+            raise
+        with acquisition:
+            recorder = Recorder(
+                acquisition.streams,
+                writer,
+                station.metadata,
+                queue_size=rc.queue_size,
+                read_timeout_s=rc.read_timeout_s,
+                stall_timeout_s=rc.stall_timeout_s,
+                flush_interval_s=rc.flush_interval_s,
+                fsync_interval_s=rc.fsync_interval_s,
+                source=acquisition,
+            )
+            until = f"{duration_s:g} s" if duration_s else "Ctrl-C"
+            if not quiet:
+                topics = ", ".join(s.topics.main for s in station.streams)
+                print(f"recording {topics} to {out} until {until}", flush=True)
+            with _stop_on_signals(recorder.request_stop):
+                try:
+                    result = recorder.run(duration_s, progress=progress if progress is not None else _print_progress)
+                except StationError:
+                    if writer.messages == 0:
+                        out.unlink(missing_ok=True)
+                    raise
     if not quiet:
         print(format_result(result.streams, result.duration_s, out))
     if result.error is not None:

@@ -5,6 +5,7 @@ that fails while recording)."""
 from __future__ import annotations
 
 import asyncio
+import multiprocessing
 import threading
 import time
 from collections.abc import Callable
@@ -18,8 +19,9 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from drivers.base import Sample
 from drivers.errors import DriverIOError
+from station.acquisition import LiveStream
 from station.calibrate_recording import MIN_AXIS_SPREAD_DEG, MIN_ROTATION_RANGE_DEG
-from station.capture import CaptureSession, RecorderStarted, RecordingFinished, StreamTap, recording_path
+from station.capture import CaptureSession, RecorderStarted, RecordingFinished, recording_path
 from station.config import StationConfig, load_config
 from station.recording import open_recording
 from station.simstation import Station
@@ -166,16 +168,16 @@ class _Steps(TickDriver):
         return Sample(s.host_ns, stamp, s.device_ns, s.seq, s.kind, s.payload)
 
 
-def test_stream_tap_counts_gaps_and_thins_poses() -> None:
+def test_live_stream_counts_gaps_and_thins_poses() -> None:
     inner = _Steps(step_ns=2_000_000, gap_at=50, gap_ns=20_000_000)  # 500 Hz stamps, one 22 ms step
-    tap = StreamTap(inner, nominal_rate_hz=500.0)
-    with tap:
+    tap = LiveStream(nominal_rate_hz=500.0)
+    with inner:
         tap.collect_poses(True)
         for _ in range(200):
-            tap.read(1.0)
+            tap.observe(inner.read(1.0))
         live = tap.live()
         t_ns, poses = tap.hand_poses()
-    assert inner.stats is tap.stats and tap.stats.samples == 200
+    assert tap.samples == 200
     assert live["gaps"] == 1 and live["max_gap_ms"] == pytest.approx(22.0)
     assert live["rate_hz"] == pytest.approx(199 / (0.398 + 0.020), rel=1e-6)
     # kept at most every 10 ms: (398 + 20) ms of stamps -> about 42 poses
@@ -194,13 +196,15 @@ def test_recording_path_never_reuses_a_name(tmp_path: Path) -> None:
 
 # -- the session against in-test drivers ----------------------------------------------------------------------------
 class _Pluggable(TickDriver):
-    """A tick driver that fails with an I/O error once ``unplugged`` is set (and on every open after that)."""
+    """A tick driver that fails with an I/O error once ``unplugged`` is set (and on every read after that).
+
+    It reads in a device process of its own (forked): ``unplugged`` is a process-shared event."""
 
     name = "tick"
 
     def __init__(self, kind: str = "pose", rate_hz: float = 200.0) -> None:
         super().__init__(kind, rate_hz=rate_hz)
-        self.unplugged = threading.Event()
+        self.unplugged = multiprocessing.get_context("fork").Event()
 
     def _read(self, timeout_s: float) -> Sample | None:
         if self.unplugged.is_set():
