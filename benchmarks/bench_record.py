@@ -1,76 +1,390 @@
 """Recorder benchmark: a 500 Hz UR robot (real ur_rtde client against the fake controller) and a simulated
 30 fps 1280x720 camera, recorded for ``--duration`` seconds, ``--runs`` times.
 
-Prints a table per run (samples, rate vs nominal, gaps, drops per stream; where the robot's gaps came from), the
-CPU of the recorder process, of the camera's render worker and of the fake controller, the machine load, and a
-summary over the runs; writes a plot of the inter-sample intervals of the last run (``--plot``).
+Modes (``--mode``):
+
+- ``headless`` (default): what ``station record`` does: each device reads in a process of its own
+  (:mod:`station.acquisition`), the recorder in this process writes what they hand over;
+- ``tui``: the real terminal UI (:class:`station.tui.StationApp`) driven headless by Textual's Pilot at its
+  normal redraw rate with the capture coach running: ``r`` starts the recording, ``r`` stops it;
+- ``inprocess``: the devices read in threads of the recorder process (the layout before the acquisition
+  processes), for comparison.
+
+``--background-calibration`` first records ``--calibration-recording`` seconds, then calibrates that file in the
+background (the TUI's ``c``: a niced process of its own) while the measured recording runs.
+
+Per run it prints, from the recorded file: robot samples against the controller's sequence (``seq`` counts the
+requested periods, so missing samples are exact), gaps above 1.5 and 2 periods, where the robot's gaps came from
+(the fake controller's skipped ticks are gaps upstream), the camera's frames against its frame counter, the
+delay from the request to the first written sample; and the CPU and peak memory (VmHWM) of every process of the
+station, and the machine's load average before and after.
 
     python benchmarks/bench_record.py --duration 60
-    python benchmarks/bench_record.py --duration 30 --runs 3 --camera-mode thread   # rendering in-process
-    python benchmarks/bench_record.py --duration 30 --switch-interval default       # Python's 5 ms
+    python benchmarks/bench_record.py --duration 60 --mode tui
+    python benchmarks/bench_record.py --duration 60 --mode tui --background-calibration
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import os
-import resource
 import sys
 import tempfile
+import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+_CLK = os.sysconf("SC_CLK_TCK")
 
+
+# -- the processes of the station -------------------------------------------------------------------------------
+def _descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    kids = [int(x) for x in f.read().split()]
+                out.extend(kids)
+                todo.extend(kids)
+        except OSError:
+            continue
+    return out
+
+
+def _proc_info(pid: int) -> tuple[str, int, float, float] | None:
+    """(name, parent pid, CPU s, VmHWM MB) of ``pid``, or None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            stat = f.read()
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2 :].split()
+        ppid = int(fields[1])
+        cpu = (int(fields[11]) + int(fields[12])) / _CLK
+        hwm = 0.0
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    hwm = int(line.split()[1]) / 1024.0
+        return name, ppid, cpu, hwm
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class ProcessSampler:
+    """Samples this process and its descendants every 0.5 s: CPU between :meth:`mark` and :meth:`stop`, peak
+    memory; a process that ends in between keeps its last sample."""
+
+    def __init__(self) -> None:
+        self.first: dict[int, float] = {}
+        self.last: dict[int, tuple[str, int, float, float]] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="bench-sampler", daemon=True)
+        self.t0 = self.t1 = 0.0
+
+    def _sample(self) -> None:
+        me = os.getpid()
+        for pid in [me, *_descendants(me)]:
+            info = _proc_info(pid)
+            if info is not None:
+                self.last[pid] = info
+                self.first.setdefault(pid, info[2])
+
+    def _loop(self) -> None:
+        while not self._stop.wait(0.5):
+            self._sample()
+
+    def mark(self) -> None:
+        self._sample()
+        self.first = {pid: info[2] for pid, info in self.last.items()}
+        self.t0 = time.monotonic()
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._sample()
+        self.t1 = time.monotonic()
+        self._stop.set()
+        self._thread.join()
+
+    def table(self, labels: dict[int, str]) -> list[str]:
+        wall = max(1e-9, self.t1 - self.t0)
+        me = os.getpid()
+        lines = [f"  {'process':<34} {'pid':>7} {'CPU s':>7} {'% core':>7} {'peak MB':>8}"]
+        for pid, (name, ppid, cpu, hwm) in sorted(self.last.items()):
+            label = labels.get(pid) or ("this process (" + name + ")" if pid == me else name)
+            if pid not in labels and ppid in labels:
+                label = f"{name}, child of {labels[ppid]}"
+            used = cpu - self.first.get(pid, 0.0)
+            lines.append(f"  {label:<34} {pid:>7} {used:>7.1f} {100 * used / wall:>7.1f} {hwm:>8.0f}")
+        return lines
+
+
+# -- analysis of the recorded file ------------------------------------------------------------------------------
 @dataclass
 class RunResult:
-    """What one run measured (for the summary over runs)."""
-
+    mode: str
     load_before: tuple[float, float, float]
-    robot_pct: float
-    robot_dropped: int
-    robot_gaps: int
-    camera_pct: float
-    camera_dropped: int
-    cpu_pct: float
-    ok: bool
+    load_after: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    robot_expected: int = 0
+    robot_recorded: int = 0
+    robot_gaps_2p: int = 0
+    robot_max_gap_ms: float = 0.0
+    upstream_skipped: int = 0
+    camera_expected: int = 0
+    camera_recorded: int = 0
+    first_sample_ms: float | None = None
+    calibration_overlap_s: float | None = None
+    error: str | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def robot_pct(self) -> float:
+        return 100.0 * self.robot_recorded / self.robot_expected if self.robot_expected else 0.0
+
+    @property
+    def camera_pct(self) -> float:
+        return 100.0 * self.camera_recorded / self.camera_expected if self.camera_expected else 0.0
+
+
+def _analyse(path: Path, rate_hz: float, fps: float, res: RunResult, start_ns: int | None) -> None:
+    from station.recording import CAMERA_IMAGE, ROBOT_POSE, open_recording
+
+    rec = open_recording(path)
+    robot = rec.read_pose_stream(ROBOT_POSE)
+    seq = robot.seq
+    res.robot_recorded = len(seq)
+    res.robot_expected = int(seq[-1] - seq[0] + 1) if len(seq) else 0
+    dt = np.diff(robot.t_ns) / 1e9
+    res.robot_gaps_2p = int(np.count_nonzero(dt > 2.0 / rate_hz))
+    res.robot_max_gap_ms = float(dt.max() * 1e3) if len(dt) else 0.0
+    frames = [m.sequence for m in rec.iter_messages([CAMERA_IMAGE], decode=False)]
+    res.camera_recorded = len(frames)
+    res.camera_expected = int(frames[-1] - frames[0] + 1) if frames else 0
+    if start_ns is not None and len(robot.log_ns):
+        res.first_sample_ms = (int(robot.log_ns[0]) - start_ns) / 1e6
+    print(f"robot: {res.robot_recorded} of {res.robot_expected} samples = {res.robot_pct:.3f} %, "
+          f"{res.robot_expected - res.robot_recorded} missing; {res.robot_gaps_2p} gaps above 2 periods, largest "
+          f"{res.robot_max_gap_ms:.1f} ms")  # fmt: skip
+    print(f"camera: {res.camera_recorded} of {res.camera_expected} frames = {res.camera_pct:.2f} % "
+          f"(nominal {fps:g} fps)")  # fmt: skip
+    if res.first_sample_ms is not None:
+        print(f"first robot sample written {res.first_sample_ms:.2f} ms after the request (one period "
+              f"{1e3 / rate_hz:.1f} ms)")  # fmt: skip
+
+
+def _twin_lines(twins: Any, wall: float, res: RunResult) -> None:
+    for twin in twins:
+        st = getattr(twin, "stats", {})
+        if "late_max_us" in st:
+            res.upstream_skipped = int(st["skipped_ticks"])
+            print(f"fake controller: {st['packages']} packages, {st['skipped_ticks']} ticks skipped (gaps upstream), "
+                  f"{st['late_over_half_period']} sent > half a period late (max {st['late_max_us'] / 1000:.1f} ms),"
+                  f" CPU {st.get('cpu_ms', 0) / 1000:.1f} s")  # fmt: skip
+
+
+# -- the modes --------------------------------------------------------------------------------------------------
+def _config(args: argparse.Namespace) -> Any:
+    from station.config import load_config
+
+    overrides = [
+        f'devices.robot.options.host="{args.host}"',
+        f"devices.robot.options.rt_priority={args.rt_priority}",
+        f"devices.camera.options.width={args.width}",
+        f"devices.camera.options.height={args.height}",
+        f"devices.camera.options.fps={args.fps}",
+    ]
+    return load_config(ROOT / "configs" / "sim.toml", overrides)
+
+
+def _calibration_recording(config: Any, out: Path, seconds: float) -> Path:
+    from station.commands.record import record_session
+
+    path = out / "for-calibration.mcap"
+    record_session(config, path, seconds, force=True, progress=lambda *a: None, quiet=True)
+    return path
+
+
+def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
+    from station.acquisition import Acquisition
+    from station.background import calibrate_in_background
+    from station.recorder import Recorder
+    from station.recording import RecordingWriter
+    from station.simstation import open_station
+
+    config = _config(args)
+    calib_thread = None
+    calib_span: list[float] = []
+    if args.background_calibration:
+        source = _calibration_recording(config, tmp, args.calibration_recording)
+
+        def calibrate() -> None:
+            t0 = time.monotonic()
+            try:
+                calibrate_in_background(source, tmp)
+            except Exception as exc:  # reported, the benchmark goes on
+                res.notes.append(f"background calibration: {exc}")
+            calib_span.extend([t0, time.monotonic()])
+
+        calib_thread = threading.Thread(target=calibrate, name="bench-calibration")
+    out = args.keep or tmp / "bench.mcap"
+    rc = config.recorder
+    writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, force=True)
+    with open_station(config) as station:
+        twins = station.twins
+        labels = {t.pid: "fake UR controller" for t in twins if getattr(t, "pid", None)}
+        if args.mode == "inprocess":
+            streams, source_acq = station.streams, None
+        else:
+            source_acq = Acquisition(station.streams, read_timeout_s=rc.read_timeout_s).start()
+            streams = source_acq.streams
+            for topic, pid in source_acq.pids().items():
+                labels[pid] = f"device process {topic}"
+        try:
+            recorder = Recorder(streams, writer, station.metadata, queue_size=rc.queue_size, source=source_acq)
+            if calib_thread is not None:
+                calib_thread.start()
+            sampler.mark()
+            start_ns = time.time_ns()
+            result = recorder.run(args.duration)
+            sampler.stop()
+        finally:
+            if source_acq is not None:
+                source_acq.close()
+        if calib_thread is not None:
+            calib_thread.join()
+            if calib_span:
+                res.calibration_overlap_s = min(calib_span[1], sampler.t1) - max(calib_span[0], sampler.t0)
+    _twin_lines(twins, sampler.t1 - sampler.t0, res)  # their statistics arrive when they stop
+    res.error = result.error
+    robot = next((s.driver.describe() for s in streams if s.driver.name == "ur_rtde"), {})
+    print(f"robot driver: {robot.get('gaps_poller_late', '?')} gaps with the poller late, "
+          f"{robot.get('gaps_upstream', '?')} upstream; longest poll gap {robot.get('poll_gap_max_ms', 0):.1f} ms")
+    labels[os.getpid()] = "recorder (writer" + (", devices)" if args.mode == "inprocess" else ")")
+    _analyse(out, 500.0, args.fps, res, None if args.mode == "inprocess" else start_ns)
+    print("\n".join(sampler.table(labels)))
+    return out
+
+
+def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
+    from station.tui import StationApp
+
+    config = _config(args)
+    source = _calibration_recording(config, tmp, args.calibration_recording) if args.background_calibration else None
+    app = StationApp(config, tmp, processes=None)
+    labels: dict[int, str] = {}
+    out: list[Path] = []
+    start: list[int] = []
+    calib_span: list[float] = []
+
+    async def until(pilot: Any, cond: Any, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"timed out waiting for {what}")
+            await pilot.pause(0.1)
+
+    async def scenario() -> None:
+        async with app.run_test(size=(160, 48)) as pilot:
+            await until(pilot, lambda: app.session is not None and app.session.mode == "preview", 60, "the preview")
+            session = app.session
+            assert session is not None
+            for t in session.station.twins:
+                if getattr(t, "pid", None):
+                    labels[t.pid] = "fake UR controller"
+            for topic, pid in session.acquisition.pids().items():
+                labels[pid] = f"device process {topic}"
+            if source is not None:
+                app.last_recording = source
+                await pilot.press("c")
+                await until(pilot, lambda: app._progress is not None, 10, "the calibration to start")
+                calib_span.append(time.monotonic())
+            sampler.mark()
+            await pilot.press("r")
+            await until(pilot, lambda: session.mode == "recording", 10, "the recording")
+            t_end = time.monotonic() + args.duration
+            while time.monotonic() < t_end:
+                await pilot.pause(0.5)
+                if calib_span and len(calib_span) == 1 and app._progress is None:
+                    calib_span.append(time.monotonic())
+            start.append(session.requested_ns or 0)
+            sampler.stop()
+            previous = app.last_recording
+            await pilot.press("r")
+            await until(pilot, lambda: app.last_recording not in (None, previous), 30, "the file")
+            if calib_span and len(calib_span) == 1:
+                calib_span.append(time.monotonic())
+            assert app.last_recording is not None
+            out.append(app.last_recording)
+            for t in session.station.twins:
+                st = getattr(t, "stats", None)
+                if st is not None:
+                    _twin_lines([t], sampler.t1 - sampler.t0, res)
+            robot = next((s.driver.describe() for s in session.acquisition.streams if s.driver.name == "ur_rtde"), {})
+            print(f"robot driver: {robot.get('gaps_poller_late', '?')} gaps with the poller late, "
+                  f"{robot.get('gaps_upstream', '?')} upstream; longest poll gap "
+                  f"{robot.get('poll_gap_max_ms', 0):.1f} ms")  # fmt: skip
+            res.notes.extend(app.errors)
+            await pilot.press("q")
+            await until(pilot, lambda: not app.is_running, 60, "the app to quit")
+
+    asyncio.run(scenario())
+    if len(calib_span) == 2:
+        res.calibration_overlap_s = min(calib_span[1], sampler.t1) - max(calib_span[0], sampler.t0)
+    labels[os.getpid()] = "UI (Textual, writer, coach)"
+    _analyse(out[0], 500.0, args.fps, res, start[0])
+    print("\n".join(sampler.table(labels)))
+    return out[0]
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=60.0, help="seconds to record per run (default 60)")
     ap.add_argument("--runs", type=int, default=1, help="how many recordings (default 1)")
+    ap.add_argument("--mode", choices=("headless", "tui", "inprocess"), default="headless")
+    ap.add_argument("--tui", action="store_const", const="tui", dest="mode", help="same as --mode tui")
+    ap.add_argument("--background-calibration", action="store_true",
+                    help="calibrate a first, short recording in the background while recording")  # fmt: skip
+    ap.add_argument("--calibration-recording", type=float, default=15.0, metavar="S",
+                    help="length of that first recording (default 15 s)")  # fmt: skip
     ap.add_argument("--host", default="127.0.0.199", help="loopback address of the fake UR controller")
     ap.add_argument("--width", type=int, default=1280)
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--fps", type=float, default=30.0)
-    ap.add_argument("--camera-mode", choices=("process", "thread", "none"), default="process",
-                    help="render the simulated camera in a worker process (the station's default), in a thread "
-                    "of the recorder process, or record the robot alone")  # fmt: skip
-    ap.add_argument("--switch-interval", default="recorder",
-                    help="sys.setswitchinterval while recording, seconds; 'recorder' (its default, 0.5 ms) or "
-                    "'default' (leave Python's 5 ms)")  # fmt: skip
     ap.add_argument("--rt-priority", type=int, default=0,
                     help="SCHED_FIFO priority of ur_rtde's receive thread (0: off; needs the privilege)")  # fmt: skip
-    ap.add_argument("--render-nice", type=int, default=10, help="niceness of the camera's render worker")
-    ap.add_argument("--plot", type=Path, default=Path("bench_record.png"), help="where to write the plot")
     ap.add_argument("--keep", type=Path, help="keep the (last) recording here (default: a temporary file)")
     args = ap.parse_args()
     if args.runs < 1 or args.duration <= 0:
         ap.error("need --runs >= 1 and --duration > 0")
-
     results = []
     for run in range(1, args.runs + 1):
-        print(f"== run {run}/{args.runs}: {_machine_line()}")
-        results.append(_one_run(args, plot=run == args.runs))
-    if args.runs > 1:
-        _print_summary(results)
-    return 0 if all(r.ok for r in results) else 1
+        load = os.getloadavg()
+        print(f"== run {run}/{args.runs}, mode {args.mode}"
+              f"{', calibrating in the background' if args.background_calibration else ''}: {_machine_line()}")
+        res = RunResult(args.mode, load)
+        with tempfile.TemporaryDirectory() as tmp:
+            (_run_tui if args.mode == "tui" else _run_headless)(args, Path(tmp), res, ProcessSampler())
+        res.load_after = os.getloadavg()
+        if res.calibration_overlap_s is not None:
+            print(f"the background calibration ran during {res.calibration_overlap_s:.1f} s of the recording")
+        for note in res.notes:
+            print(f"note: {note}")
+        if res.error:
+            print(f"ERROR: {res.error}")
+        print(f"{_machine_line()} after the run")
+        results.append(res)
+    _print_summary(results)
+    return 0 if all(r.error is None for r in results) else 1
 
 
 def _machine_line() -> str:
@@ -78,140 +392,15 @@ def _machine_line() -> str:
     return f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores"
 
 
-def _switch_interval(text: str) -> float | None:
-    if text == "recorder":
-        return 0.0005
-    if text == "default":
-        return None
-    return float(text)
-
-
-def _one_run(args: argparse.Namespace, *, plot: bool) -> RunResult:
-    from station.config import load_config
-    from station.recorder import Recorder
-    from station.recording import RecordingWriter, open_recording
-    from station.simstation import open_station
-
-    overrides = [
-        f"devices.robot.options.host={args.host}",
-        f"devices.robot.options.rt_priority={args.rt_priority}",
-        f"devices.camera.options.width={args.width}",
-        f"devices.camera.options.height={args.height}",
-        f"devices.camera.options.fps={args.fps}",
-        f"devices.camera.options.render_process={'true' if args.camera_mode == 'process' else 'false'}",
-    ]
-    if args.camera_mode == "process":
-        overrides.append(f"devices.camera.options.render_nice={args.render_nice}")
-    config = load_config(ROOT / "configs" / "sim.toml", overrides)
-    load_before = os.getloadavg()
-    with tempfile.TemporaryDirectory() as tmp:
-        out = args.keep or Path(tmp) / "bench.mcap"
-        rc = config.recorder
-        writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, force=True)
-        with open_station(config) as station:
-            streams = [s for s in station.streams if args.camera_mode != "none" or s.role != "eye"]
-            twins = station.twins
-            recorder = Recorder(streams, writer, station.metadata, queue_size=rc.queue_size,
-                                switch_interval_s=_switch_interval(args.switch_interval))  # fmt: skip
-            cpu0, wall0 = time.process_time(), time.monotonic()
-            result = recorder.run(args.duration)
-            cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
-        drivers = {s.topics.main: s.driver.describe() for s in streams}
-        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        size_mb = out.stat().st_size / 1e6
-        intervals: dict[str, list[int]] = {}
-        if plot:
-            rec = open_recording(out)
-            for topic in result.streams:
-                intervals[topic] = [m.publish_ns for m in rec.iter_messages([topic], decode=False)]
-
-    print(f"recorded {result.duration_s:.1f} s ({result.stop_reason}), {result.messages} messages, {size_mb:.1f} MB; "
-          f"camera rendering: {args.camera_mode}, switch interval: {args.switch_interval}, "
-          f"rt_priority: {args.rt_priority}, render_nice: {args.render_nice}")  # fmt: skip
-    print(f"{'stream':<16} {'samples':>8} {'rate Hz':>9} {'nominal':>8} {'rate %':>7} {'gaps':>5} {'max gap':>9} "
-          f"{'drops q':>8} {'drops dev':>9} {'latency':>9}")  # fmt: skip
-    for topic, s in result.streams.items():
-        print(
-            f"{topic:<16} {s.get('samples', 0):>8} {s.get('rate_hz', 0):>9.2f} {s.get('nominal_rate_hz') or 0:>8g} "
-            f"{s.get('rate_pct_of_nominal') or 0:>7.1f} {s.get('gaps', 0):>5} {1000 * s.get('max_gap_s', 0):>7.1f}ms "
-            f"{s['dropped_queue_full']:>8} {s['driver']['dropped']:>9} {s.get('latency_ms_median', 0):>7.2f}ms"
-        )
-    robot, camera = _find(drivers, "ur_rtde"), _find(drivers, "sim_camera")
-    if robot is not None:
-        print(f"robot gaps: {robot.get('gaps_poller_late', '?')} with the poller late (> half a period between "
-              f"polls), {robot.get('gaps_upstream', '?')} upstream (polled throughout, packets arrived bunched: "
-              f"ur_rtde's receive thread or the controller late); longest poll gap "
-              f"{robot.get('poll_gap_max_ms', 0):.1f} ms")  # fmt: skip
-    for twin in twins:
-        st = getattr(twin, "stats", {})
-        if "late_max_us" in st:
-            print(f"fake controller: {st['packages']} packages, {st['late_over_half_period']} ticks sent > half a "
-                  f"period late (max {st['late_max_us'] / 1000:.1f} ms), {st['skipped_ticks']} skipped, "
-                  f"CPU {st.get('cpu_ms', 0) / 1000:.1f} s = {st.get('cpu_ms', 0) / 10 / wall:.1f} %")  # fmt: skip
-    print(f"recorder process CPU: {cpu:.1f} s in {wall:.1f} s wall = {100 * cpu / wall:.1f} % of one core")
-    for name, t in sorted(result.thread_cpu_s.items()):
-        print(f"  {name:<18} {t:7.2f} s CPU = {100 * t / wall:5.1f} %")
-    if camera is not None and camera.get("worker_cpu_s") is not None:
-        print(f"camera render worker CPU: {camera['worker_cpu_s']:.1f} s = {100 * camera['worker_cpu_s'] / wall:.1f} "
-              f"%, {camera['worker_render_ms_mean']:.1f} ms per frame; dropped: {camera['render_dropped']} "
-              f"render, {camera['queue_dropped']} queue")  # fmt: skip
-    print(f"peak memory (max RSS): {peak_mb:.0f} MB; {_machine_line()} after the run")
-    if result.error:
-        print(f"ERROR: {result.error}")
-    if plot:
-        _plot(intervals, args.plot)
-    robot_s = _stream(result.streams, drivers, "ur_rtde")
-    camera_s = _stream(result.streams, drivers, "sim_camera")
-    return RunResult(
-        load_before,
-        float(robot_s.get("rate_pct_of_nominal") or 0.0),
-        int(robot_s.get("driver", {}).get("dropped", 0)),
-        int(robot_s.get("gaps", 0)),
-        float(camera_s.get("rate_pct_of_nominal") or 0.0),
-        int(camera_s.get("driver", {}).get("dropped", 0)),
-        100 * cpu / wall,
-        result.ok,
-    )
-
-
-def _find(drivers: dict[str, dict[str, Any]], name: str) -> dict[str, Any] | None:
-    return next((d for d in drivers.values() if d.get("driver") == name), None)
-
-
-def _stream(streams: dict[str, dict[str, Any]], drivers: dict[str, dict[str, Any]], name: str) -> dict[str, Any]:
-    """The recorder's summary of the stream whose driver is ``name`` (empty when not recorded)."""
-    return next((streams[t] for t, d in drivers.items() if d.get("driver") == name and t in streams), {})
-
-
 def _print_summary(results: list[RunResult]) -> None:
-    print(f"\n{'run':>3} {'load 1m':>8} {'robot %':>8} {'gaps':>6} {'dropped':>8} {'camera %':>9} {'dropped':>8} "
-          f"{'CPU %':>6}")  # fmt: skip
+    print(f"\n{'run':>3} {'mode':<9} {'load':>11} {'robot %':>8} {'missing':>8} {'gaps>2p':>8} {'max gap':>8} "
+          f"{'upstream':>8} {'camera %':>9} {'first ms':>9} {'calib s':>8}")  # fmt: skip
     for i, r in enumerate(results, 1):
-        print(f"{i:>3} {r.load_before[0]:>8.2f} {r.robot_pct:>8.2f} {r.robot_gaps:>6} {r.robot_dropped:>8} "
-              f"{r.camera_pct:>9.2f} {r.camera_dropped:>8} {r.cpu_pct:>6.1f}")  # fmt: skip
-
-
-def _plot(stamps: dict[str, list[int]], path: Path) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        import numpy as np
-    except ImportError:
-        print("matplotlib missing: no plot")
-        return
-    fig, axes = plt.subplots(len(stamps), 1, figsize=(9, 2.6 * len(stamps)), squeeze=False)
-    for ax, (topic, t) in zip(axes[:, 0], stamps.items(), strict=True):
-        t_ns = np.asarray(t, dtype=np.int64)
-        if len(t_ns) > 1:
-            ax.plot((t_ns[1:] - t_ns[0]) / 1e9, np.diff(t_ns) / 1e6, ".", ms=2)
-        ax.set_title(f"{topic}: interval between stamps")
-        ax.set_ylabel("ms")
-    axes[-1, 0].set_xlabel("s since start")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    print(f"plot written to {path}")
+        first = "-" if r.first_sample_ms is None else f"{r.first_sample_ms:.2f}"
+        cal = "-" if r.calibration_overlap_s is None else f"{r.calibration_overlap_s:.0f}"
+        print(f"{i:>3} {r.mode:<9} {r.load_before[0]:>5.2f}/{r.load_after[0]:<5.2f} {r.robot_pct:>8.3f} "
+              f"{r.robot_expected - r.robot_recorded:>8} {r.robot_gaps_2p:>8} {r.robot_max_gap_ms:>6.1f}ms "
+              f"{r.upstream_skipped:>8} {r.camera_pct:>9.2f} {first:>9} {cal:>8}")  # fmt: skip
 
 
 if __name__ == "__main__":

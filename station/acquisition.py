@@ -1,7 +1,7 @@
 """Acquisition: each device's read loop in a process of its own, its samples to the consumer through a pipe.
 
 A 500 Hz poller that shares an interpreter with a writer, a UI or a board detection loses packets whenever it
-waits for the GIL. So every device of a station reads in a child process (``station-dev-<name>``) that does
+waits for the GIL. So every device of a station reads in a child process (``station-<name>``) that does
 nothing else: it opens the driver, blocks in ``driver.read`` and appends each sample to a bounded outbox; a
 sender thread of the same process pickles what accumulated every :data:`SEND_INTERVAL_S` as one batch and writes
 it to a pipe. The outbox is the channel's bound: it holds :data:`CHANNEL_S` seconds of samples, and only when
@@ -232,6 +232,7 @@ def _device_main(
     from drivers.sim.ur_controller import die_with_parent, parent_alive
 
     die_with_parent(parent_pid)
+    set_process_name(multiprocessing.current_process().name)
     outbox: deque[Sample] = deque()
     events: deque[tuple[Any, ...]] = deque()
     root = logging.getLogger()
@@ -303,6 +304,18 @@ def _device_main(
         conn.close()
 
 
+def set_process_name(name: str) -> None:
+    """Name the calling process for ``ps`` and ``top`` (Linux ``PR_SET_NAME``, 15 characters); else nothing."""
+    try:
+        import ctypes
+        import ctypes.util
+
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
 def _describe(driver: Driver) -> dict[str, Any]:
     try:
         return driver.describe()
@@ -350,7 +363,7 @@ class DeviceChannel:
         self._process = ctx.Process(
             target=_device_main,
             args=(self.driver, send, self._stop, os.getpid(), self.capacity, rc),
-            name=f"station-dev-{self.spec.name}",
+            name=f"station-{self.spec.name}",
             daemon=False,  # a device may start processes of its own (the simulated camera's render worker)
         )
         self._process.start()

@@ -55,10 +55,12 @@ class _PipeLogHandler(logging.Handler):
 def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
            cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
     from drivers.sim.ur_controller import die_with_parent
+    from station.acquisition import set_process_name
     from station.errors import USER_ERRORS
     from station.tui_widgets import calibrate_and_report
 
     die_with_parent(parent_pid)
+    set_process_name("station-calib")
     root = logging.getLogger()
     for h in list(root.handlers):
         root.removeHandler(h)

@@ -488,7 +488,9 @@ def _detection_html(detections: Mapping[str, Any]) -> str:
 def _intrinsics_rows(intr: Mapping[str, Any]) -> list[tuple[str, str]]:
     rows = []
     if intr.get("rms") is not None:
-        rows.append(("calibration RMS", f"{float(intr['rms']):.3f} px"))
+        rms = float(intr["rms"])  # NaN when the intrinsics came with the recording: nobody knows their RMS
+        shown = f"{rms:.3f} px" if np.isfinite(rms) else "unknown (intrinsics from the recording)"
+        rows.append(("calibration RMS", shown))
     if intr.get("K") is not None:
         k = np.asarray(intr["K"], dtype=np.float64)
         rows.append(

@@ -48,3 +48,25 @@ def format_comparison(
 
 def _vec(v: NDArray[np.float64], digits: int) -> str:
     return "[" + ", ".join(f"{x:.{digits}f}" for x in v) + "]"
+
+
+def format_comparison_compact(
+    hand_T_eye: NDArray[np.float64], time_offset_s: float, true_hand_T_eye: NDArray[np.float64], true_offset_s: float
+) -> str:
+    """Estimate, truth and errors in lines of about 70 characters (two lines per quantity), for a terminal."""
+    s = score(hand_T_eye, time_offset_s, true_hand_T_eye, true_offset_s)
+    est_t, true_t = hand_T_eye[:3, 3] * 1e3, true_hand_T_eye[:3, 3] * 1e3
+    est_r = np.rad2deg(se3.rotvec_from_matrix(hand_T_eye[:3, :3]))
+    true_r = np.rad2deg(se3.rotvec_from_matrix(true_hand_T_eye[:3, :3]))
+    return "\n".join([
+        f"{'translation':<12}estimate {_vec8(est_t, 3)} mm",
+        f"{'':<12}truth    {_vec8(true_t, 3)} mm   error {s.translation_error_mm:.3f} mm",
+        f"{'rotation':<12}estimate {_vec8(est_r, 3)} deg",
+        f"{'':<12}truth    {_vec8(true_r, 3)} deg  error {s.rotation_error_deg:.4f} deg",
+        f"{'time offset':<12}estimate {time_offset_s * 1e3:+.3f} ms   truth {true_offset_s * 1e3:+.3f} ms   "
+        f"error {s.offset_error_ms:+.3f} ms",
+    ])  # fmt: skip
+
+
+def _vec8(v: NDArray[np.float64], digits: int) -> str:
+    return "[" + ", ".join(f"{x:7.{digits}f}" for x in v) + "]"

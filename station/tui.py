@@ -32,7 +32,7 @@ from rich.text import Text
 from textual import work
 from textual.app import App, ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Horizontal, VerticalScroll
+from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.message import Message
 from textual.widgets import Footer, Header, ProgressBar, Static
 from textual.worker import Worker, WorkerState, get_current_worker
@@ -158,12 +158,12 @@ class StationApp(App[int]):
     TITLE = "hand-eye station"
     CSS = """
     #status { height: 1; padding: 0 1; background: $boost; }
+    #body { height: 1fr; overflow-x: hidden; }
     #streams { height: auto; border: round $primary; padding: 0 1; }
     #coach { height: auto; border: round $secondary; padding: 0 1; }
     #calib_row { height: 1; padding: 0 1; }
     #calib_label { width: auto; padding-right: 1; }
-    #result_box { height: 1fr; border: round $accent; }
-    #result { padding: 0 1; }
+    #result_box { height: auto; border: round $accent; padding: 0 1; }
     #errors { height: auto; border: heavy $error; padding: 0 1; color: $text; display: none; }
     #errors.shown { display: block; }
     """
@@ -220,13 +220,15 @@ class StationApp(App[int]):
     def compose(self) -> ComposeResult:
         yield Header()
         yield Static("starting the station...", id="status")
-        yield StreamPanel(id="streams")
-        yield CoachPanel(id="coach")
-        with Horizontal(id="calib_row"):
-            yield Static("calibration: press c after a recording", id="calib_label")
-            yield ProgressBar(total=None, show_eta=False, id="calib_bar")
-        with VerticalScroll(id="result_box"):
-            yield ResultPanel("no calibration yet", id="result")
+        # one scrolling body: on a short terminal the result is read by scrolling, nothing is squeezed
+        with VerticalScroll(id="body"):
+            yield StreamPanel(id="streams")
+            yield CoachPanel(id="coach")
+            with Horizontal(id="calib_row"):
+                yield Static("calibration: press c after a recording", id="calib_label")
+                yield ProgressBar(total=None, show_eta=False, id="calib_bar")
+            with Vertical(id="result_box"):
+                yield ResultPanel("no calibration yet", id="result")
         yield Static(id="errors")
         yield Footer()
 

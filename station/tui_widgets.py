@@ -9,6 +9,7 @@ the widgets from the UI thread.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from rich import box
 from rich.table import Table
 from rich.text import Text
 from textual.widgets import Static
@@ -240,28 +242,88 @@ def _rate_style(row: StreamRow) -> str:
     return "green"
 
 
-def stream_table(rows: Sequence[StreamRow]) -> Table:
-    """The stream panel's table: samples, rate vs nominal, gaps, drops, latency, time since the last sample."""
-    table = Table(expand=True, show_edge=False, pad_edge=False)
-    for name, justify in (("stream", "left"), ("device", "left"), ("samples", "right"), ("rate Hz", "right"),
-                          ("nominal", "right"), ("gaps", "right"), ("max gap", "right"), ("drops", "right"),
-                          ("latency", "right"), ("last", "right")):  # fmt: skip
-        table.add_column(name, justify=justify)  # type: ignore[arg-type]
+#: the stream table's columns in display order: (name, justify, least content width of the panel to show it);
+#: the least important (device, nominal rate, latency, time since the last sample) go first when it is narrow
+_STREAM_COLUMNS = (
+    ("stream", "left", 0), ("device", "left", 92), ("samples", "right", 0), ("rate Hz", "right", 0),
+    ("nominal", "right", 100), ("gaps", "right", 0), ("max gap", "right", 0), ("drops", "right", 0),
+    ("latency", "right", 70), ("last", "right", 76),
+)  # fmt: skip
+
+
+def stream_table(rows: Sequence[StreamRow], width: int = 200) -> Table:
+    """The stream panel's table: samples, rate vs nominal, gaps, drops, latency, time since the last sample.
+
+    One line per stream whatever the ``width`` (characters): cells never wrap, and the least important columns
+    are left out where they would not fit.
+    """
+    columns = [c for c in _STREAM_COLUMNS if width >= c[2]]
+    table = Table(expand=True, show_edge=False, pad_edge=False, box=box.SIMPLE_HEAD, padding=(0, 1))
+    for name, justify, _ in columns:
+        table.add_column(name, justify=justify, no_wrap=True, overflow="ellipsis")  # type: ignore[arg-type]
     for r in rows:
         pct = f" ({100 * r.rate_hz / r.nominal_rate_hz:.0f}%)" if r.rate_hz and r.nominal_rate_hz else ""
-        table.add_row(
-            r.topic,
-            r.device,
-            f"{r.samples}",
-            Text("-" if r.rate_hz is None else f"{r.rate_hz:.1f}{pct}", style=_rate_style(r)),
-            "-" if r.nominal_rate_hz is None else f"{r.nominal_rate_hz:g}",
-            Text(f"{r.gaps}", style="yellow" if r.gaps else ""),
-            f"{r.max_gap_ms:.1f} ms",
-            Text(f"{r.drops}", style="bold red" if r.drops else ""),
-            "-" if r.latency_ms is None else f"{r.latency_ms:.1f} ms",
-            "-" if r.age_s is None else f"{r.age_s:.1f} s",
-        )
+        cells: dict[str, str | Text] = {
+            "stream": r.topic,
+            "device": r.device,
+            "samples": f"{r.samples}",
+            "rate Hz": Text("-" if r.rate_hz is None else f"{r.rate_hz:.1f}{pct}", style=_rate_style(r)),
+            "nominal": "-" if r.nominal_rate_hz is None else f"{r.nominal_rate_hz:g}",
+            "gaps": Text(f"{r.gaps}", style="yellow" if r.gaps else ""),
+            "max gap": f"{r.max_gap_ms:.1f} ms",
+            "drops": Text(f"{r.drops}", style="bold red" if r.drops else ""),
+            "latency": "-" if r.latency_ms is None else f"{r.latency_ms:.1f} ms",
+            "last": "-" if r.age_s is None else f"{r.age_s:.1f} s",
+        }
+        table.add_row(*(cells[name] for name, _, _ in columns))
     return table
+
+
+def fit_lines(text: Text, width: int) -> Text:
+    """``text`` with every line longer than ``width`` broken at spaces, its continuation indented under the
+    line's value (after its label and the spaces that follow it), so that nothing wraps at the terminal's edge.
+    Table-like lines are kept short by their formatters; this handles the prose lines."""
+    if width < 20:
+        return text
+    out = Text()
+    for line in text.split("\n", allow_blank=True):
+        plain = line.plain
+        if len(plain) <= width:
+            out.append_text(line)
+            out.append("\n")
+            continue
+        indent = _hanging_indent(plain, width)
+        start, first = 0, True
+        while start < len(plain):
+            room = width if first else width - indent
+            if len(plain) - start <= room:
+                end = len(plain)
+            else:
+                cut = plain.rfind(" ", start + 1, start + room + 1)
+                end = cut if cut > start else start + room
+            piece = line[start:end]
+            if not first:
+                out.append(" " * indent)
+            out.append_text(piece)
+            out.append("\n")
+            start, first = end, False
+            while start < len(plain) and plain[start] == " ":
+                start += 1
+    out.rstrip()
+    return out
+
+
+def _hanging_indent(line: str, width: int) -> int:
+    stripped = line.lstrip(" ")
+    lead = len(line) - len(stripped)
+    label_end = stripped.find("  ")
+    if label_end < 0:
+        return lead if 0 < lead <= width // 2 else min(lead + 2, width // 2)
+    value = label_end
+    while value < len(stripped) and stripped[value] == " ":
+        value += 1
+    indent = lead + value
+    return indent if indent <= width // 2 else lead + 2
 
 
 # -- calibration ----------------------------------------------------------------------------------------------------
@@ -277,6 +339,14 @@ class CalibrationOutcome:
     report: Path | None
     result_json: Path | None
     report_error: str | None
+
+
+_NAN = re.compile(r"[+-]?\bnan\b(?: ?(?:px|ms|mm|deg|ppm)\b)?", re.IGNORECASE)
+
+
+def unknown_for_nan(text: str) -> str:
+    """``text`` with every number that is not one ("nan", "± nan px") said as "unknown" (no "nan" on screen)."""
+    return _NAN.sub("unknown", text)
 
 
 def calibrate_and_report(
@@ -295,7 +365,7 @@ def calibrate_and_report(
     from station.exports import export_texts
     from station.report import write_report
     from station.report_text import format_calibration
-    from station.scoring import format_comparison
+    from station.scoring import format_comparison_compact
 
     result = calibrate_recording(path, processes=processes, progress=progress)
     cal = result.calibration
@@ -309,11 +379,11 @@ def calibrate_and_report(
     if result.reprojection is not None:
         r = result.reprojection.summary()
         head.append(f"reprojection through the chain: rms {r['overall_rms_px']:.2f} px over {r['frames']} frames")
-    summary = "\n".join([*head, format_calibration(cal)])
+    summary = unknown_for_nan("\n".join([*head, format_calibration(cal)]))
     comparison = None
     if result.truth is not None:
-        comparison = format_comparison(cal.hand_T_eye, cal.time_offset_s, result.truth.hand_T_eye,
-                                       result.truth.time_offset_s)  # fmt: skip
+        comparison = format_comparison_compact(cal.hand_T_eye, cal.time_offset_s, result.truth.hand_T_eye,
+                                               result.truth.time_offset_s)  # fmt: skip
     texts = export_texts(cal.hand_T_eye)
     folder = out_dir / f"report-{path.stem}"
     report = result_json = None
@@ -332,18 +402,36 @@ def calibrate_and_report(
 
 # -- widgets ------------------------------------------------------------------------------------------------------
 class StreamPanel(Static):
-    """The live statistics of every stream (redrawn by the app's timer, never per sample)."""
+    """The live statistics of every stream (redrawn by the app's timer, never per sample), one line per stream."""
 
     rows: list[StreamRow]
 
     def show(self, rows: Sequence[StreamRow]) -> None:
-        # a layout pass only when the number of lines changes: at 10 Hz a full layout costs the drivers' GIL time
+        # a layout pass only when the number of lines changes: a full layout at 5 Hz is wasted work
         same_height = len(getattr(self, "rows", ())) == len(rows)
         self.rows = list(rows)
-        self.update(stream_table(rows), layout=not same_height)
+        self.update(stream_table(rows, self.content_size.width or 200), layout=not same_height)
+
+    def on_resize(self) -> None:
+        if getattr(self, "rows", None) is not None:
+            self.update(stream_table(self.rows, self.content_size.width or 200))
 
 
-class CoachPanel(Static):
+class _FittedText(Static):
+    """A text that is re-broken (:func:`fit_lines`) to the widget's width whenever that changes."""
+
+    _text: Text | None = None
+
+    def _fit(self) -> None:
+        if self._text is not None:
+            width = self.content_size.width or 76
+            self.update(fit_lines(self._text, width))
+
+    def on_resize(self) -> None:
+        self._fit()
+
+
+class CoachPanel(_FittedText):
     """The capture checklist with traffic lights."""
 
     def show(self, lines: Sequence[CoachLine], motion: MotionCoverage | None) -> None:
@@ -353,21 +441,23 @@ class CoachPanel(Static):
             style, dot = _LEVEL_STYLE[line.level]
             text.append(f" {dot} ", style=style)
             text.append(f"{line.label:<9}", style="bold" if line.label == "verdict" else "")
-            text.append(line.text + "\n", style=style if line.label == "verdict" else "")
+            text.append(" " + line.text + "\n", style=style if line.label == "verdict" else "")
         if motion is not None and motion.poses:
             text.append(f"   ({motion.poses} hand poses evaluated)", style="dim")
-        self.update(text)
+        self._text = text
+        self._fit()
 
     @property
     def plain(self) -> str:
         return "\n".join(f"{line.label}: {line.text}" for line in getattr(self, "lines", []))
 
 
-class ResultPanel(Static):
+class ResultPanel(_FittedText):
     """The calibration result, its problems first; keeps its plain text for tests and copy-paste."""
 
     plain: str = ""
 
     def show_text(self, text: Text) -> None:
         self.plain = text.plain
-        self.update(text)
+        self._text = text
+        self._fit()
