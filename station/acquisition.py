@@ -66,6 +66,16 @@ _STATS_INTERVAL_S = 0.25
 
 
 # -- the consumer's view of a device ----------------------------------------------------------------------------
+@dataclass
+class ChannelStats(DriverStats):
+    """The child driver's counters and ``dropped_channel``: samples the full channel could not take."""
+
+    dropped_channel: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {**super().as_dict(), "dropped_channel": self.dropped_channel}
+
+
 class RemoteDriver(Driver):
     """The device as seen from the consuming process: name, kind, statistics and ``describe()`` of the driver
     that runs in the child, as the child last reported them. Not readable: samples come through the channel."""
@@ -75,6 +85,7 @@ class RemoteDriver(Driver):
         self.name = inner.name
         self.kind = inner.kind
         self._description: dict[str, Any] = {"driver": inner.name, "kind": inner.kind}
+        self.stats: ChannelStats = ChannelStats()
 
     def _open(self) -> None:
         pass
@@ -86,13 +97,12 @@ class RemoteDriver(Driver):
         raise DriverError(f"{self.name}: read through the acquisition, not from its remote driver")
 
     def describe(self) -> dict[str, Any]:
-        return dict(self._description)
+        return {**self._description, "dropped_channel": self.stats.dropped_channel}
 
     def update(self, stats: dict[str, Any] | None, description: dict[str, Any] | None) -> None:
         """The child's newest :class:`DriverStats` (as a dict) and ``describe()``."""
         if stats is not None:
-            fresh = DriverStats(**{k: v for k, v in stats.items() if k in DriverStats.__dataclass_fields__})
-            self.stats = fresh
+            self.stats = ChannelStats(**{k: v for k, v in stats.items() if k in ChannelStats.__dataclass_fields__})
         if description is not None:
             self._description = description
 
@@ -252,7 +262,9 @@ def _device_main(
                 stats = None
                 if now >= next_stats or finished:
                     next_stats = now + _STATS_INTERVAL_S
-                    stats = {**driver.stats.as_dict(), "dropped_channel": dropped[0]}
+                    st = driver.stats
+                    stats = {**st.as_dict(), "first_ns": st.first_ns, "last_ns": st.last_ns,
+                             "dropped_channel": dropped[0]}  # fmt: skip
                 if batch or stats is not None:
                     conn.send_bytes(pickle.dumps(("samples", batch, stats), pickle.HIGHEST_PROTOCOL))
                 while events:
@@ -346,6 +358,11 @@ class DeviceChannel:
         self.error: str | None = None
         self._opened = threading.Event()
         self.received = 0
+
+    @property
+    def dropped_channel(self) -> int:
+        """Samples the device process could not hand over because the channel was full."""
+        return self.remote.stats.dropped_channel
 
     @property
     def pid(self) -> int | None:

@@ -1,0 +1,189 @@
+"""Acquisition in processes of their own: the channel loses nothing until it is full (then counts), a recording
+takes every sample from the moment it was asked for without reopening a device and the streams go on after it,
+device processes die with a killed parent, and the calibration runs niced in a process of its own."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import station.acquisition as acquisition
+from calib.simulation import World
+from drivers.base import Sample
+from station.acquisition import Acquisition
+from station.background import calibrate_in_background
+from station.capture import CaptureSession, RecordingFinished
+from station.config import load_config
+from station.recording import open_recording
+from station.simstation import Station
+from tests.processes import PROJECT_ROOT, process_gone
+from tests.station.synthetic_recording import write_synthetic_recording
+from tests.station.test_recorder import TickDriver, camera, robot
+
+SIM_CONFIG = PROJECT_ROOT / "configs" / "sim.toml"
+
+
+def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.02)
+
+
+class _ListSink:
+    """Keeps what it is handed; ``stall_s``: sleep that long on the first sample (a consumer that is away)."""
+
+    def __init__(self, stall_s: float = 0.0) -> None:
+        self.samples: list[Sample] = []
+        self.failures: list[str] = []
+        self.stall_s = stall_s
+
+    def put_sample(self, topic: str, sample: Sample) -> None:
+        if self.stall_s and not self.samples:
+            time.sleep(self.stall_s)
+        self.samples.append(sample)
+
+    def device_failed(self, topic: str, message: str) -> None:
+        self.failures.append(message)
+
+
+def test_the_channel_hands_over_every_sample_in_order() -> None:
+    spec = robot(TickDriver("pose", rate_hz=2000.0), rate=2000.0)
+    sink = _ListSink()
+    with Acquisition([spec]).start() as acq:
+        acq.subscribe(sink, 0)  # from the first sample on
+        _wait(lambda: len(sink.samples) >= 3000, 20.0, "3000 samples")
+        pid = acq.pids()["/robot/pose"]
+        assert pid != os.getpid() and not process_gone(pid)
+    seq = np.array([s.seq for s in sink.samples])
+    assert seq[0] == 0 and np.all(np.diff(seq) == 1), "a sample was lost or reordered in the channel"
+    remote = acq.streams[0].driver
+    assert remote.stats.samples >= len(seq) and remote.describe()["driver"] == "tick"
+    assert process_gone(pid)
+
+
+def test_a_full_channel_drops_and_counts(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(acquisition, "CHANNEL_S", 0.0)  # the smallest outbox: 64 samples
+    spec = robot(TickDriver("pose", rate_hz=2000.0), rate=2000.0)
+    sink = _ListSink(stall_s=1.5)  # away for 3000 samples: pipe and outbox overflow
+    with Acquisition([spec]).start() as acq:
+        acq.subscribe(sink, 0)
+        remote = acq.streams[0].driver
+        _wait(lambda: len(sink.samples) > 3500, 20.0, "the consumer to catch up")
+        _wait(lambda: remote.stats.as_dict().get("samples", 0) > 3500, 5.0, "the child's statistics")
+    dropped = _dropped(acq)
+    seq = np.array([s.seq for s in sink.samples])
+    missing = int(seq[-1] - seq[0] + 1 - len(seq))
+    assert dropped > 0 and missing == dropped, (dropped, missing)
+    assert np.all(np.diff(seq) > 0)  # what arrives is in order
+
+
+def _dropped(acq: Acquisition) -> int:
+    channel = acq.channels["/robot/pose"]
+    return int(channel.dropped_channel)
+
+
+def _station() -> Station:
+    streams = [robot(TickDriver("pose", 500.0), 500.0), camera(TickDriver("image", 30.0))]
+    return Station(load_config(SIM_CONFIG), streams, {})
+
+
+def test_a_recording_takes_every_sample_from_the_request_without_reopening(tmp_path: Path) -> None:
+    events: list[Any] = []
+    session = CaptureSession(_station(), events.append)
+    thread = threading.Thread(target=session.run, name="test-session")
+    thread.start()
+    try:
+        _wait(lambda: session.mode == "preview" and session.taps["/robot/pose"].samples > 200, 20.0, "the preview")
+        pids = session.acquisition.pids()
+        path = tmp_path / "run.mcap"
+        session.start_recording(path)
+        _wait(lambda: session.mode == "recording" and session.snapshot()["/robot/pose"]["samples"] > 200, 20.0,
+              "the recording")  # fmt: skip
+        requested = session.requested_ns
+        assert requested is not None
+        preroll = list(session.acquisition.channels["/robot/pose"]._preroll)
+        session.stop_recording()
+        _wait(lambda: any(isinstance(e, RecordingFinished) for e in events), 20.0, "the file")
+        after = session.taps["/robot/pose"].samples
+        _wait(lambda: session.mode == "preview" and session.taps["/robot/pose"].samples > after + 100, 20.0,
+              "the streams to go on after the recording")  # fmt: skip
+        assert session.acquisition.pids() == pids  # the same device processes throughout: nothing reopened
+    finally:
+        session.shutdown()
+        thread.join(20.0)
+    assert not thread.is_alive()
+    finished = next(e for e in events if isinstance(e, RecordingFinished))
+    assert finished.error is None and finished.kept
+    poses = open_recording(path).read_pose_stream("/robot/pose")
+    assert np.all(np.diff(poses.seq) == 1), "a sample of the recording was lost"
+    first_seq, first_host = int(poses.seq[0]), int(poses.log_ns[0])
+    assert first_seq > 200  # the device was not opened again (its counter would restart at 0)
+    assert first_host >= requested
+    before = next(s for s in preroll if s.seq == first_seq - 1)  # the sample just before the first recorded one
+    assert before.host_ns < requested, "a sample received after the request is missing from the file"
+
+
+KILL_SCRIPT = """
+import sys, threading, time
+from station.capture import CaptureSession
+from station.config import load_config
+from station.simstation import Station
+from tests.station.test_recorder import TickDriver, camera, robot
+station = Station(load_config(sys.argv[1]), [robot(TickDriver("pose", 500.0), 500.0),
+                  camera(TickDriver("image", 30.0))], {})
+session = CaptureSession(station, lambda e: None)
+threading.Thread(target=session.run, name="session").start()
+while session.mode != "preview":
+    time.sleep(0.02)
+print(" ".join(str(p) for p in session.acquisition.pids().values()), flush=True)
+time.sleep(120)
+"""
+
+
+@pytest.mark.realtime
+def test_kill_9_of_the_ui_leaves_no_device_process() -> None:
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
+    proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(SIM_CONFIG)], cwd=PROJECT_ROOT, env=env,
+                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        pids = [int(p) for p in proc.stdout.readline().split()]
+        assert len(pids) == 2 and not any(process_gone(p) for p in pids)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10.0)
+        if proc.stdout is not None:
+            proc.stdout.close()
+    _wait(lambda: all(process_gone(p) for p in pids), 10.0, "the device processes to die with their parent")
+
+
+def test_calibration_runs_niced_in_a_process_of_its_own(tmp_path: Path) -> None:
+    path = tmp_path / "rec.mcap"
+    write_synthetic_recording(path, World.random(np.random.default_rng(31)))
+    seen: list[tuple[int, int]] = []
+
+    def progress(stage: str, done: int, total: int) -> None:
+        import multiprocessing
+
+        for child in multiprocessing.active_children():
+            if child.name == "station-calibration" and child.pid is not None:
+                seen.append((child.pid, os.getpriority(os.PRIO_PROCESS, child.pid)))
+
+    outcome = calibrate_in_background(path, tmp_path, processes=1, progress=progress)
+    assert outcome.report is not None and outcome.report.is_file()
+    assert "time offset" in outcome.summary and "nan" not in outcome.summary.lower()
+    assert seen, "no progress came from the calibration process"
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    assert all(pid != os.getpid() and nice >= min(19, mine + 10) for pid, nice in seen), seen
