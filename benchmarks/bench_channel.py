@@ -160,7 +160,7 @@ def main() -> int:
     args = ap.parse_args()
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores; "
-          f"{args.duration:g} s per option, 500 Hz pose samples, a GIL-holding busy thread in the consumer")  # fmt: skip
+          f"{args.duration:g} s per option, 500 Hz pose samples, a GIL-holding thread in the consumer")  # fmt: skip
     print(f"{'option':<13} {'sent':>6} {'received':>8} {'dropped':>7} {'lat med':>8} {'lat p99':>8} {'lat max':>8} "
           f"{'poll max':>9} {'poll p99.9':>10} {'prod CPU':>9} {'cons CPU':>9}")  # fmt: skip
     for option in args.options:

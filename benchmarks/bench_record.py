@@ -198,11 +198,13 @@ def _config(args: argparse.Namespace) -> Any:
 
     overrides = [
         f'devices.robot.options.host="{args.host}"',
-        f"devices.robot.options.rt_priority={args.rt_priority}",
+        f'devices.robot.options.client="{args.client}"',
         f"devices.camera.options.width={args.width}",
         f"devices.camera.options.height={args.height}",
         f"devices.camera.options.fps={args.fps}",
     ]
+    if args.rt_priority is not None:
+        overrides.append(f"devices.robot.options.rt_priority={args.rt_priority}")
     return load_config(ROOT / "configs" / "sim.toml", overrides)
 
 
@@ -282,6 +284,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
     source = _calibration_recording(config, tmp, args.calibration_recording) if args.background_calibration else None
     app = StationApp(config, tmp, processes=None)
     labels: dict[int, str] = {}
+    twins: list[Any] = []
     out: list[Path] = []
     start: list[int] = []
     calib_span: list[float] = []
@@ -325,10 +328,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
                 calib_span.append(time.monotonic())
             assert app.last_recording is not None
             out.append(app.last_recording)
-            for t in session.station.twins:
-                st = getattr(t, "stats", None)
-                if st is not None:
-                    _twin_lines([t], sampler.t1 - sampler.t0, res)
+            twins.extend(session.station.twins)
             robot = next((s.driver.describe() for s in session.acquisition.streams if s.driver.name == "ur_rtde"), {})
             print(f"robot driver: {robot.get('gaps_poller_late', '?')} gaps with the poller late, "
                   f"{robot.get('gaps_upstream', '?')} upstream; longest poll gap "
@@ -338,6 +338,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
             await until(pilot, lambda: not app.is_running, 60, "the app to quit")
 
     asyncio.run(scenario())
+    _twin_lines(twins, sampler.t1 - sampler.t0, res)  # their statistics arrive when they stop
     if len(calib_span) == 2:
         res.calibration_overlap_s = min(calib_span[1], sampler.t1) - max(calib_span[0], sampler.t0)
     labels[os.getpid()] = "UI (Textual, writer, coach)"
@@ -360,8 +361,11 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=1280)
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--fps", type=float, default=30.0)
-    ap.add_argument("--rt-priority", type=int, default=0,
-                    help="SCHED_FIFO priority of ur_rtde's receive thread (0: off; needs the privilege)")  # fmt: skip
+    ap.add_argument("--rt-priority", type=int,
+                    help="SCHED_FIFO priority of the robot's client threads and its twin (0: off; needs the "
+                    "privilege; default: the config's)")  # fmt: skip
+    ap.add_argument("--client", choices=("ur_rtde", "stream"), default="ur_rtde",
+                    help="the robot driver's client: poll ur_rtde, or read the RTDE stream itself")  # fmt: skip
     ap.add_argument("--keep", type=Path, help="keep the (last) recording here (default: a temporary file)")
     args = ap.parse_args()
     if args.runs < 1 or args.duration <= 0:
@@ -369,7 +373,8 @@ def main() -> int:
     results = []
     for run in range(1, args.runs + 1):
         load = os.getloadavg()
-        print(f"== run {run}/{args.runs}, mode {args.mode}"
+        rt = _config(args).device("hand").options.get("rt_priority", 0)
+        print(f"== run {run}/{args.runs}, mode {args.mode}, robot client {args.client}, rt_priority {rt}"
               f"{', calibrating in the background' if args.background_calibration else ''}: {_machine_line()}")
         res = RunResult(args.mode, load)
         with tempfile.TemporaryDirectory() as tmp:

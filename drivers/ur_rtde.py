@@ -60,6 +60,9 @@ class URRTDEDriver(Driver):
     reconnect_attempts : tries after the connection drops before :class:`DriverConnectionError` (default 3).
     reconnect_interval_s : pause between those tries (default 0.5).
     poll_factor : polls per robot period (default 4).
+    client : ``"ur_rtde"`` (default): poll the ``ur_rtde`` client as described above; ``"stream"``: read the RTDE
+        output stream from the socket (:mod:`drivers.rtde_stream`), every package the controller sent, in order,
+        however late this reader is (TCP buffers them); no polling, gaps are the controller's own.
     rt_priority : real-time (``SCHED_FIFO``) priority, 1..99, of the client's receive threads and of the thread
         that calls :meth:`read` (it polls: a late poll loses a packet), or 0 to leave the scheduling alone
         (default 0; needs the privilege to set real-time priorities, else a warning is logged).
@@ -79,6 +82,11 @@ class URRTDEDriver(Driver):
         self.reconnect_interval_s = float(options.get("reconnect_interval_s", 0.5))
         poll_factor = float(options.get("poll_factor", 4.0))
         self.rt_priority = int(options.get("rt_priority", 0))
+        self.client = str(options.get("client", "ur_rtde"))
+        if self.client not in ("ur_rtde", "stream"):
+            raise DriverError(f"ur_rtde: client must be 'ur_rtde' or 'stream', got {self.client!r}")
+        self._stream: Any = None
+        self._last_host_ns = 0
         self._poller_rt = False
         if not 0 <= self.rt_priority <= 99:
             raise DriverError(f"ur_rtde: rt_priority must be in 0..99, got {self.rt_priority}")
@@ -110,6 +118,9 @@ class URRTDEDriver(Driver):
 
     # -- lifecycle -------------------------------------------------------------------------------------
     def _open(self) -> None:
+        if self.client == "stream":
+            self._open_stream()
+            return
         try:
             import rtde_receive
         except ImportError as exc:
@@ -141,6 +152,56 @@ class URRTDEDriver(Driver):
         self._reset_poll_stats()
         logger.info("ur_rtde: connected to %s:%d at %.0f Hz", self.host, RTDE_PORT, self.frequency)
 
+    def _open_stream(self) -> None:
+        from drivers.rtde_stream import RTDEStream
+
+        self._check_reachable()
+        variables = list(VARIABLES if self.joints else VARIABLES[:2])
+        self._stream = RTDEStream(self.host, RTDE_PORT, self.frequency, variables, self.connect_timeout_s)
+        self._clock = ClockMapper()
+        self._last_ts = self._seen_ts = None
+        self._seq = -1
+        self._reset_poll_stats()
+        logger.info("ur_rtde: streaming RTDE from %s:%d at %.0f Hz", self.host, RTDE_PORT, self.frequency)
+
+    def _read_stream(self, timeout_s: float) -> Sample | None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                item = self._stream.next(max(0.0, deadline - time.monotonic()))
+            except DriverConnectionError as exc:
+                self._reconnect_stream(str(exc))
+                continue
+            if item is None:
+                return None
+            host_ns, values = item
+            host_ns = max(host_ns, self._last_host_ns + 1)  # packages of one recv(): keep receive times increasing
+            self._last_host_ns = host_ns
+            ts = float(values[0])
+            self._poll_gap_max = 0.0  # nothing polls: a gap is the controller's
+            if self._accept(ts):
+                return self._sample(ts, list(values[1]), list(values[2]) if self.joints else None, host_ns)
+
+    def _reconnect_stream(self, why: str) -> None:
+        from drivers.rtde_stream import RTDEStream
+
+        variables = list(VARIABLES if self.joints else VARIABLES[:2])
+        last_error = why
+        for attempt in range(1, self.reconnect_attempts + 1):
+            logger.warning("ur_rtde: stream from %s:%d lost (%s), reconnect %d/%d", self.host, RTDE_PORT, last_error,
+                           attempt, self.reconnect_attempts)  # fmt: skip
+            self._stream.close()
+            try:
+                self._stream = RTDEStream(self.host, RTDE_PORT, self.frequency, variables, self.connect_timeout_s)
+                self.stats.reconnects += 1
+                return
+            except DriverConnectionError as exc:
+                last_error = str(exc)
+            time.sleep(self.reconnect_interval_s)
+        raise DriverConnectionError(
+            f"ur_rtde: lost {self.host}:{RTDE_PORT} and {self.reconnect_attempts} reconnects failed: {last_error}"
+        )
+
     def _check_reachable(self) -> None:
         # The client's own connect can hang for minutes on an unreachable host; fail fast with a clear message.
         try:
@@ -153,6 +214,9 @@ class URRTDEDriver(Driver):
             ) from None
 
     def _close(self) -> None:
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
         if self._rtde is not None:
             self._release(self._rtde)
         # Dropping the last reference runs the C++ destructor (joins the receive thread, frees the socket).
@@ -187,6 +251,8 @@ class URRTDEDriver(Driver):
 
     # -- reading ---------------------------------------------------------------------------------------
     def _read(self, timeout_s: float) -> Sample | None:
+        if self._stream is not None:
+            return self._read_stream(timeout_s)
         # The hot loop: a poll is one getTimestamp() and one monotonic(); the pose is read only for a new
         # packet, and the connection checked only after two periods without one.
         rtde = self._rtde
@@ -292,6 +358,7 @@ class URRTDEDriver(Driver):
             host=self.host,
             port=RTDE_PORT,
             frequency_hz=self.frequency,
+            client=self.client,
             variables=",".join(VARIABLES if self.joints else VARIABLES[:2]),
             poll_interval_ms=1e3 * self.poll_interval_s,
             poll_gap_max_ms=1e3 * self._poll_gap_max_all,

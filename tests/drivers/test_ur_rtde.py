@@ -281,3 +281,32 @@ def _scheduler_of(tid: int) -> int:
         return os.sched_getscheduler(tid)
     except OSError:
         return -1
+
+
+def test_stream_client_gets_every_package_the_controller_sent(world: World) -> None:
+    with start_fake_ur(world, "127.0.0.51", RATE_HZ) as controller:
+        with URRTDEDriver(host="127.0.0.51", frequency=RATE_HZ, client="stream") as driver:
+            first = driver.read(5.0)
+            time.sleep(0.5)  # the reader is away: the kernel holds the packages meanwhile, nothing is lost
+            samples, timeouts = read_until(driver, stop_ts_s=first.payload.extra["controller_timestamp_s"] + 2.0,
+                                           timeout_s=1.0, wall_s=20.0)  # fmt: skip
+            info = driver.describe()
+    samples = [first, *samples]
+    ts = controller_times(samples)
+    seq = np.array([s.seq for s in samples])
+    skipped = controller.stats["skipped_ticks"]
+    assert timeouts == 0 and info["client"] == "stream"
+    np.testing.assert_array_equal(seq - seq[0], np.rint((ts - ts[0]) * RATE_HZ).astype(np.int64))
+    assert driver.stats.dropped <= skipped, (driver.stats.dropped, skipped)  # only what the controller skipped
+    assert info["gaps_poller_late"] == 0
+    host = np.array([s.host_ns for s in samples])
+    assert np.all(np.diff(host) > 0)
+    truth = expected_poses(world, controller, list(ts))
+    np.testing.assert_allclose(np.array([s.payload.position_m for s in samples]), truth[:, :3], rtol=0, atol=1e-12)
+
+
+def test_stream_client_reconnects_after_a_disconnect(world: World) -> None:
+    with start_fake_ur(world, "127.0.0.52", RATE_HZ, faults=[Disconnect(at_s=0.8)]):
+        with URRTDEDriver(host="127.0.0.52", client="stream", reconnect_interval_s=0.1) as driver:
+            samples, _ = read_until(driver, stop_ts_s=1.5, timeout_s=1.0, wall_s=15.0)
+    assert driver.stats.reconnects == 1 and controller_times(samples)[-1] >= 1.5

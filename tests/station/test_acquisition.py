@@ -26,7 +26,7 @@ from station.capture import CaptureSession, RecordingFinished
 from station.config import load_config
 from station.recording import open_recording
 from station.simstation import Station
-from tests.processes import PROJECT_ROOT, process_gone
+from tests.processes import PROJECT_ROOT, descendants, process_gone
 from tests.station.synthetic_recording import write_synthetic_recording
 from tests.station.test_recorder import TickDriver, camera, robot
 
@@ -187,3 +187,21 @@ def test_calibration_runs_niced_in_a_process_of_its_own(tmp_path: Path) -> None:
     assert seen, "no progress came from the calibration process"
     mine = os.getpriority(os.PRIO_PROCESS, 0)
     assert all(pid != os.getpid() and nice >= min(19, mine + 10) for pid, nice in seen), seen
+
+
+@pytest.mark.realtime
+def test_kill_9_of_station_record_leaves_no_device_process(tmp_path: Path) -> None:
+    from tests.station.test_cli_record import start_recorder
+
+    out = tmp_path / "killed.mcap"
+    proc = start_recorder(out, "127.0.0.164")
+    try:
+        # the device processes, the camera's render worker and the fake controller, and data on the disk
+        _wait(lambda: len(descendants(proc.pid)) >= 4 and out.stat().st_size > 100_000, 30.0, "the recording")
+        children = descendants(proc.pid)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=10)
+    _wait(lambda: all(process_gone(p) for p in children), 10.0, "every child to die with the recorder")
+    rec = open_recording(out, recover=True)
+    assert rec.topics["/robot/pose"].count > 0 and rec.topics["/camera/image"].count > 0
