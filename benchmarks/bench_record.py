@@ -156,7 +156,9 @@ class RunResult:
         return 100.0 * self.camera_recorded / self.camera_expected if self.camera_expected else 0.0
 
 
-def _analyse(path: Path, rate_hz: float, fps: float, res: RunResult, start_ns: int | None) -> None:
+def _analyse(
+    path: Path, rate_hz: float, fps: float, res: RunResult, start_ns: int | None, camera_info: dict[str, Any]
+) -> None:
     from station.recording import CAMERA_IMAGE, ROBOT_POSE, open_recording
 
     rec = open_recording(path)
@@ -177,6 +179,9 @@ def _analyse(path: Path, rate_hz: float, fps: float, res: RunResult, start_ns: i
           f"{res.robot_max_gap_ms:.1f} ms")  # fmt: skip
     print(f"camera: {res.camera_recorded} of {res.camera_expected} frames = {res.camera_pct:.2f} % "
           f"(nominal {fps:g} fps)")  # fmt: skip
+    if camera_info:
+        print(f"camera twin: {camera_info.get('render_dropped', '?')} frames not rendered in time (upstream), "
+              f"{camera_info.get('queue_dropped', '?')} dropped in the driver's queue")  # fmt: skip
     if res.first_sample_ms is not None:
         print(f"first robot sample written {res.first_sample_ms:.2f} ms after the request (one period "
               f"{1e3 / rate_hz:.1f} ms)")  # fmt: skip
@@ -272,7 +277,8 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
     print(f"robot driver: {robot.get('gaps_poller_late', '?')} gaps with the poller late, "
           f"{robot.get('gaps_upstream', '?')} upstream; longest poll gap {robot.get('poll_gap_max_ms', 0):.1f} ms")
     labels[os.getpid()] = "recorder (writer" + (", devices)" if args.mode == "inprocess" else ")")
-    _analyse(out, 500.0, args.fps, res, None if args.mode == "inprocess" else start_ns)
+    camera = next((s.driver.describe() for s in streams if s.driver.name == "sim_camera"), {})
+    _analyse(out, 500.0, args.fps, res, None if args.mode == "inprocess" else start_ns, camera)
     print("\n".join(sampler.table(labels)))
     return out
 
@@ -285,6 +291,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
     app = StationApp(config, tmp, processes=None)
     labels: dict[int, str] = {}
     twins: list[Any] = []
+    camera_info: dict[str, Any] = {}
     out: list[Path] = []
     start: list[int] = []
     calib_span: list[float] = []
@@ -330,6 +337,8 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
             out.append(app.last_recording)
             twins.extend(session.station.twins)
             robot = next((s.driver.describe() for s in session.acquisition.streams if s.driver.name == "ur_rtde"), {})
+            camera_info.update(next((s.driver.describe() for s in session.acquisition.streams
+                                     if s.driver.name == "sim_camera"), {}))  # fmt: skip
             print(f"robot driver: {robot.get('gaps_poller_late', '?')} gaps with the poller late, "
                   f"{robot.get('gaps_upstream', '?')} upstream; longest poll gap "
                   f"{robot.get('poll_gap_max_ms', 0):.1f} ms")  # fmt: skip
@@ -342,7 +351,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
     if len(calib_span) == 2:
         res.calibration_overlap_s = min(calib_span[1], sampler.t1) - max(calib_span[0], sampler.t0)
     labels[os.getpid()] = "UI (Textual, writer, coach)"
-    _analyse(out[0], 500.0, args.fps, res, start[0])
+    _analyse(out[0], 500.0, args.fps, res, start[0], camera_info)
     print("\n".join(sampler.table(labels)))
     return out[0]
 

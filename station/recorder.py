@@ -175,7 +175,7 @@ class Recorder:
         :attr:`~station.acquisition.Acquisition.streams`, or some of them); the recorder neither opens nor
         closes the devices.
     start_ns : with a ``source``: record the samples received at or after this host time (default: when
-        :meth:`run` starts).
+        :meth:`run` is called; the acquisition's pre-roll holds what arrives while the file is being started).
     """
 
     def __init__(
@@ -287,6 +287,8 @@ class Recorder:
     ) -> RecordingResult:
         opened: list[Driver] = []
         t_start = time.monotonic()
+        if self._source is not None and self._start_ns is None:
+            self._start_ns = host_time_ns()  # from now on, whatever opening the file takes (the pre-roll has it)
         writer_thread: threading.Thread | None = None
         try:
             for s in self._streams if self._source is None else ():
