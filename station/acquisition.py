@@ -2,9 +2,9 @@
 
 A 500 Hz poller that shares an interpreter with a writer, a UI or a board detection loses packets whenever it
 waits for the GIL. So every device of a station reads in a child process (``station-<name>``) that does
-nothing else: it opens the driver, blocks in ``driver.read`` and appends each sample to a bounded outbox; a
-sender thread of the same process pickles what accumulated every :data:`SEND_INTERVAL_S` as one batch and writes
-it to a pipe. The outbox is the channel's bound: it holds :data:`CHANNEL_S` seconds of samples, and only when
+nothing else (:mod:`station.device_process`): it opens the driver, blocks in ``driver.read`` and appends each
+sample to a bounded outbox; a sender thread of the same process pickles what accumulated every 5 ms as one batch
+and writes it to a pipe. The outbox is the channel's bound: it holds :data:`CHANNEL_S` seconds of samples, and only when
 the consumer has been away that long is a sample dropped (and counted, ``dropped_channel``). ``benchmarks/
 bench_channel.py`` compares this with a ``multiprocessing.Queue`` per sample and a direct pipe write per sample.
 
@@ -32,37 +32,28 @@ import os
 import pickle
 import threading
 import time
-from array import array
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
-import numpy as np
-from numpy.typing import NDArray
-
-from calib import se3
-from drivers.base import Driver, DriverStats, ImagePayload, PosePayload, Sample, host_time_ns
-from drivers.errors import DriverError, DriverTimeoutError
+from drivers.base import Driver, DriverStats, Sample, host_time_ns
+from drivers.errors import DriverError
+from station.device_process import device_main
 from station.errors import StationError
+from station.live import LiveStream
 from station.recorder import StreamSpec
+
+__all__ = ["Acquisition", "ChannelStats", "DeviceChannel", "DeviceEvent", "LiveStream", "RemoteDriver", "Sink"]
 
 log = logging.getLogger(__name__)
 
-#: the child sends what accumulated this often (s): one pickle and one write per batch, not per sample
-SEND_INTERVAL_S = 0.005
 #: seconds of samples a child holds while the consumer does not read (the channel's bound)
 CHANNEL_S = 10.0
 #: seconds of samples kept by the consumer for a recording asked for "now" (the pre-roll)
 PREROLL_S = 1.0
-#: seconds of stamps kept per stream for the live rate and latency
-LIVE_WINDOW_S = 2.0
-#: the coach keeps hand poses at most this often (ns): 100 Hz is plenty for its guidance numbers
-COACH_POSE_INTERVAL_NS = 10_000_000
 #: how long a device process may take to open its device
 OPEN_TIMEOUT_S = 30.0
-#: the child's statistics ride along with a batch at most this often (s)
-_STATS_INTERVAL_S = 0.25
 
 
 # -- the consumer's view of a device ----------------------------------------------------------------------------
@@ -107,97 +98,6 @@ class RemoteDriver(Driver):
             self._description = description
 
 
-class LiveStream:
-    """Live numbers of one stream for the UI: a window of stamps, gaps, the newest image, thinned hand poses."""
-
-    def __init__(self, nominal_rate_hz: float | None) -> None:
-        self.nominal_rate_hz = nominal_rate_hz
-        size = int(max(16, min(4096, LIVE_WINDOW_S * (nominal_rate_hz or 500.0))))
-        self._lock = threading.Lock()
-        self._host: deque[int] = deque(maxlen=size)
-        self._stamp: deque[int] = deque(maxlen=size)
-        self._gap_ns = int(1.5e9 / nominal_rate_hz) if nominal_rate_hz else None
-        self._last_stamp: int | None = None
-        self._last_mono: float | None = None
-        self.samples = 0
-        self.gaps = 0
-        self.max_gap_ns = 0
-        self._collect = False
-        self._pose_t = array("q")
-        self._pose_v = array("d")  # x y z qx qy qz qw per pose
-        self._latest_image: tuple[int, ImagePayload] | None = None
-
-    def observe(self, sample: Sample) -> None:
-        payload = sample.payload
-        with self._lock:
-            self.samples += 1
-            self._host.append(sample.host_ns)
-            self._stamp.append(sample.stamp_ns)
-            last = self._last_stamp
-            if last is not None:
-                step = sample.stamp_ns - last
-                if self._gap_ns is not None and step > self._gap_ns:
-                    self.gaps += 1
-                self.max_gap_ns = max(self.max_gap_ns, step)
-            self._last_stamp = sample.stamp_ns
-            self._last_mono = time.monotonic()
-            if isinstance(payload, ImagePayload):
-                self._latest_image = (sample.seq, payload)
-            elif self._collect and isinstance(payload, PosePayload):
-                if not self._pose_t or sample.stamp_ns >= self._pose_t[-1] + COACH_POSE_INTERVAL_NS:
-                    self._pose_t.append(sample.stamp_ns)
-                    self._pose_v.extend(payload.position_m)
-                    self._pose_v.extend(payload.quat_xyzw)
-
-    def reset_window(self) -> None:
-        """Forget the window and the gap counters (a recording starts)."""
-        with self._lock:
-            self._host.clear()
-            self._stamp.clear()
-            self._last_stamp = self._last_mono = None
-            self.gaps = self.max_gap_ns = 0
-
-    def collect_poses(self, on: bool) -> None:
-        """Start (clearing what was kept) or stop keeping poses for the coach; stopping keeps them."""
-        with self._lock:
-            if on:
-                self._pose_t = array("q")
-                self._pose_v = array("d")
-            self._collect = on
-
-    def live(self) -> dict[str, Any]:
-        """Rate (Hz, from the stamps of the window), median latency (ms), gaps, max gap (ms), age of the last (s)."""
-        from station.tui_widgets import window_stats
-
-        with self._lock:
-            host = np.fromiter(self._host, np.int64, len(self._host))
-            stamp = np.fromiter(self._stamp, np.int64, len(self._stamp))
-            last, gaps, max_gap = self._last_mono, self.gaps, self.max_gap_ns
-        rate, latency = window_stats(host, stamp)
-        return {
-            "rate_hz": rate,
-            "latency_ms": latency,
-            "gaps": gaps,
-            "max_gap_ms": max_gap / 1e6,
-            "age_s": None if last is None else time.monotonic() - last,
-        }
-
-    def hand_poses(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-        """The kept poses: ``t_ns`` (N,) int64 and ``base_T_hands`` (N, 4, 4)."""
-        with self._lock:
-            t = np.frombuffer(self._pose_t, np.int64).copy() if self._pose_t else np.zeros(0, np.int64)
-            v = np.frombuffer(self._pose_v, np.float64).copy() if self._pose_v else np.zeros(0)
-        v = v[: 7 * len(t)].reshape(-1, 7)
-        if len(t) == 0:
-            return t, np.zeros((0, 4, 4))
-        return t, se3.matrix_from_pos_quat(v[:, :3], v[:, 3:])
-
-    def latest_image(self) -> tuple[int, ImagePayload] | None:
-        """(sequence number, payload) of the newest image, or None before the first."""
-        with self._lock:
-            return self._latest_image
-
-
 class Sink(Protocol):
     """Where a subscribed consumer gets samples (called from the receiver threads)."""
 
@@ -214,125 +114,6 @@ class DeviceEvent:
     device: str
     kind: str
     message: str | None = None
-
-
-# -- the child -------------------------------------------------------------------------------------------------
-class _ChildLogHandler(logging.Handler):
-    def __init__(self, events: deque[tuple[Any, ...]]) -> None:
-        super().__init__(logging.INFO)
-        self.events = events
-        self.setFormatter(logging.Formatter("%(message)s"))
-
-    def emit(self, record: logging.LogRecord) -> None:
-        try:
-            self.events.append(("log", record.levelno, record.name, self.format(record)))
-        except Exception:  # logging must never raise into the code that logs
-            self.handleError(record)
-
-
-def _device_main(
-    driver: Driver,
-    conn: multiprocessing.connection.Connection,
-    stop: Any,
-    parent_pid: int,
-    capacity: int,
-    read_timeout_s: float,
-) -> None:
-    """The device process: open, read into the outbox until ``stop``, close; a sender thread empties the outbox."""
-    from drivers.sim.ur_controller import die_with_parent, parent_alive
-
-    die_with_parent(parent_pid)
-    set_process_name(multiprocessing.current_process().name)
-    outbox: deque[Sample] = deque()
-    events: deque[tuple[Any, ...]] = deque()
-    root = logging.getLogger()
-    for h in list(root.handlers):  # the parent's handlers (a terminal, the UI) are not this process's to use
-        root.removeHandler(h)
-    root.addHandler(_ChildLogHandler(events))
-    done = threading.Event()
-    dropped = [0]
-
-    def send() -> None:
-        next_stats = 0.0
-        try:
-            while True:
-                finished = done.wait(SEND_INTERVAL_S)
-                batch = [outbox.popleft() for _ in range(len(outbox))]
-                now = time.monotonic()
-                stats = None
-                if now >= next_stats or finished:
-                    next_stats = now + _STATS_INTERVAL_S
-                    st = driver.stats
-                    stats = {**st.as_dict(), "first_ns": st.first_ns, "last_ns": st.last_ns,
-                             "dropped_channel": dropped[0]}  # fmt: skip
-                if batch or stats is not None:
-                    conn.send_bytes(pickle.dumps(("samples", batch, stats), pickle.HIGHEST_PROTOCOL))
-                while events:
-                    conn.send_bytes(pickle.dumps(events.popleft(), pickle.HIGHEST_PROTOCOL))
-                if finished and not outbox and not events:
-                    return
-                if not parent_alive(parent_pid):
-                    stop.set()
-        except (OSError, EOFError):  # the consumer went away: nobody to read for
-            stop.set()
-
-    sender = threading.Thread(target=send, name="station-dev-sender", daemon=True)
-    sender.start()
-    try:
-        try:
-            driver.open()
-        except Exception as exc:  # driver errors and bugs alike: one message for the parent
-            events.append(("failed", f"did not open: {exc}", _describe(driver)))
-            return
-        events.append(("opened", _describe(driver)))
-        next_describe = time.monotonic() + 1.0
-        n = 0
-        while not stop.is_set():
-            try:
-                sample = driver.read(timeout_s=read_timeout_s)
-            except DriverTimeoutError:
-                continue
-            except Exception as exc:  # a failed device ends this process; the message names it
-                events.append(("failed", f"failed: {exc}", _describe(driver)))
-                return
-            if len(outbox) < capacity:
-                outbox.append(sample)
-            else:
-                dropped[0] += 1
-            n += 1
-            if n % 64 == 0 and time.monotonic() >= next_describe:
-                next_describe = time.monotonic() + 1.0
-                events.append(("describe", _describe(driver)))
-        events.append(("closed", None))
-    finally:
-        try:
-            driver.close()
-        except Exception as exc:
-            events.append(("log", logging.WARNING, __name__, f"closing {driver.name}: {exc}"))
-        if events and events[-1][0] == "closed":
-            events[-1] = ("closed", _describe(driver))
-        done.set()
-        sender.join(5.0)
-        conn.close()
-
-
-def set_process_name(name: str) -> None:
-    """Name the calling process for ``ps`` and ``top`` (Linux ``PR_SET_NAME``, 15 characters); else nothing."""
-    try:
-        import ctypes
-        import ctypes.util
-
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        libc.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
-    except (OSError, AttributeError):
-        pass
-
-
-def _describe(driver: Driver) -> dict[str, Any]:
-    try:
-        return driver.describe()
-    except Exception as exc:  # describing must not hide why the device ended
-        return {"driver": driver.name, "kind": driver.kind, "describe_error": str(exc)}
 
 
 # -- one device process, parent side ---------------------------------------------------------------------------
@@ -378,7 +159,7 @@ class DeviceChannel:
         self.state, self.error = "starting", None
         rc = self._owner.read_timeout_s
         self._process = ctx.Process(
-            target=_device_main,
+            target=device_main,
             args=(self.driver, send, self._stop, os.getpid(), self.capacity, rc),
             name=f"station-{self.spec.name}",
             daemon=False,  # a device may start processes of its own (the simulated camera's render worker)

@@ -55,7 +55,7 @@ class _PipeLogHandler(logging.Handler):
 def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
            cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
     from drivers.sim.ur_controller import die_with_parent
-    from station.acquisition import set_process_name
+    from station.device_process import set_process_name
     from station.errors import USER_ERRORS
     from station.tui_widgets import calibrate_and_report
 
