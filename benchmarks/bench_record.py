@@ -274,8 +274,10 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
     _twin_lines(twins, sampler.t1 - sampler.t0, res)  # their statistics arrive when they stop
     res.error = result.error
     robot = next((s.driver.describe() for s in streams if s.driver.name == "ur_rtde"), {})
-    print(f"robot driver: {robot.get('gaps_poller_late', '?')} gaps with the poller late, "
-          f"{robot.get('gaps_upstream', '?')} upstream; longest poll gap {robot.get('poll_gap_max_ms', 0):.1f} ms")
+    print(
+        f"robot driver: {robot.get('gaps_poller_late', '?')} gaps with the poller late, "
+        f"{robot.get('gaps_upstream', '?')} upstream; longest poll gap {robot.get('poll_gap_max_ms', 0):.1f} ms"
+    )
     labels[os.getpid()] = "recorder (writer" + (", devices)" if args.mode == "inprocess" else ")")
     camera = next((s.driver.describe() for s in streams if s.driver.name == "sim_camera"), {})
     _analyse(out, 500.0, args.fps, res, None if args.mode == "inprocess" else start_ns, camera)
@@ -383,8 +385,10 @@ def main() -> int:
     for run in range(1, args.runs + 1):
         load = os.getloadavg()
         rt = _config(args).device("hand").options.get("rt_priority", 0)
-        print(f"== run {run}/{args.runs}, mode {args.mode}, robot client {args.client}, rt_priority {rt}"
-              f"{', calibrating in the background' if args.background_calibration else ''}: {_machine_line()}")
+        print(
+            f"== run {run}/{args.runs}, mode {args.mode}, robot client {args.client}, rt_priority {rt}"
+            f"{', calibrating in the background' if args.background_calibration else ''}: {_machine_line()}"
+        )
         res = RunResult(args.mode, load)
         with tempfile.TemporaryDirectory() as tmp:
             (_run_tui if args.mode == "tui" else _run_headless)(args, Path(tmp), res, ProcessSampler())

@@ -228,7 +228,9 @@ def stream_row(
         nominal_rate_hz=nominal_rate_hz,
         gaps=int(live.get("gaps", 0)),
         max_gap_ms=float(live.get("max_gap_ms", 0.0)),
-        drops=int(snap.get("dropped_queue_full", 0)) + int(driver.get("dropped", 0)) + int(snap.get("malformed", 0))
+        drops=int(snap.get("dropped_queue_full", 0))
+        + int(driver.get("dropped", 0))
+        + int(snap.get("malformed", 0))
         + int(driver.get("dropped_channel", 0)),
         latency_ms=live.get("latency_ms"),
         age_s=live.get("age_s"),
