@@ -163,14 +163,14 @@ def _analyse(
     from station.recording import CAMERA_IMAGE, ROBOT_POSE, open_recording
 
     rec = open_recording(path)
-    robot = rec.read_pose_stream(ROBOT_POSE)
+    robot = rec.read_pose_stream(rec.hand_topic or ROBOT_POSE)
     seq = robot.seq
     res.robot_recorded = len(seq)
     res.robot_expected = int(seq[-1] - seq[0] + 1) if len(seq) else 0
     dt = np.diff(robot.t_ns) / 1e9
     res.robot_gaps_2p = int(np.count_nonzero(dt > 2.0 / rate_hz))
     res.robot_max_gap_ms = float(dt.max() * 1e3) if len(dt) else 0.0
-    frames = [m.sequence for m in rec.iter_messages([CAMERA_IMAGE], decode=False)]
+    frames = [m.sequence for m in rec.iter_messages([rec.eye_topic or CAMERA_IMAGE], decode=False)]
     res.camera_recorded = len(frames)
     res.camera_expected = int(frames[-1] - frames[0] + 1) if frames else 0
     if start_ns is not None and len(robot.log_ns):
@@ -199,6 +199,12 @@ def _twin_lines(twins: Any, wall: float, res: RunResult) -> None:
 
 
 # -- the modes --------------------------------------------------------------------------------------------------
+def _hand_rate_hz(args: argparse.Namespace) -> float:
+    """The hand device's nominal rate in the station recorded (what a gap of two periods is measured against)."""
+    rate = _config(args).device("hand").nominal_rate_hz
+    return float(rate) if rate else 500.0
+
+
 def _config(args: argparse.Namespace) -> Any:
     from station.config import load_config
 
@@ -283,7 +289,7 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
     )
     labels[os.getpid()] = "recorder (writer" + (", devices)" if args.mode == "inprocess" else ")")
     camera = next((s.driver.describe() for s in streams if s.driver.name == "sim_camera"), {})
-    _analyse(out, 500.0, args.fps, res, None if args.mode == "inprocess" else start_ns, camera)
+    _analyse(out, _hand_rate_hz(args), args.fps, res, None if args.mode == "inprocess" else start_ns, camera)
     print("\n".join(sampler.table(labels)))
     return out
 
@@ -356,7 +362,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
     if len(calib_span) == 2:
         res.calibration_overlap_s = min(calib_span[1], sampler.t1) - max(calib_span[0], sampler.t0)
     labels[os.getpid()] = "UI (Textual, writer, coach)"
-    _analyse(out[0], 500.0, args.fps, res, start[0], camera_info)
+    _analyse(out[0], _hand_rate_hz(args), args.fps, res, start[0], camera_info)
     print("\n".join(sampler.table(labels)))
     return out[0]
 
