@@ -211,7 +211,9 @@ def check_hand_timing(path: Path, max_shift_s: float) -> None:
     assert truth is not None and rec.hand_topic is not None
     world = World.from_params(truth.values["world"])
     hand = rec.read_pose_stream(rec.hand_topic)
-    settled = slice(len(hand.t_ns) // 3, None)
+    # Over every sample, as the ground truth's e_h is their median: within a 2 s recording the driver's clock
+    # mapping still moves its line (tens of us), so the median of a part of the recording differs from it by that.
+    settled = slice(None)
     t = (hand.t_ns[settled] - world.epoch_ns) / 1e9 - truth.values["hand_stamp_error_s"]
     p_world = world.base_T_hand(t)[:, :3, 3]
     velocity = (world.base_T_hand(t + 1e-4)[:, :3, 3] - p_world) / 1e-4
