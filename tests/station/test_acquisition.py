@@ -10,7 +10,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,16 +28,9 @@ from station.simstation import Station
 from tests.processes import PROJECT_ROOT, descendants, process_gone
 from tests.station.synthetic_recording import write_synthetic_recording
 from tests.station.test_recorder import TickDriver, camera, robot
+from tests.waiting import wait_until
 
 SIM_CONFIG = PROJECT_ROOT / "configs" / "sim.toml"
-
-
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.02)
 
 
 class _ListSink:
@@ -63,7 +55,7 @@ def test_the_channel_hands_over_every_sample_in_order() -> None:
     sink = _ListSink()
     with Acquisition([spec]).start() as acq:
         acq.subscribe(sink, 0)  # from the first sample on
-        _wait(lambda: len(sink.samples) >= 3000, 20.0, "3000 samples")
+        wait_until(lambda: len(sink.samples) >= 3000, 20.0, "3000 samples")
         pid = acq.pids()["/robot/pose"]
         assert pid != os.getpid() and not process_gone(pid)
     seq = np.array([s.seq for s in sink.samples])
@@ -80,8 +72,8 @@ def test_a_full_channel_drops_and_counts(monkeypatch: pytest.MonkeyPatch) -> Non
     with Acquisition([spec]).start() as acq:
         acq.subscribe(sink, 0)
         remote = acq.streams[0].driver
-        _wait(lambda: len(sink.samples) > 3500, 20.0, "the consumer to catch up")
-        _wait(lambda: remote.stats.as_dict().get("samples", 0) > 3500, 5.0, "the child's statistics")
+        wait_until(lambda: len(sink.samples) > 3500, 20.0, "the consumer to catch up")
+        wait_until(lambda: remote.stats.as_dict().get("samples", 0) > 3500, 5.0, "the child's statistics")
     dropped = _dropped(acq)
     seq = np.array([s.seq for s in sink.samples])
     missing = int(seq[-1] - seq[0] + 1 - len(seq))
@@ -105,19 +97,19 @@ def test_a_recording_takes_every_sample_from_the_request_without_reopening(tmp_p
     thread = threading.Thread(target=session.run, name="test-session")
     thread.start()
     try:
-        _wait(lambda: session.mode == "preview" and session.taps["/robot/pose"].samples > 200, 20.0, "the preview")
+        wait_until(lambda: session.mode == "preview" and session.taps["/robot/pose"].samples > 200, 20.0, "the preview")
         pids = session.acquisition.pids()
         path = tmp_path / "run.mcap"
         session.start_recording(path)
-        _wait(lambda: session.mode == "recording" and session.snapshot()["/robot/pose"]["samples"] > 200, 20.0,
+        wait_until(lambda: session.mode == "recording" and session.snapshot()["/robot/pose"]["samples"] > 200, 20.0,
               "the recording")  # fmt: skip
         requested = session.requested_ns
         assert requested is not None
         preroll = list(session.acquisition.channels["/robot/pose"]._preroll)
         session.stop_recording()
-        _wait(lambda: any(isinstance(e, RecordingFinished) for e in events), 20.0, "the file")
+        wait_until(lambda: any(isinstance(e, RecordingFinished) for e in events), 20.0, "the file")
         after = session.taps["/robot/pose"].samples
-        _wait(lambda: session.mode == "preview" and session.taps["/robot/pose"].samples > after + 100, 20.0,
+        wait_until(lambda: session.mode == "preview" and session.taps["/robot/pose"].samples > after + 100, 20.0,
               "the streams to go on after the recording")  # fmt: skip
         assert session.acquisition.pids() == pids  # the same device processes throughout: nothing reopened
     finally:
@@ -166,7 +158,7 @@ def test_kill_9_of_the_ui_leaves_no_device_process() -> None:
         proc.wait(10.0)
         if proc.stdout is not None:
             proc.stdout.close()
-    _wait(lambda: all(process_gone(p) for p in pids), 10.0, "the device processes to die with their parent")
+    wait_until(lambda: all(process_gone(p) for p in pids), 10.0, "the device processes to die with their parent")
 
 
 def test_calibration_runs_niced_in_a_process_of_its_own(tmp_path: Path) -> None:
@@ -197,11 +189,11 @@ def test_kill_9_of_station_record_leaves_no_device_process(tmp_path: Path) -> No
     proc = start_recorder(out, "127.0.0.164")
     try:
         # the device processes, the camera's render worker and the fake controller, and data on the disk
-        _wait(lambda: len(descendants(proc.pid)) >= 4 and out.stat().st_size > 100_000, 30.0, "the recording")
+        wait_until(lambda: len(descendants(proc.pid)) >= 4 and out.stat().st_size > 100_000, 30.0, "the recording")
         children = descendants(proc.pid)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.communicate(timeout=10)
-    _wait(lambda: all(process_gone(p) for p in children), 10.0, "every child to die with the recorder")
+    wait_until(lambda: all(process_gone(p) for p in children), 10.0, "every child to die with the recorder")
     rec = open_recording(out, recover=True)
     assert rec.topics["/robot/pose"].count > 0 and rec.topics["/camera/image"].count > 0
