@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/ruff check calib station drivers tests benchmarks
+	$(BIN)/ruff check common calib station drivers tests benchmarks
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
@@ -22,8 +22,8 @@ demo: $(STAMP)
 	$(BIN)/station demo
 
 lint: $(STAMP)
-	$(BIN)/ruff check calib station drivers tests benchmarks
-	$(BIN)/ruff format --check calib station drivers tests benchmarks
+	$(BIN)/ruff check common calib station drivers tests benchmarks
+	$(BIN)/ruff format --check common calib station drivers tests benchmarks
 	$(BIN)/mypy
 
 bench: $(STAMP)
