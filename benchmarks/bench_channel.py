@@ -4,8 +4,8 @@ A producer process polls like the ur_rtde driver (a 0.5 ms sleep loop) and emits
 every 2 ms (500 Hz) for ``--duration`` seconds; the consumer (this process) receives them while a busy thread
 holds its GIL like a redrawing UI. Compared:
 
-- ``batched-pipe``: what :mod:`station.acquisition` does: the poller appends to a bounded outbox, a sender thread
-  pickles what accumulated every 5 ms as one batch and writes it to a pipe;
+- ``batched-pipe``: what :mod:`station.capture.acquisition` does: the poller appends to a bounded outbox, a
+  sender thread pickles what accumulated every 5 ms as one batch and writes it to a pipe;
 - ``queue``: a ``multiprocessing.Queue(maxsize)``, ``put_nowait`` per sample (its feeder thread pickles and
   writes each sample);
 - ``pipe``: ``Connection.send`` per sample from the polling loop itself (blocks the poller when the pipe is full).

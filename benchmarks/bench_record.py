@@ -4,8 +4,8 @@
 Modes (``--mode``):
 
 - ``headless`` (default): what ``station record`` does: each device reads in a process of its own
-  (:mod:`station.acquisition`), the recorder in this process writes what they hand over;
-- ``tui``: the real terminal UI (:class:`station.tui.StationApp`) driven headless by Textual's Pilot at its
+  (:mod:`station.capture.acquisition`), the recorder in this process writes what they hand over;
+- ``tui``: the real terminal UI (:class:`station.tui.app.StationApp`) driven headless by Textual's Pilot at its
   normal redraw rate with the capture coach running: ``r`` starts the recording, ``r`` stops it;
 - ``inprocess``: the devices read in threads of the recorder process (the layout before the acquisition
   processes), for comparison.
@@ -160,7 +160,8 @@ class RunResult:
 def _analyse(
     path: Path, rate_hz: float, fps: float, res: RunResult, start_ns: int | None, camera_info: dict[str, Any]
 ) -> None:
-    from station.recording import CAMERA_IMAGE, ROBOT_POSE, open_recording
+    from station.recording.reader import open_recording
+    from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE
 
     rec = open_recording(path)
     robot = rec.read_pose_stream(rec.hand_topic or ROBOT_POSE)
@@ -231,11 +232,11 @@ def _calibration_recording(config: Any, out: Path, seconds: float) -> Path:
 
 
 def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
-    from station.acquisition import Acquisition
-    from station.background import calibrate_in_background
-    from station.recorder import Recorder
-    from station.recording import RecordingWriter
-    from station.simstation import open_station
+    from station.calibration.background import calibrate_in_background
+    from station.capture.acquisition import Acquisition
+    from station.capture.recorder import Recorder
+    from station.devices import open_station
+    from station.recording.writer import RecordingWriter
 
     config = _config(args)
     calib_thread = None
@@ -295,7 +296,7 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
 
 
 def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
-    from station.tui import StationApp
+    from station.tui.app import StationApp
 
     config = _config(args)
     source = _calibration_recording(config, tmp, args.calibration_recording) if args.background_calibration else None

@@ -35,10 +35,10 @@ from scipy.optimize import minimize_scalar  # noqa: E402
 from calib import se3  # noqa: E402
 from calib.errors import CalibrationError  # noqa: E402
 from calib.simulation import World  # noqa: E402
-from station.calibrate_recording import calibrate_recording  # noqa: E402
+from station.calibration.calibrate import calibrate_recording  # noqa: E402
 from station.commands.record import record_session  # noqa: E402
 from station.config import load_config  # noqa: E402
-from station.recording import open_recording  # noqa: E402
+from station.recording.reader import open_recording  # noqa: E402
 
 
 def main() -> None:

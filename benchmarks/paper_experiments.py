@@ -264,7 +264,7 @@ def dask_executor(scheduler: str | None) -> Iterator[None]:
     if scheduler is None:
         yield
         return
-    from station.cluster import dask_client
+    from station.calibration.cluster import dask_client
 
     # this script is not importable on the workers: its functions travel with the tasks
     by_value = [sys.modules[__name__]] if __name__ != "__main__" else []
@@ -278,7 +278,7 @@ def dask_executor(scheduler: str | None) -> Iterator[None]:
 
 def run_tasks(tasks: list[Task], jobs: int) -> list[TrialResult]:
     if DASK_CLIENT is not None:
-        from station.cluster import map_by_value
+        from station.calibration.cluster import map_by_value
 
         return map_by_value(DASK_CLIENT, run_task, tasks)
     if jobs <= 1 or len(tasks) <= 1:

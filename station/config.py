@@ -101,7 +101,7 @@ class DeviceConfig:
 
 @dataclass(frozen=True)
 class RecorderConfig:
-    """Recorder parameters (see :class:`station.recorder.Recorder`)."""
+    """Recorder parameters (see :class:`station.capture.recorder.Recorder`)."""
 
     queue_size: int = 2048
     chunk_size_kib: int = 256

@@ -8,10 +8,10 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from station import calib_options
+from station.calibration import options as calib_options
 
 if TYPE_CHECKING:
-    from station.calibrate_recording import RecordingCalibration
+    from station.calibration.calibrate import RecordingCalibration
 
 EXIT_UNRELIABLE = 3
 
@@ -76,9 +76,9 @@ def input_options(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from station.calibrate_recording import calibrate_recording
+    from station.calibration.calibrate import calibrate_recording
+    from station.commands.progress import ProgressLine
     from station.errors import ConfigError
-    from station.progress import ProgressLine
 
     if args.max_offset is not None and not args.max_offset > 0:
         raise ConfigError(f"--max-offset must be positive, got {args.max_offset}")
@@ -119,9 +119,9 @@ def present(
     ``hand_frame``: the exports' parent frame (default ``tool0``, ``base_link`` for an eye-to-hand result).
     """
     from calib.setups import frames
-    from station.exports import export_texts, write_exports
-    from station.report_text import format_calibration
-    from station.scoring import format_comparison
+    from station.report.exports import export_texts, write_exports
+    from station.report.scoring import format_comparison
+    from station.report.text import format_calibration
 
     cal = result.calibration
     names = frames(cal.setup)
@@ -164,7 +164,7 @@ def present(
     for problem in result.problems:
         print(f"UNRELIABLE: {problem}", file=sys.stderr)
     if report is not None:
-        from station.report import write_report
+        from station.report.html import write_report
 
         path = write_report(report, cal, exports=texts, **result.report_inputs())
         print(f"report     {path}")

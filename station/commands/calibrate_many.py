@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from station.batch import FAILED, OK, CalibrationOptions, run_batch, summary_table, write_results
+    from station.calibration.batch import FAILED, OK, CalibrationOptions, run_batch, summary_table, write_results
     from station.errors import ConfigError
 
     if args.workers is not None and args.workers < 1:
@@ -90,7 +90,7 @@ class ProgressBar:
         self._draw(0)
 
     def update(self, outcome: object, done: int, total: int) -> None:
-        from station.batch import FAILED
+        from station.calibration.batch import FAILED
 
         self.failed += getattr(outcome, "verdict", None) == FAILED
         self._draw(done)

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from station import calib_options
+from station.calibration import options as calib_options
 
 EXIT_UNRELIABLE = 3
 
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from calib.posefile import read_pose_file
     from calib.setups import calibrate_setup
     from station.errors import ConfigError
-    from station.report_text import format_calibration
+    from station.report.text import format_calibration
 
     if args.max_offset is not None and not args.max_offset > 0:
         raise ConfigError(f"--max-offset must be positive, got {args.max_offset}")

@@ -48,12 +48,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _station(args: argparse.Namespace) -> int:
-    from station.calibrate_recording import calibrate_recording
+    from station.calibration.calibrate import calibrate_recording
     from station.commands.calibrate import present
+    from station.commands.progress import ProgressLine
     from station.commands.record import record_session
     from station.config import load_config
     from station.errors import ConfigError
-    from station.progress import ProgressLine
 
     if args.config is None:
         args.config = EYE_TO_HAND_CONFIG if args.setup == "eye-to-hand" else DEFAULT_CONFIG
@@ -86,8 +86,8 @@ def _poses_only(args: argparse.Namespace) -> int:
     from calib.posefile import read_pose_file, write_pose_file
     from calib.setups import calibrate_setup, frames
     from calib.simulation import World, simulate_streams
-    from station.report_text import format_calibration
-    from station.scoring import format_comparison
+    from station.report.scoring import format_comparison
+    from station.report.text import format_calibration
 
     seed = args.seed if args.seed is not None else int(np.random.default_rng().integers(2**31))
     rng = np.random.default_rng(seed)

@@ -18,8 +18,9 @@ def summarize(path: Path, recover: bool = False) -> dict[str, Any]:
     """Everything ``inspect`` reports, as plain data."""
     import numpy as np
 
-    from station.recorder import timing_summary
-    from station.recording import RAW_SCHEMA, open_recording
+    from station.capture.recorder import timing_summary
+    from station.recording.reader import open_recording
+    from station.recording.topics import RAW_SCHEMA
 
     rec = open_recording(path, recover=recover)
     topics = rec.topics

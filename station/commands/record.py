@@ -69,11 +69,11 @@ def record_session(
     Shared by ``station record`` and ``station demo``. Raises :class:`StationError` when a device failed (the
     file keeps what was recorded).
     """
-    from station.acquisition import Acquisition
+    from station.capture.acquisition import Acquisition
+    from station.capture.recorder import Recorder
+    from station.devices import open_station
     from station.errors import ConfigError, StationError
-    from station.recorder import Recorder
-    from station.recording import RecordingWriter
-    from station.simstation import open_station
+    from station.recording.writer import RecordingWriter
 
     if out.is_dir():
         raise ConfigError(f"--out {out} is a directory; give a file name")
@@ -87,7 +87,7 @@ def record_session(
         out.unlink(missing_ok=True)  # nothing was recorded: leave no empty file behind
         raise
     with station:
-        # each device reads in a process of its own (station.acquisition); started from this thread, which
+        # each device reads in a process of its own (station.capture.acquisition); started from this thread, which
         # outlives them, so they die with this process even after kill -9
         try:
             acquisition = Acquisition(station.streams, read_timeout_s=rc.read_timeout_s).start()

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out if args.out is not None else Path(config.out_dir)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file; give a directory")
-    from station.tui import StationApp  # Textual is imported only here
+    from station.tui.app import StationApp  # Textual is imported only here
 
     app = StationApp(config, out, processes=args.processes, preview=not args.no_preview)
     app.run()

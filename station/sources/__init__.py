@@ -5,7 +5,7 @@
   rosbags (no ROS installation).
 
 :func:`open_inputs` turns any of them into :class:`RecordingInputs` (hand pose stream, camera frames with
-stamps, intrinsics, target), what :func:`station.calibrate_recording.calibrate_recording` consumes. Topics are
+stamps, intrinsics, target), what :func:`station.calibration.calibrate.calibrate_recording` consumes. Topics are
 discovered from the schemas when not given (:mod:`station.sources.discovery`); hand poses may come from a
 transform tree (:mod:`station.sources.tf`).
 """

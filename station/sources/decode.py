@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from calib.streams import NS_PER_S
 from station.errors import RecordingFormatError
-from station.recording import CameraIntrinsics
+from station.recording.reader import CameraIntrinsics
 
 #: (t_ns from the message, parent frame, child frame or None, position (3,) m, quaternion xyzw (4,))
 PoseSample = tuple[int, str, str | None, tuple[float, float, float], tuple[float, float, float, float]]

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from station.errors import RecordingFormatError
-from station.recording import GroundTruthRecord, Recording, open_recording
+from station.recording.reader import GroundTruthRecord, Recording, open_recording
 from station.sources.schemas import normalise_schema
 
 log = logging.getLogger(__name__)
@@ -66,7 +66,7 @@ class StationMetadata:
 
 
 class McapSource:
-    """Any MCAP file, through :class:`station.recording.Recording`."""
+    """Any MCAP file, through :class:`station.recording.reader.Recording`."""
 
     def __init__(self, path: Path, recover: bool) -> None:
         self.path = path

@@ -23,7 +23,7 @@ from drivers.base import Driver, Sample
 from drivers.errors import DriverConnectionError, DriverError, DriverTimeoutError
 from drivers.sim.ur_controller import Disconnect, FakeURController, Stall
 from drivers.ur_rtde import URRTDEDriver
-from station.sim_ur import start_fake_ur, ur_pose_function
+from station.sim.ur import start_fake_ur, ur_pose_function
 from tests.processes import child_dies_with_killed_parent
 
 rtde_receive = pytest.importorskip("rtde_receive")

@@ -18,7 +18,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib import se3
-from station.recording import CAMERA_IMAGE, ROBOT_POSE, RecordingWriter, open_recording
+from station.recording.reader import open_recording
+from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE
+from station.recording.writer import RecordingWriter
 
 NS = 1_000_000_000
 

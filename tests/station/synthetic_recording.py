@@ -14,15 +14,15 @@ from calib import se3
 from calib.setups import frames
 from calib.simulation import World
 from drivers.sim.render import BoardRenderer, CharucoSpec, default_intrinsics, encode_jpeg
-from station.recording import (
+from station.recording.topics import (
     CAMERA_CALIBRATION,
     CAMERA_IMAGE,
     META_GROUND_TRUTH,
     META_STATION,
     META_TARGET,
     ROBOT_POSE,
-    RecordingWriter,
 )
+from station.recording.writer import RecordingWriter
 
 SPEC = CharucoSpec()  # 8 x 6 squares of 30 mm, 22 mm markers, DICT_5X5_100
 WIDTH, HEIGHT = 640, 480

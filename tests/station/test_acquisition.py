@@ -16,15 +16,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-import station.acquisition as acquisition
+import station.capture.acquisition as acquisition
 from calib.simulation import World
 from drivers.base import Sample
-from station.acquisition import Acquisition
-from station.background import calibrate_in_background
-from station.capture import CaptureSession, RecordingFinished
+from station.calibration.background import calibrate_in_background
+from station.capture.acquisition import Acquisition
+from station.capture.session import CaptureSession, RecordingFinished
 from station.config import load_config
-from station.recording import open_recording
-from station.simstation import Station
+from station.devices import Station
+from station.recording.reader import open_recording
 from tests.processes import PROJECT_ROOT, descendants, process_gone
 from tests.station.synthetic_recording import write_synthetic_recording
 from tests.station.test_recorder import TickDriver, camera, robot
@@ -129,9 +129,9 @@ def test_a_recording_takes_every_sample_from_the_request_without_reopening(tmp_p
 
 KILL_SCRIPT = """
 import sys, threading, time
-from station.capture import CaptureSession
+from station.capture.session import CaptureSession
 from station.config import load_config
-from station.simstation import Station
+from station.devices import Station
 from tests.station.test_recorder import TickDriver, camera, robot
 station = Station(load_config(sys.argv[1]), [robot(TickDriver("pose", 500.0), 500.0),
                   camera(TickDriver("image", 30.0))], {})

@@ -118,7 +118,7 @@ def test_paper_experiment_runs_on_the_same_executor(tmp_path) -> None:  # type: 
 
 def test_unreachable_scheduler_is_one_line(tmp_path) -> None:  # type: ignore[no-untyped-def]
     code = (
-        "import sys, station.cluster as c; c.CONNECT_TIMEOUT_S = 1.0; from station.cli import main; "
+        "import sys, station.calibration.cluster as c; c.CONNECT_TIMEOUT_S = 1.0; from station.cli import main; "
         "sys.exit(main(['calibrate-many', 'x.mcap', '--scheduler', 'tcp://127.0.0.1:9']))"
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,

@@ -11,7 +11,7 @@ import pytest
 from calib import se3
 from calib.simulation import World
 from station.cli import main
-from station.exports import (
+from station.report.exports import (
     EXPORT_FILES,
     parse_matrix_text,
     parse_ros1_static_tf,

@@ -20,7 +20,8 @@ from calib.simulation import World
 from station import cli
 from station.config import SIM_ONLY_DRIVERS, documented_options, load_config, parse_config
 from station.errors import ConfigError, RecordingFormatError
-from station.recording import CAMERA_IMAGE, ROBOT_POSE, open_recording
+from station.recording.reader import open_recording
+from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE
 from tests.station.test_recording import run_checker
 from tests.waiting import wait_until
 

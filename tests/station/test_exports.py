@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from calib import se3
-from station import exports
-from station.exports import (
+from station.report import exports
+from station.report.exports import (
     EXPORT_FILES,
     PARSERS,
     ExportError,

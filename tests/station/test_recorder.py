@@ -15,9 +15,11 @@ import pytest
 
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverConnectionError, DriverIOError
+from station.capture.recorder import Intrinsics, Recorder, StreamSpec, timing_summary
 from station.errors import StationError
-from station.recorder import Intrinsics, Recorder, StreamSpec, timing_summary
-from station.recording import CAMERA_IMAGE, ROBOT_POSE, RecordingWriter, StreamTopics, open_recording
+from station.recording.reader import open_recording
+from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE, StreamTopics
+from station.recording.writer import RecordingWriter
 from tests.station.test_recording import run_checker
 from tests.waiting import wait_until
 

@@ -14,18 +14,17 @@ import pytest
 from calib import se3
 from calib.simulation import DEFAULT_EPOCH_NS
 from station.errors import ConfigError, RecordingFormatError
-from station.recording import (
+from station.recording.encode import encode_metadata, encode_pose
+from station.recording.reader import open_recording
+from station.recording.topics import (
     CAMERA_CALIBRATION,
     CAMERA_IMAGE,
     ROBOT_POSE,
     STATS_TOPIC,
-    RecordingWriter,
     StreamTopics,
     default_namespace,
-    encode_metadata,
-    encode_pose,
-    open_recording,
 )
+from station.recording.writer import RecordingWriter
 from tests.station.golden import generate_golden as gg
 
 CHECKER = Path(__file__).resolve().parents[2] / ".." / "shared" / "tools" / "read_recording.py"

@@ -26,8 +26,8 @@ from calib.validation import (
     predict_from_streams,
     reprojection_through_chain,
 )
-from station.exports import export_texts
-from station.report import SECTIONS, write_report
+from station.report.exports import export_texts
+from station.report.html import SECTIONS, write_report
 
 FIGURE_SECTIONS = ("sync", "correlation", "recovery", "residuals", "prediction", "coverage")
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])

@@ -18,8 +18,8 @@ import pytest
 from calib.pipeline import Calibration
 from calib.simulation import GroundTruth, World
 from calib.streams import PoseStream
-from station.exports import export_texts
-from station.report import write_report
+from station.report.exports import export_texts
+from station.report.html import write_report
 from tests.station.test_report import K, _validations, refined, sim  # noqa: F401 - module fixtures
 
 # Runs first in <head>: records script errors and failed resources from the very start.

@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 
 from calib import se3
-from station.calibrate_recording import calibrate_recording
+from station.calibration.calibrate import calibrate_recording
+from station.capture.recorder import Recorder, RecordingResult
 from station.config import load_config
+from station.devices import open_station
 from station.errors import ConfigError
-from station.recorder import Recorder, RecordingResult
-from station.recording import RecordingWriter, open_recording
-from station.simstation import open_station
+from station.recording.reader import open_recording
+from station.recording.writer import RecordingWriter
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_CONFIGS = sorted((ROOT / "configs").glob("sim*.toml"))

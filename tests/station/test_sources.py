@@ -205,7 +205,7 @@ def test_wrong_or_missing_topics_are_refused(content, tmp_path) -> None:  # type
 
 def test_target_from_the_command_line(content, tmp_path, caplog) -> None:  # type: ignore[no-untyped-def]
     path = fr.write_foreign_mcap(tmp_path / "other.mcap", content)
-    from station.recording import RecordingWriter
+    from station.recording.writer import RecordingWriter
 
     # A [target] table alone, or a whole station configuration.
     alone = tmp_path / "board.toml"

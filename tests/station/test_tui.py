@@ -19,14 +19,14 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from drivers.base import Sample
 from drivers.errors import DriverIOError
-from station.calibrate_recording import MIN_AXIS_SPREAD_DEG, MIN_ROTATION_RANGE_DEG
-from station.capture import CaptureSession, RecorderStarted, RecordingFinished, recording_path
+from station.calibration.calibrate import MIN_AXIS_SPREAD_DEG, MIN_ROTATION_RANGE_DEG
+from station.capture.live import LiveStream
+from station.capture.session import CaptureSession, RecorderStarted, RecordingFinished, recording_path
 from station.config import StationConfig, load_config
-from station.live import LiveStream
-from station.recording import open_recording
-from station.simstation import Station
-from station.tui import StationApp
-from station.tui_widgets import (
+from station.devices import Station
+from station.recording.reader import open_recording
+from station.tui.app import StationApp
+from station.tui.widgets import (
     BAD,
     OK,
     TODO,

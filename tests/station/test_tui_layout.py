@@ -17,8 +17,8 @@ from rich.console import Console
 
 from station.config import StationConfig, load_config
 from station.errors import StationError
-from station.tui import CalibrationFinished, StationApp
-from station.tui_widgets import BoardCoverage, CalibrationOutcome, MotionCoverage, StreamPanel, StreamRow
+from station.tui.app import CalibrationFinished, StationApp
+from station.tui.widgets import BoardCoverage, CalibrationOutcome, MotionCoverage, StreamPanel, StreamRow
 
 ROOT = Path(__file__).resolve().parents[2]
 SNAPSHOTS = Path(__file__).parent / "snapshots"

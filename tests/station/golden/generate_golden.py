@@ -14,16 +14,16 @@ import numpy as np
 
 from calib import se3
 from calib.simulation import DEFAULT_EPOCH_NS, World
-from station.recording import (
+from station.recording.topics import (
     CAMERA_CALIBRATION,
     CAMERA_IMAGE,
     META_GROUND_TRUTH,
     META_STATION,
     META_TARGET,
     ROBOT_POSE,
-    RecordingWriter,
     StreamTopics,
 )
+from station.recording.writer import RecordingWriter
 
 GOLDEN = Path(__file__).with_name("golden_small.mcap")
 ROBOT = StreamTopics("/robot", "pose")

@@ -37,10 +37,10 @@ from drivers import registry
 from drivers.base import Driver, host_time_ns
 from drivers.errors import DriverError
 from station import __version__
+from station.capture.recorder import Intrinsics, StreamSpec
 from station.config import DeviceConfig, StationConfig
 from station.errors import ConfigError, StationError
-from station.recorder import Intrinsics, StreamSpec
-from station.recording import (
+from station.recording.topics import (
     FORMAT_VERSION,
     META_GROUND_TRUTH,
     META_STATION,
@@ -199,7 +199,8 @@ def _hand_clock_truth(config: StationConfig, station: Station) -> dict[str, Any]
     """``hand_true_minus_device_ns`` for a hand twin that knows it: a sample with device time ``d`` (ns) shows the
     world at host time ``d + hand_true_minus_device_ns``. The driver's clock mapping stamps it later by the
     minimum delay it sees (send lateness, loopback, polling), which the configuration cannot know: the reader
-    measures ``e_h`` from the recorded (stamp, device time) pairs (:meth:`station.recording.Recording.ground_truth`).
+    measures ``e_h`` from the recorded (stamp, device time) pairs
+    (:meth:`~station.recording.reader.Recording.ground_truth`).
     """
     assert config.sim is not None  # checked by the caller
     for twin in station.twins:
@@ -343,7 +344,7 @@ def _start_ndi(config: StationConfig, device: DeviceConfig, world: World, statio
 
 def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:
     from drivers.sim.ur_controller import RTDE_PORT, FakeURController
-    from station.sim_ur import FACTORY as UR_WORLD_FACTORY
+    from station.sim.ur import FACTORY as UR_WORLD_FACTORY
 
     assert config.sim is not None  # checked by the caller
     host = _sim_host(device, "127.0.0.1")

@@ -1,10 +1,10 @@
 """Capture sessions: one continuous stream from the devices, written to a file between two presses of ``r``.
 
-:class:`CaptureSession` keeps the station's :class:`~station.acquisition.Acquisition` running (each device read in
+:class:`CaptureSession` keeps the station's :class:`~.acquisition.Acquisition` running (each device read in
 a process of its own) from the moment it starts until :meth:`CaptureSession.shutdown`: the live numbers of the
-stream panel and the coach come from the acquisition's :class:`~station.acquisition.LiveStream` per topic, never
+stream panel and the coach come from the acquisition's :class:`~station.capture.acquisition.LiveStream` per topic, never
 from a driver. :meth:`CaptureSession.start_recording` notes the host time of the request, and the session's
-thread runs a :class:`~station.recorder.Recorder` subscribed to the same streams from that time on (the
+thread runs a :class:`~station.capture.recorder.Recorder` subscribed to the same streams from that time on (the
 acquisition's pre-roll holds the samples received while the file was being created): no device is closed or
 opened again, and the first sample written is the first one received after the request.
 :meth:`CaptureSession.stop_recording` ends the recorder; the streams go on. A device that fails is started again
@@ -23,11 +23,11 @@ from pathlib import Path
 from typing import Any
 
 from drivers.base import host_time_ns
-from station.acquisition import Acquisition, DeviceEvent, LiveStream
+from station.capture.acquisition import Acquisition, DeviceEvent, LiveStream
+from station.capture.recorder import Recorder, RecordingResult
+from station.devices import Station
 from station.errors import StationError
-from station.recorder import Recorder, RecordingResult
-from station.recording import RecordingWriter
-from station.simstation import Station
+from station.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
 

@@ -35,7 +35,7 @@ from calib.validation import (
     predict_from_streams,
     reprojection_through_chain,
 )
-from station.recording import GroundTruthRecord
+from station.recording.reader import GroundTruthRecord
 from station.sources import RecordingInputs, open_inputs
 
 log = logging.getLogger(__name__)
@@ -95,7 +95,7 @@ class RecordingCalibration:
         return doc
 
     def report_inputs(self) -> dict[str, Any]:
-        """Keyword arguments for :func:`station.report.write_report`."""
+        """Keyword arguments for :func:`station.report.html.write_report`."""
         det = self.detections
         truth = None
         if self.truth is not None:

@@ -1,4 +1,4 @@
-"""The live numbers of one stream for the UI and the capture coach, fed by :mod:`station.acquisition`."""
+"""The live numbers of one stream for the UI and the capture coach, fed by :mod:`station.capture.acquisition`."""
 
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ class LiveStream:
 
     def live(self) -> dict[str, Any]:
         """Rate (Hz, from the stamps of the window), median latency (ms), gaps, max gap (ms), age of the last (s)."""
-        from station.tui_widgets import window_stats
+        from station.tui.widgets import window_stats
 
         with self._lock:
             host = np.fromiter(self._host, np.int64, len(self._host))

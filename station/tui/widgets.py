@@ -25,7 +25,7 @@ from textual.widgets import Static
 from calib import se3
 from calib.pipeline import rotation_axis_spread_deg
 from calib.streams import NS_PER_S, PoseStream
-from station.calibrate_recording import (
+from station.calibration.calibrate import (
     MIN_AXIS_SPREAD_DEG,
     MIN_ROTATION_RANGE_DEG,
     MIN_USABLE_FRACTION,
@@ -56,7 +56,7 @@ class MotionCoverage:
     axis_spread_deg : spread of the relative-motion rotation axes over 0.5 s
         (:func:`calib.pipeline.rotation_axis_spread_deg`), deg.
     rotation_range_deg : twice the largest angle between a hand orientation and the mean orientation, deg
-        (the quantity :mod:`station.calibrate_recording` checks against ``MIN_ROTATION_RANGE_DEG``).
+        (the quantity :mod:`station.calibration.calibrate` checks against ``MIN_ROTATION_RANGE_DEG``).
     """
 
     poses: int
@@ -127,7 +127,7 @@ def coach_lines(
     ``camera_corners`` (board corners found in the newest frame, None when there is no frame) adds a first line
     about the camera's view; it does not enter the verdict.
 
-    Thresholds are those :func:`station.calibrate_recording.calibrate_recording` refuses a result with
+    Thresholds are those :func:`station.calibration.calibrate.calibrate_recording` refuses a result with
     (``MIN_AXIS_SPREAD_DEG``, ``MIN_ROTATION_RANGE_DEG``, ``MIN_USABLE_FRAMES``, ``MIN_USABLE_FRACTION``);
     the duration is a recommendation (:data:`RECOMMENDED_DURATION_S`). The last line is the verdict.
     """
@@ -216,7 +216,7 @@ def window_stats(host_ns: NDArray[np.int64], stamp_ns: NDArray[np.int64]) -> tup
 def stream_row(
     topic: str, snap: Mapping[str, Any], live: Mapping[str, Any], nominal_rate_hz: float | None
 ) -> StreamRow:
-    """Merge one topic of :meth:`station.recorder.Recorder.snapshot` with the tap's ``live`` window numbers."""
+    """Merge one topic of :meth:`station.capture.recorder.Recorder.snapshot` with the tap's ``live`` window numbers."""
     driver = snap.get("driver", {})
     age = live.get("age_s")
     stale = age is not None and age > STALE_S  # a stream that stopped has no rate, whatever its window says
@@ -364,11 +364,11 @@ def calibrate_and_report(
 
     Raises the project's errors (:class:`StationError`, :class:`calib.errors.CalibrationError`) unchanged.
     """
-    from station.calibrate_recording import calibrate_recording
-    from station.exports import export_texts
-    from station.report import write_report
-    from station.report_text import format_calibration
-    from station.scoring import format_comparison_compact
+    from station.calibration.calibrate import calibrate_recording
+    from station.report.exports import export_texts
+    from station.report.html import write_report
+    from station.report.scoring import format_comparison_compact
+    from station.report.text import format_calibration
 
     result = calibrate_recording(path, processes=processes, progress=progress)
     cal = result.calibration

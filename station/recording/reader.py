@@ -1,27 +1,14 @@
-"""The recording format: MCAP with Foxglove's well-known protobuf schemas. This module alone spells topic names.
+"""Reading a recording.
 
-A recording holds, per device, one main channel (``{ns}/pose`` as ``foxglove.PoseInFrame`` or ``{ns}/image`` as
-``foxglove.CompressedImage``) and one raw channel ``{ns}/raw`` (JSON: device time, sequence number, host times
-and the driver's extra fields such as joint angles). A camera with known intrinsics adds ``{ns}/calibration``
-(``foxglove.CameraCalibration``). ``/station/stats`` carries the recorder's per-stream statistics (JSON, about
-once a second and once at the end). Every message has ``log_time`` = host receive time and ``publish_time`` =
-the message's ``timestamp`` field = best estimate on the host clock of when the sample was true, both int64 ns
-since the Unix epoch.
-
-Metadata records (values are strings; numbers and arrays are JSON): ``calibration_target``, ``station``,
-``ground_truth`` (simulated recordings only) and ``recording_stats`` (written when the recording is finalised).
-docs/recording_format.md is the full description.
-
-Reading: :func:`open_recording` scans the file once, record by record, checking CRCs. A file without its footer
-(the recorder was killed) is refused unless ``recover=True``, which keeps every complete record before the damage
-and says how much that was in :attr:`Recording.recovery`.
+:func:`open_recording` scans the file once, record by record, checking CRCs. A file without its footer (the
+recorder was killed) is refused unless ``recover=True``, which keeps every complete record before the damage and
+says how much that was in :attr:`Recording.recovery`.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -29,364 +16,30 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
-from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from google.protobuf.message import DecodeError
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.writer import CompressionType
-from mcap.writer import Writer as McapWriter
-from mcap_protobuf.schema import build_file_descriptor_set
 from numpy.typing import NDArray
 
 from calib import se3
 from calib.streams import NS_PER_S, PoseStream
-from station import __version__
-from station.errors import ConfigError, RecordingFormatError
+from station.errors import RecordingFormatError
+from station.recording.encode import PROTO_CLASSES
+from station.recording.topics import (
+    CALIBRATION_SCHEMA,
+    CAMERA_CALIBRATION,
+    CAMERA_IMAGE,
+    IMAGE_SCHEMA,
+    META_GROUND_TRUTH,
+    META_STATION,
+    META_STATS,
+    META_TARGET,
+    POSE_SCHEMA,
+    ROBOT_POSE,
+    STATS_TOPIC,
+)
 
 log = logging.getLogger(__name__)
-
-FORMAT_VERSION = 1
-LIBRARY = f"handeye-station/{__version__}"
-
-# -- topics -------------------------------------------------------------------------------------------------
-ROBOT_NS = "/robot"
-TRACKER_NS = "/tracker"
-CAMERA_NS = "/camera"
-EYE_POSE_NS = "/eye"
-ROBOT_POSE = ROBOT_NS + "/pose"
-TRACKER_POSE = TRACKER_NS + "/pose"
-CAMERA_IMAGE = CAMERA_NS + "/image"
-CAMERA_CALIBRATION = CAMERA_NS + "/calibration"
-STATS_TOPIC = "/station/stats"
-
-#: drivers whose pose stream is an optical tracker's (recorded under ``/tracker``)
-TRACKER_DRIVERS = frozenset({"ndi_serial"})
-#: drivers that deliver images
-IMAGE_DRIVERS = frozenset({"v4l2_camera", "sim_camera"})
-
-# -- metadata record names ------------------------------------------------------------------------------------
-META_TARGET = "calibration_target"
-META_STATION = "station"
-META_GROUND_TRUTH = "ground_truth"
-META_STATS = "recording_stats"
-
-POSE_SCHEMA = "foxglove.PoseInFrame"
-IMAGE_SCHEMA = "foxglove.CompressedImage"
-CALIBRATION_SCHEMA = "foxglove.CameraCalibration"
-RAW_SCHEMA = "station.RawSample"
-STATS_SCHEMA = "station.StreamStats"
-_PROTO_CLASSES: dict[str, Any] = {POSE_SCHEMA: PoseInFrame, IMAGE_SCHEMA: CompressedImage}
-_PROTO_CLASSES[CALIBRATION_SCHEMA] = CameraCalibration
-
-_RAW_JSON_SCHEMA = {
-    "title": RAW_SCHEMA,
-    "description": "One device sample as the driver delivered it; times are int64 ns (host: Unix epoch).",
-    "type": "object",
-    "properties": {
-        "timestamp": {
-            "type": "object",
-            "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
-            "description": "stamp_ns as sec/nsec, for plotting",
-        },
-        "host_ns": {"type": "integer", "description": "host receive time"},
-        "stamp_ns": {"type": "integer", "description": "when the sample was true, host clock"},
-        "device_ns": {"type": ["integer", "null"], "description": "device clock, null when it has none"},
-        "seq": {"type": "integer", "description": "device (or driver) sequence number"},
-        "extra": {"type": "object", "description": "driver-specific fields (joints, frame counters, ...)"},
-    },
-}
-_STATS_JSON_SCHEMA = {
-    "title": STATS_SCHEMA,
-    "description": "Recorder statistics per stream (see docs/recording_format.md).",
-    "type": "object",
-    "properties": {"final": {"type": "boolean"}, "streams": {"type": "object"}},
-}
-
-
-def default_namespace(driver: str, role: str) -> str:
-    """Topic namespace of a device: ``/robot`` or ``/tracker`` for the hand, ``/camera`` (or ``/eye``) for the eye."""
-    if role == "hand":
-        return TRACKER_NS if driver in TRACKER_DRIVERS else ROBOT_NS
-    return CAMERA_NS if driver in IMAGE_DRIVERS else EYE_POSE_NS
-
-
-@dataclass(frozen=True)
-class StreamTopics:
-    """The channels of one device: ``namespace`` (e.g. ``/robot``) and payload ``kind`` (``pose``/``image``)."""
-
-    namespace: str
-    kind: str
-
-    def __post_init__(self) -> None:
-        if not self.namespace.startswith("/") or self.namespace.endswith("/") or " " in self.namespace:
-            raise ConfigError(f"topic namespace must look like '/robot', got {self.namespace!r}")
-        if self.kind not in ("pose", "image"):
-            raise ConfigError(f"stream kind must be 'pose' or 'image', got {self.kind!r}")
-
-    @property
-    def main(self) -> str:
-        return f"{self.namespace}/{self.kind}"
-
-    @property
-    def raw(self) -> str:
-        return f"{self.namespace}/raw"
-
-    @property
-    def calibration(self) -> str:
-        return f"{self.namespace}/calibration"
-
-
-# -- encoding -------------------------------------------------------------------------------------------------
-def _set_stamp(msg: Any, t_ns: int) -> None:
-    msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(t_ns), NS_PER_S)
-
-
-def encode_pose(stamp_ns: int, frame_id: str, position_m: Sequence[float], quat_xyzw: Sequence[float]) -> PoseInFrame:
-    """``fixed_T_moving`` at host time ``stamp_ns`` as a ``foxglove.PoseInFrame`` in ``frame_id``."""
-    pos = [float(v) for v in position_m]
-    quat = [float(v) for v in quat_xyzw]
-    norm = math.sqrt(sum(q * q for q in quat))
-    if len(pos) != 3 or len(quat) != 4 or not all(map(math.isfinite, pos)) or not math.isfinite(norm) or norm < 1e-6:
-        raise RecordingFormatError(
-            f"pose needs a finite position (3,) and a non-zero quaternion (4,), got {pos}, {quat}"
-        )
-    msg = PoseInFrame(frame_id=frame_id)
-    _set_stamp(msg, stamp_ns)
-    p, o = msg.pose.position, msg.pose.orientation
-    p.x, p.y, p.z = pos
-    # the format stores unit quaternions (what Foxglove expects); drivers' rounding is normalised away
-    o.x, o.y, o.z, o.w = (q / norm for q in quat)
-    return msg
-
-
-def encode_image(stamp_ns: int, frame_id: str, fmt: str, data: bytes) -> CompressedImage:
-    """An encoded image (``fmt`` ``"jpeg"`` or ``"png"``) captured at host time ``stamp_ns``."""
-    if fmt not in ("jpeg", "png"):
-        raise RecordingFormatError(f"image format must be 'jpeg' or 'png', got {fmt!r}")
-    msg = CompressedImage(frame_id=frame_id, format=fmt, data=data)
-    _set_stamp(msg, stamp_ns)
-    return msg
-
-
-def encode_calibration(
-    stamp_ns: int, frame_id: str, K: NDArray[np.float64], D: Sequence[float], width: int, height: int
-) -> CameraCalibration:
-    """Pinhole intrinsics ``K`` (3, 3) in pixels and plumb_bob ``D`` (k1, k2, p1, p2, k3); R = I, P = [K | 0]."""
-    k = np.asarray(K, dtype=np.float64)
-    d = np.asarray(D, dtype=np.float64).ravel()
-    if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
-        raise RecordingFormatError(f"camera matrix K must be a finite (3, 3) with fx, fy > 0, got {k.tolist()}")
-    if d.size not in (4, 5, 8) or not np.all(np.isfinite(d)):
-        raise RecordingFormatError(f"plumb_bob distortion needs 5 finite coefficients, got {d.tolist()}")
-    d = np.concatenate([d, np.zeros(max(0, 5 - d.size))])
-    model = "plumb_bob" if d.size == 5 else "rational_polynomial"
-    msg = CameraCalibration(frame_id=frame_id, width=int(width), height=int(height), distortion_model=model)
-    _set_stamp(msg, stamp_ns)
-    msg.K.extend(k.ravel().tolist())
-    msg.D.extend(d.tolist())
-    msg.R.extend(np.eye(3).ravel().tolist())
-    msg.P.extend(np.hstack([k, np.zeros((3, 1))]).ravel().tolist())
-    return msg
-
-
-def encode_raw(host_ns: int, stamp_ns: int, device_ns: int | None, seq: int, extra: Mapping[str, Any]) -> bytes:
-    """The JSON body of a ``{ns}/raw`` message."""
-    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
-    body = {
-        "timestamp": {"sec": sec, "nsec": nsec},
-        "host_ns": int(host_ns),
-        "stamp_ns": int(stamp_ns),
-        "device_ns": None if device_ns is None else int(device_ns),
-        "seq": int(seq),
-        "extra": _jsonable(extra),
-    }
-    return json.dumps(body, separators=(",", ":")).encode()
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return str(value)
-
-
-def encode_metadata(values: Mapping[str, Any]) -> dict[str, str]:
-    """MCAP metadata values are strings: strings stay as they are, everything else becomes JSON."""
-    return {str(k): v if isinstance(v, str) else json.dumps(_jsonable(v)) for k, v in values.items()}
-
-
-# -- writing --------------------------------------------------------------------------------------------------
-class RecordingWriter:
-    """Writes a recording through mcap's :class:`~mcap.writer.Writer` with this module's channels.
-
-    Parameters
-    ----------
-    output : a path (created; an existing file is refused unless ``force``) or a binary file object.
-    chunk_size : bytes after which a chunk is closed; :meth:`flush` closes one earlier.
-    compression : ``"zstd"``, ``"lz4"`` or ``"none"``.
-    force : overwrite an existing file.
-    """
-
-    def __init__(
-        self,
-        output: str | os.PathLike[str] | IO[bytes],
-        *,
-        chunk_size: int = 256 * 1024,
-        compression: str = "zstd",
-        force: bool = False,
-    ) -> None:
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        if compression not in comp:
-            raise ConfigError(f"compression must be one of {sorted(comp)}, got {compression!r}")
-        if chunk_size < 1024:
-            raise ConfigError(f"chunk_size must be at least 1024 bytes, got {chunk_size}")
-        self.path: Path | None = None
-        self._owns_stream = False
-        if isinstance(output, (str, os.PathLike)):
-            self.path = Path(output)
-            try:
-                stream: IO[bytes] = open(self.path, "wb" if force else "xb")
-            except FileExistsError:
-                raise ConfigError(f"output file {self.path} exists (use --force to overwrite)") from None
-            except OSError as exc:
-                raise ConfigError(f"cannot create output file {self.path}: {exc.strerror}") from None
-            self._owns_stream = True
-        else:
-            stream = output
-        self._stream = stream
-        self._mcap = McapWriter(stream, chunk_size=chunk_size, compression=comp[compression])
-        self._mcap.start(profile="", library=f"{LIBRARY} mcap-python")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self._finished = False
-        self.messages = 0
-
-    # channels are registered on first use, so a recording has only the channels it uses
-    def _channel(self, topic: str, schema: str) -> int:
-        cid = self._channels.get(topic)
-        if cid is not None:
-            return cid
-        sid = self._schemas.get(schema)
-        if sid is None:
-            if schema in _PROTO_CLASSES:
-                fds = build_file_descriptor_set(_PROTO_CLASSES[schema])
-                sid = self._mcap.register_schema(schema, "protobuf", fds.SerializeToString())
-            else:
-                body = _RAW_JSON_SCHEMA if schema == RAW_SCHEMA else _STATS_JSON_SCHEMA
-                sid = self._mcap.register_schema(schema, "jsonschema", json.dumps(body).encode())
-            self._schemas[schema] = sid
-        encoding = "protobuf" if schema in _PROTO_CLASSES else "json"
-        cid = self._mcap.register_channel(topic=topic, message_encoding=encoding, schema_id=sid)
-        self._channels[topic] = cid
-        return cid
-
-    def _add(self, topic: str, schema: str, log_ns: int, publish_ns: int, seq: int, data: bytes) -> None:
-        cid = self._channel(topic, schema)
-        self._mcap.add_message(
-            channel_id=cid,
-            log_time=int(log_ns),
-            data=data,
-            publish_time=int(publish_ns),
-            sequence=int(seq) & 0xFFFFFFFF,
-        )
-        self.messages += 1
-
-    def write_pose(
-        self,
-        topic: str,
-        host_ns: int,
-        stamp_ns: int,
-        seq: int,
-        frame_id: str,
-        position_m: Sequence[float],
-        quat_xyzw: Sequence[float],
-    ) -> None:
-        """One ``foxglove.PoseInFrame`` (log_time = ``host_ns``, publish_time = timestamp = ``stamp_ns``)."""
-        msg = encode_pose(stamp_ns, frame_id, position_m, quat_xyzw)
-        self._add(topic, POSE_SCHEMA, host_ns, stamp_ns, seq, msg.SerializeToString())
-
-    def write_image(
-        self, topic: str, host_ns: int, stamp_ns: int, seq: int, frame_id: str, fmt: str, data: bytes
-    ) -> None:
-        """One ``foxglove.CompressedImage`` (log_time = ``host_ns``, publish_time = timestamp = ``stamp_ns``)."""
-        msg = encode_image(stamp_ns, frame_id, fmt, data)
-        self._add(topic, IMAGE_SCHEMA, host_ns, stamp_ns, seq, msg.SerializeToString())
-
-    def write_calibration(
-        self,
-        topic: str,
-        host_ns: int,
-        stamp_ns: int,
-        frame_id: str,
-        K: NDArray[np.float64],
-        D: Sequence[float],
-        width: int,
-        height: int,
-    ) -> None:
-        """One ``foxglove.CameraCalibration`` message."""
-        msg = encode_calibration(stamp_ns, frame_id, K, D, width, height)
-        self._add(topic, CALIBRATION_SCHEMA, host_ns, stamp_ns, 0, msg.SerializeToString())
-
-    def write_raw(
-        self,
-        topic: str,
-        host_ns: int,
-        stamp_ns: int,
-        device_ns: int | None,
-        seq: int,
-        extra: Mapping[str, Any],
-    ) -> None:
-        """One ``station.RawSample`` JSON message."""
-        self._add(topic, RAW_SCHEMA, host_ns, stamp_ns, seq, encode_raw(host_ns, stamp_ns, device_ns, seq, extra))
-
-    def write_stats(self, host_ns: int, streams: Mapping[str, Any], *, final: bool, seq: int = 0) -> None:
-        """One ``/station/stats`` JSON message: ``streams`` maps a main topic to its statistics dict."""
-        body = json.dumps({"final": final, "streams": _jsonable(streams)}, separators=(",", ":")).encode()
-        self._add(STATS_TOPIC, STATS_SCHEMA, host_ns, host_ns, seq, body)
-
-    def write_metadata(self, name: str, values: Mapping[str, Any]) -> None:
-        """A metadata record; non-string values are stored as JSON strings."""
-        self._mcap.add_metadata(name, encode_metadata(values))
-
-    def flush(self, *, fsync: bool = False) -> None:
-        """Close the open chunk, push it to the OS and optionally ``os.fsync`` it to the disk."""
-        self._mcap.flush()
-        if fsync:
-            try:
-                os.fsync(self._stream.fileno())
-            except (AttributeError, OSError, ValueError) as exc:  # not a real file (BytesIO...): nothing to sync
-                if isinstance(exc, OSError) and exc.errno == 28:
-                    raise
-                log.debug("fsync skipped: %s", exc)
-
-    def finish(self) -> None:
-        """Write the summary (indexes, statistics) and the footer; close the file if this writer opened it."""
-        if self._finished:
-            return
-        self._finished = True
-        try:
-            self._mcap.finish()
-            self._stream.flush()
-        finally:
-            self.close()
-
-    def close(self) -> None:
-        """Close the file without a footer (used after a failure); harmless when already closed."""
-        self._finished = True
-        if self._owns_stream and not self._stream.closed:
-            try:
-                self._stream.close()
-            except OSError as exc:  # e.g. ENOSPC while flushing the last buffered bytes
-                log.warning("closing %s: %s", self.path, exc)
 
 
 # -- reading --------------------------------------------------------------------------------------------------
@@ -700,7 +353,7 @@ class Recording:
                 raise RecordingFormatError(f"{ch.topic}: message at {rec.log_time} ns is not JSON ({exc})") from None
         schema = self._schemas.get(ch.schema_id)
         name = schema.name if schema else ""
-        cls = _PROTO_CLASSES.get(name)
+        cls = PROTO_CLASSES.get(name)
         if cls is None:
             dec = decoders.get(ch.id)
             if dec is None:

@@ -1,4 +1,4 @@
-"""The body of a device process (:mod:`station.acquisition`): open the device, read it into a bounded outbox, and
+"""The body of a device process (:mod:`.acquisition`): open the device, read it into a bounded outbox, and
 a sender thread that pickles what accumulated every :data:`SEND_INTERVAL_S` as one batch onto a pipe.
 
 Messages on the pipe (each one ``send_bytes`` of a pickle): ``("samples", [Sample, ...], stats or None)``,

@@ -2,7 +2,7 @@
 
 A 500 Hz poller that shares an interpreter with a writer, a UI or a board detection loses packets whenever it
 waits for the GIL. So every device of a station reads in a child process (``station-<name>``) that does
-nothing else (:mod:`station.device_process`): it opens the driver, blocks in ``driver.read`` and appends each
+nothing else (:mod:`station.capture.device_process`): it opens the driver, blocks in ``driver.read`` and appends each
 sample to a bounded outbox; a sender thread of the same process pickles what accumulated every 5 ms as one batch
 and writes it to a pipe. The outbox is the channel's bound: it holds :data:`CHANNEL_S` seconds of samples, and only when
 the consumer has been away that long is a sample dropped (and counted, ``dropped_channel``). ``benchmarks/
@@ -14,11 +14,11 @@ hands every sample to
 - the stream's :class:`LiveStream`: a short window of stamps for the live rate and latency, the newest image and
   (while asked) the hand poses thinned to 100 Hz, for the UI and the capture coach;
 - a pre-roll buffer of the last :data:`PREROLL_S` seconds;
-- each subscribed sink (a :class:`station.recorder.Recorder`): from the sink's ``start_ns`` on, taken from the
+- each subscribed sink (a :class:`station.capture.recorder.Recorder`): from the sink's ``start_ns`` on, taken from the
   pre-roll first, so a recording holds every sample received at or after the moment it was asked for, however
   long the recorder took to open its file.
 
-Children are forked (the drivers are built, unopened, by :func:`station.simstation.open_station`; their options
+Children are forked (the drivers are built, unopened, by :func:`station.devices.open_station`; their options
 may hold callables that do not pickle), die with the thread that started them (``PR_SET_PDEATHSIG``, and a
 parent check in the sender), ignore Ctrl-C (the parent decides) and send their log records to the parent.
 """
@@ -39,10 +39,10 @@ from typing import Any, Protocol
 
 from drivers.base import Driver, DriverStats, Sample, host_time_ns
 from drivers.errors import DriverError
-from station.device_process import device_main
+from station.capture.device_process import device_main
+from station.capture.live import LiveStream
+from station.capture.recorder import StreamSpec
 from station.errors import StationError
-from station.live import LiveStream
-from station.recorder import StreamSpec
 
 __all__ = ["Acquisition", "ChannelStats", "DeviceChannel", "DeviceEvent", "LiveStream", "RemoteDriver", "Sink"]
 
@@ -272,7 +272,7 @@ class Acquisition:
     """The devices of ``streams``, each read in its own process, streaming until :meth:`close`.
 
     ``streams`` has the (unopened) drivers; :attr:`streams` is the same list with :class:`RemoteDriver` drivers,
-    for a :class:`station.recorder.Recorder` fed through :meth:`subscribe`. ``on_event`` gets a
+    for a :class:`station.capture.recorder.Recorder` fed through :meth:`subscribe`. ``on_event`` gets a
     :class:`DeviceEvent` (from a receiver thread) when a device opens or fails.
     """
 

@@ -1,16 +1,16 @@
 """The terminal UI for guided capture: live streams, record, calibrate (``station tui``).
 
-A thin layer over the services the headless commands use: :func:`station.simstation.open_station` builds the
-devices, :class:`station.recorder.Recorder` records them through :class:`station.recording.RecordingWriter`,
-:func:`station.calibrate_recording.calibrate_recording` calibrates and :func:`station.report.write_report`
-writes the report.
+A thin layer over the services the headless commands use: :func:`station.devices.open_station` builds the
+devices, :class:`station.capture.recorder.Recorder` records them through
+:class:`~station.recording.writer.RecordingWriter`, :func:`station.calibration.calibrate.calibrate_recording`
+calibrates and :func:`station.report.html.write_report` writes the report.
 
-Processes (``docs/architecture.md``): every device reads in a process of its own (:mod:`station.acquisition`);
+Processes (``docs/architecture.md``): every device reads in a process of its own (:mod:`station.capture.acquisition`);
 this process holds the UI, the recorder's writer and the coach, and reads live numbers and thinned hand poses
 from the acquisition's channel, never from a driver. :class:`CaptureSession` keeps the streams running from the
 start to the end of the app; ``r`` starts writing them to an MCAP file at once (nothing is reopened) and ``r``
-again stops writing. ``c`` calibrates in a niced process of its own (:mod:`station.background`), so the streams
-and a recording go on meanwhile. The session posts small event dataclasses through a callback the app turns
+again stops writing. ``c`` calibrates in a niced process of its own (:mod:`~station.calibration.background`), so
+the streams and a recording go on meanwhile. The session posts small event dataclasses through a callback the app turns
 into Textual messages, and the app's timers read the counters and redraw at 5 Hz (stream panel) and 1 Hz
 (coach).
 """
@@ -38,7 +38,7 @@ from textual.widgets import Footer, Header, ProgressBar, Static
 from textual.worker import Worker, WorkerState, get_current_worker
 
 from drivers.base import ImagePayload
-from station.capture import (
+from station.capture.session import (
     CaptureSession,
     RecorderStarted,
     RecordingFinished,
@@ -47,9 +47,9 @@ from station.capture import (
     recording_path,
 )
 from station.config import StationConfig
+from station.devices import Station
 from station.errors import StationError
-from station.simstation import Station
-from station.tui_widgets import (
+from station.tui.widgets import (
     BoardCoverage,
     CalibrationOutcome,
     CoachPanel,
@@ -98,7 +98,7 @@ class CoachUpdate(Message):
 
 @dataclass(eq=False)
 class CalibrationProgress(Message):
-    """``progress(stage, done, total)`` of :func:`station.calibrate_recording.calibrate_recording`."""
+    """``progress(stage, done, total)`` of :func:`station.calibration.calibrate.calibrate_recording`."""
 
     stage: str
     done: int
@@ -152,7 +152,7 @@ class StationApp(App[int]):
     out_dir : where recordings (``<name>-<time>.mcap``) and reports (``report-<recording>/``) go.
     processes : board-detection worker processes (default: all cores).
     preview : stream the devices between recordings (into a discarding sink) so the panels are live.
-    station_factory : builds the station from ``config`` (default :func:`station.simstation.open_station`).
+    station_factory : builds the station from ``config`` (default :func:`station.devices.open_station`).
     """
 
     TITLE = "hand-eye station"
@@ -267,8 +267,8 @@ class StationApp(App[int]):
     # -- the station and the session ------------------------------------------------------------------------------
     @work(thread=True, group="open", exit_on_error=True)
     def _open_station(self) -> None:
+        from station.devices import open_station
         from station.errors import USER_ERRORS
-        from station.simstation import open_station
 
         try:
             station = (self.station_factory or open_station)(self.config)
@@ -399,7 +399,7 @@ class StationApp(App[int]):
     # -- calibration ----------------------------------------------------------------------------------------------
     @work(thread=True, group="calibrate", exit_on_error=True)
     def _calibrate(self, path: Path) -> None:
-        from station.background import CalibrationCancelled, calibrate_in_background
+        from station.calibration.background import CalibrationCancelled, calibrate_in_background
         from station.errors import USER_ERRORS
 
         worker = get_current_worker()

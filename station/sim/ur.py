@@ -19,7 +19,7 @@ from calib.simulation import World
 from calib.streams import NS_PER_S
 from drivers.sim.ur_controller import RTDE_PORT, FakeURController, Fault
 
-FACTORY = "station.sim_ur:ur_pose_function"
+FACTORY = "station.sim.ur:ur_pose_function"
 
 
 def ur_pose_function(

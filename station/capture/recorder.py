@@ -1,6 +1,6 @@
 """The recorder: one reader thread per device, one writer thread, bounded queues, statistics, crash safety.
 
-Fed by an acquisition (``source``, :class:`station.acquisition.Acquisition`: each device read in a process of its
+Fed by an acquisition (``source``, :class:`.acquisition.Acquisition`: each device read in a process of its
 own), the recorder opens no device and starts no reader thread: it subscribes to the acquisition's streams from
 ``start_ns`` on and its queues are filled by the acquisition's receiver threads. Without one, each device thread
 (``station-<device>``) blocks in ``driver.read`` and puts every sample into its own bounded queue without ever
@@ -32,7 +32,8 @@ import numpy as np
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverTimeoutError
 from station.errors import RecordingFormatError, StationError
-from station.recording import META_STATION, META_STATS, RecordingWriter, StreamTopics
+from station.recording.topics import META_STATION, META_STATS, StreamTopics
+from station.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
 
@@ -171,8 +172,8 @@ class Recorder:
     switch_interval_s : the interpreter's thread switch interval while recording (``sys.setswitchinterval``;
         None leaves it). Polling drivers such as ``ur_rtde`` lose packets when another thread keeps the GIL
         for Python's default 5 ms; restored when the run ends. Not changed when fed by a ``source``.
-    source : an open :class:`station.acquisition.Acquisition` to record from (``streams`` are then its
-        :attr:`~station.acquisition.Acquisition.streams`, or some of them); the recorder neither opens nor
+    source : an open :class:`.acquisition.Acquisition` to record from (``streams`` are then its
+        :attr:`~station.capture.acquisition.Acquisition.streams`, or some of them); the recorder neither opens nor
         closes the devices.
     start_ns : with a ``source``: record the samples received at or after this host time (default: when
         :meth:`run` is called; the acquisition's pre-roll holds what arrives while the file is being started).

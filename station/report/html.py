@@ -5,7 +5,7 @@ intrinsics, ground-truth errors), ``sync`` (screw signals before and after synch
 ``correlation`` (the correlation peak), ``recovery`` (recovered vs linear poses, Fig. 12), ``residuals``,
 ``prediction`` (eq. 18), ``coverage`` (rotation axes) and ``exports`` (copyable ROS/URDF/UR/matrix texts).
 The data behind each figure is prepared here from the result dataclasses; drawing is in
-:mod:`station.report_figures`.
+:mod:`station.report.figures`.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ from calib.setups import EYE_IN_HAND, frames
 from calib.streams import NS_PER_S
 from calib.sync import default_span_s
 from calib.validation import PredictionValidation, ReprojectionValidation
-from station import report_figures as figs
-from station.exports import export_texts, rpy_from_matrix
+from station.report import figures as figs
+from station.report.exports import export_texts, rpy_from_matrix
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -595,7 +595,7 @@ def write_report(
         ``t_s`` set it is also drawn over time.
     truth : ground truth of a simulated run: ``hand_T_eye``, ``time_offset_s`` (optionally ``clock_drift``);
         a :class:`calib.simulation.GroundTruth` works too.
-    exports : export name -> text (:func:`station.exports.export_texts`); default: computed from ``cal`` with
+    exports : export name -> text (:func:`station.report.exports.export_texts`); default: computed from ``cal`` with
         the frames ``tool0`` -> ``camera_optical_frame``.
 
     Returns

@@ -68,7 +68,7 @@ def calibrate_file(path: str, options: CalibrationOptions) -> FileOutcome:
     import cv2
 
     from calib.setups import frames
-    from station.calibrate_recording import calibrate_recording
+    from station.calibration.calibrate import calibrate_recording
     from station.errors import USER_ERRORS
 
     cv2.setNumThreads(1)  # one task per worker thread: OpenCV's own threads would only compete with the others
@@ -115,13 +115,13 @@ def run_batch(
     workers: int | None = None,
     on_done: Callable[[FileOutcome, int, int], None] | None = None,
 ) -> list[FileOutcome]:
-    """Calibrate every file on a Dask cluster (:func:`station.cluster.dask_client`); outcomes in ``paths``' order.
+    """Calibrate every file on a Dask cluster (:func:`.cluster.dask_client`); outcomes in ``paths``' order.
 
     ``on_done(outcome, done, total)`` is called in this process as each file finishes (the progress bar).
     """
     from dask.distributed import as_completed
 
-    from station.cluster import dask_client
+    from station.calibration.cluster import dask_client
 
     outcomes: dict[int, FileOutcome] = {}
     with dask_client(scheduler, workers or min(len(paths), _cores())) as client:

@@ -1,0 +1,143 @@
+"""Encoding samples and metadata as the recording's messages.
+
+Every message has ``log_time`` = host receive time and ``publish_time`` = the message's ``timestamp`` field = best
+estimate on the host clock of when the sample was true, both int64 ns since the Unix epoch. Metadata values are
+strings; numbers and arrays are JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from numpy.typing import NDArray
+
+from calib.streams import NS_PER_S
+from station.errors import RecordingFormatError
+from station.recording.topics import CALIBRATION_SCHEMA, IMAGE_SCHEMA, POSE_SCHEMA, RAW_SCHEMA, STATS_SCHEMA
+
+log = logging.getLogger(__name__)
+
+#: the protobuf class of each Foxglove schema the recording uses
+PROTO_CLASSES: dict[str, Any] = {
+    POSE_SCHEMA: PoseInFrame,
+    IMAGE_SCHEMA: CompressedImage,
+    CALIBRATION_SCHEMA: CameraCalibration,
+}
+
+RAW_JSON_SCHEMA = {
+    "title": RAW_SCHEMA,
+    "description": "One device sample as the driver delivered it; times are int64 ns (host: Unix epoch).",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+            "description": "stamp_ns as sec/nsec, for plotting",
+        },
+        "host_ns": {"type": "integer", "description": "host receive time"},
+        "stamp_ns": {"type": "integer", "description": "when the sample was true, host clock"},
+        "device_ns": {"type": ["integer", "null"], "description": "device clock, null when it has none"},
+        "seq": {"type": "integer", "description": "device (or driver) sequence number"},
+        "extra": {"type": "object", "description": "driver-specific fields (joints, frame counters, ...)"},
+    },
+}
+STATS_JSON_SCHEMA = {
+    "title": STATS_SCHEMA,
+    "description": "Recorder statistics per stream (see docs/recording_format.md).",
+    "type": "object",
+    "properties": {"final": {"type": "boolean"}, "streams": {"type": "object"}},
+}
+
+
+# -- encoding -------------------------------------------------------------------------------------------------
+def _set_stamp(msg: Any, t_ns: int) -> None:
+    msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(t_ns), NS_PER_S)
+
+
+def encode_pose(stamp_ns: int, frame_id: str, position_m: Sequence[float], quat_xyzw: Sequence[float]) -> PoseInFrame:
+    """``fixed_T_moving`` at host time ``stamp_ns`` as a ``foxglove.PoseInFrame`` in ``frame_id``."""
+    pos = [float(v) for v in position_m]
+    quat = [float(v) for v in quat_xyzw]
+    norm = math.sqrt(sum(q * q for q in quat))
+    if len(pos) != 3 or len(quat) != 4 or not all(map(math.isfinite, pos)) or not math.isfinite(norm) or norm < 1e-6:
+        raise RecordingFormatError(
+            f"pose needs a finite position (3,) and a non-zero quaternion (4,), got {pos}, {quat}"
+        )
+    msg = PoseInFrame(frame_id=frame_id)
+    _set_stamp(msg, stamp_ns)
+    p, o = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z = pos
+    # the format stores unit quaternions (what Foxglove expects); drivers' rounding is normalised away
+    o.x, o.y, o.z, o.w = (q / norm for q in quat)
+    return msg
+
+
+def encode_image(stamp_ns: int, frame_id: str, fmt: str, data: bytes) -> CompressedImage:
+    """An encoded image (``fmt`` ``"jpeg"`` or ``"png"``) captured at host time ``stamp_ns``."""
+    if fmt not in ("jpeg", "png"):
+        raise RecordingFormatError(f"image format must be 'jpeg' or 'png', got {fmt!r}")
+    msg = CompressedImage(frame_id=frame_id, format=fmt, data=data)
+    _set_stamp(msg, stamp_ns)
+    return msg
+
+
+def encode_calibration(
+    stamp_ns: int, frame_id: str, K: NDArray[np.float64], D: Sequence[float], width: int, height: int
+) -> CameraCalibration:
+    """Pinhole intrinsics ``K`` (3, 3) in pixels and plumb_bob ``D`` (k1, k2, p1, p2, k3); R = I, P = [K | 0]."""
+    k = np.asarray(K, dtype=np.float64)
+    d = np.asarray(D, dtype=np.float64).ravel()
+    if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
+        raise RecordingFormatError(f"camera matrix K must be a finite (3, 3) with fx, fy > 0, got {k.tolist()}")
+    if d.size not in (4, 5, 8) or not np.all(np.isfinite(d)):
+        raise RecordingFormatError(f"plumb_bob distortion needs 5 finite coefficients, got {d.tolist()}")
+    d = np.concatenate([d, np.zeros(max(0, 5 - d.size))])
+    model = "plumb_bob" if d.size == 5 else "rational_polynomial"
+    msg = CameraCalibration(frame_id=frame_id, width=int(width), height=int(height), distortion_model=model)
+    _set_stamp(msg, stamp_ns)
+    msg.K.extend(k.ravel().tolist())
+    msg.D.extend(d.tolist())
+    msg.R.extend(np.eye(3).ravel().tolist())
+    msg.P.extend(np.hstack([k, np.zeros((3, 1))]).ravel().tolist())
+    return msg
+
+
+def encode_raw(host_ns: int, stamp_ns: int, device_ns: int | None, seq: int, extra: Mapping[str, Any]) -> bytes:
+    """The JSON body of a ``{ns}/raw`` message."""
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    body = {
+        "timestamp": {"sec": sec, "nsec": nsec},
+        "host_ns": int(host_ns),
+        "stamp_ns": int(stamp_ns),
+        "device_ns": None if device_ns is None else int(device_ns),
+        "seq": int(seq),
+        "extra": jsonable(extra),
+    }
+    return json.dumps(body, separators=(",", ":")).encode()
+
+
+def jsonable(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return str(value)
+
+
+def encode_metadata(values: Mapping[str, Any]) -> dict[str, str]:
+    """MCAP metadata values are strings: strings stay as they are, everything else becomes JSON."""
+    return {str(k): v if isinstance(v, str) else json.dumps(jsonable(v)) for k, v in values.items()}

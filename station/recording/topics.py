@@ -1,0 +1,83 @@
+"""Topic names, schema names and metadata keys of a recording: the one place that spells them.
+
+A recording holds, per device, one main channel (``{ns}/pose`` as ``foxglove.PoseInFrame`` or ``{ns}/image`` as
+``foxglove.CompressedImage``) and one raw channel ``{ns}/raw`` (JSON: device time, sequence number, host times
+and the driver's extra fields such as joint angles). A camera with known intrinsics adds ``{ns}/calibration``
+(``foxglove.CameraCalibration``). ``/station/stats`` carries the recorder's per-stream statistics (JSON, about
+once a second and once at the end). Metadata records: ``calibration_target``, ``station``, ``ground_truth``
+(simulated recordings only) and ``recording_stats``. docs/recording_format.md is the full description.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from station import __version__
+from station.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+LIBRARY = f"handeye-station/{__version__}"
+
+# -- topics -------------------------------------------------------------------------------------------------
+ROBOT_NS = "/robot"
+TRACKER_NS = "/tracker"
+CAMERA_NS = "/camera"
+EYE_POSE_NS = "/eye"
+ROBOT_POSE = ROBOT_NS + "/pose"
+TRACKER_POSE = TRACKER_NS + "/pose"
+CAMERA_IMAGE = CAMERA_NS + "/image"
+CAMERA_CALIBRATION = CAMERA_NS + "/calibration"
+STATS_TOPIC = "/station/stats"
+
+#: drivers whose pose stream is an optical tracker's (recorded under ``/tracker``)
+TRACKER_DRIVERS = frozenset({"ndi_serial"})
+#: drivers that deliver images
+IMAGE_DRIVERS = frozenset({"v4l2_camera", "sim_camera"})
+
+# -- metadata record names ------------------------------------------------------------------------------------
+META_TARGET = "calibration_target"
+META_STATION = "station"
+META_GROUND_TRUTH = "ground_truth"
+META_STATS = "recording_stats"
+
+POSE_SCHEMA = "foxglove.PoseInFrame"
+IMAGE_SCHEMA = "foxglove.CompressedImage"
+CALIBRATION_SCHEMA = "foxglove.CameraCalibration"
+RAW_SCHEMA = "station.RawSample"
+STATS_SCHEMA = "station.StreamStats"
+
+
+def default_namespace(driver: str, role: str) -> str:
+    """Topic namespace of a device: ``/robot`` or ``/tracker`` for the hand, ``/camera`` (or ``/eye``) for the eye."""
+    if role == "hand":
+        return TRACKER_NS if driver in TRACKER_DRIVERS else ROBOT_NS
+    return CAMERA_NS if driver in IMAGE_DRIVERS else EYE_POSE_NS
+
+
+@dataclass(frozen=True)
+class StreamTopics:
+    """The channels of one device: ``namespace`` (e.g. ``/robot``) and payload ``kind`` (``pose``/``image``)."""
+
+    namespace: str
+    kind: str
+
+    def __post_init__(self) -> None:
+        if not self.namespace.startswith("/") or self.namespace.endswith("/") or " " in self.namespace:
+            raise ConfigError(f"topic namespace must look like '/robot', got {self.namespace!r}")
+        if self.kind not in ("pose", "image"):
+            raise ConfigError(f"stream kind must be 'pose' or 'image', got {self.kind!r}")
+
+    @property
+    def main(self) -> str:
+        return f"{self.namespace}/{self.kind}"
+
+    @property
+    def raw(self) -> str:
+        return f"{self.namespace}/raw"
+
+    @property
+    def calibration(self) -> str:
+        return f"{self.namespace}/calibration"
