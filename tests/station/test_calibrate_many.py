@@ -90,9 +90,9 @@ def test_an_existing_scheduler_runs_the_files(recordings, tmp_path) -> None:  # 
 
 BENCH = """
 import os, sys
-from station.commands.bench import _load_script
-pe = _load_script()
-setting = pe.paper_setting(0.5, duration_s=10.0)
+import station.bench.trials as pe
+from station.bench.experiments import paper_setting
+setting = paper_setting(0.5, duration_s=10.0)
 tasks = [pe.Task("noise", 0, run, setting, ("chess", "refined"), False) for run in range(2)]
 alone = [pe.run_task(t) for t in tasks]
 with pe.dask_executor(sys.argv[1]):
@@ -108,7 +108,7 @@ print(len(on_dask), "runs identical")
 
 @pytest.mark.slow
 def test_paper_experiment_runs_on_the_same_executor(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    # benchmarks/paper_experiments.py --scheduler: the seeded runs give the same numbers on the cluster
+    # station bench --scheduler: the seeded runs give the same numbers on the cluster
     with external_scheduler() as address:
         proc = subprocess.run([sys.executable, "-c", BENCH, address], cwd=tmp_path, capture_output=True, text=True,
                               timeout=TIMEOUT_S, check=False)  # fmt: skip
