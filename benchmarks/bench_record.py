@@ -224,10 +224,13 @@ def _config(args: argparse.Namespace) -> Any:
 
 
 def _calibration_recording(config: Any, out: Path, seconds: float) -> Path:
-    from station.commands.record import record_session
+    from station.capture.headless import record_session
+    from station.errors import StationError
 
     path = out / "for-calibration.mcap"
-    record_session(config, path, seconds, force=True, progress=lambda *a: None, quiet=True)
+    result = record_session(config, path, seconds, force=True)
+    if result.error is not None:
+        raise StationError(result.error)
     return path
 
 

@@ -36,8 +36,9 @@ from calib import se3  # noqa: E402
 from calib.errors import CalibrationError  # noqa: E402
 from calib.simulation import World  # noqa: E402
 from station.calibration.calibrate import calibrate_recording  # noqa: E402
-from station.commands.record import record_session  # noqa: E402
+from station.capture.headless import record_session  # noqa: E402
 from station.config import load_config  # noqa: E402
+from station.errors import StationError  # noqa: E402
 from station.recording.reader import open_recording  # noqa: E402
 
 
@@ -72,7 +73,9 @@ def _bench_config(path: Path, args: argparse.Namespace) -> str:
         config = load_config(path, overrides)
         with tempfile.TemporaryDirectory() as tmp:
             mcap = Path(tmp) / "run.mcap"
-            rec = record_session(config, mcap, args.duration, quiet=True, progress=lambda *_: None)
+            rec = record_session(config, mcap, args.duration)
+            if rec.error is not None:
+                raise StationError(rec.error)
             started = time.perf_counter()
             try:
                 result = calibrate_recording(mcap)

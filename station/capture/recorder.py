@@ -32,6 +32,7 @@ import numpy as np
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverTimeoutError
 from station.errors import RecordingFormatError, StationError
+from station.recording.inspect import timing_summary
 from station.recording.topics import META_STATION, META_STATS, StreamTopics
 from station.recording.writer import RecordingWriter
 
@@ -58,45 +59,6 @@ class StreamSpec:
     topics: StreamTopics
     nominal_rate_hz: float | None = None
     intrinsics: Intrinsics | None = None
-
-
-def timing_summary(
-    host_ns: np.ndarray, stamp_ns: np.ndarray, seq: np.ndarray, nominal_rate_hz: float | None = None
-) -> dict[str, Any]:
-    """Rate, gaps and latency of one stream from its host receive times, stamps and sequence numbers.
-
-    A gap is an interval between consecutive stamps longer than 1.5 nominal periods (the nominal rate, or the
-    median rate when none is given); ``seq_missing`` counts sequence numbers skipped. Latency is
-    ``host_ns - stamp_ns`` (ms). Returns plain numbers, ready for JSON.
-    """
-    n = len(stamp_ns)
-    out: dict[str, Any] = {"samples": int(n)}
-    if n < 2:
-        return out
-    stamps = np.asarray(stamp_ns, dtype=np.int64)
-    dt = np.diff(stamps) / 1e9
-    span = float(stamps[-1] - stamps[0]) / 1e9
-    median_dt = float(np.median(dt))
-    rate = (n - 1) / span if span > 0 else 0.0
-    period = 1.0 / nominal_rate_hz if nominal_rate_hz else median_dt
-    gaps = dt > 1.5 * period if period > 0 else np.zeros_like(dt, dtype=bool)
-    seq_steps = np.diff(np.asarray(seq, dtype=np.int64))
-    latency_ms = (np.asarray(host_ns, dtype=np.int64) - stamps) / 1e6
-    out.update(
-        duration_s=round(span, 6),
-        rate_hz=round(float(rate), 4),
-        median_rate_hz=round(1.0 / median_dt, 4) if median_dt > 0 else None,
-        nominal_rate_hz=nominal_rate_hz,
-        rate_pct_of_nominal=round(float(100.0 * rate / nominal_rate_hz), 2) if nominal_rate_hz else None,
-        gaps=int(np.count_nonzero(gaps)),
-        max_gap_s=round(float(dt.max()), 6),
-        stamp_non_increasing=int(np.count_nonzero(dt <= 0)),
-        seq_missing=int(np.sum(seq_steps[seq_steps > 1] - 1)),
-        seq_non_increasing=int(np.count_nonzero(seq_steps <= 0)),
-        latency_ms_median=round(float(np.median(latency_ms)), 4),
-        latency_ms_p99=round(float(np.percentile(latency_ms, 99)), 4),
-    )
-    return out
 
 
 class _Stream:

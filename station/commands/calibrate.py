@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -118,64 +117,20 @@ def present(
 
     ``hand_frame``: the exports' parent frame (default ``tool0``, ``base_link`` for an eye-to-hand result).
     """
-    from calib.setups import frames
-    from station.report.exports import export_texts, write_exports
-    from station.report.scoring import format_comparison
-    from station.report.text import format_calibration
+    from station.report.outputs import write_outputs
+    from station.report.text import format_recording_calibration
 
-    cal = result.calibration
-    names = frames(cal.setup)
-    hand_frame = hand_frame or names.x_parent_frame
-    det = result.detections
-    kind = f"{result.source_kind}: " if result.source_kind else ""
-    print(f"recording  {result.path}  ({kind}{result.hand_topic}, {result.eye_topic}, {cal.setup})")
-    for note in result.input_notes:
-        print(f"  {note}")
-    print(f"detection  {det.summary()}, {det.frames_per_s:.1f} frames/s on {det.processes} processes")
-    intr = result.intrinsics
-    rms = f", RMS {intr.rms_px:.3f} px" if intr.rms_px == intr.rms_px else ""
-    print(f"intrinsics {result.intrinsics_source}: fx {intr.fx:.1f} fy {intr.fy:.1f} px{rms}")
-    print(format_calibration(cal))
-    if result.prediction is not None:
-        for h in result.prediction.summary():
-            print(
-                f"eq. (18)   {h['horizon_s']:.1f} s ahead: rotation median {h['rotation_deg']['median']:.3f} deg, "
-                f"translation median {h['translation_mm']['median']:.2f} mm ({h['pairs']} predictions)"
-            )
-    if result.reprojection is not None:
-        r = result.reprojection.summary()
-        print(
-            f"reprojection through the chain: overall rms {r['overall_rms_px']:.2f} px, "
-            f"per-frame median {r['frame_rms_px']['median']:.2f} px over {r['frames']} frames"
-        )
-    if result.heldout_reprojection:
-        rms = ", ".join(f"{h['overall_rms_px']:.2f}" for h in result.heldout_reprojection)
-        print(f"held-out reprojection (each fold's result on the other folds' frames): rms {rms} px")
-    texts = export_texts(cal.hand_T_eye, hand_frame, eye_frame, cal.setup)
-    print("exports")
-    for name in ("ros2", "ur_tcp"):
-        if name in texts:
-            print(f"  {texts[name]}")
-    if result.truth is not None:
-        print("\nagainst the recording's ground truth:")
-        print(format_comparison(cal.hand_T_eye, cal.time_offset_s, result.truth.hand_T_eye, result.truth.time_offset_s,
-                                names.x_name))  # fmt: skip
-    unreliable = bool(result.problems)
+    print(format_recording_calibration(result, hand_frame, eye_frame))
     for problem in result.problems:
         print(f"UNRELIABLE: {problem}", file=sys.stderr)
-    if report is not None:
-        from station.report.html import write_report
-
-        path = write_report(report, cal, exports=texts, **result.report_inputs())
-        print(f"report     {path}")
-    if exports_dir is not None:
-        write_exports(exports_dir, cal.hand_T_eye, hand_frame, eye_frame, cal.setup)
-        print(f"exports    {exports_dir}")
-    if unreliable and not force:
+    written = write_outputs(result, out, report, exports_dir, force, hand_frame, eye_frame)
+    if written.report is not None:
+        print(f"report     {written.report}")
+    if written.exports is not None:
+        print(f"exports    {written.exports}")
+    if written.refused:
         print("refusing the result (it would be written with --force)", file=sys.stderr)
         return EXIT_UNRELIABLE
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result.to_dict(), indent=2) + "\n", encoding="utf-8")
-        print(f"result     {out}")
+    if written.result is not None:
+        print(f"result     {written.result}")
     return 0

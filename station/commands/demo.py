@@ -51,7 +51,7 @@ def _station(args: argparse.Namespace) -> int:
     from station.calibration.calibrate import calibrate_recording
     from station.commands.calibrate import present
     from station.commands.progress import ProgressLine
-    from station.commands.record import record_session
+    from station.commands.record import record_and_print
     from station.config import load_config
     from station.errors import ConfigError
 
@@ -66,7 +66,7 @@ def _station(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         path = args.keep or Path(tmp) / "demo.mcap"
         print(f"1/2 recording {args.duration:.0f} s from the simulated station ({args.config.name}) ...", flush=True)
-        record_session(config, path, args.duration, force=args.keep is not None, progress=_quiet)
+        record_and_print(config, path, args.duration, force=args.keep is not None, progress=_quiet)
         recorded = time.perf_counter()
         print(f"2/2 calibrating {path.name if args.keep is None else path} ...", flush=True)
         result = calibrate_recording(path, progress=ProgressLine())

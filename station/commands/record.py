@@ -6,11 +6,14 @@ import argparse
 import signal
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from station.capture.recorder import RecordingResult
 
 DEFAULT_CONFIG = Path("configs/sim.toml")
 
@@ -57,69 +60,29 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration must be positive, got {args.duration}")
     config = load_config(args.config, args.set)
     out: Path = args.out or Path(config.out_dir) / f"{config.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
-    record_session(config, out, args.duration, force=args.force)
+    record_and_print(config, out, args.duration, force=args.force, progress=_print_progress)
     return 0
 
 
-def record_session(
-    config: Any, out: Path, duration_s: float | None, *, force: bool = False, progress: Any = None, quiet: bool = False
-) -> Any:
-    """Record the configured station into ``out`` until ``duration_s`` (or Ctrl-C); returns the recorder's result.
+def record_and_print(
+    config: Any, out: Path, duration_s: float | None, *, force: bool, progress: Any
+) -> RecordingResult:
+    """:func:`~station.capture.headless.record_session` with its start line and end table on stdout; Ctrl-C stops.
 
-    Shared by ``station record`` and ``station demo``. Raises :class:`StationError` when a device failed (the
-    file keeps what was recorded).
+    Raises :class:`StationError` when a device failed, after the table (the file keeps what was recorded).
     """
-    from station.capture.acquisition import Acquisition
-    from station.capture.recorder import Recorder
-    from station.devices import open_station
-    from station.errors import ConfigError, StationError
-    from station.recording.writer import RecordingWriter
+    from station.capture.headless import record_session
+    from station.errors import StationError
 
-    if out.is_dir():
-        raise ConfigError(f"--out {out} is a directory; give a file name")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    rc = config.recorder
-    writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, compression=rc.compression, force=force)
-    try:
-        station = open_station(config)
-    except BaseException:
-        writer.close()
-        out.unlink(missing_ok=True)  # nothing was recorded: leave no empty file behind
-        raise
-    with station:
-        # each device reads in a process of its own (station.capture.acquisition); started from this thread, which
-        # outlives them, so they die with this process even after kill -9
-        try:
-            acquisition = Acquisition(station.streams, read_timeout_s=rc.read_timeout_s).start()
-        except BaseException:
-            writer.close()
-            out.unlink(missing_ok=True)
-            raise
-        with acquisition:
-            recorder = Recorder(
-                acquisition.streams,
-                writer,
-                station.metadata,
-                queue_size=rc.queue_size,
-                read_timeout_s=rc.read_timeout_s,
-                stall_timeout_s=rc.stall_timeout_s,
-                flush_interval_s=rc.flush_interval_s,
-                fsync_interval_s=rc.fsync_interval_s,
-                source=acquisition,
-            )
-            until = f"{duration_s:g} s" if duration_s else "Ctrl-C"
-            if not quiet:
-                topics = ", ".join(s.topics.main for s in station.streams)
-                print(f"recording {topics} to {out} until {until}", flush=True)
-            with _stop_on_signals(recorder.request_stop):
-                try:
-                    result = recorder.run(duration_s, progress=progress if progress is not None else _print_progress)
-                except StationError:
-                    if writer.messages == 0:
-                        out.unlink(missing_ok=True)
-                    raise
-    if not quiet:
-        print(format_result(result.streams, result.duration_s, out))
+    until = f"{duration_s:g} s" if duration_s else "Ctrl-C"
+
+    def started(topics: Sequence[str]) -> None:
+        print(f"recording {', '.join(topics)} to {out} until {until}", flush=True)
+
+    result = record_session(
+        config, out, duration_s, force=force, progress=progress, on_start=started, stop_on=_stop_on_signals
+    )
+    print(format_result(result.streams, result.duration_s, out))
     if result.error is not None:
         raise StationError(result.error)
     return result

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -9,6 +11,9 @@ from calib.crossval import CrossValidation
 from calib.pipeline import Calibration
 from calib.setups import frames
 from calib.streams import PoseStream
+
+if TYPE_CHECKING:
+    from station.calibration.calibrate import RecordingCalibration
 
 METHOD_TITLES = {
     "refined": "CHESS + joint refinement (default)",
@@ -117,3 +122,47 @@ def format_cross_validation(cv: CrossValidation | None) -> list[str]:
         f"             held-out residual rms {held_r:.4f} deg / {held_t:.3f} mm (in-fold {fit_r:.4f} deg / "
         f"{fit_t:.3f} mm)",
     ]
+
+
+def format_recording_calibration(
+    result: RecordingCalibration, hand_frame: str | None = None, eye_frame: str = "camera_optical_frame"
+) -> str:
+    """The terminal summary of a recording's calibration: inputs, detection, intrinsics, result, validation, exports
+    (``hand_frame`` default: the result's own parent frame) and, for a simulated recording, the ground truth."""
+    from station.report.exports import export_texts
+    from station.report.scoring import format_comparison
+
+    cal = result.calibration
+    names = frames(cal.setup)
+    det = result.detections
+    kind = f"{result.source_kind}: " if result.source_kind else ""
+    lines = [f"recording  {result.path}  ({kind}{result.hand_topic}, {result.eye_topic}, {cal.setup})"]
+    lines += [f"  {note}" for note in result.input_notes]
+    lines.append(f"detection  {det.summary()}, {det.frames_per_s:.1f} frames/s on {det.processes} processes")
+    intr = result.intrinsics
+    rms = f", RMS {intr.rms_px:.3f} px" if intr.rms_px == intr.rms_px else ""
+    lines.append(f"intrinsics {result.intrinsics_source}: fx {intr.fx:.1f} fy {intr.fy:.1f} px{rms}")
+    lines.append(format_calibration(cal))
+    if result.prediction is not None:
+        lines += [
+            f"eq. (18)   {h['horizon_s']:.1f} s ahead: rotation median {h['rotation_deg']['median']:.3f} deg, "
+            f"translation median {h['translation_mm']['median']:.2f} mm ({h['pairs']} predictions)"
+            for h in result.prediction.summary()
+        ]
+    if result.reprojection is not None:
+        r = result.reprojection.summary()
+        lines.append(
+            f"reprojection through the chain: overall rms {r['overall_rms_px']:.2f} px, "
+            f"per-frame median {r['frame_rms_px']['median']:.2f} px over {r['frames']} frames"
+        )
+    if result.heldout_reprojection:
+        held = ", ".join(f"{h['overall_rms_px']:.2f}" for h in result.heldout_reprojection)
+        lines.append(f"held-out reprojection (each fold's result on the other folds' frames): rms {held} px")
+    texts = export_texts(cal.hand_T_eye, hand_frame or names.x_parent_frame, eye_frame, cal.setup)
+    lines.append("exports")
+    lines += [f"  {texts[name]}" for name in ("ros2", "ur_tcp") if name in texts]
+    if result.truth is not None:
+        lines.append("\nagainst the recording's ground truth:")
+        lines.append(format_comparison(cal.hand_T_eye, cal.time_offset_s, result.truth.hand_T_eye,
+                                       result.truth.time_offset_s, names.x_name))  # fmt: skip
+    return "\n".join(lines)

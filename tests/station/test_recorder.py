@@ -15,8 +15,9 @@ import pytest
 
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverConnectionError, DriverIOError
-from station.capture.recorder import Intrinsics, Recorder, StreamSpec, timing_summary
+from station.capture.recorder import Intrinsics, Recorder, StreamSpec
 from station.errors import StationError
+from station.recording.inspect import timing_summary
 from station.recording.reader import open_recording
 from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE, StreamTopics
 from station.recording.writer import RecordingWriter

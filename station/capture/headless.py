@@ -1,0 +1,83 @@
+"""Headless recording: the configured station into one MCAP file, for a duration or until stopped.
+
+The service behind ``station record``, ``station demo`` and the recording benchmarks: open the station (drivers and
+simulated twins, :func:`station.devices.open_station`), read each device in a process of its own
+(:class:`~.acquisition.Acquisition`), and write what arrives through a :class:`~.recorder.Recorder`. It prints
+nothing; the callers report through its callbacks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager, nullcontext
+from pathlib import Path
+from typing import Any
+
+from station.capture.acquisition import Acquisition
+from station.capture.recorder import Recorder, RecordingResult
+from station.config import StationConfig
+from station.devices import open_station
+from station.errors import ConfigError, StationError
+from station.recording.writer import RecordingWriter
+
+
+def record_session(
+    config: StationConfig,
+    out: Path,
+    duration_s: float | None,
+    *,
+    force: bool = False,
+    progress: Callable[[float, dict[str, dict[str, Any]]], None] | None = None,
+    on_start: Callable[[Sequence[str]], None] | None = None,
+    stop_on: Callable[[Callable[[], None]], AbstractContextManager[Any]] | None = None,
+) -> RecordingResult:
+    """Record the configured station into ``out`` until ``duration_s`` (``None``: until stopped).
+
+    ``on_start(topics)`` is called once the devices stream, just before the recording starts; ``progress`` about
+    once a second; ``stop_on(request_stop)`` is entered around the recording (``station record`` stops on
+    SIGINT / SIGTERM with it). Returns the recorder's result, whose ``error`` says whether a device failed (the
+    file keeps what was recorded). Raises :class:`StationError` when nothing could be recorded (no file is left
+    behind then).
+    """
+    if out.is_dir():
+        raise ConfigError(f"--out {out} is a directory; give a file name")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    rc = config.recorder
+    writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, compression=rc.compression, force=force)
+    try:
+        station = open_station(config)
+    except BaseException:
+        writer.close()
+        out.unlink(missing_ok=True)  # nothing was recorded: leave no empty file behind
+        raise
+    with station:
+        # each device reads in a process of its own (station.capture.acquisition); started from this thread, which
+        # outlives them, so they die with this process even after kill -9
+        try:
+            acquisition = Acquisition(station.streams, read_timeout_s=rc.read_timeout_s).start()
+        except BaseException:
+            writer.close()
+            out.unlink(missing_ok=True)
+            raise
+        with acquisition:
+            recorder = Recorder(
+                acquisition.streams,
+                writer,
+                station.metadata,
+                queue_size=rc.queue_size,
+                read_timeout_s=rc.read_timeout_s,
+                stall_timeout_s=rc.stall_timeout_s,
+                flush_interval_s=rc.flush_interval_s,
+                fsync_interval_s=rc.fsync_interval_s,
+                source=acquisition,
+            )
+            if on_start is not None:
+                on_start([s.topics.main for s in station.streams])
+            with stop_on(recorder.request_stop) if stop_on is not None else nullcontext():
+                try:
+                    result = recorder.run(duration_s, progress=progress)
+                except StationError:
+                    if writer.messages == 0:
+                        out.unlink(missing_ok=True)
+                    raise
+    return result

@@ -1,0 +1,125 @@
+"""What ``station inspect`` reports of a recording, as plain data: topics, counts, rates, gaps, clock relations."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.recording.reader import open_recording
+from station.recording.topics import RAW_SCHEMA
+
+
+def timing_summary(
+    host_ns: np.ndarray, stamp_ns: np.ndarray, seq: np.ndarray, nominal_rate_hz: float | None = None
+) -> dict[str, Any]:
+    """Rate, gaps and latency of one stream from its host receive times, stamps and sequence numbers.
+
+    A gap is an interval between consecutive stamps longer than 1.5 nominal periods (the nominal rate, or the
+    median rate when none is given); ``seq_missing`` counts sequence numbers skipped. Latency is
+    ``host_ns - stamp_ns`` (ms). Returns plain numbers, ready for JSON.
+    """
+    n = len(stamp_ns)
+    out: dict[str, Any] = {"samples": int(n)}
+    if n < 2:
+        return out
+    stamps = np.asarray(stamp_ns, dtype=np.int64)
+    dt = np.diff(stamps) / 1e9
+    span = float(stamps[-1] - stamps[0]) / 1e9
+    median_dt = float(np.median(dt))
+    rate = (n - 1) / span if span > 0 else 0.0
+    period = 1.0 / nominal_rate_hz if nominal_rate_hz else median_dt
+    gaps = dt > 1.5 * period if period > 0 else np.zeros_like(dt, dtype=bool)
+    seq_steps = np.diff(np.asarray(seq, dtype=np.int64))
+    latency_ms = (np.asarray(host_ns, dtype=np.int64) - stamps) / 1e6
+    out.update(
+        duration_s=round(span, 6),
+        rate_hz=round(float(rate), 4),
+        median_rate_hz=round(1.0 / median_dt, 4) if median_dt > 0 else None,
+        nominal_rate_hz=nominal_rate_hz,
+        rate_pct_of_nominal=round(float(100.0 * rate / nominal_rate_hz), 2) if nominal_rate_hz else None,
+        gaps=int(np.count_nonzero(gaps)),
+        max_gap_s=round(float(dt.max()), 6),
+        stamp_non_increasing=int(np.count_nonzero(dt <= 0)),
+        seq_missing=int(np.sum(seq_steps[seq_steps > 1] - 1)),
+        seq_non_increasing=int(np.count_nonzero(seq_steps <= 0)),
+        latency_ms_median=round(float(np.median(latency_ms)), 4),
+        latency_ms_p99=round(float(np.percentile(latency_ms, 99)), 4),
+    )
+    return out
+
+
+def summarize(path: Path, recover: bool = False) -> dict[str, Any]:
+    """Everything ``inspect`` reports, as plain data."""
+    rec = open_recording(path, recover=recover)
+    topics = rec.topics
+    times: dict[str, tuple[list[int], list[int], list[int]]] = {t: ([], [], []) for t in topics}
+    raw: dict[str, list[tuple[int, int, int]]] = {t: [] for t, i in topics.items() if i.schema == RAW_SCHEMA}
+    for m in rec.iter_messages(decode=False):
+        log_, pub, seq = times[m.topic]
+        log_.append(m.log_ns)
+        pub.append(m.publish_ns)
+        seq.append(m.sequence)
+        if m.topic in raw:
+            body = json.loads(m.message)
+            if body.get("device_ns") is not None:
+                raw[m.topic].append((int(body["device_ns"]), int(body["host_ns"]), int(body["stamp_ns"])))
+    nominal = {d.get("topic"): d.get("nominal_rate_hz") for d in rec.metadata_json("station").get("devices", [])}
+    out_topics = []
+    for name, info in topics.items():
+        log_ns, pub_ns, seq_arr = (np.array(v, dtype=np.int64) for v in times[name])
+        entry: dict[str, Any] = {"topic": name, "schema": info.schema, "count": info.count}
+        if info.count >= 2:
+            entry.update(timing_summary(log_ns, pub_ns, seq_arr, nominal.get(name)))
+            entry["log_rate_hz"] = round(float((len(log_ns) - 1) / ((log_ns[-1] - log_ns[0]) / 1e9)), 4)
+        if name in raw and len(raw[name]) >= 2:
+            entry["clock"] = clock_relation(np.array(raw[name], dtype=np.int64))
+        out_topics.append(entry)
+    firsts = [i.first_log_ns for i in topics.values() if i.first_log_ns is not None]
+    lasts = [i.last_log_ns for i in topics.values() if i.last_log_ns is not None]
+    report: dict[str, Any] = {
+        "file": str(path),
+        "library": rec.library,
+        "complete": rec.complete,
+        "recovery": vars(rec.recovery),
+        "duration_s": round((max(lasts) - min(firsts)) / 1e9, 6) if firsts else 0.0,
+        "start_ns": min(firsts) if firsts else None,
+        "hand_topic": rec.hand_topic,
+        "eye_topic": rec.eye_topic,
+        "topics": out_topics,
+        "calibration_target": rec.calibration_target(),
+        "metadata": sorted(rec.metadata),
+    }
+    gt = rec.ground_truth()
+    if gt is not None:
+        report["ground_truth"] = {
+            "time_offset_s": gt.time_offset_s,
+            "hand_T_eye": gt.hand_T_eye.tolist(),
+            "base_T_target": gt.base_T_target.tolist(),
+        }
+    return report
+
+
+def clock_relation(rows: NDArray[np.int64]) -> dict[str, Any]:
+    """Device clock vs host clock from ``rows`` (N, 3) = (device_ns, host_ns, stamp_ns).
+
+    ``stamp - device`` is fitted with a line in device time: its value at the first sample is the offset the
+    driver applied, its slope the drift (ppm); ``host - stamp`` is the transport and processing delay.
+    """
+    device = rows[:, 0]
+    rel_s = (device - device[0]) / 1e9
+    applied = (rows[:, 2] - device).astype(np.float64)
+    slope, icpt = np.polyfit(rel_s, applied - applied[0], 1) if np.ptp(rel_s) > 0 else (0.0, 0.0)
+    resid = applied - applied[0] - (icpt + slope * rel_s)
+    delay_ms = (rows[:, 1] - rows[:, 2]) / 1e6
+    return {
+        "samples": len(rows),
+        "offset_s": round(float(applied[0] + icpt) / 1e9, 9),
+        "drift_ppm": round(float(slope) / 1e3, 4),
+        "mapping_residual_us_std": round(float(np.std(resid)) / 1e3, 3),
+        "host_minus_stamp_ms_min": round(float(delay_ms.min()), 4),
+        "host_minus_stamp_ms_median": round(float(np.median(delay_ms)), 4),
+    }

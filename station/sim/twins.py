@@ -1,0 +1,229 @@
+"""The simulated twins of a configuration's devices, each serving the one simulated world (:mod:`.world`)."""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from calib import se3
+from calib.simulation import World
+from drivers.errors import DriverError
+from station.config import DeviceConfig, StationConfig
+from station.errors import ConfigError, StationError
+
+log = logging.getLogger(__name__)
+
+#: drivers that have a simulated twin here
+SIM_HAND_DRIVERS = frozenset({"ur_rtde", "kuka_udp", "ndi_serial"})
+SIM_EYE_DRIVERS = frozenset({"sim_camera"})
+#: the simulated camera's options that come from [sim.eye] and [target], not from the device's options
+SIM_CAMERA_RESERVED = frozenset(
+    {"pose_at", "K", "D", "squares_x", "squares_y", "square_length_m", "marker_length_m", "dictionary"}
+    | {"drift_ppm", "device_offset_s", "latency_s"}
+)
+
+
+def _sim_host(device: DeviceConfig, default: str, key: str = "host") -> str:
+    """The device's ``key`` option, which must be a loopback IPv4 address in a simulated station."""
+    host = str(device.options.get(key, default))
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError:
+        raise ConfigError(
+            f"device '{device.name}': a simulated device needs a loopback IP {key}, got {host!r}"
+        ) from None
+    if not ip.is_loopback or ip.version != 4:
+        raise ConfigError(f"device '{device.name}': a simulated device needs a loopback {key} (127.x.x.x), got {host}")
+    return host
+
+
+def _kuka_peer_host(device: DeviceConfig) -> str:
+    """The simulated KUKA controller's address: the ``peer_host`` option (loopback), else the driver's ``host``."""
+    return _sim_host(device, _sim_host(device, "127.0.0.1"), "peer_host")
+
+
+def _hand_pose_function(world: World) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+    """``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))`` of ``base_T_flange`` for the in-process twins."""
+    epoch_s = world.epoch_ns / 1e9
+
+    def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
+        pos, quat = se3.pos_quat_from_matrix(world.base_T_flange(t_host_s - epoch_s)[0])
+        return pos, quat
+
+    return pose_at
+
+
+def hand_pose_function(world_params: dict[str, Any]) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+    """The ``world_factory`` of a hand twin in its own process: :func:`_hand_pose_function` of the world."""
+    return _hand_pose_function(World.from_params(world_params))
+
+
+def _start_kuka(config: StationConfig, device: DeviceConfig, world: World) -> Any:
+    from drivers.sim.twin_process import TwinProcess
+
+    assert config.sim is not None  # checked by the caller
+    host = _sim_host(device, "127.0.0.1")
+    port = int(device.options.get("port", 30200))
+    rate = device.nominal_rate_hz or 250.0
+    options = {
+        "target": (host, port),
+        "bind": (_kuka_peer_host(device), 0),
+        "world_factory": f"{__name__}:hand_pose_function",
+        "world_args": {"world_params": world.to_params()},
+        "period_s": 1.0 / rate,
+        "clock_offset_s": config.sim.hand.clock_offset_s,
+        "latency_s": config.sim.hand.latency_s,
+    }
+    # its own process, as the controller is its own machine: at 1 kHz a thread here would compete with the
+    # driver for this interpreter
+    twin = TwinProcess("drivers.sim.twin_process:kuka_streamer", options, name="simulated KUKA controller",
+                       rt_priority=config.sim.hand.rt_priority)  # fmt: skip
+    try:
+        twin.start()
+    except DriverError as exc:
+        raise StationError(f"device '{device.name}': {exc}") from None
+    log.info("simulated KUKA controller streaming the simulated world to %s:%d at %.0f Hz", host, port, rate)
+    return twin
+
+
+def _start_ndi(config: StationConfig, device: DeviceConfig, world: World) -> Any:
+    from drivers.sim.twin_process import TwinProcess
+
+    assert config.sim is not None  # checked by the caller
+    options = {
+        "world_factory": f"{__name__}:hand_pose_function",
+        "world_args": {"world_params": world.to_params()},
+        "rate_hz": float(device.options.get("rate_hz", 60.0)),
+        "latency_s": config.sim.hand.latency_s,
+    }
+    # its own process, as the tracker is its own device; the driver opens the pseudo-terminal it serves
+    twin = TwinProcess("drivers.sim.twin_process:ndi_tracker", options, name="simulated tracker",
+                       rt_priority=config.sim.hand.rt_priority)  # fmt: skip
+    try:
+        twin.start()
+    except DriverError as exc:
+        raise StationError(f"device '{device.name}': {exc}") from None
+    return twin
+
+
+def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World) -> Any:
+    from drivers.sim.ur_controller import RTDE_PORT, FakeURController
+    from station.sim.ur import FACTORY as UR_WORLD_FACTORY
+
+    assert config.sim is not None  # checked by the caller
+    host = _sim_host(device, "127.0.0.1")
+    if host == "127.0.0.1":
+        raise ConfigError(
+            f"device '{device.name}': the fake UR controller needs a loopback address other than 127.0.0.1 "
+            f"(its port 30004 may be taken), e.g. 127.0.0.42; got {host}"
+        )
+    frequency = float(device.options.get("frequency", 500.0))
+    try:
+        # The controller process dies with this one (FakeURController's die_with_parent): a recorder killed with
+        # kill -9 cannot stop its twins, and the controller would keep serving and holding its address.
+        controller = FakeURController(
+            host,
+            RTDE_PORT,
+            frequency,
+            world_factory=UR_WORLD_FACTORY,
+            world_args={"world_params": world.to_params()},
+            latency_s=config.sim.hand.latency_s,
+            timestamp_origin_s=config.sim.hand.clock_offset_s,
+            die_with_parent=True,
+            # the client's real-time priority, if asked for, also goes to the twin of the hard real-time controller
+            rt_priority=int(device.options.get("rt_priority", 0)),
+        ).start()
+    except DriverError as exc:
+        raise StationError(f"device '{device.name}': fake UR controller on {host} did not start: {exc}") from None
+    log.info("fake UR controller serving the simulated world on %s at %.0f Hz", host, frequency)
+    return controller
+
+
+def _sim_camera_options(config: StationConfig, device: DeviceConfig, world: World) -> dict[str, Any]:
+    assert config.sim is not None  # checked by the caller
+    reserved = sorted(SIM_CAMERA_RESERVED & set(device.options))
+    if reserved:
+        raise ConfigError(
+            f"{config.source}: device '{device.name}': set '{reserved[0]}' in [sim.eye] or [target], not in options"
+        )
+    eye = config.sim.eye
+    target = config.target
+    if target.type != "charuco":
+        raise ConfigError(
+            f"{config.source}: the simulated camera renders ChArUco boards only, [target] is {target.type}"
+        )
+    epoch_s = world.epoch_ns / 1e9
+    stamp_error_s = eye.stamp_error_s
+
+    def pose_at(t_host_s: float) -> np.ndarray:
+        # The frame stamped t_host_s was truly exposed stamp_error_s earlier (the error the calibration finds).
+        return world.camera_T_target(t_host_s - epoch_s - stamp_error_s)[0]
+
+    options: dict[str, Any] = {
+        "pose_at": pose_at,
+        "latency_s": eye.latency_s,
+        "drift_ppm": eye.drift_ppm,
+        "device_offset_s": eye.clock_offset_s,
+        "squares_x": target.squares_x,
+        "squares_y": target.squares_y,
+        "square_length_m": target.square_length_m,
+        "marker_length_m": target.marker_length_m,
+        "dictionary": target.dictionary,
+        "seed": int(device.options.get("seed", config.sim.seed)),
+        # Render in a worker process: rendering in a thread here competes for the GIL and a core with the
+        # polling drivers (ur_rtde loses a packet whenever its poller is 2 ms late).
+        "render_process": bool(device.options.get("render_process", True)),
+    }
+    if eye.K is not None:
+        options["K"] = np.array(eye.K, dtype=np.float64)
+    if eye.D is not None:
+        options["D"] = np.array(eye.D, dtype=np.float64)
+    return options
+
+
+def sim_driver_options(config: StationConfig, device: DeviceConfig, world: World) -> dict[str, Any]:
+    """The driver options that point ``device`` at its twin (its loopback addresses, the rendered world).
+
+    Raises :class:`ConfigError` for a device without a simulated twin.
+    """
+    if device.driver in SIM_HAND_DRIVERS and device.role == "hand":
+        if device.driver == "kuka_udp":  # the simulated controller sends from its own loopback address
+            return {"host": _sim_host(device, "127.0.0.1"), "peer_host": _kuka_peer_host(device), "peer_port": None}
+        if device.driver == "ndi_serial":
+            return {"port": "(the simulated tracker's pseudo-terminal)"}
+        return {}
+    if device.driver in SIM_EYE_DRIVERS and device.role == "eye":
+        return _sim_camera_options(config, device, world)
+    raise ConfigError(
+        f"{config.source}: device '{device.name}' ({device.driver}, {device.role}) has no simulated twin; "
+        f"a [sim] station supports hand {sorted(SIM_HAND_DRIVERS)} and eye {sorted(SIM_EYE_DRIVERS)}"
+    )
+
+
+@dataclass(frozen=True)
+class StartedTwin:
+    """A running twin (``stop()`` ends it) and the driver options known only once it runs."""
+
+    twin: Any
+    driver_options: dict[str, Any]
+
+
+def start_twin(config: StationConfig, device: DeviceConfig, world: World) -> StartedTwin | None:
+    """Start the twin a hand device talks to (in its own process); ``None`` for a device whose driver renders the
+    world itself (the simulated camera).
+
+    Raises :class:`StationError` when the twin does not start.
+    """
+    if device.role != "hand":
+        return None
+    if device.driver == "ur_rtde":
+        return StartedTwin(_start_fake_ur(config, device, world), {})
+    if device.driver == "kuka_udp":
+        return StartedTwin(_start_kuka(config, device, world), {})
+    twin = _start_ndi(config, device, world)
+    return StartedTwin(twin, {"port": str(twin.reach)})
