@@ -235,11 +235,11 @@ def _calibration_recording(config: Any, out: Path, seconds: float) -> Path:
 
 
 def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
-    from station.calibration.background import calibrate_in_background
     from station.capture.acquisition import Acquisition
     from station.capture.recorder import Recorder
     from station.devices import open_station
     from station.recording.writer import RecordingWriter
+    from station.tui.background import calibrate_in_background
 
     config = _config(args)
     calib_thread = None

@@ -18,6 +18,8 @@ import json
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cache
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -59,74 +61,11 @@ RECOVERY_SEGMENT_S = 2.0
 
 # --- HTML building blocks ------------------------------------------------------------------------------------------
 
-CSS = """
-:root { --ink:#1d2430; --muted:#5b6673; --line:#e3e6ea; --card:#ffffff; --bg:#f4f6f8; --ok:#1d8a5a;
-        --warn:#c77700; --accent:#1f5fa8; }
-* { box-sizing: border-box; }
-body { margin:0; background:var(--bg); color:var(--ink); line-height:1.5;
-       font:15px/1.5 system-ui, -apple-system, "Segoe UI", Roboto, "Helvetica Neue", Arial, sans-serif; }
-.wrap { max-width:1180px; margin:0 auto; padding:0 24px; }
-header { color:#fff; padding:22px 0 0; }
-header.ok { background:linear-gradient(120deg,#15603f,#1d8a5a); }
-header.warn { background:linear-gradient(120deg,#8a4f00,#c77700); }
-header .wrap { display:flex; gap:22px; align-items:center; }
-header h1 { margin:0; font-size:24px; font-weight:650; letter-spacing:.2px; }
-header .sub { margin:4px 0 0; font-size:16px; opacity:.95; font-variant-numeric:tabular-nums; }
-header .meta { margin:2px 0 0; font-size:13px; opacity:.8; }
-.verdict { font-size:22px; font-weight:750; padding:12px 20px; border-radius:12px; white-space:nowrap;
-           background:rgba(255,255,255,.16); border:2px solid rgba(255,255,255,.55); }
-nav { display:flex; flex-wrap:wrap; gap:4px; padding:14px 24px 10px !important; }
-nav a { color:#fff; text-decoration:none; font-size:13px; padding:3px 10px; border-radius:14px;
-        background:rgba(255,255,255,.14); }
-nav a:hover { background:rgba(255,255,255,.3); }
-main.wrap { padding:24px 24px 60px; }
-section { background:var(--card); border:1px solid var(--line); border-radius:12px; padding:18px 22px;
-          margin:0 0 20px; box-shadow:0 1px 2px rgba(20,30,40,.04); }
-section > h2 { margin:0 0 12px; font-size:19px; font-weight:650; }
-h3 { font-size:15px; margin:18px 0 6px; color:var(--accent); }
-.warnings { background:#fff7e8; border:1px solid #f0c776; border-left:6px solid var(--warn);
-            border-radius:10px; padding:10px 20px; margin:0 0 20px; }
-.warnings h2 { margin:4px 0; font-size:17px; color:#8a4f00; }
-.warnings li { margin:3px 0; }
-table { border-collapse:collapse; width:100%; font-size:14px; margin:4px 0 8px;
-        font-variant-numeric:tabular-nums; }
-th, td { text-align:left; padding:5px 10px; border-bottom:1px solid var(--line); vertical-align:top; }
-th { color:var(--muted); font-weight:600; background:#fafbfc; }
-table.kv td:first-child { color:var(--muted); width:230px; white-space:nowrap; }
-figure { margin:0; }
-figure img { width:100%; height:auto; border:1px solid var(--line); border-radius:8px; }
-figcaption { color:var(--muted); font-size:13.5px; margin-top:6px; }
-.note { color:var(--muted); font-style:italic; margin:0; }
-pre { background:#0f1720; color:#e6edf3; padding:12px 14px; border-radius:8px; overflow-x:auto;
-      font:12.5px/1.45 ui-monospace, "SFMono-Regular", Menlo, Consolas, "DejaVu Sans Mono", monospace;
-      margin:0; white-space:pre-wrap; overflow-wrap:anywhere; }
-.tiles { display:grid; grid-template-columns:repeat(auto-fit, minmax(135px, 1fr)); gap:12px; margin:0 0 8px; }
-.tile { border:1px solid var(--line); border-radius:10px; padding:10px 14px; background:#fafbfc; }
-.tile .label { color:var(--muted); font-size:12.5px; text-transform:uppercase; letter-spacing:.4px; }
-.tile .value { font-size:19px; font-weight:650; font-variant-numeric:tabular-nums; margin-top:2px; }
-.tile .extra { color:var(--muted); font-size:12.5px; font-variant-numeric:tabular-nums; }
-details pre { max-height:420px; }
-details summary { cursor:pointer; color:var(--accent); margin-top:12px; }
-.export { margin:0 0 14px; }
-.export-head { display:flex; justify-content:space-between; align-items:center; margin:0 0 4px;
-               font-weight:600; font-size:14px; }
-button.copy { font:inherit; font-size:12px; padding:2px 12px; border-radius:6px; cursor:pointer;
-              border:1px solid var(--line); background:#fff; color:var(--accent); }
-button.copy:hover { background:#eef3fa; }
-@media print { header, section { box-shadow:none; } nav, button.copy { display:none; } }
-"""
 
-SCRIPT = """
-document.querySelectorAll('button.copy').forEach(function (b) {
-  b.addEventListener('click', function () {
-    var text = b.parentElement.nextElementSibling.textContent;
-    var done = function () { b.textContent = 'copied'; setTimeout(function () { b.textContent = 'copy'; }, 1200); };
-    if (navigator.clipboard) { navigator.clipboard.writeText(text).then(done); }
-    else { var r = document.createRange(); r.selectNodeContents(b.parentElement.nextElementSibling);
-           var s = window.getSelection(); s.removeAllRanges(); s.addRange(r); document.execCommand('copy'); done(); }
-  });
-});
-"""
+@cache
+def _asset(name: str) -> str:
+    """A file shipped beside this module (the stylesheet, the script), inlined so the report is one file."""
+    return resources.files(__package__).joinpath(name).read_text(encoding="utf-8")
 
 
 def section(key: str, title: str, body: str) -> str:
@@ -695,7 +634,7 @@ def _page(
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
-        f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body>",
+        f"<title>{html.escape(title)}</title><style>{_asset('report.css')}</style></head><body>",
         f'<header class="{"ok" if ok else "warn"}"><div class="wrap">',
         f'<div class="verdict">{html.escape(verdict)}</div>',
         f"<div><h1>{html.escape(title)}</h1>",
@@ -741,5 +680,5 @@ def _page(
             f'<button type="button" class="copy">copy</button></div><pre>{html.escape(text)}</pre></div>'
         )
     parts.append(section("exports", "Exports — paste into your stack", "".join(blocks)))
-    parts += ["</main>", f"<script>{SCRIPT}</script>", "</body></html>"]
+    parts += ["</main>", f"<script>{_asset('report.js')}</script>", "</body></html>"]
     return "\n".join(parts)

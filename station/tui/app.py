@@ -9,7 +9,7 @@ Processes (``docs/architecture.md``): every device reads in a process of its own
 this process holds the UI, the recorder's writer and the coach, and reads live numbers and thinned hand poses
 from the acquisition's channel, never from a driver. :class:`CaptureSession` keeps the streams running from the
 start to the end of the app; ``r`` starts writing them to an MCAP file at once (nothing is reopened) and ``r``
-again stops writing. ``c`` calibrates in a niced process of its own (:mod:`~station.calibration.background`), so
+again stops writing. ``c`` calibrates in a niced process of its own (:mod:`~station.tui.background`), so
 the streams and a recording go on meanwhile. The session posts small event dataclasses through a callback the app turns
 into Textual messages, and the app's timers read the counters and redraw at 5 Hz (stream panel) and 1 Hz
 (coach).
@@ -49,17 +49,9 @@ from station.capture.session import (
 from station.config import StationConfig
 from station.devices import Station
 from station.errors import StationError
-from station.tui.widgets import (
-    BoardCoverage,
-    CalibrationOutcome,
-    CoachPanel,
-    MotionCoverage,
-    ResultPanel,
-    StreamPanel,
-    coach_lines,
-    motion_coverage,
-    stream_row,
-)
+from station.tui.coach import BoardCoverage, MotionCoverage, coach_lines, motion_coverage
+from station.tui.outcome import CalibrationOutcome
+from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row
 
 log = logging.getLogger(__name__)
 
@@ -156,17 +148,7 @@ class StationApp(App[int]):
     """
 
     TITLE = "hand-eye station"
-    CSS = """
-    #status { height: 1; padding: 0 1; background: $boost; }
-    #body { height: 1fr; overflow-x: hidden; }
-    #streams { height: auto; border: round $primary; padding: 0 1; }
-    #coach { height: auto; border: round $secondary; padding: 0 1; }
-    #calib_row { height: 1; padding: 0 1; }
-    #calib_label { width: auto; padding-right: 1; }
-    #result_box { height: auto; border: round $accent; padding: 0 1; }
-    #errors { height: auto; border: heavy $error; padding: 0 1; color: $text; display: none; }
-    #errors.shown { display: block; }
-    """
+    CSS_PATH = "app.tcss"
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("r", "toggle_record", "record / stop"),
         Binding("c", "calibrate", "calibrate last recording"),
@@ -399,8 +381,8 @@ class StationApp(App[int]):
     # -- calibration ----------------------------------------------------------------------------------------------
     @work(thread=True, group="calibrate", exit_on_error=True)
     def _calibrate(self, path: Path) -> None:
-        from station.calibration.background import CalibrationCancelled, calibrate_in_background
         from station.errors import USER_ERRORS
+        from station.tui.background import CalibrationCancelled, calibrate_in_background
 
         worker = get_current_worker()
 

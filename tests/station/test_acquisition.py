@@ -19,12 +19,12 @@ import pytest
 import station.capture.acquisition as acquisition
 from calib.simulation import World
 from drivers.base import Sample
-from station.calibration.background import calibrate_in_background
 from station.capture.acquisition import Acquisition
 from station.capture.session import CaptureSession, RecordingFinished
 from station.config import load_config
 from station.devices import Station
 from station.recording.reader import open_recording
+from station.tui.background import calibrate_in_background
 from tests.processes import PROJECT_ROOT, descendants, process_gone
 from tests.station.synthetic_recording import write_synthetic_recording
 from tests.station.test_recorder import TickDriver, camera, robot

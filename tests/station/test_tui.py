@@ -26,20 +26,8 @@ from station.config import StationConfig, load_config
 from station.devices import Station
 from station.recording.reader import open_recording
 from station.tui.app import StationApp
-from station.tui.widgets import (
-    BAD,
-    OK,
-    TODO,
-    BoardCoverage,
-    CoachPanel,
-    MotionCoverage,
-    ResultPanel,
-    StreamPanel,
-    coach_lines,
-    motion_coverage,
-    stream_row,
-    window_stats,
-)
+from station.tui.coach import BAD, OK, TODO, BoardCoverage, MotionCoverage, coach_lines, motion_coverage
+from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row, window_stats
 from tests.station.test_recorder import TickDriver, camera, robot
 from tests.waiting import wait_until
 

@@ -18,7 +18,9 @@ from rich.console import Console
 from station.config import StationConfig, load_config
 from station.errors import StationError
 from station.tui.app import CalibrationFinished, StationApp
-from station.tui.widgets import BoardCoverage, CalibrationOutcome, MotionCoverage, StreamPanel, StreamRow
+from station.tui.coach import BoardCoverage, MotionCoverage
+from station.tui.outcome import CalibrationOutcome
+from station.tui.widgets import StreamPanel, StreamRow
 
 ROOT = Path(__file__).resolve().parents[2]
 SNAPSHOTS = Path(__file__).parent / "snapshots"

@@ -2,7 +2,7 @@
 live streams nor a recording that runs meanwhile.
 
 :func:`calibrate_in_background` starts a ``spawn`` process (a clean interpreter: the caller may be a threaded UI)
-that runs :func:`station.tui.widgets.calibrate_and_report` at niceness +:data:`CALIBRATION_NICE` (its board
+that runs :func:`station.tui.outcome.calibrate_and_report` at niceness +:data:`CALIBRATION_NICE` (its board
 detection pool inherits it) and reports progress and the outcome through a pipe. The caller's thread blocks
 until the outcome; cancelling asks the process to stop at its next progress step (its pool is shut down
 cleanly) and kills it when it does not. The process dies with the thread that started it (``PR_SET_PDEATHSIG``).
@@ -57,7 +57,7 @@ def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessi
     from drivers.sim.ur_controller import die_with_parent
     from station.capture.device_process import set_process_name
     from station.errors import USER_ERRORS
-    from station.tui.widgets import calibrate_and_report
+    from station.tui.outcome import calibrate_and_report
 
     die_with_parent(parent_pid)
     set_process_name("station-calib")
@@ -101,7 +101,7 @@ def calibrate_in_background(
     cancelled: Callable[[], bool] = lambda: False,
     nice: int = CALIBRATION_NICE,
 ) -> Any:
-    """Calibrate ``path`` in a niced child process; returns its :class:`~station.tui.widgets.CalibrationOutcome`.
+    """Calibrate ``path`` in a niced child process; returns its :class:`~station.tui.outcome.CalibrationOutcome`.
 
     Raises :class:`StationError` with the child's one-line message for a refused calibration or an unreadable
     file, :class:`CalibrationCancelled` when ``cancelled()`` turned true, and :class:`RuntimeError` for a bug.
