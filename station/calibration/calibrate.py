@@ -37,6 +37,7 @@ from calib.validation import (
 )
 from station.recording.reader import GroundTruthRecord
 from station.sources import RecordingInputs, open_inputs
+from station.sources.intrinsics import resolve_intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -117,25 +118,6 @@ class RecordingCalibration:
             "reprojection": self.reprojection,
             "truth": truth,
         }
-
-
-def resolve_intrinsics(
-    inputs: RecordingInputs, intrinsics_path: Path | None, spec: BoardSpec, processes: int | None,
-    progress: Callable[[int, int], None] | None,
-) -> tuple[Intrinsics, str, DetectionSet | None]:  # fmt: skip
-    """Intrinsics from the recording's calibration topic (``/camera/calibration``, a ``CameraInfo``), else
-    ``intrinsics_path``, else calibrated from the recording's own board views (then the corner-only detections
-    are returned too)."""
-    cam = inputs.camera
-    if cam is not None:
-        return Intrinsics.from_matrix(cam.K, cam.D, (cam.width, cam.height)), str(inputs.camera_topic), None
-    if intrinsics_path is not None:
-        return load_intrinsics(intrinsics_path), str(intrinsics_path), None
-    corners = detect_stream(inputs.frames(), spec, processes=processes, progress=progress)
-    if corners.image_size is None:
-        raise CalibrationError(f"no usable board views to calibrate the camera from: {corners.summary()}")
-    intr = calibrate_intrinsics(corners.views(), corners.image_size)
-    return intr, f"calibrated from {len(intr.views_used)} of the recording's board views", corners
 
 
 def calibrate_recording(

@@ -80,8 +80,6 @@ class LiveStream:
 
     def live(self) -> dict[str, Any]:
         """Rate (Hz, from the stamps of the window), median latency (ms), gaps, max gap (ms), age of the last (s)."""
-        from station.tui.widgets import window_stats
-
         with self._lock:
             host = np.fromiter(self._host, np.int64, len(self._host))
             stamp = np.fromiter(self._stamp, np.int64, len(self._stamp))
@@ -109,3 +107,12 @@ class LiveStream:
         """(sequence number, payload) of the newest image, or None before the first."""
         with self._lock:
             return self._latest_image
+
+
+def window_stats(host_ns: NDArray[np.int64], stamp_ns: NDArray[np.int64]) -> tuple[float | None, float | None]:
+    """(rate Hz over the window from the stamps, median latency ``host - stamp`` ms) of recent samples."""
+    if len(stamp_ns) < 2:
+        return None, (float(np.median(host_ns - stamp_ns)) / 1e6 if len(stamp_ns) else None)
+    span = float(stamp_ns.max() - stamp_ns.min()) / NS_PER_S
+    rate = (len(stamp_ns) - 1) / span if span > 0 else None
+    return rate, float(np.median(host_ns - stamp_ns)) / 1e6

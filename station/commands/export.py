@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     from station.commands.calibrate import input_options
     from station.commands.progress import ProgressLine
     from station.errors import ConfigError
-    from station.recording.export import export_recording
+    from station.sources.export import export_recording
 
     if args.processes is not None and args.processes < 1:
         raise ConfigError(f"--processes must be at least 1, got {args.processes}")

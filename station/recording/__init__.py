@@ -6,7 +6,6 @@
 - :mod:`.reader`: :func:`~.reader.open_recording` and :class:`~.reader.Recording`, what the calibration reads
   through (with ``recover=True`` also a file whose recorder was killed).
 - :mod:`.inspect`: a summary of a recording's streams, timing and clocks (``station inspect``).
-- :mod:`.export`: a recording written from any readable input (``station export``).
 
 docs/recording_format.md is the full description.
 """

@@ -18,6 +18,7 @@ from rich.text import Text
 from textual.widgets import Static
 
 from calib.streams import NS_PER_S
+from station.capture.live import window_stats
 from station.tui.coach import BAD, OK, TODO, CoachLine, MotionCoverage
 
 #: a stream silent for longer than this (s) shows no rate
@@ -40,15 +41,6 @@ class StreamRow:
     drops: int
     latency_ms: float | None
     age_s: float | None
-
-
-def window_stats(host_ns: NDArray[np.int64], stamp_ns: NDArray[np.int64]) -> tuple[float | None, float | None]:
-    """(rate Hz over the window from the stamps, median latency ``host - stamp`` ms) of recent samples."""
-    if len(stamp_ns) < 2:
-        return None, (float(np.median(host_ns - stamp_ns)) / 1e6 if len(stamp_ns) else None)
-    span = float(stamp_ns.max() - stamp_ns.min()) / NS_PER_S
-    rate = (len(stamp_ns) - 1) / span if span > 0 else None
-    return rate, float(np.median(host_ns - stamp_ns)) / 1e6
 
 
 def stream_row(

@@ -27,7 +27,8 @@ from station.devices import Station
 from station.recording.reader import open_recording
 from station.tui.app import StationApp
 from station.tui.coach import BAD, OK, TODO, BoardCoverage, MotionCoverage, coach_lines, motion_coverage
-from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row, window_stats
+from station.capture.live import window_stats
+from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row
 from tests.station.test_recorder import TickDriver, camera, robot
 from tests.waiting import wait_until
 

@@ -17,7 +17,7 @@ from typing import Any
 from calib.detection import DetectionSet, detect_stream
 from calib.posefile import write_pose_file
 from calib.streams import PoseStream
-from station.calibration.calibrate import resolve_intrinsics
+from station.sources.intrinsics import resolve_intrinsics
 from station.errors import ConfigError
 from station.sources import RecordingInputs, open_inputs
 
