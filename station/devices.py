@@ -12,14 +12,12 @@ from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 from typing import Any
 
-import numpy as np
-
+from calib.intrinsics import Intrinsics, IntrinsicsError
 from calib.simulation import World
 from drivers import registry
 from drivers.base import Driver, host_time_ns
 from drivers.errors import DriverError
 from station import __version__
-from station.capture.recorder import Intrinsics, StreamSpec
 from station.config import DeviceConfig, StationConfig
 from station.errors import ConfigError
 from station.recording.topics import (
@@ -38,6 +36,18 @@ log = logging.getLogger(__name__)
 
 _VERSIONED: tuple[str, ...] = ("numpy", "scipy", "opencv-contrib-python-headless", "mcap", "mcap-protobuf-support")
 _VERSIONED += ("foxglove-schemas-protobuf", "protobuf", "ur-rtde")
+
+
+@dataclass
+class StreamSpec:
+    """One device to record: its driver (not yet open), role and channels."""
+
+    name: str
+    role: str
+    driver: Driver
+    topics: StreamTopics
+    nominal_rate_hz: float | None = None
+    intrinsics: Intrinsics | None = None  # an image stream's camera, written to its calibration channel
 
 
 def versions() -> dict[str, str]:
@@ -129,12 +139,15 @@ def _metadata(config: StationConfig, world: World | None) -> dict[str, dict[str,
 def _stream_spec(device: DeviceConfig, driver: Driver) -> StreamSpec:
     namespace = device.namespace or default_namespace(device.driver, device.role)
     intrinsics = None
-    if device.intrinsics is not None:
-        i = device.intrinsics
-        intrinsics = Intrinsics(np.array(i.K, dtype=np.float64), np.array(i.D, dtype=np.float64), i.width, i.height)
-    elif callable(getattr(driver, "intrinsics", None)):
-        K, D, width, height = driver.intrinsics()  # type: ignore[attr-defined]
-        intrinsics = Intrinsics(np.asarray(K, dtype=np.float64), np.asarray(D, dtype=np.float64), width, height)
+    try:
+        if device.intrinsics is not None:
+            i = device.intrinsics
+            intrinsics = Intrinsics.from_matrix(i.K, i.D, (i.width, i.height))
+        elif callable(getattr(driver, "intrinsics", None)):
+            K, D, width, height = driver.intrinsics()  # type: ignore[attr-defined]
+            intrinsics = Intrinsics.from_matrix(K, D, (width, height))
+    except IntrinsicsError as exc:
+        raise ConfigError(f"device '{device.name}': intrinsics: {exc}") from None
     return StreamSpec(device.name, device.role, driver, StreamTopics(namespace, driver.kind), device.nominal_rate_hz,
                       intrinsics)  # fmt: skip
 

@@ -22,10 +22,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib import se3
-from calib.board import BoardSpec
 from calib.detection import DetectionSet, detect_stream
 from calib.errors import CalibrationError
-from calib.intrinsics import Intrinsics, calibrate_intrinsics, load_intrinsics
+from calib.intrinsics import Intrinsics
 from calib.pipeline import Calibration, calibrate
 from calib.setups import EYE_IN_HAND, EYE_TO_HAND, frames, inverted
 from calib.streams import NS_PER_S, PoseStream
@@ -36,7 +35,7 @@ from calib.validation import (
     reprojection_through_chain,
 )
 from station.recording.reader import GroundTruthRecord
-from station.sources import RecordingInputs, open_inputs
+from station.sources import open_inputs
 from station.sources.intrinsics import resolve_intrinsics
 
 log = logging.getLogger(__name__)

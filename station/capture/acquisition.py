@@ -41,7 +41,7 @@ from drivers.base import Driver, DriverStats, Sample, host_time_ns
 from drivers.errors import DriverError
 from station.capture.device_process import device_main
 from station.capture.live import LiveStream
-from station.capture.recorder import StreamSpec
+from station.devices import StreamSpec
 from station.errors import StationError
 
 __all__ = ["Acquisition", "ChannelStats", "DeviceChannel", "DeviceEvent", "LiveStream", "RemoteDriver", "Sink"]

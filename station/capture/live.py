@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib import se3
+from common.units import NS_PER_S
 from drivers.base import ImagePayload, PosePayload, Sample
 
 #: seconds of stamps kept per stream for the live rate and latency

@@ -31,34 +31,13 @@ import numpy as np
 
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverTimeoutError
+from station.devices import StreamSpec
 from station.errors import RecordingFormatError, StationError
 from station.recording.inspect import timing_summary
-from station.recording.topics import META_STATION, META_STATS, StreamTopics
+from station.recording.topics import META_STATION, META_STATS
 from station.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics of a camera: ``K`` (3, 3) pixels, plumb_bob ``D`` (5,), image size in pixels."""
-
-    K: np.ndarray
-    D: np.ndarray
-    width: int
-    height: int
-
-
-@dataclass
-class StreamSpec:
-    """One device to record: its driver (not yet open), role and channels."""
-
-    name: str
-    role: str
-    driver: Driver
-    topics: StreamTopics
-    nominal_rate_hz: float | None = None
-    intrinsics: Intrinsics | None = None
 
 
 class _Stream:
@@ -491,8 +470,7 @@ class Recorder:
                         payload.frame_id,
                         k.K,
                         k.D.tolist(),
-                        k.width,
-                        k.height,
+                        *k.image_size,
                     )
                     s.calibration_written = True
                 w.write_image(

@@ -19,9 +19,10 @@ import numpy as np
 from google.protobuf.message import DecodeError
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from calib import se3
+from calib.intrinsics import Intrinsics, IntrinsicsError
 from calib.streams import NS_PER_S, PoseStream
 from station.errors import RecordingFormatError
 from station.recording.encode import PROTO_CLASSES
@@ -125,15 +126,24 @@ class RecordedImage:
 
 
 @dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics from ``/camera/calibration``: ``K`` (3, 3) pixels, distortion ``D``, image size."""
+class CameraCalibrationRecord:
+    """A camera's calibration as recorded (``/camera/calibration``, or a ROS ``CameraInfo`` in a foreign file): the
+    pinhole intrinsics, and the message's own names of its distortion model and optical frame."""
 
-    K: NDArray[np.float64]
-    D: NDArray[np.float64]
-    width: int
-    height: int
+    intrinsics: Intrinsics
     distortion_model: str
     frame_id: str
+
+    @classmethod
+    def from_message(
+        cls, topic: str, K: ArrayLike, D: ArrayLike, image_size: tuple[int, int], distortion_model: str, frame_id: str
+    ) -> CameraCalibrationRecord:
+        """Checked values of a calibration message on ``topic``; :class:`RecordingFormatError` if unusable."""
+        try:
+            intrinsics = Intrinsics.from_matrix(K, D, image_size)
+        except IntrinsicsError as exc:
+            raise RecordingFormatError(f"{topic}: {exc}") from None
+        return cls(intrinsics, distortion_model, frame_id)
 
 
 @dataclass(frozen=True)
@@ -413,7 +423,7 @@ class Recording:
             msg = m.message
             yield RecordedImage(_timestamp_ns(msg), m.log_ns, m.sequence, msg.frame_id, msg.format, bytes(msg.data))
 
-    def camera_intrinsics(self, topic: str = CAMERA_CALIBRATION) -> CameraIntrinsics | None:
+    def camera_calibration(self, topic: str = CAMERA_CALIBRATION) -> CameraCalibrationRecord | None:
         """The last calibration message on ``topic``, or None when the recording has none."""
         if topic not in self.topics:
             return None
@@ -426,13 +436,10 @@ class Recording:
         K = np.array(last.K, dtype=np.float64)
         if K.shape != (9,):
             raise RecordingFormatError(f"{topic}: K has {K.size} values, expected 9")
-        return CameraIntrinsics(
-            K.reshape(3, 3),
-            np.array(last.D, dtype=np.float64),
-            last.width,
-            last.height,
-            last.distortion_model,
-            last.frame_id,
+        D = np.array(last.D, dtype=np.float64)
+        size = (int(last.width), int(last.height))
+        return CameraCalibrationRecord.from_message(
+            topic, K.reshape(3, 3), D, size, last.distortion_model, last.frame_id
         )
 
 

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from calib.streams import NS_PER_S
 from station.errors import RecordingFormatError
-from station.recording.reader import CameraIntrinsics
+from station.recording.reader import CameraCalibrationRecord
 
 #: (t_ns from the message, parent frame, child frame or None, position (3,) m, quaternion xyzw (4,))
 PoseSample = tuple[int, str, str | None, tuple[float, float, float], tuple[float, float, float, float]]
@@ -124,7 +124,7 @@ def image_input(schema: str, msg: Any, topic: str) -> bytes | NDArray[np.uint8]:
     return np.asarray(cv2.cvtColor(img, code.get((enc, channels), cv2.COLOR_BGR2GRAY)), dtype=np.uint8)
 
 
-def camera_intrinsics(schema: str, msg: Any, topic: str) -> CameraIntrinsics | None:
+def camera_intrinsics(schema: str, msg: Any, topic: str) -> CameraCalibrationRecord | None:
     """Intrinsics of a ``sensor_msgs/CameraInfo`` (ROS 1 ``K``/``D``, ROS 2 ``k``/``d``) or a
     ``foxglove.CameraCalibration``.
 
@@ -150,4 +150,6 @@ def camera_intrinsics(schema: str, msg: Any, topic: str) -> CameraIntrinsics | N
     D = np.asarray(list(d if d is not None else []), dtype=np.float64)
     if D.size == 0:
         D = np.zeros(5)
-    return CameraIntrinsics(K, D, int(msg.width), int(msg.height), model, frame_name(frame))
+    return CameraCalibrationRecord.from_message(
+        topic, K, D, (int(msg.width), int(msg.height)), model, frame_name(frame)
+    )

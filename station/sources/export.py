@@ -17,9 +17,9 @@ from typing import Any
 from calib.detection import DetectionSet, detect_stream
 from calib.posefile import write_pose_file
 from calib.streams import PoseStream
-from station.sources.intrinsics import resolve_intrinsics
 from station.errors import ConfigError
 from station.sources import RecordingInputs, open_inputs
+from station.sources.intrinsics import resolve_intrinsics
 
 log = logging.getLogger(__name__)
 

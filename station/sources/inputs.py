@@ -20,7 +20,7 @@ from calib import se3
 from calib.board import BoardSpec
 from calib.streams import PoseStream, time_order
 from station.errors import ConfigError, RecordingFormatError
-from station.recording.reader import CameraIntrinsics, GroundTruthRecord
+from station.recording.reader import CameraCalibrationRecord, GroundTruthRecord
 from station.sources.decode import PoseSample, camera_intrinsics, image_input, image_stamp_ns, pose_samples
 from station.sources.discovery import choose_topics
 from station.sources.readers import MessageSource, open_source
@@ -53,7 +53,7 @@ class RecordingInputs:
     eye_topic: str
     eye_count: int
     stamps: str
-    camera: CameraIntrinsics | None
+    camera: CameraCalibrationRecord | None
     camera_topic: str | None
     target: dict[str, Any] | None
     target_source: str | None
@@ -193,7 +193,7 @@ def _clean(t_ns: np.ndarray, poses: np.ndarray, name: str, notes: list[str]) -> 
     return PoseStream(t_ns[order], poses[order], name, (*notes, *more))
 
 
-def _last_intrinsics(source: MessageSource, topic: str) -> CameraIntrinsics | None:
+def _last_intrinsics(source: MessageSource, topic: str) -> CameraCalibrationRecord | None:
     schema = source.topics[topic].schema
     last = None
     for _, _, msg in source.messages([topic]):

@@ -21,7 +21,7 @@ def resolve_intrinsics(
     are returned too)."""
     cam = inputs.camera
     if cam is not None:
-        return Intrinsics.from_matrix(cam.K, cam.D, (cam.width, cam.height)), str(inputs.camera_topic), None
+        return cam.intrinsics, str(inputs.camera_topic), None
     if intrinsics_path is not None:
         return load_intrinsics(intrinsics_path), str(intrinsics_path), None
     corners = detect_stream(inputs.frames(), spec, processes=processes, progress=progress)

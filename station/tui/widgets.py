@@ -10,15 +10,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
 from rich import box
 from rich.table import Table
 from rich.text import Text
 from textual.widgets import Static
 
-from calib.streams import NS_PER_S
-from station.capture.live import window_stats
 from station.tui.coach import BAD, OK, TODO, CoachLine, MotionCoverage
 
 #: a stream silent for longer than this (s) shows no rate

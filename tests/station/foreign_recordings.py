@@ -44,12 +44,12 @@ def content_of(station_recording: Path) -> Content:
     rec = open_recording(station_recording)
     hand = rec.read_pose_stream(ROBOT_POSE)
     images = list(rec.iter_images(CAMERA_IMAGE))
-    cam = rec.camera_intrinsics()
+    cam = rec.camera_calibration()
     assert cam is not None
     return Content(
         hand.t_ns, hand.log_ns, hand.poses,
         np.array([i.t_ns for i in images], np.int64), np.array([i.log_ns for i in images], np.int64),
-        [i.data for i in images], cam.K, cam.width, cam.height,
+        [i.data for i in images], cam.intrinsics.K, *cam.intrinsics.image_size,
     )  # fmt: skip
 
 

@@ -136,8 +136,8 @@ def test_record_the_simulated_station_then_inspect(tmp_path: Path, capsys: pytes
     # configured 0.004 - 0.012, plus the hand driver's clock-mapping delay measured from the recording
     assert truth is not None and truth.time_offset_s == pytest.approx(0.004 - 0.012, abs=1e-3)
     assert truth.values["hand_stamp_error_nominal_s"] == 0.004
-    intr = rec.camera_intrinsics()
-    assert intr is not None and (intr.width, intr.height) == (640, 480)
+    cam = rec.camera_calibration()
+    assert cam is not None and cam.intrinsics.image_size == (640, 480)
     first = next(rec.iter_images())
     assert first.decode().shape[:2] == (480, 640)
     assert rec.calibration_target() == {
@@ -239,8 +239,8 @@ def check_ground_truth_conventions(path: Path) -> None:
     assert truth.time_offset_s == pytest.approx(e_h - e_e)
     np.testing.assert_allclose(truth.hand_T_eye, world.X)
     check_hand_convention(path, max_error_deg=0.02)
-    intr, target = rec.camera_intrinsics(), rec.calibration_target()
-    assert intr is not None and target is not None
+    cam, target = rec.camera_calibration(), rec.calibration_target()
+    assert cam is not None and target is not None
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, target["dictionary"]))
     board = cv2.aruco.CharucoBoard(
         (target["squares_x"], target["squares_y"]), target["square_length_m"], target["marker_length_m"], dictionary
@@ -254,7 +254,7 @@ def check_ground_truth_conventions(path: Path) -> None:
         if ids is None or len(ids) < 8:
             continue
         obj, img = board.matchImagePoints(corners, ids)
-        ok, rvec, tvec = cv2.solvePnP(obj, img, intr.K, intr.D)
+        ok, rvec, tvec = cv2.solvePnP(obj, img, cam.intrinsics.K, cam.intrinsics.D)
         assert ok
         eye_T_target = se3.matrix_from_pos_rotvec(tvec.ravel(), rvec.ravel())
         for shift in errors:

@@ -13,9 +13,11 @@ import cv2
 import numpy as np
 import pytest
 
+from calib.intrinsics import Intrinsics
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverConnectionError, DriverIOError
-from station.capture.recorder import Intrinsics, Recorder, StreamSpec
+from station.capture.recorder import Recorder
+from station.devices import StreamSpec
 from station.errors import StationError
 from station.recording.inspect import timing_summary
 from station.recording.reader import open_recording
@@ -98,9 +100,8 @@ def robot(driver: Driver, rate: float | None = 200.0) -> StreamSpec:
 
 def camera(driver: Driver) -> StreamSpec:
     K = np.array([[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]])
-    return StreamSpec(
-        "camera", "eye", driver, StreamTopics("/camera", "image"), 30.0, Intrinsics(K, np.zeros(5), 32, 24)
-    )
+    intrinsics = Intrinsics.from_matrix(K, np.zeros(5), (32, 24))
+    return StreamSpec("camera", "eye", driver, StreamTopics("/camera", "image"), 30.0, intrinsics)
 
 
 def test_records_every_sample_of_every_device(tmp_path: Path) -> None:

@@ -73,11 +73,11 @@ def test_golden_file_reads_back_field_by_field() -> None:
     np.testing.assert_array_equal(images[1].decode(), gg.image_pixels(1))  # PNG is lossless
     assert np.abs(images[2].decode().astype(int) - gg.image_pixels(2)).mean() < 3.0
 
-    intr = rec.camera_intrinsics()
-    assert intr is not None
-    np.testing.assert_array_equal(intr.K, gg.K)
-    np.testing.assert_array_equal(intr.D, gg.D)
-    assert (intr.width, intr.height, intr.distortion_model, intr.frame_id) == (32, 24, "plumb_bob", "camera")
+    cam = rec.camera_calibration()
+    assert cam is not None
+    np.testing.assert_array_equal(cam.intrinsics.K, gg.K)
+    np.testing.assert_array_equal(cam.intrinsics.D, gg.D)
+    assert (cam.intrinsics.image_size, cam.distortion_model, cam.frame_id) == ((32, 24), "plumb_bob", "camera")
 
     # metadata values are strings: numbers as JSON, strings as they are
     assert rec.metadata["calibration_target"] == {

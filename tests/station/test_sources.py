@@ -62,8 +62,8 @@ def test_every_reader_gives_the_poses_images_and_intrinsics_written(writer, hand
     assert [t for t, _ in frames] == content.image_t_ns.tolist()
     assert [bytes(d) for _, d in frames] == content.jpegs
     assert inputs.camera is not None and inputs.camera_topic == "/camera/camera_info"
-    np.testing.assert_array_equal(inputs.camera.K, content.K)
-    assert (inputs.camera.width, inputs.camera.height) == (32, 24)
+    np.testing.assert_array_equal(inputs.camera.intrinsics.K, content.K)
+    assert inputs.camera.intrinsics.image_size == (32, 24)
     assert any("the only pose topic" in n for n in inputs.notes)
     assert any("header stamps" in n for n in inputs.notes)
 

@@ -20,14 +20,13 @@ from calib import se3
 from drivers.base import Sample
 from drivers.errors import DriverIOError
 from station.calibration.calibrate import MIN_AXIS_SPREAD_DEG, MIN_ROTATION_RANGE_DEG
-from station.capture.live import LiveStream
+from station.capture.live import LiveStream, window_stats
 from station.capture.session import CaptureSession, RecorderStarted, RecordingFinished, recording_path
 from station.config import StationConfig, load_config
 from station.devices import Station
 from station.recording.reader import open_recording
 from station.tui.app import StationApp
 from station.tui.coach import BAD, OK, TODO, BoardCoverage, MotionCoverage, coach_lines, motion_coverage
-from station.capture.live import window_stats
 from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row
 from tests.station.test_recorder import TickDriver, camera, robot
 from tests.waiting import wait_until
