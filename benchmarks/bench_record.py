@@ -236,9 +236,8 @@ def _calibration_recording(config: Any, out: Path, seconds: float) -> Path:
 
 def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
     from station.capture.acquisition import Acquisition
-    from station.capture.recorder import Recorder
+    from station.capture.recorder import Recorder, open_writer
     from station.devices import open_station
-    from station.recording.writer import RecordingWriter
     from station.tui.background import calibrate_in_background
 
     config = _config(args)
@@ -258,7 +257,7 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
         calib_thread = threading.Thread(target=calibrate, name="bench-calibration")
     out = args.keep or tmp / "bench.mcap"
     rc = config.recorder
-    writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, force=True)
+    writer = open_writer(out, rc, force=True)
     with open_station(config) as station:
         twins = station.twins
         labels = {t.pid: "fake UR controller" for t in twins if getattr(t, "pid", None)}
@@ -270,7 +269,7 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
             for topic, pid in source_acq.pids().items():
                 labels[pid] = f"device process {topic}"
         try:
-            recorder = Recorder(streams, writer, station.metadata, queue_size=rc.queue_size, source=source_acq)
+            recorder = Recorder.from_config(rc, streams, writer, station.metadata, source=source_acq)
             if calib_thread is not None:
                 calib_thread.start()
             sampler.mark()

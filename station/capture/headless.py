@@ -14,11 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from station.capture.acquisition import Acquisition
-from station.capture.recorder import Recorder, RecordingResult
+from station.capture.recorder import Recorder, RecordingResult, open_writer
 from station.config import StationConfig
 from station.devices import open_station
 from station.errors import ConfigError, StationError
-from station.recording.writer import RecordingWriter
 
 
 def record_session(
@@ -43,7 +42,7 @@ def record_session(
         raise ConfigError(f"--out {out} is a directory; give a file name")
     out.parent.mkdir(parents=True, exist_ok=True)
     rc = config.recorder
-    writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, compression=rc.compression, force=force)
+    writer = open_writer(out, rc, force=force)
     try:
         station = open_station(config)
     except BaseException:
@@ -60,17 +59,7 @@ def record_session(
             out.unlink(missing_ok=True)
             raise
         with acquisition:
-            recorder = Recorder(
-                acquisition.streams,
-                writer,
-                station.metadata,
-                queue_size=rc.queue_size,
-                read_timeout_s=rc.read_timeout_s,
-                stall_timeout_s=rc.stall_timeout_s,
-                flush_interval_s=rc.flush_interval_s,
-                fsync_interval_s=rc.fsync_interval_s,
-                source=acquisition,
-            )
+            recorder = Recorder.from_config(rc, acquisition.streams, writer, station.metadata, source=acquisition)
             if on_start is not None:
                 on_start([s.topics.main for s in station.streams])
             with stop_on(recorder.request_stop) if stop_on is not None else nullcontext():

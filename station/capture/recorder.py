@@ -25,12 +25,14 @@ import time
 from array import array
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverTimeoutError
+from station.config import RecorderConfig
 from station.devices import StreamSpec
 from station.errors import RecordingFormatError, StationError
 from station.recording.inspect import timing_summary
@@ -203,6 +205,25 @@ class Recorder:
         self._wake.set()
 
     # -- the run ----------------------------------------------------------------------------------------------
+    @classmethod
+    def from_config(
+        cls,
+        config: RecorderConfig,
+        streams: Sequence[StreamSpec],
+        writer: RecordingWriter,
+        metadata: Mapping[str, Mapping[str, Any]] | None = None,
+        *,
+        source: Any = None,
+        start_ns: int | None = None,
+    ) -> Recorder:
+        """A recorder with the queue, timeouts and flush intervals of a station's ``[recorder]`` section."""
+        return cls(
+            streams, writer, metadata,
+            queue_size=config.queue_size, read_timeout_s=config.read_timeout_s,
+            stall_timeout_s=config.stall_timeout_s, flush_interval_s=config.flush_interval_s,
+            fsync_interval_s=config.fsync_interval_s, source=source, start_ns=start_ns,
+        )  # fmt: skip
+
     def run(
         self,
         duration_s: float | None = None,
@@ -503,3 +524,8 @@ class Recorder:
         self._last_stats_ns = t_ns
         self._writer.write_stats(t_ns, streams, final=final, seq=self._stats_seq)
         self._stats_seq += 1
+
+
+def open_writer(path: Path, config: RecorderConfig, *, force: bool = False) -> RecordingWriter:
+    """The recording writer of a station's ``[recorder]`` section (chunk size, compression) at ``path``."""
+    return RecordingWriter(path, chunk_size=config.chunk_size_kib * 1024, compression=config.compression, force=force)

@@ -24,10 +24,9 @@ from typing import Any
 
 from drivers.base import host_time_ns
 from station.capture.acquisition import Acquisition, DeviceEvent, LiveStream
-from station.capture.recorder import Recorder, RecordingResult
+from station.capture.recorder import Recorder, RecordingResult, open_writer
 from station.devices import Station
 from station.errors import StationError
-from station.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
 
@@ -229,18 +228,15 @@ class CaptureSession:
         rc = self.station.config.recorder
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            writer = RecordingWriter(path, chunk_size=rc.chunk_size_kib * 1024, compression=rc.compression)
+            writer = open_writer(path, rc)
         except (StationError, OSError) as exc:
             with self._lock:
                 self._wanted = None
             self._emit(SessionProblem(f"cannot record to {path}: {exc}"))
             return
-        recorder = Recorder(
-            self.acquisition.streams, writer, self.station.metadata,
-            queue_size=rc.queue_size, read_timeout_s=rc.read_timeout_s, stall_timeout_s=rc.stall_timeout_s,
-            flush_interval_s=rc.flush_interval_s, fsync_interval_s=rc.fsync_interval_s,
-            source=self.acquisition, start_ns=start_ns,
-        )  # fmt: skip
+        recorder = Recorder.from_config(
+            rc, self.acquisition.streams, writer, self.station.metadata, source=self.acquisition, start_ns=start_ns
+        )
         for tap in self.taps.values():
             tap.reset_window()
         if self.hand_topic is not None:
