@@ -48,46 +48,45 @@ def device_main(
     read_timeout_s: float,
 ) -> None:
     """The device process: open, read into the outbox until ``stop``, close; a sender thread empties the outbox."""
-    from drivers.sim.ur_controller import die_with_parent, parent_alive
+    from drivers.sim.ur_controller import die_with_parent
 
     die_with_parent(parent_pid)
     set_process_name(multiprocessing.current_process().name)
-    outbox: deque[Sample] = deque()
-    events: deque[tuple[Any, ...]] = deque()
+    child = _DeviceChild(driver, conn, stop, parent_pid, capacity)
     root = logging.getLogger()
     for h in list(root.handlers):  # the parent's handlers (a terminal, the UI) are not this process's to use
         root.removeHandler(h)
-    root.addHandler(_ChildLogHandler(events))
-    done = threading.Event()
-    dropped = [0]
-
-    def send() -> None:
-        next_stats = 0.0
-        try:
-            while True:
-                finished = done.wait(SEND_INTERVAL_S)
-                batch = [outbox.popleft() for _ in range(len(outbox))]
-                now = time.monotonic()
-                stats = None
-                if now >= next_stats or finished:
-                    next_stats = now + _STATS_INTERVAL_S
-                    st = driver.stats
-                    stats = {**st.as_dict(), "first_ns": st.first_ns, "last_ns": st.last_ns,
-                             "dropped_channel": dropped[0]}  # fmt: skip
-                if batch or stats is not None:
-                    conn.send_bytes(pickle.dumps(("samples", batch, stats), pickle.HIGHEST_PROTOCOL))
-                while events:
-                    conn.send_bytes(pickle.dumps(events.popleft(), pickle.HIGHEST_PROTOCOL))
-                if finished and not outbox and not events:
-                    return
-                if not parent_alive(parent_pid):
-                    stop.set()
-        except (OSError, EOFError):  # the consumer went away: nobody to read for
-            stop.set()
-
-    sender = threading.Thread(target=send, name="station-dev-sender", daemon=True)
+    root.addHandler(_ChildLogHandler(child.events))
+    sender = threading.Thread(target=child.send_loop, name="station-dev-sender", daemon=True)
     sender.start()
     try:
+        child.read_loop(read_timeout_s)
+    finally:
+        child.close_device()
+        child.done.set()
+        sender.join(5.0)
+        conn.close()
+
+
+class _DeviceChild:
+    """What the device process's two threads share: the outbox of samples and the queue of events for the pipe."""
+
+    def __init__(
+        self, driver: Driver, conn: multiprocessing.connection.Connection, stop: Any, parent_pid: int, capacity: int
+    ) -> None:
+        self.driver = driver
+        self.conn = conn
+        self.stop = stop
+        self.parent_pid = parent_pid
+        self.capacity = capacity
+        self.outbox: deque[Sample] = deque()
+        self.events: deque[tuple[Any, ...]] = deque()
+        self.done = threading.Event()
+        self.dropped = 0
+
+    def read_loop(self, read_timeout_s: float) -> None:
+        """Open the device and read it into the outbox until ``stop``; a failure is an event for the parent."""
+        driver, events = self.driver, self.events
         try:
             driver.open()
         except Exception as exc:  # driver errors and bugs alike: one message for the parent
@@ -96,7 +95,7 @@ def device_main(
         events.append(("opened", _describe(driver)))
         next_describe = time.monotonic() + 1.0
         n = 0
-        while not stop.is_set():
+        while not self.stop.is_set():
             try:
                 sample = driver.read(timeout_s=read_timeout_s)
             except DriverTimeoutError:
@@ -104,25 +103,52 @@ def device_main(
             except Exception as exc:  # a failed device ends this process; the message names it
                 events.append(("failed", f"failed: {exc}", _describe(driver)))
                 return
-            if len(outbox) < capacity:
-                outbox.append(sample)
+            if len(self.outbox) < self.capacity:
+                self.outbox.append(sample)
             else:
-                dropped[0] += 1
+                self.dropped += 1
             n += 1
             if n % 64 == 0 and time.monotonic() >= next_describe:
                 next_describe = time.monotonic() + 1.0
                 events.append(("describe", _describe(driver)))
         events.append(("closed", None))
-    finally:
+
+    def close_device(self) -> None:
         try:
-            driver.close()
-        except Exception as exc:
-            events.append(("log", logging.WARNING, __name__, f"closing {driver.name}: {exc}"))
-        if events and events[-1][0] == "closed":
-            events[-1] = ("closed", _describe(driver))
-        done.set()
-        sender.join(5.0)
-        conn.close()
+            self.driver.close()
+        except Exception as exc:  # closing must not hide how the device ended; the parent logs it
+            self.events.append(("log", logging.WARNING, __name__, f"closing {self.driver.name}: {exc}"))
+        if self.events and self.events[-1][0] == "closed":
+            self.events[-1] = ("closed", _describe(self.driver))
+
+    def send_loop(self) -> None:
+        """Every :data:`SEND_INTERVAL_S`: what accumulated as one pickled batch, then the events; until done."""
+        from drivers.sim.ur_controller import parent_alive
+
+        next_stats = 0.0
+        try:
+            while True:
+                finished = self.done.wait(SEND_INTERVAL_S)
+                batch = [self.outbox.popleft() for _ in range(len(self.outbox))]
+                now = time.monotonic()
+                stats = None
+                if now >= next_stats or finished:
+                    next_stats = now + _STATS_INTERVAL_S
+                    stats = self._stats()
+                if batch or stats is not None:
+                    self.conn.send_bytes(pickle.dumps(("samples", batch, stats), pickle.HIGHEST_PROTOCOL))
+                while self.events:
+                    self.conn.send_bytes(pickle.dumps(self.events.popleft(), pickle.HIGHEST_PROTOCOL))
+                if finished and not self.outbox and not self.events:
+                    return
+                if not parent_alive(self.parent_pid):
+                    self.stop.set()
+        except (OSError, EOFError):  # the consumer went away: nobody to read for
+            self.stop.set()
+
+    def _stats(self) -> dict[str, Any]:
+        st = self.driver.stats
+        return {**st.as_dict(), "first_ns": st.first_ns, "last_ns": st.last_ns, "dropped_channel": self.dropped}
 
 
 def set_process_name(name: str) -> None:

@@ -81,6 +81,12 @@ class _Stream:
         }
 
 
+@dataclass(frozen=True)
+class _Readers:
+    threads: list[threading.Thread]
+    t_start: float  # time.monotonic() when the recording started
+
+
 @dataclass
 class RecordingResult:
     """How a recording ended: ``stop_reason`` is ``duration``, ``stopped``, ``device``, ``disk`` or ``writer``."""
@@ -254,65 +260,101 @@ class Recorder:
             self._start_ns = host_time_ns()  # from now on, whatever opening the file takes (the pre-roll has it)
         writer_thread: threading.Thread | None = None
         try:
-            for s in self._streams if self._source is None else ():
-                try:
-                    s.spec.driver.open()
-                except Exception as exc:  # driver errors and bugs alike end the start-up with one message
-                    raise StationError(f"device '{s.spec.name}' ({s.spec.driver.name}) did not open: {exc}") from exc
-                opened.append(s.spec.driver)
-            try:
-                self._write_start_metadata()
-            except OSError as exc:
-                raise StationError(f"cannot write {self._writer.path or 'the output'}: {exc.strerror or exc}") from exc
-            writer_thread = threading.Thread(target=self._write_loop, name="station-writer", daemon=True)
-            writer_thread.start()
-            readers = [
-                threading.Thread(target=self._read_loop, args=(s,), name=f"station-{s.spec.name}", daemon=True)
-                for s in self._streams
-                if self._source is None
-            ]
-            t_start = time.monotonic()
-            for s in self._streams:
-                s.last_mono = t_start
-            if self._source is not None:
-                self._start_ns = self._source.subscribe(self, self._start_ns, list(self._by_topic))
-            for t in readers:
-                t.start()
-            deadline = None if duration_s is None else t_start + duration_s
-            next_progress = t_start + progress_interval_s
-            while not self._stop.is_set():
-                now = time.monotonic()
-                remaining = None if deadline is None else deadline - now
-                if remaining is not None and remaining <= 0:
-                    break
-                if progress is not None and now >= next_progress:
-                    next_progress = now + progress_interval_s
-                    progress(now - t_start, self.snapshot())
-                if self._source is not None:
-                    self._check_stalls(now)
-                self._stop.wait(0.25 if remaining is None else min(remaining, 0.25))
-            stopped_by_request = self._stop.is_set()
-            self._stop.set()
-            if self._source is not None:
-                self._source.unsubscribe(self)
-            for t in readers:
-                t.join(timeout=self.read_timeout_s * 4 + 2.0)
-                if t.is_alive():
-                    log.warning("%s did not stop within its read timeout", t.name)
+            self._open_devices(opened)
+            writer_thread = self._start_writer()
+            readers = self._start_readers()
+            t_start = readers.t_start
+            stopped_by_request = self._wait(duration_s, t_start, progress, progress_interval_s)
+            self._stop_readers(readers.threads)
         except BaseException:  # a second Ctrl-C, or a failed start: stop, and still finalise if the writer runs
-            self._stop.set()
-            if self._source is not None:
-                self._source.unsubscribe(self)
-            self._writer_stop.set()
-            self._wake.set()
-            for d in opened:
-                d.close()
-            if writer_thread is not None:
-                writer_thread.join(timeout=5.0)
-            if writer_thread is None or writer_thread.is_alive():
-                self._writer.close()
+            self._abort(opened, writer_thread)
             raise
-        elapsed = time.monotonic() - t_start
+        return self._finish(opened, writer_thread, time.monotonic() - t_start, stopped_by_request)
+
+    def _open_devices(self, opened: list[Driver]) -> None:
+        """Open every device (not with an acquisition: it opened them in their processes), appending to ``opened``."""
+        for s in self._streams if self._source is None else ():
+            try:
+                s.spec.driver.open()
+            except Exception as exc:  # driver errors and bugs alike end the start-up with one message
+                raise StationError(f"device '{s.spec.name}' ({s.spec.driver.name}) did not open: {exc}") from exc
+            opened.append(s.spec.driver)
+
+    def _start_writer(self) -> threading.Thread:
+        try:
+            self._write_start_metadata()
+        except OSError as exc:
+            raise StationError(f"cannot write {self._writer.path or 'the output'}: {exc.strerror or exc}") from exc
+        writer_thread = threading.Thread(target=self._write_loop, name="station-writer", daemon=True)
+        writer_thread.start()
+        return writer_thread
+
+    def _start_readers(self) -> _Readers:
+        """One reader thread per device, or the subscription to the acquisition; the recording's start time."""
+        threads = [
+            threading.Thread(target=self._read_loop, args=(s,), name=f"station-{s.spec.name}", daemon=True)
+            for s in self._streams
+            if self._source is None
+        ]
+        t_start = time.monotonic()
+        for s in self._streams:
+            s.last_mono = t_start
+        if self._source is not None:
+            self._start_ns = self._source.subscribe(self, self._start_ns, list(self._by_topic))
+        for t in threads:
+            t.start()
+        return _Readers(threads, t_start)
+
+    def _wait(
+        self,
+        duration_s: float | None,
+        t_start: float,
+        progress: Callable[[float, dict[str, dict[str, Any]]], None] | None,
+        progress_interval_s: float,
+    ) -> bool:
+        """Until the duration is over or a stop is requested (then True); reports progress, watches for stalls."""
+        deadline = None if duration_s is None else t_start + duration_s
+        next_progress = t_start + progress_interval_s
+        while not self._stop.is_set():
+            now = time.monotonic()
+            remaining = None if deadline is None else deadline - now
+            if remaining is not None and remaining <= 0:
+                break
+            if progress is not None and now >= next_progress:
+                next_progress = now + progress_interval_s
+                progress(now - t_start, self.snapshot())
+            if self._source is not None:
+                self._check_stalls(now)
+            self._stop.wait(0.25 if remaining is None else min(remaining, 0.25))
+        return self._stop.is_set()
+
+    def _stop_readers(self, readers: list[threading.Thread]) -> None:
+        self._stop.set()
+        if self._source is not None:
+            self._source.unsubscribe(self)
+        for t in readers:
+            t.join(timeout=self.read_timeout_s * 4 + 2.0)
+            if t.is_alive():
+                log.warning("%s did not stop within its read timeout", t.name)
+
+    def _abort(self, opened: list[Driver], writer_thread: threading.Thread | None) -> None:
+        """Stop everything after a failed start or an interrupt; the writer still finalises what it has."""
+        self._stop.set()
+        if self._source is not None:
+            self._source.unsubscribe(self)
+        self._writer_stop.set()
+        self._wake.set()
+        for d in opened:
+            d.close()
+        if writer_thread is not None:
+            writer_thread.join(timeout=5.0)
+        if writer_thread is None or writer_thread.is_alive():
+            self._writer.close()
+
+    def _finish(
+        self, opened: list[Driver], writer_thread: threading.Thread, elapsed_s: float, stopped_by_request: bool
+    ) -> RecordingResult:
+        """Close the devices, let the writer drain its queues and finalise the file; the recording's result."""
         for d in opened:
             try:
                 d.close()
@@ -333,7 +375,7 @@ class Recorder:
                 1e3 * st.get("max_gap_s", 0.0), st["dropped_queue_full"],
             )  # fmt: skip
         path = None if self._writer.path is None else str(self._writer.path)
-        return RecordingResult(path, reason, error, elapsed, self._writer.messages, streams, dict(self._thread_cpu_s))
+        return RecordingResult(path, reason, error, elapsed_s, self._writer.messages, streams, dict(self._thread_cpu_s))
 
     def _write_start_metadata(self) -> None:
         station = dict(self._metadata.get(META_STATION, {}))

@@ -192,6 +192,29 @@ class Recording:
                 yield rec
             self._good = reader._stream.count  # bytes consumed by complete records (private, but stable)
 
+    def _count(self, rec: Message) -> None:
+        """Count a message on its channel: [count, first log_time, last log_time]."""
+        c = self._counts.get(rec.channel_id)
+        if c is None:
+            if rec.channel_id not in self._channels:
+                raise RecordingFormatError(f"message on unknown channel {rec.channel_id}")
+            self._counts[rec.channel_id] = [1, rec.log_time, rec.log_time]
+        else:
+            c[0] += 1
+            c[2] = rec.log_time
+
+    def _take(self, rec: Any) -> bool:
+        """Keep what a record other than a message says; True for the footer."""
+        if isinstance(rec, Channel):
+            self._channels[rec.id] = rec
+        elif isinstance(rec, Schema):
+            self._schemas[rec.id] = rec
+        elif isinstance(rec, Metadata):
+            self.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Header):
+            self.library = rec.library
+        return isinstance(rec, Footer)
+
     def _scan(self) -> RecoveryReport:
         size = self.path.stat().st_size
         footer = False
@@ -203,26 +226,11 @@ class Recording:
             try:
                 for rec in self._records(f):
                     if isinstance(rec, Message):
-                        c = self._counts.get(rec.channel_id)
-                        if c is None:
-                            if rec.channel_id not in self._channels:
-                                raise RecordingFormatError(f"message on unknown channel {rec.channel_id}")
-                            self._counts[rec.channel_id] = [1, rec.log_time, rec.log_time]
-                        else:
-                            c[0] += 1
-                            c[2] = rec.log_time
+                        self._count(rec)
                         messages += 1
                         last_log = rec.log_time if last_log is None else max(last_log, rec.log_time)
-                    elif isinstance(rec, Channel):
-                        self._channels[rec.id] = rec
-                    elif isinstance(rec, Schema):
-                        self._schemas[rec.id] = rec
-                    elif isinstance(rec, Metadata):
-                        self.metadata[rec.name] = dict(rec.metadata)
-                    elif isinstance(rec, Header):
-                        self.library = rec.library
-                    elif isinstance(rec, Footer):
-                        footer = True
+                    else:
+                        footer = self._take(rec) or footer
             except RecordingFormatError:
                 raise
             except Exception as exc:  # EndOfFile, struct.error, CRC or zstd errors on a cut-off chunk, ...

@@ -32,12 +32,17 @@ def describe_stream(role: str, stream: PoseStream) -> list[str]:
 
 def format_calibration(cal: Calibration) -> str:
     """A readable multi-line summary: X as translation (mm) and rotation, offset (ms), uncertainties, residuals."""
-    q = cal.quality
-    u = cal.uncertainty
     lines: list[str] = []
     if cal.hand is not None and cal.eye is not None:
         lines += describe_stream("hand", cal.hand) + describe_stream("eye", cal.eye)
     lines.append(f"method  {cal.method}: {METHOD_TITLES.get(cal.method, 'OpenCV ' + cal.method)}")
+    lines += _time_lines(cal) + _transform_lines(cal) + _uncertainty_lines(cal) + _quality_lines(cal)
+    return "\n".join(lines)
+
+
+def _time_lines(cal: Calibration) -> list[str]:
+    q, u = cal.quality, cal.uncertainty
+    lines: list[str] = []
     off = f"{cal.time_offset_s * 1e3:+.3f} ms"
     if u is not None and u.time_offset_s:
         off += f" ± {u.time_offset_s * 1e3:.3f} ms"
@@ -48,6 +53,13 @@ def format_calibration(cal: Calibration) -> str:
     if cal.clock_drift:
         sd = f" ± {u.clock_drift * 1e6:.2f}" if u is not None else ""
         lines.append(f"clock drift  {cal.clock_drift * 1e6:+.2f}{sd} ppm (eye clock relative to hand clock)")
+    return lines
+
+
+def _transform_lines(cal: Calibration) -> list[str]:
+    """X (and Y for an eye-to-hand result) as translation, rotation, quaternion and rpy."""
+    u = cal.uncertainty
+    lines: list[str] = []
     x = cal.hand_T_eye
     t_mm = x[:3, 3] * 1e3
     rot = Rotation.from_matrix(x[:3, :3])
@@ -72,6 +84,12 @@ def format_calibration(cal: Calibration) -> str:
         lines.append(f"{names.y_name} ({names.y_meaning})")
         lines.append("  translation  [" + ", ".join(f"{v:9.3f}" for v in y[:3, 3] * 1e3) + "] mm")
         lines.append("  rotation vec [" + ", ".join(f"{v:.4f}" for v in y_rv) + "] deg")
+    return lines
+
+
+def _uncertainty_lines(cal: Calibration) -> list[str]:
+    u = cal.uncertainty
+    lines: list[str] = []
     if u is not None and u.white_rotation_rad is not None and u.white_translation_m is not None:
         eff = f"{u.effective_samples:.0f}" if np.isfinite(u.effective_samples) else "?"
         lines.append(
@@ -80,6 +98,13 @@ def format_calibration(cal: Calibration) -> str:
             f"[{', '.join(f'{v:.3f}' for v in u.white_translation_m * 1e3)}] mm, "
             f"[{', '.join(f'{v:.4f}' for v in np.rad2deg(u.white_rotation_rad))}] deg"
         )
+    return lines
+
+
+def _quality_lines(cal: Calibration) -> list[str]:
+    """Cross-validation, residuals, motion, observability, convention and drift diagnostics, warnings."""
+    q = cal.quality
+    lines: list[str] = []
     lines += format_cross_validation(q.cross_validation)
     summary = q.summary()
     rr, tr = summary["residual_rotation_deg"], summary["residual_translation_mm"]
@@ -98,7 +123,7 @@ def format_calibration(cal: Calibration) -> str:
         lines += q.fixed_frame_drift.describe()
     for w in q.warnings:
         lines.append(f"warning: {w}")
-    return "\n".join(lines)
+    return lines
 
 
 def format_cross_validation(cv: CrossValidation | None) -> list[str]:
