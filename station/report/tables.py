@@ -118,6 +118,11 @@ def headline_tiles(
 
 
 def result_rows(cal: Calibration) -> list[tuple[str, str]]:
+    """The result table: X (and Y), the time offset and drift, residuals, diagnostics, the solver's numbers."""
+    return _transform_rows(cal) + _time_rows(cal) + _quality_rows(cal) + _solver_rows(cal)
+
+
+def _transform_rows(cal: Calibration) -> list[tuple[str, str]]:
     x = cal.hand_T_eye
     u = cal.uncertainty
     rows: list[tuple[str, str]] = []
@@ -140,6 +145,12 @@ def result_rows(cal: Calibration) -> list[tuple[str, str]]:
         y = cal.base_T_target
         rows.append((f"{names.y_name} ({names.y_meaning})", vec(y[:3, 3] * 1e3, 3) + " mm, rotation vector "
                      + vec(np.rad2deg(se3.rotvec_from_matrix(y[:3, :3])), 4) + " deg"))  # fmt: skip
+    return rows
+
+
+def _time_rows(cal: Calibration) -> list[tuple[str, str]]:
+    u = cal.uncertainty
+    rows: list[tuple[str, str]] = []
     off = f"{cal.time_offset_s * 1e3:+.3f} ms"
     sigma = u.time_offset_s if u is not None else (cal.offset_estimate.sigma_s if cal.offset_estimate else None)
     if sigma:
@@ -157,6 +168,11 @@ def result_rows(cal: Calibration) -> list[tuple[str, str]]:
     if cal.clock_drift or cal.drift_ref_ns is not None:
         sd = f" ± {u.clock_drift * 1e6:.2f}" if u is not None else ""
         rows.append(("clock drift", f"{cal.clock_drift * 1e6:+.3f}{sd} ppm (eye clock relative to the hand clock)"))
+    return rows
+
+
+def _quality_rows(cal: Calibration) -> list[tuple[str, str]]:
+    rows: list[tuple[str, str]] = []
     summary = cal.quality.summary()
     rows.append((
         "residuals (median / rms / p95)",
@@ -173,6 +189,13 @@ def result_rows(cal: Calibration) -> list[tuple[str, str]]:
         rows.append(("pose convention", "; ".join(cal.quality.convention.items())))
     if cal.quality.fixed_frame_drift is not None:
         rows.append(("eye fixed frame", "; ".join(cal.quality.fixed_frame_drift.items())))
+    return rows
+
+
+def _solver_rows(cal: Calibration) -> list[tuple[str, str]]:
+    """Refinement, uncertainty model, cross-validation and compute time."""
+    u = cal.uncertainty
+    rows: list[tuple[str, str]] = []
     if cal.refinement is not None:
         r = cal.refinement
         rows.append((

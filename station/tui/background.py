@@ -118,33 +118,43 @@ def calibrate_in_background(
             if cancelled():
                 cancel.set()
                 raise CalibrationCancelled
-            try:
-                if not receive.poll(0.2):
-                    if not proc.is_alive() and not receive.poll(0):
-                        raise StationError(f"the calibration process ended without a result (exit code "
-                                           f"{proc.exitcode})")  # fmt: skip
-                    continue
-                msg = receive.recv()
-            except EOFError:
-                raise StationError(f"the calibration process ended without a result (exit code {proc.exitcode})"
-                                   ) from None  # fmt: skip
-            kind = msg[0]
-            if kind == "log":
-                logging.getLogger(msg[2]).log(msg[1], "calibration: %s", msg[3])
-            elif kind == "progress":
-                if progress is not None:
-                    progress(msg[1], msg[2], msg[3])
-            elif kind == "done":
+            msg = _next_message(receive, proc)
+            if msg is None:
+                continue
+            if msg[0] == "done":
                 return msg[1]
-            elif kind == "error":
-                raise StationError(msg[1])
-            elif kind == "cancelled":
-                raise CalibrationCancelled
-            else:
-                raise RuntimeError(f"the calibration failed: {msg[1]}")
+            _handle(msg, progress)
     finally:
         proc.join(10.0 if cancel.is_set() else 5.0)
         if proc.is_alive():
             proc.kill()
             proc.join(5.0)
         receive.close()
+
+
+def _next_message(receive: Any, proc: Any) -> tuple[Any, ...] | None:
+    """The child's next message, ``None`` when none arrived within 0.2 s; :class:`StationError` once it is gone."""
+    try:
+        if not receive.poll(0.2):
+            if not proc.is_alive() and not receive.poll(0):
+                raise StationError(f"the calibration process ended without a result (exit code {proc.exitcode})")
+            return None
+        return tuple(receive.recv())
+    except EOFError:
+        raise StationError(f"the calibration process ended without a result (exit code {proc.exitcode})") from None
+
+
+def _handle(msg: tuple[Any, ...], progress: Callable[[str, int, int], None] | None) -> None:
+    """A message other than the result: log or progress; raise for an error, a cancellation or a bug."""
+    kind = msg[0]
+    if kind == "log":
+        logging.getLogger(msg[2]).log(msg[1], "calibration: %s", msg[3])
+    elif kind == "progress":
+        if progress is not None:
+            progress(msg[1], msg[2], msg[3])
+    elif kind == "error":
+        raise StationError(msg[1])
+    elif kind == "cancelled":
+        raise CalibrationCancelled
+    else:
+        raise RuntimeError(f"the calibration failed: {msg[1]}")
