@@ -12,8 +12,9 @@ from calib.recovery import interpolate_linear
 from calib.screw import ScrewSignal, screw_invariants
 from calib.streams import NS_PER_S
 from calib.sync import default_span_s
-from calib.validation import ReprojectionValidation
+from calib.validation import PredictionValidation, ReprojectionValidation
 from station.report import figures as figs
+from station.report.blocks import RenderedFigure, render
 
 FloatArray = NDArray[np.float64]
 
@@ -139,3 +140,47 @@ def coverage_figure(cal: Calibration) -> Figure | str:
         return "the hand stream is not available or never rotates more than 0.5 deg in 0.5 s"
     name = cal.hand.name if cal.hand is not None else "hand"
     return figs.coverage_figure(axes, speed, cal.quality.rotation_axis_spread_deg, f"hand ({name})")
+
+
+def render_figures(
+    cal: Calibration, prediction: PredictionValidation | None, reprojection: ReprojectionValidation | None
+) -> list[RenderedFigure]:
+    """Every figure of the report, drawn (or the reason it is not), in page order."""
+    return [
+        render("sync", "Synchronisation of the screw signals",
+                "Angular speed θ/Δt and the translational screw invariant of both streams (paper Figs. 3 and 11). "
+                "Left: at their own time stamps; right: the eye shifted by the estimated offset. After "
+                "synchronisation both curves should lie on top of each other.",
+                lambda: sync_figure(cal)),
+        render("correlation", "Time-offset correlation",
+                "Normalised cross-correlation of the complex screw signals against the lag. The vertical line is "
+                "the offset, the band its one-sigma; the right panel shows the whole search range (a second peak of "
+                "similar height would make the offset ambiguous).",
+                lambda: correlation_figure(cal)),
+        render("recovery", "Recovered versus linearly interpolated poses",
+                f"A {RECOVERY_SEGMENT_S:g} s segment of the slower stream at the faster stream's instants "
+                "(paper Fig. 12): screw-constrained recovery (solid) and SLERP/linear interpolation (dashed) "
+                "between the measured samples (circles); bottom: their difference.",
+                lambda: recovery_figure(cal)),
+        render("residuals", "Residuals over time",
+                "Measured slow-stream pose against the pose predicted by the calibration, per sample. Spikes "
+                "point at bad detections or dropped frames; a slow trend at clock drift.",
+                lambda: residuals_figure(cal, reprojection)),
+        render("prediction", "Camera-pose prediction (eq. 18)",
+                "Each camera pose predicted from an earlier one and the hand motion in between, "
+                "E(t') = E(t) inv(X) B X, for several horizons. Errors that grow with the horizon point at X or "
+                "the offset; a flat floor is the camera's own pose noise.",
+                (lambda: figs.prediction_figure(prediction)) if prediction is not None
+                else (lambda: "not computed (pass prediction=predict_from_streams(...))")),
+        render("cross_validation", "Cross-validation over time folds",
+                "Each contiguous time fold calibrated alone: its estimate minus the full result, with its own "
+                "one-sigma error bar (HAC). The band is the full result's one-sigma. Honest sigmas: the fold "
+                "estimates scatter about zero by about their error bars; a fold far out marks a stretch of the "
+                "recording that disagrees with the rest.",
+                lambda: cross_validation_figure(cal)),
+        render("coverage", "Motion coverage",
+                "Rotation axes of the hand's relative motions over 0.5 s on both hemispheres (equal-area "
+                "projection, hand frame). Axes bunched in one spot leave part of X unobservable; spread them by "
+                "rotating about different axes.",
+                lambda: coverage_figure(cal)),
+    ]  # fmt: skip

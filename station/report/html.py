@@ -24,17 +24,8 @@ from calib import se3
 from calib.pipeline import Calibration
 from calib.setups import frames
 from calib.validation import PredictionValidation, ReprojectionValidation
-from station.report import figures as figs
-from station.report.blocks import RenderedFigure, asset, figure_html, kv_table, render, section, tiles
-from station.report.charts import (
-    RECOVERY_SEGMENT_S,
-    correlation_figure,
-    coverage_figure,
-    cross_validation_figure,
-    recovery_figure,
-    residuals_figure,
-    sync_figure,
-)
+from station.report.blocks import RenderedFigure, asset, figure_html, kv_table, section, tiles
+from station.report.charts import render_figures
 from station.report.exports import export_texts
 from station.report.tables import (
     checks,
@@ -102,44 +93,7 @@ def write_report(
     export_map = dict(exports) if exports is not None else export_texts(cal.hand_T_eye, setup=cal.setup)
     warnings = checks(cal, detections, intrinsics, reprojection)
 
-    figures = [
-        render("sync", "Synchronisation of the screw signals",
-                "Angular speed θ/Δt and the translational screw invariant of both streams (paper Figs. 3 and 11). "
-                "Left: at their own time stamps; right: the eye shifted by the estimated offset. After "
-                "synchronisation both curves should lie on top of each other.",
-                lambda: sync_figure(cal)),
-        render("correlation", "Time-offset correlation",
-                "Normalised cross-correlation of the complex screw signals against the lag. The vertical line is "
-                "the offset, the band its one-sigma; the right panel shows the whole search range (a second peak of "
-                "similar height would make the offset ambiguous).",
-                lambda: correlation_figure(cal)),
-        render("recovery", "Recovered versus linearly interpolated poses",
-                f"A {RECOVERY_SEGMENT_S:g} s segment of the slower stream at the faster stream's instants "
-                "(paper Fig. 12): screw-constrained recovery (solid) and SLERP/linear interpolation (dashed) "
-                "between the measured samples (circles); bottom: their difference.",
-                lambda: recovery_figure(cal)),
-        render("residuals", "Residuals over time",
-                "Measured slow-stream pose against the pose predicted by the calibration, per sample. Spikes "
-                "point at bad detections or dropped frames; a slow trend at clock drift.",
-                lambda: residuals_figure(cal, reprojection)),
-        render("prediction", "Camera-pose prediction (eq. 18)",
-                "Each camera pose predicted from an earlier one and the hand motion in between, "
-                "E(t') = E(t) inv(X) B X, for several horizons. Errors that grow with the horizon point at X or "
-                "the offset; a flat floor is the camera's own pose noise.",
-                (lambda: figs.prediction_figure(prediction)) if prediction is not None
-                else (lambda: "not computed (pass prediction=predict_from_streams(...))")),
-        render("cross_validation", "Cross-validation over time folds",
-                "Each contiguous time fold calibrated alone: its estimate minus the full result, with its own "
-                "one-sigma error bar (HAC). The band is the full result's one-sigma. Honest sigmas: the fold "
-                "estimates scatter about zero by about their error bars; a fold far out marks a stretch of the "
-                "recording that disagrees with the rest.",
-                lambda: cross_validation_figure(cal)),
-        render("coverage", "Motion coverage",
-                "Rotation axes of the hand's relative motions over 0.5 s on both hemispheres (equal-area "
-                "projection, hand frame). Axes bunched in one spot leave part of X unobservable; spread them by "
-                "rotating about different axes.",
-                lambda: coverage_figure(cal)),
-    ]  # fmt: skip
+    figures = render_figures(cal, prediction, reprojection)
     for f in figures:
         if f.png is not None:
             (out / f"fig_{f.key}.png").write_bytes(f.png)
