@@ -1,0 +1,80 @@
+"""The direction of imports between the packages (docs/architecture.md draws it): each may import only from a lower
+layer. ``calib`` and ``drivers`` share a layer, so neither imports the other; so do the rooms of ``station`` that
+must not know each other."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: lower numbers are lower layers; an import must go strictly down
+LAYERS = {
+    "common": 0,
+    "calib": 1,
+    "drivers": 1,
+    "station": 2,  # the package root: its version only
+    "station.errors": 2,
+    "station.config": 3,
+    "station.recording": 4,
+    "station.sources": 5,
+    "station.sim": 5,
+    "station.devices": 6,
+    "station.calibration": 6,
+    "station.capture": 7,
+    "station.report": 7,
+    "station.bench": 7,
+    "station.tui": 8,
+    "station.commands": 9,
+    "station.cli": 10,
+}
+
+
+def _unit(module: str) -> str | None:
+    """The layered unit a dotted module name belongs to: ``station.<room>`` or a top-level package."""
+    parts = module.split(".")
+    if parts[0] not in ("common", "calib", "drivers", "station"):
+        return None
+    if parts[0] == "station" and len(parts) > 1:
+        return "station." + parts[1]
+    return parts[0]
+
+
+def _imports(path: Path) -> list[tuple[int, str]]:
+    """(line, module) of every absolute import in ``path``, inside functions and TYPE_CHECKING blocks too."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            if node.module == "station":  # `from station import x` imports the room x (or the version)
+                out += [(node.lineno, f"station.{a.name}") for a in node.names]
+            else:
+                out.append((node.lineno, node.module))
+        elif isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+    return out
+
+
+def _sources() -> list[Path]:
+    return sorted(p for pkg in ("common", "calib", "drivers", "station") for p in (ROOT / pkg).rglob("*.py"))
+
+
+def test_every_unit_has_a_layer() -> None:
+    units = {_unit(".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")) for p in _sources()}
+    units = {u for u in units if u is not None} - {"station.__version__"}
+    assert units - LAYERS.keys() == set(), "add the new package to LAYERS and to docs/architecture.md"
+
+
+def test_imports_go_down_the_layers() -> None:
+    wrong = []
+    for path in _sources():
+        own = _unit(".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__"))
+        assert own is not None
+        for line, module in _imports(path):
+            target = _unit(module)
+            if target is None or target == own or module == "station.__version__":
+                continue
+            if LAYERS[target] >= LAYERS[own]:
+                rel = path.relative_to(ROOT)
+                wrong.append(f"{rel}:{line}: {own} (layer {LAYERS[own]}) imports {module} (layer {LAYERS[target]})")
+    assert wrong == []
