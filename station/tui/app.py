@@ -24,7 +24,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -33,7 +32,6 @@ from textual import work
 from textual.app import App, ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical, VerticalScroll
-from textual.message import Message
 from textual.widgets import Footer, Header, ProgressBar, Static
 from textual.worker import Worker, WorkerState, get_current_worker
 
@@ -50,6 +48,14 @@ from station.config import StationConfig
 from station.devices import Station
 from station.errors import StationError
 from station.tui.coach import BoardCoverage, MotionCoverage, coach_lines, motion_coverage
+from station.tui.messages import (
+    CalibrationFinished,
+    CalibrationProgress,
+    CoachUpdate,
+    LogLine,
+    SessionMessage,
+    StationOpened,
+)
 from station.tui.outcome import CalibrationOutcome
 from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row
 
@@ -61,57 +67,6 @@ log = logging.getLogger(__name__)
 REDRAW_HZ = 5.0
 #: the coach (pose coverage, one board detection) runs this often (s)
 COACH_INTERVAL_S = 1.0
-
-
-@dataclass(eq=False)
-class SessionMessage(Message):
-    """A :data:`SessionEvent` from the session's thread."""
-
-    event: SessionEvent
-
-
-@dataclass(eq=False)
-class StationOpened(Message):
-    """The station is open (``station``) or did not open (``error``)."""
-
-    station: Station | None
-    error: str | None
-
-
-@dataclass(eq=False)
-class CoachUpdate(Message):
-    """The coach worker's numbers: pose coverage, corners in the newest frame (None: no frame) and its identity."""
-
-    motion: MotionCoverage | None
-    corners: int | None
-    frame_id: int | None
-    error: str | None = None
-
-
-@dataclass(eq=False)
-class CalibrationProgress(Message):
-    """``progress(stage, done, total)`` of :func:`station.calibration.calibrate.calibrate_recording`."""
-
-    stage: str
-    done: int
-    total: int
-
-
-@dataclass(eq=False)
-class CalibrationFinished(Message):
-    """The calibration worker ended with an ``outcome`` or a one-line ``error`` (refused, unreadable file...)."""
-
-    path: Path
-    outcome: CalibrationOutcome | None
-    error: str | None
-
-
-@dataclass(eq=False)
-class LogLine(Message):
-    """A log record of level WARNING or above, formatted (from any thread)."""
-
-    level: int
-    text: str
 
 
 class _UILogHandler(logging.Handler):

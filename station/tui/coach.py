@@ -26,6 +26,7 @@ _COACH_MAX_POSES = 4000
 
 OK, TODO, BAD = "ok", "todo", "bad"
 
+
 # -- motion coverage and the coach ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class MotionCoverage:
@@ -167,5 +168,3 @@ def coach_lines(
         todo = [line.label for line in lines if line.level != OK]
         verdict = CoachLine(TODO, "verdict", f"not yet: {', '.join(todo)}")
     return [*camera, *lines, verdict]
-
-

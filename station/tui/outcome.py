@@ -1,5 +1,4 @@
-"""A calibration for the terminal UI: run the service on a recording, write its report, return the texts to show.
-"""
+"""A calibration for the terminal UI: run the service on a recording, write its report, return the texts to show."""
 
 from __future__ import annotations
 
@@ -82,5 +81,3 @@ def calibrate_and_report(
     exports = tuple(texts[k] for k in ("ros2", "ur_tcp") if k in texts)
     return CalibrationOutcome(path, summary, tuple(result.problems), comparison, exports, report, result_json,
                               report_error)  # fmt: skip
-
-

@@ -22,6 +22,7 @@ STALE_S = 2.0
 
 _LEVEL_STYLE = {OK: ("bold green", "●"), TODO: ("bold yellow", "●"), BAD: ("bold red", "●")}
 
+
 # -- live stream statistics ---------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class StreamRow:

@@ -17,8 +17,9 @@ from rich.console import Console
 
 from station.config import StationConfig, load_config
 from station.errors import StationError
-from station.tui.app import CalibrationFinished, StationApp
+from station.tui.app import StationApp
 from station.tui.coach import BoardCoverage, MotionCoverage
+from station.tui.messages import CalibrationFinished
 from station.tui.outcome import CalibrationOutcome
 from station.tui.widgets import StreamPanel, StreamRow
 
