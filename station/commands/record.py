@@ -18,11 +18,9 @@ if TYPE_CHECKING:
 DEFAULT_CONFIG = Path("configs/sim.toml")
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--config`` and ``--set KEY=VALUE``: the station configuration of ``record`` and ``tui``."""
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help=f"station TOML (default {DEFAULT_CONFIG})")
-    parser.add_argument("--duration", type=float, metavar="S", help="seconds to record (default: until Ctrl-C)")
-    parser.add_argument("--out", type=Path, help="output .mcap (default: <out_dir>/<name>-<time>.mcap)")
-    parser.add_argument("--force", action="store_true", help="overwrite an existing output file")
     parser.add_argument(
         "--set",
         action="append",
@@ -30,6 +28,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="override a config value, e.g. devices.camera.options.width=640 (repeatable)",
     )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)
+    parser.add_argument("--duration", type=float, metavar="S", help="seconds to record (default: until Ctrl-C)")
+    parser.add_argument("--out", type=Path, help="output .mcap (default: <out_dir>/<name>-<time>.mcap)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing output file")
 
 
 @contextmanager

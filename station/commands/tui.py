@@ -5,20 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-DEFAULT_CONFIG = Path("configs/sim.toml")
+from station.commands.record import add_config_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help=f"station TOML (default {DEFAULT_CONFIG})")
+    add_config_arguments(parser)
     parser.add_argument(
         "--out", type=Path, metavar="DIR", help="recordings and reports go here (default: the config's out_dir)"
-    )
-    parser.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config value, e.g. devices.camera.options.width=640 (repeatable)",
     )
     parser.add_argument("--processes", type=int, help="board-detection worker processes (default: all cores)")
     parser.add_argument(
