@@ -49,21 +49,74 @@ def _sample(k: int) -> Any:
                   PosePayload("base", (0.4, 0.1, 0.3), (0.0, 0.0, 0.0, 1.0), extra))  # fmt: skip
 
 
+class _BatchedPipe:
+    """The acquisition's channel: a bounded outbox the poller appends to, a sender thread pickling batches."""
+
+    def __init__(self, channel: Any) -> None:
+        self.channel = channel
+        self.outbox: deque[Any] = deque()
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._send, daemon=True)
+        self.thread.start()
+
+    def _send(self) -> None:
+        while not self.done.wait(0.005) or self.outbox:
+            batch = [self.outbox.popleft() for _ in range(len(self.outbox))]
+            if batch:
+                self.channel.send_bytes(pickle.dumps(batch, pickle.HIGHEST_PROTOCOL))
+
+    def put(self, s: Any) -> bool:
+        if len(self.outbox) >= 5000:
+            return False
+        self.outbox.append(s)
+        return True
+
+    def finish(self) -> None:
+        self.done.set()
+        self.thread.join()
+        self.channel.send_bytes(pickle.dumps(None))
+
+
+class _QueuePut:
+    """A ``multiprocessing.Queue``: ``put_nowait`` per sample."""
+
+    def __init__(self, channel: Any) -> None:
+        self.channel = channel
+
+    def put(self, s: Any) -> bool:
+        try:
+            self.channel.put_nowait(s)
+        except queue.Full:
+            return False
+        return True
+
+    def finish(self) -> None:
+        self.channel.put(None)
+        self.channel.close()
+        self.channel.join_thread()
+
+
+class _PlainPipe:
+    """A pipe write per sample from the poll loop (blocks when the consumer lags and the pipe is full)."""
+
+    def __init__(self, channel: Any) -> None:
+        self.channel = channel
+
+    def put(self, s: Any) -> bool:
+        self.channel.send(s)
+        return True
+
+    def finish(self) -> None:
+        self.channel.send(None)
+
+
+_CHANNELS = {"batched-pipe": _BatchedPipe, "queue": _QueuePut}
+
+
 def _producer(option: str, channel: Any, duration_s: float, report: Any) -> None:
     gaps: list[float] = []
-    outbox: deque[Any] = deque()
-    done = threading.Event()
+    out = _CHANNELS.get(option, _PlainPipe)(channel)
     dropped = 0
-
-    def sender() -> None:
-        while not done.wait(0.005) or outbox:
-            batch = [outbox.popleft() for _ in range(len(outbox))]
-            if batch:
-                channel.send_bytes(pickle.dumps(batch, pickle.HIGHEST_PROTOCOL))
-
-    thread = threading.Thread(target=sender, daemon=True)
-    if option == "batched-pipe":
-        thread.start()
     t0 = last = time.monotonic()
     k = 0
     while True:
@@ -73,31 +126,10 @@ def _producer(option: str, channel: Any, duration_s: float, report: Any) -> None
         if now - t0 >= duration_s:
             break
         if now >= t0 + k * PERIOD_S:
-            s = _sample(k)
+            dropped += not out.put(_sample(k))
             k += 1
-            if option == "batched-pipe":
-                if len(outbox) < 5000:
-                    outbox.append(s)
-                else:
-                    dropped += 1
-            elif option == "queue":
-                try:
-                    channel.put_nowait(s)
-                except queue.Full:
-                    dropped += 1
-            else:
-                channel.send(s)
         time.sleep(POLL_S)
-    done.set()
-    if option == "batched-pipe":
-        thread.join()
-        channel.send_bytes(pickle.dumps(None))
-    elif option == "queue":
-        channel.put(None)
-        channel.close()
-        channel.join_thread()
-    else:
-        channel.send(None)
+    out.finish()
     g = np.asarray(gaps[1:]) * 1e3
     report.send((k, dropped, float(g.max()), float(np.percentile(g, 99.9)), time.process_time()))
 
