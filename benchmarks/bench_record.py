@@ -297,6 +297,15 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
     return out
 
 
+async def _until(pilot: Any, cond: Any, timeout_s: float, what: str) -> None:
+    """Let the app run until ``cond()`` holds; RuntimeError after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"timed out waiting for {what}")
+        await pilot.pause(0.1)
+
+
 def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
     from station.tui.app import StationApp
 
@@ -310,16 +319,9 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
     start: list[int] = []
     calib_span: list[float] = []
 
-    async def until(pilot: Any, cond: Any, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"timed out waiting for {what}")
-            await pilot.pause(0.1)
-
     async def scenario() -> None:
         async with app.run_test(size=(160, 48)) as pilot:
-            await until(pilot, lambda: app.session is not None and app.session.mode == "preview", 60, "the preview")
+            await _until(pilot, lambda: app.session is not None and app.session.mode == "preview", 60, "the preview")
             session = app.session
             assert session is not None
             for t in session.station.twins:
@@ -330,11 +332,11 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
             if source is not None:
                 app.last_recording = source
                 await pilot.press("c")
-                await until(pilot, lambda: app._progress is not None, 10, "the calibration to start")
+                await _until(pilot, lambda: app._progress is not None, 10, "the calibration to start")
                 calib_span.append(time.monotonic())
             sampler.mark()
             await pilot.press("r")
-            await until(pilot, lambda: session.mode == "recording", 10, "the recording")
+            await _until(pilot, lambda: session.mode == "recording", 10, "the recording")
             t_end = time.monotonic() + args.duration
             while time.monotonic() < t_end:
                 await pilot.pause(0.5)
@@ -344,7 +346,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
             sampler.stop()
             previous = app.last_recording
             await pilot.press("r")
-            await until(pilot, lambda: app.last_recording not in (None, previous), 30, "the file")
+            await _until(pilot, lambda: app.last_recording not in (None, previous), 30, "the file")
             if calib_span and len(calib_span) == 1:
                 calib_span.append(time.monotonic())
             assert app.last_recording is not None
@@ -358,7 +360,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
                   f"{robot.get('poll_gap_max_ms', 0):.1f} ms")  # fmt: skip
             res.notes.extend(app.errors)
             await pilot.press("q")
-            await until(pilot, lambda: not app.is_running, 60, "the app to quit")
+            await _until(pilot, lambda: not app.is_running, 60, "the app to quit")
 
     asyncio.run(scenario())
     _twin_lines(twins, sampler.t1 - sampler.t0, res)  # their statistics arrive when they stop
