@@ -13,6 +13,7 @@ import pytest
 from station.bench.document import render_markdown
 from station.bench.experiments import EXPERIMENTS, METHODS
 from station.bench.machine import machine_line
+from station.bench.options import command_line
 from station.bench.results import ExperimentResult
 from station.bench.runner import Report, run_all
 from station.cli import main
@@ -161,3 +162,10 @@ def test_cli_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "--runs must be at least 1, got 0" in capsys.readouterr().err
     assert main(["bench", "--doc", str(tmp_path)]) == 1
     assert "is a directory" in capsys.readouterr().err
+
+
+def test_the_recorded_command_names_no_data_folder() -> None:
+    argv = ["--quick", "--data", "/x/data", "--only", "real", "--data=/y/data", "--jobs", "2"]
+    assert command_line("python benchmarks/paper_experiments.py", argv) == (
+        "python benchmarks/paper_experiments.py --quick --only real --jobs 2"
+    )
