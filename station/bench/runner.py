@@ -107,7 +107,9 @@ def _run_measured(run: _Run) -> None:
             run.texts[name] = "![speed](figures/speed_scaling.png)\n\n" + speed
         if run.results_path:
             elapsed_s = time.perf_counter() - clock
-            store_text(run.results_path, name, run.texts[name], run.command, run.quick, elapsed_s)
+            store_text(
+                run.results_path, name, run.texts[name], command=run.command, quick=run.quick, elapsed_s=elapsed_s
+            )
             run.origin[name] = (run.command, elapsed_s)
 
 

@@ -28,7 +28,7 @@ def store_result(path: Path, res: ExperimentResult, command: str, quick: bool) -
     store_entry(path, res.experiment.name, entry)
 
 
-def store_text(path: Path, name: str, text: str, command: str, quick: bool, elapsed_s: float) -> None:
+def store_text(path: Path, name: str, text: str, *, command: str, quick: bool, elapsed_s: float) -> None:
     """Keep a section that is text only (``real``, ``speed``)."""
     store_entry(path, name, {"command": command, "quick": quick, "text": text, "elapsed_s": elapsed_s})
 
