@@ -15,7 +15,7 @@ worker -> parent
     ``b"E" + utf-8 text`` failed (the worker exits); ``b"S" + <d cpu_s>`` statistics, sent on quit.
 
 The worker exits when asked, when the connection closes (the parent closed it or died) and, on Linux, when the
-thread that started it ends (``PR_SET_PDEATHSIG``, see :func:`drivers.sim.ur_controller.die_with_parent`).
+thread that started it ends (``PR_SET_PDEATHSIG``, see :func:`drivers.process.die_with_parent`).
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ class RenderParams:
 
 def _worker_main(params: RenderParams, conn: multiprocessing.connection.Connection, parent_pid: int) -> None:
     """Worker process entry point: build the renderer, then render requests until told to quit or orphaned."""
-    from drivers.sim.ur_controller import die_with_parent
+    from drivers.process import die_with_parent
 
     die_with_parent(parent_pid)
     try:

@@ -14,9 +14,7 @@ The factories here build the twin's ``pose_at`` from a ``world_factory`` (``"mod
 from __future__ import annotations
 
 import dataclasses
-import ipaddress
 import logging
-import multiprocessing
 import multiprocessing.connection
 import os
 from collections.abc import Callable, Sequence
@@ -24,8 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from drivers.errors import DriverConnectionError
-from drivers.sim.ur_controller import die_with_parent, load_world, parent_alive, set_realtime_priority
+from drivers.process import ChildHandle, ChildProcess, parent_alive, send_error, send_last, start_child
+from drivers.sim import check_loopback
+from drivers.sim.ur_controller import load_world
 
 log = logging.getLogger(__name__)
 
@@ -51,15 +50,6 @@ def _pose_at(world_factory: str, world_args: dict[str, Any] | None) -> PoseAt:
     return pose_at  # type: ignore[return-value]  # the factory's contract: pose_at(t_host_s) -> (position, quat)
 
 
-def _check_loopback(address: str, what: str) -> None:
-    try:
-        ip = ipaddress.ip_address(address)
-    except ValueError:
-        ip = None
-    if ip is None or ip.version != 4 or not ip.is_loopback:
-        raise DriverConnectionError(f"{what} uses loopback only (127.0.0.0/8), got {address!r}")
-
-
 def kuka_streamer(
     target: tuple[str, int],
     bind: tuple[str, int],
@@ -72,7 +62,7 @@ def kuka_streamer(
     from drivers.sim.kuka_streamer import KukaStreamer
 
     for address in (target[0], bind[0]):
-        _check_loopback(address, "the simulated KUKA controller")
+        check_loopback(address, "the simulated KUKA controller")
     to, source = (str(target[0]), int(target[1])), (str(bind[0]), int(bind[1]))
     streamer = KukaStreamer(to, _pose_at(world_factory, world_args), bind=source, **options)
     return streamer.start(), streamer.local_address
@@ -91,15 +81,12 @@ def ndi_tracker(
 def _serve(factory: str, kwargs: dict[str, Any], parent_pid: int, rt_priority: int, log_level: int,
            stop: Any, conn: multiprocessing.connection.Connection) -> None:  # fmt: skip
     """Child entry point: start the twin, report ``ready`` (or the error), serve until ``stop``, send its stats."""
-    logging.basicConfig(level=log_level, format="%(asctime)s twin %(levelname)s %(message)s")
-    die_with_parent(parent_pid)
-    if rt_priority > 0:  # before the twin's threads start: they inherit the policy
-        set_realtime_priority(rt_priority, factory)
+    # the priority before the twin's threads start: they inherit the policy
+    start_child(log_level, "twin", parent_pid, rt_priority, factory)
     try:
         twin, reach = load_factory(factory)(**kwargs)
     except Exception as exc:  # reported to the parent, which raises it as a project error
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
-        conn.close()
+        send_error(conn, exc)
         return
     conn.send(("ready", reach))
     try:
@@ -107,11 +94,7 @@ def _serve(factory: str, kwargs: dict[str, Any], parent_pid: int, rt_priority: i
             pass
     finally:
         twin.stop()
-        try:
-            conn.send(("stats", dataclasses.asdict(twin.stats)))
-        except OSError:  # the parent is gone
-            pass
-        conn.close()
+        send_last(conn, dataclasses.asdict(twin.stats))
 
 
 def load_factory(factory: str) -> Callable[..., Any]:
@@ -125,7 +108,7 @@ def load_factory(factory: str) -> Callable[..., Any]:
     return func
 
 
-class TwinProcess:
+class TwinProcess(ChildHandle):
     """A simulated device served from a child process; a context manager (``stop`` twice is harmless).
 
     Parameters
@@ -142,6 +125,8 @@ class TwinProcess:
     ``stats`` holds the twin's statistics as a dict.
     """
 
+    stop_timeout_s = 5.0
+
     def __init__(
         self,
         factory: str,
@@ -151,76 +136,19 @@ class TwinProcess:
         rt_priority: int = 0,
         ready_timeout_s: float = 30.0,
     ) -> None:
+        super().__init__()
         if not 0 <= rt_priority <= 99:
             raise ValueError(f"rt_priority must be in 0..99, got {rt_priority}")
         self.factory, self.kwargs, self.name = factory, dict(kwargs or {}), name
         self.rt_priority = int(rt_priority)
         self.ready_timeout_s = ready_timeout_s
         self.reach: Any = None
-        self.stats: dict[str, Any] = {}
-        self._process: Any = None
-        self._conn: multiprocessing.connection.Connection | None = None
-        self._stop: Any = None
-
-    @property
-    def pid(self) -> int | None:
-        """Process id of the child while started, else None."""
-        return None if self._process is None else self._process.pid
 
     def start(self) -> TwinProcess:
         """Start the child and wait until it serves; :class:`DriverConnectionError` if it cannot."""
-        if self._process is not None:
+        if self._child is not None:
             return self
-        ctx = multiprocessing.get_context("spawn")
-        parent_conn, child_conn = ctx.Pipe(duplex=False)
-        self._stop = ctx.Event()
-        self._conn = parent_conn
-        args = (self.factory, self.kwargs, os.getpid(), self.rt_priority, logging.getLogger().level, self._stop,
-                child_conn)  # fmt: skip
-        self._process = ctx.Process(target=_serve, args=args, daemon=True, name=self.name)
-        self._process.start()
-        child_conn.close()
-        what, detail = self._wait_message(self.ready_timeout_s)
-        if what != "ready":
-            self.stop()
-            raise DriverConnectionError(f"{self.name} did not start: {detail}")
-        self.reach = detail
-        log.info("%s serving in process %d (%s)", self.name, self._process.pid, detail)
+        args = (self.factory, self.kwargs, os.getpid(), self.rt_priority, logging.getLogger().level)
+        self.reach = self._start_child(ChildProcess(_serve, args, self.name, self.name), self.ready_timeout_s)
+        log.info("%s serving in process %s (%s)", self.name, self.pid, self.reach)
         return self
-
-    def _wait_message(self, timeout_s: float) -> tuple[str, Any]:
-        assert self._conn is not None
-        try:
-            if self._conn.poll(timeout_s):
-                message: tuple[str, Any] = self._conn.recv()
-                return message
-        except (EOFError, OSError):
-            code = self._process.exitcode if self._process is not None else None
-            return "error", f"process exited (exit code {code})"
-        return "error", f"no answer within {timeout_s:.1f} s"
-
-    def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop the twin and join the child (kill it if it does not exit)."""
-        if self._process is None:
-            return
-        process, self._process = self._process, None
-        self._stop.set()
-        if self._conn is not None and process.exitcode is None:
-            what, detail = self._wait_message(timeout_s)
-            if what == "stats":
-                self.stats = dict(detail)
-        process.join(timeout_s)
-        if process.exitcode is None:
-            log.warning("%s pid %d did not exit within %.1f s; killing it", self.name, process.pid, timeout_s)
-            process.kill()
-            process.join(1.0)
-        process.close()
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
-
-    def __enter__(self) -> TwinProcess:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()

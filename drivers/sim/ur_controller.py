@@ -30,18 +30,13 @@ including ``timestamp_origin_s``), each fires once. Clients requesting a rate be
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import dataclasses
 import importlib
-import ipaddress
 import logging
 import math
-import multiprocessing
 import multiprocessing.connection
 import os
 import select
-import signal
 import socket
 import time
 from collections.abc import Callable, Sequence
@@ -51,7 +46,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.errors import DriverConnectionError, DriverError
+from drivers.errors import DriverError
+from drivers.process import PARENT_CHECK_S, ChildHandle, ChildProcess, parent_alive, send_error, send_last, start_child
+
+# die_with_parent: re-exported for callers that still import it from here
+from drivers.process import die_with_parent as die_with_parent
+from drivers.sim import check_loopback
 from drivers.sim import rtde_protocol as rp
 
 logger = logging.getLogger(__name__)
@@ -75,9 +75,6 @@ _STATUS_VALUES: dict[str, Any] = {
     "joint_temperatures": (30.0,) * 6,
 }
 _POSE_VARIABLES = ("actual_TCP_pose", "target_TCP_pose")
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
-#: seconds between checks that the parent process still lives (when the death signal is unavailable)
-_PARENT_CHECK_S = 0.25
 _JOINT_VARIABLES = ("actual_q", "target_q")
 
 
@@ -120,54 +117,6 @@ class ControllerConfig:
         if self.version is not None:
             return self.version
         return rp.ControllerVersion(5, 11, 0, 0) if self.frequency_hz > 125.0 else rp.ControllerVersion(3, 15, 0, 0)
-
-
-def check_loopback(address: str) -> None:
-    """Raise :class:`DriverConnectionError` unless ``address`` is an IPv4 loopback address (127.0.0.0/8)."""
-    try:
-        ip = ipaddress.ip_address(address)
-    except ValueError:
-        raise DriverConnectionError(f"fake UR controller address {address!r} is not an IP address") from None
-    if ip.version != 4 or not ip.is_loopback:
-        raise DriverConnectionError(f"fake UR controller serves loopback only (127.0.0.0/8), got {address}")
-
-
-def die_with_parent(parent_pid: int) -> None:
-    """Make the calling (child) process die with its parent ``parent_pid``, even after ``kill -9`` of the parent.
-
-    Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)``: the kernel kills this process when the parent goes. The kernel
-    counts the parent *thread* that started this process, so start children from a thread that outlives them
-    (the main thread, or a thread owning the child). Also ignores ``SIGINT``: a Ctrl-C in the terminal reaches
-    the whole process group, and the parent decides when its children stop. Elsewhere the signal part is
-    unavailable; callers that loop should also compare ``os.getppid()`` with ``parent_pid`` now and then.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
-            logger.debug("PR_SET_PDEATHSIG failed: errno %d", ctypes.get_errno())
-    except (OSError, AttributeError) as exc:  # not Linux: the child outlives a killed parent until it notices
-        logger.debug("PR_SET_PDEATHSIG unavailable: %s", exc)
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
-        os._exit(1)
-
-
-def set_realtime_priority(priority: int, what: str) -> bool:
-    """Give the calling thread ``SCHED_FIFO`` priority ``priority`` (1..99); False, with a warning, if not allowed.
-
-    Linux applies it to the calling thread only (the process's main thread when called at its start).
-    """
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, OSError) as exc:  # no privilege, or not Linux
-        logger.warning("%s: cannot set real-time priority %d: %s", what, priority, exc)
-        return False
-    return True
-
-
-def parent_alive(parent_pid: int | None) -> bool:
-    """False once the process ``parent_pid`` that started this one has gone (this one was re-parented)."""
-    return parent_pid is None or os.getppid() == parent_pid
 
 
 def static_pose_function(
@@ -255,7 +204,7 @@ class _Server:
             deadline = max(nominal, last_send + 0.5 * self.period_s)
             now = time.monotonic()
             if now >= next_parent_check:
-                next_parent_check = now + _PARENT_CHECK_S
+                next_parent_check = now + PARENT_CHECK_S
                 if not parent_alive(parent_pid):
                     logger.warning("parent process %s is gone; stopping", parent_pid)
                     return
@@ -454,11 +403,7 @@ class _Server:
 
 def _serve(config: ControllerConfig, stop: Any, conn: multiprocessing.connection.Connection) -> None:
     """Child-process entry point: listen, report readiness (or the error) through ``conn``, serve until ``stop``."""
-    logging.basicConfig(level=config.log_level, format="%(asctime)s fake-ur %(levelname)s %(message)s")
-    if config.parent_pid is not None:
-        die_with_parent(config.parent_pid)
-    if config.rt_priority > 0:
-        set_realtime_priority(config.rt_priority, "fake UR controller")
+    start_child(config.log_level, "fake-ur", config.parent_pid, config.rt_priority, "fake UR controller")
     listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     try:
         listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -467,9 +412,8 @@ def _serve(config: ControllerConfig, stop: Any, conn: multiprocessing.connection
         listener.setblocking(False)
         server = _Server(config, listener)
     except Exception as exc:  # reported to the parent, which raises it as a project error
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
         listener.close()
-        conn.close()
+        send_error(conn, exc)
         return
     conn.send(("ready", {"start_host_ns": server.start_host_ns, "version": server.version}))
     try:
@@ -477,15 +421,11 @@ def _serve(config: ControllerConfig, stop: Any, conn: multiprocessing.connection
     finally:
         server.close()
         listener.close()
-        try:
-            conn.send(("stats", {**server.stats, "cpu_ms": round(time.process_time() * 1e3)}))
-        except OSError:  # the parent is gone
-            pass
-        conn.close()
+        send_last(conn, {**server.stats, "cpu_ms": round(time.process_time() * 1e3)})
 
 
 # -- the parent-side handle -------------------------------------------------------------------------------
-class FakeURController:
+class FakeURController(ChildHandle):
     """Run the fake controller in a ``spawn`` process; a context manager (``stop`` twice is harmless).
 
     Parameters
@@ -524,7 +464,8 @@ class FakeURController:
         die_with_parent: bool = True,
         rt_priority: int = 0,
     ) -> None:
-        check_loopback(address)
+        super().__init__()
+        check_loopback(address, "fake UR controller")
         if not 0 <= rt_priority <= 99:
             raise DriverError(f"fake UR controller rt_priority must be in 0..99, got {rt_priority}")
         if not 1.0 <= frequency_hz <= 1000.0:
@@ -539,10 +480,6 @@ class FakeURController:
         self.die_with_parent = bool(die_with_parent)
         self.rt_priority = int(rt_priority)
         self.start_host_ns: int | None = None
-        self.stats: dict[str, int] = {}
-        self._process: Any = None
-        self._conn: multiprocessing.connection.Connection | None = None
-        self._stop: Any = None
 
     @property
     def address(self) -> str:
@@ -552,76 +489,22 @@ class FakeURController:
     def port(self) -> int:
         return self.config.port
 
-    @property
-    def pid(self) -> int | None:
-        """Process id of the controller process while started, else None."""
-        return None if self._process is None else self._process.pid
-
-    @property
-    def is_alive(self) -> bool:
-        return self._process is not None and self._process.is_alive()
-
     def start(self) -> FakeURController:
         """Start the process and wait until it listens; raise :class:`DriverConnectionError` if it cannot."""
-        if self._process is not None:
+        if self._child is not None:
             return self
-        ctx = multiprocessing.get_context("spawn")
-        parent_conn, child_conn = ctx.Pipe(duplex=False)
-        self._stop = ctx.Event()
-        self._conn = parent_conn
         config = dataclasses.replace(
             self.config, parent_pid=os.getpid() if self.die_with_parent else None, rt_priority=self.rt_priority
         )
-        self._process = ctx.Process(
-            target=_serve, args=(config, self._stop, child_conn), name=f"fake-ur-{self.address}", daemon=True
+        what = f"fake UR controller on {self.address}:{self.port}"
+        detail = self._start_child(
+            ChildProcess(_serve, (config,), f"fake-ur-{self.address}", what), self.ready_timeout_s
         )
-        self._process.start()
-        child_conn.close()
-        what, detail = self._wait_message(self.ready_timeout_s)
-        if what != "ready":
-            self.stop()
-            where = f"{self.address}:{self.port}"
-            raise DriverConnectionError(f"fake UR controller on {where} did not start: {detail}")
         self.start_host_ns = int(detail["start_host_ns"])
         logger.info(
             "fake UR controller listening on %s:%d at %.0f Hz", self.address, self.port, self.config.frequency_hz
         )
         return self
-
-    def _wait_message(self, timeout_s: float) -> tuple[str, Any]:
-        assert self._conn is not None
-        try:
-            if self._conn.poll(timeout_s):
-                message: tuple[str, Any] = self._conn.recv()
-                return message
-        except (EOFError, OSError):
-            code = self._process.exitcode if self._process is not None else None
-            return "error", f"process exited (exit code {code})"
-        return "error", f"no answer within {timeout_s:.1f} s"
-
-    def stop(self, timeout_s: float = 3.0) -> None:
-        """Stop serving: ask the process to exit, join it, terminate or kill it if it does not."""
-        if self._process is None:
-            return
-        process = self._process
-        self._stop.set()
-        if self._conn is not None and process.exitcode is None:
-            what, detail = self._wait_message(timeout_s)
-            if what == "stats":
-                self.stats = dict(detail)
-        self._process = None
-        process.join(timeout_s)
-        if process.exitcode is None:
-            logger.warning("fake UR controller pid %d did not exit within %.1f s; terminating", process.pid, timeout_s)
-            process.terminate()
-            process.join(1.0)
-        if process.exitcode is None:
-            process.kill()
-            process.join(1.0)
-        process.close()
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
 
     def host_ns_of(self, timestamp_s: float) -> int:
         """Host time (ns) whose pose the packet with controller ``timestamp_s`` carries (latency included)."""
