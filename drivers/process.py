@@ -18,7 +18,7 @@ import signal
 from collections.abc import Callable
 from typing import Any, Self
 
-from drivers.errors import DriverConnectionError
+from drivers.errors import DriverConnectionError, DriverError
 
 logger = logging.getLogger(__name__)
 
@@ -89,6 +89,17 @@ def send_last(conn: multiprocessing.connection.Connection, stats: dict[str, Any]
     except OSError:  # the parent is gone
         pass
     conn.close()
+
+
+def import_function(name: str) -> Callable[..., Any]:
+    """The function named ``"module:function"`` (how a ``spawn`` child is told what to build)."""
+    import importlib
+
+    module_name, sep, func_name = name.partition(":")
+    if not sep or not module_name or not func_name:
+        raise DriverError(f"need a function named 'module:function', got {name!r}")
+    func: Callable[..., Any] = getattr(importlib.import_module(module_name), func_name)
+    return func
 
 
 class ChildProcess:

@@ -23,14 +23,12 @@ from __future__ import annotations
 import ipaddress
 import logging
 import platform
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 from typing import Any
 
 import numpy as np
 
-from calib import se3
 from calib.setups import EYE_TO_HAND, frames
 from calib.simulation import World, eye_to_hand_defaults
 from drivers import registry
@@ -48,6 +46,7 @@ from station.recording.topics import (
     StreamTopics,
     default_namespace,
 )
+from station.sim.twins import HAND_WORLD_FACTORY, eye_T_target_at
 
 log = logging.getLogger(__name__)
 
@@ -277,22 +276,6 @@ def _kuka_peer_host(device: DeviceConfig) -> str:
     return _sim_host(device, _sim_host(device, "127.0.0.1"), "peer_host")
 
 
-def _hand_pose_function(world: World) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
-    """``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))`` of ``base_T_flange`` for the in-process twins."""
-    epoch_s = world.epoch_ns / 1e9
-
-    def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
-        pos, quat = se3.pos_quat_from_matrix(world.base_T_flange(t_host_s - epoch_s)[0])
-        return pos, quat
-
-    return pose_at
-
-
-def hand_pose_function(world_params: dict[str, Any]) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
-    """The ``world_factory`` of a hand twin in its own process: :func:`_hand_pose_function` of the world."""
-    return _hand_pose_function(World.from_params(world_params))
-
-
 def _start_kuka(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:
     from drivers.sim.twin_process import TwinProcess
 
@@ -303,7 +286,7 @@ def _start_kuka(config: StationConfig, device: DeviceConfig, world: World, stati
     options = {
         "target": (host, port),
         "bind": (_kuka_peer_host(device), 0),
-        "world_factory": f"{__name__}:hand_pose_function",
+        "world_factory": HAND_WORLD_FACTORY,
         "world_args": {"world_params": world.to_params()},
         "period_s": 1.0 / rate,
         "clock_offset_s": config.sim.hand.clock_offset_s,
@@ -326,7 +309,7 @@ def _start_ndi(config: StationConfig, device: DeviceConfig, world: World, statio
 
     assert config.sim is not None  # checked by the caller
     options = {
-        "world_factory": f"{__name__}:hand_pose_function",
+        "world_factory": HAND_WORLD_FACTORY,
         "world_args": {"world_params": world.to_params()},
         "rate_hz": float(device.options.get("rate_hz", 60.0)),
         "latency_s": config.sim.hand.latency_s,
@@ -344,7 +327,6 @@ def _start_ndi(config: StationConfig, device: DeviceConfig, world: World, statio
 
 def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World, station: Station) -> None:
     from drivers.sim.ur_controller import RTDE_PORT, FakeURController
-    from station.sim.ur import FACTORY as UR_WORLD_FACTORY
 
     assert config.sim is not None  # checked by the caller
     host = _sim_host(device, "127.0.0.1")
@@ -361,7 +343,7 @@ def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World, st
             host,
             RTDE_PORT,
             frequency,
-            world_factory=UR_WORLD_FACTORY,
+            world_factory=HAND_WORLD_FACTORY,
             world_args={"world_params": world.to_params()},
             latency_s=config.sim.hand.latency_s,
             timestamp_origin_s=config.sim.hand.clock_offset_s,
@@ -388,15 +370,8 @@ def _sim_camera_options(config: StationConfig, device: DeviceConfig, world: Worl
         raise ConfigError(
             f"{config.source}: the simulated camera renders ChArUco boards only, [target] is {target.type}"
         )
-    epoch_s = world.epoch_ns / 1e9
-    stamp_error_s = eye.stamp_error_s
-
-    def pose_at(t_host_s: float) -> np.ndarray:
-        # The frame stamped t_host_s was truly exposed stamp_error_s earlier (the error the calibration finds).
-        return world.camera_T_target(t_host_s - epoch_s - stamp_error_s)[0]
-
     options: dict[str, Any] = {
-        "pose_at": pose_at,
+        "pose_at": eye_T_target_at(world, eye.stamp_error_s),
         "latency_s": eye.latency_s,
         "drift_ppm": eye.drift_ppm,
         "device_offset_s": eye.clock_offset_s,

@@ -2,8 +2,8 @@
 
 It speaks :mod:`drivers.fri_format`: one monitoring datagram per period on a deadline schedule, listening for the
 driver's replies in between and echoing the newest reply (sequence counter, host send time and how long it held
-it) so the driver can measure the round-trip time. The motion comes from a ``pose_at(t_host_s)`` callable, so
-the one simulated world feeds it without ``drivers`` importing ``calib``.
+it) so the driver can measure the round-trip time. The motion comes from a ``pose_at`` callable
+(:mod:`drivers.sim.world`), so the one simulated world feeds it without ``drivers`` importing ``calib``.
 
 Timing model: the datagram scheduled at host time ``t`` carries the measurement taken at ``t - latency_s``,
 stamped with controller time ``t - latency_s + clock_offset_s``.
@@ -21,20 +21,15 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-from numpy.typing import ArrayLike
-
 from drivers import fri_format
 from drivers.base import host_time_ns
+from drivers.sim.world import JointsAt, PoseAt, joints_at_ns, pose_at_ns, position_quat_from_pose
 
 log = logging.getLogger(__name__)
 
-PoseAt = Callable[[float], tuple[ArrayLike, ArrayLike]]
-JointsAt = Callable[[float], ArrayLike]
 
 MALFORMED_KINDS = ("truncated", "bad_crc", "bad_magic", "oversize")
 _RESYNC_PERIODS = 50  # further behind schedule than this: skip ahead instead of bursting to catch up
@@ -66,9 +61,9 @@ class KukaStreamer:
     Parameters
     ----------
     target : (address, port) of the driver (loopback).
-    pose_at : ``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))``, flange in base, at host time in s.
+    pose_at : ``pose_at(t_ns) -> (N, 4, 4)``, ``base_T_flange`` at host-clock instants (:mod:`drivers.sim.world`).
     period_s : send period, in [0.001, 0.01] s.
-    joints_at : optional ``joints_at(t_host_s) -> (7,)`` rad; zeros when absent.
+    joints_at : optional ``joints_at(t_ns) -> (N, 7)`` rad at the same instants; zeros when absent.
     clock_offset_s : controller clock minus host clock (s).
     latency_s : time between measurement and send (s), >= 0.
     bind : local (address, port) to send from; port 0 picks a free one (see :attr:`local_address`).
@@ -261,15 +256,8 @@ class KukaStreamer:
 
     def _build(self, due_mono: int, seq: int) -> bytes:
         sample_host_ns = due_mono + self._mono_to_host - self.latency_ns
-        t_s = sample_host_ns / 1e9
-        position, quat = self.pose_at(t_s)
-        pos = np.asarray(position, dtype=np.float64).reshape(3)
-        q = np.asarray(quat, dtype=np.float64).reshape(4)
-        joints = (
-            np.zeros(fri_format.N_JOINTS)
-            if self.joints_at is None
-            else np.asarray(self.joints_at(t_s), dtype=np.float64).reshape(fri_format.N_JOINTS)
-        )
+        pos, q = position_quat_from_pose(pose_at_ns(self.pose_at, sample_host_ns))
+        joints = joints_at_ns(self.joints_at, sample_host_ns, fri_format.N_JOINTS)
         now = time.monotonic_ns()
         state, quality = self._quality(now)
         reflected, echoed, hold = 0, 0, 0

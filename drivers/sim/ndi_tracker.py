@@ -7,7 +7,7 @@ handle ``handle`` (default 0x0A) and has to be brought up the NDI way: ``INIT``,
 
 Timing model: the camera free-runs at ``rate_hz`` from :meth:`start`; frame ``first_frame + k`` is exposed at host
 time ``t0 + k / rate_hz`` (:meth:`frame_time_ns`) and becomes available ``latency_s`` later; a ``TX`` returns the
-newest available frame. The pose of frame k is ``pose_at(frame_time_ns(k) / 1e9)``.
+newest available frame. The pose of frame k is ``pose_at([frame_time_ns(k)])`` (:mod:`drivers.sim.world`).
 
 Commands understood: INIT, COMM, BEEP, VER, PHSR, PINIT, PENA, TSTART, TSTOP, TX (reply option 0001). Anything
 else gets ``ERROR01``; a bad command CRC gets ``ERROR04``; a command in the wrong mode gets ``ERROR0C``.
@@ -26,18 +26,14 @@ import select
 import threading
 import time
 import tty
-from collections.abc import Callable
 from dataclasses import dataclass
-
-import numpy as np
-from numpy.typing import ArrayLike
 
 from drivers import ndi_protocol as proto
 from drivers.base import host_time_ns
+from drivers.sim.world import PoseAt, pose_at_ns, position_quat_from_pose
 
 log = logging.getLogger(__name__)
 
-PoseAt = Callable[[float], tuple[ArrayLike, ArrayLike]]
 
 _PORT_TRACKING = proto.PORT_OCCUPIED | proto.PORT_INITIALIZED | proto.PORT_ENABLED
 _MAX_LINE = 512  # longer than any command: the line is garbage
@@ -61,7 +57,7 @@ class NDITracker:
 
     Parameters
     ----------
-    pose_at : ``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))``: the tool in the tracker frame.
+    pose_at : ``pose_at(t_ns) -> (N, 4, 4)``: ``tracker_T_tool`` at host-clock instants (:mod:`drivers.sim.world`).
     rate_hz : camera frame rate, in [1, 500] Hz (NDI Polaris: 20, 30 or 60).
     latency_s : delay between a frame's exposure and its availability to TX (s), >= 0.
     handle : port handle of the tool (1..255).
@@ -325,10 +321,8 @@ class NDITracker:
             self.stats.missing_replies += 1
             record = proto.HandleRecord(self.handle, "missing", None, None, None, _PORT_TRACKING, frame)
             return proto.TXReply(handles=(record,), system_status=0)
-        position, quat = self.pose_at(t_ns / 1e9)
-        pos_mm = np.asarray(position, dtype=np.float64).reshape(3) * 1000.0
-        q = np.asarray(quat, dtype=np.float64).reshape(4)
-        q = q / np.linalg.norm(q)
+        position, q = position_quat_from_pose(pose_at_ns(self.pose_at, t_ns))
+        pos_mm = position * 1000.0
         record = proto.HandleRecord(
             handle=self.handle,
             status="ok",

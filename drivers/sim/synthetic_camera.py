@@ -2,13 +2,13 @@
 
 Frames tick on the camera's own clock, ``device_ns = device_offset + k / fps``, which runs ``drift_ppm`` fast
 relative to the host clock. Frame ``k`` is exposed at the host instant its device tick corresponds to (its
-``stamp_ns``), rendered from ``pose_at(stamp_ns / 1e9)`` and delivered ``latency_s`` later (``host_ns``), or when
-rendering finished if that is later. A clock thread keeps to the frame clock; when it falls behind it skips to
-the newest frame and counts the skipped ones as dropped. Delivered frames wait in a bounded queue; when the
-consumer is slow the oldest are dropped and counted. Dropped frames leave gaps in ``seq``; nothing is delayed
-silently. ``stats.dropped`` counts the frames missing between two frames read, when the later one is read (as
-the robot drivers count packets); frames lost before the first read (the camera runs from ``open``, the queue
-keeps the newest) are ``dropped_before_first_read`` in :meth:`SyntheticCameraDriver.describe`, and its
+``stamp_ns``), rendered from ``pose_at([stamp_ns])`` (:mod:`drivers.sim.world`) and delivered ``latency_s`` later
+(``host_ns``), or when rendering finished if that is later. A clock thread keeps to the frame clock; when it falls
+behind it skips to the newest frame and counts the skipped ones as dropped. Delivered frames wait in a bounded
+queue; when the consumer is slow the oldest are dropped and counted. Dropped frames leave gaps in ``seq``; nothing
+is delayed silently. ``stats.dropped`` counts the frames missing between two frames read, when the later one is
+read (as the robot drivers count packets); frames lost before the first read (the camera runs from ``open``, the
+queue keeps the newest) are ``dropped_before_first_read`` in :meth:`SyntheticCameraDriver.describe`, and its
 ``render_dropped`` / ``queue_dropped`` count every lost frame by cause, also before the first read and after the
 last.
 
@@ -30,16 +30,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from drivers.base import Driver, ImagePayload, Sample, host_time_ns
 from drivers.errors import DriverError, DriverIOError
 from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, as_pose, default_intrinsics, encode_jpeg
 from drivers.sim.render_worker import RenderParams, RenderWorker
+from drivers.sim.world import PoseAt
 
 logger = logging.getLogger(__name__)
-
-PoseFunction = Callable[[float], ArrayLike]
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,9 +55,9 @@ class SyntheticCameraDriver(Driver):
 
     Options
     -------
-    pose_at : callable ``t_host_s -> eye_T_target`` (4, 4): the board pose in the camera frame at host time
-        ``t_host_s`` (seconds since the Unix epoch, ``stamp_ns / 1e9``). Required; the station builds it from
-        the simulated world.
+    pose_at : ``pose_at(t_ns) -> (N, 4, 4)``, ``eye_T_target`` (the board in the camera frame) at host-clock
+        instants ``t_ns : (N,) int64`` (the frames' ``stamp_ns``), :mod:`drivers.sim.world`. Required; the station
+        builds it from the simulated world.
     K : (3, 3) camera matrix in pixels (default: 70 deg horizontal field of view, centred principal point).
     D : OpenCV distortion coefficients, or None.
     width, height : image size in pixels (1280 x 720).
@@ -91,8 +90,8 @@ class SyntheticCameraDriver(Driver):
         o = dict(options)
         pose_at = o.pop("pose_at", None)
         if not callable(pose_at):
-            raise DriverError("sim_camera: option pose_at (t_host_s -> eye_T_target 4x4) is required")
-        self._pose_at: PoseFunction = pose_at
+            raise DriverError("sim_camera: option pose_at (t_ns (N,) -> eye_T_target (N, 4, 4)) is required")
+        self._pose_at: PoseAt = pose_at
         self.width = int(o.pop("width", 1280))
         self.height = int(o.pop("height", 720))
         self.fps = float(o.pop("fps", 30.0))
@@ -301,7 +300,7 @@ class SyntheticCameraDriver(Driver):
             self._cond.notify_all()
 
     def _pose_and_gain(self, capture_ns: int) -> tuple[NDArray[np.float64], float]:
-        pose = as_pose(self._pose_at(capture_ns / 1e9))
+        pose = as_pose(self._pose_at(np.array([capture_ns], dtype=np.int64)))
         gain = 1.0 if self._gain_at is None else float(self._gain_at((capture_ns - self._host_open_ns) / 1e9))
         return pose, gain
 

@@ -6,8 +6,9 @@ calls ``factory`` (``"module:function"``) with ``kwargs``; the function returns 
 ``stop()`` and a dataclass ``stats``) and what the parent needs to reach it. The child reports that, serves until
 asked to stop, and sends the twin's ``stats`` back. It dies with its parent, even after ``kill -9``.
 
-The factories here build the twin's ``pose_at`` from a ``world_factory`` (``"module:function"`` called with
-``world_args``), so the one simulated world feeds it without ``drivers`` importing ``calib``:
+The factories here build the twin's ``pose_at`` (and ``joints_at``) from a ``world_factory`` (``"module:function"``
+called with ``world_args``, :func:`drivers.sim.world.load_world`), so the one simulated world feeds it without
+``drivers`` importing ``calib``:
 :func:`kuka_streamer` (reached at its ``local_address``) and :func:`ndi_tracker` (reached at its pseudo-terminal).
 """
 
@@ -17,43 +18,19 @@ import dataclasses
 import logging
 import multiprocessing.connection
 import os
-from collections.abc import Callable, Sequence
 from typing import Any
 
-import numpy as np
-
-from drivers.process import ChildHandle, ChildProcess, parent_alive, send_error, send_last, start_child
+from drivers.process import ChildHandle, ChildProcess, import_function, parent_alive, send_error, send_last, start_child
 from drivers.sim import check_loopback
-from drivers.sim.ur_controller import load_world
+from drivers.sim.world import STATIC_WORLD, load_world
 
 log = logging.getLogger(__name__)
-
-PoseAt = Callable[[float], tuple[np.ndarray, np.ndarray]]
-
-
-def static_pose_function(
-    position_m: Sequence[float] = (0.4, 0.1, 0.3), quat_xyzw: Sequence[float] = (1.0, 0.0, 0.0, 0.0)
-) -> PoseAt:
-    """A ``world_factory``: the flange (or tool) standing still at ``position_m`` (m), ``quat_xyzw``."""
-    position, quat = np.asarray(position_m, dtype=np.float64), np.asarray(quat_xyzw, dtype=np.float64)
-    if position.shape != (3,) or quat.shape != (4,) or not abs(np.linalg.norm(quat) - 1.0) < 1e-6:
-        raise ValueError(f"need a position (3,) and a unit quaternion (4,), got {position_m!r}, {quat_xyzw!r}")
-
-    def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
-        return position, quat
-
-    return pose_at
-
-
-def _pose_at(world_factory: str, world_args: dict[str, Any] | None) -> PoseAt:
-    pose_at, _ = load_world(world_factory, dict(world_args or {}))
-    return pose_at  # type: ignore[return-value]  # the factory's contract: pose_at(t_host_s) -> (position, quat)
 
 
 def kuka_streamer(
     target: tuple[str, int],
     bind: tuple[str, int],
-    world_factory: str = f"{__name__}:static_pose_function",
+    world_factory: str = STATIC_WORLD,
     world_args: dict[str, Any] | None = None,
     **options: Any,
 ) -> tuple[Any, tuple[str, int]]:
@@ -64,17 +41,19 @@ def kuka_streamer(
     for address in (target[0], bind[0]):
         check_loopback(address, "the simulated KUKA controller")
     to, source = (str(target[0]), int(target[1])), (str(bind[0]), int(bind[1]))
-    streamer = KukaStreamer(to, _pose_at(world_factory, world_args), bind=source, **options)
+    pose_at, joints_at = load_world(world_factory, world_args)
+    streamer = KukaStreamer(to, pose_at, joints_at=joints_at, bind=source, **options)
     return streamer.start(), streamer.local_address
 
 
 def ndi_tracker(
-    world_factory: str = f"{__name__}:static_pose_function", world_args: dict[str, Any] | None = None, **options: Any
+    world_factory: str = STATIC_WORLD, world_args: dict[str, Any] | None = None, **options: Any
 ) -> tuple[Any, str]:
     """A started :class:`~drivers.sim.ndi_tracker.NDITracker` (``options`` as for it) and its pseudo-terminal."""
     from drivers.sim.ndi_tracker import NDITracker
 
-    tracker = NDITracker(_pose_at(world_factory, world_args), **options).start()
+    pose_at, _ = load_world(world_factory, world_args)
+    tracker = NDITracker(pose_at, **options).start()
     return tracker, tracker.port
 
 
@@ -84,7 +63,7 @@ def _serve(factory: str, kwargs: dict[str, Any], parent_pid: int, rt_priority: i
     # the priority before the twin's threads start: they inherit the policy
     start_child(log_level, "twin", parent_pid, rt_priority, factory)
     try:
-        twin, reach = load_factory(factory)(**kwargs)
+        twin, reach = import_function(factory)(**kwargs)
     except Exception as exc:  # reported to the parent, which raises it as a project error
         send_error(conn, exc)
         return
@@ -95,17 +74,6 @@ def _serve(factory: str, kwargs: dict[str, Any], parent_pid: int, rt_priority: i
     finally:
         twin.stop()
         send_last(conn, dataclasses.asdict(twin.stats))
-
-
-def load_factory(factory: str) -> Callable[..., Any]:
-    """The function named ``"module:function"``."""
-    import importlib
-
-    module_name, sep, func_name = factory.partition(":")
-    if not sep or not module_name or not func_name:
-        raise ValueError(f"factory must be 'module:function', got {factory!r}")
-    func: Callable[..., Any] = getattr(importlib.import_module(module_name), func_name)
-    return func
 
 
 class TwinProcess(ChildHandle):

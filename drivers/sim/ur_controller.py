@@ -6,17 +6,15 @@ constructor holds the GIL while it waits for the first data package, so a server
 would never run.
 
 Motion comes from a ``world_factory`` (``"module:function"``) imported and called in the child process with
-``world_args``; it returns ``pose_at`` or ``(pose_at, q_at)``:
-
-``pose_at(host_ns) -> (N, 6)``
-    vectorised over ``host_ns : (N,) int64``, host-clock times (``time.time_ns()``, Unix epoch ns); returns the
-    TCP pose in the robot base frame as UR reports it, ``[x, y, z, rx, ry, rz]`` (metres, rotation vector, rad).
-``q_at(host_ns) -> (N, 6)``
-    joint positions (rad); zeros when not given.
+``world_args`` (:func:`drivers.sim.world.load_world`); it returns ``pose_at`` or ``(pose_at, joints_at)`` on the
+contract of :mod:`drivers.sim.world`: ``pose_at(t_ns) -> (N, 4, 4)``, ``base_T_flange`` at host-clock instants
+``t_ns : (N,) int64``, evaluated for chunks of ticks at a time and sent as UR reports the TCP pose,
+``[x, y, z, rx, ry, rz]`` (metres, rotation vector in rad); ``joints_at(t_ns) -> (N, 6)`` joint positions (rad),
+zeros when not given.
 
 Controller clock: tick ``k`` is sent at ``monotonic_start + k / frequency_hz`` (sleep until the deadline, no
 accumulated drift) and carries ``timestamp = timestamp_origin_s + k / frequency_hz`` (float64 seconds since
-"controller start", like the real one). Its pose is ``pose_at(host_start_ns + k / frequency_hz - latency_s)``:
+"controller start", like the real one). Its pose is ``pose_at(start_host_ns + k / frequency_hz - latency_s)``:
 the pose is ``latency_s`` old when sent. :meth:`FakeURController.host_ns_of` inverts this for tests. After a
 scheduling hiccup the loop catches up at half-period spacing rather than in a burst (ur_rtde keeps only the
 newest of back-to-back packages); more than 10 ticks behind, the missed ticks are skipped, never sent late.
@@ -31,7 +29,6 @@ including ``timestamp_origin_s``), each fires once. Clients requesting a rate be
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import logging
 import math
 import multiprocessing.connection
@@ -39,7 +36,7 @@ import os
 import select
 import socket
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,16 +45,13 @@ from numpy.typing import NDArray
 
 from drivers.errors import DriverError
 from drivers.process import PARENT_CHECK_S, ChildHandle, ChildProcess, parent_alive, send_error, send_last, start_child
-
-# die_with_parent: re-exported for callers that still import it from here
-from drivers.process import die_with_parent as die_with_parent
 from drivers.sim import check_loopback
 from drivers.sim import rtde_protocol as rp
+from drivers.sim.world import STATIC_WORLD, load_world, poses_at, ur_pose_from_poses
 
 logger = logging.getLogger(__name__)
 
 RTDE_PORT = 30004
-PoseFunction = Callable[[NDArray[np.int64]], NDArray[np.float64]]
 
 # Constant values of the status variables a client may ask for (a powered robot, normal safety, no program).
 _STATUS_VALUES: dict[str, Any] = {
@@ -103,7 +97,7 @@ class ControllerConfig:
     address: str
     port: int = RTDE_PORT
     frequency_hz: float = 500.0
-    world_factory: str = "drivers.sim.ur_controller:static_pose_function"
+    world_factory: str = STATIC_WORLD
     world_args: dict[str, Any] = field(default_factory=dict)
     faults: tuple[Fault, ...] = ()
     timestamp_origin_s: float = 0.0
@@ -117,33 +111,6 @@ class ControllerConfig:
         if self.version is not None:
             return self.version
         return rp.ControllerVersion(5, 11, 0, 0) if self.frequency_hz > 125.0 else rp.ControllerVersion(3, 15, 0, 0)
-
-
-def static_pose_function(
-    pose: Sequence[float] = (0.4, 0.1, 0.3, 3.14, 0.0, 0.0),
-) -> PoseFunction:
-    """A robot standing still at ``pose`` = ``[x, y, z, rx, ry, rz]`` (m, rad)."""
-    fixed = np.asarray(pose, dtype=np.float64)
-    if fixed.shape != (6,) or not np.all(np.isfinite(fixed)):
-        raise ValueError(f"pose must be 6 finite numbers [x, y, z, rx, ry, rz], got {pose!r}")
-
-    def pose_at(host_ns: NDArray[np.int64]) -> NDArray[np.float64]:
-        return np.broadcast_to(fixed, (len(host_ns), 6)).copy()
-
-    return pose_at
-
-
-def load_world(world_factory: str, world_args: dict[str, Any]) -> tuple[PoseFunction, PoseFunction | None]:
-    """Import ``"module:function"`` and call it with ``world_args``; return ``(pose_at, q_at or None)``."""
-    module_name, sep, func_name = world_factory.partition(":")
-    if not sep or not module_name or not func_name:
-        raise DriverError(f"world_factory must be 'module:function', got {world_factory!r}")
-    factory = getattr(importlib.import_module(module_name), func_name)
-    made = factory(**world_args)
-    if isinstance(made, tuple):
-        pose_at, q_at = made
-        return pose_at, q_at
-    return made, None
 
 
 # -- the server (runs in the child process) ----------------------------------------------------------------
@@ -175,7 +142,7 @@ class _Server:
         self.listener = listener
         self.version = config.controller_version()
         self.period_s = 1.0 / config.frequency_hz
-        self.pose_at, self.q_at = load_world(config.world_factory, config.world_args)
+        self.pose_at, self.joints_at = load_world(config.world_factory, config.world_args)
         self.clients: dict[int, _Client] = {}
         self.stalls = [
             (self._tick_of(f.at_s), self._tick_of(f.at_s + f.duration_s)) for f in config.faults if isinstance(f, Stall)
@@ -343,8 +310,8 @@ class _Server:
         ticks = np.arange(k, k + self.CHUNK, dtype=np.int64)
         host_ns = self.start_host_ns + np.rint(ticks * (1e9 / self.config.frequency_hz)).astype(np.int64)
         host_ns -= round(self.config.latency_s * 1e9)
-        self._chunk_pose = np.asarray(self.pose_at(host_ns), dtype=np.float64).reshape(self.CHUNK, 6)
-        q = np.zeros((self.CHUNK, 6)) if self.q_at is None else self.q_at(host_ns)
+        self._chunk_pose = ur_pose_from_poses(poses_at(self.pose_at, host_ns))
+        q = np.zeros((self.CHUNK, 6)) if self.joints_at is None else self.joints_at(host_ns)
         self._chunk_q = np.asarray(q, dtype=np.float64).reshape(self.CHUNK, 6)
         self._chunk_start = k
 
@@ -434,7 +401,7 @@ class FakeURController(ChildHandle):
     port : TCP port (the ur_rtde client always uses 30004).
     frequency_hz : controller rate: 500 (e-Series) or 125 (CB3); also chooses the reported controller version.
     world_factory, world_args : ``"module:function"`` and its keyword arguments, called in the child to get
-        ``pose_at`` or ``(pose_at, q_at)`` (see the module docstring).
+        ``pose_at`` or ``(pose_at, joints_at)`` (see the module docstring).
     faults : :class:`Stall` / :class:`Disconnect` on the controller clock (seconds since start).
     timestamp_origin_s : controller ``timestamp`` at start (a robot booted this long ago).
     latency_s : age of the pose when it is sent.
@@ -453,7 +420,7 @@ class FakeURController(ChildHandle):
         address: str = "127.0.0.1",
         port: int = RTDE_PORT,
         frequency_hz: float = 500.0,
-        world_factory: str = "drivers.sim.ur_controller:static_pose_function",
+        world_factory: str = STATIC_WORLD,
         world_args: dict[str, Any] | None = None,
         faults: Sequence[Fault] = (),
         timestamp_origin_s: float = 0.0,

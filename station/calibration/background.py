@@ -54,7 +54,7 @@ class _PipeLogHandler(logging.Handler):
 
 def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
            cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
-    from drivers.sim.ur_controller import die_with_parent
+    from drivers.process import die_with_parent
     from station.capture.device_process import set_process_name
     from station.errors import USER_ERRORS
     from station.tui.widgets import calibrate_and_report

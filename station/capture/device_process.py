@@ -48,7 +48,7 @@ def device_main(
     read_timeout_s: float,
 ) -> None:
     """The device process: open, read into the outbox until ``stop``, close; a sender thread empties the outbox."""
-    from drivers.sim.ur_controller import die_with_parent, parent_alive
+    from drivers.process import die_with_parent, parent_alive
 
     die_with_parent(parent_pid)
     set_process_name(multiprocessing.current_process().name)

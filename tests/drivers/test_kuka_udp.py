@@ -14,14 +14,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from calib import se3
 from calib.simulation import World
+from common.units import NS_PER_S
 from drivers import fri_format, registry
 from drivers.base import Sample
 from drivers.errors import DriverConnectionError, DriverTimeoutError
 from drivers.kuka_udp import KukaUDPDriver
 from drivers.sim.kuka_streamer import KukaStreamer
 from drivers.sim.twin_process import TwinProcess
+from drivers.sim.world import PoseAt, joints_at_ns, pose_at_ns, position_quat_from_pose
 from tests.processes import child_dies_with_killed_parent, process_gone
 
 DRIVER_HOST = "127.0.0.43"
@@ -35,19 +36,18 @@ def _free_udp_port(host: str) -> int:
         return int(probe.getsockname()[1])
 
 
-def _world_pose_at(seed: int) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+def _world_pose_at(seed: int) -> PoseAt:
     world = World.random(np.random.default_rng(seed))
-    epoch_s = world.epoch_ns / 1e9
 
-    def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
-        position, quat = se3.pos_quat_from_matrix(world.base_T_hand(t_host_s - epoch_s))
-        return position[0], quat[0]
+    def pose_at(t_ns: np.ndarray) -> np.ndarray:
+        return world.base_T_hand((np.asarray(t_ns, dtype=np.int64) - world.epoch_ns) / NS_PER_S)
 
     return pose_at
 
 
-def _joints_at(t_host_s: float) -> np.ndarray:
-    return np.sin(0.3 * t_host_s + np.arange(7))
+def _joints_at(t_ns: np.ndarray) -> np.ndarray:
+    t_s = (np.asarray(t_ns, dtype=np.int64) % (1000 * NS_PER_S)) / NS_PER_S
+    return np.sin(0.3 * t_s[:, None] + np.arange(7))
 
 
 @contextmanager
@@ -173,10 +173,10 @@ def test_stream_matches_pose_at_and_maps_the_clock() -> None:
     for sample in samples:
         assert sample.device_ns is not None
         t_true_ns = streamer.sample_time_ns(sample.device_ns)
-        position, quat = pose_at(t_true_ns / 1e9)
+        position, quat = position_quat_from_pose(pose_at_ns(pose_at, t_true_ns))
         np.testing.assert_array_equal(sample.payload.position_m, position)  # float64 on the wire: exact
         np.testing.assert_array_equal(sample.payload.quat_xyzw, quat)
-        np.testing.assert_array_equal(sample.payload.extra["joints_rad"], _joints_at(t_true_ns / 1e9))
+        np.testing.assert_array_equal(sample.payload.extra["joints_rad"], joints_at_ns(_joints_at, t_true_ns, 7))
         errors_ns.append(sample.stamp_ns - t_true_ns)
         assert sample.host_ns > t_true_ns  # arrival stamp is after the measurement
     # after the first half second the clock map knows the offset to within the loopback jitter

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from calib import se3
 from calib.simulation import World
+from common.units import NS_PER_S
 from drivers import ndi_protocol as proto
 from drivers import registry
 from drivers.base import Sample
@@ -22,21 +23,19 @@ from drivers.errors import DriverConnectionError, DriverIOError, DriverTimeoutEr
 from drivers.ndi_serial import NDISerialDriver
 from drivers.sim.ndi_tracker import NDITracker
 from drivers.sim.twin_process import TwinProcess
+from drivers.sim.world import PoseAt, pose_at_ns, position_quat_from_pose
 from tests.processes import process_gone
 
 QUAT_TOL = 2e-4  # 4 decimals per component, then renormalised
 POS_TOL_M = 0.005e-3 + 1e-12  # half a step of 0.01 mm
 
 
-def _world_pose_at(seed: int) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+def _world_pose_at(seed: int) -> PoseAt:
     """The target (as the tracked tool) seen from the camera: metres, well inside NDI's number range."""
     world = World.random(np.random.default_rng(seed))
-    epoch_s = world.epoch_ns / 1e9
 
-    def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
-        eye_T_target = se3.inv(world.target_T_eye(t_host_s - epoch_s))
-        position, quat = se3.pos_quat_from_matrix(eye_T_target)
-        return position[0], quat[0]
+    def pose_at(t_ns: np.ndarray) -> np.ndarray:
+        return se3.inv(world.target_T_eye((np.asarray(t_ns, dtype=np.int64) - world.epoch_ns) / NS_PER_S))
 
     return pose_at
 
@@ -61,9 +60,9 @@ def _read_for(driver: NDISerialDriver, duration_s: float) -> list[Sample]:
     return samples
 
 
-def _assert_pose_equal(sample: Sample, tracker: NDITracker, pose_at: Callable[[float], Any]) -> None:
+def _assert_pose_equal(sample: Sample, tracker: NDITracker, pose_at: PoseAt) -> None:
     t_true_ns = tracker.frame_time_ns(sample.payload.extra["frame"])
-    position, quat = pose_at(t_true_ns / 1e9)
+    position, quat = position_quat_from_pose(pose_at_ns(pose_at, t_true_ns))
     np.testing.assert_allclose(sample.payload.position_m, position, rtol=0, atol=POS_TOL_M)
     got = np.asarray(sample.payload.quat_xyzw)
     sign = 1.0 if got @ quat >= 0 else -1.0

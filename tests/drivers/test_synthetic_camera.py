@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
+from common.units import NS_PER_S
 from drivers import registry
 from drivers.base import Driver, Sample
 from drivers.errors import DriverError, DriverIOError
@@ -149,16 +150,21 @@ def test_invalid_board_and_camera_are_rejected() -> None:
 
 # -- the driver --------------------------------------------------------------------------------------------
 class RecordingPose:
-    """pose_at for the twin: a slow sway of the board, remembering every time it was asked for."""
+    """pose_at for the twin (drivers.sim.world): a slow sway of the board, remembering every instant asked for."""
 
     def __init__(self) -> None:
-        self.times_s: list[float] = []
+        self.times_ns: list[int] = []
         self.lock = threading.Lock()
 
-    def __call__(self, t_s: float) -> np.ndarray:
+    def __call__(self, t_ns: np.ndarray) -> np.ndarray:
         with self.lock:
-            self.times_s.append(t_s)
-        phase = 2 * np.pi * 0.7 * (t_s % 1000.0)
+            self.times_ns.extend(int(t) for t in t_ns)
+        return np.stack([self.at(int(t)) for t in t_ns])
+
+    @staticmethod
+    def at(t_ns: int) -> np.ndarray:
+        """eye_T_target (4, 4) at host instant ``t_ns``."""
+        phase = 2 * np.pi * 0.7 * ((t_ns % (1000 * NS_PER_S)) / NS_PER_S)
         return look_at_board(np.array([0.35 * np.sin(phase), 0.25 * np.cos(phase), 0.2]), 0.45)
 
 
@@ -194,9 +200,8 @@ def test_frames_at_the_set_rate_stamped_at_capture_and_delivered_after_the_laten
     # Frames delivered + dropped cover the wall time read (a loose check: the thread keeps to the clock).
     assert seqs[-1] + 1 >= 0.8 * 30 * 1.5
     # stamp_ns is the instant the frame was rendered for, and delivery is latency_s after it.
-    asked = np.array(pose_at.times_s)
-    for s in samples:
-        assert np.min(np.abs(asked - s.stamp_ns / 1e9)) < 1e-6
+    asked = set(pose_at.times_ns)
+    assert all(s.stamp_ns in asked for s in samples)
     latency = (np.array([s.host_ns for s in samples]) - stamps) / 1e9
     assert np.all(latency >= 0.06) and np.median(latency) < 0.06 + 0.03
     # JPEG bytes of the right size, carrying the board at the pose of stamp_ns (not a neighbouring frame).
@@ -207,8 +212,9 @@ def test_frames_at_the_set_rate_stamped_at_capture_and_delivered_after_the_laten
     assert isinstance(driver, SyntheticCameraDriver)
     K, D, _, _ = driver.intrinsics()
     estimate, _ = solve_board_pose(image, K, D)
-    errors = {dt: pose_error(estimate, pose_at(last.stamp_ns / 1e9 + dt))[0] for dt in (-2 / 30, 0.0, 2 / 30)}
-    assert errors[0.0] < 0.3 and errors[0.0] < min(errors[-2 / 30], errors[2 / 30])
+    frame_ns = round(NS_PER_S / 30)
+    errors = {dt: pose_error(estimate, pose_at.at(last.stamp_ns + dt))[0] for dt in (-2 * frame_ns, 0, 2 * frame_ns)}
+    assert errors[0] < 0.3 and errors[0] < min(errors[-2 * frame_ns], errors[2 * frame_ns])
 
 
 @MODES
@@ -233,9 +239,9 @@ def test_slow_consumer_drops_the_oldest_frames_and_counts_them(render_process: b
 
 
 def test_rendering_that_cannot_keep_up_drops_frames() -> None:
-    def slow_pose(t_s: float) -> np.ndarray:
+    def slow_pose(t_ns: np.ndarray) -> np.ndarray:
         time.sleep(0.08)  # 80 ms per frame at 30 fps
-        return look_at_board(np.zeros(3), 0.4)
+        return look_at_board(np.zeros(3), 0.4)[None]
 
     with SyntheticCameraDriver(pose_at=slow_pose, width=160, height=120, fps=30.0, latency_s=0.0) as driver:
         samples = [driver.read(1.0) for _ in range(5)]
@@ -274,8 +280,8 @@ def test_metadata_and_option_errors() -> None:
 
 @MODES
 def test_a_failing_pose_callable_surfaces_in_read(render_process: bool) -> None:
-    def broken(t_s: float) -> np.ndarray:
-        return np.eye(3)
+    def broken(t_ns: np.ndarray) -> np.ndarray:
+        return np.eye(3)[None]
 
     with SyntheticCameraDriver(pose_at=broken, width=160, height=120, render_process=render_process) as driver:
         with pytest.raises(DriverIOError, match="eye_T_target must be a finite"):
@@ -307,8 +313,8 @@ def test_process_mode_renders_off_this_process_and_reports_the_worker() -> None:
     assert driver.worker_pid is None  # stopped with the driver
     assert info["render_process"] is True and info["worker_cpu_s"] > 0 and info["worker_render_ms_mean"] > 0
     # the pose of each frame is evaluated here, at its capture instant (pose_at never crosses the process)
-    asked = np.array(pose_at.times_s)
-    assert all(np.min(np.abs(asked - s.stamp_ns / 1e9)) < 1e-6 for s in samples)
+    asked = set(pose_at.times_ns)
+    assert all(s.stamp_ns in asked for s in samples)
 
 
 def test_process_mode_counts_the_frames_a_slow_worker_cannot_take() -> None:
@@ -369,10 +375,10 @@ import sys, time
 import numpy as np
 from drivers.sim.synthetic_camera import SyntheticCameraDriver
 
-def pose_at(t_s):
+def pose_at(t_ns):
     pose = np.eye(4)
     pose[:3, 3] = (-0.12, -0.09, 0.4)
-    return pose
+    return np.broadcast_to(pose, (len(t_ns), 4, 4))
 
 if __name__ == "__main__":
     driver = SyntheticCameraDriver(pose_at=pose_at, width=160, height=120, render_process=True)

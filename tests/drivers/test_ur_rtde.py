@@ -22,8 +22,10 @@ from drivers import registry
 from drivers.base import Driver, Sample
 from drivers.errors import DriverConnectionError, DriverError, DriverTimeoutError
 from drivers.sim.ur_controller import Disconnect, FakeURController, Stall
+from drivers.sim.world import poses_at, ur_pose_from_poses
 from drivers.ur_rtde import URRTDEDriver
-from station.sim.ur import start_fake_ur, ur_pose_function
+from station.sim.twins import base_T_flange_at
+from station.sim.ur import start_fake_ur
 from tests.processes import child_dies_with_killed_parent
 
 rtde_receive = pytest.importorskip("rtde_receive")
@@ -47,8 +49,8 @@ def real_client(host: str, *args: object) -> Iterator[Any]:
 
 
 def expected_poses(world: World, controller: FakeURController, timestamps_s: list[float]) -> np.ndarray:
-    pose_at = ur_pose_function(world.to_params())
-    return pose_at(np.array([controller.host_ns_of(ts) for ts in timestamps_s], dtype=np.int64))
+    t_ns = [controller.host_ns_of(ts) for ts in timestamps_s]
+    return ur_pose_from_poses(poses_at(base_T_flange_at(world), t_ns))
 
 
 def read_until(driver: Driver, stop_ts_s: float, timeout_s: float, wall_s: float) -> tuple[list[Sample], int]:
