@@ -21,7 +21,7 @@ import os
 import re
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -106,13 +106,22 @@ def negotiate_format(cap: CaptureLike, request: FormatRequest) -> NegotiatedForm
     interval and the buffer count. Passthrough (``CONVERT_RGB = 0``) is requested for MJPG only. Deviations are
     logged as warnings and listed in the result.
     """
-    mismatches: list[str] = []
-
-    def note(what: str, wanted: object, got: object) -> None:
-        message = f"{what}: requested {wanted}, device gave {got}"
-        mismatches.append(message)
+    _apply_request(cap, request)
+    fourcc = fourcc_string(cap.get(cv2.CAP_PROP_FOURCC))
+    passthrough, mismatches = _set_passthrough(cap, fourcc)
+    width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+    height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    fps = float(cap.get(cv2.CAP_PROP_FPS))
+    buffer_size = int(cap.get(cv2.CAP_PROP_BUFFERSIZE))
+    got = NegotiatedFormat(fourcc, width, height, fps, buffer_size, passthrough)
+    mismatches += _mismatches(request, got)
+    for message in mismatches:
         logger.warning("v4l2_camera: %s", message)
+    return replace(got, mismatches=tuple(mismatches))
 
+
+def _apply_request(cap: CaptureLike, request: FormatRequest) -> None:
+    """Set what ``request`` asks for, in the order V4L2 needs (see :func:`negotiate_format`)."""
     cap.set(cv2.CAP_PROP_FOURCC, fourcc_code(request.fourcc))
     if request.width is not None:
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, int(request.width))
@@ -122,30 +131,39 @@ def negotiate_format(cap: CaptureLike, request: FormatRequest) -> NegotiatedForm
         cap.set(cv2.CAP_PROP_FPS, float(request.fps))
     if request.buffer_size is not None:
         cap.set(cv2.CAP_PROP_BUFFERSIZE, int(request.buffer_size))
-    fourcc = fourcc_string(cap.get(cv2.CAP_PROP_FOURCC))
-    passthrough = False
-    if fourcc == "MJPG":
-        cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
-        passthrough = cap.get(cv2.CAP_PROP_CONVERT_RGB) == 0
-        if not passthrough:
-            note("MJPG passthrough (CAP_PROP_CONVERT_RGB)", 0, cap.get(cv2.CAP_PROP_CONVERT_RGB))
-    else:
+
+
+def _set_passthrough(cap: CaptureLike, fourcc: str) -> tuple[bool, list[str]]:
+    """Ask for the compressed buffer when the device gives MJPG (else for conversion); whether it is, and the
+    mismatch when the device refused."""
+    if fourcc != "MJPG":
         cap.set(cv2.CAP_PROP_CONVERT_RGB, 1)
-    width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
-    height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-    fps = float(cap.get(cv2.CAP_PROP_FPS))
-    buffer_size = int(cap.get(cv2.CAP_PROP_BUFFERSIZE))
-    if fourcc != request.fourcc:
-        note("fourcc", request.fourcc, fourcc or "unknown")
-    if request.width is not None and width != request.width:
-        note("width", request.width, width)
-    if request.height is not None and height != request.height:
-        note("height", request.height, height)
-    if request.fps is not None and not abs(fps - request.fps) <= 0.01 * request.fps:
-        note("fps", request.fps, fps)
-    if request.buffer_size is not None and buffer_size != request.buffer_size:
-        note("buffer_size", request.buffer_size, buffer_size)
-    return NegotiatedFormat(fourcc, width, height, fps, buffer_size, passthrough, tuple(mismatches))
+        return False, []
+    cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+    if cap.get(cv2.CAP_PROP_CONVERT_RGB) == 0:
+        return True, []
+    return False, [_mismatch("MJPG passthrough (CAP_PROP_CONVERT_RGB)", 0, cap.get(cv2.CAP_PROP_CONVERT_RGB))]
+
+
+def _mismatches(request: FormatRequest, got: NegotiatedFormat) -> list[str]:
+    """Every value the device gave other than ``request`` asked for (the frame rate within 1 %)."""
+
+    def differs(wanted: object, value: object) -> bool:
+        return wanted is not None and value != wanted
+
+    fps_off = request.fps is not None and not abs(got.fps - request.fps) <= 0.01 * request.fps
+    checks = (
+        ("fourcc", request.fourcc, got.fourcc or "unknown", got.fourcc != request.fourcc),
+        ("width", request.width, got.width, differs(request.width, got.width)),
+        ("height", request.height, got.height, differs(request.height, got.height)),
+        ("fps", request.fps, got.fps, fps_off),
+        ("buffer_size", request.buffer_size, got.buffer_size, differs(request.buffer_size, got.buffer_size)),
+    )
+    return [_mismatch(what, wanted, value) for what, wanted, value, off in checks if off]
+
+
+def _mismatch(what: str, wanted: object, got: object) -> str:
+    return f"{what}: requested {wanted}, device gave {got}"
 
 
 def host_minus_monotonic_ns(

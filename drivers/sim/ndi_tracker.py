@@ -26,6 +26,7 @@ import select
 import threading
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from drivers import ndi_protocol as proto
@@ -250,48 +251,61 @@ class NDITracker:
             log.debug("ndi tracker: reply dropped (%s)", exc)
 
     def _execute(self, name: str, params: str) -> str:
-        if name == "INIT":
-            if self.mode == "tracking":
-                return "ERROR0C"
-            self.mode = "setup"
-            return "OKAY"
-        if name == "COMM":
-            return "OKAY" if len(params) == 5 and params.isdigit() else "ERROR07"
-        if name == "BEEP":
-            return "1" if params.isdigit() and 1 <= int(params) <= 9 else "ERROR07"
-        if name == "VER":
-            return "NDI-STYLE TRACKER TWIN\nSIMULATED DEVICE\nFIRMWARE 001.000\n"
+        """The reply data to command ``name``: the commands of every mode first, the others outside reset mode."""
+        anytime = _ANY_MODE_COMMANDS.get(name)
+        if anytime is not None:
+            return anytime(self, params)
         if self.mode == "reset":
             return "ERROR0C"
-        if name == "PHSR":
-            return self._phsr(params)
-        if name == "PINIT":
-            if self._parse_handle(params) != self.handle:
-                return "ERROR08"
-            self._handle_state = max(self._handle_state, 3)
-            return "OKAY"
-        if name == "PENA":
-            if len(params) != 3 or params[2] not in "SDB" or self._parse_handle(params[:2]) != self.handle:
-                return "ERROR08" if len(params) == 3 else "ERROR07"
-            if self._handle_state < 3:
-                return "ERROR14"
-            self._handle_state = 4
-            return "OKAY"
-        if name == "TSTART":
-            if self.mode != "setup":
-                return "ERROR0C"
-            self.mode = "tracking"
-            return "OKAY"
-        if name == "TSTOP":
-            if self.mode != "tracking":
-                return "ERROR0C"
-            self.mode = "setup"
-            return "OKAY"
-        if name == "TX":
-            if self.mode != "tracking":
-                return "ERROR0C"
-            return proto.encode_tx(self._tx())
-        return "ERROR01"
+        command = _SETUP_COMMANDS.get(name)
+        return "ERROR01" if command is None else command(self, params)
+
+    # -- the commands (each returns its reply data) ------------------------------------------------------
+    def _init(self, params: str) -> str:
+        if self.mode == "tracking":
+            return "ERROR0C"
+        self.mode = "setup"
+        return "OKAY"
+
+    def _comm(self, params: str) -> str:
+        return "OKAY" if len(params) == 5 and params.isdigit() else "ERROR07"
+
+    def _beep(self, params: str) -> str:
+        return "1" if params.isdigit() and 1 <= int(params) <= 9 else "ERROR07"
+
+    def _ver(self, params: str) -> str:
+        return "NDI-STYLE TRACKER TWIN\nSIMULATED DEVICE\nFIRMWARE 001.000\n"
+
+    def _pinit(self, params: str) -> str:
+        if self._parse_handle(params) != self.handle:
+            return "ERROR08"
+        self._handle_state = max(self._handle_state, 3)
+        return "OKAY"
+
+    def _pena(self, params: str) -> str:
+        if len(params) != 3 or params[2] not in "SDB" or self._parse_handle(params[:2]) != self.handle:
+            return "ERROR08" if len(params) == 3 else "ERROR07"
+        if self._handle_state < 3:
+            return "ERROR14"
+        self._handle_state = 4
+        return "OKAY"
+
+    def _tstart(self, params: str) -> str:
+        if self.mode != "setup":
+            return "ERROR0C"
+        self.mode = "tracking"
+        return "OKAY"
+
+    def _tstop(self, params: str) -> str:
+        if self.mode != "tracking":
+            return "ERROR0C"
+        self.mode = "setup"
+        return "OKAY"
+
+    def _tx_command(self, params: str) -> str:
+        if self.mode != "tracking":
+            return "ERROR0C"
+        return proto.encode_tx(self._tx())
 
     @staticmethod
     def _parse_handle(text: str) -> int | None:
@@ -333,3 +347,22 @@ class NDITracker:
             frame=frame,
         )
         return proto.TXReply(handles=(record,), system_status=0)
+
+
+_Command = Callable[[NDITracker, str], str]
+#: commands answered in every mode
+_ANY_MODE_COMMANDS: dict[str, _Command] = {
+    "INIT": NDITracker._init,
+    "COMM": NDITracker._comm,
+    "BEEP": NDITracker._beep,
+    "VER": NDITracker._ver,
+}
+#: commands answered once initialised (``ERROR0C`` in reset mode)
+_SETUP_COMMANDS: dict[str, _Command] = {
+    "PHSR": NDITracker._phsr,
+    "PINIT": NDITracker._pinit,
+    "PENA": NDITracker._pena,
+    "TSTART": NDITracker._tstart,
+    "TSTOP": NDITracker._tstop,
+    "TX": NDITracker._tx_command,
+}

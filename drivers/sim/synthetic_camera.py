@@ -41,6 +41,28 @@ from drivers.sim.world import PoseAt
 logger = logging.getLogger(__name__)
 
 
+_BOARD_KEYS = ("squares_x", "squares_y", "square_length_m", "marker_length_m", "dictionary")
+_RENDER_KEYS = (
+    "supersample",
+    "blur_sigma_px",
+    "noise_sigma",
+    "background",
+    "black_level",
+    "white_level",
+    "color",
+    "margin_m",
+    "texture_px_per_square",
+)
+
+
+def _gain_function(exposure: Any) -> Callable[[float], float] | None:
+    """The ``exposure`` option as ``gain_at(t_s since open)``: None, a callable, or ``(low, high, period_s)``."""
+    if exposure is None or callable(exposure):
+        gain_at: Callable[[float], float] | None = exposure
+        return gain_at
+    return ExposureRamp(*(float(v) for v in exposure))
+
+
 @dataclass(frozen=True, slots=True)
 class _Frame:
     seq: int
@@ -88,6 +110,18 @@ class SyntheticCameraDriver(Driver):
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
         o = dict(options)
+        self._take_image_options(o)
+        self._take_delivery_options(o)
+        render_nice, render_threads = self._take_worker_options(o)
+        self._check_delivery_options()
+        self._gain_at = _gain_function(o.pop("exposure", None))
+        renderer = self._build_renderer(o, render_nice, render_threads)
+        self._renderer = None if self.render_process else renderer
+        self._reset_state()
+
+    # -- the options, step by step (each pops what it takes from ``o``) ----------------------------------------
+    def _take_image_options(self, o: dict[str, Any]) -> None:
+        """The pose callable, the image size, the frame rate and the intrinsics."""
         pose_at = o.pop("pose_at", None)
         if not callable(pose_at):
             raise DriverError("sim_camera: option pose_at (t_ns (N,) -> eye_T_target (N, 4, 4)) is required")
@@ -101,12 +135,18 @@ class SyntheticCameraDriver(Driver):
         self.K = default_intrinsics(self.width, self.height) if K is None else np.asarray(K, dtype=np.float64)
         D = o.pop("D", None)
         self.D = np.zeros(5) if D is None else np.asarray(D, dtype=np.float64).ravel()
+
+    def _take_delivery_options(self, o: dict[str, Any]) -> None:
+        """The camera clock, the latency, the encoding and the queue (checked by :meth:`_check_delivery_options`)."""
         self.latency_s = float(o.pop("latency_s", 0.05))
         self.drift_ppm = float(o.pop("drift_ppm", 15.0))
         self.device_offset_s = float(o.pop("device_offset_s", 100.0))
         self.jpeg_quality = int(o.pop("jpeg_quality", 90))
         self.queue_size = int(o.pop("queue_size", 4))
         self.frame_id = str(o.pop("frame_id", "camera"))
+
+    def _take_worker_options(self, o: dict[str, Any]) -> tuple[int, int]:
+        """Rendering in a worker process or not, and the worker's limits; returns its niceness and threads."""
         self.render_process = bool(o.pop("render_process", False))
         self.max_in_flight = int(o.pop("max_in_flight", 3))
         self.start_timeout_s = float(o.pop("start_timeout_s", 20.0))
@@ -118,43 +158,34 @@ class SyntheticCameraDriver(Driver):
                 f"render_threads >= 1, got {self.max_in_flight}, {self.start_timeout_s}, {render_nice}, "
                 f"{render_threads}"
             )
+        return render_nice, render_threads
+
+    def _check_delivery_options(self) -> None:
         if self.latency_s < 0 or abs(self.drift_ppm) > 1e4 or self.queue_size < 1 or not 1 <= self.jpeg_quality <= 100:
             raise DriverError(
                 f"sim_camera: need latency_s >= 0, |drift_ppm| <= 1e4, queue_size >= 1, 1 <= jpeg_quality <= 100; got"
                 f" {self.latency_s}, {self.drift_ppm}, {self.queue_size}, {self.jpeg_quality}"
             )
-        exposure = o.pop("exposure", None)
-        if exposure is None or callable(exposure):
-            self._gain_at: Callable[[float], float] | None = exposure
-        else:
-            self._gain_at = ExposureRamp(*(float(v) for v in exposure))
-        board_keys = ("squares_x", "squares_y", "square_length_m", "marker_length_m", "dictionary")
-        render_keys = (
-            "supersample",
-            "blur_sigma_px",
-            "noise_sigma",
-            "background",
-            "black_level",
-            "white_level",
-            "color",
-            "margin_m",
-            "texture_px_per_square",
-        )
+
+    def _build_renderer(self, o: dict[str, Any], render_nice: int, render_threads: int) -> BoardRenderer:
+        """The board and the rendering options (the rest of ``o``; anything left over is refused), built once here
+        in both modes: creating the driver checks every option; a worker process rebuilds it."""
         seed = int(o.pop("seed", 0))
         try:
-            self.spec = CharucoSpec(**{k: o.pop(k) for k in board_keys if k in o})
-            render_opts = {k: o.pop(k) for k in render_keys if k in o}
+            self.spec = CharucoSpec(**{k: o.pop(k) for k in _BOARD_KEYS if k in o})
+            render_opts = {k: o.pop(k) for k in _RENDER_KEYS if k in o}
             if o:
                 raise DriverError(f"sim_camera: unknown options {sorted(o)}")
             self._params = RenderParams(
                 self.spec, self.K, self.D, self.width, self.height, self.jpeg_quality, seed, render_opts,
                 render_nice, render_threads,
             )  # fmt: skip
-            # Built here in both modes: creating the driver checks every option; the worker rebuilds it.
-            renderer: BoardRenderer | None = self._params.build()
+            return self._params.build()
         except ValueError as exc:
             raise DriverError(f"sim_camera: {exc}") from exc
-        self._renderer = None if self.render_process else renderer
+
+    def _reset_state(self) -> None:
+        """The frame queue, the counters and the worker's state, before the first open."""
         self._cond = threading.Condition()
         self._frames: deque[_Frame] = deque()
         self._stop = threading.Event()
