@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from common.units import NS_PER_S
 from drivers.errors import DriverError, DriverTimeoutError
 
 
@@ -84,7 +85,7 @@ class DriverStats:
     def rate_hz(self) -> float:
         if self.first_ns is None or self.last_ns is None or self.samples < 2 or self.last_ns == self.first_ns:
             return 0.0
-        return (self.samples - 1) * 1e9 / (self.last_ns - self.first_ns)
+        return (self.samples - 1) * NS_PER_S / (self.last_ns - self.first_ns)
 
     def as_dict(self) -> dict[str, Any]:
         return {

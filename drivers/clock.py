@@ -14,6 +14,8 @@ from itertools import pairwise
 
 import numpy as np
 
+from common.units import NS_PER_S
+
 
 class ClockMapper:
     """Online estimate of ``host_ns ~= device_ns + offset + drift * (device_ns - ref)``.
@@ -28,7 +30,7 @@ class ClockMapper:
     def __init__(self, bucket_s: float = 0.5, window_s: float = 30.0, min_delay_ns: int = 0) -> None:
         if bucket_s <= 0 or window_s < bucket_s:
             raise ValueError(f"need 0 < bucket_s <= window_s, got {bucket_s}, {window_s}")
-        self._bucket_ns = int(bucket_s * 1e9)
+        self._bucket_ns = int(bucket_s * NS_PER_S)
         self._max_buckets = max(2, int(window_s / bucket_s))
         self._buckets: deque[tuple[int, int, int]] = deque()  # (bucket index, device_ns, host - device)
         self._min_delay_ns = int(min_delay_ns)
@@ -73,7 +75,7 @@ class ClockMapper:
         """``clock_offset_s`` and ``clock_drift_ppm`` of the current estimate (empty before any update)."""
         if self._ref_ns is None:
             return {}
-        return {"clock_offset_s": self.offset_ns * 1e-9, "clock_drift_ppm": self.drift * 1e6}
+        return {"clock_offset_s": self.offset_ns / NS_PER_S, "clock_drift_ppm": self.drift * 1e6}
 
     def _estimate(self) -> tuple[float, float]:
         if self._fit is None:

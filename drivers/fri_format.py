@@ -47,6 +47,7 @@ import struct
 import zlib
 from dataclasses import dataclass
 
+from common.units import NS_PER_S
 from drivers.errors import DriverIOError
 
 MAGIC = b"KFRI"
@@ -54,7 +55,6 @@ VERSION = 1
 MSG_MONITOR = 1
 MSG_REPLY = 2
 N_JOINTS = 7
-NS_PER_S = 1_000_000_000
 UINT32_MOD = 1 << 32
 
 _MONITOR_BODY = struct.Struct("<4sHHIIqIIIBBH7d3d4d")

@@ -29,6 +29,7 @@ from collections import deque
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from common.units import NS_PER_MS, NS_PER_S
 from drivers import fri_format
 from drivers.base import Driver, PosePayload, Sample, host_time_ns
 from drivers.clock import ClockMapper
@@ -49,10 +50,10 @@ _SO_TIMESTAMPNS: int | None = getattr(socket, "SO_TIMESTAMPNS", 35 if _LINUX_GEN
 #: a kernel stamp older than this at read time is not believed. Queued datagrams are as old as the reader was
 #: late (seconds while the other devices of a station open), so the bound is loose; a stamp from the future
 #: (beyond a millisecond) is never believed.
-_STAMP_MAX_AGE_NS = 120 * 1_000_000_000
-_STAMP_MAX_AHEAD_NS = 1_000_000
+_STAMP_MAX_AGE_NS = 120 * NS_PER_S
+_STAMP_MAX_AHEAD_NS = NS_PER_MS
 #: RTT samples above this are treated as a stale echo (e.g. after a pause), not as a measurement
-_RTT_MAX_NS = 10 * fri_format.NS_PER_S
+_RTT_MAX_NS = 10 * NS_PER_S
 _RTT_WINDOW = 1000
 
 
@@ -116,7 +117,7 @@ class KukaUDPDriver(Driver):
         self._peer_host = None if peer_host is None else str(peer_host)
         self._peer_port = None if peer_port is None else int(peer_port)
         self._frame_id = str(options.get("frame_id", "flange"))
-        self._latency_ns = round(float(options.get("latency_s", 0.0)) * 1e9)
+        self._latency_ns = round(float(options.get("latency_s", 0.0)) * NS_PER_S)
         self._restart_window = int(options.get("restart_window", 1000))
         self._rcvbuf = int(options.get("rcvbuf_bytes", 1 << 20))
         self._bucket_s = float(options.get("clock_bucket_s", 0.5))
@@ -208,7 +209,7 @@ class KukaUDPDriver(Driver):
                 for level, kind, cdata in ancdata:
                     if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
                         sec, nsec = _TIMESPEC.unpack_from(cdata)
-                        arrival = sec * fri_format.NS_PER_S + nsec
+                        arrival = sec * NS_PER_S + nsec
                 now_ns = host_time_ns()
                 believed = arrival is not None and -_STAMP_MAX_AHEAD_NS < now_ns - arrival < _STAMP_MAX_AGE_NS
                 host_ns = arrival if believed and arrival is not None else now_ns
@@ -266,7 +267,7 @@ class KukaUDPDriver(Driver):
                 "joints_rad": msg.joints_rad,
                 "session_state": msg.session_state,
                 "quality": msg.quality,
-                "rtt_s": None if rtt_ns is None else rtt_ns * 1e-9,
+                "rtt_s": None if rtt_ns is None else rtt_ns / NS_PER_S,
             },
         )
         return Sample(
@@ -347,10 +348,10 @@ class KukaUDPDriver(Driver):
         window = self._rtts_ns
         return RTTStats(
             count=self._rtt_count,
-            last_s=window[-1] * 1e-9,
-            min_s=min(window) * 1e-9,
-            mean_s=sum(window) / len(window) * 1e-9,
-            max_s=max(window) * 1e-9,
+            last_s=window[-1] / NS_PER_S,
+            min_s=min(window) / NS_PER_S,
+            mean_s=sum(window) / len(window) / NS_PER_S,
+            max_s=max(window) / NS_PER_S,
         )
 
     def link_stats(self) -> dict[str, Any]:

@@ -27,6 +27,7 @@ from typing import Any
 
 import serial
 
+from common.units import NS_PER_S
 from drivers import ndi_protocol as proto
 from drivers.base import Driver, PosePayload, Sample, host_time_ns
 from drivers.clock import ClockMapper
@@ -77,7 +78,7 @@ class NDISerialDriver(Driver):
         self._reply_timeout_s = float(options.get("reply_timeout_s", 0.5))
         self._setup_timeout_s = float(options.get("setup_timeout_s", 2.0))
         self._max_bad = int(options.get("max_bad_replies", 3))
-        self._latency_ns = round(float(options.get("latency_s", 0.0)) * 1e9)
+        self._latency_ns = round(float(options.get("latency_s", 0.0)) * NS_PER_S)
         self._bucket_s = float(options.get("clock_bucket_s", max(0.5, 30.0 / float(options.get("rate_hz", 60.0)))))
         self._window_s = float(options.get("clock_window_s", 30.0))
         if not 1.0 <= self._rate_hz <= 500.0 or self._poll_factor < 1.0 or self._max_bad < 1:
@@ -345,7 +346,7 @@ class NDISerialDriver(Driver):
         if not 0.5 < norm < 1.5:
             self._bad_reply(f"quaternion norm {norm:.4f} at frame {frame}")
             return None
-        device_ns = round(frame * 1e9 / self._rate_hz)
+        device_ns = round(frame * NS_PER_S / self._rate_hz)
         stamp_ns = self._clock.update(device_ns, host_ns)
         tx, ty, tz = record.translation_mm
         payload = PosePayload(

@@ -34,6 +34,7 @@ from typing import Any
 
 from scipy.spatial.transform import Rotation
 
+from common.units import NS_PER_S
 from drivers.base import Driver, PosePayload, Sample, host_time_ns
 from drivers.clock import ClockMapper
 from drivers.errors import DriverConnectionError, DriverError, DriverUnavailableError
@@ -339,7 +340,7 @@ class URRTDEDriver(Driver):
         return True
 
     def _sample(self, ts: float, pose: list[float], q: list[float] | None, host_ns: int) -> Sample:
-        device_ns = round(ts * 1e9)
+        device_ns = round(ts * NS_PER_S)
         stamp_ns = self._clock.update(device_ns, host_ns)
         rotvec = (float(pose[3]), float(pose[4]), float(pose[5]))
         x, y, z, w = Rotation.from_rotvec(rotvec).as_quat(canonical=True)

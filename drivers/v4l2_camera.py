@@ -26,6 +26,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from common.units import NS_PER_MS, NS_PER_S, NS_PER_US
 from drivers.base import Driver, ImagePayload, Sample, host_time_ns
 from drivers.errors import DriverConnectionError, DriverError, DriverIOError, DriverUnavailableError
 
@@ -184,7 +185,7 @@ def monotonic_to_host_ns(monotonic_ns: int, offset_ns: int) -> int:
 
 def buffer_timestamp_ns(pos_msec: float) -> int:
     """``CAP_PROP_POS_MSEC`` of the V4L2 backend (ms with microsecond resolution) as integer ns."""
-    return round(pos_msec * 1000.0) * 1000
+    return round(pos_msec * 1000.0) * NS_PER_US
 
 
 def parse_device(device: int | str) -> tuple[int | str, str]:
@@ -321,13 +322,13 @@ class V4L2CameraDriver(Driver):
     def _sample(self, payload: ImagePayload, buffer_ns: int, offset_ns: int, received_ns: int) -> Sample:
         now_mono = received_ns - offset_ns
         device_ns: int | None = buffer_ns
-        if not 0 < buffer_ns <= now_mono + 1_000_000 or now_mono - buffer_ns > MAX_BUFFER_AGE_NS:
+        if not 0 < buffer_ns <= now_mono + NS_PER_MS or now_mono - buffer_ns > MAX_BUFFER_AGE_NS:
             if self._fallbacks == 0:
                 logger.warning(
                     "v4l2_camera: buffer timestamp %.3f ms is not on CLOCK_MONOTONIC (now %.3f ms); stamping frames"
                     " with the receive time",
-                    buffer_ns / 1e6,
-                    now_mono / 1e6,
+                    buffer_ns / NS_PER_MS,
+                    now_mono / NS_PER_MS,
                 )
             self._fallbacks += 1
             stamp_ns = received_ns
@@ -350,12 +351,14 @@ class V4L2CameraDriver(Driver):
         elif step < 0:
             self.stats.reordered += 1
         elif self.format is not None and self.format.fps > 0:
-            period_ns = 1e9 / self.format.fps
+            period_ns = NS_PER_S / self.format.fps
             if step > 1.5 * period_ns:
                 missed = max(1, round(step / period_ns) - 1)
                 self.stats.gaps += 1
                 self.stats.dropped += missed
-                logger.debug("v4l2_camera: %.1f ms between frames (period %.1f ms)", step / 1e6, period_ns / 1e6)
+                logger.debug(
+                    "v4l2_camera: %.1f ms between frames (period %.1f ms)", step / NS_PER_MS, period_ns / NS_PER_MS
+                )
 
     def _payload(self, raw: Any, fmt: NegotiatedFormat) -> ImagePayload:
         array = np.asarray(raw)

@@ -24,8 +24,10 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
+from common.units import NS_PER_S
 from drivers import fri_format
 from drivers.base import host_time_ns
+from drivers.sim.thread_twin import ThreadTwin
 from drivers.sim.world import JointsAt, PoseAt, joints_at_ns, pose_at_ns, position_quat_from_pose
 
 log = logging.getLogger(__name__)
@@ -55,7 +57,7 @@ class StreamerStats:
     last_rtt_s: float = float("nan")
 
 
-class KukaStreamer:
+class KukaStreamer(ThreadTwin):
     """A simulated controller sending monitoring datagrams to ``target`` from a thread.
 
     Parameters
@@ -71,6 +73,8 @@ class KukaStreamer:
     first_seq : sequence counter of the first datagram (uint32; wraps).
     """
 
+    thread_name = "kuka-streamer"
+
     def __init__(
         self,
         target: tuple[str, int],
@@ -83,6 +87,7 @@ class KukaStreamer:
         drop_every: int = 0,
         first_seq: int = 1,
     ) -> None:
+        super().__init__()
         if not 0.001 <= period_s <= 0.01:
             raise ValueError(f"period_s must be in [0.001, 0.01] s, got {period_s}")
         if latency_s < 0 or drop_every < 0:
@@ -90,28 +95,24 @@ class KukaStreamer:
         self.target = (str(target[0]), int(target[1]))
         self.pose_at = pose_at
         self.joints_at = joints_at
-        self.period_ns = round(period_s * 1e9)
-        self.clock_offset_ns = round(clock_offset_s * 1e9)
-        self.latency_ns = round(latency_s * 1e9)
+        self.period_ns = round(period_s * NS_PER_S)
+        self.clock_offset_ns = round(clock_offset_s * NS_PER_S)
+        self.latency_ns = round(latency_s * NS_PER_S)
         self.drop_every = int(drop_every)
         self._bind = (str(bind[0]), int(bind[1]))
         self._seq = int(first_seq) % fri_format.UINT32_MOD
         self.stats = StreamerStats()
         self._faults: deque[tuple[str, Any, threading.Event]] = deque()
         self._fault_lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._sock: socket.socket | None = None
         self._held: bytes | None = None  # datagram held back to be sent after its successor (reorder)
         self._echo: tuple[int, int, int] | None = None  # (reply seq, reply host send ns, receive mono ns)
         self._sent_mono: dict[int, int] = {}  # seq -> send mono ns, for the streamer's own RTT view
         self._mono_to_host = 0
 
-    # -- lifecycle -------------------------------------------------------------------------------------
-    def start(self) -> KukaStreamer:
-        """Bind the socket and start streaming; returns self."""
-        if self._thread is not None:
-            raise RuntimeError("KukaStreamer already started")
+    # -- lifecycle (ThreadTwin: start, stop, the context manager) ----------------------------------------
+    def _open(self) -> None:
+        """Bind the socket the datagrams are sent from."""
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.bind(self._bind)
@@ -121,26 +122,11 @@ class KukaStreamer:
         sock.setblocking(False)
         self._sock = sock
         self._mono_to_host = host_time_ns() - time.monotonic_ns()
-        self._thread = threading.Thread(target=self._run, name="kuka-streamer", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        """Stop streaming, join the thread and close the socket (twice is harmless)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            if self._thread.is_alive():
-                log.error("kuka streamer thread did not stop within 5 s")
+    def _close(self) -> None:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
-
-    def __enter__(self) -> KukaStreamer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -149,10 +135,6 @@ class KukaStreamer:
             raise RuntimeError("KukaStreamer not started")
         addr = self._sock.getsockname()
         return str(addr[0]), int(addr[1])
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     def sample_time_ns(self, controller_ns: int) -> int:
         """Host time (ns) at which the measurement stamped ``controller_ns`` was taken (ground truth)."""
@@ -192,7 +174,7 @@ class KukaStreamer:
                 due = start + tick * self.period_ns
                 now = time.monotonic_ns()
                 if now < due:
-                    self._listen(min(due - now, self.period_ns) * 1e-9)
+                    self._listen(min(due - now, self.period_ns) / NS_PER_S)
                     continue
                 if now - due > _RESYNC_PERIODS * self.period_ns:
                     # starved: skip the missed cycles rather than burst them; the counter stays locked to
@@ -237,7 +219,7 @@ class KukaStreamer:
         self._echo = (reply.reply_seq, reply.host_send_ns, mono_ns)
         sent = self._sent_mono.pop(reply.reflected_seq, None)
         if sent is not None:
-            self.stats.last_rtt_s = (mono_ns - sent) * 1e-9
+            self.stats.last_rtt_s = (mono_ns - sent) / NS_PER_S
 
     def _quality(self, mono_ns: int) -> tuple[int, int]:
         if self._echo is None:

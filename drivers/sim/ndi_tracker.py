@@ -29,14 +29,17 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from common.units import NS_PER_S
 from drivers import ndi_protocol as proto
 from drivers.base import host_time_ns
+from drivers.sim.thread_twin import ThreadTwin
 from drivers.sim.world import PoseAt, pose_at_ns, position_quat_from_pose
 
 log = logging.getLogger(__name__)
 
 
 _PORT_TRACKING = proto.PORT_OCCUPIED | proto.PORT_INITIALIZED | proto.PORT_ENABLED
+_FOREVER_NS = 2**63 - 1  # a stall "forever": later than any CLOCK_MONOTONIC reading
 _MAX_LINE = 512  # longer than any command: the line is garbage
 
 
@@ -53,7 +56,7 @@ class TrackerStats:
     dropped_writes: int = 0
 
 
-class NDITracker:
+class NDITracker(ThreadTwin):
     """A simulated tracker answering on a pseudo-terminal from a thread.
 
     Parameters
@@ -66,6 +69,8 @@ class NDITracker:
     first_frame : frame number at start (uint32, wraps).
     """
 
+    thread_name = "ndi-tracker"
+
     def __init__(
         self,
         pose_at: PoseAt,
@@ -75,6 +80,7 @@ class NDITracker:
         rms_mm: float = 0.012,
         first_frame: int = 0,
     ) -> None:
+        super().__init__()
         if not 1.0 <= rate_hz <= 500.0:
             raise ValueError(f"rate_hz must be in [1, 500], got {rate_hz}")
         if latency_s < 0 or not 1 <= handle <= 0xFF or not 0 <= rms_mm < 10:
@@ -83,7 +89,7 @@ class NDITracker:
             )
         self.pose_at = pose_at
         self.rate_hz = float(rate_hz)
-        self.latency_ns = round(latency_s * 1e9)
+        self.latency_ns = round(latency_s * NS_PER_S)
         self.handle = int(handle)
         self.rms_mm = float(rms_mm)
         self.first_frame = int(first_frame) % (1 << 32)
@@ -93,47 +99,28 @@ class NDITracker:
         self._lock = threading.Lock()
         self._corrupt: set[int] = set()
         self._hidden: list[tuple[int, int]] = []  # host ns intervals of tool invisibility
-        self._stall_until_mono: float = 0.0  # monotonic ns; inf = forever
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._stall_until_mono_ns = 0  # CLOCK_MONOTONIC ns; _FOREVER_NS: forever
         self._master: int | None = None
         self._slave: int | None = None
         self._t0_host_ns = 0
         self._t0_mono_ns = 0
         self._buffer = b""
 
-    # -- lifecycle -------------------------------------------------------------------------------------
-    def start(self) -> NDITracker:
-        """Create the pseudo-terminal, start the camera clock and the command thread; returns self."""
-        if self._thread is not None:
-            raise RuntimeError("NDITracker already started")
+    # -- lifecycle (ThreadTwin: start, stop, the context manager) ----------------------------------------
+    def _open(self) -> None:
+        """Create the pseudo-terminal and start the camera clock."""
         master, slave = os.openpty()
         tty.setraw(slave)  # no echo, no CR->LF translation, no line buffering: a plain byte pipe
         os.set_blocking(master, False)  # a reader that went away must never block the twin
         self._master, self._slave = master, slave
         self._t0_mono_ns = time.monotonic_ns()
         self._t0_host_ns = host_time_ns()
-        self._thread = threading.Thread(target=self._run, name="ndi-tracker", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        """Stop the thread and close both ends of the pseudo-terminal (twice is harmless)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            if self._thread.is_alive():
-                log.error("ndi tracker thread did not stop within 5 s")
+    def _close(self) -> None:
         for fd in (self._master, self._slave):
             if fd is not None:
                 os.close(fd)
         self._master = self._slave = None
-
-    def __enter__(self) -> NDITracker:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     @property
     def port(self) -> str:
@@ -146,11 +133,11 @@ class NDITracker:
     def frame_time_ns(self, frame: int) -> int:
         """Host time (ns) at which frame number ``frame`` was exposed (frames counted from :meth:`start`)."""
         k = (frame - self.first_frame) % (1 << 32)
-        return self._t0_host_ns + round(k * 1e9 / self.rate_hz)
+        return self._t0_host_ns + round(k * NS_PER_S / self.rate_hz)
 
     def _frame_now(self) -> int:
         elapsed = time.monotonic_ns() - self._t0_mono_ns - self.latency_ns
-        k = max(0, math.floor(elapsed * self.rate_hz / 1e9))
+        k = max(0, math.floor(elapsed * self.rate_hz / NS_PER_S))
         return (self.first_frame + k) % (1 << 32)
 
     # -- fault injection -------------------------------------------------------------------------------
@@ -167,9 +154,9 @@ class NDITracker:
 
     def hide_tool(self, duration_s: float, start_in_s: float = 0.0) -> None:
         """Report the tool MISSING for frames exposed in ``[now + start_in_s, now + start_in_s + duration_s)``."""
-        start = host_time_ns() + round(start_in_s * 1e9)
+        start = host_time_ns() + round(start_in_s * NS_PER_S)
         with self._lock:
-            self._hidden.append((start, start + round(duration_s * 1e9)))
+            self._hidden.append((start, start + round(duration_s * NS_PER_S)))
 
     def restart_frame_counter(self, frame: int = 0) -> None:
         """Restart the frame counter at ``frame`` now, as a device power glitch would."""
@@ -180,9 +167,9 @@ class NDITracker:
 
     def stall(self, duration_s: float = math.inf) -> None:
         """Swallow every command without a reply for ``duration_s`` (forever by default)."""
-        until = math.inf if math.isinf(duration_s) else time.monotonic_ns() + duration_s * 1e9
+        until = _FOREVER_NS if math.isinf(duration_s) else time.monotonic_ns() + round(duration_s * NS_PER_S)
         with self._lock:
-            self._stall_until_mono = until
+            self._stall_until_mono_ns = until
 
     # -- the thread ------------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -214,7 +201,7 @@ class NDITracker:
     def _on_line(self, line: bytes) -> None:
         self.stats.commands += 1
         with self._lock:
-            stalled = time.monotonic_ns() < self._stall_until_mono
+            stalled = time.monotonic_ns() < self._stall_until_mono_ns
         if stalled:
             self.stats.stalled_commands += 1
             return

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from common.units import NS_PER_S
 from drivers.base import Driver, ImagePayload, Sample, host_time_ns
 from drivers.errors import DriverError, DriverIOError
 from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, as_pose, default_intrinsics, encode_jpeg
@@ -249,7 +250,7 @@ class SyntheticCameraDriver(Driver):
     # -- the camera clock ------------------------------------------------------------------------------
     def _device_tick_ns(self, k: int) -> int:
         """Camera-clock time of frame ``k`` (the first frame is one period after open)."""
-        return self._device_open_ns + round((k + 1) * 1e9 / self.fps)
+        return self._device_open_ns + round((k + 1) * NS_PER_S / self.fps)
 
     def _host_of_device(self, device_ns: int) -> int:
         return self._host_open_ns + round((device_ns - self._device_open_ns) / (1.0 + self.drift_ppm * 1e-6))
@@ -257,14 +258,14 @@ class SyntheticCameraDriver(Driver):
     def _latest_frame_at(self, host_ns: int) -> int:
         """Index of the newest frame exposed at or before ``host_ns`` (-1 before the first)."""
         device_ns = (host_ns - self._host_open_ns) * (1.0 + self.drift_ppm * 1e-6)
-        return math.floor(device_ns * self.fps / 1e9 + 1e-9) - 1
+        return math.floor(device_ns * self.fps / NS_PER_S + 1e-9) - 1
 
     # -- lifecycle -------------------------------------------------------------------------------------
     def _open(self) -> None:
         self._stop.clear()
         self._frames.clear()
         self._error = None
-        self._device_open_ns = round(self.device_offset_s * 1e9)
+        self._device_open_ns = round(self.device_offset_s * NS_PER_S)
         self._ready.clear()
         self._last_read_seq = None
         self._dropped_before_read = 0
@@ -321,6 +322,13 @@ class SyntheticCameraDriver(Driver):
         logger.debug("sim_camera: fell behind the frame clock, skipped frames %d..%d", k, newest - 1)
         return newest
 
+    def _next_frame(self, k: int) -> tuple[int, int, int]:
+        """The frame to produce next, from ``k`` on (:meth:`_skip_to_newest`): ``(index, capture instant, now)``,
+        host-clock ns."""
+        now = host_time_ns()
+        k = self._skip_to_newest(k, now)
+        return k, self._host_of_device(self._device_tick_ns(k)), now
+
     def _count_render_drops(self, n: int) -> None:
         with self._cond:
             self._render_dropped += n
@@ -332,7 +340,7 @@ class SyntheticCameraDriver(Driver):
 
     def _pose_and_gain(self, capture_ns: int) -> tuple[NDArray[np.float64], float]:
         pose = as_pose(self._pose_at(np.array([capture_ns], dtype=np.int64)))
-        gain = 1.0 if self._gain_at is None else float(self._gain_at((capture_ns - self._host_open_ns) / 1e9))
+        gain = 1.0 if self._gain_at is None else float(self._gain_at((capture_ns - self._host_open_ns) / NS_PER_S))
         return pose, gain
 
     def _run(self) -> None:
@@ -341,10 +349,8 @@ class SyntheticCameraDriver(Driver):
         renderer = self._renderer or self._params.build()
         try:
             while not self._stop.is_set():
-                now = host_time_ns()
-                k = self._skip_to_newest(k, now)
-                capture_ns = self._host_of_device(self._device_tick_ns(k))
-                if capture_ns > now and self._stop.wait((capture_ns - now) / 1e9):
+                k, capture_ns, now = self._next_frame(k)
+                if capture_ns > now and self._stop.wait((capture_ns - now) / NS_PER_S):
                     break
                 pose, gain = self._pose_and_gain(capture_ns)
                 data = encode_jpeg(renderer.render(pose, gain), self.jpeg_quality)
@@ -370,11 +376,9 @@ class SyntheticCameraDriver(Driver):
         k = 0
         try:
             while not self._stop.is_set():
-                now = host_time_ns()
-                k = self._skip_to_newest(k, now)
-                capture_ns = self._host_of_device(self._device_tick_ns(k))
+                k, capture_ns, now = self._next_frame(k)
                 if capture_ns > now:  # wait for the capture instant, collecting finished frames meanwhile
-                    if worker.poll(min((capture_ns - now) / 1e9, 0.05)):
+                    if worker.poll(min((capture_ns - now) / NS_PER_S, 0.05)):
                         self._collect(worker, pending)
                     continue
                 if len(pending) >= self.max_in_flight:  # the worker is behind: frame k is lost, and counted
@@ -402,14 +406,14 @@ class SyntheticCameraDriver(Driver):
                 expected = pending[0][0] if pending else None
                 raise DriverIOError(f"sim_camera: render worker returned frame {index}, expected {expected}")
             _, capture_ns = pending.popleft()
-            self._worker_render_s += render_ns / 1e9
+            self._worker_render_s += render_ns / NS_PER_S
             self._worker_frames += 1
             self._deliver(index, capture_ns, data)
             if not worker.poll(0.0):
                 return
 
     def _deliver(self, k: int, capture_ns: int, data: bytes) -> None:
-        deliver_ns = max(capture_ns + round(self.latency_s * 1e9), host_time_ns())
+        deliver_ns = max(capture_ns + round(self.latency_s * NS_PER_S), host_time_ns())
         frame = _Frame(k, capture_ns, self._device_tick_ns(k), deliver_ns, data)
         with self._cond:
             self._frames.append(frame)
@@ -426,7 +430,7 @@ class SyntheticCameraDriver(Driver):
 
     # -- reading ---------------------------------------------------------------------------------------
     def _read(self, timeout_s: float) -> Sample | None:
-        deadline_ns = host_time_ns() + round(max(timeout_s, 0.0) * 1e9)
+        deadline_ns = host_time_ns() + round(max(timeout_s, 0.0) * NS_PER_S)
         with self._cond:
             while True:
                 if self._error is not None:
@@ -448,6 +452,6 @@ class SyntheticCameraDriver(Driver):
                 wake_ns = deadline_ns if not self._frames else min(deadline_ns, self._frames[0].deliver_ns)
                 if now >= deadline_ns:
                     return None
-                self._cond.wait(max(wake_ns - now, 0) / 1e9)
+                self._cond.wait(max(wake_ns - now, 0) / NS_PER_S)
         payload = ImagePayload(self.frame_id, "jpeg", frame.data, self.width, self.height)
         return Sample(frame.deliver_ns, frame.capture_ns, frame.device_ns, frame.seq, "image", payload)

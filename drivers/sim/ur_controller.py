@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from common.units import NS_PER_S
 from drivers.errors import DriverError
 from drivers.process import PARENT_CHECK_S, ChildHandle, ChildProcess, parent_alive, send_error, send_last, start_child
 from drivers.sim import check_loopback
@@ -308,8 +309,8 @@ class _Server:
         if 0 <= k - self._chunk_start < len(self._chunk_pose):
             return
         ticks = np.arange(k, k + self.CHUNK, dtype=np.int64)
-        host_ns = self.start_host_ns + np.rint(ticks * (1e9 / self.config.frequency_hz)).astype(np.int64)
-        host_ns -= round(self.config.latency_s * 1e9)
+        host_ns = self.start_host_ns + np.rint(ticks * (NS_PER_S / self.config.frequency_hz)).astype(np.int64)
+        host_ns -= round(self.config.latency_s * NS_PER_S)
         self._chunk_pose = ur_pose_from_poses(poses_at(self.pose_at, host_ns))
         q = np.zeros((self.CHUNK, 6)) if self.joints_at is None else self.joints_at(host_ns)
         self._chunk_q = np.asarray(q, dtype=np.float64).reshape(self.CHUNK, 6)
@@ -478,7 +479,11 @@ class FakeURController(ChildHandle):
         if self.start_host_ns is None:
             raise DriverError("fake UR controller is not started")
         k = round((timestamp_s - self.config.timestamp_origin_s) * self.config.frequency_hz)
-        return self.start_host_ns + round(k * 1e9 / self.config.frequency_hz) - round(self.config.latency_s * 1e9)
+        return (
+            self.start_host_ns
+            + round(k * NS_PER_S / self.config.frequency_hz)
+            - round(self.config.latency_s * NS_PER_S)
+        )
 
     def __enter__(self) -> FakeURController:
         return self.start()
