@@ -25,78 +25,21 @@ import time
 from array import array
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverTimeoutError
+from station.config import RecorderConfig
+from station.devices import StreamSpec
 from station.errors import RecordingFormatError, StationError
-from station.recording.topics import META_STATION, META_STATS, StreamTopics
+from station.recording.inspect import timing_summary
+from station.recording.topics import META_STATION, META_STATS
 from station.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics of a camera: ``K`` (3, 3) pixels, plumb_bob ``D`` (5,), image size in pixels."""
-
-    K: np.ndarray
-    D: np.ndarray
-    width: int
-    height: int
-
-
-@dataclass
-class StreamSpec:
-    """One device to record: its driver (not yet open), role and channels."""
-
-    name: str
-    role: str
-    driver: Driver
-    topics: StreamTopics
-    nominal_rate_hz: float | None = None
-    intrinsics: Intrinsics | None = None
-
-
-def timing_summary(
-    host_ns: np.ndarray, stamp_ns: np.ndarray, seq: np.ndarray, nominal_rate_hz: float | None = None
-) -> dict[str, Any]:
-    """Rate, gaps and latency of one stream from its host receive times, stamps and sequence numbers.
-
-    A gap is an interval between consecutive stamps longer than 1.5 nominal periods (the nominal rate, or the
-    median rate when none is given); ``seq_missing`` counts sequence numbers skipped. Latency is
-    ``host_ns - stamp_ns`` (ms). Returns plain numbers, ready for JSON.
-    """
-    n = len(stamp_ns)
-    out: dict[str, Any] = {"samples": int(n)}
-    if n < 2:
-        return out
-    stamps = np.asarray(stamp_ns, dtype=np.int64)
-    dt = np.diff(stamps) / 1e9
-    span = float(stamps[-1] - stamps[0]) / 1e9
-    median_dt = float(np.median(dt))
-    rate = (n - 1) / span if span > 0 else 0.0
-    period = 1.0 / nominal_rate_hz if nominal_rate_hz else median_dt
-    gaps = dt > 1.5 * period if period > 0 else np.zeros_like(dt, dtype=bool)
-    seq_steps = np.diff(np.asarray(seq, dtype=np.int64))
-    latency_ms = (np.asarray(host_ns, dtype=np.int64) - stamps) / 1e6
-    out.update(
-        duration_s=round(span, 6),
-        rate_hz=round(float(rate), 4),
-        median_rate_hz=round(1.0 / median_dt, 4) if median_dt > 0 else None,
-        nominal_rate_hz=nominal_rate_hz,
-        rate_pct_of_nominal=round(float(100.0 * rate / nominal_rate_hz), 2) if nominal_rate_hz else None,
-        gaps=int(np.count_nonzero(gaps)),
-        max_gap_s=round(float(dt.max()), 6),
-        stamp_non_increasing=int(np.count_nonzero(dt <= 0)),
-        seq_missing=int(np.sum(seq_steps[seq_steps > 1] - 1)),
-        seq_non_increasing=int(np.count_nonzero(seq_steps <= 0)),
-        latency_ms_median=round(float(np.median(latency_ms)), 4),
-        latency_ms_p99=round(float(np.percentile(latency_ms, 99)), 4),
-    )
-    return out
 
 
 class _Stream:
@@ -136,6 +79,12 @@ class _Stream:
             "malformed": self.malformed,
             "driver": self.spec.driver.stats.as_dict(),
         }
+
+
+@dataclass(frozen=True)
+class _Readers:
+    threads: list[threading.Thread]
+    t_start: float  # time.monotonic() when the recording started
 
 
 @dataclass
@@ -262,6 +211,25 @@ class Recorder:
         self._wake.set()
 
     # -- the run ----------------------------------------------------------------------------------------------
+    @classmethod
+    def from_config(
+        cls,
+        config: RecorderConfig,
+        streams: Sequence[StreamSpec],
+        writer: RecordingWriter,
+        metadata: Mapping[str, Mapping[str, Any]] | None = None,
+        *,
+        source: Any = None,
+        start_ns: int | None = None,
+    ) -> Recorder:
+        """A recorder with the queue, timeouts and flush intervals of a station's ``[recorder]`` section."""
+        return cls(
+            streams, writer, metadata,
+            queue_size=config.queue_size, read_timeout_s=config.read_timeout_s,
+            stall_timeout_s=config.stall_timeout_s, flush_interval_s=config.flush_interval_s,
+            fsync_interval_s=config.fsync_interval_s, source=source, start_ns=start_ns,
+        )  # fmt: skip
+
     def run(
         self,
         duration_s: float | None = None,
@@ -292,65 +260,101 @@ class Recorder:
             self._start_ns = host_time_ns()  # from now on, whatever opening the file takes (the pre-roll has it)
         writer_thread: threading.Thread | None = None
         try:
-            for s in self._streams if self._source is None else ():
-                try:
-                    s.spec.driver.open()
-                except Exception as exc:  # driver errors and bugs alike end the start-up with one message
-                    raise StationError(f"device '{s.spec.name}' ({s.spec.driver.name}) did not open: {exc}") from exc
-                opened.append(s.spec.driver)
-            try:
-                self._write_start_metadata()
-            except OSError as exc:
-                raise StationError(f"cannot write {self._writer.path or 'the output'}: {exc.strerror or exc}") from exc
-            writer_thread = threading.Thread(target=self._write_loop, name="station-writer", daemon=True)
-            writer_thread.start()
-            readers = [
-                threading.Thread(target=self._read_loop, args=(s,), name=f"station-{s.spec.name}", daemon=True)
-                for s in self._streams
-                if self._source is None
-            ]
-            t_start = time.monotonic()
-            for s in self._streams:
-                s.last_mono = t_start
-            if self._source is not None:
-                self._start_ns = self._source.subscribe(self, self._start_ns, list(self._by_topic))
-            for t in readers:
-                t.start()
-            deadline = None if duration_s is None else t_start + duration_s
-            next_progress = t_start + progress_interval_s
-            while not self._stop.is_set():
-                now = time.monotonic()
-                remaining = None if deadline is None else deadline - now
-                if remaining is not None and remaining <= 0:
-                    break
-                if progress is not None and now >= next_progress:
-                    next_progress = now + progress_interval_s
-                    progress(now - t_start, self.snapshot())
-                if self._source is not None:
-                    self._check_stalls(now)
-                self._stop.wait(0.25 if remaining is None else min(remaining, 0.25))
-            stopped_by_request = self._stop.is_set()
-            self._stop.set()
-            if self._source is not None:
-                self._source.unsubscribe(self)
-            for t in readers:
-                t.join(timeout=self.read_timeout_s * 4 + 2.0)
-                if t.is_alive():
-                    log.warning("%s did not stop within its read timeout", t.name)
+            self._open_devices(opened)
+            writer_thread = self._start_writer()
+            readers = self._start_readers()
+            t_start = readers.t_start
+            stopped_by_request = self._wait(duration_s, t_start, progress, progress_interval_s)
+            self._stop_readers(readers.threads)
         except BaseException:  # a second Ctrl-C, or a failed start: stop, and still finalise if the writer runs
-            self._stop.set()
-            if self._source is not None:
-                self._source.unsubscribe(self)
-            self._writer_stop.set()
-            self._wake.set()
-            for d in opened:
-                d.close()
-            if writer_thread is not None:
-                writer_thread.join(timeout=5.0)
-            if writer_thread is None or writer_thread.is_alive():
-                self._writer.close()
+            self._abort(opened, writer_thread)
             raise
-        elapsed = time.monotonic() - t_start
+        return self._finish(opened, writer_thread, time.monotonic() - t_start, stopped_by_request)
+
+    def _open_devices(self, opened: list[Driver]) -> None:
+        """Open every device (not with an acquisition: it opened them in their processes), appending to ``opened``."""
+        for s in self._streams if self._source is None else ():
+            try:
+                s.spec.driver.open()
+            except Exception as exc:  # driver errors and bugs alike end the start-up with one message
+                raise StationError(f"device '{s.spec.name}' ({s.spec.driver.name}) did not open: {exc}") from exc
+            opened.append(s.spec.driver)
+
+    def _start_writer(self) -> threading.Thread:
+        try:
+            self._write_start_metadata()
+        except OSError as exc:
+            raise StationError(f"cannot write {self._writer.path or 'the output'}: {exc.strerror or exc}") from exc
+        writer_thread = threading.Thread(target=self._write_loop, name="station-writer", daemon=True)
+        writer_thread.start()
+        return writer_thread
+
+    def _start_readers(self) -> _Readers:
+        """One reader thread per device, or the subscription to the acquisition; the recording's start time."""
+        threads = [
+            threading.Thread(target=self._read_loop, args=(s,), name=f"station-{s.spec.name}", daemon=True)
+            for s in self._streams
+            if self._source is None
+        ]
+        t_start = time.monotonic()
+        for s in self._streams:
+            s.last_mono = t_start
+        if self._source is not None:
+            self._start_ns = self._source.subscribe(self, self._start_ns, list(self._by_topic))
+        for t in threads:
+            t.start()
+        return _Readers(threads, t_start)
+
+    def _wait(
+        self,
+        duration_s: float | None,
+        t_start: float,
+        progress: Callable[[float, dict[str, dict[str, Any]]], None] | None,
+        progress_interval_s: float,
+    ) -> bool:
+        """Until the duration is over or a stop is requested (then True); reports progress, watches for stalls."""
+        deadline = None if duration_s is None else t_start + duration_s
+        next_progress = t_start + progress_interval_s
+        while not self._stop.is_set():
+            now = time.monotonic()
+            remaining = None if deadline is None else deadline - now
+            if remaining is not None and remaining <= 0:
+                break
+            if progress is not None and now >= next_progress:
+                next_progress = now + progress_interval_s
+                progress(now - t_start, self.snapshot())
+            if self._source is not None:
+                self._check_stalls(now)
+            self._stop.wait(0.25 if remaining is None else min(remaining, 0.25))
+        return self._stop.is_set()
+
+    def _stop_readers(self, readers: list[threading.Thread]) -> None:
+        self._stop.set()
+        if self._source is not None:
+            self._source.unsubscribe(self)
+        for t in readers:
+            t.join(timeout=self.read_timeout_s * 4 + 2.0)
+            if t.is_alive():
+                log.warning("%s did not stop within its read timeout", t.name)
+
+    def _abort(self, opened: list[Driver], writer_thread: threading.Thread | None) -> None:
+        """Stop everything after a failed start or an interrupt; the writer still finalises what it has."""
+        self._stop.set()
+        if self._source is not None:
+            self._source.unsubscribe(self)
+        self._writer_stop.set()
+        self._wake.set()
+        for d in opened:
+            d.close()
+        if writer_thread is not None:
+            writer_thread.join(timeout=5.0)
+        if writer_thread is None or writer_thread.is_alive():
+            self._writer.close()
+
+    def _finish(
+        self, opened: list[Driver], writer_thread: threading.Thread, elapsed_s: float, stopped_by_request: bool
+    ) -> RecordingResult:
+        """Close the devices, let the writer drain its queues and finalise the file; the recording's result."""
         for d in opened:
             try:
                 d.close()
@@ -371,7 +375,7 @@ class Recorder:
                 1e3 * st.get("max_gap_s", 0.0), st["dropped_queue_full"],
             )  # fmt: skip
         path = None if self._writer.path is None else str(self._writer.path)
-        return RecordingResult(path, reason, error, elapsed, self._writer.messages, streams, dict(self._thread_cpu_s))
+        return RecordingResult(path, reason, error, elapsed_s, self._writer.messages, streams, dict(self._thread_cpu_s))
 
     def _write_start_metadata(self) -> None:
         station = dict(self._metadata.get(META_STATION, {}))
@@ -529,8 +533,7 @@ class Recorder:
                         payload.frame_id,
                         k.K,
                         k.D.tolist(),
-                        k.width,
-                        k.height,
+                        *k.image_size,
                     )
                     s.calibration_written = True
                 w.write_image(
@@ -563,3 +566,8 @@ class Recorder:
         self._last_stats_ns = t_ns
         self._writer.write_stats(t_ns, streams, final=final, seq=self._stats_seq)
         self._stats_seq += 1
+
+
+def open_writer(path: Path, config: RecorderConfig, *, force: bool = False) -> RecordingWriter:
+    """The recording writer of a station's ``[recorder]`` section (chunk size, compression) at ``path``."""
+    return RecordingWriter(path, chunk_size=config.chunk_size_kib * 1024, compression=config.compression, force=force)
