@@ -128,10 +128,6 @@ class ChildProcess:
     def is_alive(self) -> bool:
         return self._process is not None and self._process.is_alive()
 
-    @property
-    def started(self) -> bool:
-        return self._process is not None
-
     def start(self, ready_timeout_s: float) -> Any:
         """Start the child and wait until it serves; return its ``ready`` detail.
 
