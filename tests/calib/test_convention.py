@@ -29,29 +29,31 @@ def streams() -> tuple[PoseStream, PoseStream, np.ndarray]:
     return hand, eye, truth.hand_T_eye
 
 
-def _diagnosis(hand: PoseStream, eye: PoseStream) -> tuple[bool, bool] | None:
-    """The flags the calibration asks for (None: the files are right)."""
-    try:
-        cal = calibrate(hand, eye)
-    except ConventionError as exc:
-        assert "rerun with" in str(exc)
-        flags = (("--invert-hand" in str(exc)), ("--invert-eye" in str(exc)))
-        return flags
-    check = cal.quality.convention
-    assert check is not None
-    if check.suggested is not None:
-        (problem,) = [p for p in cal.quality.problems() if p.startswith("pose convention")]
-        assert "rerun with" in problem
-    return check.suggested
-
-
-@pytest.mark.parametrize(("invert_hand", "invert_eye"), [(False, False), (True, False), (False, True), (True, True)])
-def test_each_combination_is_diagnosed(streams, invert_hand: bool, invert_eye: bool) -> None:  # type: ignore[no-untyped-def]
+def test_streams_as_recorded_are_not_flagged(streams) -> None:  # type: ignore[no-untyped-def]
     hand, eye, _ = streams
-    h = _inverted(hand) if invert_hand else hand
-    e = _inverted(eye) if invert_eye else eye
-    expected = None if not (invert_hand or invert_eye) else (invert_hand, invert_eye)
-    assert _diagnosis(h, e) == expected
+    cal = calibrate(hand, eye)
+    assert cal.quality.convention is not None and cal.quality.convention.suggested is None
+    assert cal.quality.problems() == []
+
+
+@pytest.mark.parametrize(("invert_hand", "flag"), [(True, "--invert-hand"), (False, "--invert-eye")])
+def test_one_inverted_stream_is_refused_with_the_flag_that_undoes_it(streams, invert_hand: bool, flag: str) -> None:  # type: ignore[no-untyped-def]
+    """No rigid X fits one inverted stream: nothing is calibrated, the error names the one flag."""
+    hand, eye, _ = streams
+    h, e = (_inverted(hand), eye) if invert_hand else (hand, _inverted(eye))
+    with pytest.raises(ConventionError, match=rf"no rigid hand_T_eye fits .* rerun with {flag} \(or --auto-convention"):
+        calibrate(h, e)
+
+
+def test_both_inverted_is_a_problem_of_the_result(streams) -> None:  # type: ignore[no-untyped-def]
+    """Both streams inverted fit as well with the roles of X and base_T_target swapped: a result is computed, and
+    refused by the problem that names both flags."""
+    hand, eye, _ = streams
+    cal = calibrate(_inverted(hand), _inverted(eye))
+    assert cal.quality.convention is not None and cal.quality.convention.suggested == (True, True)
+    (problem,) = cal.quality.problems()
+    assert problem.startswith("pose convention: hand_T_eye comes out")
+    assert "rerun with --invert-hand --invert-eye (or --auto-convention to use it)" in problem
 
 
 def test_auto_convention_recovers_the_true_transform(streams) -> None:  # type: ignore[no-untyped-def]

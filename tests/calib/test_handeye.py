@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hypothesis import given, settings
-from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from calib import se3
@@ -19,6 +18,7 @@ from calib.handeye import (
 )
 from calib.pairs import MotionPairs, select_motion_pairs
 from calib.simulation import World, perturb_poses
+from tests.calib.strategies import motion_batches, pose_batches, poses, random_poses
 
 SIGMA_ROT = np.deg2rad(0.2)
 SIGMA_T = 0.0005
@@ -27,10 +27,6 @@ SIGMA_T = 0.0005
 def _streams(world: World, rate_hz: float = 30.0, duration_s: float = 40.0) -> tuple[np.ndarray, ...]:
     t = np.arange(0.0, duration_s, 1.0 / rate_hz)
     return t, world.base_T_hand(t), world.target_T_eye(t)
-
-
-def _random_pose(rng: np.random.Generator, scale: float = 0.3) -> np.ndarray:
-    return se3.matrix_from_pos_rotvec(rng.uniform(-scale, scale, 3), Rotation.random(rng=rng).as_rotvec())
 
 
 @pytest.mark.parametrize("interpolated", [None, "hand", "eye"])
@@ -76,7 +72,7 @@ def test_zero_weight_hides_corrupted_pairs() -> None:
     pairs = select_motion_pairs(hands, eyes, t)
     bad = rng.choice(len(pairs), 20, replace=False)
     b = pairs.B.copy()
-    b[bad] = b[bad] @ _random_pose(rng)
+    b[bad] = b[bad] @ random_poses(rng, 1, trans=0.3)[0]
     w = np.ones(len(pairs))
     w[bad] = 0.0
     sol = solve_handeye_screw(MotionPairs.from_motions(pairs.A, b), weights=w)
@@ -86,7 +82,7 @@ def test_zero_weight_hides_corrupted_pairs() -> None:
 
 def test_parallel_axes_are_insufficient_motion() -> None:
     rng = np.random.default_rng(5)
-    x = _random_pose(rng)
+    x = random_poses(rng, 1, trans=0.3)[0]
     angles = np.linspace(0.1, 1.0, 12)
     a = se3.matrix_from_pos_rotvec(rng.uniform(-0.1, 0.1, (12, 3)), angles[:, None] * np.array([0.0, 0.0, 1.0]))
     b = se3.inv(x) @ a @ x
@@ -116,11 +112,10 @@ def test_axis_spread_of_two_axes_is_their_angle() -> None:
 
 
 @settings(max_examples=30, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1))
-def test_k_matrix_annihilates_the_true_quaternion(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    x = _random_pose(rng)
-    a = np.stack([_random_pose(rng) for _ in range(6)])
+@given(x=poses(max_angle=np.pi, max_trans=0.3), a=motion_batches(6))
+def test_k_matrix_annihilates_the_true_quaternion(x: np.ndarray, a: np.ndarray) -> None:
+    """Motions of non-parallel axes rotating 0.05 rad to pi - 1e-3 (:func:`motion_batches`: at pi the quaternion's
+    sign is not fixed by the matrix, and K of eq. (13) compares signed quaternions)."""
     b = se3.inv(x) @ a @ x
     qa = Rotation.from_matrix(a[:, :3, :3]).as_quat(canonical=True)[:, [3, 0, 1, 2]]
     qb = Rotation.from_matrix(b[:, :3, :3]).as_quat(canonical=True)[:, [3, 0, 1, 2]]
@@ -131,19 +126,16 @@ def test_k_matrix_annihilates_the_true_quaternion(seed: int) -> None:
 
 
 @settings(max_examples=30, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1))
-def test_residuals_are_invariant_to_a_change_of_hand_frame(seed: int) -> None:
+@given(frames=pose_batches(4, max_angle=np.pi, max_trans=0.3), a=pose_batches(5, max_angle=np.pi, max_trans=0.3))
+def test_residuals_are_invariant_to_a_change_of_hand_frame(frames: np.ndarray, a: np.ndarray) -> None:
     """With A -> Z A Z^-1 and X -> Z X the residuals of any (even wrong) X keep their size."""
-    rng = np.random.default_rng(seed)
-    x_true, x_guess, z = _random_pose(rng), _random_pose(rng), _random_pose(rng)
-    a = np.stack([_random_pose(rng) for _ in range(5)])
+    x_true, x_guess, z, y = frames
     b = se3.inv(x_true) @ a @ x_true
     r0, t0 = motion_residuals(MotionPairs.from_motions(a, b), x_guess)
     r1, t1 = motion_residuals(MotionPairs.from_motions(z @ a @ se3.inv(z), b), z @ x_guess)
     np.testing.assert_allclose(r1, r0, atol=1e-9)
     np.testing.assert_allclose(t1, t0, atol=1e-9)
     # eye-frame change: B -> Y^-1 B Y, X -> X Y keeps the rotation residual
-    y = _random_pose(rng)
     r2, _ = motion_residuals(MotionPairs.from_motions(a, se3.inv(y) @ b @ y), x_guess @ y)
     np.testing.assert_allclose(r2, r0, atol=1e-9)
     r_true, t_true = motion_residuals(MotionPairs.from_motions(a, b), x_true)

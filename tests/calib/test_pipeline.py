@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from calib import se3
 from calib.errors import CalibrationError, InsufficientMotionError, TimeOffsetError
 from calib.pipeline import METHODS, calibrate
-from calib.simulation import World, simulate_streams
+from calib.simulation import World, perturb_poses, simulate_streams
 from calib.streams import PoseStream
 
 EYE_NOISE = (np.deg2rad(0.2), 0.0005)
@@ -90,25 +91,29 @@ def test_refusals() -> None:
         calibrate(hand, eye, "chess", estimate_drift=True)
     still = PoseStream(hand.t_ns, np.repeat(hand.poses[:1], len(hand), axis=0), "still")
     still_eye = PoseStream(eye.t_ns, np.repeat(eye.poses[:1], len(eye), axis=0), "still-eye")
-    with pytest.raises((InsufficientMotionError, TimeOffsetError)):
+    with pytest.raises(InsufficientMotionError, match="barely move, the time offset is unobservable"):
         calibrate(still, still_eye)
 
 
-def test_single_axis_rotation_is_refused_or_warned() -> None:
+def test_single_axis_rotation_is_warned_and_refused() -> None:
+    """Rotation about one axis (z) only, with eq. (17) noise on the eye: the result warns about the axes and is
+    refused (a problem) because the translation of X along z is not determined; the offset is known, so this is
+    the motion check alone."""
+    rng = np.random.default_rng(3)
     t = np.arange(0, 20, 1 / 200)
     angle = 0.6 * np.sin(2 * np.pi * 0.23 * t) + 0.3 * np.sin(2 * np.pi * 0.37 * t)
     world = World()
     rot = se3.matrix_from_pos_rotvec(np.column_stack([0.1 * np.sin(t), 0.05 * np.cos(0.7 * t), 0 * t]),
                                      np.column_stack([0 * t, 0 * t, angle]))  # fmt: skip
     hand = PoseStream.from_seconds(t, rot, "hand")
-    eye_poses = se3.inv(world.target_pose) @ rot[::7] @ world.X
+    eye_poses = perturb_poses(se3.inv(world.target_pose) @ rot[::7] @ world.X, *EYE_NOISE, rng)
     eye = PoseStream.from_seconds(t[::7] - 0.1, eye_poses, "eye")
-    try:
-        cal = calibrate(hand, eye, time_offset_s=0.1)  # the offset is known: test the motion check alone
-    except InsufficientMotionError as exc:
-        assert "axes" in str(exc) or "axis" in str(exc)
-    else:
-        assert any("axes" in w for w in cal.quality.warnings)
+    cal = calibrate(hand, eye, time_offset_s=0.1)
+    assert any("rotation axes span only 0.0 deg" in w for w in cal.quality.warnings), cal.quality.warnings
+    (problem,) = cal.quality.problems()
+    along_z = r"translation of hand_T_eye along hand-frame \[[+-]0\.000, [+-]0\.000, \+1\.000\] is not determined"
+    assert re.match(along_z, problem), problem
+    assert "one-sigma unbounded" in problem
 
 
 def test_ambiguous_offset_refused_unless_not_strict() -> None:
@@ -128,8 +133,11 @@ def test_ambiguous_offset_refused_unless_not_strict() -> None:
 
 
 def test_low_rates_and_heavy_noise_the_refinement_recovers_the_offset() -> None:
-    # The paper's simulation at its noisiest: 25 Hz robot, 33 Hz camera, 1 mm / 1 deg on every pose of both.
-    # The correlation is tens of ms off and weak; the refinement, using every sample, still finds the offset.
+    """The paper's simulation at its noisiest: 25 Hz robot, 33 Hz camera, 1 mm / 1 deg on every pose of both.
+
+    The correlation peak is weak and tens of ms off (documented: ``_refinement_basin_s``); the pipeline says so and
+    leaves the offset to the refinement, which uses every sample: its offset is within 2 ms and within 3 of its
+    reported sigmas."""
     rng = np.random.default_rng(1)
     noise = (np.deg2rad(1.0), 0.001)
     hand, eye, truth = simulate_streams(
@@ -137,7 +145,9 @@ def test_low_rates_and_heavy_noise_the_refinement_recovers_the_offset() -> None:
         hand_noise=noise, eye_noise=noise,
     )  # fmt: skip
     cal = calibrate(hand, eye, max_offset_s=2.0)
-    assert cal.offset_estimate is not None
-    assert abs(cal.offset_estimate.offset_s - truth.time_offset_s) > 0.01  # the correlation alone is off
-    assert abs(cal.time_offset_s - truth.time_offset_s) < 2e-3
-    assert any("weak correlation peak" in w for w in cal.quality.warnings)
+    assert any("weak correlation peak" in w and "the joint refinement decides the offset" in w
+               for w in cal.quality.warnings), cal.quality.warnings  # fmt: skip
+    assert cal.method == "refined" and cal.uncertainty is not None
+    error_s = abs(cal.time_offset_s - truth.time_offset_s)
+    assert error_s < 2e-3
+    assert error_s < 3 * cal.uncertainty.time_offset_s, (error_s, cal.uncertainty.time_offset_s)

@@ -13,6 +13,7 @@ from calib.handeye import solve_handeye_screw
 from calib.pairs import select_motion_pairs
 from calib.recovery import interpolate_linear, recover_screw_consistent, synchronised_instants
 from calib.simulation import World, perturb_poses, simulate_streams
+from tests.calib.strategies import perturbations, sorted_times, worlds
 
 SLOW_HZ = 30.0
 FAST_HZ = 500.0
@@ -140,13 +141,16 @@ def test_validity_outside_coverage_and_across_gaps() -> None:
 
 
 @settings(max_examples=15, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), window=st.sampled_from([None, 0.5, 1.0]))
-def test_batch_equals_loop(seed: int, window: float | None) -> None:
-    rng = np.random.default_rng(seed)
-    world = World.random(rng)
+@given(
+    world=worlds(),
+    query_t=sorted_times(6, 0.0, 59 / 30),
+    noise=perturbations(60, np.deg2rad(0.35), 3.5e-4),
+    window=st.sampled_from([None, 0.5, 1.0]),
+)
+def test_batch_equals_loop(world: World, query_t: np.ndarray, noise: np.ndarray, window: float | None) -> None:
+    """Noise uniform within 0.35 deg / 0.35 mm per axis on the slow stream (0.2 deg / 0.2 mm rms per axis)."""
     slow_t = np.arange(0.0, 2.0, 1 / 30)
-    query_t = np.sort(rng.uniform(0.0, slow_t[-1], 6))
-    eye = perturb_poses(world.target_T_eye(slow_t), np.deg2rad(0.2), 2e-4, rng)
+    eye = world.target_T_eye(slow_t) @ noise
     args = (slow_t, eye, world.base_T_hand(slow_t))
     fast_q = world.base_T_hand(query_t)
     batch = recover_screw_consistent(*args, query_t, fast_q, window_s=window)

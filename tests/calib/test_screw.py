@@ -6,38 +6,42 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.spatial.transform import Rotation
+from hypothesis.extra import numpy as hnp
 
 from calib import se3
 from calib.errors import InsufficientMotionError
 from calib.screw import relative_screw, screw_invariants, step_for_span
 from calib.simulation import DEFAULT_EPOCH_NS, World
 from calib.streams import PoseStream
+from tests.calib.strategies import pose_batches, poses, twists, worlds
 
 
-def random_poses(rng: np.random.Generator, n: int) -> np.ndarray:
-    return se3.matrix_from_pos_rotvec(rng.normal(size=(n, 3)), Rotation.random(n, rng=rng).as_rotvec())
+def constant_twist_stream(twist: np.ndarray, t0_pose: np.ndarray, rate_hz: float, jitter: np.ndarray) -> PoseStream:
+    """T(t) = T0 @ exp(t (v, omega)): a constant screw motion, |omega| and v . omega/|omega| known exactly.
 
-
-def constant_twist_stream(
-    v: np.ndarray, omega: np.ndarray, rate_hz: float, n: int, jitter_s: float, rng: np.random.Generator
-) -> PoseStream:
-    """T(t) = T0 @ exp(t (v, omega)): a constant screw motion, |omega| and v . omega/|omega| known exactly."""
-    t = 2.0 + np.arange(n) / rate_hz + jitter_s * rng.uniform(-1.0, 1.0, n)
-    t0_pose = random_poses(rng, 1)[0]
-    poses = t0_pose @ se3.exp(t[:, None] * np.concatenate([v, omega])[None, :])
+    ``jitter`` (n,) in periods: sample k is taken at ``2 s + (k + jitter[k]) / rate_hz``."""
+    t = 2.0 + (np.arange(len(jitter)) + jitter) / rate_hz
+    poses = t0_pose @ se3.exp(t[:, None] * twist[None, :])
     return PoseStream.from_seconds(t, poses, name="twist")
 
 
+@st.composite
+def relative_motions(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray]:
+    """Pose pairs (a, b) (N, 4, 4) whose relative motions span the three regimes of :func:`relative_screw`: 8
+    rotations by 1e-8 to 1e-7 * pi rad (the axial vector is mostly round-off; below ~1e-9 rad the axis, hence d,
+    is not defined at all), 8 within 1e-3 rad of pi (the general routine takes over) down to 1e-4 from it, and 16
+    from 1e-3 rad up to pi."""
+    tiny = draw(pose_batches(8, min_angle=1e-8, max_angle=1e-7 * np.pi))
+    near_pi = draw(pose_batches(8, min_angle=np.pi - 1e-3, max_angle=np.pi - 1e-4))
+    general = draw(pose_batches(16, min_angle=1e-3, max_angle=np.pi))
+    a = draw(pose_batches(32, max_angle=np.pi))
+    return a, a @ np.concatenate([tiny, near_pi, general])
+
+
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1))
-def test_relative_screw_matches_general_routine(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    a = random_poses(rng, 64)
-    rv = Rotation.random(64, rng=rng).as_rotvec()
-    rv[:8] *= 1e-7  # tiny rotations
-    rv[8:16] *= (np.pi - 1e-4) / np.linalg.norm(rv[8:16], axis=1, keepdims=True)  # next to pi
-    b = a @ se3.matrix_from_pos_rotvec(rng.normal(size=(64, 3)), rv)
+@given(relative_motions())
+def test_relative_screw_matches_general_routine(pairs: tuple[np.ndarray, np.ndarray]) -> None:
+    a, b = pairs
     theta, d = relative_screw(a, b)
     theta_ref, d_ref, _ = se3.screw_parameters(se3.relative(a, b))
     np.testing.assert_allclose(theta, theta_ref, atol=1e-12)
@@ -46,13 +50,13 @@ def test_relative_screw_matches_general_routine(seed: int) -> None:
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), span=st.sampled_from([None, 0.05, 0.2]))
-def test_invariants_equal_under_conjugation_and_hand_eye_change(seed: int, span: float | None) -> None:
-    rng = np.random.default_rng(seed)
-    world = World.random(rng)
+@given(world=worlds(), frames=pose_batches(2, max_angle=np.pi), span=st.sampled_from([None, 0.05, 0.2]))
+def test_invariants_equal_under_conjugation_and_hand_eye_change(
+    world: World, frames: np.ndarray, span: float | None
+) -> None:
     t = 5.0 + np.arange(200) / 100.0
     base_T_hand = world.base_T_hand(t)
-    y, x = random_poses(rng, 2)
+    y, x = frames
     hand = PoseStream.from_seconds(t, base_T_hand)
     conj = PoseStream.from_seconds(t, y @ base_T_hand @ se3.inv(y))
     # target_T_eye = inv(base_T_target) @ base_T_hand @ X for any rig X: relative motions are conjugated by X.
@@ -67,9 +71,8 @@ def test_invariants_equal_under_conjugation_and_hand_eye_change(seed: int, span:
 
 
 @settings(max_examples=20, deadline=None)
-@given(rate_a=st.floats(50.0, 1000.0), rate_b=st.floats(50.0, 1000.0), seed=st.integers(0, 1000))
-def test_theta_rate_does_not_depend_on_the_sampling_rate(rate_a: float, rate_b: float, seed: int) -> None:
-    world = World.random(np.random.default_rng(seed))
+@given(rate_a=st.floats(50.0, 1000.0), rate_b=st.floats(50.0, 1000.0), world=worlds())
+def test_theta_rate_does_not_depend_on_the_sampling_rate(rate_a: float, rate_b: float, world: World) -> None:
     sigs = []
     for rate in (rate_a, rate_b):
         t = 5.0 + np.arange(0.0, 4.0, 1.0 / rate)
@@ -84,16 +87,25 @@ def test_theta_rate_does_not_depend_on_the_sampling_rate(rate_a: float, rate_b: 
     assert a.theta_rate.max() > 0.1  # the world does rotate
 
 
-@pytest.mark.parametrize("span", [None, 0.1])
-def test_constant_twist_gives_exact_rates_despite_jitter(span: float | None) -> None:
-    rng = np.random.default_rng(7)
-    v, omega = np.array([0.05, -0.02, 0.08]), np.array([0.3, 0.4, -0.2])
-    stream = constant_twist_stream(v, omega, 60.0, 300, jitter_s=2e-3, rng=rng)
+@settings(max_examples=30, deadline=None)
+@given(
+    twist=twists(max_angular_speed=1.0, max_linear_speed=0.1, min_angular_speed=0.05),
+    t0_pose=poses(max_angle=np.pi),
+    jitter=hnp.arrays(np.float64, 300, elements=st.floats(-0.12, 0.12)),
+    span=st.sampled_from([None, 0.1]),
+)
+def test_constant_twist_gives_exact_rates_despite_jitter(
+    twist: np.ndarray, t0_pose: np.ndarray, jitter: np.ndarray, span: float | None
+) -> None:
+    """60 Hz with up to 2 ms of jitter; |omega| of at least 0.05 rad/s so that the axis of each step (0.05 / 60
+    rad and more) is well above round-off, at most 1 rad/s so that a 0.1 s span stays far below pi."""
+    v, omega = twist[:3], twist[3:]
+    stream = constant_twist_stream(twist, t0_pose, 60.0, jitter)
     sig = screw_invariants(stream, int(stream.t_ns[0]), span)
     speed = np.linalg.norm(omega)
     np.testing.assert_allclose(sig.theta_rate, speed, rtol=1e-6)
-    np.testing.assert_allclose(sig.d_rate, v @ omega / speed, rtol=1e-5)
-    np.testing.assert_allclose(sig.klein_rate, v @ omega, rtol=1e-5)
+    np.testing.assert_allclose(sig.d_rate, v @ omega / speed, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(sig.klein_rate, v @ omega, rtol=1e-5, atol=1e-9)
     assert sig.step == step_for_span(stream.rate_hz, span)
     assert sig.valid.all()
 

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from calib import se3
-from tests.calib.strategies import poses, random_poses
+from tests.calib.strategies import LOG_MAX_ANGLE_RAD, ScrewMotion, pose_batches, poses, random_poses, screw_motions
 
 
 @settings(max_examples=200, deadline=None)
@@ -24,19 +24,38 @@ def test_inverse_and_relative(a: np.ndarray, b: np.ndarray) -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(poses(), poses())
-def test_screw_invariants_equal_under_conjugation(motion: np.ndarray, frame: np.ndarray) -> None:
-    theta, d, _ = se3.screw_parameters(motion)
-    theta_c, d_c, _ = se3.screw_parameters(frame @ motion @ se3.inv(frame))
+@given(poses(max_angle=np.pi), poses())
+def test_rotation_angle_is_invariant_under_conjugation(motion: np.ndarray, frame: np.ndarray) -> None:
+    """theta of eq. (4) over the whole range [0, pi], both singularities of the axis included."""
+    theta, _, _ = se3.screw_parameters(motion)
+    theta_c, _, _ = se3.screw_parameters(frame @ motion @ se3.inv(frame))
     np.testing.assert_allclose(theta_c, theta, atol=1e-9)
-    if theta > 1e-6:  # d is defined through the rotation axis
-        np.testing.assert_allclose(d_c, d, atol=1e-7)
+
+
+@settings(max_examples=200, deadline=None)
+@given(poses(min_angle=1e-6), poses())
+def test_screw_pitch_is_invariant_under_conjugation(motion: np.ndarray, frame: np.ndarray) -> None:
+    """d = t . l is defined through the rotation axis l: the motion rotates by at least 1e-6 rad (below that l is
+    round-off) and at most 0.999 pi (at pi the sign of l, hence of d, is not determined)."""
+    _, d, _ = se3.screw_parameters(motion)
+    _, d_c, _ = se3.screw_parameters(frame @ motion @ se3.inv(frame))
+    np.testing.assert_allclose(d_c, d, atol=1e-7)
+
+
+@settings(max_examples=200, deadline=None)
+@given(screw_motions(min_angle=1e-6, max_angle=LOG_MAX_ANGLE_RAD))
+def test_screw_parameters_of_a_known_screw(screw: ScrewMotion) -> None:
+    """A rotation theta about a line through any point plus d along it gives back theta, d and the axis
+    (away from theta = 0 and pi, where the axis, or its sign, is not determined)."""
+    theta, d, axis = se3.screw_parameters(screw.pose)
+    assert theta == pytest.approx(screw.theta, abs=1e-9)
+    assert d == pytest.approx(screw.d, abs=1e-6)
+    np.testing.assert_allclose(axis, screw.axis, atol=1e-6)
 
 
 @settings(max_examples=50, deadline=None)
-@given(st.integers(0, 2**31 - 1))
-def test_batch_equals_loop(seed: int) -> None:
-    batch = random_poses(np.random.default_rng(seed), 7)
+@given(pose_batches(7, max_angle=np.pi))
+def test_batch_equals_loop(batch: np.ndarray) -> None:
     logs = se3.log(batch)
     theta, d, axis = se3.screw_parameters(batch)
     for k in range(len(batch)):

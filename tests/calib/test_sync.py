@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from calib.errors import InsufficientMotionError, TimeOffsetError
 from calib.screw import ScrewSignal
@@ -95,26 +96,51 @@ def test_screw_scale_weights_by_noise_and_handles_constant_d() -> None:
     assert screw_scale(flat, flat, translation="d") == 0.0
 
 
-@settings(max_examples=15, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), max_lag=st.integers(1, 12))
-def test_masked_ncc_equals_its_definition(seed: int, max_lag: int) -> None:
-    rng = np.random.default_rng(seed)
-    n = 40
-    a = rng.normal(size=n) + 1j * rng.normal(size=n) + 3.0
-    b = rng.normal(size=n) + 1j * rng.normal(size=n) - 1.0
-    va, vb = rng.random(n) > 0.2, rng.random(n) > 0.3
-    lags, rho, overlap = masked_ncc(a, va, b, vb, max_lag, min_overlap=5)
-    for lag, r, cnt in zip(lags, rho, overlap, strict=True):
-        idx = np.arange(max(0, -lag), min(n, n - lag))
-        m = va[idx + lag] & vb[idx]
-        assert cnt == np.count_nonzero(m)
-        if cnt < 5:
-            assert np.isnan(r)
-            continue
-        x, y = a[idx + lag][m], b[idx][m]
-        x, y = x - x.mean(), y - y.mean()
-        expected = np.real(np.sum(x * np.conj(y))) / np.sqrt(np.sum(np.abs(x) ** 2) * np.sum(np.abs(y) ** 2))
-        assert r == pytest.approx(expected, abs=1e-9)
+N_NCC = 40
+
+
+def ncc_by_definition(
+    a: np.ndarray, va: np.ndarray, b: np.ndarray, vb: np.ndarray, lag: int, min_overlap: int
+) -> tuple[int, float]:
+    """(overlap, rho) of lag ``lag`` straight from the formula in :func:`masked_ncc`'s docstring (NaN: too short)."""
+    n = len(a)
+    idx = np.arange(max(0, -lag), min(n, n - lag))
+    m = va[idx + lag] & vb[idx]
+    x, y = a[idx + lag][m], b[idx][m]
+    if len(x) < min_overlap:
+        return len(x), float("nan")
+    x, y = x - x.mean(), y - y.mean()
+    return len(x), float(np.real(np.sum(x * np.conj(y))) / np.sqrt(np.sum(np.abs(x) ** 2) * np.sum(np.abs(y) ** 2)))
+
+
+@st.composite
+def masked_signals(draw: st.DrawFn, n: int, offset: complex, min_valid: int) -> tuple[np.ndarray, np.ndarray]:
+    """A complex signal (n,) with a validity mask (n,) of at least ``min_valid`` valid samples.
+
+    The drawn part (within +-2, real and imaginary) rides on ``offset + exp(i k)``: a signal that shrinks to no
+    drawn part still varies over any 2 samples, so the normalisation of the correlation never divides by zero."""
+    k = np.arange(n)
+    parts = draw(hnp.arrays(np.float64, (2, n), elements=st.floats(-2.0, 2.0)))
+    valid = draw(hnp.arrays(np.bool_, n).filter(lambda m: np.count_nonzero(m) >= min_valid))
+    return offset + np.exp(1j * k) + parts[0] + 1j * parts[1], valid
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    a=masked_signals(N_NCC, 3.0, 5),
+    b=masked_signals(N_NCC, -1.0, 5),
+    max_lag=st.integers(1, 12),
+    min_overlap=st.integers(2, 30),
+)
+def test_masked_ncc_equals_its_definition(
+    a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], max_lag: int, min_overlap: int
+) -> None:
+    """Every lag's overlap and correlation as the formula says, NaN exactly where the overlap is too short."""
+    lags, rho, overlap = masked_ncc(a[0], a[1], b[0], b[1], max_lag, min_overlap=min_overlap)
+    np.testing.assert_array_equal(lags, np.arange(-max_lag, max_lag + 1))
+    expected = [ncc_by_definition(a[0], a[1], b[0], b[1], int(lag), min_overlap) for lag in lags]
+    np.testing.assert_array_equal(overlap, [cnt for cnt, _ in expected])
+    np.testing.assert_allclose(rho, [r for _, r in expected], rtol=0, atol=1e-9)  # NaN where NaN is expected
 
 
 def simulate(seed: int, offset_s: float, **kw: object) -> tuple[PoseStream, PoseStream, float]:

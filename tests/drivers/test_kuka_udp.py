@@ -207,18 +207,22 @@ def test_kernel_stamps_of_datagrams_queued_for_seconds_are_kept(monkeypatch: pyt
 
 
 def test_lost_datagrams_counted() -> None:
+    """Every 10th datagram is not sent: each is a gap of its own. A twin starved of CPU skips further cycles
+    (``late_skipped``, each run one more gap), so the counters are checked against the numbers actually missing."""
     with _link(drop_every=10) as (driver, streamer):
         samples = _read(driver, 200)
-    seqs = [s.seq for s in samples]
-    assert all(seq % 10 for seq in seqs)
-    skipped = sum(1 for seq in range(seqs[0], seqs[-1] + 1) if seq % 10 == 0)
-    assert skipped >= 19
-    starved = streamer.stats.late_skipped  # 0 unless the twin was starved of CPU
-    assert skipped <= driver.stats.dropped <= skipped + starved
-    assert 1 <= driver.stats.gaps <= driver.stats.dropped
-    if starved == 0:
-        assert driver.stats.gaps == driver.stats.dropped == skipped
-    assert seqs[-1] - seqs[0] + 1 == len(seqs) + driver.stats.dropped
+    seqs = np.array([s.seq for s in samples])
+    assert np.all(seqs % 10)  # no dropped number was emitted
+    step = np.diff(seqs)
+    assert np.all(step >= 1)
+    missing = np.setdiff1d(np.arange(seqs[0], seqs[-1] + 1), seqs)
+    injected = np.arange(seqs[0], seqs[-1] + 1)
+    injected = injected[injected % 10 == 0]
+    assert len(injected) >= 19
+    assert np.isin(injected, missing).all()
+    assert len(missing) - len(injected) <= streamer.stats.late_skipped  # the rest is the starved twin's
+    assert driver.stats.gaps == np.count_nonzero(step > 1)  # a jump forward by n > 1: one gap ...
+    assert driver.stats.dropped == len(missing)  # ... and n - 1 numbers dropped
 
 
 def test_duplicate_counted_not_emitted() -> None:

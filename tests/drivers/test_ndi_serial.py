@@ -53,6 +53,11 @@ def _link(
             yield driver, tracker
 
 
+def _read_n(driver: NDISerialDriver, n: int) -> list[Sample]:
+    """The next ``n`` samples, each within 1 s (a count, not a duration: a loaded machine reads as many)."""
+    return [driver.read(timeout_s=1.0) for _ in range(n)]
+
+
 def _read_for(driver: NDISerialDriver, duration_s: float) -> list[Sample]:
     end = time.monotonic() + duration_s
     samples = []
@@ -187,14 +192,13 @@ def test_command_framing() -> None:
 def test_stream_matches_pose_at_and_rate(rate_hz: float) -> None:
     pose_at = _world_pose_at(seed=3)
     with _link(seed=3, rate_hz=rate_hz, latency_s=0.004, driver_options={"latency_s": 0.004}) as (driver, tracker):
-        samples = _read_for(driver, 1.2)
+        samples = _read_n(driver, round(1.2 * rate_hz))
         info = driver.describe()
         stats = driver.stats
         for sample in samples:
             _assert_pose_equal(sample, tracker, pose_at)
         true_ns = np.array([tracker.frame_time_ns(s.payload.extra["frame"]) for s in samples])
     n, dropped = len(samples), stats.dropped
-    assert n >= 10
     frames = [s.seq for s in samples]
     assert frames == sorted(set(frames))  # one sample per frame: repeated polls deduplicated
     assert frames[-1] - frames[0] + 1 == n + dropped  # every frame is either emitted or counted lost
@@ -212,10 +216,9 @@ def test_bad_crc_counted_and_recovered() -> None:
     with _link() as (driver, tracker):
         _read_for(driver, 0.2)
         tracker.corrupt_next(2)
-        samples = _read_for(driver, 0.4)
+        _read_n(driver, 11)  # the stream goes on
         assert tracker.stats.corrupted == 2
     assert driver.stats.malformed == 2
-    assert len(samples) > 10
 
 
 def test_bad_crc_during_setup_is_retried() -> None:
@@ -284,9 +287,9 @@ def test_dead_device_times_out_and_closes() -> None:
 def test_frame_counter_restart_starts_over() -> None:
     pose_at = _world_pose_at(0)
     with _link(first_frame=100_000) as (driver, tracker):
-        before = _read_for(driver, 0.3)
+        before = _read_n(driver, 18)
         tracker.restart_frame_counter()
-        after = _read_for(driver, 0.4)
+        after = _read_n(driver, 24)
         for sample in after[5:]:
             _assert_pose_equal(sample, tracker, pose_at)
         true_ns = np.array([tracker.frame_time_ns(s.payload.extra["frame"]) for s in after[5:]])
@@ -355,7 +358,7 @@ def test_the_twin_in_its_own_process_serves_its_pseudo_terminal() -> None:
     with TwinProcess("drivers.sim.twin_process:ndi_tracker", options, name="tracker twin") as twin:
         pid = twin.pid
         with NDISerialDriver(port=twin.reach, rate_hz=60.0) as driver:
-            samples = _read_for(driver, 0.5)
+            samples = _read_n(driver, 30)
     assert pid is not None and process_gone(pid)
-    assert len(samples) >= 10 and samples[-1].payload.position_m == pytest.approx((0.1, -0.2, 1.5), abs=1e-5)
+    assert samples[-1].payload.position_m == pytest.approx((0.1, -0.2, 1.5), abs=1e-5)
     assert twin.stats["replies"] >= len(samples) and twin.stats["errors"] == 0
