@@ -18,7 +18,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib import se3
-from station.recording import CAMERA_IMAGE, ROBOT_POSE, RecordingWriter, open_recording
+from station.recording.reader import open_recording
+from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE
+from station.recording.writer import RecordingWriter
 
 NS = 1_000_000_000
 
@@ -42,12 +44,12 @@ def content_of(station_recording: Path) -> Content:
     rec = open_recording(station_recording)
     hand = rec.read_pose_stream(ROBOT_POSE)
     images = list(rec.iter_images(CAMERA_IMAGE))
-    cam = rec.camera_intrinsics()
+    cam = rec.camera_calibration()
     assert cam is not None
     return Content(
         hand.t_ns, hand.log_ns, hand.poses,
         np.array([i.t_ns for i in images], np.int64), np.array([i.log_ns for i in images], np.int64),
-        [i.data for i in images], cam.K, cam.width, cam.height,
+        [i.data for i in images], cam.intrinsics.K, *cam.intrinsics.image_size,
     )  # fmt: skip
 
 

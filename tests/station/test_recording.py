@@ -14,18 +14,17 @@ import pytest
 from calib import se3
 from calib.simulation import DEFAULT_EPOCH_NS
 from station.errors import ConfigError, RecordingFormatError
-from station.recording import (
+from station.recording.encode import encode_metadata, encode_pose
+from station.recording.reader import open_recording
+from station.recording.topics import (
     CAMERA_CALIBRATION,
     CAMERA_IMAGE,
     ROBOT_POSE,
     STATS_TOPIC,
-    RecordingWriter,
     StreamTopics,
     default_namespace,
-    encode_metadata,
-    encode_pose,
-    open_recording,
 )
+from station.recording.writer import RecordingWriter
 from tests.station.golden import generate_golden as gg
 
 CHECKER = Path(__file__).resolve().parents[2] / ".." / "shared" / "tools" / "read_recording.py"
@@ -74,11 +73,11 @@ def test_golden_file_reads_back_field_by_field() -> None:
     np.testing.assert_array_equal(images[1].decode(), gg.image_pixels(1))  # PNG is lossless
     assert np.abs(images[2].decode().astype(int) - gg.image_pixels(2)).mean() < 3.0
 
-    intr = rec.camera_intrinsics()
-    assert intr is not None
-    np.testing.assert_array_equal(intr.K, gg.K)
-    np.testing.assert_array_equal(intr.D, gg.D)
-    assert (intr.width, intr.height, intr.distortion_model, intr.frame_id) == (32, 24, "plumb_bob", "camera")
+    cam = rec.camera_calibration()
+    assert cam is not None
+    np.testing.assert_array_equal(cam.intrinsics.K, gg.K)
+    np.testing.assert_array_equal(cam.intrinsics.D, gg.D)
+    assert (cam.intrinsics.image_size, cam.distortion_model, cam.frame_id) == ((32, 24), "plumb_bob", "camera")
 
     # metadata values are strings: numbers as JSON, strings as they are
     assert rec.metadata["calibration_target"] == {

@@ -2,7 +2,7 @@
 live streams nor a recording that runs meanwhile.
 
 :func:`calibrate_in_background` starts a ``spawn`` process (a clean interpreter: the caller may be a threaded UI)
-that runs :func:`station.tui_widgets.calibrate_and_report` at niceness +:data:`CALIBRATION_NICE` (its board
+that runs :func:`station.tui.outcome.calibrate_and_report` at niceness +:data:`CALIBRATION_NICE` (its board
 detection pool inherits it) and reports progress and the outcome through a pipe. The caller's thread blocks
 until the outcome; cancelling asks the process to stop at its next progress step (its pool is shut down
 cleanly) and kills it when it does not. The process dies with the thread that started it (``PR_SET_PDEATHSIG``).
@@ -55,9 +55,9 @@ class _PipeLogHandler(logging.Handler):
 def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
            cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
     from drivers.sim.ur_controller import die_with_parent
-    from station.device_process import set_process_name
+    from station.capture.device_process import set_process_name
     from station.errors import USER_ERRORS
-    from station.tui_widgets import calibrate_and_report
+    from station.tui.outcome import calibrate_and_report
 
     die_with_parent(parent_pid)
     set_process_name("station-calib")
@@ -101,7 +101,7 @@ def calibrate_in_background(
     cancelled: Callable[[], bool] = lambda: False,
     nice: int = CALIBRATION_NICE,
 ) -> Any:
-    """Calibrate ``path`` in a niced child process; returns its :class:`~station.tui_widgets.CalibrationOutcome`.
+    """Calibrate ``path`` in a niced child process; returns its :class:`~station.tui.outcome.CalibrationOutcome`.
 
     Raises :class:`StationError` with the child's one-line message for a refused calibration or an unreadable
     file, :class:`CalibrationCancelled` when ``cancelled()`` turned true, and :class:`RuntimeError` for a bug.
@@ -118,33 +118,43 @@ def calibrate_in_background(
             if cancelled():
                 cancel.set()
                 raise CalibrationCancelled
-            try:
-                if not receive.poll(0.2):
-                    if not proc.is_alive() and not receive.poll(0):
-                        raise StationError(f"the calibration process ended without a result (exit code "
-                                           f"{proc.exitcode})")  # fmt: skip
-                    continue
-                msg = receive.recv()
-            except EOFError:
-                raise StationError(f"the calibration process ended without a result (exit code {proc.exitcode})"
-                                   ) from None  # fmt: skip
-            kind = msg[0]
-            if kind == "log":
-                logging.getLogger(msg[2]).log(msg[1], "calibration: %s", msg[3])
-            elif kind == "progress":
-                if progress is not None:
-                    progress(msg[1], msg[2], msg[3])
-            elif kind == "done":
+            msg = _next_message(receive, proc)
+            if msg is None:
+                continue
+            if msg[0] == "done":
                 return msg[1]
-            elif kind == "error":
-                raise StationError(msg[1])
-            elif kind == "cancelled":
-                raise CalibrationCancelled
-            else:
-                raise RuntimeError(f"the calibration failed: {msg[1]}")
+            _handle(msg, progress)
     finally:
         proc.join(10.0 if cancel.is_set() else 5.0)
         if proc.is_alive():
             proc.kill()
             proc.join(5.0)
         receive.close()
+
+
+def _next_message(receive: Any, proc: Any) -> tuple[Any, ...] | None:
+    """The child's next message, ``None`` when none arrived within 0.2 s; :class:`StationError` once it is gone."""
+    try:
+        if not receive.poll(0.2):
+            if not proc.is_alive() and not receive.poll(0):
+                raise StationError(f"the calibration process ended without a result (exit code {proc.exitcode})")
+            return None
+        return tuple(receive.recv())
+    except EOFError:
+        raise StationError(f"the calibration process ended without a result (exit code {proc.exitcode})") from None
+
+
+def _handle(msg: tuple[Any, ...], progress: Callable[[str, int, int], None] | None) -> None:
+    """A message other than the result: log or progress; raise for an error, a cancellation or a bug."""
+    kind = msg[0]
+    if kind == "log":
+        logging.getLogger(msg[2]).log(msg[1], "calibration: %s", msg[3])
+    elif kind == "progress":
+        if progress is not None:
+            progress(msg[1], msg[2], msg[3])
+    elif kind == "error":
+        raise StationError(msg[1])
+    elif kind == "cancelled":
+        raise CalibrationCancelled
+    else:
+        raise RuntimeError(f"the calibration failed: {msg[1]}")

@@ -1,10 +1,10 @@
 """Capture sessions: one continuous stream from the devices, written to a file between two presses of ``r``.
 
-:class:`CaptureSession` keeps the station's :class:`~station.acquisition.Acquisition` running (each device read in
+:class:`CaptureSession` keeps the station's :class:`~.acquisition.Acquisition` running (each device read in
 a process of its own) from the moment it starts until :meth:`CaptureSession.shutdown`: the live numbers of the
-stream panel and the coach come from the acquisition's :class:`~station.acquisition.LiveStream` per topic, never
+stream panel and the coach come from the acquisition's :class:`~station.capture.acquisition.LiveStream` per topic, never
 from a driver. :meth:`CaptureSession.start_recording` notes the host time of the request, and the session's
-thread runs a :class:`~station.recorder.Recorder` subscribed to the same streams from that time on (the
+thread runs a :class:`~station.capture.recorder.Recorder` subscribed to the same streams from that time on (the
 acquisition's pre-roll holds the samples received while the file was being created): no device is closed or
 opened again, and the first sample written is the first one received after the request.
 :meth:`CaptureSession.stop_recording` ends the recorder; the streams go on. A device that fails is started again
@@ -23,11 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from drivers.base import host_time_ns
-from station.acquisition import Acquisition, DeviceEvent, LiveStream
+from station.capture.acquisition import Acquisition, DeviceEvent, LiveStream
+from station.capture.recorder import Recorder, RecordingResult, open_writer
+from station.devices import Station
 from station.errors import StationError
-from station.recorder import Recorder, RecordingResult
-from station.recording import RecordingWriter
-from station.simstation import Station
 
 log = logging.getLogger(__name__)
 
@@ -229,18 +228,15 @@ class CaptureSession:
         rc = self.station.config.recorder
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            writer = RecordingWriter(path, chunk_size=rc.chunk_size_kib * 1024, compression=rc.compression)
+            writer = open_writer(path, rc)
         except (StationError, OSError) as exc:
             with self._lock:
                 self._wanted = None
             self._emit(SessionProblem(f"cannot record to {path}: {exc}"))
             return
-        recorder = Recorder(
-            self.acquisition.streams, writer, self.station.metadata,
-            queue_size=rc.queue_size, read_timeout_s=rc.read_timeout_s, stall_timeout_s=rc.stall_timeout_s,
-            flush_interval_s=rc.flush_interval_s, fsync_interval_s=rc.fsync_interval_s,
-            source=self.acquisition, start_ns=start_ns,
-        )  # fmt: skip
+        recorder = Recorder.from_config(
+            rc, self.acquisition.streams, writer, self.station.metadata, source=self.acquisition, start_ns=start_ns
+        )
         for tap in self.taps.values():
             tap.reset_window()
         if self.hand_topic is not None:

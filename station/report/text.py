@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -9,6 +11,9 @@ from calib.crossval import CrossValidation
 from calib.pipeline import Calibration
 from calib.setups import frames
 from calib.streams import PoseStream
+
+if TYPE_CHECKING:
+    from station.calibration.calibrate import RecordingCalibration
 
 METHOD_TITLES = {
     "refined": "CHESS + joint refinement (default)",
@@ -27,12 +32,17 @@ def describe_stream(role: str, stream: PoseStream) -> list[str]:
 
 def format_calibration(cal: Calibration) -> str:
     """A readable multi-line summary: X as translation (mm) and rotation, offset (ms), uncertainties, residuals."""
-    q = cal.quality
-    u = cal.uncertainty
     lines: list[str] = []
     if cal.hand is not None and cal.eye is not None:
         lines += describe_stream("hand", cal.hand) + describe_stream("eye", cal.eye)
     lines.append(f"method  {cal.method}: {METHOD_TITLES.get(cal.method, 'OpenCV ' + cal.method)}")
+    lines += _time_lines(cal) + _transform_lines(cal) + _uncertainty_lines(cal) + _quality_lines(cal)
+    return "\n".join(lines)
+
+
+def _time_lines(cal: Calibration) -> list[str]:
+    q, u = cal.quality, cal.uncertainty
+    lines: list[str] = []
     off = f"{cal.time_offset_s * 1e3:+.3f} ms"
     if u is not None and u.time_offset_s:
         off += f" ± {u.time_offset_s * 1e3:.3f} ms"
@@ -43,6 +53,13 @@ def format_calibration(cal: Calibration) -> str:
     if cal.clock_drift:
         sd = f" ± {u.clock_drift * 1e6:.2f}" if u is not None else ""
         lines.append(f"clock drift  {cal.clock_drift * 1e6:+.2f}{sd} ppm (eye clock relative to hand clock)")
+    return lines
+
+
+def _transform_lines(cal: Calibration) -> list[str]:
+    """X (and Y for an eye-to-hand result) as translation, rotation, quaternion and rpy."""
+    u = cal.uncertainty
+    lines: list[str] = []
     x = cal.hand_T_eye
     t_mm = x[:3, 3] * 1e3
     rot = Rotation.from_matrix(x[:3, :3])
@@ -67,6 +84,12 @@ def format_calibration(cal: Calibration) -> str:
         lines.append(f"{names.y_name} ({names.y_meaning})")
         lines.append("  translation  [" + ", ".join(f"{v:9.3f}" for v in y[:3, 3] * 1e3) + "] mm")
         lines.append("  rotation vec [" + ", ".join(f"{v:.4f}" for v in y_rv) + "] deg")
+    return lines
+
+
+def _uncertainty_lines(cal: Calibration) -> list[str]:
+    u = cal.uncertainty
+    lines: list[str] = []
     if u is not None and u.white_rotation_rad is not None and u.white_translation_m is not None:
         eff = f"{u.effective_samples:.0f}" if np.isfinite(u.effective_samples) else "?"
         lines.append(
@@ -75,6 +98,13 @@ def format_calibration(cal: Calibration) -> str:
             f"[{', '.join(f'{v:.3f}' for v in u.white_translation_m * 1e3)}] mm, "
             f"[{', '.join(f'{v:.4f}' for v in np.rad2deg(u.white_rotation_rad))}] deg"
         )
+    return lines
+
+
+def _quality_lines(cal: Calibration) -> list[str]:
+    """Cross-validation, residuals, motion, observability, convention and drift diagnostics, warnings."""
+    q = cal.quality
+    lines: list[str] = []
     lines += format_cross_validation(q.cross_validation)
     summary = q.summary()
     rr, tr = summary["residual_rotation_deg"], summary["residual_translation_mm"]
@@ -93,7 +123,7 @@ def format_calibration(cal: Calibration) -> str:
         lines += q.fixed_frame_drift.describe()
     for w in q.warnings:
         lines.append(f"warning: {w}")
-    return "\n".join(lines)
+    return lines
 
 
 def format_cross_validation(cv: CrossValidation | None) -> list[str]:
@@ -117,3 +147,47 @@ def format_cross_validation(cv: CrossValidation | None) -> list[str]:
         f"             held-out residual rms {held_r:.4f} deg / {held_t:.3f} mm (in-fold {fit_r:.4f} deg / "
         f"{fit_t:.3f} mm)",
     ]
+
+
+def format_recording_calibration(
+    result: RecordingCalibration, hand_frame: str | None = None, eye_frame: str = "camera_optical_frame"
+) -> str:
+    """The terminal summary of a recording's calibration: inputs, detection, intrinsics, result, validation, exports
+    (``hand_frame`` default: the result's own parent frame) and, for a simulated recording, the ground truth."""
+    from station.report.exports import export_texts
+    from station.report.scoring import format_comparison
+
+    cal = result.calibration
+    names = frames(cal.setup)
+    det = result.detections
+    kind = f"{result.source_kind}: " if result.source_kind else ""
+    lines = [f"recording  {result.path}  ({kind}{result.hand_topic}, {result.eye_topic}, {cal.setup})"]
+    lines += [f"  {note}" for note in result.input_notes]
+    lines.append(f"detection  {det.summary()}, {det.frames_per_s:.1f} frames/s on {det.processes} processes")
+    intr = result.intrinsics
+    rms = f", RMS {intr.rms_px:.3f} px" if intr.rms_px == intr.rms_px else ""
+    lines.append(f"intrinsics {result.intrinsics_source}: fx {intr.fx:.1f} fy {intr.fy:.1f} px{rms}")
+    lines.append(format_calibration(cal))
+    if result.prediction is not None:
+        lines += [
+            f"eq. (18)   {h['horizon_s']:.1f} s ahead: rotation median {h['rotation_deg']['median']:.3f} deg, "
+            f"translation median {h['translation_mm']['median']:.2f} mm ({h['pairs']} predictions)"
+            for h in result.prediction.summary()
+        ]
+    if result.reprojection is not None:
+        r = result.reprojection.summary()
+        lines.append(
+            f"reprojection through the chain: overall rms {r['overall_rms_px']:.2f} px, "
+            f"per-frame median {r['frame_rms_px']['median']:.2f} px over {r['frames']} frames"
+        )
+    if result.heldout_reprojection:
+        held = ", ".join(f"{h['overall_rms_px']:.2f}" for h in result.heldout_reprojection)
+        lines.append(f"held-out reprojection (each fold's result on the other folds' frames): rms {held} px")
+    texts = export_texts(cal.hand_T_eye, hand_frame or names.x_parent_frame, eye_frame, cal.setup)
+    lines.append("exports")
+    lines += [f"  {texts[name]}" for name in ("ros2", "ur_tcp") if name in texts]
+    if result.truth is not None:
+        lines.append("\nagainst the recording's ground truth:")
+        lines.append(format_comparison(cal.hand_T_eye, cal.time_offset_s, result.truth.hand_T_eye,
+                                       result.truth.time_offset_s, names.x_name))  # fmt: skip
+    return "\n".join(lines)

@@ -1,0 +1,465 @@
+"""Reading a recording.
+
+:func:`open_recording` scans the file once, record by record, checking CRCs. A file without its footer (the
+recorder was killed) is refused unless ``recover=True``, which keeps every complete record before the damage and
+says how much that was in :attr:`Recording.recovery`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from google.protobuf.message import DecodeError
+from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from numpy.typing import ArrayLike, NDArray
+
+from calib import se3
+from calib.intrinsics import Intrinsics, IntrinsicsError
+from calib.streams import NS_PER_S, PoseStream
+from station.errors import RecordingFormatError
+from station.recording.encode import PROTO_CLASSES
+from station.recording.topics import (
+    CALIBRATION_SCHEMA,
+    CAMERA_CALIBRATION,
+    CAMERA_IMAGE,
+    IMAGE_SCHEMA,
+    META_GROUND_TRUTH,
+    META_STATION,
+    META_STATS,
+    META_TARGET,
+    POSE_SCHEMA,
+    ROBOT_POSE,
+    STATS_TOPIC,
+)
+
+log = logging.getLogger(__name__)
+
+
+# -- reading --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TopicInfo:
+    """A channel as read: schema, message count and log_time span (ns)."""
+
+    topic: str
+    schema: str
+    message_encoding: str
+    count: int
+    first_log_ns: int | None
+    last_log_ns: int | None
+
+
+@dataclass(frozen=True)
+class RecoveryReport:
+    """How much of a damaged file was read: everything before ``good_bytes`` was complete."""
+
+    complete: bool
+    stopped_by: str | None
+    good_bytes: int
+    file_bytes: int
+    messages: int
+    last_log_ns: int | None
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    """A message as stored: times in ns; ``message`` is a protobuf object or, for JSON channels, a dict."""
+
+    topic: str
+    log_ns: int
+    publish_ns: int
+    sequence: int
+    message: Any
+
+
+@dataclass(frozen=True)
+class PoseStreamData:
+    """A recorded pose channel.
+
+    Attributes
+    ----------
+    t_ns : (N,) int64, the messages' timestamps (host clock, when each pose was true).
+    poses : (N, 4, 4) float64, ``frame_T_moving`` (e.g. ``base_T_hand``).
+    frame_id : the fixed frame.
+    log_ns : (N,) int64 host receive times.
+    seq : (N,) int64 sequence numbers.
+    """
+
+    topic: str
+    t_ns: NDArray[np.int64]
+    poses: NDArray[np.float64]
+    frame_id: str
+    log_ns: NDArray[np.int64]
+    seq: NDArray[np.int64]
+
+    def to_pose_stream(self) -> PoseStream:
+        """A validated :class:`calib.streams.PoseStream` (raises when times do not increase strictly)."""
+        return PoseStream(self.t_ns, self.poses, self.topic)
+
+
+@dataclass(frozen=True)
+class RecordedImage:
+    """One recorded image: ``t_ns`` capture time (host clock), ``log_ns`` receive time, encoded ``data``."""
+
+    t_ns: int
+    log_ns: int
+    seq: int
+    frame_id: str
+    format: str
+    data: bytes
+
+    def decode(self) -> NDArray[np.uint8]:
+        """The image as an OpenCV array (BGR or grey); raises :class:`RecordingFormatError` when undecodable."""
+        import cv2
+
+        img = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise RecordingFormatError(f"image seq {self.seq} at {self.t_ns} ns ({self.format}) does not decode")
+        return np.asarray(img, dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class CameraCalibrationRecord:
+    """A camera's calibration as recorded (``/camera/calibration``, or a ROS ``CameraInfo`` in a foreign file): the
+    pinhole intrinsics, and the message's own names of its distortion model and optical frame."""
+
+    intrinsics: Intrinsics
+    distortion_model: str
+    frame_id: str
+
+    @classmethod
+    def from_message(
+        cls, topic: str, K: ArrayLike, D: ArrayLike, image_size: tuple[int, int], distortion_model: str, frame_id: str
+    ) -> CameraCalibrationRecord:
+        """Checked values of a calibration message on ``topic``; :class:`RecordingFormatError` if unusable."""
+        try:
+            intrinsics = Intrinsics.from_matrix(K, D, image_size)
+        except IntrinsicsError as exc:
+            raise RecordingFormatError(f"{topic}: {exc}") from None
+        return cls(intrinsics, distortion_model, frame_id)
+
+
+@dataclass(frozen=True)
+class GroundTruthRecord:
+    """The ``ground_truth`` metadata of a simulated recording (see docs for the time-offset convention).
+
+    ``hand_T_eye`` / ``base_T_target`` are the pipeline's X and Y: ``base_T_camera`` / ``flange_T_target`` of an
+    eye-to-hand recording (``setup``).
+    """
+
+    hand_T_eye: NDArray[np.float64]
+    base_T_target: NDArray[np.float64]
+    time_offset_s: float
+    values: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def setup(self) -> str:
+        return str(self.values.get("setup", "eye-in-hand"))
+
+
+def _timestamp_ns(msg: Any) -> int:
+    return int(msg.timestamp.seconds) * NS_PER_S + int(msg.timestamp.nanos)
+
+
+class Recording:
+    """A scanned recording; use :func:`open_recording`. Iteration re-reads the file linearly."""
+
+    def __init__(self, path: Path, recover: bool) -> None:
+        self.path = path
+        self.recover = recover
+        self.library = ""
+        self.metadata: dict[str, dict[str, str]] = {}
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._counts: dict[int, list[int]] = {}  # channel id -> [count, first_log, last_log]
+        self.recovery = self._scan()
+
+    # -- scanning ---------------------------------------------------------------------------------------------
+    def _records(self, f: IO[bytes]) -> Iterator[Any]:
+        """Every record, chunks broken up; stops at the first damaged record when recovering."""
+        reader = StreamReader(f, skip_magic=False, emit_chunks=True, validate_crcs=True)
+        for rec in reader.records:
+            if isinstance(rec, Chunk):
+                yield from breakup_chunk(rec, validate_crc=True)
+            else:
+                yield rec
+            self._good = reader._stream.count  # bytes consumed by complete records (private, but stable)
+
+    def _count(self, rec: Message) -> None:
+        """Count a message on its channel: [count, first log_time, last log_time]."""
+        c = self._counts.get(rec.channel_id)
+        if c is None:
+            if rec.channel_id not in self._channels:
+                raise RecordingFormatError(f"message on unknown channel {rec.channel_id}")
+            self._counts[rec.channel_id] = [1, rec.log_time, rec.log_time]
+        else:
+            c[0] += 1
+            c[2] = rec.log_time
+
+    def _take(self, rec: Any) -> bool:
+        """Keep what a record other than a message says; True for the footer."""
+        if isinstance(rec, Channel):
+            self._channels[rec.id] = rec
+        elif isinstance(rec, Schema):
+            self._schemas[rec.id] = rec
+        elif isinstance(rec, Metadata):
+            self.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Header):
+            self.library = rec.library
+        return isinstance(rec, Footer)
+
+    def _scan(self) -> RecoveryReport:
+        size = self.path.stat().st_size
+        footer = False
+        error: str | None = None
+        messages = 0
+        self._good = 0
+        last_log: int | None = None
+        with open(self.path, "rb") as f:
+            try:
+                for rec in self._records(f):
+                    if isinstance(rec, Message):
+                        self._count(rec)
+                        messages += 1
+                        last_log = rec.log_time if last_log is None else max(last_log, rec.log_time)
+                    else:
+                        footer = self._take(rec) or footer
+            except RecordingFormatError:
+                raise
+            except Exception as exc:  # EndOfFile, struct.error, CRC or zstd errors on a cut-off chunk, ...
+                error = f"{type(exc).__name__}: {exc}".rstrip(": ")
+        if self.library == "" and self._good == 0:
+            raise RecordingFormatError(f"{self.path} is not an MCAP file ({error or 'no header'})")
+        complete = footer and error is None
+        report = RecoveryReport(complete, error, int(self._good), size, messages, last_log)
+        if not complete:
+            detail = f"stopped at byte {self._good} of {size}: {error or 'no footer'}"
+            if not self.recover:
+                raise RecordingFormatError(f"{self.path} is incomplete ({detail}); read it with --recover")
+            log.info("%s: recovered %d messages (%s)", self.path, messages, detail)
+        return report
+
+    # -- what is in it ------------------------------------------------------------------------------------------
+    @property
+    def complete(self) -> bool:
+        return self.recovery.complete
+
+    @property
+    def topics(self) -> dict[str, TopicInfo]:
+        out = {}
+        for cid, ch in sorted(self._channels.items()):
+            schema = self._schemas.get(ch.schema_id)
+            c = self._counts.get(cid)
+            n, first, last = (c[0], c[1], c[2]) if c else (0, None, None)
+            out[ch.topic] = TopicInfo(ch.topic, schema.name if schema else "", ch.message_encoding, n, first, last)
+        return out
+
+    def metadata_json(self, name: str) -> dict[str, Any]:
+        """A metadata record with every JSON value decoded (strings that are not JSON stay strings)."""
+        out: dict[str, Any] = {}
+        for k, v in self.metadata.get(name, {}).items():
+            try:
+                out[k] = json.loads(v)
+            except ValueError:
+                out[k] = v
+        return out
+
+    @property
+    def hand_topic(self) -> str | None:
+        """Main topic of the hand device, as the ``station`` metadata names it."""
+        return self.metadata.get(META_STATION, {}).get("hand_topic")
+
+    @property
+    def eye_topic(self) -> str | None:
+        """Main topic of the eye device, as the ``station`` metadata names it."""
+        return self.metadata.get(META_STATION, {}).get("eye_topic")
+
+    @property
+    def setup(self) -> str | None:
+        """``eye-in-hand`` or ``eye-to-hand`` as the ``station`` metadata says (None when it does not)."""
+        return self.metadata.get(META_STATION, {}).get("setup")
+
+    def calibration_target(self) -> dict[str, Any] | None:
+        """The ``calibration_target`` record, numbers decoded, or None when the recording has none."""
+        if META_TARGET not in self.metadata:
+            return None
+        return self.metadata_json(META_TARGET)
+
+    def ground_truth(self) -> GroundTruthRecord | None:
+        """The ``ground_truth`` record of a simulated recording, or None."""
+        if META_GROUND_TRUTH not in self.metadata:
+            return None
+        values = self.metadata_json(META_GROUND_TRUTH)
+        try:
+            eye_to_hand = values.get("setup") == "eye-to-hand"
+            x = np.array(values["base_T_camera" if eye_to_hand else "hand_T_eye"], dtype=np.float64)
+            target = np.array(values["flange_T_target" if eye_to_hand else "base_T_target"], dtype=np.float64)
+            offset = float(values["time_offset_s"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RecordingFormatError(f"{self.path}: ground_truth metadata is malformed ({exc})") from None
+        if x.shape != (4, 4) or target.shape != (4, 4):
+            raise RecordingFormatError(f"{self.path}: ground_truth poses must be 4x4, got {x.shape}, {target.shape}")
+        measured = self._measured_hand_stamp_error_s(values)
+        if measured is not None:
+            # The configured e_h misses the driver's clock-mapping delay (about 0.1-0.2 ms on loopback).
+            values["hand_stamp_error_nominal_s"] = values.get("hand_stamp_error_s")
+            values["hand_stamp_error_s"] = measured
+            offset = measured - float(values["eye_stamp_error_s"])
+            values["time_offset_s"] = offset
+        return GroundTruthRecord(x, target, offset, values)
+
+    def _measured_hand_stamp_error_s(self, values: Mapping[str, Any]) -> float | None:
+        """Median ``stamp - true time`` of the hand samples, when the twin recorded how device time maps to the
+        world's time (``hand_true_minus_device_ns``) and the hand's raw topic has the device times."""
+        if "hand_true_minus_device_ns" not in values or "eye_stamp_error_s" not in values or not self.hand_topic:
+            return None
+        raw_topic = self.hand_topic.rsplit("/", 1)[0] + "/raw"
+        if raw_topic not in self.topics:
+            return None
+        true_minus_device = int(values["hand_true_minus_device_ns"])
+        errors = [
+            int(m.message["stamp_ns"]) - int(m.message["device_ns"]) - true_minus_device
+            for m in self.iter_messages([raw_topic])
+            if m.message.get("device_ns") is not None
+        ]
+        return float(np.median(errors)) / NS_PER_S if errors else None
+
+    def stats(self) -> dict[str, Any] | None:
+        """The recorder's final per-stream statistics (``recording_stats``), or the last ``/station/stats``."""
+        if META_STATS in self.metadata:
+            return self.metadata_json(META_STATS)
+        last = None
+        if STATS_TOPIC in self.topics:
+            for m in self.iter_messages([STATS_TOPIC]):
+                last = m.message
+        return None if last is None else dict(last.get("streams", {}))
+
+    # -- messages ---------------------------------------------------------------------------------------------
+    def iter_messages(self, topics: Sequence[str] | None = None, *, decode: bool = True) -> Iterator[RecordedMessage]:
+        """Messages in file order, optionally only on ``topics``; ``decode=False`` leaves ``message`` as bytes."""
+        wanted = None if topics is None else set(topics)
+        decoders: dict[int, Any] = {}
+        with open(self.path, "rb") as f:
+            try:
+                for rec in self._records(f):
+                    if not isinstance(rec, Message):
+                        continue
+                    ch = self._channels.get(rec.channel_id)
+                    if ch is None or (wanted is not None and ch.topic not in wanted):
+                        continue
+                    body = self._decode(ch, rec, decoders) if decode else bytes(rec.data)
+                    yield RecordedMessage(ch.topic, rec.log_time, rec.publish_time, rec.sequence, body)
+            except (RecordingFormatError, GeneratorExit):
+                raise
+            except Exception as exc:
+                if not self.recover:
+                    raise RecordingFormatError(f"{self.path}: damaged while reading ({exc})") from exc
+                # the scan already reported where the damage is
+
+    def _decode(self, ch: Channel, rec: Message, decoders: dict[int, Any]) -> Any:
+        if ch.message_encoding == "json":
+            try:
+                return json.loads(rec.data)
+            except ValueError as exc:
+                raise RecordingFormatError(f"{ch.topic}: message at {rec.log_time} ns is not JSON ({exc})") from None
+        schema = self._schemas.get(ch.schema_id)
+        name = schema.name if schema else ""
+        cls = PROTO_CLASSES.get(name)
+        if cls is None:
+            dec = decoders.get(ch.id)
+            if dec is None:
+                if ch.message_encoding == "cdr":  # ROS 2 messages (ros2msg / ros2idl schemas) written by other tools
+                    from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+                    dec = Ros2DecoderFactory().decoder_for(ch.message_encoding, schema)
+                else:
+                    from mcap_protobuf.decoder import DecoderFactory
+
+                    dec = DecoderFactory().decoder_for(ch.message_encoding, schema)
+                if dec is None:
+                    raise RecordingFormatError(f"{ch.topic}: no decoder for {ch.message_encoding} / {name}")
+                decoders[ch.id] = dec
+            return dec(rec.data)
+        msg = cls()
+        try:
+            msg.ParseFromString(rec.data)
+        except DecodeError as exc:
+            raise RecordingFormatError(f"{ch.topic}: message at {rec.log_time} ns does not decode ({exc})") from None
+        return msg
+
+    def _require(self, topic: str, schema: str) -> None:
+        info = self.topics.get(topic)
+        if info is None:
+            raise RecordingFormatError(f"{self.path} has no topic {topic} (topics: {', '.join(self.topics)})")
+        if info.schema != schema:
+            raise RecordingFormatError(f"{topic} holds {info.schema or 'schemaless'} messages, expected {schema}")
+
+    def read_pose_stream(self, topic: str = ROBOT_POSE) -> PoseStreamData:
+        """All poses on ``topic`` as arrays, in recorded order."""
+        self._require(topic, POSE_SCHEMA)
+        t, lg, sq, pos, quat = [], [], [], [], []
+        frame_id = ""
+        for m in self.iter_messages([topic]):
+            msg = m.message
+            t.append(_timestamp_ns(msg))
+            lg.append(m.log_ns)
+            sq.append(m.sequence)
+            p, o = msg.pose.position, msg.pose.orientation
+            pos.append((p.x, p.y, p.z))
+            quat.append((o.x, o.y, o.z, o.w))
+            frame_id = frame_id or msg.frame_id
+        quats = np.array(quat, dtype=np.float64).reshape(-1, 4)
+        norms = np.linalg.norm(quats, axis=1)
+        if np.any(norms < 1e-6):
+            raise RecordingFormatError(f"{topic}: {int(np.sum(norms < 1e-6))} poses have a zero quaternion")
+        positions = np.array(pos, dtype=np.float64).reshape(-1, 3)
+        poses = se3.matrix_from_pos_quat(positions, quats) if len(t) else np.zeros((0, 4, 4))
+        i64 = np.int64
+        return PoseStreamData(topic, np.array(t, i64), poses, frame_id, np.array(lg, i64), np.array(sq, i64))
+
+    def iter_images(self, topic: str = CAMERA_IMAGE) -> Iterator[RecordedImage]:
+        """The images on ``topic`` in recorded order, still encoded (``RecordedImage.decode()`` decodes one)."""
+        self._require(topic, IMAGE_SCHEMA)
+        for m in self.iter_messages([topic]):
+            msg = m.message
+            yield RecordedImage(_timestamp_ns(msg), m.log_ns, m.sequence, msg.frame_id, msg.format, bytes(msg.data))
+
+    def camera_calibration(self, topic: str = CAMERA_CALIBRATION) -> CameraCalibrationRecord | None:
+        """The last calibration message on ``topic``, or None when the recording has none."""
+        if topic not in self.topics:
+            return None
+        self._require(topic, CALIBRATION_SCHEMA)
+        last = None
+        for m in self.iter_messages([topic]):
+            last = m.message
+        if last is None:
+            return None
+        K = np.array(last.K, dtype=np.float64)
+        if K.shape != (9,):
+            raise RecordingFormatError(f"{topic}: K has {K.size} values, expected 9")
+        D = np.array(last.D, dtype=np.float64)
+        size = (int(last.width), int(last.height))
+        return CameraCalibrationRecord.from_message(
+            topic, K.reshape(3, 3), D, size, last.distortion_model, last.frame_id
+        )
+
+
+def open_recording(path: str | os.PathLike[str], recover: bool = False) -> Recording:
+    """Scan the recording at ``path``; a file without footer is refused unless ``recover``.
+
+    Raises
+    ------
+    RecordingFormatError
+        The file is missing, not MCAP, or damaged (and ``recover`` is False).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingFormatError(f"no recording at {p}")
+    return Recording(p, recover)
