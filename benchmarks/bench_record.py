@@ -44,25 +44,12 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.common import descendants  # noqa: E402
+
 _CLK = os.sysconf("SC_CLK_TCK")
 
 
 # -- the processes of the station -------------------------------------------------------------------------------
-def _descendants(pid: int) -> list[int]:
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        try:
-            for task in os.listdir(f"/proc/{p}/task"):
-                with open(f"/proc/{p}/task/{task}/children") as f:
-                    kids = [int(x) for x in f.read().split()]
-                out.extend(kids)
-                todo.extend(kids)
-        except OSError:
-            continue
-    return out
-
-
 def _proc_info(pid: int) -> tuple[str, int, float, float] | None:
     """(name, parent pid, CPU s, VmHWM MB) of ``pid``, or None when it is gone."""
     try:
@@ -95,7 +82,7 @@ class ProcessSampler:
 
     def _sample(self) -> None:
         me = os.getpid()
-        for pid in [me, *_descendants(me)]:
+        for pid in [me, *descendants(me)]:
             info = _proc_info(pid)
             if info is not None:
                 self.last[pid] = info

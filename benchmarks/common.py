@@ -12,6 +12,22 @@ from typing import Any
 import numpy as np
 
 
+def descendants(pid: int) -> list[int]:
+    """Process ids of the children of ``pid``, their children, ... (Linux; empty elsewhere)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    kids = [int(x) for x in f.read().split()]
+                out.extend(kids)
+                todo.extend(kids)
+        except OSError:
+            continue
+    return out
+
+
 def machine_info() -> dict[str, str]:
     """Cores, CPU model (from /proc/cpuinfo when there is one), Python and numpy versions."""
     model = platform.processor() or platform.machine()

@@ -22,22 +22,6 @@ def process_gone(pid: int) -> bool:
         return False
 
 
-def descendants(pid: int) -> list[int]:
-    """Process ids of the children of ``pid``, their children, ... (Linux; empty elsewhere)."""
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        try:
-            for task in os.listdir(f"/proc/{p}/task"):
-                with open(f"/proc/{p}/task/{task}/children") as f:
-                    kids = [int(x) for x in f.read().split()]
-                out.extend(kids)
-                todo.extend(kids)
-        except OSError:
-            continue
-    return out
-
-
 def child_dies_with_killed_parent(script: str, timeout_s: float = 10.0) -> bool:
     """Run ``script`` (it starts a child process and prints the child's pid), ``kill -9`` it, and report whether
     the child is gone within ``timeout_s``."""

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import station.capture.acquisition as acquisition
+from benchmarks.common import descendants
 from calib.simulation import World
 from drivers.base import Sample
 from station.capture.acquisition import Acquisition
@@ -25,9 +26,10 @@ from station.config import load_config
 from station.devices import Station
 from station.recording.reader import open_recording
 from station.tui.background import calibrate_in_background
-from tests.processes import PROJECT_ROOT, descendants, process_gone
+from tests.processes import PROJECT_ROOT, process_gone
+from tests.station.recorder_process import start_recorder
 from tests.station.synthetic_recording import write_synthetic_recording
-from tests.station.test_recorder import TickDriver, camera, robot
+from tests.station.tick_devices import TickDriver, camera, robot
 from tests.waiting import wait_until
 
 SIM_CONFIG = PROJECT_ROOT / "configs" / "sim.toml"
@@ -132,7 +134,7 @@ import sys, threading, time
 from station.capture.session import CaptureSession
 from station.config import load_config
 from station.devices import Station
-from tests.station.test_recorder import TickDriver, camera, robot
+from tests.station.tick_devices import TickDriver, camera, robot
 station = Station(load_config(sys.argv[1]), [robot(TickDriver("pose", 500.0), 500.0),
                   camera(TickDriver("image", 30.0))], {})
 session = CaptureSession(station, lambda e: None)
@@ -183,8 +185,6 @@ def test_calibration_runs_niced_in_a_process_of_its_own(tmp_path: Path) -> None:
 
 @pytest.mark.realtime
 def test_kill_9_of_station_record_leaves_no_device_process(tmp_path: Path) -> None:
-    from tests.station.test_cli_record import start_recorder
-
     out = tmp_path / "killed.mcap"
     proc = start_recorder(out, "127.0.0.164")
     try:

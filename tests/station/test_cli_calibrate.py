@@ -89,10 +89,10 @@ def test_parallel_rotation_axes_refused(tmp_path, capsys) -> None:  # type: igno
     world = World(tilt_rad=0.0, roll_rad=0.6)
     path = tmp_path / "roll.mcap"
     write_synthetic_recording(path, world, seed=4)
-    rc = main(["calibrate", str(path), "--processes", "1"])
+    assert main(["calibrate", str(path), "--processes", "1"]) == 3  # a result, refused as unreliable
     err = capsys.readouterr().err
-    assert rc in (1, 3)
-    assert "axes" in err and "deg" in err, err
+    assert "parallel rotation axes: the hand's rotation axes spread only 0.0 deg (need 15)" in err, err
+    assert "refusing the result (it would be written with --force)" in err, err
 
 
 def test_intrinsics_from_file_or_from_the_recording(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]

@@ -3,11 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
-import select
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,21 +18,12 @@ from station.config import SIM_ONLY_DRIVERS, documented_options, load_config, pa
 from station.errors import ConfigError, RecordingFormatError
 from station.recording.reader import open_recording
 from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE
-from tests.station.test_recording import run_checker
+from tests.processes import PROJECT_ROOT
+from tests.station.recorder_process import SIM, SMALL, sim_args, start_recorder
+from tests.station.recording_checker import run_checker
 from tests.waiting import wait_until
 
-ROOT = Path(__file__).resolve().parents[2]
-CONFIGS = sorted((ROOT / "configs").glob("*.toml"))
-SIM = ROOT / "configs" / "sim.toml"
-# small camera and own loopback addresses, so these tests stay fast and never meet another test's controller
-SMALL = ["devices.camera.options.width=640", "devices.camera.options.height=480"]
-
-
-def sim_args(host: str) -> list[str]:
-    args = []
-    for item in [*SMALL, f"devices.robot.options.host={host}"]:
-        args += ["--set", item]
-    return args
+CONFIGS = sorted((PROJECT_ROOT / "configs").glob("*.toml"))
 
 
 def test_there_are_configs_and_sim_is_the_default() -> None:
@@ -56,8 +43,8 @@ def test_every_config_parses_and_validates(path: Path) -> None:
     assert (config.sim is not None) == path.name.startswith("sim")
     for device in config.devices:
         assert device.nominal_rate_hz is not None, f"{device.name} has no nominal rate"
-        if device.driver not in SIM_ONLY_DRIVERS:  # its options were checked against the documented ones
-            assert documented_options(device.driver), f"{device.driver} documents no options"
+    for device in [d for d in config.devices if d.driver not in SIM_ONLY_DRIVERS]:
+        assert documented_options(device.driver), f"{device.driver} documents no options"  # its options were checked
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
@@ -187,7 +174,7 @@ def check_hand_convention(path: Path, max_error_deg: float) -> None:
 def test_record_the_simulated_eye_to_hand_station(tmp_path: Path) -> None:
     # The camera twin stands still and renders the board where the simulated robot's flange carries it.
     out = tmp_path / "e2h.mcap"
-    config = ROOT / "configs" / "sim_eye_to_hand.toml"
+    config = PROJECT_ROOT / "configs" / "sim_eye_to_hand.toml"
     argv = ["record", "--config", str(config), "--duration", "2", "--out", str(out), *sim_args("127.0.0.166")]
     assert cli.main(argv) == 0
     rec = open_recording(out)
@@ -277,22 +264,6 @@ def test_drivers_lists_every_registry_driver(capsys: pytest.CaptureFixture[str])
 
 
 # -- the recorder as a process: kill -9 and Ctrl-C -----------------------------------------------------------------
-def start_recorder(out: Path, host: str) -> subprocess.Popen[str]:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    cmd = [sys.executable, "-m", "station.cli", "record", "--config", str(SIM), "--duration", "60", "--out", str(out)]
-    proc = subprocess.Popen(
-        [*cmd, *sim_args(host)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-    assert proc.stdout is not None
-    ready, _, _ = select.select([proc.stdout], [], [], 60.0)
-    line = proc.stdout.readline() if ready else ""
-    if "recording" not in line:
-        proc.kill()
-        _, err = proc.communicate(timeout=10)
-        pytest.fail(f"recorder did not start: {line!r} {err}")
-    return proc
-
-
 def recovered_count(path: Path, topic: str) -> int:
     """Samples of ``topic`` readable so far from the recording being written at ``path``."""
     try:
@@ -349,7 +320,7 @@ def test_a_real_config_without_its_devices_fails_in_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "real.mcap"
-    config = ROOT / "configs" / "ur_e_series_v4l2.toml"
+    config = PROJECT_ROOT / "configs" / "ur_e_series_v4l2.toml"
     # loopback only: nobody serves RTDE on this address, so the robot refuses at once
     argv = ["record", "--config", str(config), "--duration", "1", "--out", str(out)]
     argv += ["--set", "devices.robot.options.host=127.0.0.164", "--set", "devices.robot.options.connect_timeout_s=1"]

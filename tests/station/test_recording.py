@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
+from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -26,16 +26,7 @@ from station.recording.topics import (
 )
 from station.recording.writer import RecordingWriter
 from tests.station.golden import generate_golden as gg
-
-CHECKER = Path(__file__).resolve().parents[2] / ".." / "shared" / "tools" / "read_recording.py"
-
-
-def run_checker(path: Path, *args: str) -> subprocess.CompletedProcess[str]:
-    if not CHECKER.is_file():
-        pytest.skip("../shared/tools/read_recording.py is not present")
-    return subprocess.run(
-        [sys.executable, str(CHECKER), str(path), *args], capture_output=True, text=True, timeout=120, check=False
-    )
+from tests.station.recording_checker import run_checker
 
 
 # -- the golden file --------------------------------------------------------------------------------------------
@@ -111,21 +102,36 @@ def test_regenerated_golden_matches_committed_by_content(tmp_path: Path) -> None
     assert {t: (i.schema, i.count, i.first_log_ns, i.last_log_ns) for t, i in a.topics.items()} == {
         t: (i.schema, i.count, i.first_log_ns, i.last_log_ns) for t, i in b.topics.items()
     }
+    compared = Counter()
     for ma, mb in zip(a.iter_messages(), b.iter_messages(), strict=True):
         assert (ma.topic, ma.log_ns, ma.publish_ns, ma.sequence) == (mb.topic, mb.log_ns, mb.publish_ns, mb.sequence)
-        if ma.topic == CAMERA_IMAGE:  # JPEG bytes may differ between libjpeg builds: compare pixels
-            pa = cv2.imdecode(np.frombuffer(ma.message.data, np.uint8), cv2.IMREAD_UNCHANGED)
-            pb = cv2.imdecode(np.frombuffer(mb.message.data, np.uint8), cv2.IMREAD_UNCHANGED)
-            assert ma.message.format == mb.message.format
-            assert np.abs(pa.astype(int) - pb.astype(int)).max() <= 2
-        elif ma.topic == ROBOT_POSE:  # computed by scipy: allow the last bits to differ between versions
-            pa, pb = ma.message.pose, mb.message.pose
-            va = [pa.position.x, pa.position.y, pa.position.z, pa.orientation.x, pa.orientation.y, pa.orientation.z]
-            vb = [pb.position.x, pb.position.y, pb.position.z, pb.orientation.x, pb.orientation.y, pb.orientation.z]
-            assert va == pytest.approx(vb, abs=1e-12) and ma.message.timestamp == mb.message.timestamp
-            assert ma.message.frame_id == mb.message.frame_id
-        else:
-            assert ma.message == mb.message
+        SAME_CONTENT.get(ma.topic, _same_message)(ma.message, mb.message)
+        compared[ma.topic] += 1
+    assert compared[CAMERA_IMAGE] == gg.N_IMAGES and compared[ROBOT_POSE] == gg.N_POSES
+
+
+def _same_pixels(a: Any, b: Any) -> None:
+    """JPEG bytes may differ between libjpeg builds: compare pixels."""
+    pa = cv2.imdecode(np.frombuffer(a.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    pb = cv2.imdecode(np.frombuffer(b.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert a.format == b.format
+    assert np.abs(pa.astype(int) - pb.astype(int)).max() <= 2
+
+
+def _same_pose(a: Any, b: Any) -> None:
+    """Computed by scipy: allow the last bits to differ between versions."""
+    pa, pb = a.pose, b.pose
+    va = [pa.position.x, pa.position.y, pa.position.z, pa.orientation.x, pa.orientation.y, pa.orientation.z]
+    vb = [pb.position.x, pb.position.y, pb.position.z, pb.orientation.x, pb.orientation.y, pb.orientation.z]
+    assert va == pytest.approx(vb, abs=1e-12) and a.timestamp == b.timestamp
+    assert a.frame_id == b.frame_id
+
+
+def _same_message(a: Any, b: Any) -> None:
+    assert a == b
+
+
+SAME_CONTENT = {CAMERA_IMAGE: _same_pixels, ROBOT_POSE: _same_pose}
 
 
 def test_golden_passes_the_independent_checker() -> None:
@@ -213,8 +219,11 @@ def test_metadata_encoding_and_namespaces() -> None:
 
 
 # -- recovery -------------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("keep_fraction", [0.35, 0.6, 0.97])
-def test_cut_file_is_refused_then_recovered_up_to_the_damage(tmp_path: Path, keep_fraction: float) -> None:
+@pytest.mark.parametrize(("keep_fraction", "messages_lost"), [(0.35, True), (0.6, True), (0.97, False)])
+def test_cut_file_is_refused_then_recovered_up_to_the_damage(
+    tmp_path: Path, keep_fraction: float, messages_lost: bool
+) -> None:
+    """A cut inside the data section loses the messages after it; beyond it (0.97) only the summary is lost."""
     full = open_recording(gg.GOLDEN)
     data = gg.GOLDEN.read_bytes()
     cut = tmp_path / "cut.mcap"
@@ -226,9 +235,8 @@ def test_cut_file_is_refused_then_recovered_up_to_the_damage(tmp_path: Path, kee
     assert rec.recovery.good_bytes <= len(data) * keep_fraction
     got = list(rec.iter_messages())
     want = list(full.iter_messages())
-    assert 0 < len(got) <= len(want) and rec.recovery.messages == len(got)
-    if keep_fraction < 0.9:  # cut inside the data section (beyond it only the summary is lost)
-        assert len(got) < len(want)
+    assert 0 < len(got) and rec.recovery.messages == len(got)
+    assert (len(got) < len(want)) == messages_lost and len(got) <= len(want)
     # what was recovered is exactly the beginning of the complete file
     for a, b in zip(got, want, strict=False):
         assert (a.topic, a.log_ns, a.sequence) == (b.topic, b.log_ns, b.sequence)

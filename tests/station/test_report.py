@@ -10,64 +10,21 @@ import re
 from collections import Counter
 from pathlib import Path
 
-import cv2
 import matplotlib.image
 import numpy as np
-import pytest
 
-from calib import se3
 from calib.pipeline import Calibration, calibrate
-from calib.simulation import GroundTruth, World, simulate_streams
+from calib.simulation import GroundTruth, World
 from calib.streams import PoseStream
 from calib.validation import (
     PredictionValidation,
     ReprojectionValidation,
-    eye_times_on_hand_clock,
-    predict_from_streams,
-    reprojection_through_chain,
 )
 from station.report.exports import export_texts
 from station.report.html import SECTIONS, write_report
+from tests.station.report_inputs import D, K
 
 FIGURE_SECTIONS = ("sync", "correlation", "recovery", "residuals", "prediction", "coverage")
-K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
-D = np.zeros(5)
-
-
-@pytest.fixture(scope="module")
-def sim() -> tuple[PoseStream, PoseStream, GroundTruth, World]:
-    world = World()
-    hand, eye, truth = simulate_streams(
-        world, np.random.default_rng(11), duration_s=15.0, hand_rate_hz=250.0, time_offset_s=0.025
-    )
-    return hand, eye, truth, world
-
-
-@pytest.fixture(scope="module")
-def refined(sim: tuple[PoseStream, PoseStream, GroundTruth, World]) -> Calibration:
-    hand, eye, _, _ = sim
-    return calibrate(hand, eye, "refined")
-
-
-def _validations(
-    cal: Calibration, sim: tuple[PoseStream, PoseStream, GroundTruth, World]
-) -> tuple[PredictionValidation, ReprojectionValidation]:
-    hand, eye, truth, world = sim
-    pred = predict_from_streams(hand, eye, cal.hand_T_eye, cal.time_offset_s)
-    board = np.column_stack([np.stack(np.meshgrid(np.arange(7), np.arange(5)), -1).reshape(-1, 2) * 0.03,
-                             np.zeros(35)])  # fmt: skip
-    origin = int(hand.t_ns[0])
-    t_img = eye_times_on_hand_clock(eye.t_ns[::10], origin, truth.time_offset_s)
-    objs, imgs = [], []
-    for pose in world.target_T_eye((origin - world.epoch_ns) / 1e9 + t_img):
-        e = se3.inv(pose)
-        pts, _ = cv2.projectPoints(board, cv2.Rodrigues(e[:3, :3])[0], e[:3, 3], K, D)
-        objs.append(board)
-        imgs.append(pts.reshape(-1, 2))
-    t_est = eye_times_on_hand_clock(eye.t_ns[::10], origin, cal.time_offset_s)
-    hands = se3.interpolate_poses(hand.t_s(origin), hand.poses, t_est)
-    rep = reprojection_through_chain(hands, cal.hand_T_eye, cal.base_T_target, K, D, objs, imgs, t_s=t_est)
-    return pred, rep
 
 
 def _sections(page: str) -> dict[str, str]:
@@ -95,9 +52,12 @@ def _self_contained(page: str) -> None:
 
 
 def test_full_report_has_every_section_figure_and_export(
-    tmp_path: Path, refined: Calibration, sim: tuple[PoseStream, PoseStream, GroundTruth, World]
+    tmp_path: Path,
+    refined: Calibration,
+    sim: tuple[PoseStream, PoseStream, GroundTruth, World],
+    validations: tuple[PredictionValidation, ReprojectionValidation],
 ) -> None:
-    pred, rep = _validations(refined, sim)
+    pred, rep = validations
     exports = export_texts(refined.hand_T_eye, "flange", "cam")
     detections = {"frames_total": 450, "frames_ok": 431, "reasons": Counter({"board not found": 15, "blur": 4}),
                   "throughput_fps": 61.5}  # fmt: skip
@@ -156,11 +116,11 @@ def test_classic_and_fixed_offset_results(
 
 
 def test_warnings_are_prominent(
-    tmp_path: Path, refined: Calibration, sim: tuple[PoseStream, PoseStream, GroundTruth, World]
+    tmp_path: Path, refined: Calibration, validations: tuple[PredictionValidation, ReprojectionValidation]
 ) -> None:
     quality = dataclasses.replace(refined.quality, warnings=("the hand's rotation axes span only 3.0 deg",))
     cal = dataclasses.replace(refined, quality=quality)
-    _, rep = _validations(refined, sim)
+    _, rep = validations
     bad = dataclasses.replace(rep, overall_rms_px=3.5)
     page = write_report(tmp_path, cal, reprojection=bad, detections={"frames_total": 100, "frames_ok": 20}).read_text(
         encoding="utf-8"

@@ -18,9 +18,10 @@ import pytest
 from calib.pipeline import Calibration
 from calib.simulation import GroundTruth, World
 from calib.streams import PoseStream
+from calib.validation import PredictionValidation, ReprojectionValidation
 from station.report.exports import export_texts
 from station.report.html import write_report
-from tests.station.test_report import K, _validations, refined, sim  # noqa: F401 - module fixtures
+from tests.station.report_inputs import K
 
 # Runs first in <head>: records script errors and failed resources from the very start.
 PROBE_HEAD = """<script>
@@ -92,10 +93,11 @@ def _load(browser: str, page: Path, width: int, tmp: Path) -> dict[str, object]:
 @pytest.fixture(scope="module")
 def report(
     tmp_path_factory: pytest.TempPathFactory,
-    refined: Calibration,  # noqa: F811 - the fixture of test_report
-    sim: tuple[PoseStream, PoseStream, GroundTruth, World],  # noqa: F811
+    refined: Calibration,
+    sim: tuple[PoseStream, PoseStream, GroundTruth, World],
+    validations: tuple[PredictionValidation, ReprojectionValidation],
 ) -> Path:
-    pred, rep = _validations(refined, sim)
+    pred, rep = validations
     detections = {"frames_total": 450, "frames_ok": 431, "reasons": Counter({"board not found": 15, "blur": 4}),
                   "throughput_fps": 61.5}  # fmt: skip
     # the intrinsics came with the recording: their calibration RMS is not known (NaN)

@@ -4,7 +4,6 @@ calibrates to its ground truth."""
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from station.devices import open_station
 from station.errors import ConfigError
 from station.recording.reader import open_recording
 from station.recording.writer import RecordingWriter
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_CONFIGS = sorted((ROOT / "configs").glob("sim*.toml"))
@@ -51,13 +51,13 @@ def _record_until_enough(config_path: Path, out: Path) -> RecordingResult:
         done: list[RecordingResult] = []
         thread = threading.Thread(target=lambda: done.append(recorder.run(None)), name="test-recorder")
         thread.start()
-        deadline = time.monotonic() + DEADLINE_S
-        try:
-            while thread.is_alive() and time.monotonic() < deadline:
-                counts = {topic: s["samples"] for topic, s in recorder.snapshot().items()}
-                if all(counts[topic] >= n for topic, n in need.items()):
-                    break
-                thread.join(0.2)
+
+        def enough() -> bool:
+            counts = {topic: s["samples"] for topic, s in recorder.snapshot().items()}
+            return all(counts[topic] >= n for topic, n in need.items())
+
+        try:  # a recorder that stops by itself ends the wait too: its result says why
+            wait_until(lambda: not thread.is_alive() or enough(), DEADLINE_S, f"{MOTION_S} s of samples", poll_s=0.2)
         finally:
             recorder.request_stop()
             thread.join(30.0)

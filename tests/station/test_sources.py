@@ -115,25 +115,36 @@ def test_a_single_moving_transform_is_used_and_said_so(content, tmp_path) -> Non
     assert inputs.camera is None
 
 
-@pytest.mark.parametrize("encoding", ["mono8", "rgb8", "bgr8", "mono16"])
+def _grey(png: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE)
+
+
+def _grey_of_colour(png: bytes) -> np.ndarray:
+    return cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
+
+
+def _grey_stretched(png: bytes) -> np.ndarray:
+    """mono16 is scaled by its own range: the same picture up to rounding."""
+    grey = _grey(png).astype(float)
+    return (grey - grey.min()) * 255 / (grey.max() - grey.min())
+
+
+@pytest.mark.parametrize(
+    ("encoding", "expected", "tolerance"),
+    [("mono8", _grey, 0.0), ("rgb8", _grey_of_colour, 0.0), ("bgr8", _grey_of_colour, 0.0),
+     ("mono16", _grey_stretched, 1.0)],
+    ids=["mono8", "rgb8", "bgr8", "mono16"],
+)  # fmt: skip
 @pytest.mark.parametrize("writer", ["ros1 bag", "ros2 mcap"])
-def test_raw_images_become_the_grey_image(encoding, writer, content, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_raw_images_become_the_grey_image(encoding, expected, tolerance, writer, content, tmp_path) -> None:  # type: ignore[no-untyped-def]
     path = WRITERS[writer](tmp_path, content, hand="pose", image=encoding)
     inputs = open_inputs(path)
     assert inputs.eye_topic == "/camera/image_raw"
     frames = list(inputs.frames())
     assert len(frames) == 5
     for (_, img), png in zip(frames, content.jpegs, strict=True):
-        grey = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE)
-        colour = cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
         assert isinstance(img, np.ndarray) and img.dtype == np.uint8 and img.shape == (24, 32)
-        if encoding == "mono8":
-            np.testing.assert_array_equal(img, grey)
-        elif encoding == "mono16":  # scaled by its own range: the same picture up to rounding
-            expected = (grey.astype(float) - grey.min()) * 255 / (grey.max() - grey.min())
-            assert np.abs(img - expected).max() <= 1.0
-        else:
-            np.testing.assert_array_equal(img, colour)
+        assert np.abs(img.astype(float) - expected(png)).max() <= tolerance
 
 
 def test_unsupported_image_encoding_is_refused_with_the_supported_ones() -> None:

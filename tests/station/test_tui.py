@@ -17,6 +17,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from calib import se3
+from calib.simulation import World
 from drivers.base import Sample
 from drivers.errors import DriverIOError
 from station.calibration.calibrate import MIN_AXIS_SPREAD_DEG, MIN_ROTATION_RANGE_DEG
@@ -28,7 +29,8 @@ from station.recording.reader import open_recording
 from station.tui.app import StationApp
 from station.tui.coach import BAD, OK, TODO, BoardCoverage, MotionCoverage, coach_lines, motion_coverage
 from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row
-from tests.station.test_recorder import TickDriver, camera, robot
+from tests.station.synthetic_recording import write_synthetic_recording
+from tests.station.tick_devices import TickDriver, camera, robot
 from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -280,18 +282,62 @@ def test_app_guided_capture_on_the_simulated_station(tmp_path: Path) -> None:
             await _until(pilot, lambda: worker.is_finished, 45.0, "the calibration worker")
             await _until(pilot, lambda: not app.query_one("#result", ResultPanel).plain.startswith("calibrating "),
                          10.0, "the result on screen")  # fmt: skip
-            shown = app.query_one("#result", ResultPanel).plain
-            assert "time offset" in shown or "CALIBRATION REFUSED" in shown, shown
-            if app.outcome is not None:
-                assert app.outcome.report is not None and app.outcome.report.is_file()
-                assert app.outcome.report.parent == tmp_path / f"report-{path.stem}"
-                assert "against the recording's ground truth" in shown  # a simulated recording has the truth
+            # 4 s of live motion may or may not calibrate: what each outcome shows is tested on recordings that
+            # decide it (test_app_shows_the_calibration_of_a_recording, test_app_shows_a_refused_calibration)
             await pilot.press("q")
             await _until(pilot, lambda: not app.is_running, 20.0, "the app to quit")
         assert app.return_code == 0
         assert app.session is not None and app.session.mode == "closed"
 
     asyncio.run(scenario())
+
+
+def _calibrate_in_app(tmp_path: Path, recording: Path) -> tuple[StationApp, str]:
+    """Open the app on the fake station, calibrate ``recording`` as if just recorded (``c``), quit; the app and the
+    text of its result panel."""
+    config = load_config(SIM_CONFIG)
+    station, _ = _fake_station(config)
+    app = StationApp(config, tmp_path, processes=1, station_factory=lambda c: station)
+    shown: list[str] = []
+
+    async def scenario() -> None:
+        async with app.run_test(size=(160, 48)) as pilot:
+            await _until(pilot, lambda: app.session is not None and app.session.mode == "preview", 10.0, "preview")
+            app.last_recording = recording
+            await pilot.press("c")
+            worker = app._jobs["calibrate"]
+            await _until(pilot, lambda: worker.is_finished, 60.0, "the calibration worker")
+            await _until(pilot, lambda: not app.query_one("#result", ResultPanel).plain.startswith("calibrating "),
+                         10.0, "the result on screen")  # fmt: skip
+            shown.append(app.query_one("#result", ResultPanel).plain)
+            await pilot.press("q")
+            await _until(pilot, lambda: not app.is_running, 20.0, "the app to quit")
+
+    asyncio.run(scenario())
+    return app, shown[0]
+
+
+@pytest.mark.slow
+def test_app_shows_the_calibration_of_a_recording(tmp_path: Path) -> None:
+    path = tmp_path / "moving.mcap"
+    write_synthetic_recording(path, World.random(np.random.default_rng(31)))
+    app, shown = _calibrate_in_app(tmp_path, path)
+    assert "time offset" in shown, shown
+    assert app.outcome is not None and app.outcome.problems == ()
+    assert app.outcome.report is not None and app.outcome.report.is_file()
+    assert app.outcome.report.parent == tmp_path / f"report-{path.stem}"
+    assert "against the recording's ground truth" in shown  # a simulated recording has the truth
+
+
+@pytest.mark.slow
+def test_app_shows_a_refused_calibration(tmp_path: Path) -> None:
+    path = tmp_path / "still.mcap"
+    write_synthetic_recording(path, World(tilt_rad=0.0, roll_rad=0.0, standoff_amplitude_m=0.0, wobble_m=0.0))
+    app, shown = _calibrate_in_app(tmp_path, path)
+    assert shown.startswith("CALIBRATION REFUSED: /robot/pose: angular speed std 0.0000 rad/s"), shown
+    assert "the streams barely move" in shown and "record again" in shown
+    assert app.outcome is None
+    assert any("calibration of still.mcap" in e for e in app.errors)
 
 
 def test_app_shows_a_device_failure_and_keeps_the_file(tmp_path: Path) -> None:

@@ -1,0 +1,40 @@
+"""``station record`` as a child process on the simulated station (small camera, a loopback address of its own)."""
+
+from __future__ import annotations
+
+import os
+import select
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.processes import PROJECT_ROOT
+
+SIM = PROJECT_ROOT / "configs" / "sim.toml"
+# small camera and own loopback addresses, so these tests stay fast and never meet another test's controller
+SMALL = ["devices.camera.options.width=640", "devices.camera.options.height=480"]
+
+
+def sim_args(host: str) -> list[str]:
+    args = []
+    for item in [*SMALL, f"devices.robot.options.host={host}"]:
+        args += ["--set", item]
+    return args
+
+
+def start_recorder(out: Path, host: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
+    cmd = [sys.executable, "-m", "station.cli", "record", "--config", str(SIM), "--duration", "60", "--out", str(out)]
+    proc = subprocess.Popen(
+        [*cmd, *sim_args(host)], cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], 60.0)
+    line = proc.stdout.readline() if ready else ""
+    if "recording" not in line:
+        proc.kill()
+        _, err = proc.communicate(timeout=10)
+        pytest.fail(f"recorder did not start: {line!r} {err}")
+    return proc
