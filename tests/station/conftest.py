@@ -1,6 +1,9 @@
-"""Fixtures of the station tests: one simulated calibration (computed once) for the report tests."""
+"""Fixtures of the station tests, each computed once: a synthetic recording that calibrates, and a simulated
+calibration with its validations for the report tests."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +12,7 @@ from calib.pipeline import Calibration, calibrate
 from calib.simulation import World, simulate_streams
 from calib.validation import PredictionValidation, ReprojectionValidation
 from tests.station.report_inputs import Simulation, validations_of
+from tests.station.synthetic_recording import write_synthetic_recording
 
 
 @pytest.fixture(scope="session")
@@ -30,3 +34,13 @@ def refined(sim: Simulation) -> Calibration:
 @pytest.fixture(scope="session")
 def validations(refined: Calibration, sim: Simulation) -> tuple[PredictionValidation, ReprojectionValidation]:
     return validations_of(refined, sim)
+
+
+@pytest.fixture(scope="session")
+def good_recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, World]:
+    """A synthetic recording (8 s, hand 100 Hz, camera 15 fps, frames stamped 30 ms late) of a random world that
+    calibrates without problems; (path, world). Read it, never write next to it."""
+    world = World.random(np.random.default_rng(31))
+    path = tmp_path_factory.mktemp("rec") / "good.mcap"
+    write_synthetic_recording(path, world)  # time offset DEFAULT_TIME_OFFSET_S
+    return path, world

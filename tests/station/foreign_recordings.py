@@ -202,6 +202,15 @@ def ros_messages(
     return out
 
 
+def _write_messages(writer: Any, content: Content, ros: RosMessages, **kw: Any) -> None:
+    """Every message of ``content`` through a rosbags writer (ROS 1 or 2), one connection per topic."""
+    conns: dict[str, Any] = {}
+    for topic, msgtype, log_ns, msg in ros_messages(content, ros, **kw):
+        if topic not in conns:
+            conns[topic] = writer.add_connection(topic, msgtype, typestore=ros.store)
+        writer.write(conns[topic], log_ns, ros.serialize(msg, msgtype))
+
+
 def write_ros2_bag(path: Path, content: Content, *, storage: str = "sqlite3", **kw: Any) -> Path:
     """A ROS 2 bag folder (rosbags' writer, ``sqlite3`` or ``mcap`` storage)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
@@ -209,11 +218,7 @@ def write_ros2_bag(path: Path, content: Content, *, storage: str = "sqlite3", **
     ros = RosMessages(ros1=False)
     plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
     with Writer(path, version=9, storage_plugin=plugin) as writer:
-        conns: dict[str, Any] = {}
-        for topic, msgtype, log_ns, msg in ros_messages(content, ros, **kw):
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=ros.store)
-            writer.write(conns[topic], log_ns, ros.serialize(msg, msgtype))
+        _write_messages(writer, content, ros, **kw)
     return path
 
 
@@ -223,11 +228,7 @@ def write_ros1_bag(path: Path, content: Content, **kw: Any) -> Path:
 
     ros = RosMessages(ros1=True)
     with Writer(path) as writer:
-        conns: dict[str, Any] = {}
-        for topic, msgtype, log_ns, msg in ros_messages(content, ros, **kw):
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=ros.store)
-            writer.write(conns[topic], log_ns, ros.serialize(msg, msgtype))
+        _write_messages(writer, content, ros, **kw)
     return path
 
 

@@ -28,6 +28,10 @@ SPEC = CharucoSpec()  # 8 x 6 squares of 30 mm, 22 mm markers, DICT_5X5_100
 WIDTH, HEIGHT = 640, 480
 
 
+#: a frame stamped s shows the world at hand time s + this (s): stamped 30 ms after it was taken
+DEFAULT_TIME_OFFSET_S = -0.03
+
+
 def write_synthetic_recording(
     path: Path,
     world: World,
@@ -35,7 +39,7 @@ def write_synthetic_recording(
     duration_s: float = 8.0,
     hand_rate_hz: float = 100.0,
     fps: float = 15.0,
-    time_offset_s: float = -0.03,
+    time_offset_s: float = DEFAULT_TIME_OFFSET_S,
     visible_s: tuple[float, float] | None = None,
     with_calibration: bool = True,
     seed: int = 0,

@@ -28,7 +28,6 @@ from station.recording.reader import open_recording
 from station.tui.background import calibrate_in_background
 from tests.processes import PROJECT_ROOT, process_gone
 from tests.station.recorder_process import start_recorder
-from tests.station.synthetic_recording import write_synthetic_recording
 from tests.station.tick_devices import TickDriver, camera, robot
 from tests.waiting import wait_until
 
@@ -163,9 +162,8 @@ def test_kill_9_of_the_ui_leaves_no_device_process() -> None:
     wait_until(lambda: all(process_gone(p) for p in pids), 10.0, "the device processes to die with their parent")
 
 
-def test_calibration_runs_niced_in_a_process_of_its_own(tmp_path: Path) -> None:
-    path = tmp_path / "rec.mcap"
-    write_synthetic_recording(path, World.random(np.random.default_rng(31)))
+def test_calibration_runs_niced_in_a_process_of_its_own(good_recording: tuple[Path, World], tmp_path: Path) -> None:
+    path, _ = good_recording
     seen: list[tuple[int, int]] = []
 
     def progress(stage: str, done: int, total: int) -> None:

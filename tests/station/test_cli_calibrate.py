@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,17 +18,9 @@ from station.report.exports import (
     parse_ur_tcp,
     parse_urdf_joint,
 )
-from tests.station.synthetic_recording import write_synthetic_recording
+from tests.station.synthetic_recording import DEFAULT_TIME_OFFSET_S, write_synthetic_recording
 
-OFFSET = -0.03
-
-
-@pytest.fixture(scope="module")
-def good_recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, World]:
-    world = World.random(np.random.default_rng(31))
-    path = tmp_path_factory.mktemp("rec") / "good.mcap"
-    write_synthetic_recording(path, world, time_offset_s=OFFSET)
-    return path, world
+OFFSET = DEFAULT_TIME_OFFSET_S  # that of good_recording (conftest.py)
 
 
 def test_calibrate_recording_end_to_end(good_recording, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]

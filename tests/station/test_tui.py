@@ -7,8 +7,7 @@ from __future__ import annotations
 import asyncio
 import multiprocessing
 import threading
-import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +30,7 @@ from station.tui.coach import BAD, OK, TODO, BoardCoverage, MotionCoverage, coac
 from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row
 from tests.station.synthetic_recording import write_synthetic_recording
 from tests.station.tick_devices import TickDriver, camera, robot
-from tests.waiting import wait_until
+from tests.waiting import wait_until, wait_until_async
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_CONFIG = ROOT / "configs" / "sim.toml"
@@ -241,12 +240,9 @@ def test_session_device_failure_stops_the_recording_and_keeps_the_file(tmp_path:
 
 
 # -- the app --------------------------------------------------------------------------------------------------------
-async def _until(pilot: Any, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        await pilot.pause(0.1)
+def _until(pilot: Any, cond: Callable[[], bool], timeout_s: float, what: str) -> Awaitable[None]:
+    """:func:`tests.waiting.wait_until_async` with the pilot's pause: the app runs while the test waits."""
+    return wait_until_async(pilot.pause, cond, timeout_s, what)
 
 
 def _rows(app: StationApp) -> list[Any]:
@@ -318,9 +314,8 @@ def _calibrate_in_app(tmp_path: Path, recording: Path) -> tuple[StationApp, str]
 
 
 @pytest.mark.slow
-def test_app_shows_the_calibration_of_a_recording(tmp_path: Path) -> None:
-    path = tmp_path / "moving.mcap"
-    write_synthetic_recording(path, World.random(np.random.default_rng(31)))
+def test_app_shows_the_calibration_of_a_recording(good_recording: tuple[Path, World], tmp_path: Path) -> None:
+    path, _ = good_recording
     app, shown = _calibrate_in_app(tmp_path, path)
     assert "time offset" in shown, shown
     assert app.outcome is not None and app.outcome.problems == ()
