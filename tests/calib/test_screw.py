@@ -87,12 +87,12 @@ def test_theta_rate_does_not_depend_on_the_sampling_rate(rate_a: float, rate_b: 
     assert a.theta_rate.max() > 0.1  # the world does rotate
 
 
-@settings(max_examples=30, deadline=None)
+@pytest.mark.parametrize("span", [None, 0.1])
+@settings(max_examples=20, deadline=None)
 @given(
     twist=twists(max_angular_speed=1.0, max_linear_speed=0.1, min_angular_speed=0.05),
     t0_pose=poses(max_angle=np.pi),
     jitter=hnp.arrays(np.float64, 300, elements=st.floats(-0.12, 0.12)),
-    span=st.sampled_from([None, 0.1]),
 )
 def test_constant_twist_gives_exact_rates_despite_jitter(
     twist: np.ndarray, t0_pose: np.ndarray, jitter: np.ndarray, span: float | None
