@@ -224,9 +224,17 @@ def test_registry_and_option_checks() -> None:
         driver.read(0.1)
 
 
-@pytest.mark.parametrize("address", ["10.0.0.1", "0.0.0.0", "::1", "localhost"])
-def test_fake_controller_serves_loopback_only(address: str) -> None:
-    with pytest.raises(DriverConnectionError, match=r"loopback only|not an IP address"):
+@pytest.mark.parametrize(
+    ("address", "message"),
+    [
+        ("10.0.0.1", r"serves loopback only \(127\.0\.0\.0/8\), got 10\.0\.0\.1"),
+        ("0.0.0.0", r"serves loopback only \(127\.0\.0\.0/8\), got 0\.0\.0\.0"),
+        ("::1", r"serves loopback only \(127\.0\.0\.0/8\), got ::1"),
+        ("localhost", r"address 'localhost' is not an IP address"),
+    ],
+)
+def test_fake_controller_serves_loopback_only(address: str, message: str) -> None:
+    with pytest.raises(DriverConnectionError, match=message):
         FakeURController(address)
 
 
