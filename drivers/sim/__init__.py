@@ -17,6 +17,6 @@ def check_loopback(address: str, what: str) -> None:
     try:
         ip = ipaddress.ip_address(address)
     except ValueError:
-        ip = None
-    if ip is None or ip.version != 4 or not ip.is_loopback:
+        raise DriverConnectionError(f"{what}: address {address!r} is not an IP address (give 127.0.0.x)") from None
+    if ip.version != 4 or not ip.is_loopback:
         raise DriverConnectionError(f"{what} serves loopback only (127.0.0.0/8), got {address!r}")

@@ -229,9 +229,9 @@ def test_registry_and_option_checks() -> None:
 @pytest.mark.parametrize(
     ("address", "message"),
     [
-        ("10.0.0.1", r"serves loopback only \(127\.0\.0\.0/8\), got 10\.0\.0\.1"),
-        ("0.0.0.0", r"serves loopback only \(127\.0\.0\.0/8\), got 0\.0\.0\.0"),
-        ("::1", r"serves loopback only \(127\.0\.0\.0/8\), got ::1"),
+        ("10.0.0.1", r"serves loopback only \(127\.0\.0\.0/8\), got '10\.0\.0\.1'"),
+        ("0.0.0.0", r"serves loopback only \(127\.0\.0\.0/8\), got '0\.0\.0\.0'"),
+        ("::1", r"serves loopback only \(127\.0\.0\.0/8\), got '::1'"),
         ("localhost", r"address 'localhost' is not an IP address"),
     ],
 )
