@@ -1,16 +1,19 @@
-"""Shared helpers of the benchmark scripts: machine description, timing, robust statistics, plots.
+"""Shared helpers of the benchmark scripts: machine description, timing, robust statistics, plots, processes.
 
-They live in the installed package, beside the paper experiments that ``station bench`` runs
-(:mod:`station.bench`); the scripts import them from here under the same names.
+The table, timing and plot helpers live in the installed package, beside the paper experiments that
+``station bench`` runs (:mod:`station.bench`); the scripts import them from here under the same names.
 """
 
 from __future__ import annotations
+
+import os
 
 from station.bench.figures import plot_median_iqr
 from station.bench.machine import machine_info, machine_line, median_time
 from station.bench.tables import fmt_cell, fmt_num, markdown_table, median_iqr
 
 __all__ = [
+    "descendants",
     "fmt_cell",
     "fmt_num",
     "machine_info",
@@ -20,3 +23,19 @@ __all__ = [
     "median_time",
     "plot_median_iqr",
 ]
+
+
+def descendants(pid: int) -> list[int]:
+    """Process ids of the children of ``pid``, their children, ... (Linux; empty elsewhere)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    kids = [int(x) for x in f.read().split()]
+                out.extend(kids)
+                todo.extend(kids)
+        except OSError:
+            continue
+    return out

@@ -7,7 +7,7 @@ handle ``handle`` (default 0x0A) and has to be brought up the NDI way: ``INIT``,
 
 Timing model: the camera free-runs at ``rate_hz`` from :meth:`start`; frame ``first_frame + k`` is exposed at host
 time ``t0 + k / rate_hz`` (:meth:`frame_time_ns`) and becomes available ``latency_s`` later; a ``TX`` returns the
-newest available frame. The pose of frame k is ``pose_at(frame_time_ns(k) / 1e9)``.
+newest available frame. The pose of frame k is ``pose_at([frame_time_ns(k)])`` (:mod:`drivers.sim.world`).
 
 Commands understood: INIT, COMM, BEEP, VER, PHSR, PINIT, PENA, TSTART, TSTOP, TX (reply option 0001). Anything
 else gets ``ERROR01``; a bad command CRC gets ``ERROR04``; a command in the wrong mode gets ``ERROR0C``.
@@ -29,17 +29,17 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import ArrayLike
-
+from common.units import NS_PER_S
 from drivers import ndi_protocol as proto
 from drivers.base import host_time_ns
+from drivers.sim.thread_twin import ThreadTwin
+from drivers.sim.world import PoseAt, pose_at_ns, position_quat_from_pose
 
 log = logging.getLogger(__name__)
 
-PoseAt = Callable[[float], tuple[ArrayLike, ArrayLike]]
 
 _PORT_TRACKING = proto.PORT_OCCUPIED | proto.PORT_INITIALIZED | proto.PORT_ENABLED
+_FOREVER_NS = 2**63 - 1  # a stall "forever": later than any CLOCK_MONOTONIC reading
 _MAX_LINE = 512  # longer than any command: the line is garbage
 
 
@@ -56,18 +56,20 @@ class TrackerStats:
     dropped_writes: int = 0
 
 
-class NDITracker:
+class NDITracker(ThreadTwin):
     """A simulated tracker answering on a pseudo-terminal from a thread.
 
     Parameters
     ----------
-    pose_at : ``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))``: the tool in the tracker frame.
+    pose_at : ``pose_at(t_ns) -> (N, 4, 4)``: ``tracker_T_tool`` at host-clock instants (:mod:`drivers.sim.world`).
     rate_hz : camera frame rate, in [1, 500] Hz (NDI Polaris: 20, 30 or 60).
     latency_s : delay between a frame's exposure and its availability to TX (s), >= 0.
     handle : port handle of the tool (1..255).
     rms_mm : RMS marker fit error reported with each transform (mm).
     first_frame : frame number at start (uint32, wraps).
     """
+
+    thread_name = "ndi-tracker"
 
     def __init__(
         self,
@@ -78,6 +80,7 @@ class NDITracker:
         rms_mm: float = 0.012,
         first_frame: int = 0,
     ) -> None:
+        super().__init__()
         if not 1.0 <= rate_hz <= 500.0:
             raise ValueError(f"rate_hz must be in [1, 500], got {rate_hz}")
         if latency_s < 0 or not 1 <= handle <= 0xFF or not 0 <= rms_mm < 10:
@@ -86,7 +89,7 @@ class NDITracker:
             )
         self.pose_at = pose_at
         self.rate_hz = float(rate_hz)
-        self.latency_ns = round(latency_s * 1e9)
+        self.latency_ns = round(latency_s * NS_PER_S)
         self.handle = int(handle)
         self.rms_mm = float(rms_mm)
         self.first_frame = int(first_frame) % (1 << 32)
@@ -96,47 +99,28 @@ class NDITracker:
         self._lock = threading.Lock()
         self._corrupt: set[int] = set()
         self._hidden: list[tuple[int, int]] = []  # host ns intervals of tool invisibility
-        self._stall_until_mono: float = 0.0  # monotonic ns; inf = forever
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._stall_until_mono_ns = 0  # CLOCK_MONOTONIC ns; _FOREVER_NS: forever
         self._master: int | None = None
         self._slave: int | None = None
         self._t0_host_ns = 0
         self._t0_mono_ns = 0
         self._buffer = b""
 
-    # -- lifecycle -------------------------------------------------------------------------------------
-    def start(self) -> NDITracker:
-        """Create the pseudo-terminal, start the camera clock and the command thread; returns self."""
-        if self._thread is not None:
-            raise RuntimeError("NDITracker already started")
+    # -- lifecycle (ThreadTwin: start, stop, the context manager) ----------------------------------------
+    def _open(self) -> None:
+        """Create the pseudo-terminal and start the camera clock."""
         master, slave = os.openpty()
         tty.setraw(slave)  # no echo, no CR->LF translation, no line buffering: a plain byte pipe
         os.set_blocking(master, False)  # a reader that went away must never block the twin
         self._master, self._slave = master, slave
         self._t0_mono_ns = time.monotonic_ns()
         self._t0_host_ns = host_time_ns()
-        self._thread = threading.Thread(target=self._run, name="ndi-tracker", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        """Stop the thread and close both ends of the pseudo-terminal (twice is harmless)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            if self._thread.is_alive():
-                log.error("ndi tracker thread did not stop within 5 s")
+    def _close(self) -> None:
         for fd in (self._master, self._slave):
             if fd is not None:
                 os.close(fd)
         self._master = self._slave = None
-
-    def __enter__(self) -> NDITracker:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     @property
     def port(self) -> str:
@@ -149,11 +133,11 @@ class NDITracker:
     def frame_time_ns(self, frame: int) -> int:
         """Host time (ns) at which frame number ``frame`` was exposed (frames counted from :meth:`start`)."""
         k = (frame - self.first_frame) % (1 << 32)
-        return self._t0_host_ns + round(k * 1e9 / self.rate_hz)
+        return self._t0_host_ns + round(k * NS_PER_S / self.rate_hz)
 
     def _frame_now(self) -> int:
         elapsed = time.monotonic_ns() - self._t0_mono_ns - self.latency_ns
-        k = max(0, math.floor(elapsed * self.rate_hz / 1e9))
+        k = max(0, math.floor(elapsed * self.rate_hz / NS_PER_S))
         return (self.first_frame + k) % (1 << 32)
 
     # -- fault injection -------------------------------------------------------------------------------
@@ -170,9 +154,9 @@ class NDITracker:
 
     def hide_tool(self, duration_s: float, start_in_s: float = 0.0) -> None:
         """Report the tool MISSING for frames exposed in ``[now + start_in_s, now + start_in_s + duration_s)``."""
-        start = host_time_ns() + round(start_in_s * 1e9)
+        start = host_time_ns() + round(start_in_s * NS_PER_S)
         with self._lock:
-            self._hidden.append((start, start + round(duration_s * 1e9)))
+            self._hidden.append((start, start + round(duration_s * NS_PER_S)))
 
     def restart_frame_counter(self, frame: int = 0) -> None:
         """Restart the frame counter at ``frame`` now, as a device power glitch would."""
@@ -183,9 +167,9 @@ class NDITracker:
 
     def stall(self, duration_s: float = math.inf) -> None:
         """Swallow every command without a reply for ``duration_s`` (forever by default)."""
-        until = math.inf if math.isinf(duration_s) else time.monotonic_ns() + duration_s * 1e9
+        until = _FOREVER_NS if math.isinf(duration_s) else time.monotonic_ns() + round(duration_s * NS_PER_S)
         with self._lock:
-            self._stall_until_mono = until
+            self._stall_until_mono_ns = until
 
     # -- the thread ------------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -217,7 +201,7 @@ class NDITracker:
     def _on_line(self, line: bytes) -> None:
         self.stats.commands += 1
         with self._lock:
-            stalled = time.monotonic_ns() < self._stall_until_mono
+            stalled = time.monotonic_ns() < self._stall_until_mono_ns
         if stalled:
             self.stats.stalled_commands += 1
             return
@@ -254,48 +238,61 @@ class NDITracker:
             log.debug("ndi tracker: reply dropped (%s)", exc)
 
     def _execute(self, name: str, params: str) -> str:
-        if name == "INIT":
-            if self.mode == "tracking":
-                return "ERROR0C"
-            self.mode = "setup"
-            return "OKAY"
-        if name == "COMM":
-            return "OKAY" if len(params) == 5 and params.isdigit() else "ERROR07"
-        if name == "BEEP":
-            return "1" if params.isdigit() and 1 <= int(params) <= 9 else "ERROR07"
-        if name == "VER":
-            return "NDI-STYLE TRACKER TWIN\nSIMULATED DEVICE\nFIRMWARE 001.000\n"
+        """The reply data to command ``name``: the commands of every mode first, the others outside reset mode."""
+        anytime = _ANY_MODE_COMMANDS.get(name)
+        if anytime is not None:
+            return anytime(self, params)
         if self.mode == "reset":
             return "ERROR0C"
-        if name == "PHSR":
-            return self._phsr(params)
-        if name == "PINIT":
-            if self._parse_handle(params) != self.handle:
-                return "ERROR08"
-            self._handle_state = max(self._handle_state, 3)
-            return "OKAY"
-        if name == "PENA":
-            if len(params) != 3 or params[2] not in "SDB" or self._parse_handle(params[:2]) != self.handle:
-                return "ERROR08" if len(params) == 3 else "ERROR07"
-            if self._handle_state < 3:
-                return "ERROR14"
-            self._handle_state = 4
-            return "OKAY"
-        if name == "TSTART":
-            if self.mode != "setup":
-                return "ERROR0C"
-            self.mode = "tracking"
-            return "OKAY"
-        if name == "TSTOP":
-            if self.mode != "tracking":
-                return "ERROR0C"
-            self.mode = "setup"
-            return "OKAY"
-        if name == "TX":
-            if self.mode != "tracking":
-                return "ERROR0C"
-            return proto.encode_tx(self._tx())
-        return "ERROR01"
+        command = _SETUP_COMMANDS.get(name)
+        return "ERROR01" if command is None else command(self, params)
+
+    # -- the commands (each returns its reply data) ------------------------------------------------------
+    def _init(self, params: str) -> str:
+        if self.mode == "tracking":
+            return "ERROR0C"
+        self.mode = "setup"
+        return "OKAY"
+
+    def _comm(self, params: str) -> str:
+        return "OKAY" if len(params) == 5 and params.isdigit() else "ERROR07"
+
+    def _beep(self, params: str) -> str:
+        return "1" if params.isdigit() and 1 <= int(params) <= 9 else "ERROR07"
+
+    def _ver(self, params: str) -> str:
+        return "NDI-STYLE TRACKER TWIN\nSIMULATED DEVICE\nFIRMWARE 001.000\n"
+
+    def _pinit(self, params: str) -> str:
+        if self._parse_handle(params) != self.handle:
+            return "ERROR08"
+        self._handle_state = max(self._handle_state, 3)
+        return "OKAY"
+
+    def _pena(self, params: str) -> str:
+        if len(params) != 3 or params[2] not in "SDB" or self._parse_handle(params[:2]) != self.handle:
+            return "ERROR08" if len(params) == 3 else "ERROR07"
+        if self._handle_state < 3:
+            return "ERROR14"
+        self._handle_state = 4
+        return "OKAY"
+
+    def _tstart(self, params: str) -> str:
+        if self.mode != "setup":
+            return "ERROR0C"
+        self.mode = "tracking"
+        return "OKAY"
+
+    def _tstop(self, params: str) -> str:
+        if self.mode != "tracking":
+            return "ERROR0C"
+        self.mode = "setup"
+        return "OKAY"
+
+    def _tx_command(self, params: str) -> str:
+        if self.mode != "tracking":
+            return "ERROR0C"
+        return proto.encode_tx(self._tx())
 
     @staticmethod
     def _parse_handle(text: str) -> int | None:
@@ -325,10 +322,8 @@ class NDITracker:
             self.stats.missing_replies += 1
             record = proto.HandleRecord(self.handle, "missing", None, None, None, _PORT_TRACKING, frame)
             return proto.TXReply(handles=(record,), system_status=0)
-        position, quat = self.pose_at(t_ns / 1e9)
-        pos_mm = np.asarray(position, dtype=np.float64).reshape(3) * 1000.0
-        q = np.asarray(quat, dtype=np.float64).reshape(4)
-        q = q / np.linalg.norm(q)
+        position, q = position_quat_from_pose(pose_at_ns(self.pose_at, t_ns))
+        pos_mm = position * 1000.0
         record = proto.HandleRecord(
             handle=self.handle,
             status="ok",
@@ -339,3 +334,22 @@ class NDITracker:
             frame=frame,
         )
         return proto.TXReply(handles=(record,), system_status=0)
+
+
+_Command = Callable[[NDITracker, str], str]
+#: commands answered in every mode
+_ANY_MODE_COMMANDS: dict[str, _Command] = {
+    "INIT": NDITracker._init,
+    "COMM": NDITracker._comm,
+    "BEEP": NDITracker._beep,
+    "VER": NDITracker._ver,
+}
+#: commands answered once initialised (``ERROR0C`` in reset mode)
+_SETUP_COMMANDS: dict[str, _Command] = {
+    "PHSR": NDITracker._phsr,
+    "PINIT": NDITracker._pinit,
+    "PENA": NDITracker._pena,
+    "TSTART": NDITracker._tstart,
+    "TSTOP": NDITracker._tstop,
+    "TX": NDITracker._tx_command,
+}

@@ -2,13 +2,13 @@
 
 Frames tick on the camera's own clock, ``device_ns = device_offset + k / fps``, which runs ``drift_ppm`` fast
 relative to the host clock. Frame ``k`` is exposed at the host instant its device tick corresponds to (its
-``stamp_ns``), rendered from ``pose_at(stamp_ns / 1e9)`` and delivered ``latency_s`` later (``host_ns``), or when
-rendering finished if that is later. A clock thread keeps to the frame clock; when it falls behind it skips to
-the newest frame and counts the skipped ones as dropped. Delivered frames wait in a bounded queue; when the
-consumer is slow the oldest are dropped and counted. Dropped frames leave gaps in ``seq``; nothing is delayed
-silently. ``stats.dropped`` counts the frames missing between two frames read, when the later one is read (as
-the robot drivers count packets); frames lost before the first read (the camera runs from ``open``, the queue
-keeps the newest) are ``dropped_before_first_read`` in :meth:`SyntheticCameraDriver.describe`, and its
+``stamp_ns``), rendered from ``pose_at([stamp_ns])`` (:mod:`drivers.sim.world`) and delivered ``latency_s`` later
+(``host_ns``), or when rendering finished if that is later. A clock thread keeps to the frame clock; when it falls
+behind it skips to the newest frame and counts the skipped ones as dropped. Delivered frames wait in a bounded
+queue; when the consumer is slow the oldest are dropped and counted. Dropped frames leave gaps in ``seq``; nothing
+is delayed silently. ``stats.dropped`` counts the frames missing between two frames read, when the later one is
+read (as the robot drivers count packets); frames lost before the first read (the camera runs from ``open``, the
+queue keeps the newest) are ``dropped_before_first_read`` in :meth:`SyntheticCameraDriver.describe`, and its
 ``render_dropped`` / ``queue_dropped`` count every lost frame by cause, also before the first read and after the
 last.
 
@@ -30,16 +30,38 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
+from common.units import NS_PER_S
 from drivers.base import Driver, ImagePayload, Sample, host_time_ns
 from drivers.errors import DriverError, DriverIOError
 from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, as_pose, default_intrinsics, encode_jpeg
 from drivers.sim.render_worker import RenderParams, RenderWorker
+from drivers.sim.world import PoseAt
 
 logger = logging.getLogger(__name__)
 
-PoseFunction = Callable[[float], ArrayLike]
+
+_BOARD_KEYS = ("squares_x", "squares_y", "square_length_m", "marker_length_m", "dictionary")
+_RENDER_KEYS = (
+    "supersample",
+    "blur_sigma_px",
+    "noise_sigma",
+    "background",
+    "black_level",
+    "white_level",
+    "color",
+    "margin_m",
+    "texture_px_per_square",
+)
+
+
+def _gain_function(exposure: Any) -> Callable[[float], float] | None:
+    """The ``exposure`` option as ``gain_at(t_s since open)``: None, a callable, or ``(low, high, period_s)``."""
+    if exposure is None or callable(exposure):
+        gain_at: Callable[[float], float] | None = exposure
+        return gain_at
+    return ExposureRamp(*(float(v) for v in exposure))
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,9 +78,9 @@ class SyntheticCameraDriver(Driver):
 
     Options
     -------
-    pose_at : callable ``t_host_s -> eye_T_target`` (4, 4): the board pose in the camera frame at host time
-        ``t_host_s`` (seconds since the Unix epoch, ``stamp_ns / 1e9``). Required; the station builds it from
-        the simulated world.
+    pose_at : ``pose_at(t_ns) -> (N, 4, 4)``, ``eye_T_target`` (the board in the camera frame) at host-clock
+        instants ``t_ns : (N,) int64`` (the frames' ``stamp_ns``), :mod:`drivers.sim.world`. Required; the station
+        builds it from the simulated world.
     K : (3, 3) camera matrix in pixels (default: 70 deg horizontal field of view, centred principal point).
     D : OpenCV distortion coefficients, or None.
     width, height : image size in pixels (1280 x 720).
@@ -89,10 +111,22 @@ class SyntheticCameraDriver(Driver):
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
         o = dict(options)
+        self._take_image_options(o)
+        self._take_delivery_options(o)
+        render_nice, render_threads = self._take_worker_options(o)
+        self._check_delivery_options()
+        self._gain_at = _gain_function(o.pop("exposure", None))
+        renderer = self._build_renderer(o, render_nice, render_threads)
+        self._renderer = None if self.render_process else renderer
+        self._reset_state()
+
+    # -- the options, step by step (each pops what it takes from ``o``) ----------------------------------------
+    def _take_image_options(self, o: dict[str, Any]) -> None:
+        """The pose callable, the image size, the frame rate and the intrinsics."""
         pose_at = o.pop("pose_at", None)
         if not callable(pose_at):
-            raise DriverError("sim_camera: option pose_at (t_host_s -> eye_T_target 4x4) is required")
-        self._pose_at: PoseFunction = pose_at
+            raise DriverError("sim_camera: option pose_at (t_ns (N,) -> eye_T_target (N, 4, 4)) is required")
+        self._pose_at: PoseAt = pose_at
         self.width = int(o.pop("width", 1280))
         self.height = int(o.pop("height", 720))
         self.fps = float(o.pop("fps", 30.0))
@@ -102,12 +136,18 @@ class SyntheticCameraDriver(Driver):
         self.K = default_intrinsics(self.width, self.height) if K is None else np.asarray(K, dtype=np.float64)
         D = o.pop("D", None)
         self.D = np.zeros(5) if D is None else np.asarray(D, dtype=np.float64).ravel()
+
+    def _take_delivery_options(self, o: dict[str, Any]) -> None:
+        """The camera clock, the latency, the encoding and the queue (checked by :meth:`_check_delivery_options`)."""
         self.latency_s = float(o.pop("latency_s", 0.05))
         self.drift_ppm = float(o.pop("drift_ppm", 15.0))
         self.device_offset_s = float(o.pop("device_offset_s", 100.0))
         self.jpeg_quality = int(o.pop("jpeg_quality", 90))
         self.queue_size = int(o.pop("queue_size", 4))
         self.frame_id = str(o.pop("frame_id", "camera"))
+
+    def _take_worker_options(self, o: dict[str, Any]) -> tuple[int, int]:
+        """Rendering in a worker process or not, and the worker's limits; returns its niceness and threads."""
         self.render_process = bool(o.pop("render_process", False))
         self.max_in_flight = int(o.pop("max_in_flight", 3))
         self.start_timeout_s = float(o.pop("start_timeout_s", 20.0))
@@ -119,43 +159,34 @@ class SyntheticCameraDriver(Driver):
                 f"render_threads >= 1, got {self.max_in_flight}, {self.start_timeout_s}, {render_nice}, "
                 f"{render_threads}"
             )
+        return render_nice, render_threads
+
+    def _check_delivery_options(self) -> None:
         if self.latency_s < 0 or abs(self.drift_ppm) > 1e4 or self.queue_size < 1 or not 1 <= self.jpeg_quality <= 100:
             raise DriverError(
                 f"sim_camera: need latency_s >= 0, |drift_ppm| <= 1e4, queue_size >= 1, 1 <= jpeg_quality <= 100; got"
                 f" {self.latency_s}, {self.drift_ppm}, {self.queue_size}, {self.jpeg_quality}"
             )
-        exposure = o.pop("exposure", None)
-        if exposure is None or callable(exposure):
-            self._gain_at: Callable[[float], float] | None = exposure
-        else:
-            self._gain_at = ExposureRamp(*(float(v) for v in exposure))
-        board_keys = ("squares_x", "squares_y", "square_length_m", "marker_length_m", "dictionary")
-        render_keys = (
-            "supersample",
-            "blur_sigma_px",
-            "noise_sigma",
-            "background",
-            "black_level",
-            "white_level",
-            "color",
-            "margin_m",
-            "texture_px_per_square",
-        )
+
+    def _build_renderer(self, o: dict[str, Any], render_nice: int, render_threads: int) -> BoardRenderer:
+        """The board and the rendering options (the rest of ``o``; anything left over is refused), built once here
+        in both modes: creating the driver checks every option; a worker process rebuilds it."""
         seed = int(o.pop("seed", 0))
         try:
-            self.spec = CharucoSpec(**{k: o.pop(k) for k in board_keys if k in o})
-            render_opts = {k: o.pop(k) for k in render_keys if k in o}
+            self.spec = CharucoSpec(**{k: o.pop(k) for k in _BOARD_KEYS if k in o})
+            render_opts = {k: o.pop(k) for k in _RENDER_KEYS if k in o}
             if o:
                 raise DriverError(f"sim_camera: unknown options {sorted(o)}")
             self._params = RenderParams(
                 self.spec, self.K, self.D, self.width, self.height, self.jpeg_quality, seed, render_opts,
                 render_nice, render_threads,
             )  # fmt: skip
-            # Built here in both modes: creating the driver checks every option; the worker rebuilds it.
-            renderer: BoardRenderer | None = self._params.build()
+            return self._params.build()
         except ValueError as exc:
             raise DriverError(f"sim_camera: {exc}") from exc
-        self._renderer = None if self.render_process else renderer
+
+    def _reset_state(self) -> None:
+        """The frame queue, the counters and the worker's state, before the first open."""
         self._cond = threading.Condition()
         self._frames: deque[_Frame] = deque()
         self._stop = threading.Event()
@@ -219,7 +250,7 @@ class SyntheticCameraDriver(Driver):
     # -- the camera clock ------------------------------------------------------------------------------
     def _device_tick_ns(self, k: int) -> int:
         """Camera-clock time of frame ``k`` (the first frame is one period after open)."""
-        return self._device_open_ns + round((k + 1) * 1e9 / self.fps)
+        return self._device_open_ns + round((k + 1) * NS_PER_S / self.fps)
 
     def _host_of_device(self, device_ns: int) -> int:
         return self._host_open_ns + round((device_ns - self._device_open_ns) / (1.0 + self.drift_ppm * 1e-6))
@@ -227,14 +258,14 @@ class SyntheticCameraDriver(Driver):
     def _latest_frame_at(self, host_ns: int) -> int:
         """Index of the newest frame exposed at or before ``host_ns`` (-1 before the first)."""
         device_ns = (host_ns - self._host_open_ns) * (1.0 + self.drift_ppm * 1e-6)
-        return math.floor(device_ns * self.fps / 1e9 + 1e-9) - 1
+        return math.floor(device_ns * self.fps / NS_PER_S + 1e-9) - 1
 
     # -- lifecycle -------------------------------------------------------------------------------------
     def _open(self) -> None:
         self._stop.clear()
         self._frames.clear()
         self._error = None
-        self._device_open_ns = round(self.device_offset_s * 1e9)
+        self._device_open_ns = round(self.device_offset_s * NS_PER_S)
         self._ready.clear()
         self._last_read_seq = None
         self._dropped_before_read = 0
@@ -291,6 +322,13 @@ class SyntheticCameraDriver(Driver):
         logger.debug("sim_camera: fell behind the frame clock, skipped frames %d..%d", k, newest - 1)
         return newest
 
+    def _next_frame(self, k: int) -> tuple[int, int, int]:
+        """The frame to produce next, from ``k`` on (:meth:`_skip_to_newest`): ``(index, capture instant, now)``,
+        host-clock ns."""
+        now = host_time_ns()
+        k = self._skip_to_newest(k, now)
+        return k, self._host_of_device(self._device_tick_ns(k)), now
+
     def _count_render_drops(self, n: int) -> None:
         with self._cond:
             self._render_dropped += n
@@ -301,8 +339,8 @@ class SyntheticCameraDriver(Driver):
             self._cond.notify_all()
 
     def _pose_and_gain(self, capture_ns: int) -> tuple[NDArray[np.float64], float]:
-        pose = as_pose(self._pose_at(capture_ns / 1e9))
-        gain = 1.0 if self._gain_at is None else float(self._gain_at((capture_ns - self._host_open_ns) / 1e9))
+        pose = as_pose(self._pose_at(np.array([capture_ns], dtype=np.int64)))
+        gain = 1.0 if self._gain_at is None else float(self._gain_at((capture_ns - self._host_open_ns) / NS_PER_S))
         return pose, gain
 
     def _run(self) -> None:
@@ -311,10 +349,8 @@ class SyntheticCameraDriver(Driver):
         renderer = self._renderer or self._params.build()
         try:
             while not self._stop.is_set():
-                now = host_time_ns()
-                k = self._skip_to_newest(k, now)
-                capture_ns = self._host_of_device(self._device_tick_ns(k))
-                if capture_ns > now and self._stop.wait((capture_ns - now) / 1e9):
+                k, capture_ns, now = self._next_frame(k)
+                if capture_ns > now and self._stop.wait((capture_ns - now) / NS_PER_S):
                     break
                 pose, gain = self._pose_and_gain(capture_ns)
                 data = encode_jpeg(renderer.render(pose, gain), self.jpeg_quality)
@@ -340,11 +376,9 @@ class SyntheticCameraDriver(Driver):
         k = 0
         try:
             while not self._stop.is_set():
-                now = host_time_ns()
-                k = self._skip_to_newest(k, now)
-                capture_ns = self._host_of_device(self._device_tick_ns(k))
+                k, capture_ns, now = self._next_frame(k)
                 if capture_ns > now:  # wait for the capture instant, collecting finished frames meanwhile
-                    if worker.poll(min((capture_ns - now) / 1e9, 0.05)):
+                    if worker.poll(min((capture_ns - now) / NS_PER_S, 0.05)):
                         self._collect(worker, pending)
                     continue
                 if len(pending) >= self.max_in_flight:  # the worker is behind: frame k is lost, and counted
@@ -372,14 +406,14 @@ class SyntheticCameraDriver(Driver):
                 expected = pending[0][0] if pending else None
                 raise DriverIOError(f"sim_camera: render worker returned frame {index}, expected {expected}")
             _, capture_ns = pending.popleft()
-            self._worker_render_s += render_ns / 1e9
+            self._worker_render_s += render_ns / NS_PER_S
             self._worker_frames += 1
             self._deliver(index, capture_ns, data)
             if not worker.poll(0.0):
                 return
 
     def _deliver(self, k: int, capture_ns: int, data: bytes) -> None:
-        deliver_ns = max(capture_ns + round(self.latency_s * 1e9), host_time_ns())
+        deliver_ns = max(capture_ns + round(self.latency_s * NS_PER_S), host_time_ns())
         frame = _Frame(k, capture_ns, self._device_tick_ns(k), deliver_ns, data)
         with self._cond:
             self._frames.append(frame)
@@ -396,7 +430,7 @@ class SyntheticCameraDriver(Driver):
 
     # -- reading ---------------------------------------------------------------------------------------
     def _read(self, timeout_s: float) -> Sample | None:
-        deadline_ns = host_time_ns() + round(max(timeout_s, 0.0) * 1e9)
+        deadline_ns = host_time_ns() + round(max(timeout_s, 0.0) * NS_PER_S)
         with self._cond:
             while True:
                 if self._error is not None:
@@ -418,6 +452,6 @@ class SyntheticCameraDriver(Driver):
                 wake_ns = deadline_ns if not self._frames else min(deadline_ns, self._frames[0].deliver_ns)
                 if now >= deadline_ns:
                     return None
-                self._cond.wait(max(wake_ns - now, 0) / 1e9)
+                self._cond.wait(max(wake_ns - now, 0) / NS_PER_S)
         payload = ImagePayload(self.frame_id, "jpeg", frame.data, self.width, self.height)
         return Sample(frame.deliver_ns, frame.capture_ns, frame.device_ns, frame.seq, "image", payload)

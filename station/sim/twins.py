@@ -1,22 +1,32 @@
-"""The simulated twins of a configuration's devices, each serving the one simulated world (:mod:`.world`)."""
+"""The simulated twins of a configuration's devices, each serving the one simulated world (:mod:`.world`).
+
+The world reaches each twin as ``pose_at(t_ns) -> (N, 4, 4)`` (the contract of :mod:`drivers.sim.world`): at
+host-clock instants ``t_ns`` (int64 ns since the Unix epoch, the clock every sample is stamped with); the world's
+time is seconds since ``world.epoch_ns`` on that clock, ``(t_ns - epoch_ns) / NS_PER_S``, integers subtracted
+first. A hand twin in its own process builds it there from :data:`HAND_WORLD_FACTORY`.
+"""
 
 from __future__ import annotations
 
 import ipaddress
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from calib import se3
 from calib.simulation import World
+from common.units import NS_PER_S
 from drivers.errors import DriverError
+from drivers.sim.world import PoseAt
 from station.config import DeviceConfig, StationConfig
 from station.errors import ConfigError, StationError
 
 log = logging.getLogger(__name__)
+
+#: the ``world_factory`` of a hand twin in its own process (:func:`hand_pose_at`)
+HAND_WORLD_FACTORY = f"{__name__}:hand_pose_at"
 
 #: drivers that have a simulated twin here
 SIM_HAND_DRIVERS = frozenset({"ur_rtde", "kuka_udp", "ndi_serial"})
@@ -47,20 +57,39 @@ def _kuka_peer_host(device: DeviceConfig) -> str:
     return _sim_host(device, _sim_host(device, "127.0.0.1"), "peer_host")
 
 
-def _hand_pose_function(world: World) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
-    """``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))`` of ``base_T_flange`` for the in-process twins."""
-    epoch_s = world.epoch_ns / 1e9
+def _world_time_s(t_ns: NDArray[np.int64], origin_ns: int) -> NDArray[np.float64]:
+    """Seconds since ``origin_ns`` of the host instants ``t_ns``, subtracted in integers (float seconds since 1970
+    would lose sub-microsecond resolution)."""
+    rel_ns: NDArray[np.int64] = np.atleast_1d(np.asarray(t_ns, dtype=np.int64)) - np.int64(origin_ns)
+    return rel_ns / NS_PER_S
 
-    def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
-        pos, quat = se3.pos_quat_from_matrix(world.base_T_flange(t_host_s - epoch_s)[0])
-        return pos, quat
+
+def base_T_flange_at(world: World) -> PoseAt:
+    """``pose_at`` of the hand twins (robot controllers, tracker): ``world.base_T_flange`` ``(N, 4, 4)`` at host
+    instants ``t_ns``; the world's time is seconds since ``world.epoch_ns`` on the host clock."""
+    epoch_ns = int(world.epoch_ns)
+
+    def pose_at(t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
+        return world.base_T_flange(_world_time_s(t_ns, epoch_ns))
 
     return pose_at
 
 
-def hand_pose_function(world_params: dict[str, Any]) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
-    """The ``world_factory`` of a hand twin in its own process: :func:`_hand_pose_function` of the world."""
-    return _hand_pose_function(World.from_params(world_params))
+def hand_pose_at(world_params: dict[str, Any]) -> PoseAt:
+    """The ``world_factory`` of a hand twin in its own process (:data:`HAND_WORLD_FACTORY`):
+    :func:`base_T_flange_at` of the world given as :meth:`World.to_params`."""
+    return base_T_flange_at(World.from_params(world_params))
+
+
+def eye_T_target_at(world: World, stamp_error_s: float = 0.0) -> PoseAt:
+    """``pose_at`` of the camera twin: ``world.camera_T_target`` ``(N, 4, 4)`` at host instants ``t_ns``; the frame
+    stamped ``t_ns`` was truly exposed ``stamp_error_s`` earlier (the error the calibration finds)."""
+    origin_ns = int(world.epoch_ns) + round(stamp_error_s * NS_PER_S)
+
+    def pose_at(t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
+        return world.camera_T_target(_world_time_s(t_ns, origin_ns))
+
+    return pose_at
 
 
 def _start_kuka(config: StationConfig, device: DeviceConfig, world: World) -> Any:
@@ -73,7 +102,7 @@ def _start_kuka(config: StationConfig, device: DeviceConfig, world: World) -> An
     options = {
         "target": (host, port),
         "bind": (_kuka_peer_host(device), 0),
-        "world_factory": f"{__name__}:hand_pose_function",
+        "world_factory": HAND_WORLD_FACTORY,
         "world_args": {"world_params": world.to_params()},
         "period_s": 1.0 / rate,
         "clock_offset_s": config.sim.hand.clock_offset_s,
@@ -96,7 +125,7 @@ def _start_ndi(config: StationConfig, device: DeviceConfig, world: World) -> Any
 
     assert config.sim is not None  # checked by the caller
     options = {
-        "world_factory": f"{__name__}:hand_pose_function",
+        "world_factory": HAND_WORLD_FACTORY,
         "world_args": {"world_params": world.to_params()},
         "rate_hz": float(device.options.get("rate_hz", 60.0)),
         "latency_s": config.sim.hand.latency_s,
@@ -113,7 +142,6 @@ def _start_ndi(config: StationConfig, device: DeviceConfig, world: World) -> Any
 
 def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World) -> Any:
     from drivers.sim.ur_controller import RTDE_PORT, FakeURController
-    from station.sim.ur import FACTORY as UR_WORLD_FACTORY
 
     assert config.sim is not None  # checked by the caller
     host = _sim_host(device, "127.0.0.1")
@@ -130,7 +158,7 @@ def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World) ->
             host,
             RTDE_PORT,
             frequency,
-            world_factory=UR_WORLD_FACTORY,
+            world_factory=HAND_WORLD_FACTORY,
             world_args={"world_params": world.to_params()},
             latency_s=config.sim.hand.latency_s,
             timestamp_origin_s=config.sim.hand.clock_offset_s,
@@ -157,15 +185,8 @@ def _sim_camera_options(config: StationConfig, device: DeviceConfig, world: Worl
         raise ConfigError(
             f"{config.source}: the simulated camera renders ChArUco boards only, [target] is {target.type}"
         )
-    epoch_s = world.epoch_ns / 1e9
-    stamp_error_s = eye.stamp_error_s
-
-    def pose_at(t_host_s: float) -> np.ndarray:
-        # The frame stamped t_host_s was truly exposed stamp_error_s earlier (the error the calibration finds).
-        return world.camera_T_target(t_host_s - epoch_s - stamp_error_s)[0]
-
     options: dict[str, Any] = {
-        "pose_at": pose_at,
+        "pose_at": eye_T_target_at(world, eye.stamp_error_s),
         "latency_s": eye.latency_s,
         "drift_ppm": eye.drift_ppm,
         "device_offset_s": eye.clock_offset_s,

@@ -14,14 +14,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from calib import se3
 from calib.simulation import World
+from common.units import NS_PER_S
 from drivers import fri_format, registry
 from drivers.base import Sample
 from drivers.errors import DriverConnectionError, DriverTimeoutError
 from drivers.kuka_udp import KukaUDPDriver
 from drivers.sim.kuka_streamer import KukaStreamer
 from drivers.sim.twin_process import TwinProcess
+from drivers.sim.world import PoseAt, joints_at_ns, pose_at_ns, position_quat_from_pose
 from tests.processes import child_dies_with_killed_parent, process_gone
 
 DRIVER_HOST = "127.0.0.43"
@@ -35,19 +36,18 @@ def _free_udp_port(host: str) -> int:
         return int(probe.getsockname()[1])
 
 
-def _world_pose_at(seed: int) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+def _world_pose_at(seed: int) -> PoseAt:
     world = World.random(np.random.default_rng(seed))
-    epoch_s = world.epoch_ns / 1e9
 
-    def pose_at(t_host_s: float) -> tuple[np.ndarray, np.ndarray]:
-        position, quat = se3.pos_quat_from_matrix(world.base_T_hand(t_host_s - epoch_s))
-        return position[0], quat[0]
+    def pose_at(t_ns: np.ndarray) -> np.ndarray:
+        return world.base_T_hand((np.asarray(t_ns, dtype=np.int64) - world.epoch_ns) / NS_PER_S)
 
     return pose_at
 
 
-def _joints_at(t_host_s: float) -> np.ndarray:
-    return np.sin(0.3 * t_host_s + np.arange(7))
+def _joints_at(t_ns: np.ndarray) -> np.ndarray:
+    t_s = (np.asarray(t_ns, dtype=np.int64) % (1000 * NS_PER_S)) / NS_PER_S
+    return np.sin(0.3 * t_s[:, None] + np.arange(7))
 
 
 @contextmanager
@@ -173,10 +173,10 @@ def test_stream_matches_pose_at_and_maps_the_clock() -> None:
     for sample in samples:
         assert sample.device_ns is not None
         t_true_ns = streamer.sample_time_ns(sample.device_ns)
-        position, quat = pose_at(t_true_ns / 1e9)
+        position, quat = position_quat_from_pose(pose_at_ns(pose_at, t_true_ns))
         np.testing.assert_array_equal(sample.payload.position_m, position)  # float64 on the wire: exact
         np.testing.assert_array_equal(sample.payload.quat_xyzw, quat)
-        np.testing.assert_array_equal(sample.payload.extra["joints_rad"], _joints_at(t_true_ns / 1e9))
+        np.testing.assert_array_equal(sample.payload.extra["joints_rad"], joints_at_ns(_joints_at, t_true_ns, 7))
         errors_ns.append(sample.stamp_ns - t_true_ns)
         assert sample.host_ns > t_true_ns  # arrival stamp is after the measurement
     # after the first half second the clock map knows the offset to within the loopback jitter
@@ -207,18 +207,22 @@ def test_kernel_stamps_of_datagrams_queued_for_seconds_are_kept(monkeypatch: pyt
 
 
 def test_lost_datagrams_counted() -> None:
+    """Every 10th datagram is not sent: each is a gap of its own. A twin starved of CPU skips further cycles
+    (``late_skipped``, each run one more gap), so the counters are checked against the numbers actually missing."""
     with _link(drop_every=10) as (driver, streamer):
         samples = _read(driver, 200)
-    seqs = [s.seq for s in samples]
-    assert all(seq % 10 for seq in seqs)
-    skipped = sum(1 for seq in range(seqs[0], seqs[-1] + 1) if seq % 10 == 0)
-    assert skipped >= 19
-    starved = streamer.stats.late_skipped  # 0 unless the twin was starved of CPU
-    assert skipped <= driver.stats.dropped <= skipped + starved
-    assert 1 <= driver.stats.gaps <= driver.stats.dropped
-    if starved == 0:
-        assert driver.stats.gaps == driver.stats.dropped == skipped
-    assert seqs[-1] - seqs[0] + 1 == len(seqs) + driver.stats.dropped
+    seqs = np.array([s.seq for s in samples])
+    assert np.all(seqs % 10)  # no dropped number was emitted
+    step = np.diff(seqs)
+    assert np.all(step >= 1)
+    missing = np.setdiff1d(np.arange(seqs[0], seqs[-1] + 1), seqs)
+    injected = np.arange(seqs[0], seqs[-1] + 1)
+    injected = injected[injected % 10 == 0]
+    assert len(injected) >= 19
+    assert np.isin(injected, missing).all()
+    assert len(missing) - len(injected) <= streamer.stats.late_skipped  # the rest is the starved twin's
+    assert driver.stats.gaps == np.count_nonzero(step > 1)  # a jump forward by n > 1: one gap ...
+    assert driver.stats.dropped == len(missing)  # ... and n - 1 numbers dropped
 
 
 def test_duplicate_counted_not_emitted() -> None:

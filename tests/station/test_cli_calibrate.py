@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,17 +18,9 @@ from station.report.exports import (
     parse_ur_tcp,
     parse_urdf_joint,
 )
-from tests.station.synthetic_recording import write_synthetic_recording
+from tests.station.synthetic_recording import DEFAULT_TIME_OFFSET_S, write_synthetic_recording
 
-OFFSET = -0.03
-
-
-@pytest.fixture(scope="module")
-def good_recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, World]:
-    world = World.random(np.random.default_rng(31))
-    path = tmp_path_factory.mktemp("rec") / "good.mcap"
-    write_synthetic_recording(path, world, time_offset_s=OFFSET)
-    return path, world
+OFFSET = DEFAULT_TIME_OFFSET_S  # that of good_recording (conftest.py)
 
 
 def test_calibrate_recording_end_to_end(good_recording, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
@@ -89,10 +80,10 @@ def test_parallel_rotation_axes_refused(tmp_path, capsys) -> None:  # type: igno
     world = World(tilt_rad=0.0, roll_rad=0.6)
     path = tmp_path / "roll.mcap"
     write_synthetic_recording(path, world, seed=4)
-    rc = main(["calibrate", str(path), "--processes", "1"])
+    assert main(["calibrate", str(path), "--processes", "1"]) == 3  # a result, refused as unreliable
     err = capsys.readouterr().err
-    assert rc in (1, 3)
-    assert "axes" in err and "deg" in err, err
+    assert "parallel rotation axes: the hand's rotation axes spread only 0.0 deg (need 15)" in err, err
+    assert "refusing the result (it would be written with --force)" in err, err
 
 
 def test_intrinsics_from_file_or_from_the_recording(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
