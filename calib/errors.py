@@ -1,14 +1,22 @@
-"""Exceptions raised by the calibration core.
+"""Exceptions raised by the calibration core, beneath the family root :class:`common.errors.CalibrationError`.
 
-Every error the user can cause derives from :class:`CalibrationError`; the station's root exception wraps or
-re-raises these so the CLI can turn them into one clear line.
+Every error the user can cause derives from :class:`CalibrationError` (re-exported here), and through it from the
+project's root :class:`common.errors.HandEyeError`, which the CLI turns into one clear line.
 """
 
 from __future__ import annotations
 
+from common.errors import CalibrationError
 
-class CalibrationError(Exception):
-    """Root of every error raised by :mod:`calib`."""
+__all__ = [
+    "CalibrationError",
+    "ConventionError",
+    "DetectionError",
+    "InsufficientMotionError",
+    "NotConvergedError",
+    "PoseDataError",
+    "TimeOffsetError",
+]
 
 
 class PoseDataError(CalibrationError):

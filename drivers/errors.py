@@ -1,10 +1,16 @@
-"""Driver errors by phase (python-can's CanError family is the model)."""
+"""Driver errors by phase (python-can's CanError family is the model), beneath :class:`common.errors.DriverError`."""
 
 from __future__ import annotations
 
+from common.errors import DriverError
 
-class DriverError(Exception):
-    """Root of every driver error."""
+__all__ = [
+    "DriverConnectionError",
+    "DriverError",
+    "DriverIOError",
+    "DriverTimeoutError",
+    "DriverUnavailableError",
+]
 
 
 class DriverUnavailableError(DriverError):
