@@ -10,12 +10,29 @@ Each package adds its phase-specific subclasses in its own ``errors`` module (``
 
 from __future__ import annotations
 
+from typing import Self
+
 
 class HandEyeError(Exception):
-    """Root of every error the project raises on bad input, a failing device or an unreliable result."""
+    """Root of every error the project raises on bad input, a failing device or an unreliable result.
+
+    A caller that knows where the error happened (which device, which file) names it with :meth:`within` and
+    re-raises the same exception: the class stays (a caller can still catch ``DriverConnectionError``, a refusal
+    keeps its exit code) and the message reads ``"device 'robot' (ur_rtde) did not open: <the driver's message>"``.
+    """
 
     #: The ``station`` command's exit status for this error; a refusal such as an unreliable result uses 3.
     exit_code: int = 1
+    #: Where the error happened, outermost first (see :meth:`within`).
+    context: tuple[str, ...] = ()
+
+    def within(self, where: str) -> Self:
+        """Prefix the message with ``where`` (e.g. ``"device 'robot' (ur_rtde) did not open"``); returns ``self``."""
+        self.context = (where, *self.context)
+        return self
+
+    def __str__(self) -> str:
+        return ": ".join((*self.context, super().__str__()))
 
 
 class CalibrationError(HandEyeError):

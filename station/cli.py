@@ -56,14 +56,16 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from station.errors import USER_ERRORS
+    # The project's errors (bad input, a failing device, an unreliable result) end in one line; anything else is a
+    # bug and keeps its traceback.
+    from common.errors import HandEyeError
 
     args_list = list(sys.argv[1:] if argv is None else argv)
     try:
         parser = build_parser(args_list)
-    except USER_ERRORS as exc:
+    except HandEyeError as exc:
         print(f"station: error: {exc}", file=sys.stderr)
-        return 1
+        return exc.exit_code
     args = parser.parse_args(args_list)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
@@ -75,9 +77,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(_load(args.command).run(args) or 0)
-    except USER_ERRORS as exc:
+    except HandEyeError as exc:
         print(f"station {args.command}: error: {exc}", file=sys.stderr)
-        return int(getattr(exc, "exit_code", 1))  # 3 for a refusal such as ConventionError
+        return exc.exit_code  # 3 for a refusal such as ConventionError
     except KeyboardInterrupt:
         print(f"station {args.command}: interrupted", file=sys.stderr)
         return 130

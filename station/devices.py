@@ -88,9 +88,9 @@ def open_station(config: StationConfig) -> Station:
     Raises
     ------
     ConfigError
-        A driver is unavailable or refuses its options, or a device has no twin in a simulated station.
-    StationError
-        A twin did not start.
+        A driver refuses its options, or a device has no twin in a simulated station.
+    DriverError
+        A driver is unavailable or refuses an option value, or a twin did not start (the message names the device).
     """
     epoch_ns = host_time_ns()
     world = build_world(config, epoch_ns) if config.sim is not None else None
@@ -157,6 +157,7 @@ def _driver(device: DeviceConfig, options: dict[str, Any]) -> Driver:
     try:  # creating a driver checks its options without touching the device
         return registry.create(device.driver, **options)
     except DriverError as exc:  # unavailable, or the driver refused an option value
-        raise ConfigError(f"device '{device.name}' ({device.driver}): {exc}") from None
+        exc.within(f"device '{device.name}' ({device.driver})")
+        raise
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"device '{device.name}' ({device.driver}): bad option: {exc}") from None

@@ -1,21 +1,17 @@
-"""The project's root exception and the phase-specific families the CLI reports as one line."""
+"""The station's errors beneath the project's root (:mod:`common.errors`).
+
+:class:`StationError` and :class:`RecordingFormatError` are defined in :mod:`common.errors` and re-exported here;
+the ``station`` command catches their root :class:`~common.errors.HandEyeError` (which also covers the calibration
+and driver families) and reports it as one line with a non-zero exit. Anything else is a bug and shows its
+traceback.
+"""
 
 from __future__ import annotations
 
-from calib.errors import CalibrationError
+from common.errors import HandEyeError, RecordingFormatError, StationError
 
-
-class StationError(Exception):
-    """Root of the station's own errors (configuration, recording, devices)."""
+__all__ = ["ConfigError", "HandEyeError", "RecordingFormatError", "StationError"]
 
 
 class ConfigError(StationError):
     """A station configuration file or command-line option is invalid."""
-
-
-class RecordingFormatError(StationError):
-    """A recording is not in the station's format, or is damaged beyond recovery."""
-
-
-#: Errors the CLI reports as a single line with a non-zero exit; anything else is a bug and shows its traceback.
-USER_ERRORS: tuple[type[BaseException], ...] = (StationError, CalibrationError)

@@ -68,11 +68,11 @@ def calibrate_file(path: str, options: CalibrationOptions) -> FileOutcome:
     import cv2
 
     from calib.setups import frames
+    from common.errors import HandEyeError
     from station.calibration.calibrate import calibrate_recording
-    from station.errors import USER_ERRORS
 
     cv2.setNumThreads(1)  # one task per worker thread: OpenCV's own threads would only compete with the others
-    expected: tuple[type[BaseException], ...] = (OSError, *USER_ERRORS)  # a bad file, not a bug
+    expected: tuple[type[BaseException], ...] = (OSError, HandEyeError)  # a bad file, not a bug
     started = time.perf_counter()
     worker = f"{socket.gethostname()}:{os.getpid()}"
     try:

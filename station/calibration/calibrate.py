@@ -185,7 +185,7 @@ def calibrate_recording(
         cal = dataclasses.replace(cal, setup=setup)
     except CalibrationError as exc:
         if problems:  # the detection problem is the cause to report
-            raise CalibrationError(f"{'; '.join(problems)}; the calibration failed: {exc}") from exc
+            exc.within(f"{'; '.join(problems)}; the calibration failed")
         raise
     timings["calibration"] = time.perf_counter() - clock
     problems += _motion_problems(cal, flange)

@@ -36,12 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def calibrate_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     """Keyword arguments of :func:`calib.pipeline.calibrate` from the parsed options."""
-    from calib.observability import FixSyntaxError, parse_fix
+    from calib.observability import parse_fix
 
-    try:
-        fixed = tuple(parse_fix(spec) for spec in args.fix)
-    except FixSyntaxError as exc:
-        raise ConfigError(str(exc)) from None
+    fixed = tuple(parse_fix(spec) for spec in args.fix)
     if fixed and args.method != "refined":
         raise ConfigError(f"--fix needs --method refined (got {args.method})")
     return {

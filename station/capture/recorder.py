@@ -31,7 +31,7 @@ import numpy as np
 
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverTimeoutError
-from station.errors import RecordingFormatError, StationError
+from station.errors import HandEyeError, RecordingFormatError, StationError
 from station.recording.inspect import timing_summary
 from station.recording.topics import META_STATION, META_STATS, StreamTopics
 from station.recording.writer import RecordingWriter
@@ -257,8 +257,9 @@ class Recorder:
             for s in self._streams if self._source is None else ():
                 try:
                     s.spec.driver.open()
-                except Exception as exc:  # driver errors and bugs alike end the start-up with one message
-                    raise StationError(f"device '{s.spec.name}' ({s.spec.driver.name}) did not open: {exc}") from exc
+                except HandEyeError as exc:  # a bug in a driver keeps its traceback
+                    exc.within(f"device '{s.spec.name}' ({s.spec.driver.name}) did not open")
+                    raise
                 opened.append(s.spec.driver)
             try:
                 self._write_start_metadata()

@@ -14,7 +14,7 @@ from calib import se3
 from calib.simulation import World
 from drivers.errors import DriverError
 from station.config import DeviceConfig, StationConfig
-from station.errors import ConfigError, StationError
+from station.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +86,8 @@ def _start_kuka(config: StationConfig, device: DeviceConfig, world: World) -> An
     try:
         twin.start()
     except DriverError as exc:
-        raise StationError(f"device '{device.name}': {exc}") from None
+        exc.within(f"device '{device.name}'")
+        raise
     log.info("simulated KUKA controller streaming the simulated world to %s:%d at %.0f Hz", host, port, rate)
     return twin
 
@@ -107,7 +108,8 @@ def _start_ndi(config: StationConfig, device: DeviceConfig, world: World) -> Any
     try:
         twin.start()
     except DriverError as exc:
-        raise StationError(f"device '{device.name}': {exc}") from None
+        exc.within(f"device '{device.name}'")
+        raise
     return twin
 
 
@@ -139,7 +141,8 @@ def _start_fake_ur(config: StationConfig, device: DeviceConfig, world: World) ->
             rt_priority=int(device.options.get("rt_priority", 0)),
         ).start()
     except DriverError as exc:
-        raise StationError(f"device '{device.name}': fake UR controller on {host} did not start: {exc}") from None
+        exc.within(f"device '{device.name}': fake UR controller on {host} did not start")
+        raise
     log.info("fake UR controller serving the simulated world on %s at %.0f Hz", host, frequency)
     return controller
 
@@ -217,7 +220,7 @@ def start_twin(config: StationConfig, device: DeviceConfig, world: World) -> Sta
     """Start the twin a hand device talks to (in its own process); ``None`` for a device whose driver renders the
     world itself (the simulated camera).
 
-    Raises :class:`StationError` when the twin does not start.
+    Raises :class:`~drivers.errors.DriverError` when the twin does not start.
     """
     if device.role != "hand":
         return None

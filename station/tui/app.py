@@ -249,12 +249,12 @@ class StationApp(App[int]):
     # -- the station and the session ------------------------------------------------------------------------------
     @work(thread=True, group="open", exit_on_error=True)
     def _open_station(self) -> None:
+        from common.errors import HandEyeError
         from station.devices import open_station
-        from station.errors import USER_ERRORS
 
         try:
             station = (self.station_factory or open_station)(self.config)
-        except USER_ERRORS as exc:
+        except HandEyeError as exc:
             self.post_message(StationOpened(None, str(exc)))
             return
         with self._station_lock:
@@ -381,7 +381,7 @@ class StationApp(App[int]):
     # -- calibration ----------------------------------------------------------------------------------------------
     @work(thread=True, group="calibrate", exit_on_error=True)
     def _calibrate(self, path: Path) -> None:
-        from station.errors import USER_ERRORS
+        from common.errors import HandEyeError
         from station.tui.background import CalibrationCancelled, calibrate_in_background
 
         worker = get_current_worker()
@@ -397,7 +397,7 @@ class StationApp(App[int]):
                                               cancelled=lambda: worker.is_cancelled)  # fmt: skip
         except CalibrationCancelled:
             return
-        except USER_ERRORS as exc:
+        except HandEyeError as exc:
             self.post_message(CalibrationFinished(path, None, str(exc)))
             return
         self.post_message(CalibrationFinished(path, outcome, None))

@@ -54,9 +54,9 @@ class _PipeLogHandler(logging.Handler):
 
 def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
            cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
+    from common.errors import HandEyeError
     from drivers.sim.ur_controller import die_with_parent
     from station.capture.device_process import set_process_name
-    from station.errors import USER_ERRORS
     from station.tui.outcome import calibrate_and_report
 
     die_with_parent(parent_pid)
@@ -84,7 +84,7 @@ def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessi
         conn.send(("done", outcome))
     except _Stop:
         conn.send(("cancelled",))
-    except USER_ERRORS as exc:
+    except HandEyeError as exc:
         conn.send(("error", str(exc)))
     except Exception as exc:  # a bug: its traceback goes to the caller, which shows it
         conn.send(("bug", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))

@@ -165,7 +165,7 @@ def test_a_silent_device_counts_as_failed(tmp_path: Path) -> None:
 def test_a_device_that_does_not_open_closes_the_others(tmp_path: Path) -> None:
     first = TickDriver()
     rec = Recorder([robot(first), camera(TickDriver("image", fail_open=True))], RecordingWriter(tmp_path / "open.mcap"))
-    with pytest.raises(StationError, match=r"device 'camera' .* did not open: .*127\.0\.0\.99"):
+    with pytest.raises(DriverConnectionError, match=r"device 'camera' .* did not open: .*127\.0\.0\.99"):
         rec.run(1.0)
     assert first.closed == 1
 
