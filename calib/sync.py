@@ -326,6 +326,8 @@ def masked_ncc(
     n = len(a)
     if not (len(a_valid) == len(b) == len(b_valid) == n):
         raise ValueError("signals and masks must have the same length")
+    # A lag of n samples or more overlaps nothing (NaN anyway): a search range beyond the signals costs no memory.
+    max_lag = min(max_lag, n)
     ma, mb = a_valid.astype(np.float64), b_valid.astype(np.float64)
     # Centre on the global means first: the per-lag formula then subtracts small numbers (less cancellation).
     ca = np.where(a_valid, a - a[a_valid].mean(), 0.0)

@@ -159,5 +159,5 @@ def _driver(device: DeviceConfig, options: dict[str, Any]) -> Driver:
     except DriverError as exc:  # unavailable, or the driver refused an option value
         exc.within(f"device '{device.name}' ({device.driver})")
         raise
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, ArithmeticError) as exc:  # a driver converting or dividing by a bad option value
         raise ConfigError(f"device '{device.name}' ({device.driver}): bad option: {exc}") from None

@@ -76,11 +76,13 @@ def input_options(args: argparse.Namespace) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     from station.calibration.calibrate import calibrate_recording
+    from station.commands import checks
     from station.commands.progress import ProgressLine
     from station.errors import ConfigError
 
-    if args.max_offset is not None and not args.max_offset > 0:
-        raise ConfigError(f"--max-offset must be positive, got {args.max_offset}")
+    checks.positive("--max-offset", args.max_offset)
+    checks.folder("--report", args.report)
+    checks.folder("--exports", args.exports)
     if args.processes is not None and args.processes < 1:
         raise ConfigError(f"--processes must be at least 1, got {args.processes}")
     if args.out is not None and args.out.is_dir():

@@ -41,14 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from station.calibration.batch import FAILED, OK, CalibrationOptions, run_batch, summary_table, write_results
+    from station.commands import checks
     from station.errors import ConfigError
 
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
     if args.workers is not None and args.scheduler is not None:
         raise ConfigError("--workers is for the local cluster; the scheduler at --scheduler has its own workers")
-    if args.max_offset is not None and not args.max_offset > 0:
-        raise ConfigError(f"--max-offset must be positive, got {args.max_offset}")
+    checks.positive("--max-offset", args.max_offset)
     if args.out_dir.exists() and not args.out_dir.is_dir():
         raise ConfigError(f"--out-dir {args.out_dir} is a file; give a folder")
     options = CalibrationOptions(

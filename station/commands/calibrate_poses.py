@@ -49,11 +49,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from calib.posefile import read_pose_file
     from calib.setups import calibrate_setup
+    from station.commands import checks
     from station.errors import ConfigError
     from station.report.text import format_calibration
 
-    if args.max_offset is not None and not args.max_offset > 0:
-        raise ConfigError(f"--max-offset must be positive, got {args.max_offset}")
+    checks.positive("--max-offset", args.max_offset)
+    checks.seconds("--time-offset", args.time_offset)
+    checks.non_negative("--min-rotation", args.min_rotation)
     if args.out is not None and args.out.is_dir():
         raise ConfigError(f"--out {args.out} is a directory; give a file name")
     hand = read_pose_file(args.hand_file).stream

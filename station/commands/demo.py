@@ -38,10 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from station.commands import checks
     from station.errors import ConfigError
 
     if not 5.0 <= args.duration <= 600.0:
         raise ConfigError(f"--duration must be between 5 and 600 s, got {args.duration}")
+    checks.non_negative("--seed", args.seed)
+    checks.folder("--report", args.report)
     if args.poses_only:
         return _poses_only(args)
     return _station(args)
