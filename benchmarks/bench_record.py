@@ -236,9 +236,8 @@ def _calibration_recording(config: Any, out: Path, seconds: float) -> Path:
 
 def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
     from station.capture.acquisition import Acquisition
-    from station.capture.recorder import Recorder
+    from station.capture.recorder import Recorder, open_writer
     from station.devices import open_station
-    from station.recording.writer import RecordingWriter
     from station.tui.background import calibrate_in_background
 
     config = _config(args)
@@ -258,7 +257,7 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
         calib_thread = threading.Thread(target=calibrate, name="bench-calibration")
     out = args.keep or tmp / "bench.mcap"
     rc = config.recorder
-    writer = RecordingWriter(out, chunk_size=rc.chunk_size_kib * 1024, force=True)
+    writer = open_writer(out, rc, force=True)
     with open_station(config) as station:
         twins = station.twins
         labels = {t.pid: "fake UR controller" for t in twins if getattr(t, "pid", None)}
@@ -270,7 +269,7 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
             for topic, pid in source_acq.pids().items():
                 labels[pid] = f"device process {topic}"
         try:
-            recorder = Recorder(streams, writer, station.metadata, queue_size=rc.queue_size, source=source_acq)
+            recorder = Recorder.from_config(rc, streams, writer, station.metadata, source=source_acq)
             if calib_thread is not None:
                 calib_thread.start()
             sampler.mark()
@@ -298,6 +297,15 @@ def _run_headless(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: 
     return out
 
 
+async def _until(pilot: Any, cond: Any, timeout_s: float, what: str) -> None:
+    """Let the app run until ``cond()`` holds; RuntimeError after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"timed out waiting for {what}")
+        await pilot.pause(0.1)
+
+
 def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
     from station.tui.app import StationApp
 
@@ -311,16 +319,9 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
     start: list[int] = []
     calib_span: list[float] = []
 
-    async def until(pilot: Any, cond: Any, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"timed out waiting for {what}")
-            await pilot.pause(0.1)
-
     async def scenario() -> None:
         async with app.run_test(size=(160, 48)) as pilot:
-            await until(pilot, lambda: app.session is not None and app.session.mode == "preview", 60, "the preview")
+            await _until(pilot, lambda: app.session is not None and app.session.mode == "preview", 60, "the preview")
             session = app.session
             assert session is not None
             for t in session.station.twins:
@@ -331,11 +332,11 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
             if source is not None:
                 app.last_recording = source
                 await pilot.press("c")
-                await until(pilot, lambda: app._progress is not None, 10, "the calibration to start")
+                await _until(pilot, lambda: app._progress is not None, 10, "the calibration to start")
                 calib_span.append(time.monotonic())
             sampler.mark()
             await pilot.press("r")
-            await until(pilot, lambda: session.mode == "recording", 10, "the recording")
+            await _until(pilot, lambda: session.mode == "recording", 10, "the recording")
             t_end = time.monotonic() + args.duration
             while time.monotonic() < t_end:
                 await pilot.pause(0.5)
@@ -345,7 +346,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
             sampler.stop()
             previous = app.last_recording
             await pilot.press("r")
-            await until(pilot, lambda: app.last_recording not in (None, previous), 30, "the file")
+            await _until(pilot, lambda: app.last_recording not in (None, previous), 30, "the file")
             if calib_span and len(calib_span) == 1:
                 calib_span.append(time.monotonic())
             assert app.last_recording is not None
@@ -359,7 +360,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
                   f"{robot.get('poll_gap_max_ms', 0):.1f} ms")  # fmt: skip
             res.notes.extend(app.errors)
             await pilot.press("q")
-            await until(pilot, lambda: not app.is_running, 60, "the app to quit")
+            await _until(pilot, lambda: not app.is_running, 60, "the app to quit")
 
     asyncio.run(scenario())
     _twin_lines(twins, sampler.t1 - sampler.t0, res)  # their statistics arrive when they stop
