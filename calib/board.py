@@ -143,7 +143,7 @@ class BoardSpec:
                     raise BoardSpecError(f"{key} must be a number of metres, got {raw!r}")
                 values[key] = float(raw)
             else:
-                if isinstance(raw, bool) or not isinstance(raw, int | float) or float(raw) != int(raw):
+                if isinstance(raw, bool) or not isinstance(raw, int | float) or not float(raw).is_integer():
                     raise BoardSpecError(f"{key} must be a whole number, got {raw!r}")
                 values[key] = int(raw)
         return cls(type=kind, **values)

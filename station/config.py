@@ -519,6 +519,7 @@ def documented_options(driver: str) -> set[str] | None:
     (vendor package missing) the options cannot be checked here and None is returned.
     """
     from drivers import registry
+    from drivers.errors import DriverUnavailableError
 
     entry = next((e for e in registry.entries() if e.name == driver), None)
     if entry is None:
@@ -526,7 +527,7 @@ def documented_options(driver: str) -> set[str] | None:
     module_name, cls_name = entry.target.split(":")
     try:
         cls = getattr(importlib.import_module(module_name), cls_name)
-    except Exception:  # unavailable driver: checked when it is created
+    except (ImportError, DriverUnavailableError):  # vendor package missing: checked when the driver is created
         return None
     doc = inspect.getdoc(cls) or ""
     match = re.search(r"^Options\n-+\n(.*?)(?:\n\n(?=\S)|\Z)", doc, re.S | re.M)

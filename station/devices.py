@@ -109,7 +109,7 @@ def open_station(config: StationConfig) -> Station:
         for device in config.devices:
             driver = _create(config, device, world, station)
             station.streams.append(_stream_spec(device, driver))
-    except BaseException:
+    except BaseException:  # also Ctrl-C while a twin starts: stop the twins already started
         station.close()
         raise
     station.metadata = _metadata(config, world)

@@ -45,7 +45,7 @@ def record_session(
     writer = open_writer(out, rc, force=force)
     try:
         station = open_station(config)
-    except BaseException:
+    except BaseException:  # also Ctrl-C: the file is not left behind
         writer.close()
         out.unlink(missing_ok=True)  # nothing was recorded: leave no empty file behind
         raise
@@ -54,7 +54,7 @@ def record_session(
         # outlives them, so they die with this process even after kill -9
         try:
             acquisition = Acquisition(station.streams, read_timeout_s=rc.read_timeout_s).start()
-        except BaseException:
+        except BaseException:  # also Ctrl-C: the file is not left behind
             writer.close()
             out.unlink(missing_ok=True)
             raise

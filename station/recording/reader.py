@@ -10,13 +10,16 @@ from __future__ import annotations
 import json
 import logging
 import os
+import struct
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import zstandard
 from google.protobuf.message import DecodeError
+from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from numpy.typing import ArrayLike, NDArray
@@ -164,6 +167,15 @@ class GroundTruthRecord:
         return str(self.values.get("setup", "eye-in-hand"))
 
 
+#: What reading a damaged or cut-off MCAP file raises (found by truncating and corrupting recordings of each
+#: compression): the library's own errors (EndOfFile, RecordLengthLimitExceeded, ...), a failed CRC or text that is
+#: not UTF-8 (ValueError), a short field (struct.error), a corrupt zstd frame (ZstdError) or lz4 frame (RuntimeError).
+DAMAGE_ERRORS: tuple[type[Exception], ...] = (McapError, ValueError, struct.error, zstandard.ZstdError, RuntimeError)
+#: What a decoder of another tool's messages (ROS 2 CDR, protobuf of other schemas) raises on bytes it cannot read.
+DECODE_ERRORS: tuple[type[Exception], ...] = (McapError, DecodeError, ValueError, struct.error, IndexError)
+DECODE_ERRORS += (RuntimeError,)  # mcap_ros2's reader on a buffer that ends early
+
+
 def _timestamp_ns(msg: Any) -> int:
     return int(msg.timestamp.seconds) * NS_PER_S + int(msg.timestamp.nanos)
 
@@ -231,9 +243,7 @@ class Recording:
                         last_log = rec.log_time if last_log is None else max(last_log, rec.log_time)
                     else:
                         footer = self._take(rec) or footer
-            except RecordingFormatError:
-                raise
-            except Exception as exc:  # EndOfFile, struct.error, CRC or zstd errors on a cut-off chunk, ...
+            except DAMAGE_ERRORS as exc:
                 error = f"{type(exc).__name__}: {exc}".rstrip(": ")
         if self.library == "" and self._good == 0:
             raise RecordingFormatError(f"{self.path} is not an MCAP file ({error or 'no header'})")
@@ -356,9 +366,7 @@ class Recording:
                         continue
                     body = self._decode(ch, rec, decoders) if decode else bytes(rec.data)
                     yield RecordedMessage(ch.topic, rec.log_time, rec.publish_time, rec.sequence, body)
-            except (RecordingFormatError, GeneratorExit):
-                raise
-            except Exception as exc:
+            except DAMAGE_ERRORS as exc:
                 if not self.recover:
                     raise RecordingFormatError(f"{self.path}: damaged while reading ({exc})") from exc
                 # the scan already reported where the damage is
@@ -375,24 +383,36 @@ class Recording:
         if cls is None:
             dec = decoders.get(ch.id)
             if dec is None:
-                if ch.message_encoding == "cdr":  # ROS 2 messages (ros2msg / ros2idl schemas) written by other tools
-                    from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
-
-                    dec = Ros2DecoderFactory().decoder_for(ch.message_encoding, schema)
-                else:
-                    from mcap_protobuf.decoder import DecoderFactory
-
-                    dec = DecoderFactory().decoder_for(ch.message_encoding, schema)
-                if dec is None:
-                    raise RecordingFormatError(f"{ch.topic}: no decoder for {ch.message_encoding} / {name}")
+                dec = self._decoder(ch, schema)
                 decoders[ch.id] = dec
-            return dec(rec.data)
+            try:
+                return dec(rec.data)
+            except DECODE_ERRORS as exc:
+                raise RecordingFormatError(
+                    f"{ch.topic}: a {name or ch.message_encoding} message at {rec.log_time} ns does not decode ({exc})"
+                ) from None
         msg = cls()
         try:
             msg.ParseFromString(rec.data)
         except DecodeError as exc:
             raise RecordingFormatError(f"{ch.topic}: message at {rec.log_time} ns does not decode ({exc})") from None
         return msg
+
+    def _decoder(self, ch: Channel, schema: Schema | None) -> Any:
+        """The decoder of a channel of another tool's messages (ROS 2 CDR, or protobuf of a schema we do not know)."""
+        from mcap_protobuf.decoder import DecoderFactory
+        from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+        name = schema.name if schema else ""
+        # ROS 2 messages (ros2msg / ros2idl schemas) written by other tools are CDR
+        factory = Ros2DecoderFactory() if ch.message_encoding == "cdr" else DecoderFactory()
+        try:
+            dec = factory.decoder_for(ch.message_encoding, schema)
+        except DECODE_ERRORS as exc:  # a schema text its library cannot parse
+            raise RecordingFormatError(f"{ch.topic}: cannot decode {ch.message_encoding} / {name} ({exc})") from None
+        if dec is None:
+            raise RecordingFormatError(f"{ch.topic}: no decoder for {ch.message_encoding} / {name}")
+        return dec
 
     def _require(self, topic: str, schema: str) -> None:
         info = self.topics.get(topic)

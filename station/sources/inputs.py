@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from calib import se3
-from calib.board import BoardSpec
+from calib.board import BoardSpec, BoardSpecError
 from calib.streams import PoseStream, time_order
 from station.errors import ConfigError, RecordingFormatError
 from station.recording.reader import CameraCalibrationRecord, GroundTruthRecord
@@ -212,7 +212,7 @@ def _resolve_target(
     if recorded is not None:
         try:
             same = BoardSpec.from_metadata(recorded) == given
-        except Exception:  # a damaged record in the file: the command line is used anyway
+        except BoardSpecError:  # a damaged record in the file: the command line is used anyway
             same = False
         if not same:
             log.warning(

@@ -95,6 +95,22 @@ class McapSource:
         return StationMetadata(rec.hand_topic, rec.eye_topic, rec.calibration_target(), rec.ground_truth(), rec.setup)
 
 
+def _rosbag_errors() -> tuple[type[Exception], ...]:
+    """What rosbags raises on a damaged bag (found by truncating and corrupting bags of both kinds).
+
+    ``AnyReaderError`` wraps its readers' errors while opening and its serde errors while decoding; while reading
+    messages a ROS 1 reader raises its own ``ReaderError`` (a header that does not parse) or fails an ``assert`` on
+    its index, a ROS 2 sqlite3 storage raises apsw's errors (a malformed database); text that is not UTF-8 raises
+    ``UnicodeDecodeError`` (a ``ValueError``), a missing or unreadable file ``OSError`` or ``KeyError``.
+    """
+    import apsw
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Reader1Error
+    from rosbags.rosbag2 import ReaderError as Reader2Error
+
+    return (AnyReaderError, Reader1Error, Reader2Error, apsw.Error, AssertionError, ValueError, KeyError, OSError)
+
+
 class RosbagSource:
     """A ROS 1 ``.bag`` file or a ROS 2 bag folder, through rosbags' ``AnyReader``."""
 
@@ -119,7 +135,7 @@ class RosbagSource:
         try:
             reader = AnyReader([self.path], default_typestore=get_typestore(Stores.LATEST))
             reader.open()
-        except Exception as exc:  # rosbags raises its own ReaderError family, and OSError / KeyError on bad files
+        except _rosbag_errors() as exc:
             detail = f"{type(exc).__name__}: {exc}"
             raise RecordingFormatError(f"{self.path}: not a readable {self.kind} ({detail})") from None
         return reader
@@ -130,13 +146,22 @@ class RosbagSource:
 
     def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
         wanted = set(topics)
+        errors = _rosbag_errors()
         reader = self._reader()
         try:
             connections = [c for c in reader.connections if c.topic in wanted]
-            for c, log_ns, raw in reader.messages(connections=connections):
+            messages = reader.messages(connections=connections)
+            while True:
+                try:
+                    c, log_ns, raw = next(messages)
+                except StopIteration:
+                    return
+                except errors as exc:
+                    detail = f"{type(exc).__name__}: {exc}".rstrip(": ")
+                    raise RecordingFormatError(f"{self.path}: damaged while reading ({detail})") from None
                 try:
                     msg = reader.deserialize(raw, c.msgtype)
-                except Exception as exc:
+                except errors as exc:
                     raise RecordingFormatError(
                         f"{self.path}: a {c.msgtype} message on {c.topic} at {log_ns} ns does not decode ({exc})"
                     ) from None
