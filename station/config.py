@@ -231,11 +231,11 @@ def parse_config(text: str, source: str = "<config>", overrides: Sequence[str] =
 
 
 def _device_drivers(raw: dict[str, Any]) -> dict[Any, Any]:
-    """``{device name: driver}`` of the raw ``[[devices]]`` (whatever their types; checked later)."""
+    """``{device name: driver}`` of the raw ``[[devices]]`` named by a string (the rest is checked later)."""
     devices = raw.get("devices")
     if not isinstance(devices, list):
         return {}
-    return {d.get("name"): d.get("driver") for d in devices if isinstance(d, dict)}
+    return {d["name"]: d.get("driver") for d in devices if isinstance(d, dict) and isinstance(d.get("name"), str)}
 
 
 def _drop_options_of_replaced_drivers(

@@ -156,18 +156,23 @@ def _create(config: StationConfig, device: DeviceConfig, world: World | None, st
     options = dict(device.options)
     if world is not None:
         options.update(sim_driver_options(config, device, world))
-    driver = _driver(device, options)
+    driver = create_driver(device, options)
     if world is not None:
         started = start_twin(config, device, world)
         if started is not None:
             station._twins.append(started.twin)
             if started.driver_options:  # e.g. the pseudo-terminal the simulated tracker serves
-                driver = _driver(device, {**options, **started.driver_options})
+                driver = create_driver(device, {**options, **started.driver_options})
     return driver
 
 
-def _driver(device: DeviceConfig, options: dict[str, Any]) -> Driver:
-    try:  # creating a driver checks its options without touching the device
+def create_driver(device: DeviceConfig, options: dict[str, Any]) -> Driver:
+    """The (unopened) driver of ``device`` with ``options``: creating it checks the options without touching it.
+
+    Raises :class:`~station.errors.ConfigError` for an option value the driver cannot take, and the driver's
+    :class:`~drivers.errors.DriverError` (its message prefixed with the device) when it is unavailable or refuses one.
+    """
+    try:
         return registry.create(device.driver, **options)
     except DriverError as exc:  # unavailable, or the driver refused an option value
         exc.within(f"device '{device.name}' ({device.driver})")
