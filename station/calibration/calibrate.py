@@ -27,13 +27,14 @@ from calib.errors import CalibrationError
 from calib.intrinsics import Intrinsics
 from calib.pipeline import Calibration, calibrate
 from calib.setups import EYE_IN_HAND, EYE_TO_HAND, frames, inverted
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import PoseStream
 from calib.validation import (
     PredictionValidation,
     ReprojectionValidation,
     predict_from_streams,
     reprojection_through_chain,
 )
+from common.units import NS_PER_S
 from station.recording.reader import GroundTruthRecord
 from station.sources import open_inputs
 from station.sources.intrinsics import resolve_intrinsics

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib import se3
-from common.units import NS_PER_S
+from common.units import NS_PER_MS, NS_PER_S
 from drivers.base import ImagePayload, PosePayload, Sample
 
 #: seconds of stamps kept per stream for the live rate and latency
@@ -90,7 +90,7 @@ class LiveStream:
             "rate_hz": rate,
             "latency_ms": latency,
             "gaps": gaps,
-            "max_gap_ms": max_gap / 1e6,
+            "max_gap_ms": max_gap / NS_PER_MS,
             "age_s": None if last is None else time.monotonic() - last,
         }
 
@@ -113,7 +113,7 @@ class LiveStream:
 def window_stats(host_ns: NDArray[np.int64], stamp_ns: NDArray[np.int64]) -> tuple[float | None, float | None]:
     """(rate Hz over the window from the stamps, median latency ``host - stamp`` ms) of recent samples."""
     if len(stamp_ns) < 2:
-        return None, (float(np.median(host_ns - stamp_ns)) / 1e6 if len(stamp_ns) else None)
+        return None, (float(np.median(host_ns - stamp_ns)) / NS_PER_MS if len(stamp_ns) else None)
     span = float(stamp_ns.max() - stamp_ns.min()) / NS_PER_S
     rate = (len(stamp_ns) - 1) / span if span > 0 else None
-    return rate, float(np.median(host_ns - stamp_ns)) / 1e6
+    return rate, float(np.median(host_ns - stamp_ns)) / NS_PER_MS

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from common.units import NS_PER_S
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverTimeoutError
 from station.config import RecorderConfig
@@ -156,7 +157,7 @@ class Recorder:
         self._metadata = {k: dict(v) for k, v in (metadata or {}).items()}
         self.read_timeout_s = read_timeout_s
         self.stall_timeout_s = stall_timeout_s
-        self._hold_ns = int(hold_s * 1e9)
+        self._hold_ns = int(hold_s * NS_PER_S)
         self._flush_interval_s = flush_interval_s
         self._fsync_interval_s = fsync_interval_s
         self._stats_interval_s = stats_interval_s

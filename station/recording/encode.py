@@ -19,7 +19,7 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from numpy.typing import NDArray
 
-from calib.streams import NS_PER_S
+from common.units import NS_PER_S
 from station.errors import RecordingFormatError
 from station.recording.topics import CALIBRATION_SCHEMA, IMAGE_SCHEMA, POSE_SCHEMA, RAW_SCHEMA, STATS_SCHEMA
 

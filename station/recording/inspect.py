@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from common.units import NS_PER_MS, NS_PER_S, NS_PER_US
 from station.recording.reader import open_recording
 from station.recording.topics import RAW_SCHEMA
 
@@ -27,14 +28,14 @@ def timing_summary(
     if n < 2:
         return out
     stamps = np.asarray(stamp_ns, dtype=np.int64)
-    dt = np.diff(stamps) / 1e9
-    span = float(stamps[-1] - stamps[0]) / 1e9
+    dt = np.diff(stamps) / NS_PER_S
+    span = float(stamps[-1] - stamps[0]) / NS_PER_S
     median_dt = float(np.median(dt))
     rate = (n - 1) / span if span > 0 else 0.0
     period = 1.0 / nominal_rate_hz if nominal_rate_hz else median_dt
     gaps = dt > 1.5 * period if period > 0 else np.zeros_like(dt, dtype=bool)
     seq_steps = np.diff(np.asarray(seq, dtype=np.int64))
-    latency_ms = (np.asarray(host_ns, dtype=np.int64) - stamps) / 1e6
+    latency_ms = (np.asarray(host_ns, dtype=np.int64) - stamps) / NS_PER_MS
     out.update(
         duration_s=round(span, 6),
         rate_hz=round(float(rate), 4),
@@ -74,7 +75,7 @@ def summarize(path: Path, recover: bool = False) -> dict[str, Any]:
         entry: dict[str, Any] = {"topic": name, "schema": info.schema, "count": info.count}
         if info.count >= 2:
             entry.update(timing_summary(log_ns, pub_ns, seq_arr, nominal.get(name)))
-            entry["log_rate_hz"] = round(float((len(log_ns) - 1) / ((log_ns[-1] - log_ns[0]) / 1e9)), 4)
+            entry["log_rate_hz"] = round(float((len(log_ns) - 1) / ((log_ns[-1] - log_ns[0]) / NS_PER_S)), 4)
         if name in raw and len(raw[name]) >= 2:
             entry["clock"] = clock_relation(np.array(raw[name], dtype=np.int64))
         out_topics.append(entry)
@@ -85,7 +86,7 @@ def summarize(path: Path, recover: bool = False) -> dict[str, Any]:
         "library": rec.library,
         "complete": rec.complete,
         "recovery": vars(rec.recovery),
-        "duration_s": round((max(lasts) - min(firsts)) / 1e9, 6) if firsts else 0.0,
+        "duration_s": round((max(lasts) - min(firsts)) / NS_PER_S, 6) if firsts else 0.0,
         "start_ns": min(firsts) if firsts else None,
         "hand_topic": rec.hand_topic,
         "eye_topic": rec.eye_topic,
@@ -110,16 +111,16 @@ def clock_relation(rows: NDArray[np.int64]) -> dict[str, Any]:
     driver applied, its slope the drift (ppm); ``host - stamp`` is the transport and processing delay.
     """
     device = rows[:, 0]
-    rel_s = (device - device[0]) / 1e9
+    rel_s = (device - device[0]) / NS_PER_S
     applied = (rows[:, 2] - device).astype(np.float64)
     slope, icpt = np.polyfit(rel_s, applied - applied[0], 1) if np.ptp(rel_s) > 0 else (0.0, 0.0)
     resid = applied - applied[0] - (icpt + slope * rel_s)
-    delay_ms = (rows[:, 1] - rows[:, 2]) / 1e6
+    delay_ms = (rows[:, 1] - rows[:, 2]) / NS_PER_MS
     return {
         "samples": len(rows),
-        "offset_s": round(float(applied[0] + icpt) / 1e9, 9),
-        "drift_ppm": round(float(slope) / 1e3, 4),
-        "mapping_residual_us_std": round(float(np.std(resid)) / 1e3, 3),
+        "offset_s": round(float(applied[0] + icpt) / NS_PER_S, 9),
+        "drift_ppm": round(float(slope) / (NS_PER_S / 1e6), 4),  # ns per s -> ppm,
+        "mapping_residual_us_std": round(float(np.std(resid)) / NS_PER_US, 3),
         "host_minus_stamp_ms_min": round(float(delay_ms.min()), 4),
         "host_minus_stamp_ms_median": round(float(np.median(delay_ms)), 4),
     }

@@ -26,7 +26,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from calib import se3
 from calib.intrinsics import Intrinsics, IntrinsicsError
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import PoseStream
+from common.units import NS_PER_S
 from station.errors import RecordingFormatError
 from station.recording.encode import PROTO_CLASSES
 from station.recording.topics import (

@@ -10,9 +10,9 @@ from calib import se3
 from calib.pipeline import Calibration
 from calib.recovery import interpolate_linear
 from calib.screw import ScrewSignal, screw_invariants
-from calib.streams import NS_PER_S
 from calib.sync import default_span_s
 from calib.validation import PredictionValidation, ReprojectionValidation
+from common.units import NS_PER_S
 from station.report import figures as figs
 from station.report.blocks import RenderedFigure, render
 

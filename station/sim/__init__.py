@@ -5,7 +5,7 @@ to a fake UR controller (its own process, real RTDE on the device's loopback add
 controller (its own process) streaming datagrams from its loopback address (``peer_host``, default the driver's
 ``host``) to the driver's, ``ndi_serial`` to a simulated tracker (its own process) on a pseudo-terminal. The eye
 device ``sim_camera`` renders the configured board from ``World.camera_T_target``. The world's epoch is the
-station's start on the host clock, so world time ``t = (host_ns - epoch_ns) / 1e9``. With
+station's start on the host clock, so world time ``t = (host_ns - epoch_ns) / NS_PER_S``. With
 ``[station] setup = "eye-to-hand"`` the world is an eye-to-hand one: the camera twin stands still and the board
 is rendered where the flange carries it (the same relative motion, :mod:`calib.simulation`).
 

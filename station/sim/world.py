@@ -19,6 +19,7 @@ import numpy as np
 
 from calib.setups import EYE_TO_HAND, frames
 from calib.simulation import World, eye_to_hand_defaults
+from common.units import NS_PER_S
 from station.config import StationConfig
 from station.errors import ConfigError
 
@@ -86,5 +87,5 @@ def hand_clock_truth(config: StationConfig, twins: Sequence[Any]) -> dict[str, A
         host_ns_of = getattr(twin, "host_ns_of", None)
         if callable(host_ns_of):  # the fake UR controller: packet timestamp (s) -> host ns of its pose
             origin_s = config.sim.hand.clock_offset_s
-            return {"hand_true_minus_device_ns": int(host_ns_of(origin_s)) - round(origin_s * 1e9)}
+            return {"hand_true_minus_device_ns": int(host_ns_of(origin_s)) - round(origin_s * NS_PER_S)}
     return {}

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.streams import NS_PER_S
+from common.units import NS_PER_S
 from station.errors import RecordingFormatError
 from station.recording.reader import CameraCalibrationRecord
 

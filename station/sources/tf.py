@@ -18,7 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib import se3
-from calib.streams import NS_PER_S, gap_free, time_order
+from calib.streams import gap_free, time_order
+from common.units import NS_PER_S
 from station.errors import ConfigError, RecordingFormatError
 from station.sources.decode import PoseSample
 

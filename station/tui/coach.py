@@ -11,7 +11,8 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.pipeline import rotation_axis_spread_deg
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import PoseStream
+from common.units import NS_PER_S
 from station.calibration.calibrate import (
     MIN_AXIS_SPREAD_DEG,
     MIN_ROTATION_RANGE_DEG,
