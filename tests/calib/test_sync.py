@@ -117,6 +117,18 @@ def test_masked_ncc_equals_its_definition(seed: int, max_lag: int) -> None:
         assert r == pytest.approx(expected, abs=1e-9)
 
 
+def test_masked_ncc_searches_no_further_than_the_signals_overlap() -> None:
+    # a search range of 1e9 samples must not allocate them: beyond n samples no lag overlaps (--max-offset 1e6)
+    rng = np.random.default_rng(4)
+    n = 50
+    a, b = rng.normal(size=n) + 0j, rng.normal(size=n) + 0j
+    valid = np.ones(n, dtype=bool)
+    lags, rho, _ = masked_ncc(a, valid, b, valid, 10**9, min_overlap=5)
+    near, rho_near, _ = masked_ncc(a, valid, b, valid, n, min_overlap=5)
+    np.testing.assert_array_equal(lags, near)
+    np.testing.assert_array_equal(rho, rho_near)
+
+
 def simulate(seed: int, offset_s: float, **kw: object) -> tuple[PoseStream, PoseStream, float]:
     rng = np.random.default_rng(seed)
     params: dict[str, object] = {"hand_rate_hz": 200.0, "eye_rate_hz": 30.0, "duration_s": 30.0}

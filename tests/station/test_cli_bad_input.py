@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from calib.errors import ConventionError
 from calib.posefile import write_pose_file
 from calib.simulation import World, simulate_streams
 from common.errors import HandEyeError
@@ -224,3 +225,32 @@ def test_a_mutated_configuration_is_refused_in_one_line_or_works(config: Path) -
             except Exception as exc:  # collected, so that one run names every escape
                 escaped.append(f"{'.'.join(map(str, path))} = {value!r}: {type(exc).__name__}: {exc}")
     assert not escaped, "\n".join(escaped[:20])
+
+
+class _Command:
+    """A subcommand module whose ``run`` raises ``error``."""
+
+    def __init__(self, error: BaseException) -> None:
+        self.error = error
+
+    def add_arguments(self, parser: Any) -> None:
+        return None
+
+    def run(self, args: Any) -> int:
+        raise self.error
+
+
+def test_a_project_error_keeps_its_exit_code_and_context(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    error = ConventionError("the streams fit with --invert-hand").within("2 of 40 frames detected")
+    monkeypatch.setattr("station.cli._load", lambda name: _Command(error))
+    assert main(["calibrate"]) == 3
+    err = capsys.readouterr().err
+    assert err == "station calibrate: error: 2 of 40 frames detected: the streams fit with --invert-hand\n"
+
+
+def test_a_bug_keeps_its_traceback(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr("station.cli._load", lambda name: _Command(ZeroDivisionError("a bug")))
+    with pytest.raises(ZeroDivisionError, match="a bug"):
+        main(["calibrate"])
