@@ -17,7 +17,7 @@ from station.capture.acquisition import Acquisition
 from station.capture.recorder import Recorder, RecordingResult, open_writer
 from station.config import StationConfig
 from station.devices import open_station
-from station.errors import ConfigError, StationError
+from station.errors import ConfigError, HandEyeError
 
 
 def record_session(
@@ -35,7 +35,7 @@ def record_session(
     ``on_start(topics)`` is called once the devices stream, just before the recording starts; ``progress`` about
     once a second; ``stop_on(request_stop)`` is entered around the recording (``station record`` stops on
     SIGINT / SIGTERM with it). Returns the recorder's result, whose ``error`` says whether a device failed (the
-    file keeps what was recorded). Raises :class:`StationError` when nothing could be recorded (no file is left
+    file keeps what was recorded). Raises a :class:`HandEyeError` when nothing could be recorded (no file is left
     behind then).
     """
     if out.is_dir():
@@ -65,7 +65,7 @@ def record_session(
             with stop_on(recorder.request_stop) if stop_on is not None else nullcontext():
                 try:
                     result = recorder.run(duration_s, progress=progress)
-                except StationError:
+                except HandEyeError:  # a device that did not open, the output that could not be written
                     if writer.messages == 0:
                         out.unlink(missing_ok=True)
                     raise
