@@ -117,7 +117,7 @@ class NDISerialDriver(Driver):
             raise DriverConnectionError(f"{self.name}: cannot open serial port {self._port}: {exc}") from exc
         try:
             self._setup()
-        except BaseException:
+        except BaseException:  # whatever stopped the set-up (Ctrl-C too): the port is not left open; re-raised
             self._serial.close()
             self._serial = None
             raise

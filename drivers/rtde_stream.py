@@ -43,7 +43,7 @@ class RTDEStream:
         try:
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
             self._handshake(timeout_s)
-        except BaseException:
+        except BaseException:  # whatever stopped the handshake (Ctrl-C too): the socket is not left open; re-raised
             self._sock.close()
             raise
 

@@ -263,7 +263,7 @@ class V4L2CameraDriver(Driver):
             )
         try:
             self.format = negotiate_format(cap, self.request)
-        except Exception:
+        except Exception:  # OpenCV's errors and ours alike: the device is not left open; re-raised
             cap.release()
             raise
         self._cap = cap

@@ -194,7 +194,7 @@ class NDITracker(ThreadTwin):
                     self._on_line(line)
                 if len(self._buffer) > _MAX_LINE:
                     self._buffer = b""
-        except Exception:
+        except Exception:  # a dying twin thread must say why instead of going quiet; re-raised
             log.exception("ndi tracker thread failed")
             raise
 
