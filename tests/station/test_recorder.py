@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from drivers.base import Sample
+from drivers.errors import DriverConnectionError
 from station.capture.recorder import Recorder
 from station.errors import StationError
 from station.recording.inspect import timing_summary
