@@ -98,9 +98,9 @@ def open_station(config: StationConfig) -> Station:
     Raises
     ------
     ConfigError
-        A driver is unavailable or refuses its options, or a device has no twin in a simulated station.
-    StationError
-        A twin did not start.
+        A driver refuses its options, or a device has no twin in a simulated station.
+    DriverError
+        A driver is unavailable or refuses an option value, or a twin did not start (the message names the device).
     """
     epoch_ns = host_time_ns()
     world = build_world(config, epoch_ns) if config.sim is not None else None
@@ -109,7 +109,7 @@ def open_station(config: StationConfig) -> Station:
         for device in config.devices:
             driver = _create(config, device, world, station)
             station.streams.append(_stream_spec(device, driver))
-    except BaseException:
+    except BaseException:  # also Ctrl-C while a twin starts: stop the twins already started
         station.close()
         raise
     station.metadata = _metadata(config, world)
@@ -156,20 +156,26 @@ def _create(config: StationConfig, device: DeviceConfig, world: World | None, st
     options = dict(device.options)
     if world is not None:
         options.update(sim_driver_options(config, device, world))
-    driver = _driver(device, options)
+    driver = create_driver(device, options)
     if world is not None:
         started = start_twin(config, device, world)
         if started is not None:
             station._twins.append(started.twin)
             if started.driver_options:  # e.g. the pseudo-terminal the simulated tracker serves
-                driver = _driver(device, {**options, **started.driver_options})
+                driver = create_driver(device, {**options, **started.driver_options})
     return driver
 
 
-def _driver(device: DeviceConfig, options: dict[str, Any]) -> Driver:
-    try:  # creating a driver checks its options without touching the device
+def create_driver(device: DeviceConfig, options: dict[str, Any]) -> Driver:
+    """The (unopened) driver of ``device`` with ``options``: creating it checks the options without touching it.
+
+    Raises :class:`~station.errors.ConfigError` for an option value the driver cannot take, and the driver's
+    :class:`~drivers.errors.DriverError` (its message prefixed with the device) when it is unavailable or refuses one.
+    """
+    try:
         return registry.create(device.driver, **options)
     except DriverError as exc:  # unavailable, or the driver refused an option value
-        raise ConfigError(f"device '{device.name}' ({device.driver}): {exc}") from None
-    except (TypeError, ValueError) as exc:
+        exc.within(f"device '{device.name}' ({device.driver})")
+        raise
+    except (TypeError, ValueError, ArithmeticError) as exc:  # a driver converting or dividing by a bad option value
         raise ConfigError(f"device '{device.name}' ({device.driver}): bad option: {exc}") from None

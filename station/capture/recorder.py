@@ -30,11 +30,12 @@ from typing import Any
 
 import numpy as np
 
+from common.units import NS_PER_S
 from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from drivers.errors import DriverTimeoutError
 from station.config import RecorderConfig
 from station.devices import StreamSpec
-from station.errors import RecordingFormatError, StationError
+from station.errors import HandEyeError, RecordingFormatError, StationError
 from station.recording.inspect import timing_summary
 from station.recording.topics import META_STATION, META_STATS
 from station.recording.writer import RecordingWriter
@@ -156,7 +157,7 @@ class Recorder:
         self._metadata = {k: dict(v) for k, v in (metadata or {}).items()}
         self.read_timeout_s = read_timeout_s
         self.stall_timeout_s = stall_timeout_s
-        self._hold_ns = int(hold_s * 1e9)
+        self._hold_ns = int(hold_s * NS_PER_S)
         self._flush_interval_s = flush_interval_s
         self._fsync_interval_s = fsync_interval_s
         self._stats_interval_s = stats_interval_s
@@ -276,8 +277,9 @@ class Recorder:
         for s in self._streams if self._source is None else ():
             try:
                 s.spec.driver.open()
-            except Exception as exc:  # driver errors and bugs alike end the start-up with one message
-                raise StationError(f"device '{s.spec.name}' ({s.spec.driver.name}) did not open: {exc}") from exc
+            except HandEyeError as exc:  # a bug in a driver keeps its traceback
+                exc.within(f"device '{s.spec.name}' ({s.spec.driver.name}) did not open")
+                raise
             opened.append(s.spec.driver)
 
     def _start_writer(self) -> threading.Thread:
