@@ -146,37 +146,11 @@ def select_motion_pairs(
     -------
     MotionPairs with ``A = inv(base_T_hands[i]) @ base_T_hands[j]``, ``B`` likewise for the eye, and stats.
     """
-    hands = np.asarray(base_T_hands, dtype=np.float64)
-    eyes = np.asarray(target_T_eyes, dtype=np.float64)
-    t = np.asarray(t_s, dtype=np.float64)
+    hands, eyes, t, spans = _checked_inputs(base_T_hands, target_T_eyes, t_s, spans_s)
     m = len(t)
-    if t.ndim != 1 or hands.shape != (m, 4, 4) or eyes.shape != (m, 4, 4):
-        raise PoseDataError(
-            f"need t_s (M,), base_T_hands and target_T_eyes (M, 4, 4); got {t.shape}, {hands.shape}, {eyes.shape}"
-        )
-    if m < 2 or np.any(np.diff(t) <= 0) or not np.all(np.isfinite(t)):
-        raise PoseDataError(f"t_s must hold at least 2 finite, strictly increasing instants (got {m})")
-    if not (np.all(np.isfinite(hands)) and np.all(np.isfinite(eyes))):
-        raise PoseDataError("poses contain NaN or infinite values")
-    spans = np.asarray(spans_s, dtype=np.float64)
-    if spans.ndim != 1 or len(spans) == 0 or np.any(spans <= 0):
-        raise ValueError(f"spans_s must be positive spans in seconds, got {spans_s!r}")
     rng = np.random.default_rng(0) if rng is None else rng
 
-    # Candidate (i, j) per span.
-    ii, jj, ss = [], [], []
-    for span in spans:
-        j = np.clip(np.searchsorted(t, t + span), 1, m - 1)
-        # nearest of j-1, j
-        j = np.where(np.abs(t[j - 1] - t - span) < np.abs(t[j] - t - span), j - 1, j)
-        i = np.arange(m)
-        ok = (j > i) & (np.abs(t[j] - t[i] - span) <= span_tolerance * span)
-        ii.append(i[ok])
-        jj.append(j[ok])
-        ss.append(np.full(int(ok.sum()), span))
-    i_all = np.concatenate(ii).astype(np.int64)
-    j_all = np.concatenate(jj).astype(np.int64)
-    span_all = np.concatenate(ss)
+    i_all, j_all, span_all = _candidate_pairs(t, spans, span_tolerance)
     candidates = len(i_all)
     if candidates == 0:
         raise InsufficientMotionError(
@@ -199,21 +173,12 @@ def select_motion_pairs(
         )
 
     # Screw-invariant consistency, eq. (3), on the pairs that rotate enough.
-    # The noise of the pitch residual grows with the translation, hence with the span: one robust scale per span.
     res_theta = theta_a - theta_b
     res_pitch = 2.0 * np.sin(theta_a / 2.0) * d_a - 2.0 * np.sin(theta_b / 2.0) * d_b
-    inconsistent = np.zeros(candidates, dtype=bool)
-    tol_theta = tol_pitch = 0.0
-    for span in spans:
-        group = np.flatnonzero(big & (span_all == span))
-        if len(group) == 0:
-            continue
-        out_theta, tol_th = _robust_outliers(res_theta[group], outlier_k, theta_floor_rad)
-        out_pitch, tol_p = _robust_outliers(res_pitch[group], outlier_k, pitch_floor_m)
-        inconsistent[group] = out_theta | out_pitch
-        tol_theta, tol_pitch = max(tol_theta, tol_th), max(tol_pitch, tol_p)
-    n_bad = int(inconsistent.sum())
-    keep = big & ~inconsistent
+    check = _screw_consistency(res_theta, res_pitch, big, span_all, spans, outlier_k, theta_floor_rad, pitch_floor_m)
+    tol_theta, tol_pitch = check.theta_tolerance_rad, check.pitch_tolerance_m
+    n_bad = int(check.inconsistent.sum())
+    keep = big & ~check.inconsistent
     n_keep = int(keep.sum())
     if n_keep < min_pairs:
         raise InsufficientMotionError(
@@ -241,6 +206,81 @@ def select_motion_pairs(
     )
     logger.info("motion pairs: %s", stats.summary())
     return MotionPairs(a[kept_idx], b[kept_idx], i_all[kept_idx], j_all[kept_idx], span_all[kept_idx], stats)
+
+
+def _checked_inputs(
+    base_T_hands: ArrayLike, target_T_eyes: ArrayLike, t_s: ArrayLike, spans_s: Sequence[float]
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The poses (M, 4, 4), instants (M,) and spans of :func:`select_motion_pairs` as float64 arrays, checked."""
+    hands = np.asarray(base_T_hands, dtype=np.float64)
+    eyes = np.asarray(target_T_eyes, dtype=np.float64)
+    t = np.asarray(t_s, dtype=np.float64)
+    m = len(t)
+    if t.ndim != 1 or hands.shape != (m, 4, 4) or eyes.shape != (m, 4, 4):
+        raise PoseDataError(
+            f"need t_s (M,), base_T_hands and target_T_eyes (M, 4, 4); got {t.shape}, {hands.shape}, {eyes.shape}"
+        )
+    if m < 2 or np.any(np.diff(t) <= 0) or not np.all(np.isfinite(t)):
+        raise PoseDataError(f"t_s must hold at least 2 finite, strictly increasing instants (got {m})")
+    if not (np.all(np.isfinite(hands)) and np.all(np.isfinite(eyes))):
+        raise PoseDataError("poses contain NaN or infinite values")
+    spans = np.asarray(spans_s, dtype=np.float64)
+    if spans.ndim != 1 or len(spans) == 0 or np.any(spans <= 0):
+        raise ValueError(f"spans_s must be positive spans in seconds, got {spans_s!r}")
+    return hands, eyes, t, spans
+
+
+def _candidate_pairs(t: FloatArray, spans: FloatArray, span_tolerance: float) -> tuple[IntArray, IntArray, FloatArray]:
+    """Candidate pairs ``(i, j, span)``: for every sample ``i`` and span, the ``j`` with ``t[j]`` nearest to
+    ``t[i] + span`` when it is within ``span_tolerance * span`` of it; grouped by span."""
+    m = len(t)
+    ii, jj, ss = [], [], []
+    for span in spans:
+        j = np.clip(np.searchsorted(t, t + span), 1, m - 1)
+        # nearest of j-1, j
+        j = np.where(np.abs(t[j - 1] - t - span) < np.abs(t[j] - t - span), j - 1, j)
+        i = np.arange(m)
+        ok = (j > i) & (np.abs(t[j] - t[i] - span) <= span_tolerance * span)
+        ii.append(i[ok])
+        jj.append(j[ok])
+        ss.append(np.full(int(ok.sum()), span))
+    return np.concatenate(ii).astype(np.int64), np.concatenate(jj).astype(np.int64), np.concatenate(ss)
+
+
+@dataclass(frozen=True)
+class _Consistency:
+    """Pairs whose screw invariants disagree (eq. (3)), and the largest per-span tolerances used."""
+
+    inconsistent: NDArray[np.bool_]
+    theta_tolerance_rad: float
+    pitch_tolerance_m: float
+
+
+def _screw_consistency(
+    res_theta: FloatArray,
+    res_pitch: FloatArray,
+    rotating: NDArray[np.bool_],
+    span_all: FloatArray,
+    spans: FloatArray,
+    outlier_k: float,
+    theta_floor_rad: float,
+    pitch_floor_m: float,
+) -> _Consistency:
+    """Robust outliers of the invariant residuals among the ``rotating`` pairs, eq. (3).
+
+    The noise of the pitch residual grows with the translation, hence with the span: one robust scale per span.
+    """
+    inconsistent = np.zeros(len(res_theta), dtype=bool)
+    tol_theta = tol_pitch = 0.0
+    for span in spans:
+        group = np.flatnonzero(rotating & (span_all == span))
+        if len(group) == 0:
+            continue
+        out_theta, tol_th = _robust_outliers(res_theta[group], outlier_k, theta_floor_rad)
+        out_pitch, tol_p = _robust_outliers(res_pitch[group], outlier_k, pitch_floor_m)
+        inconsistent[group] = out_theta | out_pitch
+        tol_theta, tol_pitch = max(tol_theta, tol_th), max(tol_pitch, tol_p)
+    return _Consistency(inconsistent, tol_theta, tol_pitch)
 
 
 def _cap_evenly(

@@ -29,6 +29,7 @@ axes) would not. All query instants are solved at once, in chunks, with batched 
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -354,23 +355,10 @@ def recover_screw_consistent(
 
     if max_equations is not None and max_equations < MIN_EQUATIONS:
         raise ValueError(f"max_equations must be >= {MIN_EQUATIONS} or None, got {max_equations}")
-    idx_sync = np.flatnonzero(sync)
-    if max_equations is not None and len(idx_sync) > max_equations:
-        if window_s is None:
-            most = len(idx_sync)
-        else:
-            t_all = slow_t[idx_sync]
-            most = int(np.max(np.searchsorted(t_all, t_all + 2 * window_s, side="right") - np.arange(len(t_all))))
-        idx_sync = idx_sync[:: max(1, -(-most // max_equations))]
+    idx_sync = _thinned_instants(np.flatnonzero(sync), slow_t, window_s, max_equations)
     n_sync = len(idx_sync)
     t_sync = slow_t[idx_sync]
-    # unit dual quaternions (real part r, dual part 1/2 t r) of the synchronised slow and fast poses and of the
-    # fast poses at the query instants, eq. (7)
-    s_real, s_dual = _dual_quat(slow[idx_sync])
-    f_real, f_dual = _dual_quat(f_slow[idx_sync])
-    fq_real, fq_dual = _dual_quat(f_query)
-    g_quat = _quat_from_matrix(guess[:, :3, :3])
-    s_outer = (s_real[:, :, None] * s_real[:, None, :]).reshape(-1, 16)  # s_i s_i^T, flattened
+    constraints = _Constraints.of(slow[idx_sync], f_slow[idx_sync])
 
     # query instants on a slow sample keep it; the rest are solved
     nearest, dist = _nearest(slow_t, query_t)
@@ -384,25 +372,19 @@ def recover_screw_consistent(
         hi = np.searchsorted(t_sync, query_t + window_s, side="right")
     todo = np.flatnonzero(valid & ~on_sample & (hi - lo >= MIN_EQUATIONS))
     todo = todo[np.argsort(query_t[todo], kind="stable")]  # chunks of neighbouring instants share their range
-    span = int(np.max(hi[todo] - lo[todo])) if len(todo) else 0
-    chunk = max(1, _CHUNK_ROWS // max(2 * span, 1))
-    start = 0
-    while start < len(todo):
-        size = chunk
-        while size > 1 and size * (hi[todo[min(start + size, len(todo)) - 1]] - lo[todo[start]]) > 2 * _CHUNK_ROWS:
-            size //= 2
-        sel = todo[start : start + size]
-        start += size
-        k0, k1 = int(np.min(lo[sel])), int(np.max(hi[sel]))
+    fq_real, fq_dual = _dual_quat(f_query)
+    g_quat = _quat_from_matrix(guess[:, :3, :3])
+    for sel, k0, k1 in _chunks(todo, lo, hi):
         rng = slice(k0, k1)
         cols = np.arange(k0, k1)[None, :]
         w = ((cols >= lo[sel, None]) & (cols < hi[sel, None])).astype(np.float64)  # (C, K) the window
         # eqs. (8)-(9) on the fast side: scalar parts of inv(F_i) F_b, of the rotation and of the dual quaternion
-        cos2 = (fq_real[sel] @ f_real[rng].T) ** 2
-        dual2 = (fq_dual[sel] @ f_real[rng].T + fq_real[sel] @ f_dual[rng].T) ** 2
+        cos2 = (fq_real[sel] @ constraints.f_real[rng].T) ** 2
+        dual2 = (fq_dual[sel] @ constraints.f_real[rng].T + fq_real[sel] @ constraints.f_dual[rng].T) ** 2
         q, t, ok, r_rms, t_rms = _solve_chunk(
-            s_real[rng], s_dual[rng], s_outer[rng], w, cos2, dual2, g_quat[sel], guess[sel, :3, 3], iterations
-        )
+            constraints.s_real[rng], constraints.s_dual[rng], constraints.s_outer[rng], w, cos2, dual2,
+            g_quat[sel], guess[sel, :3, 3], iterations,
+        )  # fmt: skip
         poses[sel] = se3.make_poses(_matrix_from_quat(q), t)
         determined[sel] = ok
         rot_rms[sel], trans_rms[sel] = r_rms, t_rms
@@ -413,6 +395,56 @@ def recover_screw_consistent(
     if n_invalid:
         logger.debug("screw recovery: %d of %d query instants outside the slow stream's coverage", n_invalid, nq)
     return RecoveredPoses(query_t, poses, valid & determined, "screw", rot_rms, trans_rms, n_sync)
+
+
+def _thinned_instants(
+    idx_sync: NDArray[np.intp], slow_t: FloatArray, window_s: float | None, max_equations: int | None
+) -> NDArray[np.intp]:
+    """The synchronised instants used: every k-th, so that no window holds more than ``max_equations``."""
+    if max_equations is None or len(idx_sync) <= max_equations:
+        return idx_sync
+    if window_s is None:
+        most = len(idx_sync)
+    else:
+        t_all = slow_t[idx_sync]
+        most = int(np.max(np.searchsorted(t_all, t_all + 2 * window_s, side="right") - np.arange(len(t_all))))
+    return idx_sync[:: max(1, -(-most // max_equations))]
+
+
+@dataclass(frozen=True)
+class _Constraints:
+    """Unit dual quaternions (real part r, dual part 1/2 t r) of the synchronised slow and fast poses, eq. (7),
+    and the slow real parts' outer products ``s_i s_i^T`` (K, 16) flattened."""
+
+    s_real: FloatArray
+    s_dual: FloatArray
+    s_outer: FloatArray
+    f_real: FloatArray
+    f_dual: FloatArray
+
+    @classmethod
+    def of(cls, slow_sync: FloatArray, fast_sync: FloatArray) -> _Constraints:
+        s_real, s_dual = _dual_quat(slow_sync)
+        f_real, f_dual = _dual_quat(fast_sync)
+        s_outer = (s_real[:, :, None] * s_real[:, None, :]).reshape(-1, 16)
+        return cls(s_real, s_dual, s_outer, f_real, f_dual)
+
+
+def _chunks(
+    todo: NDArray[np.intp], lo: NDArray[np.intp], hi: NDArray[np.intp]
+) -> Iterator[tuple[NDArray[np.intp], int, int]]:
+    """Chunks of the (time-sorted) query instants ``todo`` solved together, with the range ``[k0, k1)`` of
+    synchronised instants their windows ``[lo, hi)`` cover, sized to about :data:`_CHUNK_ROWS` equations."""
+    span = int(np.max(hi[todo] - lo[todo])) if len(todo) else 0
+    chunk = max(1, _CHUNK_ROWS // max(2 * span, 1))
+    start = 0
+    while start < len(todo):
+        size = chunk
+        while size > 1 and size * (hi[todo[min(start + size, len(todo)) - 1]] - lo[todo[start]]) > 2 * _CHUNK_ROWS:
+            size //= 2
+        sel = todo[start : start + size]
+        start += size
+        yield sel, int(np.min(lo[sel])), int(np.max(hi[sel]))
 
 
 def _dual_quat(poses: FloatArray) -> tuple[FloatArray, FloatArray]:

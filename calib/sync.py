@@ -457,12 +457,7 @@ def estimate_time_offset(
     sig_h = screw_invariants(hand, origin_ns, span)
     sig_e = screw_invariants(eye, origin_ns, span)
     for sig in (sig_h, sig_e):
-        speed_std = float(np.std(sig.theta_rate[sig.valid])) if np.any(sig.valid) else 0.0
-        if speed_std < min_angular_speed_std:
-            raise InsufficientMotionError(
-                f"{sig.name}: angular speed std {speed_std:.4f} rad/s (need {min_angular_speed_std:g}): "
-                "the streams barely move, the time offset is unobservable"
-            )
+        _require_rotation(sig, min_angular_speed_std)
     fs = float(min(max(hand.rate_hz, eye.rate_hz), max_grid_rate_hz)) if grid_rate_hz is None else grid_rate_hz
     pair = resample_to_grid(sig_h, sig_e, fs, d_scale=d_scale, translation=translation)
     n_h, n_e = int(np.count_nonzero(pair.hand_valid)), int(np.count_nonzero(pair.eye_valid))
@@ -484,6 +479,76 @@ def estimate_time_offset(
             f"no lag within +-{max_offset_s:.3f} s overlaps the valid signals by {min_overlap / fs:.1f} s "
             f"(hand {n_h / fs:.1f} s, eye {n_e / fs:.1f} s valid)"
         )
+    peak = _correlation_peak(rho, lags, fs, min_peak=min_peak, max_ambiguity=max_ambiguity,
+                             max_offset_s=max_offset_s, min_overlap_s=min_overlap / fs)  # fmt: skip
+    offset_s, peak_refined, ambiguity, curv = peak.offset_s, peak.peak, peak.ambiguity, peak.curvature
+    k = peak.index
+    overlap_s = float(overlap[k]) / fs
+    curvature_per_s2 = curv * fs * fs
+    sigma_s = _offset_sigma(pair, int(lags[k]), curvature_per_s2, block_s=max(1.0, 5.0 * span))
+    log.info(
+        "time offset %+.4f s (peak %.3f, ambiguity %.2f, sigma %.2g s, grid %.1f Hz, span %.3f s)",
+        offset_s,
+        peak_refined,
+        ambiguity,
+        sigma_s,
+        fs,
+        span,
+    )
+    return TimeOffsetEstimate(
+        offset_s=float(offset_s),
+        peak=float(peak_refined),
+        ambiguity=ambiguity,
+        secondary_lag_s=peak.secondary_lag_s,
+        sigma_s=sigma_s,
+        curvature_per_s2=float(curvature_per_s2),
+        lags_s=lags_s,
+        correlation=rho,
+        overlap_s=overlap_s,
+        grid_rate_hz=fs,
+        span_s=span,
+        resampled=pair,
+        hand_signal=sig_h,
+        eye_signal=sig_e,
+    )
+
+
+def _require_rotation(sig: ScrewSignal, min_angular_speed_std: float) -> None:
+    """Refuse a stream whose angular speed barely varies: its screw invariants carry no timing."""
+    speed_std = float(np.std(sig.theta_rate[sig.valid])) if np.any(sig.valid) else 0.0
+    if speed_std < min_angular_speed_std:
+        raise InsufficientMotionError(
+            f"{sig.name}: angular speed std {speed_std:.4f} rad/s (need {min_angular_speed_std:g}): "
+            "the streams barely move, the time offset is unobservable"
+        )
+
+
+@dataclass(frozen=True)
+class _Peak:
+    """The correlation's main peak: grid index, sub-sample offset (s), height, curvature per grid period squared
+    (< 0) and the highest secondary peak outside the main lobe (fraction of the main one, and its lag)."""
+
+    index: int
+    offset_s: float
+    peak: float
+    curvature: float
+    ambiguity: float
+    secondary_lag_s: float
+
+
+def _correlation_peak(
+    rho: FloatArray,
+    lags: NDArray[np.int64],
+    fs: float,
+    *,
+    min_peak: float,
+    max_ambiguity: float,
+    max_offset_s: float,
+    min_overlap_s: float,
+) -> _Peak:
+    """The main peak of the normalised correlation ``rho`` over integer ``lags`` of the ``fs`` grid, refined by a
+    parabola through its neighbours; refuses a weak, edge or ambiguous peak (:class:`TimeOffsetError`)."""
+    lags_s = lags / fs
     k = int(np.nanargmax(rho))
     peak = float(rho[k])
     if peak < min_peak:
@@ -494,7 +559,7 @@ def estimate_time_offset(
     if k == 0 or k == len(rho) - 1 or not (np.isfinite(rho[k - 1]) and np.isfinite(rho[k + 1])):
         raise TimeOffsetError(
             f"correlation peak {peak:.2f} at {lags_s[k]:+.3f} s is on the edge of the searched lags "
-            f"(+-{max_offset_s:.3f} s, overlap >= {min_overlap / fs:.1f} s): widen max_offset_s"
+            f"(+-{max_offset_s:.3f} s, overlap >= {min_overlap_s:.1f} s): widen max_offset_s"
         )
     c_m, c_0, c_p = float(rho[k - 1]), peak, float(rho[k + 1])
     curv = c_m - 2.0 * c_0 + c_p  # per grid period squared, < 0 at a maximum
@@ -516,34 +581,7 @@ def estimate_time_offset(
             f"second peak at {secondary_lag_s:+.3f} s is {ambiguity:.2f} of the main peak at {offset_s:+.3f} s "
             f"(max {max_ambiguity:g}): the motion is too repetitive for the search range +-{max_offset_s:.3f} s"
         )
-    overlap_s = float(overlap[k]) / fs
-    curvature_per_s2 = curv * fs * fs
-    sigma_s = _offset_sigma(pair, int(lags[k]), curvature_per_s2, block_s=max(1.0, 5.0 * span))
-    log.info(
-        "time offset %+.4f s (peak %.3f, ambiguity %.2f, sigma %.2g s, grid %.1f Hz, span %.3f s)",
-        offset_s,
-        peak_refined,
-        ambiguity,
-        sigma_s,
-        fs,
-        span,
-    )
-    return TimeOffsetEstimate(
-        offset_s=float(offset_s),
-        peak=float(peak_refined),
-        ambiguity=ambiguity,
-        secondary_lag_s=secondary_lag_s,
-        sigma_s=sigma_s,
-        curvature_per_s2=float(curvature_per_s2),
-        lags_s=lags_s,
-        correlation=rho,
-        overlap_s=overlap_s,
-        grid_rate_hz=fs,
-        span_s=span,
-        resampled=pair,
-        hand_signal=sig_h,
-        eye_signal=sig_e,
-    )
+    return _Peak(k, float(offset_s), float(peak_refined), curv, ambiguity, secondary_lag_s)
 
 
 def _offset_sigma(pair: ResampledPair, lag: int, curvature_per_s2: float, block_s: float) -> float:
