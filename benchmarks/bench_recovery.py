@@ -1,4 +1,4 @@
-"""Benchmark of step 4, the recovery of the slower stream: screw-constrained (eqs. 8-12) against linear.
+"""Benchmark of step 4, the recovery of the slower stream: screw-constrained (eqs. (8)-(12)) against linear.
 
 A recovery is judged by what it is for, the hand-eye transform: every recovery feeds the same motion-pair
 selection and the solver of [13], and the tables give the error of the estimated X against the truth, and how
@@ -38,6 +38,7 @@ from calib.recovery import (  # noqa: E402
     synchronised_instants,
 )
 from calib.simulation import World, simulate_streams  # noqa: E402
+from calib.streams import slow_stream_name  # noqa: E402
 
 
 def best_time(fn: Callable[[], Any], repeat: int = 3) -> tuple[float, Any]:
@@ -116,7 +117,7 @@ def run_case(args: tuple[Case, int]) -> dict[str, tuple[float, float, float, flo
         eye_noise=(float(np.deg2rad(case.eye_noise[0])), case.eye_noise[1] * 1e-3),
     )  # fmt: skip
     origin = world.epoch_ns
-    slow_name = "hand" if hand.rate_hz < eye.rate_hz else "eye"
+    slow_name = slow_stream_name(hand, eye)
     fast_s, slow_s = (eye, hand) if slow_name == "hand" else (hand, eye)
     fast_t, slow_t = fast_s.t_s(origin), slow_s.t_s(origin)
     inside = (fast_t > slow_t[0] + 0.5) & (fast_t < slow_t[-1] - 0.5)

@@ -50,7 +50,8 @@ from calib.errors import CalibrationError  # noqa: E402
 from calib.handeye import estimate_base_T_target  # noqa: E402
 from calib.pipeline import calibrate, synchronised_samples  # noqa: E402
 from calib.simulation import World, simulate_streams  # noqa: E402
-from calib.streams import NS_PER_S, PoseStream  # noqa: E402
+from calib.streams import PoseStream, slow_stream_name  # noqa: E402
+from common.units import NS_PER_S  # noqa: E402
 
 log = logging.getLogger("paper_experiments")
 
@@ -428,7 +429,7 @@ def pose_residuals(hand: PoseStream, eye: PoseStream, x: np.ndarray, offset_s: f
     """Median residual (deg, mm) of every slow-stream pose against ``inv(Y) base_T_hand X`` at ``offset_s``,
     with ``Y = base_T_target`` fitted to the synchronised poses: the same yardstick for every method."""
     eye_sync = eye.shifted(int(round(offset_s * NS_PER_S)))
-    slow = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
+    slow = slow_stream_name(hand, eye)
     hand_at, eye_at, _ = synchronised_samples(hand, eye_sync, int(hand.t_ns[0]), slow)
     y = estimate_base_T_target(hand_at, eye_at, x)
     pred = se3.inv(y) @ hand_at @ x
@@ -855,7 +856,7 @@ TITLES = {
 }
 
 METHOD_NOTES = (
-    ("chess", "CHESS as published: GCC time offset on the screw signal, screw-constrained recovery (eqs. 8-12, "
+    ("chess", "CHESS as published: GCC time offset on the screw signal, screw-constrained recovery (eqs. (8)-(12), "
      "over all synchronised instants, no prior), the solver of [13]"),
     ("refined", "the project's default: `chess` followed by the joint robust refinement of X, the target pose and "
      "the offset (with clock drift in experiment 5)"),

@@ -39,7 +39,8 @@ from calib import se3
 from calib.classic import solve_classic
 from calib.errors import InsufficientMotionError, TimeOffsetError
 from calib.pipeline import synchronised_samples
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import PoseStream, slow_stream_name
+from common.units import NS_PER_S
 
 logger = logging.getLogger(__name__)
 
@@ -197,7 +198,7 @@ def calibrate_ethz_baseline(
         hand, eye, max_offset_s=max_offset_s, smoothing_samples=smoothing_samples, demean=demean
     )
     eye_sync = eye.shifted(int(round(offset * NS_PER_S)))
-    slow_name = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
+    slow_name = slow_stream_name(hand, eye)
     hand_at, eye_at, _ = synchronised_samples(hand, eye_sync, int(hand.t_ns[0]), slow_name)
     solution = solve_classic(hand_at, eye_at, "daniilidis", max_poses=max_poses)
     return BaselineResult(

@@ -250,7 +250,6 @@ def cross_validate(
     when not even two fit.
     """
     started = time.perf_counter()
-    origin_ns = full.origin_ns
     t_res = full.residual_t_s
     folds = min(folds, len(t_res) // MIN_FOLD_SAMPLES)  # a short recording gets fewer folds
     if folds < 2:
@@ -259,66 +258,84 @@ def cross_validate(
     cuts = np.quantile(t_res, np.linspace(0.0, 1.0, folds + 1))
     cuts[-1] = np.nextafter(cuts[-1], np.inf)
     margin = 0.25 + 2.0 / min(hand.rate_hz, eye.rate_hz)  # fast-stream context beyond the fold's ends
-    r_full = full.hand_T_eye[:3, :3]
     results: list[FoldResult] = []
     failed: list[tuple[int, str]] = []
-    eye_shift = full.time_offset_s
     for i in range(folds):
         a, b = float(cuts[i]), float(cuts[i + 1])
-        slow_shift = eye_shift if full.slow == "eye" else 0.0
-        fast_shift = 0.0 if full.slow == "eye" else eye_shift
-        slow_stream, fast_stream = (eye, hand) if full.slow == "eye" else (hand, eye)
-        slow_f = _window(slow_stream, origin_ns, slow_shift, a, b)
-        fast_f = _window(fast_stream, origin_ns, fast_shift, a - margin, b + margin)
-        hand_f, eye_f = (fast_f, slow_f) if full.slow == "eye" else (slow_f, fast_f)
         try:
-            if refit:
-                if len(hand_f) < 10 or len(eye_f) < 10:
-                    raise CalibrationError(f"fold has {len(hand_f)} hand and {len(eye_f)} eye samples")
-                r = refine_jointly(
-                    hand_f, eye_f, full.hand_T_eye, full.base_T_target, full.time_offset_s,
-                    estimate_offset=estimate_offset, slow=full.slow,  # type: ignore[arg-type]
-                    smooth_fast=full.smoothed_fast, max_offset_change_s=0.05,
-                )  # fmt: skip
-                fit = _Fit(r.hand_T_eye, r.base_T_target, r.time_offset_s, r.sigma_offset_s, r.sigma_rotation_rad,
-                           r.sigma_translation_m, r.rotation_residual_rad, r.translation_residual_m)  # fmt: skip
-            else:
-                fit = _linear_fit(full, (t_res >= a) & (t_res < b), estimate_offset)
+            fit = _fold_fit(hand, eye, full, a, b, margin, estimate_offset, refit)
         except CalibrationError as exc:
             failed.append((i, str(exc)))
             log.info("cross-validation fold %d (%.1f-%.1f s) failed: %s", i, a, b, exc)
             continue
-        # Held-out: the other folds' time, judged with this fold's result.
-        held_hand = hand if full.slow == "eye" else _outside(hand, origin_ns, 0.0, a, b)
-        held_eye = _outside(eye, origin_ns, eye_shift, a, b) if full.slow == "eye" else eye
-        _, h_rot, h_trans = slow_residuals(
-            held_hand, held_eye, fit.hand_T_eye, fit.base_T_target, fit.time_offset_s, full.slow, origin_ns
-        )
-        pred_rot, pred_trans = _heldout_prediction(hand, eye, fit, origin_ns, eye_shift, a, b)
-        rot_delta = se3.rotvec_from_matrix(fit.hand_T_eye[:3, :3] @ r_full.T)
-        results.append(
-            FoldResult(
-                index=i,
-                t_start_s=a,
-                t_stop_s=b,
-                samples=len(fit.rotation_residual_rad),
-                hand_T_eye=fit.hand_T_eye,
-                base_T_target=fit.base_T_target,
-                time_offset_s=fit.time_offset_s,
-                sigma_offset_s=fit.sigma_offset_s,
-                sigma_rotation_rad=fit.sigma_rotation_rad,
-                sigma_translation_m=fit.sigma_translation_m,
-                rotation_delta_rad=rot_delta,
-                translation_delta_m=fit.hand_T_eye[:3, 3] - full.hand_T_eye[:3, 3],
-                fit_rotation_rms_deg=float(np.rad2deg(_rms(fit.rotation_residual_rad))),
-                fit_translation_rms_mm=_rms(fit.translation_residual_m) * 1e3,
-                heldout_rotation_rms_deg=float(np.rad2deg(_rms(h_rot))),
-                heldout_translation_rms_mm=_rms(h_trans) * 1e3,
-                heldout_prediction_rotation_deg=pred_rot,
-                heldout_prediction_translation_mm=pred_trans,
-            )
-        )
+        results.append(_fold_result(hand, eye, full, i, a, b, fit))
     return _summarise(results, failed, full, estimate_offset, time.perf_counter() - started)
+
+
+def _fold_fit(
+    hand: PoseStream,
+    eye: PoseStream,
+    full: RefinementResult,
+    a: float,
+    b: float,
+    margin: float,
+    estimate_offset: bool,
+    refit: bool,
+) -> _Fit:
+    """The fit on the fold ``[a, b)`` (seconds since ``full.origin_ns`` on the hand clock) alone: the linear step
+    on its rows of the full Jacobian, or (``refit``) the whole refinement on the fold's samples."""
+    if not refit:
+        return _linear_fit(full, (full.residual_t_s >= a) & (full.residual_t_s < b), estimate_offset)
+    origin_ns, eye_shift = full.origin_ns, full.time_offset_s
+    slow_shift = eye_shift if full.slow == "eye" else 0.0
+    fast_shift = 0.0 if full.slow == "eye" else eye_shift
+    slow_stream, fast_stream = (eye, hand) if full.slow == "eye" else (hand, eye)
+    slow_f = _window(slow_stream, origin_ns, slow_shift, a, b)
+    fast_f = _window(fast_stream, origin_ns, fast_shift, a - margin, b + margin)
+    hand_f, eye_f = (fast_f, slow_f) if full.slow == "eye" else (slow_f, fast_f)
+    if len(hand_f) < 10 or len(eye_f) < 10:
+        raise CalibrationError(f"fold has {len(hand_f)} hand and {len(eye_f)} eye samples")
+    r = refine_jointly(
+        hand_f, eye_f, full.hand_T_eye, full.base_T_target, full.time_offset_s,
+        estimate_offset=estimate_offset, slow=full.slow,  # type: ignore[arg-type]
+        smooth_fast=full.smoothed_fast, max_offset_change_s=0.05,
+    )  # fmt: skip
+    return _Fit(r.hand_T_eye, r.base_T_target, r.time_offset_s, r.sigma_offset_s, r.sigma_rotation_rad,
+                r.sigma_translation_m, r.rotation_residual_rad, r.translation_residual_m)  # fmt: skip
+
+
+def _fold_result(
+    hand: PoseStream, eye: PoseStream, full: RefinementResult, i: int, a: float, b: float, fit: _Fit
+) -> FoldResult:
+    """Fold ``i``'s fit against the full one and judged on the held-out time (the other folds)."""
+    origin_ns, eye_shift = full.origin_ns, full.time_offset_s
+    held_hand = hand if full.slow == "eye" else _outside(hand, origin_ns, 0.0, a, b)
+    held_eye = _outside(eye, origin_ns, eye_shift, a, b) if full.slow == "eye" else eye
+    _, h_rot, h_trans = slow_residuals(
+        held_hand, held_eye, fit.hand_T_eye, fit.base_T_target, fit.time_offset_s, full.slow, origin_ns
+    )
+    pred_rot, pred_trans = _heldout_prediction(hand, eye, fit, origin_ns, eye_shift, a, b)
+    rot_delta = se3.rotvec_from_matrix(fit.hand_T_eye[:3, :3] @ full.hand_T_eye[:3, :3].T)
+    return FoldResult(
+        index=i,
+        t_start_s=a,
+        t_stop_s=b,
+        samples=len(fit.rotation_residual_rad),
+        hand_T_eye=fit.hand_T_eye,
+        base_T_target=fit.base_T_target,
+        time_offset_s=fit.time_offset_s,
+        sigma_offset_s=fit.sigma_offset_s,
+        sigma_rotation_rad=fit.sigma_rotation_rad,
+        sigma_translation_m=fit.sigma_translation_m,
+        rotation_delta_rad=rot_delta,
+        translation_delta_m=fit.hand_T_eye[:3, 3] - full.hand_T_eye[:3, 3],
+        fit_rotation_rms_deg=float(np.rad2deg(_rms(fit.rotation_residual_rad))),
+        fit_translation_rms_mm=_rms(fit.translation_residual_m) * 1e3,
+        heldout_rotation_rms_deg=float(np.rad2deg(_rms(h_rot))),
+        heldout_translation_rms_mm=_rms(h_trans) * 1e3,
+        heldout_prediction_rotation_deg=pred_rot,
+        heldout_prediction_translation_mm=pred_trans,
+    )
 
 
 def _outside(stream: PoseStream, origin_ns: int, shift_s: float, a: float, b: float) -> PoseStream:

@@ -38,7 +38,7 @@ from scipy.optimize import least_squares
 from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError
 from calib.stats import mad_sigma
-from calib.streams import PoseStream, gap_free
+from calib.streams import PoseStream, gap_free, slow_stream_name
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -206,69 +206,25 @@ def refine_relative(
     from calib.refine import interpolation_gap_s  # the refinement's rule for holes in the dense stream
 
     origin_ns = int(hand.t_ns[0])
-    slow_is_eye = not (hand.rate_hz < eye.rate_hz * 0.99)
+    slow_is_eye = slow_stream_name(hand, eye) == "eye"
     fast, slow = (hand, eye) if slow_is_eye else (eye, hand)
     fast_t, slow_t = fast.t_s(origin_ns), slow.t_s(origin_ns)
     sign = 1.0 if slow_is_eye else -1.0  # eye stamp s <-> hand time s + offset
     gap = interpolation_gap_s(fast.rate_hz)
     ok = gap_free(fast_t, slow_t + sign * time_offset_s, gap)
-    # Pairs of usable slow samples with lags of a third, two thirds and all of the span.
     idx = np.flatnonzero(ok)
-    k_max = max(1, int(round(span_s * slow.rate_hz)))
-    starts, ends = [], []
-    for lag in sorted({max(1, k_max // 3), max(1, 2 * k_max // 3), k_max}):
-        a, b = idx[:-lag], idx[lag:]
-        dt = slow_t[b] - slow_t[a]
-        keep = (b - a == lag) & (dt <= 1.5 * span_s)
-        starts.append(a[keep])
-        ends.append(b[keep])
-    i_a, i_b = np.concatenate(starts), np.concatenate(ends)
-    if len(i_a) > max_pairs:
-        pick = np.linspace(0, len(i_a) - 1, max_pairs).round().astype(int)
-        i_a, i_b = i_a[pick], i_b[pick]
+    i_a, i_b = _span_pairs(idx, slow_t, max(1, int(round(span_s * slow.rate_hz))), span_s, max_pairs)
     if len(i_a) < 20:
         raise InsufficientMotionError(f"only {len(i_a)} relative motions over {span_s:.1f} s spans (need 20)")
-    slow_rel = se3.inv(slow.poses[i_a]) @ slow.poses[i_b]  # measured, in the slow stream's moving frame
     fixed = dict(fixed_translation_m or {})
     x0 = np.array(hand_T_eye, dtype=np.float64)
     for axis, value in fixed.items():
         x0[axis, 3] = value
-    n_par = 6 + int(estimate_offset)
-
-    def unpack(p: FloatArray) -> tuple[FloatArray, float]:
-        x = x0 @ se3.exp(p[:6])
-        for axis, value in fixed.items():
-            x[axis, 3] = value
-        return x, time_offset_s + (float(p[6]) if estimate_offset else 0.0)
-
-    cache: dict[float, FloatArray] = {}
-
-    def fast_motions(offset: float) -> FloatArray:
-        """The fast stream's relative motions at the pairs' instants (cached: the Jacobian's X columns share
-        one offset)."""
-        if offset not in cache:
-            if len(cache) > 4:
-                cache.clear()
-            fa = se3.interpolate_poses(fast_t, fast.poses, slow_t[i_a] + sign * offset)
-            fb = se3.interpolate_poses(fast_t, fast.poses, slow_t[i_b] + sign * offset)
-            cache[offset] = se3.inv(fa) @ fb
-        return cache[offset]
-
-    def errors(p: FloatArray) -> tuple[FloatArray, FloatArray]:
-        x, offset = unpack(p)
-        fast_rel = fast_motions(offset)
-        # Eye motion predicted from the hand's (or hand motion from the eye's): B = inv(X) A X.
-        pred = se3.inv(x) @ fast_rel @ x if slow_is_eye else x @ fast_rel @ se3.inv(x)
-        rot = se3.rotvec_from_matrix(np.swapaxes(slow_rel[:, :3, :3], 1, 2) @ pred[:, :3, :3])
-        return rot, pred[:, :3, 3] - slow_rel[:, :3, 3]
-
-    def scaled(p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        rot, trans = errors(p)
-        # A weak prior on X (1000 rad / m per unit) holds a fixed component's null direction in place.
-        return np.concatenate([(rot / sig_r).ravel(), (trans / sig_t).ravel(), p[:6] * 1e-3])
-
-    p = np.zeros(n_par)
-    rot, trans = errors(p)
+    model = _RelativeModel(fast_t, fast.poses, slow_t, slow.poses, i_a, i_b, slow_is_eye, x0, fixed,
+                           time_offset_s, estimate_offset)  # fmt: skip
+    scaled = model.scaled
+    p = np.zeros(model.n_par)
+    rot, trans = model.errors(p)
     sig_r, sig_t = max(mad_sigma(rot), 1e-6), max(mad_sigma(trans), 1e-7)
     success, message = False, ""
     for _ in range(2):
@@ -278,11 +234,11 @@ def refine_relative(
         )  # fmt: skip
         p, success, message = res.x, bool(res.success), str(res.message)
         log.debug("relative refinement: %d evaluations, %s", res.nfev, message)
-        rot, trans = errors(p)
+        rot, trans = model.errors(p)
         sig_r, sig_t = max(mad_sigma(rot), 1e-6), max(mad_sigma(trans), 1e-7)
     if not success:
         raise NotConvergedError(f"refinement on relative motions did not converge: {message}")
-    x, offset = unpack(p)
+    x, offset = model.unpack(p)
     cov = _sandwich(scaled, p, sig_r, sig_t, slow_t[i_a], huber_sigmas, len(i_a))
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     rx = x[:3, :3]
@@ -304,6 +260,86 @@ def refine_relative(
         pairs=len(i_a),
         span_s=span_s,
     )
+
+
+def _span_pairs(
+    idx: NDArray[np.intp], slow_t: FloatArray, k_max: int, span_s: float, max_pairs: int
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Pairs of usable slow samples ``idx`` with lags of a third, two thirds and all of ``k_max`` samples (no
+    longer than 1.5 ``span_s``), evenly thinned to at most ``max_pairs``."""
+    starts, ends = [], []
+    for lag in sorted({max(1, k_max // 3), max(1, 2 * k_max // 3), k_max}):
+        a, b = idx[:-lag], idx[lag:]
+        dt = slow_t[b] - slow_t[a]
+        keep = (b - a == lag) & (dt <= 1.5 * span_s)
+        starts.append(a[keep])
+        ends.append(b[keep])
+    i_a, i_b = np.concatenate(starts), np.concatenate(ends)
+    if len(i_a) > max_pairs:
+        pick = np.linspace(0, len(i_a) - 1, max_pairs).round().astype(int)
+        i_a, i_b = i_a[pick], i_b[pick]
+    return i_a, i_b
+
+
+class _RelativeModel:
+    """Residuals of the measured slow relative motions against those predicted from the fast stream through X,
+    as functions of ``p = (xi_X (6)[, offset])`` around ``x0`` and ``time_offset_s``."""
+
+    def __init__(
+        self,
+        fast_t: FloatArray,
+        fast_poses: FloatArray,
+        slow_t: FloatArray,
+        slow_poses: FloatArray,
+        i_a: NDArray[np.intp],
+        i_b: NDArray[np.intp],
+        slow_is_eye: bool,
+        x0: FloatArray,
+        fixed: dict[int, float],
+        time_offset_s: float,
+        estimate_offset: bool,
+    ) -> None:
+        self.fast_t, self.fast_poses, self.slow_t = fast_t, fast_poses, slow_t
+        self.i_a, self.i_b = i_a, i_b
+        self.slow_rel = se3.inv(slow_poses[i_a]) @ slow_poses[i_b]  # measured, in the slow stream's moving frame
+        self.slow_is_eye = slow_is_eye
+        self.sign = 1.0 if slow_is_eye else -1.0  # eye stamp s <-> hand time s + offset
+        self.x0, self.fixed = x0, fixed
+        self.time_offset_s, self.estimate_offset = time_offset_s, estimate_offset
+        self.n_par = 6 + int(estimate_offset)
+        self._cache: dict[float, FloatArray] = {}
+
+    def unpack(self, p: FloatArray) -> tuple[FloatArray, float]:
+        x = self.x0 @ se3.exp(p[:6])
+        for axis, value in self.fixed.items():
+            x[axis, 3] = value
+        return x, self.time_offset_s + (float(p[6]) if self.estimate_offset else 0.0)
+
+    def fast_motions(self, offset: float) -> FloatArray:
+        """The fast stream's relative motions at the pairs' instants (cached: the Jacobian's X columns share
+        one offset)."""
+        cache = self._cache
+        if offset not in cache:
+            if len(cache) > 4:
+                cache.clear()
+            fa = se3.interpolate_poses(self.fast_t, self.fast_poses, self.slow_t[self.i_a] + self.sign * offset)
+            fb = se3.interpolate_poses(self.fast_t, self.fast_poses, self.slow_t[self.i_b] + self.sign * offset)
+            cache[offset] = se3.inv(fa) @ fb
+        return cache[offset]
+
+    def errors(self, p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        x, offset = self.unpack(p)
+        fast_rel = self.fast_motions(offset)
+        # Eye motion predicted from the hand's (or hand motion from the eye's): B = inv(X) A X.
+        pred = se3.inv(x) @ fast_rel @ x if self.slow_is_eye else x @ fast_rel @ se3.inv(x)
+        slow_rel = self.slow_rel
+        rot = se3.rotvec_from_matrix(np.swapaxes(slow_rel[:, :3, :3], 1, 2) @ pred[:, :3, :3])
+        return rot, pred[:, :3, 3] - slow_rel[:, :3, 3]
+
+    def scaled(self, p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
+        rot, trans = self.errors(p)
+        # A weak prior on X (1000 rad / m per unit) holds a fixed component's null direction in place.
+        return np.concatenate([(rot / sig_r).ravel(), (trans / sig_t).ravel(), p[:6] * 1e-3])
 
 
 def _sandwich(

@@ -2,11 +2,11 @@
 
 ``A @ X = X @ B`` with hand motions ``A``, eye motions ``B`` and ``X = hand_T_eye``:
 
-1. rotation from ``K(a, b) q = 0`` (eqs. 13-14): every pair gives a 4x4 block ``L(a) - R(b)`` of the quaternion
+1. rotation from ``K(a, b) q = 0`` (eqs. (13)-(14)): every pair gives a 4x4 block ``L(a) - R(b)`` of the quaternion
    product ``a q - q b``; the 4x4 normal matrix ``sum_i w_i K_i^T K_i`` is accumulated and ``q`` is its
    eigenvector of smallest eigenvalue (the smallest right singular vector of the stacked ``K``);
 2. translation from eq. (15) in its finite-motion form ``(R_A - I) t = R t_B - t_A`` (least squares);
-3. alternately, the rotation refined with ``t`` fixed, eqs. (14) + (16): ``R`` maps each pair's rotation vector
+3. alternately, the rotation refined with ``t`` fixed, eqs. (14), (16): ``R`` maps each pair's rotation vector
    ``omega_B`` to ``omega_A`` and ``t_B`` to ``(R_A - I) t + t_A``, a weighted orthogonal Procrustes problem
    (Kabsch) whose two terms are weighted by the inverse variance of their current residuals; then the
    translation again, until the update is below ``tol``.
@@ -153,7 +153,7 @@ def solve_handeye_screw(
     ----------
     pairs : hand motions ``A`` and eye motions ``B`` (N, 4, 4), from :func:`calib.pairs.select_motion_pairs`.
     interpolated : ``"hand"`` when the hand poses were interpolated to the eye's instants (use the eye's
-        rotations in eqs. 15-16), ``"eye"`` when the eye poses were recovered at the hand's instants, or None.
+        rotations in eqs. (15)-(16)), ``"eye"`` when the eye poses were recovered at the hand's instants, or None.
     max_iter : maximum alternations after the closed-form start.
     tol : convergence when the rotation update (rad) and the translation update (m) are both below ``tol``.
     weights : (N,) per-pair weights (default: ``pairs.weights`` or all ones).
@@ -167,6 +167,33 @@ def solve_handeye_screw(
     if interpolated not in ("hand", "eye", None):
         raise ValueError(f"interpolated must be 'hand', 'eye' or None, got {interpolated!r}")
     which: Interpolated = "hand" if interpolated == "hand" else "eye" if interpolated == "eye" else None
+    w = _checked_weights(pairs, weights)
+    rot_a, rot_b = pairs.A[:, :3, :3], pairs.B[:, :3, :3]
+    rv_a = se3.rotvec_from_matrix(rot_a)
+    rv_b = se3.rotvec_from_matrix(rot_b)
+    _require_axes(rv_a, w, min_axis_spread_rad)
+
+    # Quaternions scalar-first with w >= 0 for both: theta_A = theta_B makes the signs consistent.
+    qa = Rotation.from_matrix(rot_a).as_quat(canonical=True)[:, [3, 0, 1, 2]]
+    qb = Rotation.from_matrix(rot_b).as_quat(canonical=True)[:, [3, 0, 1, 2]]
+    rot, eigval = _rotation_from_k(qa, qb, w)  # eqs. (13)-(14)
+    logger.debug("K^T K eigenvalues %s", np.array2string(eigval, precision=3))
+    rot, t, iterations, converged, d_rot, d_t = _alternate(pairs, rv_a, rv_b, w, rot, which, max_iter, tol)
+    x = se3.make_poses(rot, t)
+    if not converged:
+        msg = (
+            f"hand-eye refinement did not converge in {max_iter} iterations: last update "
+            f"{d_rot:.3g} rad, {d_t:.3g} m (tolerance {tol:g})"
+        )
+        if raise_on_nonconvergence:
+            raise NotConvergedError(msg)
+        logger.warning(msg)
+    rot_res, trans_res = motion_residuals(pairs, x)
+    return HandEyeSolution(x, iterations, converged, rot_res, trans_res, which, (d_rot, d_t))
+
+
+def _checked_weights(pairs: MotionPairs, weights: ArrayLike | None) -> FloatArray:
+    """The per-pair weights (given, else ``pairs.weights``, else ones), checked along with the motions."""
     n = len(pairs)
     w = pairs.weights if weights is None else np.asarray(weights, dtype=np.float64)
     w = np.ones(n) if w is None else w
@@ -174,15 +201,15 @@ def solve_handeye_screw(
         raise PoseDataError(f"weights must be ({n},) finite and non-negative")
     if not (np.all(np.isfinite(pairs.A)) and np.all(np.isfinite(pairs.B))):
         raise PoseDataError("motion pairs contain NaN or infinite values")
+    return w
 
-    rot_a, t_a = pairs.A[:, :3, :3], pairs.A[:, :3, 3]
-    rot_b, t_b = pairs.B[:, :3, :3], pairs.B[:, :3, 3]
-    rv_a = se3.rotvec_from_matrix(rot_a)
-    rv_b = se3.rotvec_from_matrix(rot_b)
+
+def _require_axes(rv_a: FloatArray, w: FloatArray, min_axis_spread_rad: float) -> None:
+    """Refuse motions with fewer than two rotating pairs or axes spanning less than ``min_axis_spread_rad``."""
     rotating = (np.linalg.norm(rv_a, axis=1) > _MIN_AXIS_ANGLE_RAD) & (w > 0)
     if int(rotating.sum()) < 2:
         raise InsufficientMotionError(
-            f"only {int(rotating.sum())} of {n} motion pairs rotate: need at least two with non-parallel axes"
+            f"only {int(rotating.sum())} of {len(rv_a)} motion pairs rotate: need at least two with non-parallel axes"
         )
     spread = axis_spread_rad(rv_a[rotating], w[rotating])
     if spread < min_axis_spread_rad:
@@ -191,11 +218,22 @@ def solve_handeye_screw(
             "need two non-parallel axes"
         )
 
-    # Quaternions scalar-first with w >= 0 for both: theta_A = theta_B makes the signs consistent.
-    qa = Rotation.from_matrix(rot_a).as_quat(canonical=True)[:, [3, 0, 1, 2]]
-    qb = Rotation.from_matrix(rot_b).as_quat(canonical=True)[:, [3, 0, 1, 2]]
-    rot, eigval = _rotation_from_k(qa, qb, w)  # eqs. (13)-(14)
-    logger.debug("K^T K eigenvalues %s", np.array2string(eigval, precision=3))
+
+def _alternate(
+    pairs: MotionPairs,
+    rv_a: FloatArray,
+    rv_b: FloatArray,
+    w: FloatArray,
+    rot: FloatArray,
+    which: Interpolated,
+    max_iter: int,
+    tol: float,
+) -> tuple[FloatArray, FloatArray, int, bool, float, float]:
+    """Algorithm 1's loop from the rotation ``rot``: translation by eq. (15), then rotation by eqs. (14), (16)
+    with the translation fixed, until the updates fall below ``tol``. Returns the rotation, the translation,
+    the iterations, whether it converged and the last rotation (rad) and translation (m) updates."""
+    rot_a, t_a = pairs.A[:, :3, :3], pairs.A[:, :3, 3]
+    rot_b, t_b = pairs.B[:, :3, :3], pairs.B[:, :3, 3]
 
     def hand_rotations(r: FloatArray) -> FloatArray:
         return r @ rot_b @ r.T if which == "hand" else rot_a
@@ -205,7 +243,7 @@ def solve_handeye_screw(
     iterations = 0
     d_rot = d_t = previous_step = float("inf")
     for iterations in range(1, max_iter + 1):  # noqa: B007 - the count is reported
-        # eqs. (14) + (16) with t fixed: R omega_B = omega_A and R t_B = (R_A - I) t + t_A
+        # eqs. (14), (16) with t fixed: R omega_B = omega_A and R t_B = (R_A - I) t + t_A
         u_a = np.einsum("nij,j->ni", hand_rotations(rot) - np.eye(3), t) + t_a
         var_rot = max(float(np.average(np.sum((rv_a - rv_b @ rot.T) ** 2, axis=1), weights=w)), _VAR_FLOOR)
         var_t = max(float(np.average(np.sum((u_a - t_b @ rot.T) ** 2, axis=1), weights=w)), _VAR_FLOOR)
@@ -223,14 +261,4 @@ def solve_handeye_screw(
             converged = True
             break
         previous_step = step
-    x = se3.make_poses(rot, t)
-    if not converged:
-        msg = (
-            f"hand-eye refinement did not converge in {max_iter} iterations: last update "
-            f"{d_rot:.3g} rad, {d_t:.3g} m (tolerance {tol:g})"
-        )
-        if raise_on_nonconvergence:
-            raise NotConvergedError(msg)
-        logger.warning(msg)
-    rot_res, trans_res = motion_residuals(pairs, x)
-    return HandEyeSolution(x, iterations, converged, rot_res, trans_res, which, (d_rot, d_t))
+    return rot, t, iterations, converged, d_rot, d_t

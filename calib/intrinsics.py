@@ -226,19 +226,8 @@ def calibrate_intrinsics(
     normals, feats = _view_features(imgs, objs, size, K0)
     pick = _farthest_points(feats, np.array([len(i) for i in imgs], dtype=np.int64), max_views)
 
-    tilt_spread = _tilt_spread_deg(normals[pick])
-    if tilt_spread < min_tilt_spread_deg:
-        raise InsufficientMotionError(
-            f"the board is seen at nearly one orientation: its normals spread only {tilt_spread:.1f} deg over "
-            f"{len(pick)} views (need {min_tilt_spread_deg:.0f} deg); tilt the board (or camera) by 20-45 deg "
-            "in different directions"
-        )
-    coverage = image_coverage([imgs[k] for k in pick], size)
-    if coverage < min_coverage:
-        raise InsufficientMotionError(
-            f"the board covers only {coverage:.0%} of the image over {len(pick)} views (need {min_coverage:.0%}); "
-            "show it near the corners and edges of the image too"
-        )
+    tilt_spread, coverage = _require_variety(normals[pick], [imgs[k] for k in pick], size, min_tilt_spread_deg,
+                                             min_coverage)  # fmt: skip
     warnings: list[str] = []
     if coverage < 0.5:
         warnings.append(f"the views cover only {coverage:.0%} of the image: distortion is poorly constrained there")
@@ -251,9 +240,45 @@ def calibrate_intrinsics(
         pick = pick[~bad]
         result = _calibrate([imgs[k] for k in pick], [objs[k] for k in pick], size, flags)
     rms, K, D, std, per_view = result
+    _require_plausible(rms, K, size, max_rms_px, len(pick))
+    cx, cy = K[0, 2], K[1, 2]
+    logger.info(
+        "intrinsics from %d of %d views: fx %.2f fy %.2f cx %.2f cy %.2f, RMS %.3f px, tilt spread %.1f deg, "
+        "coverage %.0f%%", len(pick), len(parsed), K[0, 0], K[1, 1], cx, cy, rms, tilt_spread, 100 * coverage,
+    )  # fmt: skip
+    return Intrinsics(K, D, rms, usable[pick], size, per_view, std, tuple(warnings))
+
+
+def _require_variety(
+    normals: FloatArray,
+    image_points: Sequence[ArrayLike],
+    size: tuple[int, int],
+    min_tilt_spread_deg: float,
+    min_coverage: float,
+) -> tuple[float, float]:
+    """The chosen views' tilt spread (deg) and image coverage (fraction), refused when below the minimums."""
+    tilt_spread = _tilt_spread_deg(normals)
+    if tilt_spread < min_tilt_spread_deg:
+        raise InsufficientMotionError(
+            f"the board is seen at nearly one orientation: its normals spread only {tilt_spread:.1f} deg over "
+            f"{len(normals)} views (need {min_tilt_spread_deg:.0f} deg); tilt the board (or camera) by 20-45 deg "
+            "in different directions"
+        )
+    coverage = image_coverage(image_points, size)
+    if coverage < min_coverage:
+        raise InsufficientMotionError(
+            f"the board covers only {coverage:.0%} of the image over {len(normals)} views (need {min_coverage:.0%}); "
+            "show it near the corners and edges of the image too"
+        )
+    return tilt_spread, coverage
+
+
+def _require_plausible(rms: float, K: FloatArray, size: tuple[int, int], max_rms_px: float, views: int) -> None:
+    """Refuse a calibration that fits badly (RMS) or whose focal lengths or principal point are implausible."""
+    w, h = size
     if rms > max_rms_px:
         raise IntrinsicsError(
-            f"the intrinsic calibration fits poorly: RMS reprojection error {rms:.3f} px over {len(pick)} views "
+            f"the intrinsic calibration fits poorly: RMS reprojection error {rms:.3f} px over {views} views "
             f"(accepted up to {max_rms_px:.2f} px); check the board dimensions and the focus"
         )
     cx, cy = K[0, 2], K[1, 2]
@@ -262,11 +287,6 @@ def calibrate_intrinsics(
             f"implausible intrinsics: fx {K[0, 0]:.1f}, fy {K[1, 1]:.1f}, principal point ({cx:.1f}, {cy:.1f}) "
             f"for a {w} x {h} image"
         )
-    logger.info(
-        "intrinsics from %d of %d views: fx %.2f fy %.2f cx %.2f cy %.2f, RMS %.3f px, tilt spread %.1f deg, "
-        "coverage %.0f%%", len(pick), len(parsed), K[0, 0], K[1, 1], cx, cy, rms, tilt_spread, 100 * coverage,
-    )  # fmt: skip
-    return Intrinsics(K, D, rms, usable[pick], size, per_view, std, tuple(warnings))
 
 
 def _tilt_spread_deg(normals: FloatArray) -> float:

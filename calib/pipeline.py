@@ -49,9 +49,10 @@ from calib.recovery import RecoveredPoses, interpolate_linear, recover_screw_con
 from calib.refine import RefinementResult, interpolation_gap_s, refine_jointly
 from calib.setups import EYE_IN_HAND, frames
 from calib.stats import summary_stats
-from calib.streams import NS_PER_S, PoseStream, gap_free
+from calib.streams import PoseStream, gap_free, slow_stream_name
 from calib.sync import TimeOffsetEstimate, estimate_time_offset
 from calib.uncertainty import HAND_FRAME_ORDER, hand_frame_covariance
+from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -251,23 +252,7 @@ def calibrate(
     given = (invert_hand, invert_eye)
     hand_c, eye_c = apply_convention(hand, eye, *given)
 
-    def early_check(hand_q: FloatArray, eye_q: FloatArray, x: FloatArray, y: FloatArray) -> None:
-        """On CHESS's start: stop before the refinement when no rigid X fits and another convention does."""
-        step = max(1, len(hand_q) // 1000)
-        h, e = hand_q[::step], eye_q[::step]
-        pred = se3.inv(y) @ h @ x
-        lever = float(np.linalg.norm(x[:3, 3]))
-        noise = expected_residual(hand_c.poses, eye_c.poses, lever)
-        start = ConventionFit(
-            given[0], given[1], per_axis_from_norms(se3.rotation_error_rad(e, pred)),
-            per_axis_from_norms(se3.translation_error(e, pred)), noise[0], noise[1], lever,
-            float(np.linalg.norm(y[:3, 3])),
-        )  # fmt: skip
-        if start.ratio > SUSPICIOUS_RATIO:
-            found = _check_alternatives(hand_c, eye_c, given, hand_at=h, eye_at=e, result=start,
-                                        long_hand_eye=long_hand_eye)  # fmt: skip
-            if found.suggested is not None and found.fits:
-                raise _ConventionFound(found)
+    early_check = _EarlyConventionCheck(hand_c, eye_c, given, long_hand_eye)
 
     failure: CalibrationError | None = None
     early: ConventionCheck | None = None
@@ -303,6 +288,32 @@ def calibrate(
 
 
 _check_alternatives = check_convention  # the name ``check_convention`` is a flag inside calibrate()
+
+
+class _EarlyConventionCheck:
+    """On CHESS's start: stop before the refinement when no rigid X fits and another convention does
+    (raises :class:`_ConventionFound`)."""
+
+    def __init__(self, hand_c: PoseStream, eye_c: PoseStream, given: tuple[bool, bool], long_hand_eye: bool) -> None:
+        self.hand_c, self.eye_c, self.given, self.long_hand_eye = hand_c, eye_c, given, long_hand_eye
+
+    def __call__(self, hand_q: FloatArray, eye_q: FloatArray, x: FloatArray, y: FloatArray) -> None:
+        hand_c, eye_c, given = self.hand_c, self.eye_c, self.given
+        step = max(1, len(hand_q) // 1000)
+        h, e = hand_q[::step], eye_q[::step]
+        pred = se3.inv(y) @ h @ x
+        lever = float(np.linalg.norm(x[:3, 3]))
+        noise = expected_residual(hand_c.poses, eye_c.poses, lever)
+        start = ConventionFit(
+            given[0], given[1], per_axis_from_norms(se3.rotation_error_rad(e, pred)),
+            per_axis_from_norms(se3.translation_error(e, pred)), noise[0], noise[1], lever,
+            float(np.linalg.norm(y[:3, 3])),
+        )  # fmt: skip
+        if start.ratio > SUSPICIOUS_RATIO:
+            found = _check_alternatives(hand_c, eye_c, given, hand_at=h, eye_at=e, result=start,
+                                        long_hand_eye=self.long_hand_eye)  # fmt: skip
+            if found.suggested is not None and found.fits:
+                raise _ConventionFound(found)
 
 
 class _ConventionFound(Exception):
@@ -342,7 +353,7 @@ def _check_convention(
         est = estimate_time_offset(hand, eye, max_offset_s=max_offset_s, min_peak=0.0, max_ambiguity=float("inf"))
         offset = float(est.offset_s)
     origin_ns = int(hand.t_ns[0])
-    slow_name = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
+    slow_name = slow_stream_name(hand, eye)
     hand_at, eye_at, _ = synchronised_samples(hand, eye.shifted(int(round(offset * NS_PER_S))), origin_ns, slow_name)
     step = max(1, len(hand_at) // 1000)
     return check_convention(
@@ -383,152 +394,214 @@ def calibrate_streams(
     on_initial_solution : called with the synchronised ``base_T_hands``, ``target_T_eyes`` and CHESS's X and
         base_T_target before the refinement (the convention check stops early from there).
     """
+    _check_method(method, estimate_drift, fixed)
+    run = _Run(hand, eye, int(hand.t_ns[0]), slow_stream_name(hand, eye))
+    clock = time.perf_counter()
+    offset_est: TimeOffsetEstimate | None = None
+    if time_offset_s is None:
+        offset_est = _estimate_offset(hand, eye, max_offset_s, strict, run.warnings)
+        offset = float(offset_est.offset_s)
+    else:
+        offset = float(time_offset_s)
+    run.timings["time_offset"] = time.perf_counter() - clock
+
+    # Both streams on the hand clock; the eye stream shifted by the offset.
+    eye_sync = eye.shifted(int(round(offset * NS_PER_S)))
+    if method in CLASSIC_METHODS:
+        solution = _solve_classic(run, eye_sync, offset, method)
+    else:
+        solution = _solve_chess(run, eye_sync, offset, method, min_rotation_deg, on_initial_solution)
+        if method == "refined":
+            options = _RefineOptions(time_offset_s is None, estimate_drift, fixed, fixed_translation_map(fixed), folds)
+            solution = _refine(run, solution, offset_est, options)
+    return Calibration(
+        hand_T_eye=solution.hand_T_eye,
+        base_T_target=solution.base_T_target,
+        time_offset_s=float(solution.time_offset_s),
+        method=method,
+        quality=_quality(run, solution, offset_est),
+        uncertainty=solution.uncertainty,
+        clock_drift=float(solution.clock_drift),
+        drift_ref_ns=solution.drift_ref_ns,
+        offset_estimate=offset_est,
+        recovered=solution.recovered,
+        pairs=solution.pairs,
+        refinement=solution.refinement,
+        hand=hand,
+        eye=eye,
+    )
+
+
+def _check_method(method: str, estimate_drift: bool, fixed: tuple[FixedComponent, ...]) -> None:
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if estimate_drift and method != "refined":
         raise CalibrationError("clock drift is estimated only by the 'refined' method")
     if fixed and method != "refined":
         raise CalibrationError("components of hand_T_eye are fixed (--fix) only by the 'refined' method")
-    fixed_map = fixed_translation_map(fixed)
-    timings: dict[str, float] = {}
-    warnings: list[str] = []
-    origin_ns = int(hand.t_ns[0])
 
-    clock = time.perf_counter()
-    offset_est: TimeOffsetEstimate | None = None
-    if time_offset_s is None:
-        if max_offset_s is None:
-            max_offset_s = min(DEFAULT_MAX_OFFSET_S, 0.5 * min(hand.duration_s, eye.duration_s))
-        if strict:
-            offset_est = estimate_time_offset(
-                hand, eye, max_offset_s=max_offset_s, min_peak=STRICT_MIN_PEAK, max_ambiguity=STRICT_MAX_AMBIGUITY
-            )
-        else:
-            offset_est = estimate_time_offset(
-                hand, eye, max_offset_s=max_offset_s, min_peak=0.0, max_ambiguity=float("inf")
-            )
-            if offset_est.peak < STRICT_MIN_PEAK:  # below WEAK_PEAK too: one warning is enough
-                warnings.append(f"correlation peak {offset_est.peak:.2f} is below {STRICT_MIN_PEAK}: offset unreliable")
-            if offset_est.ambiguity > STRICT_MAX_AMBIGUITY:
-                warnings.append(
-                    f"second correlation peak is {offset_est.ambiguity:.2f} of the main peak "
-                    f"(above {STRICT_MAX_AMBIGUITY}): offset ambiguous"
-                )
-        offset = float(offset_est.offset_s)
-        if STRICT_MIN_PEAK <= offset_est.peak < WEAK_PEAK:
-            warnings.append(
-                f"weak correlation peak {offset_est.peak:.2f} (below {WEAK_PEAK}): noisy streams; the joint "
-                "refinement decides the offset"
-            )
-    else:
-        offset = float(time_offset_s)
-    timings["time_offset"] = time.perf_counter() - clock
 
-    # Both streams on the hand clock; the eye stream shifted by the offset.
-    eye_sync = eye.shifted(int(round(offset * NS_PER_S)))
-    slow_name = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
-    recovered = pairs = refinement = None
+@dataclass
+class _Run:
+    """One run of :func:`calibrate_streams`: the streams on their own clocks, the hand clock's first sample (the
+    origin of the seconds), the slower stream (:func:`calib.streams.slow_stream_name`), and what the steps report
+    on the way (warnings, seconds per step)."""
+
+    hand: PoseStream
+    eye: PoseStream
+    origin_ns: int
+    slow_name: str
+    warnings: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Solution:
+    """What the solver steps found: X, base_T_target and the offset, and the intermediate results behind them."""
+
+    hand_T_eye: FloatArray
+    base_T_target: FloatArray
+    time_offset_s: float
+    motions_used: int
+    motion_stats: dict[str, Any]
+    clock_drift: float = 0.0
+    drift_ref_ns: int | None = None
+    recovered: RecoveredPoses | None = None
+    pairs: MotionPairs | None = None
+    refinement: RefinementResult | None = None
+    uncertainty: Uncertainty | None = None
     cross_validation: CrossValidation | None = None
-    uncertainty = None
-    drift = 0.0
-    drift_ref: int | None = None
     observability: Observability | None = None
     frame_drift: FixedFrameDrift | None = None
     relative: RelativeRefinement | None = None
 
-    if method in CLASSIC_METHODS:
-        clock = time.perf_counter()
-        hand_at, eye_at, _ = synchronised_samples(hand, eye_sync, origin_ns, slow_name)
-        solution = solve_classic(hand_at, eye_at, method)
-        x, y = solution.hand_T_eye, solution.base_T_target
-        motions_used = len(hand_at)
-        motion_stats: dict[str, Any] = {"poses": motions_used}
-        timings["solve"] = time.perf_counter() - clock
-    else:
-        clock = time.perf_counter()
-        base_method = "chess-linear" if method == "chess-linear" else "chess"
-        # CHESS only starts the refinement: on long recordings a thinned set of instants is plenty for that.
-        cap = {"refined": REFINED_MAX_RECOVERY_INSTANTS, "chess": CHESS_MAX_RECOVERY_INSTANTS}.get(method)
-        hand_q, eye_q, t_q, recovered = recover_slow_stream(hand, eye_sync, origin_ns, slow_name, base_method, cap)
-        timings["recovery"] = time.perf_counter() - clock
-        clock = time.perf_counter()
-        pairs = select_motion_pairs(hand_q, eye_q, t_q, min_rotation_rad=np.deg2rad(min_rotation_deg))
-        # The refinement's information matrix judges degenerate motion (calib.observability): let it start there.
-        min_spread = 0.0 if method == "refined" else float(np.deg2rad(2.0))
-        solution_13 = solve_handeye_screw(pairs, interpolated=slow_name, min_axis_spread_rad=min_spread)
-        if not solution_13.converged:
-            warnings.append(f"the [13] solver stopped after {solution_13.iterations} iterations without converging")
-        x = solution_13.hand_T_eye
-        y = estimate_base_T_target(hand_q, eye_q, x)
-        if on_initial_solution is not None:
-            on_initial_solution(hand_q, eye_q, x, y)
-        motions_used = len(pairs.A)
-        motion_stats = _stats_dict(pairs.stats)
-        timings["solve"] = time.perf_counter() - clock
-        if method == "refined":
-            clock = time.perf_counter()
-            refinement = refine_jointly(
-                hand, eye, x, y, offset, estimate_offset=time_offset_s is None, estimate_drift=estimate_drift,
-                max_offset_change_s=_refinement_basin_s(offset_est, hand, eye), fixed_translation_m=fixed_map,
-            )  # fmt: skip
-            x, y, offset = refinement.hand_T_eye, refinement.base_T_target, refinement.time_offset_s
-            drift = refinement.clock_drift
-            drift_ref = refinement.drift_ref_ns if estimate_drift else None
-            uncertainty = _uncertainty(refinement)
-            timings["refinement"] = time.perf_counter() - clock
-            if folds >= 2:
-                cross_validation = cross_validate(hand, eye, refinement, folds=folds,
-                                                  estimate_offset=time_offset_s is None)  # fmt: skip
-                timings["cross_validation"] = time.perf_counter() - clock - timings["refinement"]
-            if refinement.information is not None:
-                observability = analyse_observability(
-                    refinement.information, x, estimate_offset=time_offset_s is None, fixed=fixed
-                )
-                uncertainty = _honour_observability(uncertainty, observability)
-            clock = time.perf_counter()
-            frame_drift, relative = _fixed_frame_drift(
-                hand, eye, x, offset, origin_ns, slow_name, estimate_offset=time_offset_s is None,
-                estimate_clock_drift=estimate_drift, fixed_map=fixed_map, warnings=warnings,
-            )  # fmt: skip
-            if relative is not None:
-                # The drift's increments follow the motion's speed, as an offset error does: the offset is no
-                # better known than the two models of the target (fixed, drifting) agree on it.
-                sigma_offset = max(relative.sigma_offset_s, abs(relative.time_offset_s - offset))
-                x, y, offset = relative.hand_T_eye, relative.base_T_target, relative.time_offset_s
-                uncertainty = Uncertainty(
-                    sigma_offset if time_offset_s is None else 0.0, relative.sigma_rotation_rad,
-                    relative.sigma_translation_m, 0.0,
-                )  # fmt: skip
-            timings["fixed_frame_drift"] = time.perf_counter() - clock
 
-    quality = _quality(
-        hand, eye, x, y, offset, drift, refinement, origin_ns, motions_used, motion_stats, offset_est, warnings,
-        timings, slow_name,
-    )  # fmt: skip
-    if cross_validation is not None:
-        quality = dataclasses.replace(quality, cross_validation=cross_validation)
-    quality = dataclasses.replace(quality, observability=observability, fixed_frame_drift=frame_drift)
-    if relative is not None:  # the residuals are those of the relative motions the result was fitted on
-        quality = dataclasses.replace(
-            quality, rotation_residual_rad=relative.rotation_residual_rad,
-            translation_residual_m=relative.translation_residual_m, residual_t_s=relative.residual_t_s,
-        )  # fmt: skip
-    return Calibration(
-        hand_T_eye=x,
-        base_T_target=y,
-        time_offset_s=float(offset),
-        method=method,
-        quality=quality,
-        uncertainty=uncertainty,
-        clock_drift=float(drift),
-        drift_ref_ns=drift_ref,
-        offset_estimate=offset_est,
-        recovered=recovered,
-        pairs=pairs,
-        refinement=refinement,
-        hand=hand,
-        eye=eye,
+@dataclass(frozen=True)
+class _RefineOptions:
+    """The options of :func:`calibrate_streams` the refinement steps take."""
+
+    estimate_offset: bool
+    estimate_drift: bool
+    fixed: tuple[FixedComponent, ...]
+    fixed_map: dict[int, float]
+    folds: int
+
+
+def _estimate_offset(
+    hand: PoseStream, eye: PoseStream, max_offset_s: float | None, strict: bool, warnings: list[str]
+) -> TimeOffsetEstimate:
+    """The cross-correlation's offset; refuses a weak or ambiguous peak when ``strict``, else warns about it."""
+    if max_offset_s is None:
+        max_offset_s = min(DEFAULT_MAX_OFFSET_S, 0.5 * min(hand.duration_s, eye.duration_s))
+    if strict:
+        offset_est = estimate_time_offset(
+            hand, eye, max_offset_s=max_offset_s, min_peak=STRICT_MIN_PEAK, max_ambiguity=STRICT_MAX_AMBIGUITY
+        )
+    else:
+        offset_est = estimate_time_offset(
+            hand, eye, max_offset_s=max_offset_s, min_peak=0.0, max_ambiguity=float("inf")
+        )
+        if offset_est.peak < STRICT_MIN_PEAK:  # below WEAK_PEAK too: one warning is enough
+            warnings.append(f"correlation peak {offset_est.peak:.2f} is below {STRICT_MIN_PEAK}: offset unreliable")
+        if offset_est.ambiguity > STRICT_MAX_AMBIGUITY:
+            warnings.append(
+                f"second correlation peak is {offset_est.ambiguity:.2f} of the main peak "
+                f"(above {STRICT_MAX_AMBIGUITY}): offset ambiguous"
+            )
+    if STRICT_MIN_PEAK <= offset_est.peak < WEAK_PEAK:
+        warnings.append(
+            f"weak correlation peak {offset_est.peak:.2f} (below {WEAK_PEAK}): noisy streams; the joint "
+            "refinement decides the offset"
+        )
+    return offset_est
+
+
+def _solve_classic(run: _Run, eye_sync: PoseStream, offset: float, method: str) -> _Solution:
+    """An OpenCV solver on the faster stream interpolated at the slower stream's instants."""
+    clock = time.perf_counter()
+    hand_at, eye_at, _ = synchronised_samples(run.hand, eye_sync, run.origin_ns, run.slow_name)
+    solution = solve_classic(hand_at, eye_at, method)
+    run.timings["solve"] = time.perf_counter() - clock
+    return _Solution(solution.hand_T_eye, solution.base_T_target, offset, len(hand_at), {"poses": len(hand_at)})
+
+
+def _solve_chess(
+    run: _Run,
+    eye_sync: PoseStream,
+    offset: float,
+    method: str,
+    min_rotation_deg: float,
+    on_initial_solution: Callable[[FloatArray, FloatArray, FloatArray, FloatArray], None] | None,
+) -> _Solution:
+    """CHESS: the slower stream recovered at the faster one's instants, motion pairs, the solver of [13]."""
+    clock = time.perf_counter()
+    base_method = "chess-linear" if method == "chess-linear" else "chess"
+    # CHESS only starts the refinement: on long recordings a thinned set of instants is plenty for that.
+    cap = {"refined": REFINED_MAX_RECOVERY_INSTANTS, "chess": CHESS_MAX_RECOVERY_INSTANTS}.get(method)
+    hand_q, eye_q, t_q, recovered = recover_slow_stream(
+        run.hand, eye_sync, run.origin_ns, run.slow_name, base_method, cap
     )
+    run.timings["recovery"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    pairs = select_motion_pairs(hand_q, eye_q, t_q, min_rotation_rad=np.deg2rad(min_rotation_deg))
+    # The refinement's information matrix judges degenerate motion (calib.observability): let it start there.
+    min_spread = 0.0 if method == "refined" else float(np.deg2rad(2.0))
+    solution_13 = solve_handeye_screw(pairs, interpolated=run.slow_name, min_axis_spread_rad=min_spread)
+    if not solution_13.converged:
+        run.warnings.append(f"the [13] solver stopped after {solution_13.iterations} iterations without converging")
+    x = solution_13.hand_T_eye
+    y = estimate_base_T_target(hand_q, eye_q, x)
+    if on_initial_solution is not None:
+        on_initial_solution(hand_q, eye_q, x, y)
+    run.timings["solve"] = time.perf_counter() - clock
+    return _Solution(x, y, offset, len(pairs.A), _stats_dict(pairs.stats), recovered=recovered, pairs=pairs)
+
+
+def _refine(run: _Run, start: _Solution, offset_est: TimeOffsetEstimate | None, options: _RefineOptions) -> _Solution:
+    """CHESS's start refined jointly (:mod:`calib.refine`), cross-validated, its observability analysed, and
+    tested for a drifting eye frame (then refined on relative motions, :mod:`calib.drift`)."""
+    hand, eye = run.hand, run.eye
+    clock = time.perf_counter()
+    refinement = refine_jointly(
+        hand, eye, start.hand_T_eye, start.base_T_target, start.time_offset_s,
+        estimate_offset=options.estimate_offset, estimate_drift=options.estimate_drift,
+        max_offset_change_s=_refinement_basin_s(offset_est, hand, eye), fixed_translation_m=options.fixed_map,
+    )  # fmt: skip
+    x, y, offset = refinement.hand_T_eye, refinement.base_T_target, refinement.time_offset_s
+    uncertainty = _uncertainty(refinement)
+    run.timings["refinement"] = time.perf_counter() - clock
+    cross_validation = None
+    if options.folds >= 2:
+        cross_validation = cross_validate(hand, eye, refinement, folds=options.folds,
+                                          estimate_offset=options.estimate_offset)  # fmt: skip
+        run.timings["cross_validation"] = time.perf_counter() - clock - run.timings["refinement"]
+    observability = None
+    if refinement.information is not None:
+        observability = analyse_observability(
+            refinement.information, x, estimate_offset=options.estimate_offset, fixed=options.fixed
+        )
+        uncertainty = _honour_observability(uncertainty, observability)
+    clock = time.perf_counter()
+    frame_drift, relative = _fixed_frame_drift(
+        hand, eye, x, offset, run.origin_ns, run.slow_name, estimate_offset=options.estimate_offset,
+        estimate_clock_drift=options.estimate_drift, fixed_map=options.fixed_map, warnings=run.warnings,
+    )  # fmt: skip
+    if relative is not None:
+        # The drift's increments follow the motion's speed, as an offset error does: the offset is no
+        # better known than the two models of the target (fixed, drifting) agree on it.
+        sigma_offset = max(relative.sigma_offset_s, abs(relative.time_offset_s - offset))
+        x, y, offset = relative.hand_T_eye, relative.base_T_target, relative.time_offset_s
+        uncertainty = Uncertainty(
+            sigma_offset if options.estimate_offset else 0.0, relative.sigma_rotation_rad,
+            relative.sigma_translation_m, 0.0,
+        )  # fmt: skip
+    run.timings["fixed_frame_drift"] = time.perf_counter() - clock
+    return dataclasses.replace(
+        start, hand_T_eye=x, base_T_target=y, time_offset_s=offset, clock_drift=refinement.clock_drift,
+        drift_ref_ns=refinement.drift_ref_ns if options.estimate_drift else None, refinement=refinement,
+        uncertainty=uncertainty, cross_validation=cross_validation, observability=observability,
+        frame_drift=frame_drift, relative=relative,
+    )  # fmt: skip
 
 
 def _uncertainty(r: RefinementResult) -> Uncertainty:
@@ -637,7 +710,7 @@ def recover_slow_stream(
 ) -> tuple[FloatArray, FloatArray, FloatArray, RecoveredPoses]:
     """Poses of both streams at the faster stream's instants: measured for the fast one, recovered for the slow.
 
-    ``method`` is ``"chess"`` (screw-constrained, eqs. 8-12, over the synchronised instants) or
+    ``method`` is ``"chess"`` (screw-constrained, eqs. (8)-(12), over the synchronised instants) or
     ``"chess-linear"`` (SLERP + lerp baseline).
     ``max_instants`` evenly thins the faster stream's instants to at most that many (None: all of them).
     Returns ``base_T_hands``, ``target_T_eyes``, times since ``origin_ns`` and the recovery result.
@@ -668,37 +741,31 @@ def recover_slow_stream(
     return slow_q, fast_q, t_q, rec
 
 
-def _quality(
-    hand: PoseStream,
-    eye: PoseStream,
-    x: FloatArray,
-    y: FloatArray,
-    offset: float,
-    drift: float,
-    refinement: RefinementResult | None,
-    origin_ns: int,
-    motions_used: int,
-    motion_stats: dict[str, Any],
-    offset_est: TimeOffsetEstimate | None,
-    warnings: list[str],
-    timings: dict[str, float],
-    slow_name: str,
-) -> Quality:
-    if refinement is not None:
+def _quality(run: _Run, solution: _Solution, offset_est: TimeOffsetEstimate | None) -> Quality:
+    """The result's residuals (of the relative motions it was fitted on, when it was), and what to be wary of."""
+    if solution.relative is not None:
+        relative = solution.relative
+        rot_res, trans_res, res_t = (
+            relative.rotation_residual_rad,
+            relative.translation_residual_m,
+            relative.residual_t_s,
+        )
+    elif solution.refinement is not None:
+        refinement = solution.refinement
         rot_res, trans_res, res_t = (
             refinement.rotation_residual_rad,
             refinement.translation_residual_m,
             refinement.residual_t_s,
         )
     else:
-        eye_sync = eye.shifted(int(round(offset * NS_PER_S)))
-        hand_at, eye_at, res_t = synchronised_samples(hand, eye_sync, origin_ns, slow_name)
-        pred = se3.inv(y) @ hand_at @ x
+        eye_sync = run.eye.shifted(int(round(solution.time_offset_s * NS_PER_S)))
+        hand_at, eye_at, res_t = synchronised_samples(run.hand, eye_sync, run.origin_ns, run.slow_name)
+        pred = se3.inv(solution.base_T_target) @ hand_at @ solution.hand_T_eye
         rot_res = se3.rotation_error_rad(eye_at, pred)
         trans_res = se3.translation_error(eye_at, pred)
-    spread = rotation_axis_spread_deg(hand)
+    spread = rotation_axis_spread_deg(run.hand)
     if spread < 15.0:
-        warnings.append(
+        run.warnings.append(
             f"the hand's rotation axes span only {spread:.1f} deg: rotate about more different axes "
             "for a well-conditioned calibration"
         )
@@ -706,13 +773,16 @@ def _quality(
         rotation_residual_rad=rot_res,
         translation_residual_m=trans_res,
         residual_t_s=res_t,
-        motions_used=motions_used,
-        motion_stats=motion_stats,
+        motions_used=solution.motions_used,
+        motion_stats=solution.motion_stats,
         offset_peak=None if offset_est is None else float(offset_est.peak),
         offset_ambiguity=None if offset_est is None else float(offset_est.ambiguity),
         rotation_axis_spread_deg=spread,
-        warnings=tuple(warnings),
-        elapsed_s=timings,
+        warnings=tuple(run.warnings),
+        elapsed_s=run.timings,
+        cross_validation=solution.cross_validation,
+        observability=solution.observability,
+        fixed_frame_drift=solution.frame_drift,
     )
 
 

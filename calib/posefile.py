@@ -29,7 +29,8 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.errors import PoseDataError
-from calib.streams import NS_PER_S, PoseStream, time_order
+from calib.streams import PoseStream, time_order
+from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
 

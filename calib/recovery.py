@@ -1,16 +1,16 @@
-"""Step 4 of CHESS: recover the slower stream's poses at the faster stream's instants (section III-B, eqs. 7-12).
+"""Step 4 of CHESS: recover the slower stream's poses at the faster stream's instants (section III-B, eqs. (7)-(12)).
 
 Both streams are on one time base (the caller synchronised them). The *synchronised instants* ``tau_i`` are
 the slow stream's samples at which the fast stream is measured too (:func:`synchronised_instants`). For a query
 instant ``tau_b`` (a sample of the fast stream), the relative motion of the slow stream ``inv(S_i) @ S_b`` and
 that of the fast stream ``inv(F_i) @ F_b`` are conjugate through the rigid hand-eye transform, so their screw
-invariants are equal (eq. 3). Every synchronised instant gives one equation for the rotation of the unknown
+invariants are equal (eq. (3)). Every synchronised instant gives one equation for the rotation of the unknown
 ``S_b`` and, with the rotation known, one for its translation:
 
 * eq. (10): ``(s_i . q_b)^2 = cos^2(theta_F,i / 2)``, the squared scalar part of the relative rotation
   quaternion (``s_i`` the slow stream's quaternion at ``tau_i``, ``q_b`` the unknown);
 * eqs. (11)-(12): the squared scalar part of the dual (translation) quaternion,
-  ``(1/2 (t_b - t_i) . R_i vec(conj(s_i) q_b))^2 = (1/2 d_F,i sin(theta_F,i / 2))^2``. Eq. (11) as printed
+  ``(1/2 (t_b - t_i) . R_i vec(conj(s_i) q_b))^2 = (1/2 d_F,i sin(theta_F,i / 2))^2``. eq. (11) as printed
   lacks the term ``-sin(theta_i/2) sin(theta_b/2) (l_i x l_b)`` of that vector part (and writes ``theta_2`` for
   ``theta_i``); the exact dual-quaternion scalar used here includes it (see :func:`_solve_chunk`).
 
@@ -473,7 +473,7 @@ def _solve_chunk(
     t0: FloatArray,
     iterations: int,
 ) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray, FloatArray]:
-    """Eqs. (10) and (12) for C query instants against K synchronised instants.
+    """eqs. (10), (12) for C query instants against K synchronised instants.
 
     ``s_real``, ``s_dual`` (K, 4): the slow dual quaternions at the synchronised instants, ``s_outer`` (K, 16)
     their ``s_i s_i^T``; ``w`` (C, K): 1 where instant k constrains query c; ``cos2``, ``dual2`` (C, K): the

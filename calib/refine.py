@@ -35,8 +35,9 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError
 from calib.stats import mad_sigma
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import PoseStream, slow_stream_name
 from calib.uncertainty import hand_frame_sigmas, sandwich_covariance
+from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -222,7 +223,7 @@ def refine_jointly(
     hand_T_eye, base_T_target, time_offset_s : initial values (from CHESS).
     estimate_offset : False keeps the offset fixed (the "solver fed the true offset" reference).
     estimate_drift : also estimate a linear clock drift of the eye clock relative to the hand clock.
-    slow : stream whose samples carry the residuals; default the one with the lower rate (eye when equal).
+    slow : stream whose samples carry the residuals; default :func:`calib.streams.slow_stream_name`.
     huber_sigmas : Huber threshold in units of the estimated noise.
     max_samples : evenly thin the slow stream to at most this many residual samples (speed on long recordings).
     max_offset_change_s : the refinement may move the offset at most this far from ``time_offset_s`` (else the
@@ -236,29 +237,14 @@ def refine_jointly(
         metres), e.g. ``{2: 0.05}`` for a known mounting height that planar motion cannot determine.
     """
     if slow is None:
-        slow = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
+        slow = slow_stream_name(hand, eye)
     fast_stream, slow_stream = (hand, eye) if slow == "eye" else (eye, hand)
     origin_ns = int(hand.t_ns[0])
-    fast_t = fast_stream.t_s(origin_ns)
-    fast_poses = np.asarray(fast_stream.poses)
-    if smooth_fast is None:
-        noise_r, noise_t = stream_noise(fast_poses)
-        smooth_fast = noise_r > SMOOTH_ABOVE_NOISE[0] or noise_t > SMOOTH_ABOVE_NOISE[1]
-        log.debug("fast stream noise %.2e rad, %.2e m: smoothing %s", noise_r, noise_t, smooth_fast)
-    if smooth_fast:
-        fast_poses = smooth_poses(fast_t, fast_poses)
-    interp = _FastInterpolator(fast_t, fast_poses, gap_s=interpolation_gap_s(fast_stream.rate_hz))
+    interp, smoothed = _fast_interpolator(fast_stream, origin_ns, smooth_fast)
     slow_t_all = slow_stream.t_s(origin_ns)
     drift_ref_ns = int(np.median(eye.t_ns))
-    drift_ref_s = (drift_ref_ns - origin_ns) / NS_PER_S
-
-    def fast_times(slow_t: FloatArray, offset: float, drift: float) -> FloatArray:
-        if slow == "eye":  # eye stamp s -> hand time
-            return slow_t + offset + drift * (slow_t - drift_ref_s)
-        # hand time t -> eye stamp s solving t = s + offset + drift (s - s_ref)
-        return (slow_t - offset + drift * drift_ref_s) / (1.0 + drift)
-
-    ok = interp.covered(fast_times(slow_t_all, time_offset_s, 0.0), coverage_margin_s)
+    clock = _ClockMap(slow, (drift_ref_ns - origin_ns) / NS_PER_S)
+    ok = interp.covered(clock.fast_times(slow_t_all, time_offset_s, 0.0), coverage_margin_s)
     index = np.flatnonzero(ok)
     if len(index) > max_samples:
         index = index[np.linspace(0, len(index) - 1, max_samples).round().astype(int)]
@@ -267,33 +253,132 @@ def refine_jointly(
             f"only {len(index)} {slow} samples overlap the {'hand' if slow == 'eye' else 'eye'} stream "
             f"at offset {time_offset_s * 1e3:.1f} ms (need 10)"
         )
-    slow_t = slow_t_all[index]
-    slow_rot = slow_stream.poses[index, :3, :3]
-    slow_rot_t = np.swapaxes(slow_rot, 1, 2)
-    slow_pos = slow_stream.poses[index, :3, 3]
     x0 = se3.as_poses(hand_T_eye).copy()
-    y0 = se3.as_poses(base_T_target)
-    n_par = 12 + int(estimate_offset) + int(estimate_drift)
     fixed = dict(fixed_translation_m or {})
     for axis, value in fixed.items():
         x0[axis, 3] = value
-    free = _free_basis(n_par, x0[:3, :3], sorted(fixed))  # parameters = free @ q
+    model = _JointModel(
+        interp, clock, slow_t_all[index], slow_stream.poses[index], x0, se3.as_poses(base_T_target), fixed,
+        time_offset_s, estimate_offset, estimate_drift,
+    )  # fmt: skip
+    free = _free_basis(model.n_par, x0[:3, :3], sorted(fixed))  # parameters = free @ q
+    fit = _fit(model, free, huber_sigmas, jacobian)
+    if not fit.success:
+        raise NotConvergedError(f"joint refinement did not converge: {fit.message}")
+    x, y, offset, drift = model.unpack(fit.p)
+    if estimate_offset and abs(offset - time_offset_s) > max_offset_change_s:
+        raise NotConvergedError(
+            f"joint refinement moved the offset by {(offset - time_offset_s) * 1e3:.1f} ms "
+            f"(more than {max_offset_change_s * 1e3:.0f} ms): the initial offset was not in its basin"
+        )
+    spread = _spread(model, free, fit, huber_sigmas, x)
+    return RefinementResult(
+        hand_T_eye=x,
+        base_T_target=y,
+        time_offset_s=float(offset),
+        clock_drift=float(drift),
+        drift_ref_ns=drift_ref_ns,
+        sigma_offset_s=spread.sigma_offset_s,
+        sigma_drift=spread.sigma_drift,
+        # X = X0 exp(xi): the twist is in the hand_T_eye's eye frame; the spread is given in the hand frame.
+        sigma_rotation_rad=spread.sigma_rotation_rad,
+        sigma_translation_m=spread.sigma_translation_m,
+        origin_ns=origin_ns,
+        residual_t_s=model.slow_t,
+        rotation_residual_rad=np.linalg.norm(fit.rot_err, axis=1),
+        translation_residual_m=np.linalg.norm(fit.pos_err, axis=1),
+        inliers=spread.per_sample <= huber_sigmas * np.sqrt(3.0),
+        noise_rotation_rad=fit.sig_r,
+        noise_translation_m=fit.sig_t,
+        slow=slow,
+        smoothed_fast=smoothed,
+        iterations=fit.nfev,
+        converged=fit.success,
+        parameters=parameter_names(estimate_offset, estimate_drift),
+        covariance=spread.covariance,
+        information=spread.information,
+        white_sigma_offset_s=spread.white_sigma_offset_s,
+        white_sigma_rotation_rad=spread.white_sigma_rotation_rad,
+        white_sigma_translation_m=spread.white_sigma_translation_m,
+        hac_bandwidth_samples=spread.hac_bandwidth_samples,
+        effective_samples=spread.effective_samples,
+        scaled_jacobian=spread.scaled_jacobian,
+        scaled_residuals=spread.scaled_residuals,
+        fixed_translation_m=fixed or None,
+    )
 
-    def unpack(p: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
-        x = x0 @ se3.exp(p[0:6])
-        for axis, value in fixed.items():  # exact, whatever the rotation does
+
+def _fast_interpolator(
+    fast_stream: PoseStream, origin_ns: int, smooth_fast: bool | None
+) -> tuple[_FastInterpolator, bool]:
+    """The dense stream's continuous interpolation, smoothed first when asked (or, by default, when noisy)."""
+    fast_t = fast_stream.t_s(origin_ns)
+    fast_poses = np.asarray(fast_stream.poses)
+    if smooth_fast is None:
+        noise_r, noise_t = stream_noise(fast_poses)
+        smooth_fast = noise_r > SMOOTH_ABOVE_NOISE[0] or noise_t > SMOOTH_ABOVE_NOISE[1]
+        log.debug("fast stream noise %.2e rad, %.2e m: smoothing %s", noise_r, noise_t, smooth_fast)
+    if smooth_fast:
+        fast_poses = smooth_poses(fast_t, fast_poses)
+    return _FastInterpolator(fast_t, fast_poses, gap_s=interpolation_gap_s(fast_stream.rate_hz)), bool(smooth_fast)
+
+
+@dataclass(frozen=True)
+class _ClockMap:
+    """Slow-stream time -> fast-stream time for an offset and a linear drift of the eye clock (seconds since the
+    hand stream's first sample; ``drift_ref_s`` is where the offset holds exactly)."""
+
+    slow: str
+    drift_ref_s: float
+
+    def fast_times(self, slow_t: FloatArray, offset: float, drift: float) -> FloatArray:
+        if self.slow == "eye":  # eye stamp s -> hand time
+            return slow_t + offset + drift * (slow_t - self.drift_ref_s)
+        # hand time t -> eye stamp s solving t = s + offset + drift (s - s_ref)
+        return (slow_t - offset + drift * self.drift_ref_s) / (1.0 + drift)
+
+
+class _JointModel:
+    """The residuals of the module docstring and their first-order Jacobian, as functions of the parameters
+    ``p = (xi_X (6), xi_Y (6)[, offset][, drift])`` around the start ``x0``, ``y0``, ``time_offset_s``."""
+
+    def __init__(
+        self,
+        interp: _FastInterpolator,
+        clock: _ClockMap,
+        slow_t: FloatArray,
+        slow_poses: FloatArray,
+        x0: FloatArray,
+        y0: FloatArray,
+        fixed: dict[int, float],
+        time_offset_s: float,
+        estimate_offset: bool,
+        estimate_drift: bool,
+    ) -> None:
+        self.interp, self.clock, self.slow = interp, clock, clock.slow
+        self.slow_t = slow_t
+        self.slow_rot_t = np.swapaxes(slow_poses[:, :3, :3], 1, 2)
+        self.slow_pos = slow_poses[:, :3, 3]
+        self.x0, self.y0, self.fixed = x0, y0, fixed
+        self.time_offset_s = time_offset_s
+        self.estimate_offset, self.estimate_drift = estimate_offset, estimate_drift
+        self.n_par = 12 + int(estimate_offset) + int(estimate_drift)
+
+    def unpack(self, p: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
+        x = self.x0 @ se3.exp(p[0:6])
+        for axis, value in self.fixed.items():  # exact, whatever the rotation does
             x[axis, 3] = value
-        y = y0 @ se3.exp(p[6:12])
-        offset = time_offset_s + (p[12] if estimate_offset else 0.0)
-        drift = p[n_par - 1] if estimate_drift else 0.0
+        y = self.y0 @ se3.exp(p[6:12])
+        offset = self.time_offset_s + (p[12] if self.estimate_offset else 0.0)
+        drift = p[self.n_par - 1] if self.estimate_drift else 0.0
         return x, y, offset, drift
 
-    def model(p: FloatArray, with_jac: bool) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+    def __call__(self, p: FloatArray, with_jac: bool) -> tuple[FloatArray, FloatArray, FloatArray | None]:
         """Rotation residuals (K, 3), position residuals (K, 3) and, if asked, their Jacobian (K, 6, n)."""
-        x, y, offset, drift = unpack(p)
-        rot_f, pos_f, omega_f, vel_f = interp(fast_times(slow_t, offset, drift))
+        x, y, offset, drift = self.unpack(p)
+        rot_f, pos_f, omega_f, vel_f = self.interp(self.clock.fast_times(self.slow_t, offset, drift))
         rx, px, ry, py = x[:3, :3], x[:3, 3], y[:3, :3], y[:3, 3]
-        if slow == "eye":  # predicted target_T_eye = inv(Y) @ H(t) @ X
+        if self.slow == "eye":  # predicted target_T_eye = inv(Y) @ H(t) @ X
             rot_p = ry.T @ rot_f @ rx
             pos_p = (np.einsum("kij,j->ki", rot_f, px) + pos_f - py) @ ry
         else:  # predicted base_T_hand = Y @ E(s) @ inv(X)
@@ -301,15 +386,15 @@ def refine_jointly(
             q_e = np.einsum("kij,j->ki", rot_f, p_xi) + pos_f
             rot_p = ry @ rot_f @ rx.T
             pos_p = q_e @ ry.T + py
-        rot_err = se3.rotvec_from_matrix(slow_rot_t @ rot_p)
-        pos_err = pos_p - slow_pos
+        rot_err = se3.rotvec_from_matrix(self.slow_rot_t @ rot_p)
+        pos_err = pos_p - self.slow_pos
         if not with_jac:
             return rot_err, pos_err, None
         # First-order Jacobian (the residual rotations are small, so d rotvec(E exp(phi)) ~ phi).
-        k = len(slow_t)
-        jac = np.zeros((k, 6, n_par))
+        k = len(self.slow_t)
+        jac = np.zeros((k, 6, self.n_par))
         eye3 = np.broadcast_to(np.eye(3), (k, 3, 3))
-        if slow == "eye":
+        if self.slow == "eye":
             jac[:, 0:3, 3:6] = eye3  # X rotation
             jac[:, 3:6, 0:3] = rot_p  # X translation
             jac[:, 0:3, 9:12] = -np.swapaxes(rot_p, 1, 2)  # Y rotation
@@ -318,7 +403,7 @@ def refine_jointly(
             d_rot = omega_f @ rx  # = R_X^T omega, per row
             d_pos = (np.einsum("kij,kj->ki", rot_f, np.cross(omega_f, px)) + vel_f) @ ry
             dt_doffset = np.ones(k)
-            dt_ddrift = slow_t - drift_ref_s
+            dt_ddrift = self.slow_t - self.clock.drift_ref_s
         else:
             m = rot_f @ rx.T
             jac[:, 0:3, 9:12] = np.swapaxes(m, 1, 2)  # Y rotation
@@ -329,37 +414,55 @@ def refine_jointly(
             jac[:, 3:6, 0:3] = -ry @ rot_f  # X translation
             d_rot = omega_f @ rx.T  # = R_X omega
             d_pos = (np.einsum("kij,kj->ki", rot_f, np.cross(omega_f, p_xi)) + vel_f) @ ry.T
-            s_now = fast_times(slow_t, offset, drift)
+            s_now = self.clock.fast_times(self.slow_t, offset, drift)
             dt_doffset = np.full(k, -1.0 / (1.0 + drift))
-            dt_ddrift = (drift_ref_s - s_now) / (1.0 + drift)
-        if estimate_offset:
+            dt_ddrift = (self.clock.drift_ref_s - s_now) / (1.0 + drift)
+        if self.estimate_offset:
             jac[:, 0:3, 12] = d_rot * dt_doffset[:, None]
             jac[:, 3:6, 12] = d_pos * dt_doffset[:, None]
-        if estimate_drift:
-            jac[:, 0:3, n_par - 1] = d_rot * dt_ddrift[:, None]
-            jac[:, 3:6, n_par - 1] = d_pos * dt_ddrift[:, None]
+        if self.estimate_drift:
+            jac[:, 0:3, self.n_par - 1] = d_rot * dt_ddrift[:, None]
+            jac[:, 3:6, self.n_par - 1] = d_pos * dt_ddrift[:, None]
         return rot_err, pos_err, jac
 
-    def scaled(p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        rot_err, pos_err, _ = model(p, False)
+    def scaled(self, p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
+        rot_err, pos_err, _ = self(p, False)
         return np.concatenate([(rot_err / sig_r).ravel(), (pos_err / sig_t).ravel()])
 
-    def scaled_jac(p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        jac = model(p, True)[2]
-        if jac is None:  # pragma: no cover - model always returns it when asked
+    def scaled_jac(self, p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
+        jac = self(p, True)[2]
+        if jac is None:  # pragma: no cover - the model always returns it when asked
             raise RuntimeError("model returned no Jacobian")
+        n_par = self.n_par
         return np.concatenate([jac[:, 0:3].reshape(-1, n_par) / sig_r, jac[:, 3:6].reshape(-1, n_par) / sig_t])
 
-    # The solver works on the free parameters q (p = free @ q) with the weak prior rows appended.
+
+@dataclass(frozen=True)
+class _Fit:
+    """The robust fit: parameters, residuals there, the noise levels they give, and the solver's report."""
+
+    p: FloatArray
+    rot_err: FloatArray
+    pos_err: FloatArray
+    sig_r: float
+    sig_t: float
+    nfev: int
+    success: bool
+    message: str
+
+
+def _fit(model: _JointModel, free: FloatArray, huber_sigmas: float, jacobian: str) -> _Fit:
+    """Huber least squares on the free parameters q (p = free @ q) with the weak prior rows appended: fit,
+    re-estimate the noise levels from the residuals (MAD), fit again."""
     n_free = free.shape[1]
 
     def solver_fun(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        return np.concatenate([scaled(free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
+        return np.concatenate([model.scaled(free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
 
     def solver_jac(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        return np.concatenate([scaled_jac(free @ q, sig_r, sig_t) @ free, np.eye(n_free) / PRIOR_SIGMA])
+        return np.concatenate([model.scaled_jac(free @ q, sig_r, sig_t) @ free, np.eye(n_free) / PRIOR_SIGMA])
 
-    p = np.zeros(n_par)
+    p = np.zeros(model.n_par)
     q = np.zeros(n_free)
     rot_err, pos_err, _ = model(p, False)
     sig_r, sig_t = max(mad_sigma(rot_err), 1e-6), max(mad_sigma(pos_err), 1e-7)
@@ -376,62 +479,59 @@ def refine_jointly(
         p = free @ q
         rot_err, pos_err, _ = model(p, False)
         sig_r, sig_t = max(mad_sigma(rot_err), 1e-6), max(mad_sigma(pos_err), 1e-7)
-    if not success:
-        raise NotConvergedError(f"joint refinement did not converge: {message}")
-    x, y, offset, drift = unpack(p)
-    if estimate_offset and abs(offset - time_offset_s) > max_offset_change_s:
-        raise NotConvergedError(
-            f"joint refinement moved the offset by {(offset - time_offset_s) * 1e3:.1f} ms "
-            f"(more than {max_offset_change_s * 1e3:.0f} ms): the initial offset was not in its basin"
-        )
-    final = scaled(p, sig_r, sig_t)
+    return _Fit(p, rot_err, pos_err, sig_r, sig_t, nfev, success, message)
+
+
+@dataclass(frozen=True)
+class _Spread:
+    """The uncertainty of a fit (honest HAC sandwich and white-noise diagnostic) and its per-sample terms."""
+
+    covariance: FloatArray
+    information: FloatArray
+    sigma_offset_s: float
+    sigma_drift: float
+    sigma_rotation_rad: FloatArray
+    sigma_translation_m: FloatArray
+    white_sigma_offset_s: float
+    white_sigma_rotation_rad: FloatArray
+    white_sigma_translation_m: FloatArray
+    hac_bandwidth_samples: int
+    effective_samples: float
+    scaled_jacobian: FloatArray
+    scaled_residuals: FloatArray
+    per_sample: FloatArray  # (K,) largest scaled residual norm of the rotation and the translation
+
+
+def _spread(model: _JointModel, free: FloatArray, fit: _Fit, huber_sigmas: float, x: FloatArray) -> _Spread:
+    """Covariance of the parameters at the fit (:mod:`calib.uncertainty`), sigmas of X along the hand axes."""
+    p, sig_r, sig_t = fit.p, fit.sig_r, fit.sig_t
+    final = model.scaled(p, sig_r, sig_t)
     scaled_j, scaled_r = _scaled_per_sample(model(p, True)[2], final, sig_r, sig_t)
     # the honest covariance on the free parameters (p = free @ q), mapped back to all of them
     est = sandwich_covariance(scaled_j @ free, scaled_r, huber_sigmas)
     cov = free @ est.covariance @ free.T
     white_cov = free @ est.white_covariance @ free.T
-    information = _information(scaled_jac(p, sig_r, sig_t), final, huber_sigmas)
+    information = _information(model.scaled_jac(p, sig_r, sig_t), final, huber_sigmas)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     sd_white = np.sqrt(np.clip(np.diag(white_cov), 0.0, None))
     k = 12
-    sigma_offset = float(sd[k]) if estimate_offset else 0.0
-    sigma_drift = float(sd[k + int(estimate_offset)]) if estimate_drift else 0.0
     sigma_rot, sigma_trans = hand_frame_sigmas(cov, x[:3, :3])
     white_rot, white_trans = hand_frame_sigmas(white_cov, x[:3, :3])
-    per_sample = np.sqrt((final.reshape(2, -1, 3) ** 2).sum(axis=2)).max(axis=0)
-    return RefinementResult(
-        hand_T_eye=x,
-        base_T_target=y,
-        time_offset_s=float(offset),
-        clock_drift=float(drift),
-        drift_ref_ns=drift_ref_ns,
-        sigma_offset_s=sigma_offset,
-        sigma_drift=sigma_drift,
-        # X = X0 exp(xi): the twist is in the hand_T_eye's eye frame; the spread is given in the hand frame.
-        sigma_rotation_rad=sigma_rot,
-        sigma_translation_m=sigma_trans,
-        origin_ns=origin_ns,
-        residual_t_s=slow_t,
-        rotation_residual_rad=np.linalg.norm(rot_err, axis=1),
-        translation_residual_m=np.linalg.norm(pos_err, axis=1),
-        inliers=per_sample <= huber_sigmas * np.sqrt(3.0),
-        noise_rotation_rad=sig_r,
-        noise_translation_m=sig_t,
-        slow=slow,
-        smoothed_fast=bool(smooth_fast),
-        iterations=nfev,
-        converged=success,
-        parameters=parameter_names(estimate_offset, estimate_drift),
+    return _Spread(
         covariance=cov,
         information=information,
-        white_sigma_offset_s=float(sd_white[k]) if estimate_offset else 0.0,
+        sigma_offset_s=float(sd[k]) if model.estimate_offset else 0.0,
+        sigma_drift=float(sd[k + int(model.estimate_offset)]) if model.estimate_drift else 0.0,
+        sigma_rotation_rad=sigma_rot,
+        sigma_translation_m=sigma_trans,
+        white_sigma_offset_s=float(sd_white[k]) if model.estimate_offset else 0.0,
         white_sigma_rotation_rad=white_rot,
         white_sigma_translation_m=white_trans,
         hac_bandwidth_samples=est.bandwidth_samples,
         effective_samples=est.effective_samples,
         scaled_jacobian=scaled_j,
         scaled_residuals=scaled_r,
-        fixed_translation_m=fixed or None,
+        per_sample=np.sqrt((final.reshape(2, -1, 3) ** 2).sum(axis=2)).max(axis=0),
     )
 
 

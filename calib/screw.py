@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from calib import se3
 from calib.errors import InsufficientMotionError
 from calib.streams import PoseStream
+from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -173,10 +174,10 @@ def screw_invariants(stream: PoseStream, origin_ns: int, span_s: float | None = 
     t_ns = stream.t_ns
     theta, d = relative_screw(stream.poses[:-k], stream.poses[k:])  # eq. (4) of inv(T_i) @ T_{i+k}
     span_ns = t_ns[k:] - t_ns[:-k]
-    span = span_ns.astype(np.float64) / 1e9
+    span = span_ns.astype(np.float64) / NS_PER_S
     # Midpoint in integer ns first, so epoch-sized stamps keep their precision.
     mid_ns = t_ns[:-k] + span_ns // 2
-    t_s = (mid_ns - np.int64(origin_ns)).astype(np.float64) / 1e9 + (span_ns % 2).astype(np.float64) * 0.5e-9
+    t_s = (mid_ns - np.int64(origin_ns)).astype(np.float64) / NS_PER_S + (span_ns % 2).astype(np.float64) * 0.5e-9
 
     steps = np.diff(t_ns)
     is_gap = steps > GAP_FACTOR * np.median(steps)

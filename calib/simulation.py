@@ -1,4 +1,4 @@
-"""The one simulated world: ground-truth motion, the calibration unknowns and the noise model (eq. 17).
+"""The one simulated world: ground-truth motion, the calibration unknowns and the noise model (eq. (17)).
 
 Everything simulated in the project (test generators, benchmarks, every simulated device) draws from
 :class:`World`. Twins that run in another process rebuild the same world from :meth:`World.to_params`.
@@ -29,7 +29,8 @@ from scipy.spatial.transform import Rotation
 
 from calib import se3
 from calib.setups import EYE_IN_HAND, EYE_TO_HAND, frames
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import PoseStream
+from common.units import NS_PER_S
 
 FloatArray = NDArray[np.float64]
 

@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from calib import se3
 from calib.errors import PoseDataError
+from common.units import NS_PER_S
 
-NS_PER_S = 1_000_000_000
+#: the hand stream is the slow one only below this fraction of the eye's rate: equal nominal rates measure a
+#: little apart, and then the eye (the camera, whose poses are the noisier) carries the residuals
+SLOW_RATE_FRACTION = 0.99
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
@@ -110,6 +114,12 @@ class PoseStream:
         """Indices ``i`` where the interval ``t[i] -> t[i+1]`` exceeds ``factor`` nominal periods."""
         steps = np.diff(self.t_ns)
         return np.flatnonzero(steps > factor * np.median(steps)).astype(np.int64)
+
+
+def slow_stream_name(hand: PoseStream, eye: PoseStream) -> Literal["hand", "eye"]:
+    """The stream that is recovered and carries the residuals: the slower one, the eye when the rates are equal
+    (within :data:`SLOW_RATE_FRACTION`); the other one is interpolated."""
+    return "hand" if hand.rate_hz < eye.rate_hz * SLOW_RATE_FRACTION else "eye"
 
 
 def gap_free(t_s: NDArray[np.float64], query_s: ArrayLike, gap_s: float) -> NDArray[np.bool_]:

@@ -460,25 +460,10 @@ def estimate_time_offset(
         _require_rotation(sig, min_angular_speed_std)
     fs = float(min(max(hand.rate_hz, eye.rate_hz), max_grid_rate_hz)) if grid_rate_hz is None else grid_rate_hz
     pair = resample_to_grid(sig_h, sig_e, fs, d_scale=d_scale, translation=translation)
-    n_h, n_e = int(np.count_nonzero(pair.hand_valid)), int(np.count_nonzero(pair.eye_valid))
-    if min(n_h, n_e) < 3:
-        raise InsufficientMotionError(f"valid grid samples: hand {n_h}, eye {n_e}: the streams are too short")
     if max_offset_s is None:
         max_offset_s = 0.5 * min(hand.duration_s, eye.duration_s)
-    max_lag = int(np.floor(max_offset_s * fs + 1e-9))
-    if max_lag < 2:
-        raise TimeOffsetError(
-            f"the offset search range of +-{max_offset_s:g} s spans fewer than 2 periods of the {fs:.1f} Hz "
-            f"correlation grid: search at least +-{2.0 / fs:.3f} s, or give the offset if it is known"
-        )
-    min_overlap = max(3, int(np.ceil(min_overlap_fraction * min(n_h, n_e))))
-    lags, rho, overlap = masked_ncc(pair.hand, pair.hand_valid, pair.eye, pair.eye_valid, max_lag, min_overlap)
+    lags, rho, overlap, min_overlap = _correlate(pair, fs, max_offset_s, min_overlap_fraction)
     lags_s = lags / fs
-    if not np.any(np.isfinite(rho)):
-        raise TimeOffsetError(
-            f"no lag within +-{max_offset_s:.3f} s overlaps the valid signals by {min_overlap / fs:.1f} s "
-            f"(hand {n_h / fs:.1f} s, eye {n_e / fs:.1f} s valid)"
-        )
     peak = _correlation_peak(rho, lags, fs, min_peak=min_peak, max_ambiguity=max_ambiguity,
                              max_offset_s=max_offset_s, min_overlap_s=min_overlap / fs)  # fmt: skip
     offset_s, peak_refined, ambiguity, curv = peak.offset_s, peak.peak, peak.ambiguity, peak.curvature
@@ -486,15 +471,8 @@ def estimate_time_offset(
     overlap_s = float(overlap[k]) / fs
     curvature_per_s2 = curv * fs * fs
     sigma_s = _offset_sigma(pair, int(lags[k]), curvature_per_s2, block_s=max(1.0, 5.0 * span))
-    log.info(
-        "time offset %+.4f s (peak %.3f, ambiguity %.2f, sigma %.2g s, grid %.1f Hz, span %.3f s)",
-        offset_s,
-        peak_refined,
-        ambiguity,
-        sigma_s,
-        fs,
-        span,
-    )
+    log.info("time offset %+.4f s (peak %.3f, ambiguity %.2f, sigma %.2g s, grid %.1f Hz, span %.3f s)",
+             offset_s, peak_refined, ambiguity, sigma_s, fs, span)  # fmt: skip
     return TimeOffsetEstimate(
         offset_s=float(offset_s),
         peak=float(peak_refined),
@@ -511,6 +489,30 @@ def estimate_time_offset(
         hand_signal=sig_h,
         eye_signal=sig_e,
     )
+
+
+def _correlate(
+    pair: ResampledPair, fs: float, max_offset_s: float, min_overlap_fraction: float
+) -> tuple[NDArray[np.int64], FloatArray, NDArray[np.int64], int]:
+    """The masked normalised cross-correlation of the two grid signals over ``|lag| <= max_offset_s``: lags
+    (grid periods), correlation, overlap (grid samples) per lag, and the overlap a lag needed."""
+    n_h, n_e = int(np.count_nonzero(pair.hand_valid)), int(np.count_nonzero(pair.eye_valid))
+    if min(n_h, n_e) < 3:
+        raise InsufficientMotionError(f"valid grid samples: hand {n_h}, eye {n_e}: the streams are too short")
+    max_lag = int(np.floor(max_offset_s * fs + 1e-9))
+    if max_lag < 2:
+        raise TimeOffsetError(
+            f"the offset search range of +-{max_offset_s:g} s spans fewer than 2 periods of the {fs:.1f} Hz "
+            f"correlation grid: search at least +-{2.0 / fs:.3f} s, or give the offset if it is known"
+        )
+    min_overlap = max(3, int(np.ceil(min_overlap_fraction * min(n_h, n_e))))
+    lags, rho, overlap = masked_ncc(pair.hand, pair.hand_valid, pair.eye, pair.eye_valid, max_lag, min_overlap)
+    if not np.any(np.isfinite(rho)):
+        raise TimeOffsetError(
+            f"no lag within +-{max_offset_s:.3f} s overlaps the valid signals by {min_overlap / fs:.1f} s "
+            f"(hand {n_h / fs:.1f} s, eye {n_e / fs:.1f} s valid)"
+        )
+    return lags, rho, overlap, min_overlap
 
 
 def _require_rotation(sig: ScrewSignal, min_angular_speed_std: float) -> None:

@@ -1,4 +1,4 @@
-"""Validation of a calibration without ground truth: camera-pose prediction (eq. 18) and reprojection.
+"""Validation of a calibration without ground truth: camera-pose prediction (eq. (18)) and reprojection.
 
 Camera-pose prediction, the paper's eq. (18) (section IV-B, after [16]): the hand motion between two instants,
 carried into the eye frame by the calibrated hand_T_eye, must move the camera from its measured pose at the
@@ -46,7 +46,8 @@ from numpy.typing import ArrayLike, NDArray
 from calib import se3
 from calib.errors import CalibrationError, PoseDataError
 from calib.stats import summary_stats
-from calib.streams import NS_PER_S, PoseStream, gap_free
+from calib.streams import PoseStream, gap_free
+from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -58,7 +59,7 @@ DEFAULT_HORIZONS_S = (0.1, 0.5, 2.0)
 
 @dataclass(frozen=True, eq=False)
 class HorizonPrediction:
-    """Eq. (18) prediction errors for one horizon.
+    """eq. (18) prediction errors for one horizon.
 
     Attributes
     ----------
@@ -218,7 +219,7 @@ def predict_camera_poses(
     tolerance_s: float | None = None,
     gap_s: float | None = None,
 ) -> PredictionValidation:
-    """Eq. (18): predict each camera pose from an earlier one and the hand motion in between.
+    """eq. (18): predict each camera pose from an earlier one and the hand motion in between.
 
     For every eye sample ``k`` and horizon ``h`` the eye sample ``k'`` nearest to ``t_k + h`` is paired with
     it (if within ``tolerance_s``); the hand is interpolated (SLERP + lerp) at both eye instants and
@@ -271,7 +272,7 @@ def predict_camera_poses(
             log.warning("no eye sample pairs %.3f s apart (tolerance %.3f s) where the hand is covered", h, tol)
         results.append(HorizonPrediction(h, t_e[k], t_e[j] - t_e[k], rot_err, trans_err, motion_rot, motion_trans))
         log.debug(
-            "eq. 18 horizon %.3f s: %d pairs, rotation median %.4f deg, translation median %.3f mm",
+            "eq. (18) horizon %.3f s: %d pairs, rotation median %.4f deg, translation median %.3f mm",
             h,
             len(k),
             float(np.median(rot_err)) if len(k) else float("nan"),
@@ -320,6 +321,33 @@ def _as_points(arr: ArrayLike, dim: int, name: str, i: int) -> FloatArray:
     return a
 
 
+def _camera_model(camera_matrix: ArrayLike, dist_coeffs: ArrayLike | None) -> tuple[FloatArray, FloatArray]:
+    """K (3, 3) and OpenCV's distortion coefficients (zeros when None), checked."""
+    k_mat = np.asarray(camera_matrix, dtype=np.float64)
+    if k_mat.shape != (3, 3) or not np.all(np.isfinite(k_mat)):
+        raise CalibrationError(f"camera matrix must be a finite (3, 3) array, got shape {k_mat.shape}")
+    dist = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, dtype=np.float64).ravel()
+    if dist.size not in (0, 4, 5, 8, 12, 14):
+        raise CalibrationError(f"distortion must have 4, 5, 8, 12 or 14 coefficients, got {dist.size}")
+    return k_mat, dist
+
+
+def _corner_sets(
+    object_points: Sequence[ArrayLike], image_points: Sequence[ArrayLike], m: int
+) -> tuple[list[FloatArray], list[FloatArray]]:
+    """The ``m`` frames' object points (N_i, 3) and image points (N_i, 2), checked to correspond."""
+    if len(object_points) != m or len(image_points) != m:
+        raise PoseDataError(
+            f"{m} hand poses but {len(object_points)} object point sets and {len(image_points)} image point sets"
+        )
+    objs = [_as_points(o, 3, "object_points", i) for i, o in enumerate(object_points)]
+    imgs = [_as_points(p, 2, "image_points", i) for i, p in enumerate(image_points)]
+    for i, (o, p) in enumerate(zip(objs, imgs, strict=True)):
+        if len(o) != len(p):
+            raise PoseDataError(f"frame {i}: {len(o)} object points but {len(p)} image points")
+    return objs, imgs
+
+
 def reprojection_through_chain(
     base_T_hands: ArrayLike,
     hand_T_eye: ArrayLike,
@@ -354,21 +382,8 @@ def reprojection_through_chain(
     m = len(hands)
     x = _check_rigid(hand_T_eye, "hand_T_eye")
     y = _check_rigid(base_T_target, "base_T_target")
-    k_mat = np.asarray(camera_matrix, dtype=np.float64)
-    if k_mat.shape != (3, 3) or not np.all(np.isfinite(k_mat)):
-        raise CalibrationError(f"camera matrix must be a finite (3, 3) array, got shape {k_mat.shape}")
-    dist = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, dtype=np.float64).ravel()
-    if dist.size not in (0, 4, 5, 8, 12, 14):
-        raise CalibrationError(f"distortion must have 4, 5, 8, 12 or 14 coefficients, got {dist.size}")
-    if len(object_points) != m or len(image_points) != m:
-        raise PoseDataError(
-            f"{m} hand poses but {len(object_points)} object point sets and {len(image_points)} image point sets"
-        )
-    objs = [_as_points(o, 3, "object_points", i) for i, o in enumerate(object_points)]
-    imgs = [_as_points(p, 2, "image_points", i) for i, p in enumerate(image_points)]
-    for i, (o, p) in enumerate(zip(objs, imgs, strict=True)):
-        if len(o) != len(p):
-            raise PoseDataError(f"frame {i}: {len(o)} object points but {len(p)} image points")
+    k_mat, dist = _camera_model(camera_matrix, dist_coeffs)
+    objs, imgs = _corner_sets(object_points, image_points, m)
     counts = np.array([len(o) for o in objs], dtype=np.int64)
     frame = np.repeat(np.arange(m, dtype=np.int64), counts)
     times = None

@@ -1,4 +1,4 @@
-"""Hand-eye solver of Algorithm 1 (step 5, eqs. 13-16) on synthetic ground truth."""
+"""Hand-eye solver of Algorithm 1 (step 5, eqs. (13)-(16)) on synthetic ground truth."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def test_noise_free_recovers_x(seed: int, interpolated: str | None) -> None:
 
 @pytest.mark.parametrize("interpolated", [None, "hand"])
 def test_eq17_noise_within_tolerance(interpolated: str | None) -> None:
-    """0.2 deg / 0.5 mm on every eye and hand pose (eq. 17).
+    """0.2 deg / 0.5 mm on every eye and hand pose (eq. (17)).
 
     Each pose's noise enters about 8 pairs (5 spans, both ends); with ~1200 poses the estimate averages
     ~1000 independent errors, so errors of sigma / sqrt(1000) * (lever-arm factor ~3) are expected:

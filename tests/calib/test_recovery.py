@@ -1,4 +1,4 @@
-"""Screw-constrained recovery (step 4, eqs. 8-12) against linear interpolation on the simulated world."""
+"""Screw-constrained recovery (step 4, eqs. (8)-(12)) against linear interpolation on the simulated world."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Eq. (18) camera-pose prediction and reprojection through the chain, on simulated ground truth."""
+"""eq. (18) camera-pose prediction and reprojection through the chain, on simulated ground truth."""
 
 from __future__ import annotations
 
@@ -10,13 +10,14 @@ from calib import se3
 from calib.errors import CalibrationError, PoseDataError
 from calib.pipeline import calibrate
 from calib.simulation import World, simulate_streams
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import PoseStream
 from calib.validation import (
     eye_times_on_hand_clock,
     predict_camera_poses,
     predict_from_streams,
     reprojection_through_chain,
 )
+from common.units import NS_PER_S
 
 OFFSET_S = 0.037
 K = np.array([[610.0, 0.0, 322.0], [0.0, 612.0, 241.0], [0.0, 0.0, 1.0]])
