@@ -11,8 +11,8 @@ Real files have defects; each is handled deliberately and reported in the stream
 - quaternion sign flips between rows: harmless (q and -q are the same rotation), counted;
 - timestamps out of order: rows sorted by time (stable);
 - duplicate timestamps: the first row is kept, the others dropped;
-- gaps (intervals above 2.5 nominal periods): kept, counted, the largest reported (later steps never interpolate
-  across them);
+- gaps (intervals above ``common.timing.GAP_PERIODS`` nominal periods): kept, counted, the largest reported (later
+  steps never interpolate across them);
 - timestamps that look like milli/micro/nanoseconds, too few rows, unparseable rows: refused with the line number.
 """
 
@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from calib import se3
 from calib.errors import PoseDataError
 from calib.streams import PoseStream, time_order
+from common.timing import GAP_PERIODS
 from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
@@ -164,7 +165,9 @@ def _clean(rows: NDArray[np.float64], t_exact_ns: NDArray[np.int64], name: str, 
     gaps = stream.gaps()
     if len(gaps):
         largest = float(np.diff(t_ns)[gaps].max()) / NS_PER_S
-        notes.append(f"{len(gaps)} gaps longer than 2.5 sample periods (largest {largest:.3f} s); kept as gaps")
+        notes.append(
+            f"{len(gaps)} gaps longer than {GAP_PERIODS:g} sample periods (largest {largest:.3f} s); kept as gaps"
+        )
     for note in notes:
         log.info("%s: %s", name, note)
     return PoseStream(stream.t_ns, stream.poses, name, tuple(notes))

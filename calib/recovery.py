@@ -39,6 +39,7 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from calib.errors import PoseDataError
 from calib.streams import gap_free
+from common.timing import GAP_PERIODS
 
 logger = logging.getLogger(__name__)
 
@@ -187,7 +188,7 @@ def _check_increasing(t: FloatArray, name: str) -> None:
 
 def _coverage(slow_t: FloatArray, query_t: FloatArray, gap_s: float | None) -> tuple[BoolArray, float]:
     steps = np.diff(slow_t)
-    gap = float(2.5 * np.median(steps)) if gap_s is None else float(gap_s)
+    gap = float(GAP_PERIODS * np.median(steps)) if gap_s is None else float(gap_s)
     # A query on a sample itself is valid even beside a gap.
     return gap_free(slow_t, query_t, gap) | np.isin(query_t, slow_t), gap
 
@@ -226,7 +227,7 @@ def interpolate_linear(
     slow_t_s : (M,) strictly increasing sample times of the slow stream, seconds.
     slow_poses : (M, 4, 4) its poses.
     query_t_s : (Q,) instants to recover, seconds on the same time base.
-    gap_s : bracketing intervals longer than this are gaps (default 2.5 median slow intervals).
+    gap_s : bracketing intervals longer than this are gaps (default ``GAP_PERIODS`` median slow intervals).
     """
     slow_t, slow, query_t = _prepare_slow(slow_t_s, slow_poses, query_t_s)
     valid, _ = _coverage(slow_t, query_t, gap_s)
@@ -257,7 +258,8 @@ def synchronised_instants(
     fast_poses : (F, 4, 4) its poses.
     slow_t_s : (M,) strictly increasing times of the slow stream.
     tolerance_s : coincidence tolerance (s).
-    gap_s : the fast stream is not interpolated across holes longer than this (default 2.5 median intervals).
+    gap_s : the fast stream is not interpolated across holes longer than this (default ``GAP_PERIODS`` median
+        intervals).
     """
     fast_t = np.asarray(fast_t_s, dtype=np.float64)
     slow_t = np.asarray(slow_t_s, dtype=np.float64)
@@ -277,7 +279,7 @@ def synchronised_instants(
     if np.count_nonzero(coincident) >= MIN_COINCIDENT_FRACTION * len(slow_t):
         use = coincident
     else:
-        gap = 2.5 * step if gap_s is None else float(gap_s)
+        gap = GAP_PERIODS * step if gap_s is None else float(gap_s)
         use = gap_free(fast_t, slow_t, gap) | coincident
         logger.debug(
             "only %d of %d slow samples have a fast sample within %.3g ms: the fast stream is interpolated at the "
@@ -326,7 +328,8 @@ def recover_screw_consistent(
     coincidence_s : a query this close to a slow sample takes the sample.
     iterations : at most this many Gauss-Newton steps for the rotation and as many for the translation (they
         converge quadratically from the guess; noise-free data reach machine precision in 4-6).
-    gap_s : bracketing slow intervals longer than this make the instant invalid (default 2.5 median intervals).
+    gap_s : bracketing slow intervals longer than this make the instant invalid (default ``GAP_PERIODS`` median
+        intervals).
 
     Returns
     -------

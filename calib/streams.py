@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from calib import se3
 from calib.errors import PoseDataError
+from common.timing import GAP_PERIODS
 from common.units import NS_PER_S
 
 #: the hand stream is the slow one only below this fraction of the eye's rate: equal nominal rates measure a
@@ -110,7 +111,7 @@ class PoseStream:
         """A new stream with every timestamp moved by ``offset_ns``."""
         return PoseStream(self.t_ns + np.int64(offset_ns), self.poses, self.name, self.notes)
 
-    def gaps(self, factor: float = 2.5) -> NDArray[np.int64]:
+    def gaps(self, factor: float = GAP_PERIODS) -> NDArray[np.int64]:
         """Indices ``i`` where the interval ``t[i] -> t[i+1]`` exceeds ``factor`` nominal periods."""
         steps = np.diff(self.t_ns)
         return np.flatnonzero(steps > factor * np.median(steps)).astype(np.int64)

@@ -3,8 +3,8 @@
 The client's receive thread keeps only the newest data package, so this driver polls it at about four times
 the robot rate and emits each controller packet once. A packet is accepted only when ``getTimestamp()`` reads
 the same before and after ``getActualTCPPose()`` (pose and time from the same packet; the client locks per
-getter, not per packet). Gaps are counted from the controller timestamp: a step of more than 1.5 periods is one
-gap of ``round(step * frequency) - 1`` dropped packets.
+getter, not per packet). Gaps are counted from the controller timestamp: a step of more than
+``common.timing.GAP_PERIODS`` periods is one gap of ``round(step * frequency) - 1`` dropped packets.
 
 Times: ``device_ns`` is the controller ``timestamp`` (seconds since controller start) in ns; ``stamp_ns`` is
 that time mapped onto the host clock by :class:`drivers.clock.ClockMapper`; ``seq`` is a
@@ -34,6 +34,7 @@ from typing import Any
 
 from scipy.spatial.transform import Rotation
 
+from common.timing import GAP_PERIODS
 from drivers.base import Driver, PosePayload, Sample, host_time_ns
 from drivers.clock import ClockMapper
 from drivers.errors import DriverConnectionError, DriverError, DriverUnavailableError
@@ -319,7 +320,7 @@ class URRTDEDriver(Driver):
                                    step, self.frequency)  # fmt: skip
                     self._warned_rate = True
                 return False
-            elif step > 1.5 * period:
+            elif step > GAP_PERIODS * period:
                 missed = round(step * self.frequency) - 1
                 self.stats.gaps += 1
                 self.stats.dropped += missed

@@ -26,6 +26,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from common.timing import GAP_PERIODS
 from drivers.base import Driver, ImagePayload, Sample, host_time_ns
 from drivers.errors import DriverConnectionError, DriverError, DriverIOError, DriverUnavailableError
 
@@ -322,7 +323,7 @@ class V4L2CameraDriver(Driver):
         return Sample(received_ns, stamp_ns, device_ns, seq, "image", payload)
 
     def _check_step(self, buffer_ns: int) -> None:
-        """Count gaps (steps > 1.5 frame periods), duplicates and reordering from buffer timestamps."""
+        """Count gaps (steps > ``GAP_PERIODS`` frame periods), duplicates and reordering from buffer timestamps."""
         last, self._last_buffer_ns = self._last_buffer_ns, buffer_ns
         if last is None:
             return
@@ -333,7 +334,7 @@ class V4L2CameraDriver(Driver):
             self.stats.reordered += 1
         elif self.format is not None and self.format.fps > 0:
             period_ns = 1e9 / self.format.fps
-            if step > 1.5 * period_ns:
+            if step > GAP_PERIODS * period_ns:
                 missed = max(1, round(step / period_ns) - 1)
                 self.stats.gaps += 1
                 self.stats.dropped += missed
