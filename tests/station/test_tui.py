@@ -19,27 +19,16 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from drivers.base import Sample
 from drivers.errors import DriverIOError
-from station.calibrate_recording import MIN_AXIS_SPREAD_DEG, MIN_ROTATION_RANGE_DEG
-from station.capture import CaptureSession, RecorderStarted, RecordingFinished, recording_path
+from station.calibration.calibrate import MIN_AXIS_SPREAD_DEG, MIN_ROTATION_RANGE_DEG
+from station.capture.live import LiveStream
+from station.capture.session import CaptureSession, RecorderStarted, RecordingFinished, recording_path
 from station.config import StationConfig, load_config
-from station.live import LiveStream
-from station.recording import open_recording
-from station.simstation import Station
-from station.tui import StationApp
-from station.tui_widgets import (
-    BAD,
-    OK,
-    TODO,
-    BoardCoverage,
-    CoachPanel,
-    MotionCoverage,
-    ResultPanel,
-    StreamPanel,
-    coach_lines,
-    motion_coverage,
-    stream_row,
-    window_stats,
-)
+from station.devices import Station
+from station.recording.reader import open_recording
+from station.tui.app import StationApp
+from station.tui.coach import BAD, OK, TODO, BoardCoverage, MotionCoverage, coach_lines, motion_coverage
+from station.capture.live import window_stats
+from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row
 from tests.station.test_recorder import TickDriver, camera, robot
 from tests.waiting import wait_until
 
