@@ -3,7 +3,7 @@
 Reads the file through :mod:`station.sources` (the station's MCAP, any MCAP, ROS 2 and ROS 1 bags), detects
 the target in every frame (:mod:`calib.detection`), takes the intrinsics from the recording, a file, or
 calibrates them from the recording's own board views (:mod:`calib.intrinsics`), runs the CHESS pipeline
-(:func:`calib.pipeline.calibrate`) and validates the result (eq. 18 prediction and reprojection through the
+(:func:`calib.pipeline.calibrate`) and validates the result (eq. (18) prediction and reprojection through the
 chain, :mod:`calib.validation`). Reliability problems are collected with their numbers; the caller decides
 whether to refuse.
 """

@@ -12,6 +12,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib import se3
+from common.timing import GAP_PERIODS
+from common.units import NS_PER_S
 from drivers.base import ImagePayload, PosePayload, Sample
 
 #: seconds of stamps kept per stream for the live rate and latency
@@ -29,7 +31,7 @@ class LiveStream:
         self._lock = threading.Lock()
         self._host: deque[int] = deque(maxlen=size)
         self._stamp: deque[int] = deque(maxlen=size)
-        self._gap_ns = int(1.5e9 / nominal_rate_hz) if nominal_rate_hz else None
+        self._gap_ns = int(GAP_PERIODS * NS_PER_S / nominal_rate_hz) if nominal_rate_hz else None
         self._last_stamp: int | None = None
         self._last_mono: float | None = None
         self.samples = 0

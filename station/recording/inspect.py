@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from common.timing import GAP_PERIODS
 from station.recording.reader import open_recording
 from station.recording.topics import RAW_SCHEMA
 
@@ -18,9 +19,9 @@ def timing_summary(
 ) -> dict[str, Any]:
     """Rate, gaps and latency of one stream from its host receive times, stamps and sequence numbers.
 
-    A gap is an interval between consecutive stamps longer than 1.5 nominal periods (the nominal rate, or the
-    median rate when none is given); ``seq_missing`` counts sequence numbers skipped. Latency is
-    ``host_ns - stamp_ns`` (ms). Returns plain numbers, ready for JSON.
+    A gap is an interval between consecutive stamps longer than :data:`common.timing.GAP_PERIODS` nominal periods
+    (the nominal rate, or the median rate when none is given); ``seq_missing`` counts sequence numbers skipped.
+    Latency is ``host_ns - stamp_ns`` (ms). Returns plain numbers, ready for JSON.
     """
     n = len(stamp_ns)
     out: dict[str, Any] = {"samples": int(n)}
@@ -32,7 +33,7 @@ def timing_summary(
     median_dt = float(np.median(dt))
     rate = (n - 1) / span if span > 0 else 0.0
     period = 1.0 / nominal_rate_hz if nominal_rate_hz else median_dt
-    gaps = dt > 1.5 * period if period > 0 else np.zeros_like(dt, dtype=bool)
+    gaps = dt > GAP_PERIODS * period if period > 0 else np.zeros_like(dt, dtype=bool)
     seq_steps = np.diff(np.asarray(seq, dtype=np.int64))
     latency_ms = (np.asarray(host_ns, dtype=np.int64) - stamps) / 1e6
     out.update(

@@ -10,7 +10,7 @@ from calib import se3
 from calib.pipeline import Calibration
 from calib.recovery import interpolate_linear
 from calib.screw import ScrewSignal, screw_invariants
-from calib.streams import NS_PER_S
+from calib.streams import NS_PER_S, slow_stream_name
 from calib.sync import default_span_s
 from calib.validation import ReprojectionValidation
 from station.report import figures as figs
@@ -61,7 +61,7 @@ def recovery_figure(cal: Calibration) -> Figure | str:
     # the recovery ran on the offset known before refinement
     offset = cal.offset_estimate.offset_s if cal.offset_estimate is not None else cal.time_offset_s
     origin = int(cal.hand.t_ns[0])
-    slow_name = "hand" if cal.hand.rate_hz < cal.eye.rate_hz * 0.99 else "eye"  # as calib.pipeline decides
+    slow_name = slow_stream_name(cal.hand, cal.eye)
     slow = cal.eye.shifted(int(round(offset * NS_PER_S))) if slow_name == "eye" else cal.hand
     slow_t = slow.t_s(origin)
     t_valid = rec.t_s[rec.valid]

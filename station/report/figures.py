@@ -322,7 +322,7 @@ def residuals_figure(
 
 
 def prediction_figure(pred: PredictionValidation) -> Figure:
-    """Eq. (18) camera-pose prediction errors per horizon (box: quartiles, whiskers: 5-95 %)."""
+    """eq. (18) camera-pose prediction errors per horizon (box: quartiles, whiskers: 5-95 %)."""
     fig = new_figure(11.0, 3.6)
     axes = _styled(fig, 1, 2)[0]
     horizons = [h for h in pred.horizons if len(h)]

@@ -3,7 +3,7 @@
 Sections (ids in the page): ``result`` (verdict, X with its uncertainty, offset, residuals, inputs, detections,
 intrinsics, ground-truth errors), ``sync`` (screw signals before and after synchronisation, paper Figs. 3/11),
 ``correlation`` (the correlation peak), ``recovery`` (recovered vs linear poses, Fig. 12), ``residuals``,
-``prediction`` (eq. 18), ``coverage`` (rotation axes) and ``exports`` (copyable ROS/URDF/UR/matrix texts).
+``prediction`` (eq. (18)), ``coverage`` (rotation axes) and ``exports`` (copyable ROS/URDF/UR/matrix texts).
 The data behind each figure is prepared here from the result dataclasses; drawing is in
 :mod:`station.report.figures`.
 """
@@ -122,7 +122,7 @@ def write_report(
                 "Measured slow-stream pose against the pose predicted by the calibration, per sample. Spikes "
                 "point at bad detections or dropped frames; a slow trend at clock drift.",
                 lambda: residuals_figure(cal, reprojection)),
-        render("prediction", "Camera-pose prediction (eq. 18)",
+        render("prediction", "Camera-pose prediction, eq. (18)",
                 "Each camera pose predicted from an earlier one and the hand motion in between, "
                 "E(t') = E(t) inv(X) B X, for several horizons. Errors that grow with the horizon point at X or "
                 "the offset; a flat floor is the camera's own pose noise.",
@@ -203,7 +203,7 @@ def _page(
             ("per frame (median / rms / p95)", fmt_stats(s["frame_rms_px"], "px", 3)),
         ])]  # fmt: skip
     if prediction is not None:
-        result += ["<h3>Camera-pose prediction (eq. 18)</h3>", prediction_html(prediction)]
+        result += ["<h3>Camera-pose prediction, eq. (18)</h3>", prediction_html(prediction)]
     inputs = inputs_rows(cal)
     if inputs:
         result += ["<h3>Input streams</h3>", kv_table(inputs)]

@@ -10,15 +10,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from calib import se3
-from calib.pipeline import Calibration
+from calib.pipeline import STRICT_MAX_AMBIGUITY, WEAK_PEAK, Calibration
 from calib.setups import EYE_IN_HAND, frames
 from calib.validation import PredictionValidation, ReprojectionValidation
 from station.report.blocks import kv_table, table
 from station.report.exports import rpy_from_matrix
 
-#: Thresholds of the report's own checks (beyond the calibration's warnings).
-MIN_PEAK = 0.8
-MAX_AMBIGUITY = 0.6
+#: Thresholds of the report's own checks (beyond the calibration's warnings). The time-offset correlation peak
+#: is judged by the calibration's thresholds alone (calib.pipeline: STRICT_MIN_PEAK, WEAK_PEAK,
+#: STRICT_MAX_AMBIGUITY), whose warnings head the checks.
 MAX_REPROJECTION_PX = 2.0
 MAX_INTRINSICS_RMS_PX = 1.0
 MIN_DETECTION_RATE = 0.5
@@ -49,14 +49,6 @@ def checks(
 ) -> list[str]:
     """The calibration's warnings plus the report's own threshold checks."""
     out = list(cal.quality.warnings) + cal.quality.problems()
-    est = cal.offset_estimate
-    if est is not None and est.peak < MIN_PEAK:
-        out.append(f"the time-offset correlation peak is only {est.peak:.2f} (want >= {MIN_PEAK}): check the offset")
-    if est is not None and est.ambiguity > MAX_AMBIGUITY:
-        out.append(
-            f"a second correlation peak at {est.secondary_lag_s * 1e3:+.1f} ms reaches {est.ambiguity:.2f} of the "
-            f"main one (want <= {MAX_AMBIGUITY}): the motion is repetitive"
-        )
     if reprojection is not None and np.isfinite(reprojection.overall_rms_px):
         if reprojection.overall_rms_px > MAX_REPROJECTION_PX:
             out.append(
@@ -99,7 +91,7 @@ def headline_tiles(
                 f"{s['residual_rotation_deg']['median']:.3f} deg, {s['residual_samples']} samples"))  # fmt: skip
     if prediction is not None:
         mid = prediction.summary()[len(prediction.horizons) // 2]
-        out.append((f"eq. 18 at {mid['horizon_s']:g} s", f"{mid['translation_mm']['median']:.2f} mm",
+        out.append((f"eq. (18) at {mid['horizon_s']:g} s", f"{mid['translation_mm']['median']:.2f} mm",
                     f"{mid['rotation_deg']['median']:.3f} deg median"))  # fmt: skip
     if reprojection is not None:
         out.append(
@@ -151,8 +143,9 @@ def result_rows(cal: Calibration) -> list[tuple[str, str]]:
     if est is not None:
         rows.append((
             "cross-correlation",
-            f"{est.offset_s * 1e3:+.3f} ms ± {est.sigma_s * 1e3:.3f} ms, peak {est.peak:.3f}, "
-            f"ambiguity {est.ambiguity:.2f}, overlap {est.overlap_s:.1f} s",
+            f"{est.offset_s * 1e3:+.3f} ms ± {est.sigma_s * 1e3:.3f} ms, peak {est.peak:.3f} (weak below "
+            f"{WEAK_PEAK}), ambiguity {est.ambiguity:.2f} (refused from {STRICT_MAX_AMBIGUITY}), overlap "
+            f"{est.overlap_s:.1f} s",
         ))  # fmt: skip
     if cal.clock_drift or cal.drift_ref_ns is not None:
         sd = f" ± {u.clock_drift * 1e6:.2f}" if u is not None else ""

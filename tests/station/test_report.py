@@ -119,7 +119,7 @@ def test_full_report_has_every_section_figure_and_export(
     result = sections["result"]
     assert "Errors against the ground truth" in result and "Reprojection through the chain" in result
     assert "board not found" in result and "0.270 px" in result and "431 of 450" in result
-    assert "Camera-pose prediction (eq. 18)" in result
+    assert "Camera-pose prediction, eq. (18)" in result
     for row in ("observability (one-sigma)", "translation weakest along hand", "pose convention", "eye fixed frame"):
         assert row in result, row
     assert '<header class="ok">' in page and ">OK<" in page  # clean simulated data: no warnings
