@@ -29,8 +29,8 @@ def test_noise_free_recovers_x_and_target(method: str) -> None:
 
 
 @pytest.mark.parametrize("method", CLASSIC_METHODS)
-def test_eq17_noise_gives_a_close_answer(method: str) -> None:
-    """0.2 deg / 0.5 mm on the eye poses, 80 diverse poses: errors of a few sigma / sqrt(80) expected.
+def test_pose_noise_gives_a_close_answer(method: str) -> None:
+    """0.2 deg / 0.5 mm of eq. (17) noise on the eye poses, 80 diverse poses: errors of a few sigma / sqrt(80) expected.
 
     Andreff and Li solve rotation and translation in one unweighted linear system, where rotation noise
     leaks into the translation (measured ~13 mm here against < 2 mm for the others): looser bound for them.

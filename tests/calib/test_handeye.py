@@ -49,7 +49,7 @@ def test_noise_free_recovers_x(seed: int, interpolated: str | None) -> None:
 
 
 @pytest.mark.parametrize("interpolated", [None, "hand"])
-def test_eq17_noise_within_tolerance(interpolated: str | None) -> None:
+def test_pose_noise_within_tolerance(interpolated: str | None) -> None:
     """0.2 deg / 0.5 mm on every eye and hand pose (eq. (17)).
 
     Each pose's noise enters about 8 pairs (5 spans, both ends); with ~1200 poses the estimate averages

@@ -35,7 +35,8 @@ def test_offset_convention() -> None:
     assert truth.time_offset_s == 0.25
 
 
-def test_eq17_noise_statistics() -> None:
+def test_pose_noise_statistics() -> None:
+    """perturb_poses draws the noise of eq. (17): the rotation and translation spread it was given."""
     rng = np.random.default_rng(4)
     base = np.repeat(np.eye(4)[None], 20000, axis=0)
     noisy = perturb_poses(base, np.deg2rad(0.5), 0.001, rng)
