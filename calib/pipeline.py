@@ -251,9 +251,7 @@ def calibrate(
     )  # fmt: skip
     given = (invert_hand, invert_eye)
     hand_c, eye_c = apply_convention(hand, eye, *given)
-
     early_check = _EarlyConventionCheck(hand_c, eye_c, given, long_hand_eye)
-
     failure: CalibrationError | None = None
     early: ConventionCheck | None = None
     try:

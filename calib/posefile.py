@@ -12,7 +12,7 @@ Real files have defects; each is handled deliberately and reported in the stream
 - timestamps out of order: rows sorted by time (stable);
 - duplicate timestamps: the first row is kept, the others dropped;
 - gaps (intervals above ``common.timing.GAP_PERIODS`` nominal periods): kept, counted, the largest reported (later
-  steps never interpolate across them);
+  steps interpolate across one lost sample at most, ``BRIDGE_PERIODS``);
 - timestamps that look like milli/micro/nanoseconds, too few rows, unparseable rows: refused with the line number.
 """
 

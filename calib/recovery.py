@@ -39,7 +39,7 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from calib.errors import PoseDataError
 from calib.streams import gap_free
-from common.timing import GAP_PERIODS
+from common.timing import BRIDGE_PERIODS
 
 logger = logging.getLogger(__name__)
 
@@ -188,7 +188,7 @@ def _check_increasing(t: FloatArray, name: str) -> None:
 
 def _coverage(slow_t: FloatArray, query_t: FloatArray, gap_s: float | None) -> tuple[BoolArray, float]:
     steps = np.diff(slow_t)
-    gap = float(GAP_PERIODS * np.median(steps)) if gap_s is None else float(gap_s)
+    gap = float(BRIDGE_PERIODS * np.median(steps)) if gap_s is None else float(gap_s)
     # A query on a sample itself is valid even beside a gap.
     return gap_free(slow_t, query_t, gap) | np.isin(query_t, slow_t), gap
 
@@ -227,7 +227,8 @@ def interpolate_linear(
     slow_t_s : (M,) strictly increasing sample times of the slow stream, seconds.
     slow_poses : (M, 4, 4) its poses.
     query_t_s : (Q,) instants to recover, seconds on the same time base.
-    gap_s : bracketing intervals longer than this are gaps (default ``GAP_PERIODS`` median slow intervals).
+    gap_s : bracketing intervals longer than this are not bridged (default ``BRIDGE_PERIODS`` median slow
+        intervals).
     """
     slow_t, slow, query_t = _prepare_slow(slow_t_s, slow_poses, query_t_s)
     valid, _ = _coverage(slow_t, query_t, gap_s)
@@ -258,7 +259,7 @@ def synchronised_instants(
     fast_poses : (F, 4, 4) its poses.
     slow_t_s : (M,) strictly increasing times of the slow stream.
     tolerance_s : coincidence tolerance (s).
-    gap_s : the fast stream is not interpolated across holes longer than this (default ``GAP_PERIODS`` median
+    gap_s : the fast stream is not interpolated across holes longer than this (default ``BRIDGE_PERIODS`` median
         intervals).
     """
     fast_t = np.asarray(fast_t_s, dtype=np.float64)
@@ -279,7 +280,7 @@ def synchronised_instants(
     if np.count_nonzero(coincident) >= MIN_COINCIDENT_FRACTION * len(slow_t):
         use = coincident
     else:
-        gap = GAP_PERIODS * step if gap_s is None else float(gap_s)
+        gap = BRIDGE_PERIODS * step if gap_s is None else float(gap_s)
         use = gap_free(fast_t, slow_t, gap) | coincident
         logger.debug(
             "only %d of %d slow samples have a fast sample within %.3g ms: the fast stream is interpolated at the "
@@ -328,7 +329,7 @@ def recover_screw_consistent(
     coincidence_s : a query this close to a slow sample takes the sample.
     iterations : at most this many Gauss-Newton steps for the rotation and as many for the translation (they
         converge quadratically from the guess; noise-free data reach machine precision in 4-6).
-    gap_s : bracketing slow intervals longer than this make the instant invalid (default ``GAP_PERIODS`` median
+    gap_s : bracketing slow intervals longer than this make the instant invalid (default ``BRIDGE_PERIODS`` median
         intervals).
 
     Returns

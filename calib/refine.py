@@ -37,7 +37,7 @@ from calib.errors import InsufficientMotionError, NotConvergedError
 from calib.stats import mad_sigma
 from calib.streams import PoseStream, slow_stream_name
 from calib.uncertainty import hand_frame_sigmas, sandwich_covariance
-from common.timing import gap_threshold_s
+from common.timing import bridge_s
 from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
@@ -167,7 +167,7 @@ def smooth_poses(t_s: FloatArray, poses: FloatArray, window_s: float = 0.15, gap
     rate = 1.0 / np.median(np.diff(t_s))
     window = max(5, round(window_s * rate) | 1)
     if gap_s is None:
-        gap_s = gap_threshold_s(rate)
+        gap_s = bridge_s(rate)
     out = poses.copy()
     bounds = np.concatenate([[0], np.flatnonzero(np.diff(t_s) > gap_s) + 1, [len(t_s)]])
     for a, b in itertools.pairwise(bounds):
@@ -182,14 +182,14 @@ def smooth_poses(t_s: FloatArray, poses: FloatArray, window_s: float = 0.15, gap
 
 
 def interpolation_gap_s(rate_hz: float) -> float:
-    """Longest hole a dense stream is interpolated across: a gap (``GAP_PERIODS`` sample
-    periods), but at least 25 ms.
+    """Longest hole a dense stream is interpolated across: ``common.timing.BRIDGE_PERIODS`` sample periods, but
+    at least 25 ms.
 
     Linear interpolation over a hole of h seconds errs by about ``alpha h^2 / 8`` for an angular acceleration
     alpha: below 1e-4 rad for h = 25 ms at 1 rad/s^2, far below camera noise, so a few lost 500 Hz packets need
     not cost the camera frames around them.
     """
-    return max(gap_threshold_s(rate_hz), 0.025)
+    return max(bridge_s(rate_hz), 0.025)
 
 
 #: a fast stream noisier than this (rad, m per axis) is smoothed before it is interpolated

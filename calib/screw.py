@@ -10,7 +10,8 @@ The paper's rate normalisation (eq. (5)) scales ``theta`` and ``d`` by the ratio
 Here each relative motion is divided by its *actual* time span instead, which turns both streams into the same
 physical quantities regardless of rate: the angular speed ``|omega|`` (rad/s) and the speed along the screw
 axis (m/s, or the stream's translation unit per second). Timestamp jitter and dropped frames are then handled
-exactly, and gaps (intervals over ``GAP_PERIODS`` nominal periods) are flagged invalid rather than read as slow motion.
+exactly, and holes the calibration does not bridge (intervals over ``common.timing.BRIDGE_PERIODS`` nominal
+periods) are flagged invalid rather than read as slow motion.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from numpy.typing import NDArray
 from calib import se3
 from calib.errors import InsufficientMotionError
 from calib.streams import PoseStream
-from common.timing import GAP_PERIODS
+from common.timing import BRIDGE_PERIODS
 from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
@@ -48,7 +49,7 @@ class ScrewSignal:
     span_s : (M,) float64
         Actual time span ``t_j - t_i`` of each relative motion (s).
     valid : (M,) bool
-        False for relative motions across a gap (an interval over ``GAP_PERIODS`` nominal periods).
+        False for relative motions across a hole (an interval over ``BRIDGE_PERIODS`` nominal periods).
     rate_hz : float
         Nominal sample rate of the stream (1 / median interval).
     step : int
@@ -180,7 +181,7 @@ def screw_invariants(stream: PoseStream, origin_ns: int, span_s: float | None = 
     t_s = (mid_ns - np.int64(origin_ns)).astype(np.float64) / NS_PER_S + (span_ns % 2).astype(np.float64) * 0.5e-9
 
     steps = np.diff(t_ns)
-    is_gap = steps > GAP_PERIODS * np.median(steps)
+    is_gap = steps > BRIDGE_PERIODS * np.median(steps)
     gaps_before = np.concatenate([[0], np.cumsum(is_gap)])
     valid = (gaps_before[k:] - gaps_before[:-k]) == 0  # no gap among the k intervals
     if not np.all(valid):

@@ -44,7 +44,7 @@ from calib.errors import InsufficientMotionError, TimeOffsetError
 from calib.screw import ScrewSignal, screw_invariants
 from calib.stats import mad_sigma
 from calib.streams import PoseStream
-from common.timing import GAP_PERIODS
+from common.timing import BRIDGE_PERIODS
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -224,8 +224,8 @@ def resample_signal(
     ``grid_rate_hz * down / up`` ~ its nominal rate, starting on a point of the common grid, then converted with
     ``scipy.signal.resample_poly`` (zero-stuffing by ``up``, eq. (6), anti-aliasing Kaiser FIR, keeping every
     ``down``-th sample), ``up / down = Fraction(grid / rate).limit_denominator(max_denominator)``.
-    Own-grid points between two samples more than ``GAP_PERIODS`` nominal periods apart, or next to an invalid
-    relative motion, are invalid; they are filled linearly for the filter, and every output sample whose FIR
+    Own-grid points between two samples more than ``BRIDGE_PERIODS`` nominal periods apart, or next to an
+    invalid relative motion, are invalid; they are filled linearly for the filter, and every output sample whose FIR
     support touches them (or runs past either end) is marked invalid.
     """
     if not (np.isfinite(grid_rate_hz) and grid_rate_hz > 0):
@@ -239,7 +239,7 @@ def resample_signal(
     m = int(np.floor((t[-1] - n0 / grid_rate_hz) * own_rate + 1e-9)) + 1
     g = n0 / grid_rate_hz + np.arange(m) / own_rate
     i = np.clip(np.searchsorted(t, g, side="right") - 1, 0, len(t) - 2)
-    own_valid = ok[i] & ok[i + 1] & ((t[i + 1] - t[i]) <= GAP_PERIODS / sig.rate_hz)
+    own_valid = ok[i] & ok[i + 1] & ((t[i + 1] - t[i]) <= BRIDGE_PERIODS / sig.rate_hz)
     tv = t[ok]
     u = d_scale * sig.translation_rate(translation)[ok]
     if len(tv) >= 4:

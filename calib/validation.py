@@ -47,7 +47,7 @@ from calib import se3
 from calib.errors import CalibrationError, PoseDataError
 from calib.stats import summary_stats
 from calib.streams import PoseStream, gap_free
-from common.timing import GAP_PERIODS
+from common.timing import BRIDGE_PERIODS
 from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
@@ -236,8 +236,8 @@ def predict_camera_poses(
     hand_T_eye : (4, 4) the calibration X to validate.
     horizons_s : horizons ``t' - t`` (s), each > 0.
     tolerance_s : largest ``|t_k' - t_k - h|`` accepted; default 0.6 median eye intervals.
-    gap_s : hand intervals longer than this are gaps, where the hand is not interpolated; default ``GAP_PERIODS`` median
-        hand intervals. Eye pairs are formed only where both instants are covered.
+    gap_s : hand intervals longer than this are not bridged (the hand is not interpolated there); default
+        ``BRIDGE_PERIODS`` median hand intervals. Eye pairs are formed only where both instants are covered.
 
     Returns
     -------
@@ -250,7 +250,7 @@ def predict_camera_poses(
     if not hs or any(not (np.isfinite(h) and h > 0) for h in hs):
         raise CalibrationError(f"prediction horizons must be positive seconds, got {list(horizons_s)}")
     tol = 0.6 * float(np.median(np.diff(t_e))) if tolerance_s is None else float(tolerance_s)
-    gap = GAP_PERIODS * float(np.median(np.diff(t_h))) if gap_s is None else float(gap_s)
+    gap = BRIDGE_PERIODS * float(np.median(np.diff(t_h))) if gap_s is None else float(gap_s)
 
     ok_eye = gap_free(t_h, t_e, gap)
     hand_at_eye = se3.interpolate_poses(t_h, hands, t_e)

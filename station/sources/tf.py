@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.streams import NS_PER_S, gap_free, time_order
-from common.timing import GAP_PERIODS
+from common.timing import BRIDGE_PERIODS
 from station.errors import ConfigError, RecordingFormatError
 from station.sources.decode import PoseSample
 
@@ -132,7 +132,7 @@ class TransformTree:
             if s is driver:
                 continue
             t_s = (s.t_ns - origin) / NS_PER_S
-            keep &= gap_free(t_s, query_s, GAP_PERIODS * float(np.median(np.diff(t_s))))
+            keep &= gap_free(t_s, query_s, BRIDGE_PERIODS * float(np.median(np.diff(t_s))))
         notes = []
         if not np.all(keep):
             notes.append(
