@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from calib.errors import PoseDataError
-from calib.streams import PoseStream
+from calib.streams import PoseStream, slow_stream_name
 
 
 def _poses(n: int) -> np.ndarray:
@@ -82,3 +82,17 @@ def test_robust_statistics() -> None:
     s = summary_stats([3.0, 4.0], digits=3)
     assert s == {"median": 3.5, "rms": round(np.sqrt(12.5), 3), "p95": 3.95, "max": 4.0}
     assert np.isnan(summary_stats([])["median"])
+
+
+def _at_rate(rate_hz: float, n: int = 50) -> PoseStream:
+    return PoseStream(np.rint(np.arange(n) * 1e9 / rate_hz).astype(np.int64), _poses(n))
+
+
+@pytest.mark.parametrize(
+    ("hand_hz", "eye_hz", "slow"),
+    [(500.0, 30.0, "eye"), (20.0, 60.0, "hand"), (30.0, 30.0, "eye"), (29.9, 30.0, "eye"), (29.0, 30.0, "hand")],
+)
+def test_the_slower_stream_is_slow_and_the_eye_when_rates_are_within_one_percent(
+    hand_hz: float, eye_hz: float, slow: str
+) -> None:
+    assert slow_stream_name(_at_rate(hand_hz), _at_rate(eye_hz)) == slow
