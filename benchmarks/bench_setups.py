@@ -13,9 +13,14 @@ Usage: python benchmarks/bench_setups.py [--seeds 12]
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+# the project root first: run as a script, this folder (with its common.py) would hide the project's `common`
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calib import se3
 from calib.errors import CalibrationError

@@ -12,12 +12,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import sys
 import time
 from collections.abc import Callable
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+# the project root first: run as a script, this folder (with its common.py) would hide the project's `common`
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calib.errors import CalibrationError
 from calib.simulation import World, simulate_streams
