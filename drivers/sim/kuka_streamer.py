@@ -2,8 +2,8 @@
 
 It speaks :mod:`drivers.fri_format`: one monitoring datagram per period on a deadline schedule, listening for the
 driver's replies in between and echoing the newest reply (sequence counter, host send time and how long it held
-it) so the driver can measure the round-trip time. The motion comes from a ``pose_at(t_host_s)`` callable, so
-the one simulated world feeds it without ``drivers`` importing ``calib``.
+it) so the driver can measure the round-trip time. The motion comes from a ``pose_at`` callable
+(:mod:`drivers.sim.world`), so the one simulated world feeds it without ``drivers`` importing ``calib``.
 
 Timing model: the datagram scheduled at host time ``t`` carries the measurement taken at ``t - latency_s``,
 stamped with controller time ``t - latency_s + clock_offset_s``.
@@ -21,20 +21,17 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-from numpy.typing import ArrayLike
-
+from common.units import NS_PER_S
 from drivers import fri_format
 from drivers.base import host_time_ns
+from drivers.sim.thread_twin import ThreadTwin
+from drivers.sim.world import JointsAt, PoseAt, joints_at_ns, pose_at_ns, position_quat_from_pose
 
 log = logging.getLogger(__name__)
 
-PoseAt = Callable[[float], tuple[ArrayLike, ArrayLike]]
-JointsAt = Callable[[float], ArrayLike]
 
 MALFORMED_KINDS = ("truncated", "bad_crc", "bad_magic", "oversize")
 _RESYNC_PERIODS = 50  # further behind schedule than this: skip ahead instead of bursting to catch up
@@ -60,21 +57,23 @@ class StreamerStats:
     last_rtt_s: float = float("nan")
 
 
-class KukaStreamer:
+class KukaStreamer(ThreadTwin):
     """A simulated controller sending monitoring datagrams to ``target`` from a thread.
 
     Parameters
     ----------
     target : (address, port) of the driver (loopback).
-    pose_at : ``pose_at(t_host_s) -> (position_m (3,), quat_xyzw (4,))``, flange in base, at host time in s.
+    pose_at : ``pose_at(t_ns) -> (N, 4, 4)``, ``base_T_flange`` at host-clock instants (:mod:`drivers.sim.world`).
     period_s : send period, in [0.001, 0.01] s.
-    joints_at : optional ``joints_at(t_host_s) -> (7,)`` rad; zeros when absent.
+    joints_at : optional ``joints_at(t_ns) -> (N, 7)`` rad at the same instants; zeros when absent.
     clock_offset_s : controller clock minus host clock (s).
     latency_s : time between measurement and send (s), >= 0.
     bind : local (address, port) to send from; port 0 picks a free one (see :attr:`local_address`).
     drop_every : skip sending every N-th sequence number (0 = never).
     first_seq : sequence counter of the first datagram (uint32; wraps).
     """
+
+    thread_name = "kuka-streamer"
 
     def __init__(
         self,
@@ -88,6 +87,7 @@ class KukaStreamer:
         drop_every: int = 0,
         first_seq: int = 1,
     ) -> None:
+        super().__init__()
         if not 0.001 <= period_s <= 0.01:
             raise ValueError(f"period_s must be in [0.001, 0.01] s, got {period_s}")
         if latency_s < 0 or drop_every < 0:
@@ -95,28 +95,24 @@ class KukaStreamer:
         self.target = (str(target[0]), int(target[1]))
         self.pose_at = pose_at
         self.joints_at = joints_at
-        self.period_ns = round(period_s * 1e9)
-        self.clock_offset_ns = round(clock_offset_s * 1e9)
-        self.latency_ns = round(latency_s * 1e9)
+        self.period_ns = round(period_s * NS_PER_S)
+        self.clock_offset_ns = round(clock_offset_s * NS_PER_S)
+        self.latency_ns = round(latency_s * NS_PER_S)
         self.drop_every = int(drop_every)
         self._bind = (str(bind[0]), int(bind[1]))
         self._seq = int(first_seq) % fri_format.UINT32_MOD
         self.stats = StreamerStats()
         self._faults: deque[tuple[str, Any, threading.Event]] = deque()
         self._fault_lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._sock: socket.socket | None = None
         self._held: bytes | None = None  # datagram held back to be sent after its successor (reorder)
         self._echo: tuple[int, int, int] | None = None  # (reply seq, reply host send ns, receive mono ns)
         self._sent_mono: dict[int, int] = {}  # seq -> send mono ns, for the streamer's own RTT view
         self._mono_to_host = 0
 
-    # -- lifecycle -------------------------------------------------------------------------------------
-    def start(self) -> KukaStreamer:
-        """Bind the socket and start streaming; returns self."""
-        if self._thread is not None:
-            raise RuntimeError("KukaStreamer already started")
+    # -- lifecycle (ThreadTwin: start, stop, the context manager) ----------------------------------------
+    def _open(self) -> None:
+        """Bind the socket the datagrams are sent from."""
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.bind(self._bind)
@@ -126,26 +122,11 @@ class KukaStreamer:
         sock.setblocking(False)
         self._sock = sock
         self._mono_to_host = host_time_ns() - time.monotonic_ns()
-        self._thread = threading.Thread(target=self._run, name="kuka-streamer", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        """Stop streaming, join the thread and close the socket (twice is harmless)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            if self._thread.is_alive():
-                log.error("kuka streamer thread did not stop within 5 s")
+    def _close(self) -> None:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
-
-    def __enter__(self) -> KukaStreamer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -154,10 +135,6 @@ class KukaStreamer:
             raise RuntimeError("KukaStreamer not started")
         addr = self._sock.getsockname()
         return str(addr[0]), int(addr[1])
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     def sample_time_ns(self, controller_ns: int) -> int:
         """Host time (ns) at which the measurement stamped ``controller_ns`` was taken (ground truth)."""
@@ -197,7 +174,7 @@ class KukaStreamer:
                 due = start + tick * self.period_ns
                 now = time.monotonic_ns()
                 if now < due:
-                    self._listen(min(due - now, self.period_ns) * 1e-9)
+                    self._listen(min(due - now, self.period_ns) / NS_PER_S)
                     continue
                 if now - due > _RESYNC_PERIODS * self.period_ns:
                     # starved: skip the missed cycles rather than burst them; the counter stays locked to
@@ -242,7 +219,7 @@ class KukaStreamer:
         self._echo = (reply.reply_seq, reply.host_send_ns, mono_ns)
         sent = self._sent_mono.pop(reply.reflected_seq, None)
         if sent is not None:
-            self.stats.last_rtt_s = (mono_ns - sent) * 1e-9
+            self.stats.last_rtt_s = (mono_ns - sent) / NS_PER_S
 
     def _quality(self, mono_ns: int) -> tuple[int, int]:
         if self._echo is None:
@@ -261,15 +238,8 @@ class KukaStreamer:
 
     def _build(self, due_mono: int, seq: int) -> bytes:
         sample_host_ns = due_mono + self._mono_to_host - self.latency_ns
-        t_s = sample_host_ns / 1e9
-        position, quat = self.pose_at(t_s)
-        pos = np.asarray(position, dtype=np.float64).reshape(3)
-        q = np.asarray(quat, dtype=np.float64).reshape(4)
-        joints = (
-            np.zeros(fri_format.N_JOINTS)
-            if self.joints_at is None
-            else np.asarray(self.joints_at(t_s), dtype=np.float64).reshape(fri_format.N_JOINTS)
-        )
+        pos, q = position_quat_from_pose(pose_at_ns(self.pose_at, sample_host_ns))
+        joints = joints_at_ns(self.joints_at, sample_host_ns, fri_format.N_JOINTS)
         now = time.monotonic_ns()
         state, quality = self._quality(now)
         reflected, echoed, hold = 0, 0, 0

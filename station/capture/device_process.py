@@ -48,7 +48,7 @@ def device_main(
     read_timeout_s: float,
 ) -> None:
     """The device process: open, read into the outbox until ``stop``, close; a sender thread empties the outbox."""
-    from drivers.sim.ur_controller import die_with_parent
+    from drivers.process import die_with_parent
 
     die_with_parent(parent_pid)
     set_process_name(multiprocessing.current_process().name)
@@ -123,7 +123,7 @@ class _DeviceChild:
 
     def send_loop(self) -> None:
         """Every :data:`SEND_INTERVAL_S`: what accumulated as one pickled batch, then the events; until done."""
-        from drivers.sim.ur_controller import parent_alive
+        from drivers.process import parent_alive
 
         next_stats = 0.0
         try:
