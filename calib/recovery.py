@@ -1,16 +1,16 @@
-"""Step 4 of CHESS: recover the slower stream's poses at the faster stream's instants (section III-B, eqs. 7-12).
+"""Step 4 of CHESS: recover the slower stream's poses at the faster stream's instants (section III-B, eqs. (7)-(12)).
 
 Both streams are on one time base (the caller synchronised them). The *synchronised instants* ``tau_i`` are
 the slow stream's samples at which the fast stream is measured too (:func:`synchronised_instants`). For a query
 instant ``tau_b`` (a sample of the fast stream), the relative motion of the slow stream ``inv(S_i) @ S_b`` and
 that of the fast stream ``inv(F_i) @ F_b`` are conjugate through the rigid hand-eye transform, so their screw
-invariants are equal (eq. 3). Every synchronised instant gives one equation for the rotation of the unknown
+invariants are equal (eq. (3)). Every synchronised instant gives one equation for the rotation of the unknown
 ``S_b`` and, with the rotation known, one for its translation:
 
 * eq. (10): ``(s_i . q_b)^2 = cos^2(theta_F,i / 2)``, the squared scalar part of the relative rotation
   quaternion (``s_i`` the slow stream's quaternion at ``tau_i``, ``q_b`` the unknown);
 * eqs. (11)-(12): the squared scalar part of the dual (translation) quaternion,
-  ``(1/2 (t_b - t_i) . R_i vec(conj(s_i) q_b))^2 = (1/2 d_F,i sin(theta_F,i / 2))^2``. Eq. (11) as printed
+  ``(1/2 (t_b - t_i) . R_i vec(conj(s_i) q_b))^2 = (1/2 d_F,i sin(theta_F,i / 2))^2``. eq. (11) as printed
   lacks the term ``-sin(theta_i/2) sin(theta_b/2) (l_i x l_b)`` of that vector part (and writes ``theta_2`` for
   ``theta_i``); the exact dual-quaternion scalar used here includes it (see :func:`_solve_chunk`).
 
@@ -29,6 +29,7 @@ axes) would not. All query instants are solved at once, in chunks, with batched 
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,7 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from calib.errors import PoseDataError
 from calib.streams import gap_free
+from common.timing import BRIDGE_PERIODS
 
 logger = logging.getLogger(__name__)
 
@@ -186,7 +188,7 @@ def _check_increasing(t: FloatArray, name: str) -> None:
 
 def _coverage(slow_t: FloatArray, query_t: FloatArray, gap_s: float | None) -> tuple[BoolArray, float]:
     steps = np.diff(slow_t)
-    gap = float(2.5 * np.median(steps)) if gap_s is None else float(gap_s)
+    gap = float(BRIDGE_PERIODS * np.median(steps)) if gap_s is None else float(gap_s)
     # A query on a sample itself is valid even beside a gap.
     return gap_free(slow_t, query_t, gap) | np.isin(query_t, slow_t), gap
 
@@ -225,7 +227,8 @@ def interpolate_linear(
     slow_t_s : (M,) strictly increasing sample times of the slow stream, seconds.
     slow_poses : (M, 4, 4) its poses.
     query_t_s : (Q,) instants to recover, seconds on the same time base.
-    gap_s : bracketing intervals longer than this are gaps (default 2.5 median slow intervals).
+    gap_s : bracketing intervals longer than this are not bridged (default ``BRIDGE_PERIODS`` median slow
+        intervals).
     """
     slow_t, slow, query_t = _prepare_slow(slow_t_s, slow_poses, query_t_s)
     valid, _ = _coverage(slow_t, query_t, gap_s)
@@ -256,7 +259,8 @@ def synchronised_instants(
     fast_poses : (F, 4, 4) its poses.
     slow_t_s : (M,) strictly increasing times of the slow stream.
     tolerance_s : coincidence tolerance (s).
-    gap_s : the fast stream is not interpolated across holes longer than this (default 2.5 median intervals).
+    gap_s : the fast stream is not interpolated across holes longer than this (default ``BRIDGE_PERIODS`` median
+        intervals).
     """
     fast_t = np.asarray(fast_t_s, dtype=np.float64)
     slow_t = np.asarray(slow_t_s, dtype=np.float64)
@@ -276,7 +280,7 @@ def synchronised_instants(
     if np.count_nonzero(coincident) >= MIN_COINCIDENT_FRACTION * len(slow_t):
         use = coincident
     else:
-        gap = 2.5 * step if gap_s is None else float(gap_s)
+        gap = BRIDGE_PERIODS * step if gap_s is None else float(gap_s)
         use = gap_free(fast_t, slow_t, gap) | coincident
         logger.debug(
             "only %d of %d slow samples have a fast sample within %.3g ms: the fast stream is interpolated at the "
@@ -325,7 +329,8 @@ def recover_screw_consistent(
     coincidence_s : a query this close to a slow sample takes the sample.
     iterations : at most this many Gauss-Newton steps for the rotation and as many for the translation (they
         converge quadratically from the guess; noise-free data reach machine precision in 4-6).
-    gap_s : bracketing slow intervals longer than this make the instant invalid (default 2.5 median intervals).
+    gap_s : bracketing slow intervals longer than this make the instant invalid (default ``BRIDGE_PERIODS`` median
+        intervals).
 
     Returns
     -------
@@ -354,23 +359,10 @@ def recover_screw_consistent(
 
     if max_equations is not None and max_equations < MIN_EQUATIONS:
         raise ValueError(f"max_equations must be >= {MIN_EQUATIONS} or None, got {max_equations}")
-    idx_sync = np.flatnonzero(sync)
-    if max_equations is not None and len(idx_sync) > max_equations:
-        if window_s is None:
-            most = len(idx_sync)
-        else:
-            t_all = slow_t[idx_sync]
-            most = int(np.max(np.searchsorted(t_all, t_all + 2 * window_s, side="right") - np.arange(len(t_all))))
-        idx_sync = idx_sync[:: max(1, -(-most // max_equations))]
+    idx_sync = _thinned_instants(np.flatnonzero(sync), slow_t, window_s, max_equations)
     n_sync = len(idx_sync)
     t_sync = slow_t[idx_sync]
-    # unit dual quaternions (real part r, dual part 1/2 t r) of the synchronised slow and fast poses and of the
-    # fast poses at the query instants, eq. (7)
-    s_real, s_dual = _dual_quat(slow[idx_sync])
-    f_real, f_dual = _dual_quat(f_slow[idx_sync])
-    fq_real, fq_dual = _dual_quat(f_query)
-    g_quat = _quat_from_matrix(guess[:, :3, :3])
-    s_outer = (s_real[:, :, None] * s_real[:, None, :]).reshape(-1, 16)  # s_i s_i^T, flattened
+    constraints = _Constraints.of(slow[idx_sync], f_slow[idx_sync])
 
     # query instants on a slow sample keep it; the rest are solved
     nearest, dist = _nearest(slow_t, query_t)
@@ -384,25 +376,19 @@ def recover_screw_consistent(
         hi = np.searchsorted(t_sync, query_t + window_s, side="right")
     todo = np.flatnonzero(valid & ~on_sample & (hi - lo >= MIN_EQUATIONS))
     todo = todo[np.argsort(query_t[todo], kind="stable")]  # chunks of neighbouring instants share their range
-    span = int(np.max(hi[todo] - lo[todo])) if len(todo) else 0
-    chunk = max(1, _CHUNK_ROWS // max(2 * span, 1))
-    start = 0
-    while start < len(todo):
-        size = chunk
-        while size > 1 and size * (hi[todo[min(start + size, len(todo)) - 1]] - lo[todo[start]]) > 2 * _CHUNK_ROWS:
-            size //= 2
-        sel = todo[start : start + size]
-        start += size
-        k0, k1 = int(np.min(lo[sel])), int(np.max(hi[sel]))
+    fq_real, fq_dual = _dual_quat(f_query)
+    g_quat = _quat_from_matrix(guess[:, :3, :3])
+    for sel, k0, k1 in _chunks(todo, lo, hi):
         rng = slice(k0, k1)
         cols = np.arange(k0, k1)[None, :]
         w = ((cols >= lo[sel, None]) & (cols < hi[sel, None])).astype(np.float64)  # (C, K) the window
         # eqs. (8)-(9) on the fast side: scalar parts of inv(F_i) F_b, of the rotation and of the dual quaternion
-        cos2 = (fq_real[sel] @ f_real[rng].T) ** 2
-        dual2 = (fq_dual[sel] @ f_real[rng].T + fq_real[sel] @ f_dual[rng].T) ** 2
+        cos2 = (fq_real[sel] @ constraints.f_real[rng].T) ** 2
+        dual2 = (fq_dual[sel] @ constraints.f_real[rng].T + fq_real[sel] @ constraints.f_dual[rng].T) ** 2
         q, t, ok, r_rms, t_rms = _solve_chunk(
-            s_real[rng], s_dual[rng], s_outer[rng], w, cos2, dual2, g_quat[sel], guess[sel, :3, 3], iterations
-        )
+            constraints.s_real[rng], constraints.s_dual[rng], constraints.s_outer[rng], w, cos2, dual2,
+            g_quat[sel], guess[sel, :3, 3], iterations,
+        )  # fmt: skip
         poses[sel] = se3.make_poses(_matrix_from_quat(q), t)
         determined[sel] = ok
         rot_rms[sel], trans_rms[sel] = r_rms, t_rms
@@ -413,6 +399,56 @@ def recover_screw_consistent(
     if n_invalid:
         logger.debug("screw recovery: %d of %d query instants outside the slow stream's coverage", n_invalid, nq)
     return RecoveredPoses(query_t, poses, valid & determined, "screw", rot_rms, trans_rms, n_sync)
+
+
+def _thinned_instants(
+    idx_sync: NDArray[np.intp], slow_t: FloatArray, window_s: float | None, max_equations: int | None
+) -> NDArray[np.intp]:
+    """The synchronised instants used: every k-th, so that no window holds more than ``max_equations``."""
+    if max_equations is None or len(idx_sync) <= max_equations:
+        return idx_sync
+    if window_s is None:
+        most = len(idx_sync)
+    else:
+        t_all = slow_t[idx_sync]
+        most = int(np.max(np.searchsorted(t_all, t_all + 2 * window_s, side="right") - np.arange(len(t_all))))
+    return idx_sync[:: max(1, -(-most // max_equations))]
+
+
+@dataclass(frozen=True)
+class _Constraints:
+    """Unit dual quaternions (real part r, dual part 1/2 t r) of the synchronised slow and fast poses, eq. (7),
+    and the slow real parts' outer products ``s_i s_i^T`` (K, 16) flattened."""
+
+    s_real: FloatArray
+    s_dual: FloatArray
+    s_outer: FloatArray
+    f_real: FloatArray
+    f_dual: FloatArray
+
+    @classmethod
+    def of(cls, slow_sync: FloatArray, fast_sync: FloatArray) -> _Constraints:
+        s_real, s_dual = _dual_quat(slow_sync)
+        f_real, f_dual = _dual_quat(fast_sync)
+        s_outer = (s_real[:, :, None] * s_real[:, None, :]).reshape(-1, 16)
+        return cls(s_real, s_dual, s_outer, f_real, f_dual)
+
+
+def _chunks(
+    todo: NDArray[np.intp], lo: NDArray[np.intp], hi: NDArray[np.intp]
+) -> Iterator[tuple[NDArray[np.intp], int, int]]:
+    """Chunks of the (time-sorted) query instants ``todo`` solved together, with the range ``[k0, k1)`` of
+    synchronised instants their windows ``[lo, hi)`` cover, sized to about :data:`_CHUNK_ROWS` equations."""
+    span = int(np.max(hi[todo] - lo[todo])) if len(todo) else 0
+    chunk = max(1, _CHUNK_ROWS // max(2 * span, 1))
+    start = 0
+    while start < len(todo):
+        size = chunk
+        while size > 1 and size * (hi[todo[min(start + size, len(todo)) - 1]] - lo[todo[start]]) > 2 * _CHUNK_ROWS:
+            size //= 2
+        sel = todo[start : start + size]
+        start += size
+        yield sel, int(np.min(lo[sel])), int(np.max(hi[sel]))
 
 
 def _dual_quat(poses: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -441,7 +477,7 @@ def _solve_chunk(
     t0: FloatArray,
     iterations: int,
 ) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray, FloatArray]:
-    """Eqs. (10) and (12) for C query instants against K synchronised instants.
+    """eqs. (10), (12) for C query instants against K synchronised instants.
 
     ``s_real``, ``s_dual`` (K, 4): the slow dual quaternions at the synchronised instants, ``s_outer`` (K, 16)
     their ``s_i s_i^T``; ``w`` (C, K): 1 where instant k constrains query c; ``cos2``, ``dual2`` (C, K): the

@@ -21,7 +21,7 @@ TITLES = {
 }
 
 METHOD_NOTES = (
-    ("chess", "CHESS as published: GCC time offset on the screw signal, screw-constrained recovery (eqs. 8-12, "
+    ("chess", "CHESS as published: GCC time offset on the screw signal, screw-constrained recovery (eqs. (8)-(12), "
      "over all synchronised instants, no prior), the solver of [13]"),
     ("refined", "the project's default: `chess` followed by the joint robust refinement of X, the target pose and "
      "the offset (with clock drift in experiment 5)"),

@@ -13,7 +13,7 @@ from calib.batch import consecutive_motions, solve_batch
 from calib.errors import CalibrationError
 from calib.handeye import estimate_base_T_target
 from calib.pipeline import calibrate, synchronised_samples
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import NS_PER_S, PoseStream, slow_stream_name
 from station.bench.experiments import BATCH_STEP, MAX_OFFSET_S
 from station.bench.tables import fmt_num, markdown_table
 from station.errors import ConfigError
@@ -48,7 +48,7 @@ def pose_residuals(hand: PoseStream, eye: PoseStream, x: np.ndarray, offset_s: f
     """Median residual (deg, mm) of every slow-stream pose against ``inv(Y) base_T_hand X`` at ``offset_s``,
     with ``Y = base_T_target`` fitted to the synchronised poses: the same yardstick for every method."""
     eye_sync = eye.shifted(int(round(offset_s * NS_PER_S)))
-    slow = "hand" if hand.rate_hz < eye.rate_hz * 0.99 else "eye"
+    slow = slow_stream_name(hand, eye)
     hand_at, eye_at, _ = synchronised_samples(hand, eye_sync, int(hand.t_ns[0]), slow)
     y = estimate_base_T_target(hand_at, eye_at, x)
     pred = se3.inv(y) @ hand_at @ x

@@ -10,6 +10,7 @@ from calib import se3
 from calib.pipeline import Calibration
 from calib.recovery import interpolate_linear
 from calib.screw import ScrewSignal, screw_invariants
+from calib.streams import slow_stream_name
 from calib.sync import default_span_s
 from calib.validation import PredictionValidation, ReprojectionValidation
 from common.units import NS_PER_S
@@ -62,7 +63,7 @@ def recovery_figure(cal: Calibration) -> Figure | str:
     # the recovery ran on the offset known before refinement
     offset = cal.offset_estimate.offset_s if cal.offset_estimate is not None else cal.time_offset_s
     origin = int(cal.hand.t_ns[0])
-    slow_name = "hand" if cal.hand.rate_hz < cal.eye.rate_hz * 0.99 else "eye"  # as calib.pipeline decides
+    slow_name = slow_stream_name(cal.hand, cal.eye)
     slow = cal.eye.shifted(int(round(offset * NS_PER_S))) if slow_name == "eye" else cal.hand
     slow_t = slow.t_s(origin)
     t_valid = rec.t_s[rec.valid]
@@ -166,7 +167,7 @@ def render_figures(
                 "Measured slow-stream pose against the pose predicted by the calibration, per sample. Spikes "
                 "point at bad detections or dropped frames; a slow trend at clock drift.",
                 lambda: residuals_figure(cal, reprojection)),
-        render("prediction", "Camera-pose prediction (eq. 18)",
+        render("prediction", "Camera-pose prediction, eq. (18)",
                 "Each camera pose predicted from an earlier one and the hand motion in between, "
                 "E(t') = E(t) inv(X) B X, for several horizons. Errors that grow with the horizon point at X or "
                 "the offset; a flat floor is the camera's own pose noise.",

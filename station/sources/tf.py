@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.streams import gap_free, time_order
+from common.timing import BRIDGE_PERIODS
 from common.units import NS_PER_S
 from station.errors import ConfigError, RecordingFormatError
 from station.sources.decode import PoseSample
@@ -132,7 +133,7 @@ class TransformTree:
             if s is driver:
                 continue
             t_s = (s.t_ns - origin) / NS_PER_S
-            keep &= gap_free(t_s, query_s, 2.5 * float(np.median(np.diff(t_s))))
+            keep &= gap_free(t_s, query_s, BRIDGE_PERIODS * float(np.median(np.diff(t_s))))
         notes = []
         if not np.all(keep):
             notes.append(
