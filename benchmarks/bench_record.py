@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import descendants  # noqa: E402
+from benchmarks.support import descendants  # noqa: E402
 
 _CLK = os.sysconf("SC_CLK_TCK")
 

@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import fmt_cell, machine_line, markdown_table  # noqa: E402
+from benchmarks.support import fmt_cell, machine_line, markdown_table  # noqa: E402
 from calib import se3  # noqa: E402
 from calib.errors import CalibrationError  # noqa: E402
 from calib.handeye import solve_handeye_screw  # noqa: E402

@@ -22,7 +22,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from station.bench import options  # noqa: E402
-from station.errors import USER_ERRORS  # noqa: E402
+from common.errors import HandEyeError  # noqa: E402
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -33,9 +33,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     try:
         print(options.run(args, options.command_line("python benchmarks/paper_experiments.py", argv)))
-    except USER_ERRORS as exc:
+    except HandEyeError as exc:
         print(f"paper_experiments.py: error: {exc}", file=sys.stderr)
-        return 1
+        return exc.exit_code
     return 0
 
 

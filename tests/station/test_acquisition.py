@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import station.capture.acquisition as acquisition
-from benchmarks.common import descendants
+from benchmarks.support import descendants
 from calib.simulation import World
 from drivers.base import Sample
 from station.capture.acquisition import Acquisition
