@@ -21,8 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from station.bench import options  # noqa: E402
 from common.errors import HandEyeError  # noqa: E402
+from station.bench import options  # noqa: E402
 
 
 def main(argv: Sequence[str] | None = None) -> int:
