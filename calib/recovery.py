@@ -86,6 +86,8 @@ class RecoveredPoses:
     translation_rms_m : (Q,) or None, RMS of the eq. (12) residual before squaring, as an error of
         ``d sin(theta / 2)`` (metres).
     sync_instants : synchronised instants the screw recovery used (0 for linear interpolation).
+    converged : (Q,) or None, False where the screw recovery's Gauss-Newton steps were still moving at the
+        iteration cap (the pose is the last iterate, not a minimum; it depends on the cap and on rounding).
     """
 
     t_s: FloatArray
@@ -95,6 +97,7 @@ class RecoveredPoses:
     rotation_rms: FloatArray | None = None
     translation_rms_m: FloatArray | None = None
     sync_instants: int = 0
+    converged: BoolArray | None = None
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -356,6 +359,7 @@ def recover_screw_consistent(
     rot_rms = np.zeros(nq)
     trans_rms = np.zeros(nq)
     determined = np.zeros(nq, dtype=bool)
+    converged = np.ones(nq, dtype=bool)  # instants not solved (on a sample, outside the coverage) count as converged
 
     if max_equations is not None and max_equations < MIN_EQUATIONS:
         raise ValueError(f"max_equations must be >= {MIN_EQUATIONS} or None, got {max_equations}")
@@ -385,12 +389,13 @@ def recover_screw_consistent(
         # eqs. (8)-(9) on the fast side: scalar parts of inv(F_i) F_b, of the rotation and of the dual quaternion
         cos2 = (fq_real[sel] @ constraints.f_real[rng].T) ** 2
         dual2 = (fq_dual[sel] @ constraints.f_real[rng].T + fq_real[sel] @ constraints.f_dual[rng].T) ** 2
-        q, t, ok, r_rms, t_rms = _solve_chunk(
+        q, t, ok, r_rms, t_rms, conv = _solve_chunk(
             constraints.s_real[rng], constraints.s_dual[rng], constraints.s_outer[rng], w, cos2, dual2,
             g_quat[sel], guess[sel, :3, 3], iterations,
         )  # fmt: skip
         poses[sel] = se3.make_poses(_matrix_from_quat(q), t)
         determined[sel] = ok
+        converged[sel] = conv
         rot_rms[sel], trans_rms[sel] = r_rms, t_rms
     undetermined = int(np.count_nonzero(valid & ~determined))
     if undetermined:
@@ -398,7 +403,10 @@ def recover_screw_consistent(
     n_invalid = int(np.count_nonzero(~valid))
     if n_invalid:
         logger.debug("screw recovery: %d of %d query instants outside the slow stream's coverage", n_invalid, nq)
-    return RecoveredPoses(query_t, poses, valid & determined, "screw", rot_rms, trans_rms, n_sync)
+    if not converged.all():
+        logger.debug("screw recovery: %d of %d query instants not converged in %d iterations",
+                     int(np.count_nonzero(~converged)), nq, iterations)  # fmt: skip
+    return RecoveredPoses(query_t, poses, valid & determined, "screw", rot_rms, trans_rms, n_sync, converged)
 
 
 def _thinned_instants(
@@ -476,7 +484,7 @@ def _solve_chunk(
     q0: FloatArray,
     t0: FloatArray,
     iterations: int,
-) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray, FloatArray, BoolArray]:
     """eqs. (10), (12) for C query instants against K synchronised instants.
 
     ``s_real``, ``s_dual`` (K, 4): the slow dual quaternions at the synchronised instants, ``s_outer`` (K, 16)
@@ -517,6 +525,7 @@ def _solve_chunk(
         active &= norm[:, 0] >= _STOP
         if not np.any(active):
             break
+    converged = ~active
     dot = q @ s_real.T
     normal, _ = normal_and_grad(_tangent_basis(q), 4.0 * w * dot**2, w * 0.0)
     ok = _well_conditioned(normal)
@@ -545,4 +554,4 @@ def _solve_chunk(
     normal, _ = normal_and_grad(lmat, 4.0 * w * y**2, w * 0.0)
     ok &= _well_conditioned(normal)
     trans_rms = 2.0 * np.sqrt(np.sum(w * (np.abs(y) - np.sqrt(dual2)) ** 2, axis=1) / n_eq)
-    return q, t, ok, rot_rms, trans_rms
+    return q, t, ok, rot_rms, trans_rms, converged & ~active

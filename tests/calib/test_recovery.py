@@ -154,12 +154,28 @@ def test_batch_equals_loop(world: World, query_t: np.ndarray, noise: np.ndarray,
     args = (slow_t, eye, world.base_T_hand(slow_t))
     fast_q = world.base_T_hand(query_t)
     batch = recover_screw_consistent(*args, query_t, fast_q, window_s=window)
+    assert batch.converged is not None
     for k in range(len(query_t)):
         one = recover_screw_consistent(*args, query_t[k : k + 1], fast_q[k : k + 1], window_s=window)
-        # Equal up to floating point: a batch sums its instants in other matrix shapes (other rounding), which a
-        # query that is still creeping at the iteration cap carries to about 1e-8 (far below the 1e-4 of the noise).
-        np.testing.assert_allclose(one.poses[0], batch.poses[k], atol=1e-7)
         assert one.valid[0] == batch.valid[k]
+        assert one.converged is not None and one.converged[0] == batch.converged[k]
+        if batch.converged[k]:
+            # Equal up to floating point: a batch sums its instants in other matrix shapes (other rounding). A query
+            # still moving at the iteration cap is not compared: its last iterate depends on the cap and on that
+            # rounding (`converged` says so; test_unconverged_queries_are_flagged).
+            np.testing.assert_allclose(one.poses[0], batch.poses[k], atol=1e-9)
+
+
+def test_unconverged_queries_are_flagged() -> None:
+    """Iterations too few to converge leave `converged` False, and the pose then depends on the cap."""
+    world = World()
+    slow_t = np.arange(0.0, 2.0, 1 / 30)
+    query_t = np.array([0.51, 1.02])
+    args = (slow_t, world.target_T_eye(slow_t), world.base_T_hand(slow_t), query_t, world.base_T_hand(query_t))
+    one_step = recover_screw_consistent(*args, iterations=1)
+    full = recover_screw_consistent(*args)
+    assert one_step.converged is not None and not one_step.converged.any()
+    assert full.converged is not None and full.converged.all()
 
 
 def test_invalid_input_is_rejected() -> None:
