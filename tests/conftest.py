@@ -14,7 +14,8 @@ from hypothesis import settings
 
 # Property tests judge results, never speed: on a loaded 2-core CI machine an example may take seconds. They draw
 # the same examples on every run (derandomize), like every other seeded test: a failure reproduces on any machine.
-# Exploring further is a separate run: `pytest --hypothesis-profile explore` (random draws, 10x the examples).
+# Exploring further is a separate run: `pytest --hypothesis-profile explore` (random draws; more examples where a
+# test does not set its own number).
 settings.register_profile("station", deadline=None, derandomize=True)
 settings.register_profile("explore", deadline=None, max_examples=1000)
 settings.load_profile("station")
