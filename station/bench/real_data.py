@@ -13,7 +13,8 @@ from calib.batch import consecutive_motions, solve_batch
 from calib.errors import CalibrationError
 from calib.handeye import estimate_base_T_target
 from calib.pipeline import calibrate, synchronised_samples
-from calib.streams import NS_PER_S, PoseStream, slow_stream_name
+from calib.streams import PoseStream, slow_stream_name
+from common.units import NS_PER_S
 from station.bench.experiments import BATCH_STEP, MAX_OFFSET_S
 from station.bench.tables import fmt_num, markdown_table
 from station.errors import ConfigError

@@ -19,7 +19,8 @@ from calib.batch import consecutive_motions, solve_batch
 from calib.errors import CalibrationError
 from calib.pipeline import calibrate
 from calib.simulation import World, simulate_streams
-from calib.streams import NS_PER_S, PoseStream
+from calib.streams import PoseStream
+from common.units import NS_PER_S
 from station.bench.experiments import BATCH_STEP, MAX_OFFSET_S, Setting
 
 
