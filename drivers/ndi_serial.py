@@ -79,13 +79,13 @@ class NDISerialDriver(Driver):
         self._setup_timeout_s = float(options.get("setup_timeout_s", 2.0))
         self._max_bad = int(options.get("max_bad_replies", 3))
         self._latency_ns = round(float(options.get("latency_s", 0.0)) * NS_PER_S)
-        self._bucket_s = float(options.get("clock_bucket_s", max(0.5, 30.0 / float(options.get("rate_hz", 60.0)))))
-        self._window_s = float(options.get("clock_window_s", 30.0))
         if not 1.0 <= self._rate_hz <= 500.0 or self._poll_factor < 1.0 or self._max_bad < 1:
             raise ValueError(
                 f"need rate_hz in [1, 500], poll_factor >= 1, max_bad_replies >= 1; got {self._rate_hz}, "
                 f"{self._poll_factor}, {self._max_bad}"
             )
+        self._bucket_s = float(options.get("clock_bucket_s", max(0.5, 30.0 / self._rate_hz)))
+        self._window_s = float(options.get("clock_window_s", 30.0))
         for baud in (self._baudrate, self._initial_baudrate):
             if baud not in _BAUD_CODES:
                 raise ValueError(f"baudrate {baud} not supported by COMM (one of {sorted(_BAUD_CODES)})")

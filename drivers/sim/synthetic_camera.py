@@ -64,6 +64,10 @@ def _gain_function(exposure: Any) -> Callable[[float], float] | None:
     return ExposureRamp(*(float(v) for v in exposure))
 
 
+#: the image sizes the simulated camera renders (pixels per side)
+_MIN_SIDE_PX, _MAX_SIDE_PX = 16, 8192
+
+
 @dataclass(frozen=True, slots=True)
 class _Frame:
     seq: int
@@ -127,8 +131,13 @@ class SyntheticCameraDriver(Driver):
         if not callable(pose_at):
             raise DriverError("sim_camera: option pose_at (t_ns (N,) -> eye_T_target (N, 4, 4)) is required")
         self._pose_at: PoseAt = pose_at
-        self.width = int(o.pop("width", 1280))
-        self.height = int(o.pop("height", 720))
+        width, height = float(o.pop("width", 1280)), float(o.pop("height", 720))
+        if not (_MIN_SIDE_PX <= width <= _MAX_SIDE_PX and _MIN_SIDE_PX <= height <= _MAX_SIDE_PX):
+            raise DriverError(
+                f"sim_camera: width and height must be in [{_MIN_SIDE_PX}, {_MAX_SIDE_PX}] pixels, "
+                f"got {width:g} x {height:g}"
+            )
+        self.width, self.height = int(width), int(height)
         self.fps = float(o.pop("fps", 30.0))
         if not 0.1 <= self.fps <= 1000.0:
             raise DriverError(f"sim_camera: fps must be in [0.1, 1000], got {self.fps}")

@@ -361,3 +361,9 @@ def test_the_twin_in_its_own_process_serves_its_pseudo_terminal() -> None:
     assert pid is not None and process_gone(pid)
     assert samples[-1].payload.position_m == pytest.approx((0.1, -0.2, 1.5), abs=1e-5)
     assert twin.stats["replies"] >= len(samples) and twin.stats["errors"] == 0
+
+
+@pytest.mark.parametrize("rate_hz", [0.0, 0.5, 501.0, float("nan")])
+def test_a_frame_rate_out_of_range_is_refused_before_it_is_used(rate_hz: float) -> None:
+    with pytest.raises(ValueError, match=r"need rate_hz in \[1, 500\]"):
+        NDISerialDriver(port="/dev/null", rate_hz=rate_hz)

@@ -276,6 +276,9 @@ def test_metadata_and_option_errors() -> None:
         SyntheticCameraDriver(pose_at=RecordingPose(), exposure_time=3)
     with pytest.raises(DriverError, match="has only 100"):
         SyntheticCameraDriver(pose_at=RecordingPose(), squares_x=20, squares_y=20)
+    for size in ({"width": 1e300}, {"width": float("nan")}, {"height": 0}, {"width": 8193}):
+        with pytest.raises(DriverError, match=r"width and height must be in \[16, 8192\] pixels"):
+            SyntheticCameraDriver(pose_at=RecordingPose(), **size)
 
 
 @MODES

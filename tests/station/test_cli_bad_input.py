@@ -135,7 +135,7 @@ PROBES: list[tuple[str, str]] = [
     ("record --config {sim} --set station.setup=sideways --out {out}/r.mcap", "setup: must be one of"),
     ("record --config {sim} --set devices.robot.driver=nope --out {out}/r.mcap", "unknown driver 'nope'"),
     ("record --config {sim} --set devices.robot.options.frequency=0 --out {out}/r.mcap", "frequency must be in"),
-    ("record --config {sim} --set devices.camera.options.width=inf --out {out}/r.mcap", "bad option"),
+    ("record --config {sim} --set devices.camera.options.width=inf --out {out}/r.mcap", "width and height must be in"),
     ("record --config {sim} --out {dir} --duration 1", "is a directory"),
     ("record --config {sim} --out {hand} --duration 1", "exists (use --force to overwrite)"),
     ("tui --config {sim} --processes 0", "--processes must be at least 1"),
