@@ -93,8 +93,6 @@ def eye_T_target_at(world: World, stamp_error_s: float = 0.0) -> PoseAt:
 
 
 def _start_kuka(config: StationConfig, device: DeviceConfig, world: World) -> Any:
-    from drivers.sim.twin_process import TwinProcess
-
     assert config.sim is not None  # checked by the caller
     host = _sim_host(device, "127.0.0.1")
     port = int(device.options.get("port", 30200))
@@ -110,20 +108,12 @@ def _start_kuka(config: StationConfig, device: DeviceConfig, world: World) -> An
     }
     # its own process, as the controller is its own machine: at 1 kHz a thread here would compete with the
     # driver for this interpreter
-    twin = TwinProcess("drivers.sim.twin_process:kuka_streamer", options, name="simulated KUKA controller",
-                       rt_priority=config.sim.hand.rt_priority)  # fmt: skip
-    try:
-        twin.start()
-    except DriverError as exc:
-        exc.within(f"device '{device.name}'")
-        raise
+    twin = _start_process_twin("kuka_streamer", options, "simulated KUKA controller", config, device)
     log.info("simulated KUKA controller streaming the simulated world to %s:%d at %.0f Hz", host, port, rate)
     return twin
 
 
 def _start_ndi(config: StationConfig, device: DeviceConfig, world: World) -> Any:
-    from drivers.sim.twin_process import TwinProcess
-
     assert config.sim is not None  # checked by the caller
     options = {
         "world_factory": HAND_WORLD_FACTORY,
@@ -132,8 +122,19 @@ def _start_ndi(config: StationConfig, device: DeviceConfig, world: World) -> Any
         "latency_s": config.sim.hand.latency_s,
     }
     # its own process, as the tracker is its own device; the driver opens the pseudo-terminal it serves
-    twin = TwinProcess("drivers.sim.twin_process:ndi_tracker", options, name="simulated tracker",
-                       rt_priority=config.sim.hand.rt_priority)  # fmt: skip
+    return _start_process_twin("ndi_tracker", options, "simulated tracker", config, device)
+
+
+def _start_process_twin(
+    factory: str, options: dict[str, Any], name: str, config: StationConfig, device: DeviceConfig
+) -> Any:
+    """Start the twin ``drivers.sim.twin_process:<factory>`` in a process of its own, at the hand twin's priority."""
+    from drivers.sim.twin_process import TwinProcess
+
+    assert config.sim is not None  # checked by the caller
+    twin = TwinProcess(
+        f"drivers.sim.twin_process:{factory}", options, name=name, rt_priority=config.sim.hand.rt_priority
+    )
     try:
         twin.start()
     except DriverError as exc:
