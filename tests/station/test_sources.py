@@ -363,3 +363,19 @@ def test_tf_chain_interpolates_transforms_of_other_rates_and_never_across_their_
     assert np.max(se3.rotation_error_rad(chain.poses, expected)) < 1e-9
     assert np.max(se3.translation_error(chain.poses, expected)) < 1e-9
     assert any("dropped" in n and "a -> b" in n for n in chain.notes)
+
+
+def test_a_calibration_message_with_unusable_intrinsics_is_a_format_error() -> None:
+    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+
+    from station.errors import RecordingFormatError
+    from station.sources.decode import camera_intrinsics
+
+    msg = CameraCalibration(width=640, height=480, distortion_model="plumb_bob", frame_id="camera")
+    msg.K.extend([500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0])
+    msg.D.extend([0.1, 0.0, 0.0])  # three coefficients: no OpenCV model has three
+    with pytest.raises(RecordingFormatError, match="/camera/calibration: D must hold 4, 5, 8, 12 or 14"):
+        camera_intrinsics("foxglove.CameraCalibration", msg, "/camera/calibration")
+    msg.D[:] = [0.1, 0.0, 0.0, 0.0, 0.0]
+    cam = camera_intrinsics("foxglove.CameraCalibration", msg, "/camera/calibration")
+    assert cam is not None and cam.intrinsics.image_size == (640, 480) and cam.frame_id == "camera"
