@@ -11,7 +11,9 @@ What the twin models of the controller, in its own simple terms (``docs/motion.m
     a first-order tracker of the newest target with time constant ``lookahead_time``: the demanded velocity is
     ``error / lookahead_time``, saturated at the speed limits and reached under the acceleration limits. A target
     further than ``max_servo_deviation_m`` / ``_rad`` from the actual pose (a jump no streamed trajectory makes)
-    is a protective stop.
+    is a protective stop. The twin is no hard real-time machine: when its own process was late, the arm was
+    stepped through the missed ticks on the last target it had read, so the controller grants the deviation that
+    lateness makes at the speed limits (:meth:`CommandedArm.allow_following_lag`); a real controller is never late.
 ``speed``  (speedL)
     the commanded twist, reached at the commanded acceleration; after ``time`` (> 0) it decelerates to rest.
 ``move``   (moveL, a moveL path with blends)
@@ -164,6 +166,7 @@ class CommandedArm:
         self.emergency_stop = False
         self._servo_target: tuple[FloatArray, FloatArray] | None = None
         self._tau_s = 0.1
+        self._lag_allowance_s = 0.0
         self._speed = (np.zeros(3), np.zeros(3), 1.0, 0.0, 0.0)  # v, w, accel, time, elapsed
         self._decel = (1.0, 1.0)
         self._move: _Move | None = None
@@ -213,6 +216,11 @@ class CommandedArm:
         self.mode = "servo"
         self._servo_target = (np.array(base_T_target[:3, 3], dtype=np.float64), np.array(base_T_target[:3, :3]))
         self._tau_s = max(float(lookahead_time_s), 1e-3)
+
+    def allow_following_lag(self, late_s: float) -> None:
+        """The controller's process was ``late_s`` late and stepped the arm on a stale target: for as long, the
+        servo deviation allowed grows by what the speed limits cover in the time still owed."""
+        self._lag_allowance_s = max(self._lag_allowance_s, float(late_s))
 
     def speed(self, twist: FloatArray, accel: float, time_s: float) -> None:
         """speedL: the twist ``[v (m/s), w (rad/s)]`` (base frame) at acceleration ``accel`` (m/s^2) for ``time_s``
@@ -312,6 +320,7 @@ class CommandedArm:
             self.w = self._approach(self.w, w_des, acc_ang * dt_s)
             self.p = self.p + self.v * dt_s
             self.R = exp_so3(self.w * dt_s) @ self.R
+        self._lag_allowance_s = max(0.0, self._lag_allowance_s - dt_s)
         self._check_pose(dt_s)
 
     def _demand(self, dt_s: float) -> tuple[FloatArray, FloatArray, float, float]:
@@ -337,12 +346,13 @@ class CommandedArm:
         p_t, R_t = self._servo_target
         lim = self.limits
         d, angle = float(np.linalg.norm(p_t - self.p)), float(np.linalg.norm(log_so3(R_t @ self.R.T)))
-        if d > lim.max_servo_deviation_m:
-            limit_mm = 1000 * lim.max_servo_deviation_m
-            return f"servo target {1000 * d:.0f} mm from the actual TCP (at most {limit_mm:.0f} mm)"
-        if angle > lim.max_servo_deviation_rad:
+        limit_m = lim.max_servo_deviation_m + self._lag_allowance_s * lim.tcp_speed_m_s
+        limit_rad = lim.max_servo_deviation_rad + self._lag_allowance_s * lim.tcp_rot_speed_rad_s
+        if d > limit_m:
+            return f"servo target {1000 * d:.0f} mm from the actual TCP (at most {1000 * limit_m:.0f} mm)"
+        if angle > limit_rad:
             return (f"servo target {math.degrees(angle):.1f} deg from the actual TCP (at most "
-                    f"{math.degrees(lim.max_servo_deviation_rad):.1f} deg)")  # fmt: skip
+                    f"{math.degrees(limit_rad):.1f} deg)")  # fmt: skip
         return None
 
     @staticmethod

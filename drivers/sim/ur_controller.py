@@ -227,6 +227,9 @@ class _Server:
                     logger.debug("tick %d (t = %.3f s) sent %d us late", k, k * self.period_s, late_us)
                 last_send = now
                 self._tick(k)
+                if self.obedience is not None and now - nominal > self.period_s:
+                    # the arm was stepped through the late ticks on the target read before them
+                    self.obedience.arm.allow_following_lag(now - nominal)
                 k += 1
                 self._prepare(k)  # in the slack after a send, not at the next deadline
                 continue

@@ -46,6 +46,8 @@ MIN_ABORT_DECEL_M_S2 = 0.5
 STOP_MARGIN = 0.8
 #: the TCP speed (m/s) under which the robot counts as at rest
 REST_SPEED_M_S = 1e-4
+#: a servo cycle this process is later for than this many cycles moves the schedule back (``_slide_if_late``)
+LATE_CYCLES_SLIDE = 5
 #: servo cycles between two progress reports of the motion process
 PROGRESS_CYCLES = 50
 #: after the last servo target: how long to keep servoing to the plan's end, how close counts as there
@@ -167,6 +169,8 @@ class ExecutionReport:
     stop_distance_m: float | None = None
     stop_decel_m_s2: float | None = None
     stream_wall_s: float | None = None  # wall time of the streaming (a late process streams a plan slower)
+    late_cycles: int = 0  # servo cycles this process was late for by more than LATE_CYCLES_SLIDE
+    late_slide_s: float = 0.0  # how far those moved the streaming's schedule back
     t_s: list[float] = field(default_factory=list)
     executed_ur: list[list[float]] = field(default_factory=list)
 
@@ -362,11 +366,28 @@ class _Run:
                 self._check_controller(plan_t, bool(ok))
             if self.progress is not None and i % PROGRESS_CYCLES == 0:
                 self.progress(plan_t)
+            self._slide_if_late(i + 1, dt)
             _sleep_until(self.t0 + (i + 1) * dt)
         self.report.ended_at_plan_s = duration
-        self.report.stream_wall_s = time.monotonic() - self.t0
+        self.report.stream_wall_s = time.monotonic() - self.t0 + self.report.late_slide_s
+        if self.report.late_cycles:
+            log.warning("the servo stream was late %d times and slid %.0f ms in all (a loaded machine)",
+                        self.report.late_cycles, 1e3 * self.report.late_slide_s)  # fmt: skip
         self._converge(targets[-1], duration)
         self._settle(duration)
+
+    def _slide_if_late(self, next_cycle: int, dt: float) -> None:
+        """Move the schedule back when this process was late for cycle ``next_cycle`` by more than
+        ``LATE_CYCLES_SLIDE`` cycles: the targets are then sent on, one per cycle, from where the stream stopped.
+        Catching up instead would send the missed targets back-to-back; the controller acts on the newest only,
+        so the robot, held at the last target while this process was away, would be told to jump by the plan's
+        travel over the lateness (a protective stop on a real UR as on the twin)."""
+        late_s = time.monotonic() - (self.t0 + next_cycle * dt)
+        if late_s > LATE_CYCLES_SLIDE * dt:
+            self.t0 += late_s
+            self.report.late_cycles += 1
+            self.report.late_slide_s += late_s
+            log.info("servo stream %.1f ms late at cycle %d: the schedule slides", 1e3 * late_s, next_cycle)
 
     def _converge(self, end: list[float], plan_t: float) -> None:
         """Keep servoing to the plan's end until the robot is there (a process that was late streams the last

@@ -27,6 +27,28 @@ def test_exp_and_log_match_scipy(rotvec: tuple[float, float, float]) -> None:
     assert np.allclose(exp_so3(log_so3(R)), R, atol=1e-9)
 
 
+def test_the_twins_own_lateness_is_not_a_servo_jump() -> None:
+    # the controller's process was 0.3 s late: the arm was stepped on the last target it had read, and the
+    # newest target is 100 mm on; the deviation that lateness makes at the speed limit is granted, for a while
+    for allowed in (False, True):
+        arm = CommandedArm(pose())
+        for _ in range(150):  # 0.3 s of ticks on the stale target
+            arm.servo(pose(0.4), 0.03)
+            arm.step(DT)
+        if allowed:
+            arm.allow_following_lag(0.3)
+        arm.servo(pose(0.5), 0.03)
+        arm.step(DT)
+        assert (arm.protective_stop is None) == allowed, arm.protective_stop
+    for _ in range(200):  # it catches up at the speed limit
+        arm.servo(pose(0.5), 0.03)
+        arm.step(DT)
+    assert arm.p[0] == pytest.approx(0.5, abs=1e-3)
+    arm.servo(pose(0.7), 0.03)  # the allowance is spent: a jump is a jump again
+    arm.step(DT)
+    assert arm.protective_stop is not None and "servo target" in arm.protective_stop
+
+
 def test_servo_follows_a_moving_target_and_a_jump_is_a_protective_stop() -> None:
     arm = CommandedArm(pose())
     for k in range(500):  # 1 s at 0.1 m/s, targets led by the time constant

@@ -6,6 +6,7 @@ ur_rtde client always uses the fixed ports 29999, 30003 and 30004.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import SimpleNamespace
@@ -125,6 +126,42 @@ def jump_plan() -> Any:
 
 
 NO_LIMITS = MotionLimits(tcp_speed_m_s=1e3, tcp_accel_m_s2=1e6, tcp_rot_speed_rad_s=1e3, tcp_rot_accel_rad_s2=1e6)
+
+
+class StallOnce:
+    """An abort flag that is never set, whose ``n``-th query stalls ``stall_s`` (the motion process descheduled
+    by a loaded machine ``n`` servo cycles into the plan)."""
+
+    def __init__(self, n: int, stall_s: float) -> None:
+        self.n, self.stall_s, self.calls = n, stall_s, 0
+
+    def is_set(self) -> bool:
+        self.calls += 1
+        if self.calls == self.n:
+            time.sleep(self.stall_s)  # the stall itself is what is simulated: nothing is waited for
+        return False
+
+
+def line_plan(length_m: float = 0.3, duration_s: float = 2.0) -> Any:
+    """Rest to rest along x, ``length_m`` in ``duration_s`` (top speed 0.24 m/s for the defaults)."""
+    t = np.arange(0.0, duration_s + 0.5 / RATE_HZ, 1.0 / RATE_HZ)
+    poses = np.repeat(START[None], len(t), axis=0)
+    poses[:, 0, 3] += length_m * 0.5 * (1.0 - np.cos(np.pi * t / duration_s))
+    return SimpleNamespace(t_s=t, base_T_flanges=poses, plan_id="line")
+
+
+def test_a_stalled_motion_process_goes_on_from_where_it_stopped_and_the_robot_follows() -> None:
+    # 0.4 s away at the top speed: sending the missed targets back-to-back would command a 95 mm jump (a
+    # protective stop); the schedule slides instead, and the robot ends at the plan's end
+    plan = line_plan()
+    with obeying_twin() as address:
+        report = execute_plan(plan, ExecuteOptions(address), MotionLimits(), StallOnce(500, 0.4))
+        with receiver(address) as client:
+            end = pose_from_ur(client.getActualTCPPose())
+    assert report.outcome == "completed", report.reason
+    assert report.late_cycles >= 1 and report.late_slide_s >= 0.39, (report.late_cycles, report.late_slide_s)
+    assert report.stream_wall_s is not None and report.stream_wall_s >= 2.39
+    assert np.linalg.norm(end[:3, 3] - plan.base_T_flanges[-1, :3, 3]) < 1e-3
 
 
 def test_protective_stop_ends_the_motion_then_unlock_and_reconnect() -> None:

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from calib import se3
+from calib.options import CalibrationOptions
 from drivers.kuka_udp import KukaUDPDriver
 from station.calibration.calibrate import calibrate_recording
+from station.calibration.options import RecordingOptions
 from station.capture.inprocess import InProcessAcquisition
 from station.capture.recorder import Recorder, RecordingResult
 from station.config import load_config
@@ -28,6 +30,11 @@ SIM_CONFIGS = sorted((ROOT / "station" / "configs").glob("sim*.toml"))
 SMALL = ["devices.camera.options.width=640", "devices.camera.options.height=480"]
 MOTION_S = 12.0  # of hand motion seen by the camera: enough rotation about enough axes to calibrate
 DEADLINE_S = 180.0
+#: the offset search range, as a user who knows the offset is small gives it (``--max-offset``): the twins' offsets
+#: are milliseconds, and the simulated orbit repeats itself closely at 2.4 s and 6.5 s, which the default range (half
+#: the recording, so ~8.6 s when a camera slowed by a loaded machine makes the recording ~17 s) takes in and refuses
+#: as ambiguous (second peak 0.94-0.96 of the first)
+SEARCH = RecordingOptions(calibration=CalibrationOptions(max_offset_s=1.0))
 
 
 def test_there_is_a_simulated_station_per_hand_driver() -> None:
@@ -72,7 +79,7 @@ def test_simulated_station_records_and_calibrates(config_path: Path, tmp_path: P
     assert rec.complete and rec.hand_topic is not None
     hand = result.streams[rec.hand_topic]
     assert hand["samples"] == rec.topics[rec.hand_topic].count  # what the recorder counted is in the file
-    cal = calibrate_recording(out, processes=1)
+    cal = calibrate_recording(out, SEARCH, processes=1)
     truth = cal.truth
     assert truth is not None
     rot_deg = float(np.degrees(se3.rotation_error_rad(cal.calibration.hand_T_eye, truth.hand_T_eye)))
