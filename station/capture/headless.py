@@ -104,7 +104,9 @@ def record_session(
             out.unlink(missing_ok=True)
             return result
         os.replace(out, target)
-        result = dataclasses.replace(result, path=str(target))
+        # the file is the target now: an error that named where it was written names where it is
+        error = None if result.error is None else result.error.replace(str(out), str(target))
+        result = dataclasses.replace(result, path=str(target), error=error)
     return result
 
 

@@ -27,6 +27,7 @@ from station.errors import ConfigError, RecordingFormatError
 from station.recording.reader import open_recording
 from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE
 from station.recording.truth import recorded_truth
+from tests.diskfull import DiskFullFile
 from tests.processes import PROJECT_ROOT
 from tests.station.support.recorder_process import IDEAL_CAMERA, SIM, SMALL, sim_args, start_recorder
 from tests.station.support.recording_checker import run_checker
@@ -189,6 +190,24 @@ def test_record_the_simulated_station_then_inspect(tmp_path: Path, capsys: pytes
     assert report["ground_truth"]["time_offset_s"] == pytest.approx(truth.time_offset_s, abs=1e-9)
     check_ground_truth_conventions(out)
     check_hand_timing(out, max_shift_s=3e-5)
+
+
+def test_a_full_disk_under_overwrite_keeps_what_was_recorded_under_the_name_given(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import station.recording.writer
+
+    out = tmp_path / "run.mcap"
+    out.write_bytes(b"old")
+    monkeypatch.setattr(station.recording.writer, "open", lambda path, mode: DiskFullFile(path, 400_000, mode),
+                        raising=False)  # fmt: skip
+    argv = ["record", "--config", str(SIM), "--duration", "30", "--out", str(out), "--overwrite", *sim_args()]
+    assert cli.main(argv) != 0
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "the disk is full writing" in err and f"{out}:" in err and "replacing" not in err, err
+    assert [p.name for p in tmp_path.iterdir()] == ["run.mcap"]
+    rec = open_recording(out, recover=True)
+    assert rec.topics[ROBOT_POSE].count > 0
 
 
 def check_hand_convention(path: Path, max_error_deg: float) -> None:
