@@ -120,7 +120,8 @@ def _k_normal_matrix(qa: FloatArray, qb: FloatArray, w: FloatArray) -> FloatArra
     k[:, 0, 1:] = -dv
     k[:, 1:, 0] = dv
     k[:, 1:, 1:] = se3.hat(qa[:, 1:] + qb[:, 1:]) + d0[:, None, None] * np.eye(3)
-    return np.einsum("n,nki,nkj->ij", w, k, k)
+    rows = k.reshape(-1, 4)  # a BLAS product: the three-operand einsum was 10x slower at 10,000 pairs
+    return rows.T @ (rows * np.repeat(w, 4)[:, None])
 
 
 def _rotation_from_k(qa: FloatArray, qb: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -129,21 +130,45 @@ def _rotation_from_k(qa: FloatArray, qb: FloatArray, w: FloatArray) -> tuple[Flo
     return Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix(), eigval
 
 
-def _translation(rot_a: FloatArray, t_a: FloatArray, t_b: FloatArray, rot: FloatArray, w: FloatArray) -> FloatArray:
-    """Least squares of eq. (15), finite form ``(R_A - I) t = R t_B - t_A``.
+class _Translation:
+    """Least squares of eq. (15), finite form ``(R_A - I) t = R t_B - t_A``, for one set of pairs: the normal
+    matrix is formed once when the hand rotations ``R_A`` do not depend on ``R`` (they do only for hand poses
+    interpolated to the eye's instants, ``R_A = R R_B R^T``).
 
     Minimum-norm along directions the motion leaves undetermined (translation along the common axis of parallel
     rotation axes): those are left to the caller's observability analysis.
     """
-    c = rot_a - np.eye(3)
-    rhs = t_b @ rot.T - t_a
-    normal = np.einsum("n,nki,nkj->ij", w, c, c)
-    return np.asarray(np.linalg.lstsq(normal, np.einsum("n,nki,nk->i", w, c, rhs), rcond=1e-9)[0])
+
+    def __init__(self, pairs: MotionPairs, w: FloatArray, which: Interpolated) -> None:
+        self.rot_a, self.t_a = pairs.A[:, :3, :3], pairs.A[:, :3, 3]
+        self.rot_b, self.t_b = pairs.B[:, :3, :3], pairs.B[:, :3, 3]
+        self.w = w
+        self.w_rows = np.repeat(w, 3)[:, None]
+        self.moving_a = which == "hand"
+        if not self.moving_a:
+            self.c = self.rot_a - np.eye(3)
+            self.normal = self._normal(self.c)
+
+    def hand_minus_identity(self, rot: FloatArray) -> FloatArray:
+        """``R_A - I`` (N, 3, 3) for the rotation ``rot`` of X."""
+        if not self.moving_a:
+            return self.c
+        return rot @ self.rot_b @ rot.T - np.eye(3)
+
+    def _normal(self, c: FloatArray) -> FloatArray:
+        rows = c.reshape(-1, 3)  # BLAS products: the three-operand einsums were 10-20x slower at 10,000 pairs
+        return rows.T @ (rows * self.w_rows)
+
+    def solve(self, rot: FloatArray) -> FloatArray:
+        c = self.hand_minus_identity(rot)
+        normal = self._normal(c) if self.moving_a else self.normal
+        rhs = (self.t_b @ rot.T - self.t_a) * self.w[:, None]
+        return np.asarray(np.linalg.lstsq(normal, c.reshape(-1, 3).T @ rhs.reshape(-1), rcond=1e-9)[0])
 
 
-def _procrustes(src: FloatArray, dst: FloatArray, w: FloatArray) -> FloatArray:
-    """Rotation minimising ``sum w_k |dst_k - R src_k|^2`` (Kabsch), ``src``/``dst`` ``(K, 3)``."""
-    h = np.einsum("k,ki,kj->ij", w, dst, src)
+def _procrustes_rotation(h: FloatArray) -> FloatArray:
+    """The rotation maximising ``trace(R^T h)``: Kabsch's solution of ``min sum w_k |dst_k - R src_k|^2`` for
+    ``h = sum w_k dst_k src_k^T``."""
     u, _, vt = np.linalg.svd(h)
     fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
     return u @ fix @ vt
@@ -244,25 +269,22 @@ def _alternate(
     """Algorithm 1's loop from the rotation ``rot``: translation by eq. (15), then rotation by eqs. (14), (16)
     with the translation fixed, until the updates fall below ``tol``. Returns the rotation, the translation,
     the iterations, whether it converged and the last rotation (rad) and translation (m) updates."""
-    rot_a, t_a = pairs.A[:, :3, :3], pairs.A[:, :3, 3]
-    rot_b, t_b = pairs.B[:, :3, :3], pairs.B[:, :3, 3]
-
-    def hand_rotations(r: FloatArray) -> FloatArray:
-        return r @ rot_b @ r.T if which == "hand" else rot_a
-
-    t = _translation(hand_rotations(rot), t_a, t_b, rot, w)  # eq. (15)
+    t_a, t_b = pairs.A[:, :3, 3], pairs.B[:, :3, 3]
+    translation = _Translation(pairs, w, which)
+    # Kabsch's sum over the rotation vectors and the translations, sum w_k dst_k src_k^T: the rotation vectors'
+    # part does not change between iterations (only its weight 1 / var_rot does)
+    h_rot = (rv_a * w[:, None]).T @ rv_b
+    t = translation.solve(rot)  # eq. (15)
     converged = False
     iterations = 0
     d_rot = d_t = previous_step = float("inf")
     for iterations in range(1, max_iter + 1):  # noqa: B007 - the count is reported
         # eqs. (14), (16) with t fixed: R omega_B = omega_A and R t_B = (R_A - I) t + t_A
-        u_a = np.einsum("nij,j->ni", hand_rotations(rot) - np.eye(3), t) + t_a
+        u_a = np.einsum("nij,j->ni", translation.hand_minus_identity(rot), t) + t_a
         var_rot = max(float(np.average(np.sum((rv_a - rv_b @ rot.T) ** 2, axis=1), weights=w)), _VAR_FLOOR)
         var_t = max(float(np.average(np.sum((u_a - t_b @ rot.T) ** 2, axis=1), weights=w)), _VAR_FLOOR)
-        src = np.concatenate([rv_b, t_b])
-        dst = np.concatenate([rv_a, u_a])
-        new_rot = _procrustes(src, dst, np.concatenate([w / var_rot, w / var_t]))
-        new_t = _translation(hand_rotations(new_rot), t_a, t_b, new_rot, w)
+        new_rot = _procrustes_rotation(h_rot / var_rot + (u_a * w[:, None]).T @ t_b / var_t)
+        new_t = translation.solve(new_rot)
         d_rot = float(se3.rotation_error_rad(rot, new_rot))
         d_t = float(np.linalg.norm(new_t - t))
         rot, t = new_rot, new_t
