@@ -276,7 +276,7 @@ def _rendered(seed: int, duration_s: float, cache: Path | None = None) -> tuple[
     from calib.refine_corners import CornerObservations
     from calib.streams import PoseStream
     from calib.vision.board import BoardSpec
-    from calib.vision.detection import TargetDetector
+    from calib.vision.target import TargetDetector
     from drivers.sim.render import BoardRenderer, CharucoSpec, default_intrinsics, encode_jpeg
 
     world = World.random(np.random.default_rng(9000 + seed))

@@ -34,7 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from calib import se3
 from calib.simulation import World
 from calib.vision.board import BoardSpec
-from calib.vision.detection import DetectionConfig, detect_stream
+from calib.vision.detection import detect_stream
+from calib.vision.target import DetectionConfig
 from drivers.sim.render import BoardRenderer, CharucoSpec, default_intrinsics, encode_jpeg
 
 RESOLUTIONS = ((1280, 720), (1920, 1080))

@@ -36,7 +36,7 @@ LAYERS = {
 #: the order inside ``calib`` (its layer 1 above): the package root is the pose pipeline, the subpackages sit on it
 CALIB_LAYERS = {
     "calib": 0,  # the pose pipeline and what it is built from: se3, streams, sync, recovery, solvers, refinement
-    "calib.vision": 1,  # images to poses: board, detection, tracking, intrinsics, exposure (OpenCV)
+    "calib.vision": 1,  # images to poses: board, target, tracking, detection, intrinsics, exposure (OpenCV)
     "calib.baselines": 1,  # the comparison methods: batch, ethz
     "calib.motion": 1,  # the motion planner
 }
@@ -158,9 +158,11 @@ def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
-def _run_time_imports(path: Path) -> set[str]:
-    """The modules ``path`` imports when it runs (function-level imports too), not those only a type checker
-    reads (``if TYPE_CHECKING:``)."""
+def _run_time_imports(path: Path, modules: set[str]) -> set[str]:
+    """The modules of ``modules`` that ``path`` imports when it runs (function-level imports too), not those only
+    a type checker reads (``if TYPE_CHECKING:``). ``from pkg import name`` imports the module ``pkg.name`` when
+    there is one, else ``pkg`` itself (a name its ``__init__`` defines); the packages above a module, which Python
+    initialises first, are not edges of their own."""
     tree = ast.parse(path.read_text(encoding="utf-8"))
     for node in ast.walk(tree):
         if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
@@ -168,19 +170,40 @@ def _run_time_imports(path: Path) -> set[str]:
     out = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out |= {f"{node.module}.{a.name}" for a in node.names} | {node.module}
+            for alias in node.names:
+                sub = f"{node.module}.{alias.name}"
+                out.add(sub if sub in modules else node.module)
         elif isinstance(node, ast.Import):
             out |= {a.name for a in node.names}
-    return out
+    return out & modules
 
 
-def test_the_pose_pipeline_has_no_import_circle() -> None:
-    # calib's root modules, function-level imports included: each rests on the ones below it (calib.setups is a
-    # leaf of calib.pipeline, not its caller; the results live in calib.result, the convention retry in
-    # calib.convention, and the pipeline calls both)
-    paths = [p for p in sorted((ROOT / "calib").glob("*.py")) if p.name != "__init__.py"]
+def _import_graph(paths: list[Path]) -> dict[str, set[str]]:
     modules = {_module(p) for p in paths}
-    graph = {_module(p): (_run_time_imports(p) & modules) - {_module(p)} for p in paths}
-    assert _circles(graph) == []
-    # and the test sees a circle when there is one
+    return {_module(p): _run_time_imports(p, modules) - {_module(p)} for p in paths}
+
+
+def test_no_import_circle() -> None:
+    # every module of common, calib, drivers and station, subpackages included, function-level imports included:
+    # each rests on the ones below it (calib.setups is a leaf of calib.pipeline, not its caller; the results live
+    # in calib.result, the convention retry in calib.convention; one image's detection in calib.vision.target, used
+    # by the tracking and by a stream's detection; a command's recording in station.commands.record_print, used by
+    # record, its --motion and demo)
+    assert _circles(_import_graph(_sources())) == []
+
+
+def test_the_circle_test_sees_a_circle(tmp_path: Path) -> None:
     assert _circles({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [["a", "b"]]
+    # a function-level import that closes a circle between two modules of a subpackage is one
+    pkg = tmp_path / "station" / "room"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "one.py").write_text("from station.room.two import g\n\ndef f():\n    return g()\n")
+    (pkg / "two.py").write_text("def g():\n    from station.room import one\n\n    return one\n")
+    paths = sorted(pkg.glob("*.py"))
+    modules = {".".join(p.relative_to(tmp_path).with_suffix("").parts).removesuffix(".__init__") for p in paths}
+    graph = {
+        ".".join(p.relative_to(tmp_path).with_suffix("").parts).removesuffix(".__init__"): _run_time_imports(p, modules)
+        for p in paths
+    }
+    assert _circles(graph) == [["station.room.one", "station.room.two"]]

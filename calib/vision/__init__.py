@@ -1,5 +1,6 @@
 """Images to camera poses: the calibration target (:mod:`~calib.vision.board`), its detection and PnP
-(:mod:`~calib.vision.detection`, along a stream :mod:`~calib.vision.tracking`), camera intrinsics
+in one image (:mod:`~calib.vision.target`), tracked along a stream (:mod:`~calib.vision.tracking`), a stream's
+detection in worker processes (:mod:`~calib.vision.detection`), camera intrinsics
 (:mod:`~calib.vision.intrinsics`) and the exposure of each frame (:mod:`~calib.vision.exposure`: mid-exposure
 stamps, blurred frames, rolling shutter).
 

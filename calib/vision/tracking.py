@@ -9,7 +9,7 @@ would give a consistent but shifted board), every corner still shows the checker
 was last detected from scratch (the sign and size of the contrast between its diagonal squares: a blank frame or
 a covered corner does not), and the PnP pose passes the detector's checks; otherwise, and at
 least every ``track_refresh`` frames (to pick up corners that came into view), the frame is detected from
-scratch (:meth:`calib.vision.detection.TargetDetector.detect`). Finding the markers from scratch costs 3-4 times what
+scratch (:meth:`calib.vision.target.TargetDetector.detect`). Finding the markers from scratch costs 3-4 times what
 the prediction does.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib import se3
-from calib.vision.detection import Detection, ImageInput, TargetDetector, decode_image, spread_ratio
+from calib.vision.target import Detection, ImageInput, TargetDetector, decode_image, spread_ratio
 
 FloatArray = NDArray[np.float64]
 

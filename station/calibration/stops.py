@@ -1,7 +1,7 @@
 """Static stops from files: the service behind ``station calibrate-poses --stops HAND EYE``.
 
 The hand is a stop table or per-stop ViSP pose vectors (:mod:`calib.stopfile`); the eye the same, or the stops'
-images, in which the board is detected (:class:`calib.vision.detection.TargetDetector`, intrinsics from
+images, in which the board is detected (:class:`calib.vision.target.TargetDetector`, intrinsics from
 ``--intrinsics``, the board from ``--target``). Per-stop files pair by the number in their names; a table pairs
 by row order.
 """
@@ -36,8 +36,8 @@ def _is_images(spec: Path) -> bool:
 def detect_stop_images(spec: Path, intrinsics: Path | None, target: Path | None) -> tuple[StopPoses, list[str]]:
     """``target_T_camera`` of every image where the board is found; the images where it is not, with why."""
     from calib.vision.board import BoardSpec
-    from calib.vision.detection import TargetDetector
     from calib.vision.intrinsics import load_intrinsics
+    from calib.vision.target import TargetDetector
     from station.config import load_target
 
     if intrinsics is None or target is None:

@@ -80,7 +80,7 @@ def _station(args: argparse.Namespace) -> int:
     from station.calibration.calibrate import calibrate_recording
     from station.commands.calibrate import present
     from station.commands.progress import ProgressLine
-    from station.commands.record import record_and_print
+    from station.commands.record_print import record_and_print
     from station.config import config_source, load_config
     from station.errors import ConfigError
 

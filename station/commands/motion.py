@@ -9,6 +9,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from station.commands.record_print import record_and_print
 from station.config import StationConfig
 
 
@@ -33,7 +34,6 @@ def motion_request(config: StationConfig, args: argparse.Namespace, *, confirm: 
 
 
 def _bootstrap_then_plan(config: StationConfig, args: argparse.Namespace, boot: Any) -> Any:
-    from station.commands.record import record_and_print
     from station.tui.ur_motion import plan_after_bootstrap
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -75,7 +75,6 @@ def _ask(request: Any) -> bool:
 
 
 def record_with_motion(config: StationConfig, out: Path, args: argparse.Namespace, *, progress: Any) -> int:
-    from station.commands.record import record_and_print
     from station.motion.exports import urscript_servoj
 
     def confirm(request: Any) -> bool:

@@ -6,19 +6,13 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
 from pathlib import Path
-from types import FrameType
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from station.commands.flags import add_overwrite
-
-if TYPE_CHECKING:
-    from station.capture.recorder import RecordingResult
+from station.commands.record_print import record_and_print
 
 #: the bundled simulated station (``station/configs/sim.toml``)
 DEFAULT_CONFIG = Path("sim")
@@ -64,26 +58,6 @@ def add_motion_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-@contextmanager
-def _stop_on_signals(stop: Any) -> Iterator[None]:
-    """SIGINT / SIGTERM stop the recording cleanly instead of raising (main thread only)."""
-
-    def handler(signum: int, frame: FrameType | None) -> None:
-        print(f"\nstopping ({signal.Signals(signum).name}): finalising the recording...", file=sys.stderr)
-        stop()
-        # a second Ctrl-C interrupts the finalising (the file stays readable with --recover)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-
-    previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        previous[sig] = signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
 def run(args: argparse.Namespace) -> int:
     from station.commands import checks
     from station.config import load_config
@@ -104,67 +78,7 @@ def run(args: argparse.Namespace) -> int:
     return record_with_motion(config, out, args, progress=_print_progress)
 
 
-def record_and_print(
-    config: Any, out: Path, duration_s: float | None, *, force: bool, progress: Any, motion: Any = None
-) -> RecordingResult:
-    """:func:`~station.capture.headless.record_session` with its start line and end table on stdout; Ctrl-C stops.
-
-    Raises :class:`StationError` when a device failed, after the table (the file keeps what was recorded).
-    """
-    from station.capture.headless import record_session
-    from station.errors import StationError
-
-    until = f"{duration_s:g} s" if duration_s else "Ctrl-C"
-    if motion is not None:
-        until = "the motion ends (Ctrl-C aborts it)"
-
-    def started(topics: Sequence[str]) -> None:
-        print(f"recording {', '.join(topics)} to {out} until {until}", flush=True)
-
-    finished: list[Any] = []
-    result = record_session(
-        config, out, duration_s, force=force, progress=progress, on_start=started, stop_on=_stop_on_signals,
-        motion=motion, motion_done=finished.append,
-    )  # fmt: skip
-    print(format_result(result.streams, result.duration_s, out))
-    if finished:
-        report = finished[0].finish()  # a failed motion raises here, after the table: the file is kept
-        print(format_motion(report, motion.source))
-    if result.error is not None:
-        raise StationError(result.error)
-    return result
-
-
-def format_motion(report: Any, source: str) -> str:
-    """One line on how a motion ended (:class:`~station.motion.execute.ExecutionReport`)."""
-    line = f"motion {report.outcome}: plan {report.plan_id} ({source}) by {report.mode}"
-    if report.reason:
-        line += f"; {report.reason}"
-    if report.stop_distance_m is not None:
-        line += f"; at rest {1000 * report.stop_distance_m:.1f} mm after the abort"
-    return line
-
-
 def _print_progress(elapsed_s: float, snapshot: dict[str, dict[str, Any]]) -> None:
     parts = [f"{topic} {s['samples']}" + (f" ({s['dropped_queue_full']} dropped)" if s["dropped_queue_full"] else "")
              for topic, s in snapshot.items()]  # fmt: skip
     print(f"  {elapsed_s:6.1f} s: " + ", ".join(parts), file=sys.stderr, flush=True)
-
-
-def format_result(streams: dict[str, dict[str, Any]], duration_s: float, path: Path) -> str:
-    """The end-of-recording table: per stream samples, rate vs nominal, gaps, drops."""
-    lines = [f"recorded {duration_s:.1f} s to {path}"]
-    lines.append(
-        f"  {'stream':<16} {'samples':>8} {'rate Hz':>9} {'nominal':>8} {'%':>7} {'gaps':>5} {'max gap':>9} "
-        f"{'drops':>6}"
-    )
-    for topic, s in streams.items():
-        nominal = s.get("nominal_rate_hz")
-        pct = s.get("rate_pct_of_nominal")
-        drops = s.get("dropped_queue_full", 0) + s.get("driver", {}).get("dropped", 0)
-        lines.append(
-            f"  {topic:<16} {s.get('samples', 0):>8} {s.get('rate_hz', 0.0):>9.2f} "
-            f"{'-' if nominal is None else f'{nominal:g}':>8} {'-' if pct is None else f'{pct:.1f}':>7} "
-            f"{s.get('gaps', 0):>5} {1000 * s.get('max_gap_s', 0.0):>7.1f}ms {drops:>6}"
-        )
-    return "\n".join(lines)

@@ -585,7 +585,7 @@ class StationApp(App[int]):
         """Corners of the board found in one frame (0 when it is not usable)."""
         if self._detector is None:
             from calib.vision.board import BoardSpec
-            from calib.vision.detection import TargetDetector
+            from calib.vision.target import TargetDetector
 
             spec = next(s for s in session.station.streams if s.topics.main == session.eye_topic)
             k = spec.intrinsics

@@ -19,8 +19,8 @@ from calib.classic import solve_classic
 from calib.handeye import solve_handeye_screw
 from calib.pairs import MotionPairs
 from calib.vision.board import BoardSpec
-from calib.vision.detection import TargetDetector
 from calib.vision.intrinsics import load_intrinsics
+from calib.vision.target import TargetDetector
 
 logger = logging.getLogger(__name__)
 

@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from calib.errors import DetectionError
 from calib.vision.board import BoardSpec
-from calib.vision.detection import (
+from calib.vision.detection import detect_stream
+from calib.vision.target import (
     COLLINEAR,
     DECODE_FAILED,
     NO_BOARD,
@@ -22,7 +23,6 @@ from calib.vision.detection import (
     TOO_FEW_CORNERS,
     DetectionConfig,
     TargetDetector,
-    detect_stream,
 )
 from tests.calib.rendering import CHARUCO, CHESS, SIZE_720P, jpeg, look_at, pinhole, pose_errors, random_pose, render
 

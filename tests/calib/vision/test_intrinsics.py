@@ -11,8 +11,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from calib.errors import DetectionError, InsufficientMotionError
-from calib.vision.detection import TargetDetector, detect_stream
+from calib.vision.detection import detect_stream
 from calib.vision.intrinsics import Intrinsics, IntrinsicsError, calibrate_intrinsics, image_coverage, load_intrinsics
+from calib.vision.target import TargetDetector
 from tests.calib.rendering import CHARUCO, SIZE_720P, jpeg, look_at, pinhole, random_pose, render
 
 K_TRUE = pinhole(SIZE_720P)

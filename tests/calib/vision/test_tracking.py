@@ -9,7 +9,8 @@ import pytest
 from calib import se3
 from calib.simulation import World
 from calib.vision.board import BoardSpec
-from calib.vision.detection import NO_BOARD, DetectionConfig, TargetDetector, detect_stream
+from calib.vision.detection import detect_stream
+from calib.vision.target import NO_BOARD, DetectionConfig, TargetDetector
 from calib.vision.tracking import SequenceDetector, predict_pose
 from drivers.sim.render import BoardRenderer, CharucoSpec, default_intrinsics, encode_jpeg
 
@@ -58,7 +59,7 @@ def test_a_prediction_one_square_off_is_refused(sequence: Sequence) -> None:
     seq = SequenceDetector(TargetDetector(SPEC, K))
     first = seq.detect(frames[0][0], frames[0][1])
     assert first.ok and not first.tracked
-    from calib.vision.detection import decode_image
+    from calib.vision.target import decode_image
 
     gray = decode_image(frames[1][1])
     assert gray is not None
