@@ -33,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from calib.crossval import FOLD_Z_LIMIT
 from calib.errors import CalibrationError
 from calib.pipeline import calibrate
+from calib.problems import Code
 from calib.simulation import World, simulate_streams
 from calib.streams import PoseStream
 
@@ -82,7 +83,7 @@ def run(sc: Scenario, seeds: int, duration: float, limit: float) -> str:
         if cv is None or not cv.fold_z_rms:
             failures += 1
             continue
-        refused = any("cross-validation" in p for p in cal.quality.problems())
+        refused = any(p.code is Code.FOLDS for p in cal.quality.problems())
         rows.append((cv.fold_z_rms["rotation"], cv.fold_z_rms["translation"], float(refused)))
     a = np.array(rows).reshape(-1, 3)
 

@@ -95,19 +95,17 @@ class Quality:
     #: the warnings that are problems of their own, typed (the time offset's; :mod:`calib.problems`)
     findings: tuple[Problem, ...] = ()
 
-    def all_problems(self) -> list[Problem]:
-        """Every problem of the result, typed: the findings, then the convention check's, the observability's
-        and the time folds'. Which of them refuse: :data:`calib.problems.REFUSES`."""
+    def problems(self, scope: Scope = Scope.ANY) -> list[Problem]:
+        """The reasons to refuse the result judged in ``scope`` (exit 3 in the CLI unless accepted), typed, each
+        message with its numbers: of the findings, then the convention check's, the observability's and the time
+        folds' problems, those :data:`calib.problems.REFUSES` refuses in ``scope`` (a library result, or
+        ``calibrate-poses``: :attr:`~calib.problems.Scope.ANY`; a recording's: ``RECORDING``, held to every rule)."""
         out = list(self.findings)
         checks = ((Code.CONVENTION, self.convention), (Code.UNOBSERVABLE, self.observability),
                   (Code.FOLDS, self.fold_check))  # fmt: skip
         for code, check in checks:
             out += [] if check is None else [Problem(code, message) for message in check.problems()]
-        return out
-
-    def problems(self) -> list[str]:
-        """Reasons to refuse the result (exit 3 in the CLI unless accepted), each with its numbers."""
-        return [p.message for p in refusals(self.all_problems(), Scope.ANY)]
+        return refusals(out, scope)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready digest."""

@@ -224,7 +224,7 @@ def calibrate_recording(
                 camera_doc["line_delay_used_source"] = line_delay.source
             # else the camera timing's own line delay, named as the camera section names it (the recording, a flag)
     found += _motion_problems(cal, flange)
-    found += cal.quality.all_problems()
+    found += cal.quality.problems(Scope.RECORDING)
     problems = [p.message for p in refusals(found, Scope.RECORDING)]
     heldout: tuple[dict[str, Any], ...] = ()
     with timed(timings, "validation"):

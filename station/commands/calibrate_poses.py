@@ -95,7 +95,7 @@ def _present(cal: Calibration, args: argparse.Namespace) -> int:
     print(format_calibration(cal))
     problems = cal.quality.problems()
     for problem in problems:
-        print(f"UNRELIABLE: {problem}", file=sys.stderr)
+        print(f"UNRELIABLE: {problem.message}", file=sys.stderr)
     if problems and not args.accept_unreliable:
         print(f"refusing the result (it would be written with {flags.ACCEPT_UNRELIABLE})", file=sys.stderr)
         return EXIT_UNRELIABLE

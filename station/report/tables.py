@@ -49,7 +49,7 @@ def checks(
     reprojection: ReprojectionValidation | None,
 ) -> list[str]:
     """The calibration's warnings plus the report's own threshold checks."""
-    out = list(cal.quality.warnings) + cal.quality.problems()
+    out = list(cal.quality.warnings) + [p.message for p in cal.quality.problems()]
     if reprojection is not None and np.isfinite(reprojection.overall_rms_px):
         if reprojection.overall_rms_px > MAX_REPROJECTION_PX:
             out.append(

@@ -53,7 +53,7 @@ def test_both_inverted_is_a_problem_of_the_result(streams) -> None:  # type: ign
     hand, eye, _ = streams
     cal = calibrate(_inverted(hand), _inverted(eye))
     assert cal.quality.convention is not None and cal.quality.convention.suggested == (True, True)
-    (problem,) = cal.quality.problems()
+    (problem,) = (p.message for p in cal.quality.problems())
     assert problem.startswith("pose convention: hand_T_eye comes out")
     assert "rerun with --invert-hand --invert-eye (or --auto-convention to use it)" in problem
 
@@ -133,7 +133,7 @@ def _diagnosis(
     check = cal.quality.convention
     assert check is not None
     if check.suggested is not None:
-        assert any(flags_text(*check.suggested) in p for p in cal.quality.problems())
+        assert any(flags_text(*check.suggested) in p.message for p in cal.quality.problems())
     return check.suggested, cal
 
 

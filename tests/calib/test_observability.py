@@ -47,7 +47,7 @@ def test_planar_motion_flags_translation_along_the_common_axis_and_fix_resolves_
     assert obs is not None
     assert obs.translation.unconstrained and not obs.rotation.unconstrained
     assert _angle_deg(obs.translation.directions[0], _hand_axis(world)) < 1.0
-    (problem,) = cal.quality.problems()
+    (problem,) = (p.message for p in cal.quality.problems())
     assert "translation of hand_T_eye along hand-frame" in problem and "--fix hand_T_eye.z=" in problem
     assert cal.uncertainty is not None and not cal.uncertainty.translation_m[2] < 1.0  # no small sigma for it
     # The rotation and the in-plane translation are determined; the mounting height is not.

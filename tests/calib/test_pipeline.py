@@ -112,7 +112,7 @@ def test_single_axis_rotation_is_warned_and_refused() -> None:
     eye = PoseStream.from_seconds(t[::7] - 0.1, eye_poses, "eye")
     cal = calibrate(hand, eye, CalibrationOptions(time_offset_s=0.1))
     assert any("rotation axes span only 0.0 deg" in w for w in cal.quality.warnings), cal.quality.warnings
-    (problem,) = cal.quality.problems()
+    (problem,) = (p.message for p in cal.quality.problems())
     along_z = r"translation of hand_T_eye along hand-frame \[[+-]0\.000, [+-]0\.000, \+1\.000\] is not determined"
     assert re.match(along_z, problem), problem
     assert "one-sigma unbounded" in problem
@@ -133,10 +133,10 @@ def test_ambiguous_offset_refused_unless_not_strict() -> None:
     cal = calibrate(hand, eye, CalibrationOptions(max_offset_s=6.0, strict=False))
     assert any("ambiguous" in w for w in cal.quality.warnings)
     # the same as a typed problem with its numbers: a recording's result is refused for it, a pose files' is not
-    (found,) = [p for p in cal.quality.all_problems() if p.code is Code.OFFSET_AMBIGUOUS]
+    (found,) = [p for p in cal.quality.problems(Scope.RECORDING) if p.code is Code.OFFSET_AMBIGUOUS]
     assert found.message in cal.quality.warnings and found.numbers["ambiguity"] > found.numbers["limit"] == 0.9
     assert found.refuses(Scope.RECORDING) and not found.refuses(Scope.ANY)
-    assert found.message not in cal.quality.problems()
+    assert found not in cal.quality.problems()
 
 
 def test_low_rates_and_heavy_noise_the_refinement_recovers_the_offset() -> None:

@@ -98,7 +98,7 @@ def test_stops_rotating_about_one_axis_are_refused_by_observability() -> None:
     assert len(keep) >= 5
     eyes = perturb_poses(world.target_T_eye(t[keep]), EYE_NOISE[0], EYE_NOISE[1], rng)
     cal = calibrate_stops(Stops.from_poses(hands[keep], eyes))
-    problems = " ".join(cal.quality.problems())
+    problems = " ".join(p.message for p in cal.quality.problems())
     assert "not determined" in problems or "unconstrained" in problems, problems
 
 
@@ -108,7 +108,7 @@ def test_an_inverted_eye_file_is_refused_with_the_flag_and_used_under_auto_conve
     s = world_stops(world, rng)
     wrong = Stops.from_poses(s.base_T_hands, se3.inv(s.target_T_eyes))
     cal = calibrate_stops(wrong)
-    assert any("--invert-eye" in p for p in cal.quality.problems())
+    assert any("--invert-eye" in p.message for p in cal.quality.problems())
     fixed = calibrate_stops(wrong, CalibrationOptions(auto_convention=True))
     assert fixed.quality.problems() == []
     assert se3.translation_error(fixed.hand_T_eye, world.X) < 0.003
@@ -120,4 +120,4 @@ def test_both_files_inverted_with_a_long_hand_eye_are_refused() -> None:
     s = world_stops(world, rng)
     both = Stops.from_poses(se3.inv(s.base_T_hands), se3.inv(s.target_T_eyes))
     cal = calibrate_stops(both)
-    assert any("--invert-hand --invert-eye" in p for p in cal.quality.problems())
+    assert any("--invert-hand --invert-eye" in p.message for p in cal.quality.problems())
