@@ -309,7 +309,7 @@ def split_consistency(
     for a, b in itertools.pairwise(edges):
         k = (t_s >= a) & (t_s <= b)
         pairs = select_motion_pairs(base_T_hands[k], target_T_eyes[k], t_s[k], spans_s=(0.25, 0.5, 1.0, 2.0))
-        xs.append(solve_handeye_screw(pairs, interpolated="hand", min_axis_spread_rad=0.0).hand_T_eye)
+        xs.append(solve_handeye_screw(pairs, interpolated="hand", min_axis_spread_deg=0.0).hand_T_eye)
     rot = max(float(se3.rotation_error_rad(xs[i], xs[j])) for i in range(parts) for j in range(i + 1, parts))
     trans = max(float(se3.translation_error(xs[i], xs[j])) for i in range(parts) for j in range(i + 1, parts))
     return rot, trans

@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError, PoseDataError
 from calib.pairs import MotionPairs
+from calib.problems import SOLVABLE_AXIS_SPREAD_DEG
 
 logger = logging.getLogger(__name__)
 
@@ -83,32 +84,22 @@ def estimate_base_T_target(base_T_hands: ArrayLike, target_T_eyes: ArrayLike, ha
     return se3.mean_pose(hands @ se3.as_poses(hand_T_eye) @ se3.inv(eyes))
 
 
-def rotvec_spread_deg(rotvecs: ArrayLike) -> float:
-    """How far rotation axes spread, deg: ``atan(sqrt(l2 / l1))`` of the two largest eigenvalues of the rotation
-    vectors' scatter matrix (each axis weighted by its angle; an axis has no sign). 0 for rotation about a single
-    axis, about 45 for axes spread over a plane or a cone. The motion-quality number of a result
-    (``rotation_axis_spread_deg``, judged against :data:`calib.problems.MIN_AXIS_SPREAD_DEG`)."""
-    rv = np.asarray(rotvecs, dtype=np.float64).reshape(-1, 3)
-    eig = np.sort(np.linalg.eigvalsh(rv.T @ rv))[::-1]
-    if eig[0] <= 0:
-        return 0.0
-    return float(np.rad2deg(np.arctan(np.sqrt(max(eig[1], 0.0) / eig[0]))))
+def axis_spread_deg(rotvecs: ArrayLike, weights: ArrayLike | None = None) -> float:
+    """How far rotation axes spread, deg: ``2 atan(sqrt(l2 / l1))`` of the two largest eigenvalues of the rotation
+    vectors' scatter matrix ``sum_i w_i r_i r_i^T`` (an axis has no sign; each counts with its squared angle, so
+    the axes of small rotations, which noise turns, count little).
 
-
-def axis_spread_rad(rotvecs: ArrayLike, weights: ArrayLike | None = None) -> float:
-    """Angular spread of rotation axes (sign-free), rad: ``2 atan(sqrt(l2 / l1))`` of the axes' scatter matrix.
-
-    For two equally weighted axes this is the angle between them; 0 when all axes are parallel.
+    For two axes turned by equal angles this is the angle between them; 0 for rotation about a single axis, 90 for
+    axes spread evenly over a plane or wider. The one spread of the project: the [13] solver's guard
+    (:func:`solve_handeye_screw`), a result's ``rotation_axis_spread_deg`` and the capture coach's, judged against
+    :data:`calib.problems.MIN_AXIS_SPREAD_DEG`.
     """
     rv = np.asarray(rotvecs, dtype=np.float64).reshape(-1, 3)
-    ang = np.linalg.norm(rv, axis=1)
-    use = ang > _MIN_AXIS_ANGLE_RAD
-    if np.count_nonzero(use) < 2:
+    scatter = rv.T @ rv if weights is None else np.einsum("n,ni,nj->ij", np.asarray(weights, np.float64), rv, rv)
+    eig = np.sort(np.linalg.eigvalsh(scatter))[::-1]
+    if eig[0] <= 0:
         return 0.0
-    u = rv[use] / ang[use, None]
-    w = np.ones(len(u)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)[use]
-    eig = np.linalg.eigvalsh(np.einsum("n,ni,nj->ij", w, u, u))
-    return float(2.0 * np.arctan(np.sqrt(max(eig[1], 0.0) / eig[2])))
+    return float(np.rad2deg(2.0 * np.arctan(np.sqrt(max(eig[1], 0.0) / eig[0]))))
 
 
 def _k_normal_matrix(qa: FloatArray, qb: FloatArray, w: FloatArray) -> FloatArray:
@@ -156,7 +147,7 @@ def solve_handeye_screw(
     max_iter: int = 50,
     tol: float = 1e-10,
     weights: ArrayLike | None = None,
-    min_axis_spread_rad: float = float(np.deg2rad(2.0)),
+    min_axis_spread_deg: float = SOLVABLE_AXIS_SPREAD_DEG,
     raise_on_nonconvergence: bool = False,
 ) -> HandEyeSolution:
     """Solve ``A X = X B`` for ``X = hand_T_eye`` with the alternating scheme of Algorithm 1.
@@ -169,7 +160,8 @@ def solve_handeye_screw(
     max_iter : maximum alternations after the closed-form start.
     tol : convergence when the rotation update (rad) and the translation update (m) are both below ``tol``.
     weights : (N,) per-pair weights (default: ``pairs.weights`` or all ones).
-    min_axis_spread_rad : the rotation axes must span at least this angle (two non-parallel axes are needed).
+    min_axis_spread_deg : the rotation axes must spread at least this much (:func:`axis_spread_deg`; two
+        non-parallel axes are needed).
     raise_on_nonconvergence : raise :class:`NotConvergedError` instead of returning ``converged=False``.
 
     Raises
@@ -183,7 +175,7 @@ def solve_handeye_screw(
     rot_a, rot_b = pairs.A[:, :3, :3], pairs.B[:, :3, :3]
     rv_a = se3.rotvec_from_matrix(rot_a)
     rv_b = se3.rotvec_from_matrix(rot_b)
-    _require_axes(rv_a, w, min_axis_spread_rad)
+    _require_axes(rv_a, w, min_axis_spread_deg)
 
     # Quaternions scalar-first with w >= 0 for both: theta_A = theta_B makes the signs consistent.
     qa = Rotation.from_matrix(rot_a).as_quat(canonical=True)[:, [3, 0, 1, 2]]
@@ -216,18 +208,17 @@ def _checked_weights(pairs: MotionPairs, weights: ArrayLike | None) -> FloatArra
     return w
 
 
-def _require_axes(rv_a: FloatArray, w: FloatArray, min_axis_spread_rad: float) -> None:
-    """Refuse motions with fewer than two rotating pairs or axes spanning less than ``min_axis_spread_rad``."""
+def _require_axes(rv_a: FloatArray, w: FloatArray, min_axis_spread_deg: float) -> None:
+    """Refuse motions with fewer than two rotating pairs or axes spreading less than ``min_axis_spread_deg``."""
     rotating = (np.linalg.norm(rv_a, axis=1) > _MIN_AXIS_ANGLE_RAD) & (w > 0)
     if int(rotating.sum()) < 2:
         raise InsufficientMotionError(
             f"only {int(rotating.sum())} of {len(rv_a)} motion pairs rotate: need at least two with non-parallel axes"
         )
-    spread = axis_spread_rad(rv_a[rotating], w[rotating])
-    if spread < min_axis_spread_rad:
+    spread = axis_spread_deg(rv_a[rotating], w[rotating])
+    if spread < min_axis_spread_deg:
         raise InsufficientMotionError(
-            f"rotation axes span only {np.rad2deg(spread):.3g} deg (need {np.rad2deg(min_axis_spread_rad):.3g}): "
-            "need two non-parallel axes"
+            f"rotation axes span only {spread:.3g} deg (need {min_axis_spread_deg:.3g}): need two non-parallel axes"
         )
 
 

@@ -31,11 +31,11 @@ from calib.convention import calibrate_in_conventions
 from calib.crossval import CrossValidation, FoldCheck, check_fold_sigmas, cross_validate
 from calib.drift import FixedFrameDrift, RelativeRefinement, detect_fixed_frame_drift, refine_relative
 from calib.errors import CalibrationError
-from calib.handeye import estimate_base_T_target, rotvec_spread_deg, solve_handeye_screw
+from calib.handeye import axis_spread_deg, estimate_base_T_target, solve_handeye_screw
 from calib.observability import FixedComponent, Observability, analyse_observability, fixed_translation_map
 from calib.options import DEFAULT_MAX_OFFSET_S, CalibrationOptions
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
-from calib.problems import MIN_AXIS_SPREAD_DEG, Code, Problem
+from calib.problems import MIN_AXIS_SPREAD_DEG, SOLVABLE_AXIS_SPREAD_DEG, Code, Problem
 from calib.recovery import RecoveredPoses
 from calib.refine import RefinementResult, refine_jointly
 from calib.result import Calibration, Quality, Uncertainty, honour_observability, uncertainty_from_refinement
@@ -287,8 +287,8 @@ def _solve_chess(
     clock = time.perf_counter()
     pairs = select_motion_pairs(hand_q, eye_q, t_q, min_rotation_rad=np.deg2rad(min_rotation_deg))
     # The refinement's information matrix judges degenerate motion (calib.observability): let it start there.
-    min_spread = 0.0 if method == "refined" else float(np.deg2rad(2.0))
-    solution_13 = solve_handeye_screw(pairs, interpolated=run.slow_name, min_axis_spread_rad=min_spread)
+    min_spread = 0.0 if method == "refined" else SOLVABLE_AXIS_SPREAD_DEG
+    solution_13 = solve_handeye_screw(pairs, interpolated=run.slow_name, min_axis_spread_deg=min_spread)
     if not solution_13.converged:
         run.warnings.append(f"the [13] solver stopped after {solution_13.iterations} iterations without converging")
     x = solution_13.hand_T_eye
@@ -455,12 +455,10 @@ def _fold_check(solution: _Solution) -> FoldCheck | None:
 
 
 def rotation_axis_spread_deg(stream: PoseStream, span_s: float = 0.5) -> float:
-    """How far the relative-motion rotation axes spread: the angle subtended by the second principal direction.
-
-    :func:`calib.handeye.rotvec_spread_deg` of the rotation vectors of relative motions over ``span_s``.
-    """
+    """How far the hand's rotation axes spread, deg: :func:`calib.handeye.axis_spread_deg` of the rotation vectors
+    of its relative motions over ``span_s`` (judged against :data:`calib.problems.MIN_AXIS_SPREAD_DEG`)."""
     k = max(1, int(round(span_s * stream.rate_hz)))
     if len(stream) <= k:
         return 0.0
     rel = se3.relative(stream.poses[:-k], stream.poses[k:])
-    return rotvec_spread_deg(se3.rotvec_from_matrix(rel[:, :3, :3]))
+    return axis_spread_deg(se3.rotvec_from_matrix(rel[:, :3, :3]))

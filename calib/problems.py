@@ -12,9 +12,12 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-#: the hand's rotation axes must spread at least this much (``rotation_axis_spread_deg``): below it a result
-#: is warned about, and a recording's result refused
-MIN_AXIS_SPREAD_DEG = 15.0
+#: the hand's rotation axes must spread at least this much (``rotation_axis_spread_deg``, deg of
+#: :func:`calib.handeye.axis_spread_deg`: two axes turned alike this far apart): below it a result is warned about,
+#: and a recording's result refused (the 15 deg of the former atan(sqrt(l2/l1)), which was half this angle)
+MIN_AXIS_SPREAD_DEG = 30.0
+#: below this spread (the same number) the [13] solver does not solve at all: the axes are (nearly) parallel
+SOLVABLE_AXIS_SPREAD_DEG = 2.0
 
 
 class Code(StrEnum):

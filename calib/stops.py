@@ -48,12 +48,12 @@ from calib.convention import (
 )
 from calib.crossval import CrossValidation, FoldResult
 from calib.errors import CalibrationError, ConventionError, InsufficientMotionError, PoseDataError
-from calib.handeye import estimate_base_T_target, rotvec_spread_deg, solve_handeye_screw
+from calib.handeye import axis_spread_deg, estimate_base_T_target, solve_handeye_screw
 from calib.observability import FixedComponent, analyse_observability, fixed_translation_map
 from calib.options import CalibrationOptions
 from calib.pairs import MotionPairs
 from calib.pipeline import METHODS
-from calib.problems import MIN_AXIS_SPREAD_DEG
+from calib.problems import MIN_AXIS_SPREAD_DEG, SOLVABLE_AXIS_SPREAD_DEG
 from calib.result import Calibration, Quality, Uncertainty, honour_observability
 from calib.setups import Setup, parse_setup
 from calib.streams import PoseStream
@@ -166,7 +166,7 @@ def rotation_axis_spread_deg(stops: Stops) -> float:
     """The spread of the relative rotation axes over every pair of stops (as
     :func:`calib.pipeline.rotation_axis_spread_deg` for a stream): 0 for rotation about one axis."""
     a = _all_pairs(stops).A
-    return rotvec_spread_deg(se3.rotvec_from_matrix(a[:, :3, :3]))
+    return axis_spread_deg(se3.rotvec_from_matrix(a[:, :3, :3]))
 
 
 @dataclass(frozen=True)
@@ -292,8 +292,8 @@ def solve_start(stops: Stops, method: str) -> tuple[FloatArray, FloatArray]:
         sol = solve_classic(stops.base_T_hands, stops.target_T_eyes, method, max_poses=max(80, len(stops)))
         return sol.hand_T_eye, sol.base_T_target
     # The information matrix judges degenerate motion for 'refined' (calib.observability): let it start there.
-    spread = 0.0 if method == "refined" else float(np.deg2rad(2.0))
-    sol13 = solve_handeye_screw(_all_pairs(stops), min_axis_spread_rad=spread)
+    spread = 0.0 if method == "refined" else SOLVABLE_AXIS_SPREAD_DEG
+    sol13 = solve_handeye_screw(_all_pairs(stops), min_axis_spread_deg=spread)
     x = sol13.hand_T_eye
     return x, estimate_base_T_target(stops.base_T_hands, stops.target_T_eyes, x)
 

@@ -24,6 +24,7 @@ from matplotlib.lines import Line2D
 from numpy.typing import NDArray
 
 from calib import se3
+from calib.problems import MIN_AXIS_SPREAD_DEG
 from calib.screw import ScrewSignal
 from calib.sync import TimeOffsetEstimate
 from calib.validation import PredictionValidation, ReprojectionValidation
@@ -411,7 +412,8 @@ def coverage_figure(
         for i, v in enumerate(eig):
             ax.text(i, v + 0.01, f"{v:.2f}", ha="center", fontsize=8.5)
     ax.set_ylim(0, 1.05)
-    ax.set_title(f"axis spread {spread_deg:.1f} deg (want > 15)\n= atan(sqrt(λ2 / λ1))", fontsize=9.5)
+    want = f"want > {MIN_AXIS_SPREAD_DEG:.0f}"
+    ax.set_title(f"axis spread {spread_deg:.1f} deg ({want})\n= 2 atan(sqrt(λ2 / λ1))", fontsize=9.5)
     ax.set_ylabel("eigenvalue share of the rotation vectors' scatter")
     ax.set_xlabel("principal direction")
     fig.suptitle(f"Motion coverage: rotation axes of the relative motions, {frame_name} frame",

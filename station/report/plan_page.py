@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from calib.handeye import axis_spread_deg
 from calib.motion.information import PredictedSigmas
 from calib.motion.planner import PlanOutcome
 from station.report import figures as figs
@@ -79,10 +80,7 @@ def _coverage(outcome: PlanOutcome) -> Figure | str:
     axes = outcome.rotation_axes
     if len(axes) < 3:
         return "the plan barely turns: no rotation axes to show"
-    scatter = axes.T @ axes
-    eig = np.sort(np.linalg.eigvalsh(scatter))[::-1]
-    spread = float(np.degrees(np.arctan(np.sqrt(max(eig[1], 0.0) / max(eig[0], 1e-12)))))
-    return figs.coverage_figure(axes, np.full(len(axes), 1.0), spread, "flange (body)")
+    return figs.coverage_figure(axes, np.full(len(axes), 1.0), axis_spread_deg(axes), "flange (body)")
 
 
 def _sigma_rows(name: str, p: PredictedSigmas) -> list[str]:

@@ -11,7 +11,7 @@ from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError
 from calib.handeye import (
     _k_normal_matrix,
-    axis_spread_rad,
+    axis_spread_deg,
     estimate_base_T_target,
     motion_residuals,
     solve_handeye_screw,
@@ -107,8 +107,17 @@ def test_non_convergence_is_reported() -> None:
 
 def test_axis_spread_of_two_axes_is_their_angle() -> None:
     ang = np.deg2rad(30.0)
-    rv = np.array([[0.0, 0.0, 0.5], [np.sin(ang), 0.0, np.cos(ang)], [0.0, 0.0, -0.2], [-np.sin(ang), 0, -np.cos(ang)]])
-    assert axis_spread_rad(rv) == pytest.approx(ang, abs=1e-12)
+    rv = 0.5 * np.array(
+        [[0.0, 0.0, 1.0], [np.sin(ang), 0.0, np.cos(ang)], [0.0, 0.0, -1.0], [-np.sin(ang), 0, -np.cos(ang)]]
+    )
+    assert axis_spread_deg(rv) == pytest.approx(30.0, abs=1e-10)
+    # axes evenly over a plane: 90; one axis: 0; and the axis of a rotation much smaller than the others (the one
+    # noise turns most) counts with its squared angle
+    assert axis_spread_deg(0.3 * np.eye(3)[:2]) == pytest.approx(90.0, abs=1e-10)
+    assert axis_spread_deg([[0.0, 0.0, 0.4], [0.0, 0.0, -0.1]]) == 0.0
+    assert axis_spread_deg([[0.0, 0.0, 0.5], [0.005, 0.0, 0.0]]) == pytest.approx(2 * np.rad2deg(np.arctan(0.01)))
+    # weights scale each rotation vector's share: twice the weight counts as twice the squared angle
+    assert axis_spread_deg(rv[:2], weights=[1.0, 2.0]) == pytest.approx(axis_spread_deg(rv[[0, 1, 1]]), abs=1e-10)
 
 
 @settings(max_examples=30, deadline=None)

@@ -82,7 +82,7 @@ def test_parallel_rotation_axes_refused(tmp_path, capsys) -> None:  # type: igno
     write_synthetic_recording(path, world, seed=4)
     assert main(["calibrate", str(path), "--processes", "1"]) == 3  # a result, refused as unreliable
     err = capsys.readouterr().err
-    assert "parallel rotation axes: the hand's rotation axes spread only 0.0 deg (need 15)" in err, err
+    assert "parallel rotation axes: the hand's rotation axes spread only 0.0 deg (need 30)" in err, err
     assert "refusing the result (it would be written with --accept-unreliable)" in err, err
 
 

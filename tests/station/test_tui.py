@@ -124,12 +124,12 @@ def test_coach_parallel_axes_asks_for_more_axes() -> None:
 
 def test_coach_enough_motion() -> None:
     board = BoardCoverage(checked=25, seen=24, last_corners=35, frames_recorded=750)
-    lines = coach_lines(MotionCoverage(3000, 25.0, 38.0, 90.0), board, recording=True, camera_corners=35)
+    lines = coach_lines(MotionCoverage(3000, 25.0, 76.0, 90.0), board, recording=True, camera_corners=35)
     assert all(line.level == OK for line in lines), lines
     assert "enough motion" in lines[-1].text
     assert board.expected_detections == 720
     # after the recording stopped, a short one is said to fall short
-    short = coach_lines(MotionCoverage(300, 4.0, 38.0, 90.0), None, recording=False)
+    short = coach_lines(MotionCoverage(300, 4.0, 76.0, 90.0), None, recording=False)
     assert short[-1].level == TODO and "short of the guide" in short[-1].text
     poor = coach_lines(MotionCoverage(3000, 30.0, 4.0, 90.0), None, recording=False)
     assert poor[-1].level == BAD and "falls short" in poor[-1].text
@@ -137,7 +137,7 @@ def test_coach_enough_motion() -> None:
 
 def test_coach_board_out_of_view() -> None:
     board = BoardCoverage(checked=10, seen=1, last_corners=0, frames_recorded=300)
-    levels = _levels(coach_lines(MotionCoverage(3000, 25.0, 38.0, 90.0), board, recording=True))
+    levels = _levels(coach_lines(MotionCoverage(3000, 25.0, 76.0, 90.0), board, recording=True))
     assert levels["board"] == BAD and levels["verdict"] == TODO
 
 
@@ -150,13 +150,13 @@ def test_coach_motion_blur_is_the_focal_length_times_the_angular_speed_times_the
     # the newest 2 s: mostly the fast part; 914 px * 0.3 rad/s * 8 ms = 2.19 px
     assert motion_blur_px(t_ns, poses, 914.0, 0.008) == pytest.approx(914.0 * 0.3 * 0.008, rel=1e-6)
     assert motion_blur_px(t_ns, poses, 914.0, 0.0) is None and motion_blur_px(t_ns[:2], poses[:2], 914.0, 0.008) is None
-    fast = coach_lines(MotionCoverage(3000, 25.0, 38.0, 90.0), None, recording=True, blur_px=2.19)
+    fast = coach_lines(MotionCoverage(3000, 25.0, 76.0, 90.0), None, recording=True, blur_px=2.19)
     levels = _levels(fast)
     assert levels["blur"] == TODO and "move slower" in fast[0].text and "limit 2" in fast[0].text
     assert levels["verdict"] == OK  # blur does not hold the verdict back: the blurred frames are left out
-    slow = coach_lines(MotionCoverage(3000, 25.0, 38.0, 90.0), None, recording=True, blur_px=0.7)
+    slow = coach_lines(MotionCoverage(3000, 25.0, 76.0, 90.0), None, recording=True, blur_px=0.7)
     assert _levels(slow)["blur"] == OK and "~0.7 px per exposure" in slow[0].text
-    assert "blur" not in _levels(coach_lines(MotionCoverage(3000, 25.0, 38.0, 90.0), None, recording=False,
+    assert "blur" not in _levels(coach_lines(MotionCoverage(3000, 25.0, 76.0, 90.0), None, recording=False,
                                              blur_px=3.0))  # fmt: skip
 
 

@@ -53,7 +53,7 @@ hand_T_eye (pose of the eye in the hand frame)
 residuals    rotation median 0.3201 / rms 0.3548 deg, translation median 0.751 / rms 0.876 mm over 449 samples
 motions used 10000  (17260 pairs: 110 below 2 deg, 30 rejected for inconsistent invariants (|dtheta| > 1.04 deg \
 or |d(2 sin(theta/2) d)| > 4.85 mm), 7120 over the cap, 10000 kept)
-rotation axes spread 41.0 deg"""
+rotation axes spread 82.0 deg"""
 
 COMPARISON = """translation estimate [ 32.081, -51.130,  87.019] mm
             truth    [ 32.000, -51.000,  87.000] mm   error 0.155 mm
@@ -114,7 +114,7 @@ def render_screens(tmp: Path) -> dict[tuple[int, int], list[str]]:
             gate: threading.Event = gate,
         ) -> None:
             async with app.run_test(size=size) as pilot:
-                _coach(app, MotionCoverage(6000, 60.0, 38.2, 64.0), BoardCoverage(60, 54, 35, 1800))
+                _coach(app, MotionCoverage(6000, 60.0, 76.4, 64.0), BoardCoverage(60, 54, 35, 1800))
                 app.query_one("#streams", StreamPanel).border_title = "streams: recording"
                 app.on_calibration_finished(CalibrationFinished(_outcome(tmp).path, _outcome(tmp), None))
                 await pilot.pause()
@@ -163,11 +163,11 @@ def test_the_result_is_on_screen_when_it_arrives(
 def test_an_unreliable_result_is_on_screen_with_its_problems_at_80x24(tmp_path: Path) -> None:
     """The verdict says UNRELIABLE and the numbers stay on screen above the problems, with the messages panel
     (which takes rows off the body) shown too."""
-    problems = ("time offset ambiguous: correlation peak 0.41 < 0.5", "rotation axes spread 9.0 deg < 15 deg")
+    problems = ("time offset ambiguous: correlation peak 0.41 < 0.5", "rotation axes spread 18.0 deg < 30 deg")
     outcome = dataclasses.replace(_outcome(tmp_path), problems=problems, result_json=None, verdict="UNRELIABLE")
 
     def setup(app: StationApp) -> None:
-        _coach(app, MotionCoverage(6000, 60.0, 9.0, 64.0))
+        _coach(app, MotionCoverage(6000, 60.0, 18.0, 64.0))
         app.query_one("#errors", MessagesPanel).add(Text("WARNING station.capture: 3 frames dropped"))
 
     finished = CalibrationFinished(outcome.path, outcome, None)
@@ -248,7 +248,7 @@ def test_a_refused_calibration_is_on_screen_at_80x24(tmp_path: Path) -> None:
     error = "/camera/image: angular speed std 0.0010 rad/s (need 0.01): the streams barely move"
     finished = CalibrationFinished(tmp_path / "still.mcap", None, error)
     shown = screen_as_result_arrives(
-        _app(tmp_path), finished, lambda app: _coach(app, MotionCoverage(6000, 60.0, 38.2, 64.0),
+        _app(tmp_path), finished, lambda app: _coach(app, MotionCoverage(6000, 60.0, 76.4, 64.0),
                                                      BoardCoverage(60, 54, 35, 1800))
     )  # fmt: skip
     lines = shown.splitlines()
