@@ -3,7 +3,10 @@ live streams nor a recording that runs meanwhile.
 
 :func:`calibrate_in_background` starts a ``spawn`` process (a clean interpreter: the caller may be a threaded UI)
 that runs :func:`station.tui.outcome.calibrate_and_report` at niceness +:data:`CALIBRATION_NICE` (its board
-detection pool inherits it) and reports progress and the outcome through a pipe. The caller's thread blocks
+detection pool inherits it) and reports progress and the outcome through a pipe. The process imports its modules
+(:func:`~station.tui.outcome.load_modules`: one core for 2-3 s of CPU, most of the CPU a short recording's
+calibration takes) before it lowers its priority: niced, this start-up waited behind every busier process and a
+4 s recording took 45 s and more to calibrate on a loaded machine. The caller's thread blocks
 until the outcome; cancelling asks the process to stop at its next progress step (its pool is shut down
 cleanly) and kills it when it does not. The process dies with the thread that started it (``PR_SET_PDEATHSIG``).
 """
@@ -57,7 +60,7 @@ def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessi
     from common.errors import HandEyeError
     from drivers.process import die_with_parent
     from station.capture.device_process import set_process_name
-    from station.tui.outcome import calibrate_and_report
+    from station.tui.outcome import calibrate_and_report, load_modules
 
     die_with_parent(parent_pid)
     set_process_name("station-calib")
@@ -65,6 +68,7 @@ def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessi
     for h in list(root.handlers):
         root.removeHandler(h)
     root.addHandler(_PipeLogHandler(conn))
+    load_modules()  # the start-up at the caller's priority: under load, niced, it took 45 s instead of 10
     try:
         os.nice(nice)
     except OSError as exc:

@@ -49,6 +49,26 @@ def unknown_for_nan(text: str) -> str:
     return _NAN.sub("unknown", text)
 
 
+#: the modules :func:`calibrate_and_report` imports (tests/station/test_tui.py holds the two lists together)
+SERVICE_MODULES = (
+    "station.calibration.calibrate",
+    "station.report.exports",
+    "station.report.html",
+    "station.report.scoring",
+    "station.report.text",
+)
+
+
+def load_modules() -> None:
+    """Import :data:`SERVICE_MODULES` (with numpy, SciPy, OpenCV and matplotlib: 2.3-3.1 s of CPU in a fresh
+    interpreter, where refusing a 4 s live recording takes 0.25-0.47 s and calibrating an 8 s one 6 s), so that a
+    caller pays this start-up before it lowers its priority (:mod:`station.tui.background`)."""
+    import importlib
+
+    for name in SERVICE_MODULES:
+        importlib.import_module(name)
+
+
 def calibrate_and_report(
     path: Path,
     out_dir: Path,

@@ -269,6 +269,18 @@ def test_session_device_failure_stops_the_recording_and_keeps_the_file(tmp_path:
     assert len(t_ns) > 0  # the coach kept (thinned) poses of the recording
 
 
+def test_the_calibration_process_imports_its_modules_before_it_lowers_its_priority() -> None:
+    import inspect
+    import re
+
+    from station.tui import background, outcome
+
+    imported = re.findall(r"^ +from (\S+) import", inspect.getsource(outcome.calibrate_and_report), re.MULTILINE)
+    assert tuple(imported) == outcome.SERVICE_MODULES
+    child = inspect.getsource(background._child)
+    assert child.index("load_modules()") < child.index("os.nice(nice)")
+
+
 # -- the app --------------------------------------------------------------------------------------------------------
 def _until(pilot: Any, cond: Callable[[], bool], timeout_s: float, what: str) -> Awaitable[None]:
     """:func:`tests.waiting.wait_until_async` with the pilot's pause: the app runs while the test waits."""
