@@ -40,6 +40,7 @@ from station.tui.coach import (
     motion_coverage,
 )
 from station.tui.widgets import CoachPanel, ResultPanel, StreamPanel, stream_row
+from tests.station.support.calibration_worker import wait_for_calibration
 from tests.station.support.synthetic_recording import write_synthetic_recording
 from tests.station.support.tick_devices import TickDriver, camera, robot
 from tests.waiting import wait_until, wait_until_async
@@ -318,7 +319,10 @@ def test_app_guided_capture_on_the_simulated_station(tmp_path: Path) -> None:
             assert len(rec.read_pose_stream("/robot/pose").t_ns) > 300  # 125 Hz for about 4 s
             await pilot.press("c")
             worker = app._jobs["calibrate"]
-            await _until(pilot, lambda: worker.is_finished, 45.0, "the calibration worker")
+            # CPU, not wall time (tests/station/support/calibration_worker.py): 2.4-3.5 s refused, 10.4 s
+            # calibrated (2-3 s of it the process's start-up, ~5 s the report's figures); at load 11 the
+            # calibrated case took 132 s for the whole test, and the 45 s wall-time wait failed at load 8-14
+            await wait_for_calibration(pilot, worker, cpu_budget_s=30.0)
             await _until(pilot, lambda: not app.query_one("#result", ResultPanel).plain.startswith("calibrating "),
                          10.0, "the result on screen")  # fmt: skip
             # 4 s of live motion may or may not calibrate: what each outcome shows is tested on recordings that
@@ -349,7 +353,7 @@ def _calibrate_in_app(
             app.last_recording = recording
             await pilot.press("c")
             worker = app._jobs["calibrate"]
-            await _until(pilot, lambda: worker.is_finished, 240.0, "the calibration worker")
+            await wait_for_calibration(pilot, worker, cpu_budget_s=30.0)  # the 8 s good recording: 10.1 s of CPU
             await _until(pilot, lambda: not app.query_one("#result", ResultPanel).plain.startswith("calibrating "),
                          10.0, "the result on screen")  # fmt: skip
             shown.append(app.query_one("#result", ResultPanel).plain)

@@ -29,6 +29,7 @@ from station.tui.motion import (
 )
 from station.tui.outcome import achieved_sigmas
 from station.tui.widgets import MessagesPanel, ResultPanel
+from tests.station.support.calibration_worker import wait_for_calibration
 from tests.station.support.tui_screens import screen_as_result_arrives, screen_text
 from tests.station.test_tui import SIM_CONFIG, _fake_station, _until
 from tests.station.test_tui_layout import HEADLINE, _outcome
@@ -235,7 +236,7 @@ def test_a_completed_motion_ends_the_recording_and_calibrates_it(tmp_path: Path)
             await pilot.press("y")
             await _until(pilot, lambda: "calibrate" in app._jobs, 30.0, "the calibration after the motion")
             worker = app._jobs["calibrate"]
-            await _until(pilot, lambda: worker.is_finished, 120.0, "the calibration worker")
+            await wait_for_calibration(pilot, worker, cpu_budget_s=15.0)  # measured: 3.8 s of CPU
             await _until(pilot, lambda: not app.query_one("#result", ResultPanel).plain.startswith("calibrating "),
                          10.0, "the result on screen")  # fmt: skip
             shown.append(app.query_one("#result", ResultPanel).plain)

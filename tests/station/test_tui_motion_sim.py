@@ -18,6 +18,7 @@ from station.tui.app import StationApp
 from station.tui.motion import ConfirmMotionScreen, MotionRunningScreen
 from station.tui.ur_motion import URMotionDriver, station_factory
 from station.tui.widgets import ResultPanel
+from tests.station.support.calibration_worker import wait_for_calibration
 from tests.station.support.tui_screens import screen_text
 from tests.station.test_tui import LIGHT, SIM_CONFIG, _until
 
@@ -110,8 +111,8 @@ def test_m_on_the_simulated_station_completes_and_calibrates(tmp_path: Path) -> 
             await _until(pilot, lambda: app.motions != {}, 150.0, "the motion's end and the recording's")
             await _until(pilot, lambda: "calibrate" in app._jobs, 10.0, "the calibration after the motion")
             worker = app._jobs["calibrate"]
-            # 12 s of 320x240 frames: about a minute at load 12
-            await _until(pilot, lambda: worker.is_finished, 900.0, "the calibration worker")
+            # 12 s of 320x240 frames: 11.8 s of CPU, about 80 s of wall time at load 10
+            await wait_for_calibration(pilot, worker, cpu_budget_s=40.0)
             await _until(pilot, lambda: not app.query_one("#result", ResultPanel).plain.startswith("calibrating "),
                          10.0, "the result on screen")  # fmt: skip
             await pilot.pause()
