@@ -112,6 +112,11 @@ class RecorderConfig:
     fsync_interval_s: float = 1.0
     read_timeout_s: float = 0.25
     stall_timeout_s: float = 5.0
+    #: detect the board in the recorded frames while recording (station.capture.live_detection)
+    detect: bool = True
+    #: seconds the end of a recording waits for the detection of the frames still queued (the rest is left to
+    #: ``station calibrate``)
+    detect_catch_up_s: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -579,6 +584,8 @@ def _recorder(t: _Table) -> RecorderConfig:
         fsync_interval_s=t.number("fsync_interval_s", d.fsync_interval_s, 0.05, 60.0),
         read_timeout_s=t.number("read_timeout_s", d.read_timeout_s, 0.01, 5.0),
         stall_timeout_s=t.number("stall_timeout_s", d.stall_timeout_s, 0.1, 600.0),
+        detect=t.get("detect", bool, d.detect),
+        detect_catch_up_s=t.number("detect_catch_up_s", d.detect_catch_up_s, 0.0, 600.0),
     )
     if cfg.compression not in ("zstd", "lz4", "none"):
         raise t._err("compression", f"must be zstd, lz4 or none, got {cfg.compression!r}")

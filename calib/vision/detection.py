@@ -476,7 +476,31 @@ def detect_stream(
     progress: ProgressCallback | None = None,
     chunk_size: int = 30,
 ) -> DetectionSet:
-    """Detect the board in every frame of a stream, in parallel, keeping the frames' order.
+    """Detect the board in every frame of a stream, in parallel, keeping the frames' order: the
+    :class:`DetectionSet` of :func:`detect_frames` (same parameters)."""
+    clock = time.perf_counter()
+    n_proc = (os.cpu_count() or 1) if processes is None else int(processes)
+    times, results = detect_frames(frames, spec, K, D, config=config, processes=processes, progress=progress,
+                                   chunk_size=chunk_size)  # fmt: skip
+    out = assemble_detections(times, results, K is not None, time.perf_counter() - clock, n_proc)
+    logger.info("detection: %s in %.1f s (%.1f frames/s, %d processes)", out.summary(), out.elapsed_s,
+                out.frames_per_s, n_proc)  # fmt: skip
+    return out
+
+
+def detect_frames(
+    frames: Sequence[Frame] | Iterable[Frame],
+    spec: BoardSpec,
+    K: ArrayLike | None = None,
+    D: ArrayLike | None = None,
+    *,
+    config: DetectionConfig | None = None,
+    processes: int | None = None,
+    progress: ProgressCallback | None = None,
+    chunk_size: int = 30,
+) -> tuple[list[int], list[Detection]]:
+    """Detect the board in every frame of a stream, in parallel: the frames' times and their detections, in the
+    frames' order.
 
     Parameters
     ----------
@@ -501,7 +525,6 @@ def detect_stream(
     if n_proc < 1 or chunk_size < 1:
         raise DetectionError(f"processes and chunk_size must be >= 1, got {processes} and {chunk_size}")
     total = len(frames) if isinstance(frames, Sequence) else 0
-    clock = time.perf_counter()
     times: list[int] = []
     results: list[Detection] = []
 
@@ -537,13 +560,15 @@ def detect_stream(
             ) from exc
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
-    out = _assemble(times, results, k is not None, time.perf_counter() - clock, n_proc)
-    logger.info("detection: %s in %.1f s (%.1f frames/s, %d processes)", out.summary(), out.elapsed_s,
-                out.frames_per_s, n_proc)  # fmt: skip
-    return out
+    return times, results
 
 
-def _assemble(times: list[int], dets: list[Detection], with_pose: bool, elapsed_s: float, n_proc: int) -> DetectionSet:
+def assemble_detections(
+    times: list[int], dets: list[Detection], with_pose: bool, elapsed_s: float, n_proc: int
+) -> DetectionSet:
+    """The :class:`DetectionSet` of frames at ``times`` (ns) with detections ``dets``, in that order; ``with_pose``:
+    the frames were detected with intrinsics; ``elapsed_s`` and ``n_proc`` say how long it took on how many
+    processes. :class:`DetectionError` when the usable frames have different image sizes."""
     reasons: Counter[str] = Counter(d.reason for d in dets if not d.ok and d.reason is not None)
     good = [i for i, d in enumerate(dets) if d.ok]
     sizes = {dets[i].image_size for i in good}

@@ -37,12 +37,13 @@ from calib.validation import (
     predict_from_streams,
     reprojection_through_chain,
 )
-from calib.vision.detection import DetectionSet, detect_stream
+from calib.vision.detection import DetectionSet
 from calib.vision.exposure import RS_NEIGHBOUR_PERIODS, correct_rolling_shutter, leave_out_blurred, to_mid_exposure
 from calib.vision.intrinsics import Intrinsics
 from common.stopwatch import timed
 from common.units import NS_PER_S
 from station.calibration.options import RecordingOptions
+from station.calibration.recorded import detect_recording
 from station.calibration.timing import CameraTimingOptions, ResolvedTiming, resolve_camera_timing
 from station.recording.truth import GroundTruthRecord
 from station.sources import open_inputs
@@ -85,6 +86,9 @@ class RecordingCalibration:
     refine: str = "poses"
     corner_refinement: CornerRefinement | None = None
     line_delay_source: str = ""
+    #: frames whose detection was read from the recording (made while recording), and why not when it has some
+    detections_from_recording: int = 0
+    recorded_detections_not_used: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """The result JSON: the fields of ``calibrate-poses`` plus intrinsics, detection and validation."""
@@ -100,7 +104,10 @@ class RecordingCalibration:
             "throughput_fps": round(det.frames_per_s, 2),
             "processes": det.processes,
             "frames_tracked": det.frames_tracked,
+            "frames_from_recording": self.detections_from_recording,
         }
+        if self.recorded_detections_not_used:
+            doc["detection"]["recorded_not_used"] = self.recorded_detections_not_used
         if self.prediction is not None:
             doc["quality"]["prediction_eq18"] = self.prediction.summary()
         if self.reprojection is not None:
@@ -188,8 +195,9 @@ def calibrate_recording(
             inputs, Path(o.intrinsics_path) if o.intrinsics_path else None, spec, processes, stage("intrinsics")
         )
     with timed(timings, "detection"):
-        detections = detect_stream(inputs.frames(), spec, intr.K, intr.D, processes=processes,
-                                   progress=stage("detect"))  # fmt: skip
+        framed = detect_recording(inputs, spec, intr, processes=processes, progress=stage("detect"),
+                                  redetect=o.redetect)  # fmt: skip
+        detections = framed.detections
     if camera is None:  # the corner-level line delay, when given, is the camera's
         given_us = None if line_delay is None or line_delay.estimate else line_delay.value_s * 1e6
         camera = CameraTimingOptions(line_delay_us=given_us)
@@ -239,6 +247,7 @@ def calibrate_recording(
         truth=inputs.truth, problems=tuple(problems), timings_s=timings, source_kind=inputs.kind,
         stamps=inputs.stamps, input_notes=inputs.notes, heldout_reprojection=heldout, camera=camera_doc,
         refine=refine, corner_refinement=corner_fit, line_delay_source=line_delay_source,
+        detections_from_recording=framed.from_recording, recorded_detections_not_used=framed.not_used,
     )  # fmt: skip
 
 

@@ -38,6 +38,8 @@ class RecordingOptions:
         ``"poses"`` with a clock drift); ``line_delay``: the corner level's (None: the camera timing's, else
         estimated).
     stops : ``"auto"``: calibrate from the still segments of a stop-and-go recording.
+    redetect : detect the board in every frame, even where the recording holds the detections made while
+        recording (:mod:`station.calibration.recorded`).
     """
 
     calibration: CalibrationOptions = field(default_factory=CalibrationOptions)
@@ -53,6 +55,7 @@ class RecordingOptions:
     refine: str | None = None
     line_delay: LineDelay | None = None
     stops: str | None = None
+    redetect: bool = False
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

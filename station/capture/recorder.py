@@ -24,6 +24,7 @@ from typing import Any
 
 from drivers.base import Sample, host_time_ns
 from station.capture.acquisition import Source
+from station.capture.live_detection import start_live_detection
 from station.capture.writer_thread import StreamState, WriterThread
 from station.config import RecorderConfig
 from station.devices import StreamSpec
@@ -49,6 +50,8 @@ class RecordingResult:
     messages: int
     streams: dict[str, dict[str, Any]] = field(default_factory=dict)
     thread_cpu_s: dict[str, float] = field(default_factory=dict)
+    #: what the detection while recording did (``board_detection_stats``), None when it did not run
+    detection: dict[str, Any] | None = None
 
     @property
     def ok(self) -> bool:
@@ -93,7 +96,8 @@ class Recorder:
         self._streams = [StreamState(i, s, self.config.queue_size) for i, s in enumerate(streams)]
         self._by_topic = {s.spec.topics.main: s for s in self._streams}
         self._writer = writer
-        self._writer_thread = WriterThread(self._streams, writer, metadata or {}, self.config, self._fail)
+        self._metadata = dict(metadata or {})
+        self._writer_thread = WriterThread(self._streams, writer, self._metadata, self.config, self._fail)
         self._source = source
         self._start_ns = start_ns
         self._stop = threading.Event()  # stop recording: take no more samples
@@ -145,6 +149,10 @@ class Recorder:
         if self._start_ns is None:
             self._start_ns = host_time_ns()  # from now on, whatever opening the file takes (the pre-roll has it)
         try:
+            # the board detected while recording, in a worker started from this thread (which outlives it)
+            live = start_live_detection([s.spec for s in self._streams], self._metadata, self.config)
+            if live is not None:
+                self._writer_thread.attach_detection(*live)
             self._writer_thread.start()
             t_start = time.monotonic()
             for s in self._streams:
@@ -198,7 +206,8 @@ class Recorder:
             )  # fmt: skip
         path = None if self._writer.path is None else str(self._writer.path)
         cpu_s = dict(self._writer_thread.cpu_s)
-        return RecordingResult(path, reason, error, elapsed_s, self._writer.messages, streams, cpu_s)
+        return RecordingResult(path, reason, error, elapsed_s, self._writer.messages, streams, cpu_s,
+                               self._writer_thread.detection_stats)  # fmt: skip
 
 
 def open_writer(path: Path, config: RecorderConfig, *, force: bool = False) -> RecordingWriter:

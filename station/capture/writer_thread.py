@@ -25,12 +25,13 @@ import numpy as np
 
 from common.units import NS_PER_S
 from drivers.base import ImagePayload, PosePayload, Sample, host_time_ns
+from station.capture.live_detection import LiveDetection
 from station.config import RecorderConfig
 from station.devices import StreamSpec
 from station.errors import RecordingFormatError, StationError
 from station.recording.camera import camera_record
 from station.recording.inspect import timing_summary
-from station.recording.topics import META_CAMERA, META_STATION, META_STATS
+from station.recording.topics import META_CAMERA, META_DETECTION, META_DETECTION_STATS, META_STATION, META_STATS
 from station.recording.writer import RecordingWriter
 
 log = logging.getLogger(__name__)
@@ -162,6 +163,18 @@ class WriterThread:
         self._last_log_ns = 0
         self._last_stats_ns = 0
         self.cpu_s: dict[str, float] = {}
+        self._live: LiveDetection | None = None
+        self._live_index = -1
+        self._live_topic = ""
+        self._last_detection_ns = 0
+        #: what the detection while recording did (``board_detection_stats``), once the file is finalised
+        self.detection_stats: dict[str, Any] | None = None
+
+    def attach_detection(self, live: LiveDetection, stream_index: int, topic: str, record: Mapping[str, Any]) -> None:
+        """Offer the frames of stream ``stream_index`` to ``live`` (started) and write its detections to ``topic``;
+        ``record`` is the ``board_detection`` metadata record. Before :meth:`start`."""
+        self._live, self._live_index, self._live_topic = live, stream_index, topic
+        self._metadata[META_DETECTION] = dict(record)
 
     def start(self) -> None:
         """Write the metadata (a :class:`StationError` when the output cannot be written) and start the thread."""
@@ -186,6 +199,8 @@ class WriterThread:
         """After a failed start or an interrupt: finalise what the thread has, or close the file."""
         self._stop.set()
         self._wake.set()
+        if self._live is not None:  # no catch-up after an interrupt
+            self._live.stop()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         if self._thread is None or self._thread.is_alive():
@@ -221,6 +236,8 @@ class WriterThread:
             self._write_samples()
         finally:
             self.cpu_s[threading.current_thread().name] = time.thread_time()
+            if self._live is not None:
+                self._live.stop()
 
     def _write_samples(self) -> None:
         heap: list[tuple[int, int, int, Sample]] = []
@@ -244,7 +261,9 @@ class WriterThread:
                 while heap and (draining or heap[0][0] <= horizon):
                     _, _, index, sample = heapq.heappop(heap)
                     self._write_sample(self._streams[index], sample)
+                self._write_detections()
                 if draining and not heap and all(s.queue.empty() for s in self._streams):
+                    self._catch_up_detection()
                     break
                 now = time.monotonic()
                 if now >= next_stats:
@@ -336,6 +355,43 @@ class WriterThread:
         s.written += 1
         self._last_log_ns = max(self._last_log_ns, sample.host_ns)
         s.times.append(sample.host_ns, sample.stamp_ns, sample.seq)
+        if s.index == self._live_index and self._live is not None and isinstance(sample.payload, ImagePayload):
+            self._live.offer(sample.host_ns, sample.stamp_ns, sample.seq, sample.payload.data)
+
+    def _write_detections(self) -> None:
+        """The detections the worker sent since the last call; stamped just after the newest sample written (the
+        file stays in log_time order), their publish_time and sequence are the frame's."""
+        if self._live is None:
+            return
+        for det in self._live.take():
+            self._last_detection_ns = max(self._last_log_ns + 1, self._last_detection_ns + 1)
+            self._writer.write_detection(self._live_topic, self._last_detection_ns, det)
+
+    def _catch_up_detection(self) -> None:
+        """At the end: wait up to ``detect_catch_up_s`` for the frames still queued, then end the worker."""
+        live = self._live
+        if live is None:
+            return
+        live.close_input()
+        deadline = time.monotonic() + self._config.detect_catch_up_s
+        next_fsync = time.monotonic() + self._config.fsync_interval_s
+        while True:
+            left = deadline - time.monotonic()
+            done = live.wait_done(max(0.0, min(left, self._config.flush_interval_s)))
+            self._write_detections()
+            if done or left <= 0:
+                break
+            fsync = time.monotonic() >= next_fsync
+            if fsync:
+                next_fsync = time.monotonic() + self._config.fsync_interval_s
+            self._writer.flush(fsync=fsync)
+        live.stop()
+        self._write_detections()
+        self.detection_stats = live.stats()
+        self._writer.write_metadata(META_DETECTION_STATS, self.detection_stats)
+        st = self.detection_stats
+        log.info("detection while recording: %d of %d frames (%d left to the calibration), worker %.1f s CPU",
+                 st["frames_detected"], st["frames_offered"], st["frames_skipped"], st["worker_cpu_s"])  # fmt: skip
 
     def _write_stats(self, *, final: bool) -> None:
         streams = {s.spec.topics.main: (s.summary() if final else s.snapshot()) for s in self._streams}

@@ -68,6 +68,11 @@ def add_recording_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--recover", action="store_true", help="read a recording whose recorder was killed")
     parser.add_argument(
+        "--redetect", action="store_true",
+        help="detect the board in every frame again, even where the recording holds the detections made while "
+        "recording (default: read those, detect only the frames without one)",
+    )  # fmt: skip
+    parser.add_argument(
         "--setup",
         choices=SETUPS,
         help="eye-in-hand (camera on the flange) or eye-to-hand (camera fixed, board on the flange); "
@@ -174,6 +179,7 @@ def recording_options(args: argparse.Namespace, *, strict: bool) -> RecordingOpt
         refine=args.refine,
         line_delay=line_delay,
         stops=args.stops,
+        redetect=args.redetect,
     )
 
 

@@ -3,9 +3,11 @@
 A recording holds, per device, one main channel (``{ns}/pose`` as ``foxglove.PoseInFrame`` or ``{ns}/image`` as
 ``foxglove.CompressedImage``) and one raw channel ``{ns}/raw`` (JSON: device time, sequence number, host times
 and the driver's extra fields such as joint angles). A camera with known intrinsics adds ``{ns}/calibration``
-(``foxglove.CameraCalibration``). ``/station/stats`` carries the recorder's per-stream statistics (JSON, about
-once a second and once at the end). Metadata records: ``calibration_target``, ``station``, ``ground_truth``
-(simulated recordings only), ``camera`` (the eye camera's timing) and ``recording_stats``.
+(``foxglove.CameraCalibration``) and, when the board is detected while recording, ``{ns}/detections`` (JSON).
+``/station/stats`` carries the recorder's per-stream statistics (JSON, about once a second and once at the end).
+Metadata records: ``calibration_target``, ``station``, ``ground_truth`` (simulated recordings only), ``camera``
+(the eye camera's timing), ``recording_stats`` and, with detections, ``board_detection`` and
+``board_detection_stats``.
 docs/recording_format.md is the full description.
 """
 
@@ -45,6 +47,9 @@ META_GROUND_TRUTH = "ground_truth"
 META_STATS = "recording_stats"
 #: what the eye camera says of its frames' timing (docs/recording_format.md, calib/camera_timing.py)
 META_CAMERA = "camera"
+#: how the frames were detected while recording (written at the start) and what the detection did (at the end)
+META_DETECTION = "board_detection"
+META_DETECTION_STATS = "board_detection_stats"
 
 # -- keys of the ``camera`` metadata record --------------------------------------------------------------------
 CAMERA_EXPOSURE_MS = "exposure_ms"  # float, the exposure time of a row
@@ -76,6 +81,8 @@ IMAGE_SCHEMA = "foxglove.CompressedImage"
 CALIBRATION_SCHEMA = "foxglove.CameraCalibration"
 RAW_SCHEMA = "station.RawSample"
 STATS_SCHEMA = "station.StreamStats"
+#: the board found in one recorded camera frame, detected while recording (station.recording.detections)
+DETECTION_SCHEMA = "station.BoardDetection"
 
 
 def default_namespace(driver: str, role: str) -> str:
@@ -114,3 +121,13 @@ class StreamTopics:
     @property
     def calibration(self) -> str:
         return f"{self.namespace}/calibration"
+
+    @property
+    def detections(self) -> str:
+        """The board detected in the recorded frames of an image stream (``station.BoardDetection``)."""
+        return f"{self.namespace}/detections"
+
+
+def detections_topic_of(image_topic: str) -> str:
+    """The detections beside an image topic: ``/camera/image`` -> ``/camera/detections`` (:class:`StreamTopics`)."""
+    return f"{image_topic.rsplit('/', 1)[0]}/detections"

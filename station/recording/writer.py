@@ -18,6 +18,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from numpy.typing import NDArray
 
 from station.errors import ConfigError
+from station.recording.detections import DETECTION_JSON_SCHEMA, RecordedDetection, encode_detection
 from station.recording.encode import (
     PROTO_CLASSES,
     RAW_JSON_SCHEMA,
@@ -31,6 +32,7 @@ from station.recording.encode import (
 )
 from station.recording.topics import (
     CALIBRATION_SCHEMA,
+    DETECTION_SCHEMA,
     IMAGE_SCHEMA,
     LIBRARY,
     POSE_SCHEMA,
@@ -40,6 +42,13 @@ from station.recording.topics import (
 )
 
 log = logging.getLogger(__name__)
+
+#: the JSON schema of each of the station's own JSON channels
+JSON_SCHEMAS: dict[str, dict[str, Any]] = {
+    RAW_SCHEMA: RAW_JSON_SCHEMA,
+    STATS_SCHEMA: STATS_JSON_SCHEMA,
+    DETECTION_SCHEMA: DETECTION_JSON_SCHEMA,
+}
 
 
 # -- writing --------------------------------------------------------------------------------------------------
@@ -99,7 +108,7 @@ class RecordingWriter:
                 fds = build_file_descriptor_set(PROTO_CLASSES[schema])
                 sid = self._mcap.register_schema(schema, "protobuf", fds.SerializeToString())
             else:
-                body = RAW_JSON_SCHEMA if schema == RAW_SCHEMA else STATS_JSON_SCHEMA
+                body = JSON_SCHEMAS[schema]
                 sid = self._mcap.register_schema(schema, "jsonschema", json.dumps(body).encode())
             self._schemas[schema] = sid
         encoding = "protobuf" if schema in PROTO_CLASSES else "json"
@@ -170,6 +179,12 @@ class RecordingWriter:
         """One ``/station/stats`` JSON message: ``streams`` maps a main topic to its statistics dict."""
         body = json.dumps({"final": final, "streams": jsonable(streams)}, separators=(",", ":")).encode()
         self._add(STATS_TOPIC, STATS_SCHEMA, host_ns, host_ns, seq, body)
+
+    def write_detection(self, topic: str, log_ns: int, detection: RecordedDetection) -> None:
+        """One ``station.BoardDetection`` JSON message (``log_time`` = ``log_ns``, when it was written; publish_time
+        and sequence = the frame's stamp and sequence)."""
+        body = encode_detection(detection)
+        self._add(topic, DETECTION_SCHEMA, log_ns, detection.frame_stamp_ns, detection.frame_seq, body)
 
     def write_metadata(self, name: str, values: Mapping[str, Any]) -> None:
         """A metadata record; non-string values are stored as JSON strings."""

@@ -24,13 +24,16 @@ from station.config import (
     parse_config,
 )
 from station.errors import ConfigError, RecordingFormatError
+from station.recording.detections import read_detections
 from station.recording.reader import open_recording
-from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE
+from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE, detections_topic_of
 from station.recording.truth import recorded_truth
 from tests.processes import PROJECT_ROOT
 from tests.station.support.recorder_process import IDEAL_CAMERA, SIM, SMALL, sim_args, start_recorder
 from tests.station.support.recording_checker import run_checker
 from tests.waiting import wait_until
+
+DETECTIONS = detections_topic_of(CAMERA_IMAGE)
 
 CONFIGS = sorted((PROJECT_ROOT / "station" / "configs").glob("*.toml"))
 
@@ -301,6 +304,17 @@ def test_drivers_lists_every_registry_driver(capsys: pytest.CaptureFixture[str])
 
 
 # -- the recorder as a process: kill -9 and Ctrl-C -----------------------------------------------------------------
+def child_pids(pid: int, name: str) -> list[int]:
+    """The pids of the children of process ``pid`` named ``name`` (Linux /proc)."""
+    out = []
+    for children in Path(f"/proc/{pid}/task").glob("*/children"):
+        for child in children.read_text().split():
+            comm = Path(f"/proc/{child}/comm")
+            if comm.exists() and comm.read_text().strip() == name:
+                out.append(int(child))
+    return out
+
+
 def recovered_count(path: Path, topic: str) -> int:
     """Samples of ``topic`` readable so far from the recording being written at ``path``."""
     try:
@@ -320,7 +334,10 @@ def wait_for_samples(path: Path, counts: dict[str, int], timeout_s: float = 30.0
 def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     out = tmp_path / "killed.mcap"
     proc = start_recorder(out)
-    wait_for_samples(out, {ROBOT_POSE: 500, CAMERA_IMAGE: 15})
+    # the board detected while recording too (a worker process at the lowest priority: give it time to start)
+    wait_for_samples(out, {ROBOT_POSE: 500, CAMERA_IMAGE: 15, DETECTIONS: 3}, timeout_s=90.0)
+    workers = child_pids(proc.pid, "station-detect")
+    assert len(workers) == 1
     kill_ns = time.time_ns()
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=10)
@@ -333,8 +350,14 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
         lost_s = (kill_ns - info.last_log_ns) / 1e9
         assert lost_s < 1.0, f"{topic}: last recovered sample {lost_s:.3f} s before the kill"
     assert recorded_truth(rec) is not None  # metadata written at the start survives
+    found = read_detections(rec, CAMERA_IMAGE)
+    assert found is not None and len(found.detections) >= 3
+    frames = {(i.log_ns, i.t_ns) for i in rec.iter_images(CAMERA_IMAGE)}
+    assert all((d.frame_host_ns, d.frame_stamp_ns) in frames for d in found.detections)
     check = run_checker(out, "--recover")
     assert check.returncode == 0, check.stderr
+    # the worker died with the recorder
+    wait_until(lambda: not any(Path(f"/proc/{pid}").exists() for pid in workers), 10.0, "the detection worker gone")
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])

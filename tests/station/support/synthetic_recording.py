@@ -18,15 +18,18 @@ from station.recording.topics import (
     CAMERA_CALIBRATION,
     CAMERA_IMAGE,
     META_CAMERA,
+    META_DETECTION,
     META_GROUND_TRUTH,
     META_STATION,
     META_TARGET,
     ROBOT_POSE,
+    detections_topic_of,
 )
 from station.recording.writer import RecordingWriter
 
 SPEC = CharucoSpec()  # 8 x 6 squares of 30 mm, 22 mm markers, DICT_5X5_100
 WIDTH, HEIGHT = 640, 480
+DETECTIONS = detections_topic_of(CAMERA_IMAGE)
 
 
 #: a frame stamped s shows the world at hand time s + this (s): stamped 30 ms after it was taken
@@ -47,6 +50,8 @@ def write_synthetic_recording(
     stop_and_go: tuple[float, float] | None = None,
     size: tuple[int, int] = (WIDTH, HEIGHT),
     camera: dict[str, object] | None = None,
+    detected: float = 0.0,
+    detected_K: np.ndarray | None = None,
 ) -> None:
     """Write a recording: robot poses at ``hand_rate_hz`` and camera frames at ``fps`` rendered from the world.
 
@@ -55,6 +60,9 @@ def write_synthetic_recording(
     ``stop_and_go = (move_s, stop_s)``: the world traversed with stops (:func:`calib.simulation.stop_and_go_time`).
     ``size``: (width, height) of the frames. ``camera``: a ``camera`` metadata record to write (what the camera
     says of its timing; the frames are rendered as instants whatever it says).
+    ``detected``: the fraction of the frames (the first ones) whose detection the file holds as if detected while
+    recording (the ``/camera/detections`` topic), detected as ``station calibrate`` with one process detects
+    them; ``detected_K``: the intrinsics they were detected with (default: the camera's).
     """
     rng = np.random.default_rng(seed)
     width, height = size
@@ -87,6 +95,7 @@ def write_synthetic_recording(
     rel_s = (t_cam - t0) / 1e9
     blank = np.zeros(len(t_cam), bool) if visible_s is None else (rel_s < visible_s[0]) | (rel_s > visible_s[1])
     events = [(int(t), 0, k) for k, t in enumerate(t_hand)] + [(int(t), 1, k) for k, t in enumerate(t_cam)]
+    jpegs: list[tuple[int, int, int, bytes]] = []
     for stamp, kind, k in sorted(events):
         if kind == 0:
             writer.write_pose(ROBOT_POSE, stamp + 2_000_000, stamp, k, "base", pos[k], quat[k])
@@ -96,5 +105,29 @@ def write_synthetic_recording(
         image = renderer.render(se3.inv(eye_poses[k]))  # camera_T_target
         if blank[k]:
             image = np.full_like(image, 150)
-        writer.write_image(CAMERA_IMAGE, stamp + 40_000_000, stamp, k, "camera", "jpeg", encode_jpeg(image))
+        jpeg = encode_jpeg(image)
+        writer.write_image(CAMERA_IMAGE, stamp + 40_000_000, stamp, k, "camera", "jpeg", jpeg)
+        jpegs.append((stamp + 40_000_000, stamp, k, jpeg))
+    if detected > 0:
+        _write_detections(writer, jpegs, K if detected_K is None else detected_K, detected, jpegs[-1][0])
     writer.finish()
+
+
+def _write_detections(
+    writer: RecordingWriter, jpegs: list[tuple[int, int, int, bytes]], K: np.ndarray, fraction: float, after_ns: int
+) -> None:
+    """The first ``fraction`` of the frames' detections, as the recorder writes them (detected in one process)."""
+    from calib.vision.board import BoardSpec
+    from calib.vision.detection import DetectionConfig, detect_frames
+    from station.calibration.recorded import detection_settings
+    from station.capture.live_detection import to_recorded
+    from station.recording.detections import detection_record
+
+    spec = BoardSpec.from_metadata(SPEC.as_dict())
+    _, dets = detect_frames([(stamp, jpeg) for _, stamp, _, jpeg in jpegs], spec, K, np.zeros(5), processes=1)
+    record = detection_record(CAMERA_IMAGE, DETECTIONS, SPEC.as_dict(), K, [0.0] * 5,
+                              detection_settings(DetectionConfig()))  # fmt: skip
+    writer.write_metadata(META_DETECTION, record)
+    n = int(round(fraction * len(jpegs)))
+    for i, ((host, stamp, k, _), det) in enumerate(zip(jpegs[:n], dets[:n], strict=True)):
+        writer.write_detection(DETECTIONS, after_ns + 1 + i, to_recorded(host, stamp, k, det))

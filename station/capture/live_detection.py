@@ -1,0 +1,293 @@
+"""Detecting the board while recording: a worker process at the lowest priority detects the recorded camera frames
+and the recorder writes what it found as the ``{ns}/detections`` topic (:mod:`station.recording.detections`).
+
+The writer thread offers each image it has written (:meth:`LiveDetection.offer`: never blocks; a frame beyond
+:data:`BACKLOG_FRAMES` waiting is skipped and counted). A feeder thread hands the frames to the worker
+(``station-detect``, spawned, niceness +:data:`DETECTION_NICE`, one OpenCV thread) through a pipe; the worker
+detects them in order with :class:`calib.vision.tracking.SequenceDetector` (each frame predicted from the ones
+before it) and sends back one :class:`~station.recording.detections.RecordedDetection` per frame, which a receiver
+thread queues for the writer (:meth:`LiveDetection.take`). The niceness puts the worker behind everything the
+acquisition runs (the device processes, the simulated camera's renderer at +10): on a loaded machine it lags, then
+skips frames, and ``station calibrate`` detects the frames that have no detection. At the end of the recording the
+writer waits up to ``recorder.detect_catch_up_s`` for the frames still queued.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import multiprocessing.connection
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib.vision.detection import Detection, DetectionConfig
+from station.calibration.recorded import detection_settings
+from station.config import RecorderConfig
+from station.devices import StreamSpec
+from station.recording.detections import RecordedDetection, detection_record
+from station.recording.topics import META_TARGET
+
+log = logging.getLogger(__name__)
+
+#: niceness added to the detection worker: below the simulated camera's renderer (+10) and every device process
+DETECTION_NICE = 19
+#: frames waiting for the worker (about 10 s at 30 fps, ~1 MB each decoded but ~0.1 MB as recorded JPEG)
+BACKLOG_FRAMES = 300
+#: seconds the worker may take to start (spawn, imports) before the recording goes on without it
+START_TIMEOUT_S = 60.0
+
+_Frame = tuple[int, int, int, bytes]  # host_ns, stamp_ns, seq, encoded image
+
+
+def to_recorded(host_ns: int, stamp_ns: int, seq: int, d: Detection) -> RecordedDetection:
+    """A detection of the frame received at ``host_ns``, stamped ``stamp_ns``, as the recording holds it."""
+    return RecordedDetection(
+        frame_host_ns=int(host_ns),
+        frame_stamp_ns=int(stamp_ns),
+        frame_seq=int(seq),
+        ok=d.ok,
+        reason=d.reason,
+        tracked=d.tracked,
+        corner_ids=d.corner_ids,
+        image_points=d.image_points,
+        object_points=d.object_points,
+        eye_T_target=d.eye_T_target,
+        rms_px=d.reprojection_rms_px,
+        image_size=d.image_size,
+    )
+
+
+def _worker(
+    frames: multiprocessing.connection.Connection,
+    results: multiprocessing.connection.Connection,
+    target: dict[str, Any],
+    K: NDArray[np.float64],
+    D: NDArray[np.float64],
+    parent_pid: int,
+    nice: int,
+) -> None:
+    """The ``station-detect`` process: detect each frame received, send its detection; ``None`` ends it."""
+    from drivers.process import die_with_parent
+
+    die_with_parent(parent_pid)
+    from station.capture.device_process import set_process_name
+
+    set_process_name("station-detect")
+    try:
+        os.nice(nice)
+    except OSError as exc:
+        log.warning("detection worker: cannot lower its priority: %s", exc)
+    import cv2
+
+    from calib.vision.board import BoardSpec
+    from calib.vision.detection import TargetDetector
+    from calib.vision.tracking import SequenceDetector
+
+    cv2.setNumThreads(1)
+    sequence = SequenceDetector(TargetDetector(BoardSpec.from_metadata(target), K, D, DetectionConfig()))
+    results.send("ready")
+    try:
+        while True:
+            item = frames.recv()
+            if item is None:
+                break
+            host_ns, stamp_ns, seq, data = item
+            t0 = time.thread_time()
+            det = sequence.detect(stamp_ns, data)
+            results.send((to_recorded(host_ns, stamp_ns, seq, det), time.thread_time() - t0))
+    except (EOFError, OSError):  # the recorder went away
+        return
+    results.send(None)
+    results.close()
+
+
+class LiveDetection:
+    """The board detected in a stream's recorded frames by a worker process (module docstring).
+
+    Parameters
+    ----------
+    target : the ``calibration_target`` record of the board.
+    K, D : the camera's intrinsics (3, 3) and distortion.
+    backlog : frames that may wait for the worker; more are skipped.
+    nice : niceness added to the worker.
+    """
+
+    def __init__(
+        self,
+        target: Mapping[str, Any],
+        K: NDArray[np.float64],
+        D: NDArray[np.float64],
+        *,
+        backlog: int = BACKLOG_FRAMES,
+        nice: int = DETECTION_NICE,
+    ) -> None:
+        self._target = dict(target)
+        self._K = np.asarray(K, np.float64)
+        self._D = np.asarray(D, np.float64)
+        self._backlog_max = backlog
+        self._nice = nice
+        self._queue: deque[_Frame] = deque()
+        self._results: deque[RecordedDetection] = deque()
+        self._cond = threading.Condition()
+        self._closed = False  # no more frames will be offered
+        self._ended = threading.Event()  # the worker detected everything it was sent, or is gone
+        self._proc: Any = None
+        self._threads: list[threading.Thread] = []
+        self.offered = 0
+        self.skipped = 0
+        self.detected = 0
+        self.worker_cpu_s = 0.0
+        self.failure: str | None = None
+
+    # -- life --------------------------------------------------------------------------------------------------
+    def start(self) -> LiveDetection:
+        """Spawn the worker (from the calling thread, which must outlive it) and the feeding threads."""
+        ctx = multiprocessing.get_context("spawn")
+        frames_out, frames_in = ctx.Pipe(duplex=False)[::-1]
+        results_in, results_out = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(
+            target=_worker,
+            args=(frames_in, results_out, self._target, self._K, self._D, os.getpid(), self._nice),
+            name="station-detect",
+            daemon=True,
+        )
+        self._proc.start()
+        frames_in.close()
+        results_out.close()
+        self._frames_conn, self._results_conn = frames_out, results_in
+        for target, name in ((self._feed, "station-detect-feed"), (self._receive, "station-detect-receive")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def offer(self, host_ns: int, stamp_ns: int, seq: int, data: bytes) -> None:
+        """A recorded frame to detect; never blocks (a frame beyond the backlog is skipped and counted)."""
+        with self._cond:
+            if self._closed:
+                return
+            self.offered += 1
+            if len(self._queue) >= self._backlog_max or self.failure is not None:
+                self.skipped += 1
+                return
+            self._queue.append((int(host_ns), int(stamp_ns), int(seq), bytes(data)))
+            self._cond.notify()
+
+    def take(self) -> list[RecordedDetection]:
+        """The detections that arrived since the last call, in frame order."""
+        out = []
+        while self._results:
+            out.append(self._results.popleft())
+        return out
+
+    def close_input(self) -> None:
+        """No more frames: the worker ends after the ones queued."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+
+    def wait_done(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for the worker to have detected every frame queued (after :meth:`close_input`)."""
+        return self._ended.wait(timeout_s)
+
+    @property
+    def waiting(self) -> int:
+        """Frames queued, not yet handed to the worker."""
+        return len(self._queue)
+
+    def stop(self) -> None:
+        """End the worker now (what it did not detect is left to the calibration) and the threads."""
+        with self._cond:
+            self._closed = True
+            left = len(self._queue)
+            self._queue.clear()
+            self._cond.notify()
+        self.skipped += left
+        proc = self._proc
+        if proc is not None:
+            if not self._ended.is_set():
+                proc.kill()
+            proc.join(timeout=5.0)
+        for conn in (getattr(self, "_frames_conn", None), getattr(self, "_results_conn", None)):
+            if conn is not None:
+                conn.close()
+        for t in self._threads:
+            t.join(timeout=5.0)
+
+    def stats(self) -> dict[str, Any]:
+        """The counters of the ``board_detection_stats`` record."""
+        return {
+            "frames_offered": self.offered,
+            "frames_detected": self.detected,
+            "frames_skipped": self.offered - self.detected,
+            "worker_cpu_s": round(self.worker_cpu_s, 3),
+            "worker_nice": self._nice,
+            "failure": self.failure,
+        }
+
+    # -- threads -----------------------------------------------------------------------------------------------
+    def _feed(self) -> None:
+        try:
+            while True:
+                with self._cond:
+                    while not self._queue and not self._closed:
+                        self._cond.wait()
+                    if not self._queue:
+                        break
+                    item = self._queue.popleft()
+                self._frames_conn.send(item)
+            self._frames_conn.send(None)
+        except (OSError, ValueError) as exc:  # the worker is gone (stopped, or died): the receiver says which
+            log.debug("detection feed ended: %s", exc)
+
+    def _receive(self) -> None:
+        try:
+            if not self._results_conn.poll(START_TIMEOUT_S):
+                raise EOFError(f"did not start within {START_TIMEOUT_S:g} s")
+            self._results_conn.recv()  # "ready"
+            while True:
+                item = self._results_conn.recv()
+                if item is None:
+                    break
+                det, cpu_s = item
+                self._results.append(det)
+                self.detected += 1
+                self.worker_cpu_s += cpu_s
+        except (EOFError, OSError) as exc:
+            with self._cond:
+                closed = self._closed
+            if not closed:
+                self.failure = f"the detection worker ended early ({exc or 'its pipe closed'})"
+                log.warning("%s; station calibrate detects the remaining frames", self.failure)
+        finally:
+            self._ended.set()
+
+
+def start_live_detection(
+    streams: Sequence[StreamSpec], metadata: Mapping[str, Mapping[str, Any]], config: RecorderConfig
+) -> tuple[LiveDetection, int, str, dict[str, Any]] | None:
+    """The detection of the first image stream with known intrinsics, started: ``(detection, stream index,
+    detections topic, board_detection record)``; None when the recorder's ``detect`` is off, no image stream has
+    intrinsics or the board is not known (the frames are then detected by ``station calibrate``)."""
+    if not config.detect:
+        return None
+    target = metadata.get(META_TARGET)
+    for index, spec in enumerate(streams):
+        if spec.topics.kind != "image":
+            continue
+        if spec.intrinsics is None or target is None:
+            log.info("%s: no %s: the board is detected by station calibrate, not while recording", spec.name,
+                     "intrinsics" if target is not None else "calibration_target")  # fmt: skip
+            return None
+        K, D = spec.intrinsics.K, spec.intrinsics.D
+        record = detection_record(spec.topics.main, spec.topics.detections, target, K, D,
+                                  detection_settings(DetectionConfig()))  # fmt: skip
+        return LiveDetection(target, K, D).start(), index, spec.topics.detections, record
+    return None

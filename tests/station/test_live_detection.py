@@ -1,0 +1,125 @@
+"""Detection while recording: the recorder's worker detects the recorded frames and the file holds them as
+``/camera/detections`` (station.capture.live_detection); the worker never holds up the writer."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from calib import se3
+from calib.vision.detection import DetectionConfig
+from calib.vision.intrinsics import Intrinsics
+from drivers.base import ImagePayload, Sample
+from drivers.sim.render import BoardRenderer, CharucoSpec, default_intrinsics, encode_jpeg
+from station.calibration.recorded import detection_settings
+from station.capture.inprocess import InProcessAcquisition
+from station.capture.live_detection import LiveDetection
+from station.capture.recorder import Recorder
+from station.config import RecorderConfig
+from station.devices import StreamSpec
+from station.recording.detections import read_detections
+from station.recording.reader import open_recording
+from station.recording.topics import CAMERA_IMAGE, META_DETECTION_STATS, META_TARGET, StreamTopics
+from station.recording.writer import RecordingWriter
+from tests.station.support.recording_checker import run_checker
+from tests.station.support.tick_devices import TickDriver, robot
+
+SPEC = CharucoSpec()
+W, H = 640, 480
+K = default_intrinsics(W, H)
+
+
+def _views(n: int) -> tuple[list[bytes], np.ndarray]:
+    """``n`` JPEG frames of the board seen from slowly changing poses, and the poses (eye_T_target, (n, 4, 4))."""
+    renderer = BoardRenderer(SPEC, K, W, H, noise_sigma=1.0, rng=np.random.default_rng(2))
+    poses = []
+    for k in range(n):
+        rot = se3.matrix_from_pos_rotvec(np.zeros(3), np.array([0.15 + 0.01 * k, -0.1, 0.05]))
+        pose = rot.copy()
+        pose[:3, 3] = rot[:3, :3] @ np.array([-0.12, -0.09, 0.0]) + np.array([0.0, 0.0, 0.45 + 0.002 * k])
+        poses.append(pose)
+    return [encode_jpeg(renderer.render(p)) for p in poses], np.array(poses)
+
+
+class BoardCamera(TickDriver):
+    """A camera of pre-rendered board frames (one after the other, on the host clock)."""
+
+    def __init__(self, frames: list[bytes], rate_hz: float = 15.0) -> None:
+        super().__init__("image", rate_hz, count=len(frames))
+        self.frames = frames
+
+    def _read(self, timeout_s: float) -> Sample | None:
+        sample = super()._read(timeout_s)
+        if sample is None:
+            return None
+        payload = ImagePayload("camera", "jpeg", self.frames[self.emitted - 1], W, H)
+        return dataclasses.replace(sample, payload=payload)
+
+
+def _camera(driver: TickDriver) -> StreamSpec:
+    return StreamSpec("camera", "eye", driver, StreamTopics("/camera", "image"), 15.0,
+                      Intrinsics.from_matrix(K, np.zeros(5), (W, H)))  # fmt: skip
+
+
+def _record(path: Path, frames: list[bytes], config: RecorderConfig | None = None) -> None:
+    hand, eye = TickDriver("pose", 100.0, count=300), BoardCamera(frames)
+    with InProcessAcquisition([robot(hand, 100.0), _camera(eye)]).start() as source:
+        meta = {META_TARGET: SPEC.as_dict(), "station": {"name": "test"}}
+        result = Recorder(source, RecordingWriter(path), meta, config=config, start_ns=0).run(
+            duration_s=len(frames) / 15.0 + 0.5
+        )
+    assert result.ok, result.error
+
+
+def test_the_recorded_frames_are_detected_into_their_own_topic(tmp_path: Path) -> None:
+    frames, poses = _views(20)
+    path = tmp_path / "live.mcap"
+    _record(path, frames, RecorderConfig(detect_catch_up_s=60.0))  # a loaded machine: let it catch up
+    rec = open_recording(path)
+    images = list(rec.iter_images(CAMERA_IMAGE))
+    assert len(images) == 20
+    found = read_detections(rec, CAMERA_IMAGE)
+    assert found is not None
+    assert found.record["settings"] == detection_settings(DetectionConfig())
+    np.testing.assert_array_equal(found.K, K)
+    assert [(d.frame_host_ns, d.frame_stamp_ns, d.frame_seq) for d in found.detections] == [
+        (i.log_ns, i.t_ns, i.seq) for i in images
+    ]
+    for d, truth in zip(found.detections, poses, strict=True):
+        assert d.ok and d.eye_T_target is not None and len(d.corner_ids) == (SPEC.squares_x - 1) * (SPEC.squares_y - 1)
+        assert np.linalg.norm(d.eye_T_target[:3, 3] - truth[:3, 3]) < 2e-3
+    assert any(d.tracked for d in found.detections)  # predicted along the stream
+    stats = rec.metadata_json(META_DETECTION_STATS)
+    assert stats["frames_offered"] == stats["frames_detected"] == 20 and stats["frames_skipped"] == 0
+    check = run_checker(path)
+    assert check.returncode == 0, check.stderr
+    assert "file in log_time order: yes" in check.stdout
+
+
+def test_no_detection_when_the_recorder_is_told_not_to(tmp_path: Path) -> None:
+    frames, _ = _views(3)
+    path = tmp_path / "off.mcap"
+    _record(path, frames, RecorderConfig(detect=False))
+    rec = open_recording(path)
+    assert read_detections(rec, CAMERA_IMAGE) is None and "/camera/detections" not in rec.topics
+
+
+def test_offering_never_blocks_and_a_full_backlog_skips_frames() -> None:
+    frames, _ = _views(1)
+    live = LiveDetection(SPEC.as_dict(), K, np.zeros(5), backlog=3).start()
+    try:
+        t0 = time.perf_counter()
+        for k in range(200):  # far faster than any detection: the backlog fills at once
+            live.offer(1_000 + k, 1_000 + k, k, frames[0])
+        assert time.perf_counter() - t0 < 1.0
+        assert live.offered == 200 and live.skipped >= 200 - 3 - 2  # the feeder may hold one, the pipe one
+        live.close_input()
+        assert live.wait_done(120.0)
+        got = live.take()
+    finally:
+        live.stop()
+    assert 1 <= len(got) <= 5 and all(d.ok for d in got)
+    assert live.stats()["frames_skipped"] == 200 - len(got)
