@@ -23,6 +23,7 @@ station, and the machine's load average before and after.
     python benchmarks/bench_record.py --duration 60
     python benchmarks/bench_record.py --duration 60 --mode tui
     python benchmarks/bench_record.py --duration 60 --mode tui --background-calibration
+    python benchmarks/bench_record.py --duration 60 --mode tui --no-detect  # without detection while recording
     python benchmarks/bench_record.py --duration 30 --config sim_kuka  # another simulated station
 """
 
@@ -203,6 +204,7 @@ def _config(args: argparse.Namespace) -> Any:
         f"devices.camera.options.width={args.width}",
         f"devices.camera.options.height={args.height}",
         f"devices.camera.options.fps={args.fps}",
+        f"recorder.detect={'false' if args.no_detect else 'true'}",
     ]
     if hand.driver == "ur_rtde":  # the UR twin's address and client; the other twins keep their config's
         if args.host:  # else the station draws a free loopback address for its fake controller
@@ -392,6 +394,11 @@ def main() -> int:
                     "config's, else stream)")  # fmt: skip
     ap.add_argument("--start-timeout", type=float, default=180.0, metavar="S",
                     help="--mode tui: how long to wait for the preview (default 180 s)")  # fmt: skip
+    ap.add_argument(
+        "--no-detect",
+        action="store_true",
+        help="record without detecting the board while recording (recorder.detect = false), to compare",
+    )
     ap.add_argument("--keep", type=Path, help="keep the (last) recording here (default: a temporary file)")
     args = ap.parse_args()
     if args.runs < 1 or args.duration <= 0:

@@ -116,7 +116,7 @@ class RecorderConfig:
     detect: bool = True
     #: seconds the end of a recording waits for the detection of the frames still queued (the rest is left to
     #: ``station calibrate``)
-    detect_catch_up_s: float = 5.0
+    detect_catch_up_s: float = 2.0
 
 
 @dataclass(frozen=True)

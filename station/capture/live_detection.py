@@ -3,10 +3,10 @@ and the recorder writes what it found as the ``{ns}/detections`` topic (:mod:`st
 
 The writer thread offers each image it has written (:meth:`LiveDetection.offer`: never blocks; a frame beyond
 :data:`BACKLOG_FRAMES` waiting is skipped and counted). A feeder thread hands the frames to the worker
-(``station-detect``, spawned, niceness +:data:`DETECTION_NICE`, one OpenCV thread) through a pipe; the worker
-detects them in order with :class:`calib.vision.tracking.SequenceDetector` (each frame predicted from the ones
+(``station-detect``, spawned, ``SCHED_IDLE`` at niceness +:data:`DETECTION_NICE`, one OpenCV thread) through a pipe; the
+worker detects them in order with :class:`calib.vision.tracking.SequenceDetector` (each frame predicted from the ones
 before it) and sends back one :class:`~station.recording.detections.RecordedDetection` per frame, which a receiver
-thread queues for the writer (:meth:`LiveDetection.take`). The niceness puts the worker behind everything the
+thread queues for the writer (:meth:`LiveDetection.take`). The scheduling puts the worker behind everything the
 acquisition runs (the device processes, the simulated camera's renderer at +10): on a loaded machine it lags, then
 skips frames, and ``station calibrate`` detects the frames that have no detection. At the end of the recording the
 writer waits up to ``recorder.detect_catch_up_s`` for the frames still queued.
@@ -64,6 +64,18 @@ def to_recorded(host_ns: int, stamp_ns: int, seq: int, d: Detection) -> Recorded
     )
 
 
+def idle_scheduling() -> bool:
+    """Run the calling process under ``SCHED_IDLE`` (Linux; no privilege needed): any other process that wakes up
+    takes the core from it at once, where a niced process may run on for a scheduler slice first (a simulated
+    camera's renderer waiting behind it misses its frame). False where the policy is not available."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError) as exc:
+        log.debug("SCHED_IDLE unavailable: %s", exc)
+        return False
+    return True
+
+
 def _worker(
     frames: multiprocessing.connection.Connection,
     results: multiprocessing.connection.Connection,
@@ -84,6 +96,7 @@ def _worker(
         os.nice(nice)
     except OSError as exc:
         log.warning("detection worker: cannot lower its priority: %s", exc)
+    idle = idle_scheduling()
     import cv2
 
     from calib.vision.board import BoardSpec
@@ -92,7 +105,7 @@ def _worker(
 
     cv2.setNumThreads(1)
     sequence = SequenceDetector(TargetDetector(BoardSpec.from_metadata(target), K, D, DetectionConfig()))
-    results.send("ready")
+    results.send(("ready", "SCHED_IDLE" if idle else "SCHED_OTHER"))
     try:
         while True:
             item = frames.recv()
@@ -144,6 +157,7 @@ class LiveDetection:
         self.skipped = 0
         self.detected = 0
         self.worker_cpu_s = 0.0
+        self.worker_policy = ""
         self.failure: str | None = None
 
     # -- life --------------------------------------------------------------------------------------------------
@@ -215,11 +229,12 @@ class LiveDetection:
             if not self._ended.is_set():
                 proc.kill()
             proc.join(timeout=5.0)
+        # the worker is gone: the feeder's send fails (a broken pipe), the receiver reads the end of its pipe
+        for t in self._threads:
+            t.join(timeout=5.0)
         for conn in (getattr(self, "_frames_conn", None), getattr(self, "_results_conn", None)):
             if conn is not None:
                 conn.close()
-        for t in self._threads:
-            t.join(timeout=5.0)
 
     def stats(self) -> dict[str, Any]:
         """The counters of the ``board_detection_stats`` record."""
@@ -229,6 +244,7 @@ class LiveDetection:
             "frames_skipped": self.offered - self.detected,
             "worker_cpu_s": round(self.worker_cpu_s, 3),
             "worker_nice": self._nice,
+            "worker_policy": self.worker_policy,
             "failure": self.failure,
         }
 
@@ -251,7 +267,7 @@ class LiveDetection:
         try:
             if not self._results_conn.poll(START_TIMEOUT_S):
                 raise EOFError(f"did not start within {START_TIMEOUT_S:g} s")
-            self._results_conn.recv()  # "ready"
+            _, self.worker_policy = self._results_conn.recv()  # ("ready", its scheduling policy)
             while True:
                 item = self._results_conn.recv()
                 if item is None:

@@ -127,12 +127,24 @@ def record_and_print(
         motion=motion, motion_done=finished.append,
     )  # fmt: skip
     print(format_result(result.streams, result.duration_s, out))
+    if result.detection is not None:
+        print(format_detection(result.detection))
     if finished:
         report = finished[0].finish()  # a failed motion raises here, after the table: the file is kept
         print(format_motion(report, motion.source))
     if result.error is not None:
         raise StationError(result.error)
     return result
+
+
+def format_detection(stats: dict[str, Any]) -> str:
+    """One line on the board detected while recording (the ``board_detection_stats`` record)."""
+    line = (
+        f"  detected {stats['frames_detected']} of {stats['frames_offered']} frames while recording "
+        f"({stats['frames_skipped']} left to station calibrate; worker {stats['worker_cpu_s']:.1f} s CPU, "
+        f"{stats.get('worker_policy') or 'SCHED_OTHER'} nice +{stats['worker_nice']})"
+    )
+    return line + (f"; {stats['failure']}" if stats.get("failure") else "")
 
 
 def format_motion(report: Any, source: str) -> str:
