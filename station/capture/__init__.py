@@ -8,4 +8,6 @@
   ``bench_record.py --mode inprocess``.
 - :mod:`.session`: the TUI's continuous stream, written to a file between two presses of ``r``.
 - :mod:`.headless`: ``station record``: one recording for a duration or until stopped.
+- :mod:`.live_detection`: the board detected in the recorded frames while recording, by a worker process at the
+  lowest priority (:mod:`.detect_worker` is its body); the recorder writes the detections into the file.
 """

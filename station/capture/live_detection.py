@@ -19,7 +19,6 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import threading
-import time
 from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -29,6 +28,7 @@ from numpy.typing import NDArray
 
 from calib.vision.detection import Detection, DetectionConfig
 from station.calibration.recorded import detection_settings
+from station.capture.detect_worker import run_worker
 from station.config import RecorderConfig
 from station.devices import StreamSpec
 from station.recording.detections import RecordedDetection, detection_record
@@ -62,63 +62,6 @@ def to_recorded(host_ns: int, stamp_ns: int, seq: int, d: Detection) -> Recorded
         rms_px=d.reprojection_rms_px,
         image_size=d.image_size,
     )
-
-
-def idle_scheduling() -> bool:
-    """Run the calling process under ``SCHED_IDLE`` (Linux; no privilege needed): any other process that wakes up
-    takes the core from it at once, where a niced process may run on for a scheduler slice first (a simulated
-    camera's renderer waiting behind it misses its frame). False where the policy is not available."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    except (AttributeError, OSError) as exc:
-        log.debug("SCHED_IDLE unavailable: %s", exc)
-        return False
-    return True
-
-
-def _worker(
-    frames: multiprocessing.connection.Connection,
-    results: multiprocessing.connection.Connection,
-    target: dict[str, Any],
-    K: NDArray[np.float64],
-    D: NDArray[np.float64],
-    parent_pid: int,
-    nice: int,
-) -> None:
-    """The ``station-detect`` process: detect each frame received, send its detection; ``None`` ends it."""
-    from drivers.process import die_with_parent
-
-    die_with_parent(parent_pid)
-    from station.capture.device_process import set_process_name
-
-    set_process_name("station-detect")
-    try:
-        os.nice(nice)
-    except OSError as exc:
-        log.warning("detection worker: cannot lower its priority: %s", exc)
-    idle = idle_scheduling()
-    import cv2
-
-    from calib.vision.board import BoardSpec
-    from calib.vision.detection import TargetDetector
-    from calib.vision.tracking import SequenceDetector
-
-    cv2.setNumThreads(1)
-    sequence = SequenceDetector(TargetDetector(BoardSpec.from_metadata(target), K, D, DetectionConfig()))
-    results.send(("ready", "SCHED_IDLE" if idle else "SCHED_OTHER"))
-    try:
-        while True:
-            item = frames.recv()
-            if item is None:
-                break
-            host_ns, stamp_ns, seq, data = item
-            t0 = time.thread_time()
-            det = sequence.detect(stamp_ns, data)
-            results.send((to_recorded(host_ns, stamp_ns, seq, det), time.thread_time() - t0))
-    except (EOFError, OSError):  # the recorder went away
-        return
-    results.send(None)
-    results.close()
 
 
 class LiveDetection:
@@ -167,8 +110,8 @@ class LiveDetection:
         frames_out, frames_in = ctx.Pipe(duplex=False)[::-1]
         results_in, results_out = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(
-            target=_worker,
-            args=(frames_in, results_out, self._target, self._K, self._D, os.getpid(), self._nice),
+            target=run_worker,
+            args=(frames_in, results_out, self._target, self._K.tolist(), self._D.tolist(), os.getpid(), self._nice),
             name="station-detect",
             daemon=True,
         )

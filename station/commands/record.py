@@ -139,10 +139,11 @@ def record_and_print(
 
 def format_detection(stats: dict[str, Any]) -> str:
     """One line on the board detected while recording (the ``board_detection_stats`` record)."""
+    policy = stats.get("worker_policy")
+    worker = f"{stats['worker_cpu_s']:.1f} s CPU, {policy} nice +{stats['worker_nice']}" if policy else "not started"
     line = (
         f"  detected {stats['frames_detected']} of {stats['frames_offered']} frames while recording "
-        f"({stats['frames_skipped']} left to station calibrate; worker {stats['worker_cpu_s']:.1f} s CPU, "
-        f"{stats.get('worker_policy') or 'SCHED_OTHER'} nice +{stats['worker_nice']})"
+        f"({stats['frames_skipped']} left to station calibrate; worker {worker})"
     )
     return line + (f"; {stats['failure']}" if stats.get("failure") else "")
 
