@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError, PoseDataError
 from calib.pairs import MotionPairs
+from calib.problems import SOLVABLE_AXIS_SPREAD_DEG
 
 logger = logging.getLogger(__name__)
 
@@ -83,32 +84,22 @@ def estimate_base_T_target(base_T_hands: ArrayLike, target_T_eyes: ArrayLike, ha
     return se3.mean_pose(hands @ se3.as_poses(hand_T_eye) @ se3.inv(eyes))
 
 
-def rotvec_spread_deg(rotvecs: ArrayLike) -> float:
-    """How far rotation axes spread, deg: ``atan(sqrt(l2 / l1))`` of the two largest eigenvalues of the rotation
-    vectors' scatter matrix (each axis weighted by its angle; an axis has no sign). 0 for rotation about a single
-    axis, about 45 for axes spread over a plane or a cone. The motion-quality number of a result
-    (``rotation_axis_spread_deg``, judged against :data:`calib.problems.MIN_AXIS_SPREAD_DEG`)."""
-    rv = np.asarray(rotvecs, dtype=np.float64).reshape(-1, 3)
-    eig = np.sort(np.linalg.eigvalsh(rv.T @ rv))[::-1]
-    if eig[0] <= 0:
-        return 0.0
-    return float(np.rad2deg(np.arctan(np.sqrt(max(eig[1], 0.0) / eig[0]))))
+def axis_spread_deg(rotvecs: ArrayLike, weights: ArrayLike | None = None) -> float:
+    """How far rotation axes spread, deg: ``2 atan(sqrt(l2 / l1))`` of the two largest eigenvalues of the rotation
+    vectors' scatter matrix ``sum_i w_i r_i r_i^T`` (an axis has no sign; each counts with its squared angle, so
+    the axes of small rotations, which noise turns, count little).
 
-
-def axis_spread_rad(rotvecs: ArrayLike, weights: ArrayLike | None = None) -> float:
-    """Angular spread of rotation axes (sign-free), rad: ``2 atan(sqrt(l2 / l1))`` of the axes' scatter matrix.
-
-    For two equally weighted axes this is the angle between them; 0 when all axes are parallel.
+    For two axes turned by equal angles this is the angle between them; 0 for rotation about a single axis, 90 for
+    axes spread evenly over a plane or wider. The one spread of the project: the [13] solver's guard
+    (:func:`solve_handeye_screw`), a result's ``rotation_axis_spread_deg`` and the capture coach's, judged against
+    :data:`calib.problems.MIN_AXIS_SPREAD_DEG`.
     """
     rv = np.asarray(rotvecs, dtype=np.float64).reshape(-1, 3)
-    ang = np.linalg.norm(rv, axis=1)
-    use = ang > _MIN_AXIS_ANGLE_RAD
-    if np.count_nonzero(use) < 2:
+    scatter = rv.T @ rv if weights is None else np.einsum("n,ni,nj->ij", np.asarray(weights, np.float64), rv, rv)
+    eig = np.sort(np.linalg.eigvalsh(scatter))[::-1]
+    if eig[0] <= 0:
         return 0.0
-    u = rv[use] / ang[use, None]
-    w = np.ones(len(u)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)[use]
-    eig = np.linalg.eigvalsh(np.einsum("n,ni,nj->ij", w, u, u))
-    return float(2.0 * np.arctan(np.sqrt(max(eig[1], 0.0) / eig[2])))
+    return float(np.rad2deg(2.0 * np.arctan(np.sqrt(max(eig[1], 0.0) / eig[0]))))
 
 
 def _k_normal_matrix(qa: FloatArray, qb: FloatArray, w: FloatArray) -> FloatArray:
@@ -120,7 +111,8 @@ def _k_normal_matrix(qa: FloatArray, qb: FloatArray, w: FloatArray) -> FloatArra
     k[:, 0, 1:] = -dv
     k[:, 1:, 0] = dv
     k[:, 1:, 1:] = se3.hat(qa[:, 1:] + qb[:, 1:]) + d0[:, None, None] * np.eye(3)
-    return np.einsum("n,nki,nkj->ij", w, k, k)
+    rows = k.reshape(-1, 4)  # a BLAS product: the three-operand einsum was 10x slower at 10,000 pairs
+    return rows.T @ (rows * np.repeat(w, 4)[:, None])
 
 
 def _rotation_from_k(qa: FloatArray, qb: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -129,21 +121,45 @@ def _rotation_from_k(qa: FloatArray, qb: FloatArray, w: FloatArray) -> tuple[Flo
     return Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix(), eigval
 
 
-def _translation(rot_a: FloatArray, t_a: FloatArray, t_b: FloatArray, rot: FloatArray, w: FloatArray) -> FloatArray:
-    """Least squares of eq. (15), finite form ``(R_A - I) t = R t_B - t_A``.
+class _Translation:
+    """Least squares of eq. (15), finite form ``(R_A - I) t = R t_B - t_A``, for one set of pairs: the normal
+    matrix is formed once when the hand rotations ``R_A`` do not depend on ``R`` (they do only for hand poses
+    interpolated to the eye's instants, ``R_A = R R_B R^T``).
 
     Minimum-norm along directions the motion leaves undetermined (translation along the common axis of parallel
     rotation axes): those are left to the caller's observability analysis.
     """
-    c = rot_a - np.eye(3)
-    rhs = t_b @ rot.T - t_a
-    normal = np.einsum("n,nki,nkj->ij", w, c, c)
-    return np.asarray(np.linalg.lstsq(normal, np.einsum("n,nki,nk->i", w, c, rhs), rcond=1e-9)[0])
+
+    def __init__(self, pairs: MotionPairs, w: FloatArray, which: Interpolated) -> None:
+        self.rot_a, self.t_a = pairs.A[:, :3, :3], pairs.A[:, :3, 3]
+        self.rot_b, self.t_b = pairs.B[:, :3, :3], pairs.B[:, :3, 3]
+        self.w = w
+        self.w_rows = np.repeat(w, 3)[:, None]
+        self.moving_a = which == "hand"
+        if not self.moving_a:
+            self.c = self.rot_a - np.eye(3)
+            self.normal = self._normal(self.c)
+
+    def hand_minus_identity(self, rot: FloatArray) -> FloatArray:
+        """``R_A - I`` (N, 3, 3) for the rotation ``rot`` of X."""
+        if not self.moving_a:
+            return self.c
+        return rot @ self.rot_b @ rot.T - np.eye(3)
+
+    def _normal(self, c: FloatArray) -> FloatArray:
+        rows = c.reshape(-1, 3)  # BLAS products: the three-operand einsums were 10-20x slower at 10,000 pairs
+        return rows.T @ (rows * self.w_rows)
+
+    def solve(self, rot: FloatArray) -> FloatArray:
+        c = self.hand_minus_identity(rot)
+        normal = self._normal(c) if self.moving_a else self.normal
+        rhs = (self.t_b @ rot.T - self.t_a) * self.w[:, None]
+        return np.asarray(np.linalg.lstsq(normal, c.reshape(-1, 3).T @ rhs.reshape(-1), rcond=1e-9)[0])
 
 
-def _procrustes(src: FloatArray, dst: FloatArray, w: FloatArray) -> FloatArray:
-    """Rotation minimising ``sum w_k |dst_k - R src_k|^2`` (Kabsch), ``src``/``dst`` ``(K, 3)``."""
-    h = np.einsum("k,ki,kj->ij", w, dst, src)
+def _procrustes_rotation(h: FloatArray) -> FloatArray:
+    """The rotation maximising ``trace(R^T h)``: Kabsch's solution of ``min sum w_k |dst_k - R src_k|^2`` for
+    ``h = sum w_k dst_k src_k^T``."""
     u, _, vt = np.linalg.svd(h)
     fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
     return u @ fix @ vt
@@ -156,7 +172,7 @@ def solve_handeye_screw(
     max_iter: int = 50,
     tol: float = 1e-10,
     weights: ArrayLike | None = None,
-    min_axis_spread_rad: float = float(np.deg2rad(2.0)),
+    min_axis_spread_deg: float = SOLVABLE_AXIS_SPREAD_DEG,
     raise_on_nonconvergence: bool = False,
 ) -> HandEyeSolution:
     """Solve ``A X = X B`` for ``X = hand_T_eye`` with the alternating scheme of Algorithm 1.
@@ -169,7 +185,8 @@ def solve_handeye_screw(
     max_iter : maximum alternations after the closed-form start.
     tol : convergence when the rotation update (rad) and the translation update (m) are both below ``tol``.
     weights : (N,) per-pair weights (default: ``pairs.weights`` or all ones).
-    min_axis_spread_rad : the rotation axes must span at least this angle (two non-parallel axes are needed).
+    min_axis_spread_deg : the rotation axes must spread at least this much (:func:`axis_spread_deg`; two
+        non-parallel axes are needed).
     raise_on_nonconvergence : raise :class:`NotConvergedError` instead of returning ``converged=False``.
 
     Raises
@@ -183,7 +200,7 @@ def solve_handeye_screw(
     rot_a, rot_b = pairs.A[:, :3, :3], pairs.B[:, :3, :3]
     rv_a = se3.rotvec_from_matrix(rot_a)
     rv_b = se3.rotvec_from_matrix(rot_b)
-    _require_axes(rv_a, w, min_axis_spread_rad)
+    _require_axes(rv_a, w, min_axis_spread_deg)
 
     # Quaternions scalar-first with w >= 0 for both: theta_A = theta_B makes the signs consistent.
     qa = Rotation.from_matrix(rot_a).as_quat(canonical=True)[:, [3, 0, 1, 2]]
@@ -216,18 +233,17 @@ def _checked_weights(pairs: MotionPairs, weights: ArrayLike | None) -> FloatArra
     return w
 
 
-def _require_axes(rv_a: FloatArray, w: FloatArray, min_axis_spread_rad: float) -> None:
-    """Refuse motions with fewer than two rotating pairs or axes spanning less than ``min_axis_spread_rad``."""
+def _require_axes(rv_a: FloatArray, w: FloatArray, min_axis_spread_deg: float) -> None:
+    """Refuse motions with fewer than two rotating pairs or axes spreading less than ``min_axis_spread_deg``."""
     rotating = (np.linalg.norm(rv_a, axis=1) > _MIN_AXIS_ANGLE_RAD) & (w > 0)
     if int(rotating.sum()) < 2:
         raise InsufficientMotionError(
             f"only {int(rotating.sum())} of {len(rv_a)} motion pairs rotate: need at least two with non-parallel axes"
         )
-    spread = axis_spread_rad(rv_a[rotating], w[rotating])
-    if spread < min_axis_spread_rad:
+    spread = axis_spread_deg(rv_a[rotating], w[rotating])
+    if spread < min_axis_spread_deg:
         raise InsufficientMotionError(
-            f"rotation axes span only {np.rad2deg(spread):.3g} deg (need {np.rad2deg(min_axis_spread_rad):.3g}): "
-            "need two non-parallel axes"
+            f"rotation axes span only {spread:.3g} deg (need {min_axis_spread_deg:.3g}): need two non-parallel axes"
         )
 
 
@@ -244,25 +260,22 @@ def _alternate(
     """Algorithm 1's loop from the rotation ``rot``: translation by eq. (15), then rotation by eqs. (14), (16)
     with the translation fixed, until the updates fall below ``tol``. Returns the rotation, the translation,
     the iterations, whether it converged and the last rotation (rad) and translation (m) updates."""
-    rot_a, t_a = pairs.A[:, :3, :3], pairs.A[:, :3, 3]
-    rot_b, t_b = pairs.B[:, :3, :3], pairs.B[:, :3, 3]
-
-    def hand_rotations(r: FloatArray) -> FloatArray:
-        return r @ rot_b @ r.T if which == "hand" else rot_a
-
-    t = _translation(hand_rotations(rot), t_a, t_b, rot, w)  # eq. (15)
+    t_a, t_b = pairs.A[:, :3, 3], pairs.B[:, :3, 3]
+    translation = _Translation(pairs, w, which)
+    # Kabsch's sum over the rotation vectors and the translations, sum w_k dst_k src_k^T: the rotation vectors'
+    # part does not change between iterations (only its weight 1 / var_rot does)
+    h_rot = (rv_a * w[:, None]).T @ rv_b
+    t = translation.solve(rot)  # eq. (15)
     converged = False
     iterations = 0
     d_rot = d_t = previous_step = float("inf")
     for iterations in range(1, max_iter + 1):  # noqa: B007 - the count is reported
         # eqs. (14), (16) with t fixed: R omega_B = omega_A and R t_B = (R_A - I) t + t_A
-        u_a = np.einsum("nij,j->ni", hand_rotations(rot) - np.eye(3), t) + t_a
+        u_a = np.einsum("nij,j->ni", translation.hand_minus_identity(rot), t) + t_a
         var_rot = max(float(np.average(np.sum((rv_a - rv_b @ rot.T) ** 2, axis=1), weights=w)), _VAR_FLOOR)
         var_t = max(float(np.average(np.sum((u_a - t_b @ rot.T) ** 2, axis=1), weights=w)), _VAR_FLOOR)
-        src = np.concatenate([rv_b, t_b])
-        dst = np.concatenate([rv_a, u_a])
-        new_rot = _procrustes(src, dst, np.concatenate([w / var_rot, w / var_t]))
-        new_t = _translation(hand_rotations(new_rot), t_a, t_b, new_rot, w)
+        new_rot = _procrustes_rotation(h_rot / var_rot + (u_a * w[:, None]).T @ t_b / var_t)
+        new_t = translation.solve(new_rot)
         d_rot = float(se3.rotation_error_rad(rot, new_rot))
         d_t = float(np.linalg.norm(new_t - t))
         rot, t = new_rot, new_t

@@ -22,14 +22,9 @@ import numpy as np
 
 from calib import se3
 from calib.vision.board import BoardSpec, BoardSpecError
-from calib.vision.detection import (
-    Detection,
-    DetectionConfig,
-    DetectionSet,
-    assemble_detections,
-    detect_frames,
-)
+from calib.vision.detection import DetectionSet, assemble_detections, detect_frames
 from calib.vision.intrinsics import Intrinsics
+from calib.vision.target import Detection, DetectionConfig
 from station.recording.detections import RecordedDetection, RecordedDetections, read_detections
 from station.recording.reader import Recording
 from station.sources.inputs import Frame, RecordingInputs

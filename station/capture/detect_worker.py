@@ -11,7 +11,11 @@ from __future__ import annotations
 import logging
 import os
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from calib.vision.target import Detection
+    from station.recording.detections import RecordedDetection
 
 log = logging.getLogger(__name__)
 
@@ -26,6 +30,26 @@ def idle_scheduling() -> bool:
         log.debug("SCHED_IDLE unavailable: %s", exc)
         return False
     return True
+
+
+def to_recorded(host_ns: int, stamp_ns: int, seq: int, d: Detection) -> RecordedDetection:
+    """A detection of the frame received at ``host_ns``, stamped ``stamp_ns``, as the recording holds it."""
+    from station.recording.detections import RecordedDetection
+
+    return RecordedDetection(
+        frame_host_ns=int(host_ns),
+        frame_stamp_ns=int(stamp_ns),
+        frame_seq=int(seq),
+        ok=d.ok,
+        reason=d.reason,
+        tracked=d.tracked,
+        corner_ids=d.corner_ids,
+        image_points=d.image_points,
+        object_points=d.object_points,
+        eye_T_target=d.eye_T_target,
+        rms_px=d.reprojection_rms_px,
+        image_size=d.image_size,
+    )
 
 
 def run_worker(
@@ -54,9 +78,8 @@ def run_worker(
     import numpy as np
 
     from calib.vision.board import BoardSpec
-    from calib.vision.detection import DetectionConfig, TargetDetector
+    from calib.vision.target import DetectionConfig, TargetDetector
     from calib.vision.tracking import SequenceDetector
-    from station.capture.live_detection import to_recorded
 
     cv2.setNumThreads(1)
     detector = TargetDetector(BoardSpec.from_metadata(target), np.array(K), np.array(D), DetectionConfig())

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.vision.detection import Detection, DetectionConfig
+from calib.vision.target import DetectionConfig
 from station.calibration.recorded import detection_settings
 from station.capture.detect_worker import run_worker
 from station.config import RecorderConfig
@@ -44,24 +44,6 @@ BACKLOG_FRAMES = 300
 START_TIMEOUT_S = 60.0
 
 _Frame = tuple[int, int, int, bytes]  # host_ns, stamp_ns, seq, encoded image
-
-
-def to_recorded(host_ns: int, stamp_ns: int, seq: int, d: Detection) -> RecordedDetection:
-    """A detection of the frame received at ``host_ns``, stamped ``stamp_ns``, as the recording holds it."""
-    return RecordedDetection(
-        frame_host_ns=int(host_ns),
-        frame_stamp_ns=int(stamp_ns),
-        frame_seq=int(seq),
-        ok=d.ok,
-        reason=d.reason,
-        tracked=d.tracked,
-        corner_ids=d.corner_ids,
-        image_points=d.image_points,
-        object_points=d.object_points,
-        eye_T_target=d.eye_T_target,
-        rms_px=d.reprojection_rms_px,
-        image_size=d.image_size,
-    )
 
 
 class LiveDetection:

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from calib import se3
-from calib.vision.detection import DetectionConfig
 from calib.vision.intrinsics import Intrinsics
+from calib.vision.target import DetectionConfig
 from drivers.base import ImagePayload, Sample
 from drivers.sim.render import BoardRenderer, CharucoSpec, default_intrinsics, encode_jpeg
 from station.calibration.recorded import detection_settings

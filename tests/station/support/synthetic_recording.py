@@ -118,9 +118,10 @@ def _write_detections(
 ) -> None:
     """The first ``fraction`` of the frames' detections, as the recorder writes them (detected in one process)."""
     from calib.vision.board import BoardSpec
-    from calib.vision.detection import DetectionConfig, detect_frames
+    from calib.vision.detection import detect_frames
+    from calib.vision.target import DetectionConfig
     from station.calibration.recorded import detection_settings
-    from station.capture.live_detection import to_recorded
+    from station.capture.detect_worker import to_recorded
     from station.recording.detections import detection_record
 
     spec = BoardSpec.from_metadata(SPEC.as_dict())
