@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
 from calib import se3
+from calib.detection_bias import DETECTION_BIAS_FLOOR_PX
 from calib.errors import CalibrationError, InsufficientMotionError, NotConvergedError
 from calib.refine import (  # the pose-level refinement's interpolation, prior and free basis, shared on purpose
     PRIOR_SIGMA,
@@ -68,13 +69,6 @@ INTRINSIC_NAMES = ("fx", "fy", "cx", "cy")
 MAX_ITERATIONS = 30
 STEP_TOLERANCE = 1e-6
 SOLVERS = ("gauss-newton", "least-squares")
-#: floor of the view-dependent detection bias, px per unit of board tilt (docs/calibration_accuracy.md): the
-#: corners the station's rendered camera twin yields are displaced, frame by frame, by -0.0172 +- 0.0017 px times
-#: the image components (n_x, n_y) of the board normal in the camera (regression of the frame-mean corner error
-#: on the normal, 12 seeds x 1,800 frames: -0.014 to -0.021 px, R^2 0.15-0.24; the perpendicular mode 0.001 px
-#: rms). The fit absorbs such a bias into X instead of leaving it in the residuals, so no sandwich sees it; it is
-#: propagated as a systematic error of that size (:func:`_bias_floor`)
-DETECTION_BIAS_FLOOR_PX = 0.017
 
 
 class CornerRefinementError(CalibrationError):

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calib.camera_timing import BLUR_LIMIT_PX
-from calib.refine_corners import DETECTION_BIAS_FLOOR_PX
+from calib.detection_bias import DETECTION_BIAS_FLOOR_PX
 
 FloatArray = NDArray[np.float64]
 

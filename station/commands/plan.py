@@ -72,8 +72,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"planning {options.duration_s:g} s{f' with {args.stops} stops' if args.stops else ''} from {rig.source} ...")
     outcome = plan_excitation(problem, options)
     compare = _orbit_comparison(config, problem, options.duration_s)
-    _write_outputs(args, outcome, rig.source, compare)
+    written = _write_outputs(args, outcome)
     _print_outcome(outcome, compare)
+    # the page last: its figures (matplotlib) take seconds, the plan and its numbers are already out
+    _write_page(args, outcome, written, rig.source, compare)
     return 0
 
 
@@ -149,23 +151,36 @@ def _orbit_comparison(
     return [("scripted orbit (station demo)", scripted_information_sigmas(problem, world.base_T_flange(t), t))]
 
 
-def _write_outputs(
-    args: argparse.Namespace, outcome: PlanOutcome, source: str, compare: list[tuple[str, PredictedSigmas]]
-) -> None:
+def _write_outputs(args: argparse.Namespace, outcome: PlanOutcome) -> dict[str, Path]:
+    """The plan file and the programs (the files written, by name)."""
     from station.motion.exports import write_exports
     from station.motion.planfile import save_plan
-    from station.report.plan_page import write_plan_report
 
     plan = outcome.plan
     save_plan(args.out, plan)
-    exports_dir = args.exports or args.out.with_name(args.out.stem + "-exports")
-    written = write_exports(plan, exports_dir)
+    written = write_exports(plan, _exports_dir(args))
+    print(f"plan      {args.out}  (id {plan.plan_id}, {plan.kind}, {plan.duration_s:.1f} s, {len(plan)} samples)")
+    print(f"programs  {_exports_dir(args)}/ ({', '.join(sorted(written))})")
+    return written
+
+
+def _write_page(
+    args: argparse.Namespace,
+    outcome: PlanOutcome,
+    written: dict[str, Path],
+    source: str,
+    compare: list[tuple[str, PredictedSigmas]],
+) -> None:
+    from station.report.plan_page import write_plan_report
+
     texts = {name: path.read_text() for name, path in written.items()}
     report_dir = args.report or args.out.with_name(args.out.stem + "-report")
     index = write_plan_report(report_dir, outcome, source=source, compare=compare, exports=texts)
-    print(f"plan      {args.out}  (id {plan.plan_id}, {plan.kind}, {plan.duration_s:.1f} s, {len(plan)} samples)")
     print(f"page      {index}")
-    print(f"programs  {exports_dir}/ ({', '.join(sorted(written))})")
+
+
+def _exports_dir(args: argparse.Namespace) -> Path:
+    return Path(args.exports or args.out.with_name(args.out.stem + "-exports"))
 
 
 def _write_bootstrap(args: argparse.Namespace, config: StationConfig, problem: PlanningProblem) -> int:

@@ -12,15 +12,15 @@ import json
 import logging
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.figure import Figure
 
-from calib.motion.information import PredictedSigmas
-from calib.motion.planner import PlanOutcome
-from station.report import figures as figs
-from station.report.blocks import asset, figure_html, kv_table, render, section, table, tiles
+if TYPE_CHECKING:  # matplotlib (through the figures and blocks) is imported only when the page is drawn
+    from matplotlib.figure import Figure
+
+    from calib.motion.information import PredictedSigmas
+    from calib.motion.planner import PlanOutcome
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +29,8 @@ PLAN_PAGE_FILES = ("index.html",)
 
 
 def _path_figure(outcome: PlanOutcome) -> Figure:
+    from station.report import figures as figs
+
     plan = outcome.plan
     step = max(1, len(plan) // 3000)
     t = plan.t_s[::step]
@@ -53,6 +55,8 @@ def _path_figure(outcome: PlanOutcome) -> Figure:
 
 
 def _margin_figure(outcome: PlanOutcome, limits: Mapping[str, Any]) -> Figure:
+    from station.report import figures as figs
+
     tl = outcome.timeline
     t = np.asarray(tl["t_s"])
     fig = figs.new_figure(11.0, 5.2)
@@ -76,6 +80,8 @@ def _margin_figure(outcome: PlanOutcome, limits: Mapping[str, Any]) -> Figure:
 
 
 def _coverage(outcome: PlanOutcome) -> Figure | str:
+    from station.report import figures as figs
+
     axes = outcome.rotation_axes
     if len(axes) < 3:
         return "the plan barely turns: no rotation axes to show"
@@ -103,6 +109,8 @@ def write_plan_report(
     exports: Mapping[str, str] = (),  # type: ignore[assignment]
 ) -> Path:
     """Write ``out/index.html`` for ``outcome``; ``compare`` adds other motions' predicted sigmas (the orbit)."""
+    from station.report.blocks import asset, figure_html, kv_table, render, section, table, tiles
+
     out.mkdir(parents=True, exist_ok=True)
     plan, pred = outcome.plan, outcome.predicted
     limits = plan.info["limits"]
