@@ -143,14 +143,7 @@ def forward(model: str | DH, q_rad: npt.ArrayLike) -> FloatArray:
 def jacobian(model: str | DH, q_rad: npt.ArrayLike) -> FloatArray:
     """Geometric Jacobian ``(..., 6, 6)``: joint speeds to the flange twist ``[v; omega]`` in the base frame."""
     dh = get_model(model)
-    frames = _frames(dh, _as_joints(q_rad))
-    z = frames[..., :6, :3, 2]  # axis of joint i is z of frame i-1
-    p = frames[..., :6, :3, 3]
-    p_flange = frames[..., 6, None, :3, 3]
-    jac = np.empty((*frames.shape[:-3], 6, 6))
-    jac[..., :3, :] = np.swapaxes(np.cross(z, p_flange - p), -1, -2)
-    jac[..., 3:, :] = np.swapaxes(z, -1, -2)
-    return jac
+    return _jacobian_of_frames(_frames(dh, _as_joints(q_rad)))
 
 
 def manipulability(model: str | DH, q_rad: npt.ArrayLike) -> FloatArray:
@@ -188,15 +181,50 @@ def singularity_distances(model: str | DH, q_rad: npt.ArrayLike) -> SingularityD
     return SingularityDistances(wrist=np.abs(np.sin(q[..., 4])), elbow=np.abs(np.sin(q[..., 2])), shoulder_m=shoulder)
 
 
+def _rotvec_from_matrix(rot: FloatArray) -> FloatArray:
+    """Rotation vectors ``(..., 3)`` of rotation matrices ``(..., 3, 3)`` (numpy only: the inverse's inner loop),
+    through the quaternion of the largest component (Shepperd's method: accurate up to and at pi)."""
+    m = rot
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    diag = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], axis=-1)
+    choice = np.argmax(np.concatenate([diag, tr[..., None]], axis=-1), axis=-1)
+    q = np.empty((*m.shape[:-2], 4))  # (x, y, z, w), unnormalised
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        sel = choice == i
+        qi = np.empty((*m.shape[:-2], 4))
+        qi[..., i] = 1.0 + 2.0 * m[..., i, i] - tr
+        qi[..., j] = m[..., j, i] + m[..., i, j]
+        qi[..., k] = m[..., k, i] + m[..., i, k]
+        qi[..., 3] = m[..., k, j] - m[..., j, k]
+        q = np.where(sel[..., None], qi, q) if i else qi
+    qw = np.stack(
+        [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1.0 + tr], axis=-1
+    )
+    q = np.where((choice == 3)[..., None], qw, q)
+    q = q * np.where(q[..., 3:] < 0, -1.0, 1.0)  # w >= 0: the angle in [0, pi]
+    vec = q[..., :3]
+    norm = np.linalg.norm(vec, axis=-1)
+    angle = 2.0 * np.arctan2(norm, q[..., 3])
+    scale = np.where(norm > 1e-300, angle / np.maximum(norm, 1e-300), 2.0 / np.maximum(q[..., 3], 1e-300))
+    return np.asarray(vec * scale[..., None], dtype=np.float64)
+
+
 def _pose_error(base_T_target: FloatArray, base_T_current: FloatArray) -> FloatArray:
     """``(..., 6)`` twist in the base frame taking ``current`` to ``target``: ``[dp; rotvec]``."""
-    from scipy.spatial.transform import Rotation
-
     dp = base_T_target[..., :3, 3] - base_T_current[..., :3, 3]
     r_err = base_T_target[..., :3, :3] @ np.swapaxes(base_T_current[..., :3, :3], -1, -2)
-    flat = r_err.reshape(-1, 3, 3)
-    rotvec = Rotation.from_matrix(flat).as_rotvec().reshape((*r_err.shape[:-2], 3))
-    return np.concatenate([dp, rotvec], axis=-1)
+    return np.concatenate([dp, _rotvec_from_matrix(r_err)], axis=-1)
+
+
+def _jacobian_of_frames(frames: FloatArray) -> FloatArray:
+    z = frames[..., :6, :3, 2]  # axis of joint i is z of frame i-1
+    p = frames[..., :6, :3, 3]
+    p_flange = frames[..., 6, None, :3, 3]
+    jac = np.empty((*frames.shape[:-3], 6, 6))
+    jac[..., :3, :] = np.swapaxes(np.cross(z, p_flange - p), -1, -2)
+    jac[..., 3:, :] = np.swapaxes(z, -1, -2)
+    return jac
 
 
 #: inverse kinematics converges when the position error is below this (m) and the rotation error below 1e-9 rad
@@ -225,18 +253,20 @@ def inverse(
         raise HandEyeError(f"base_T_flange must have shape (..., 4, 4), got {target.shape}")
     q = np.broadcast_to(_as_joints(q_near), (*target.shape[:-2], 6)).copy()
     eye = np.eye(6)
-    err = _pose_error(target, forward(dh, q))
+    frames = _frames(dh, q)  # one pass of the links per iteration gives the pose and the Jacobian
+    err = _pose_error(target, frames[..., 6, :, :])
     for _ in range(_IK_MAX_ITERATIONS):
         size = np.max(np.abs(err), axis=-1)
         if np.all(size < IK_TOLERANCE_M):
             return q
-        jac = jacobian(dh, q)
+        jac = _jacobian_of_frames(frames)
         jt = np.swapaxes(jac, -1, -2)
         step = np.linalg.solve(jac @ jt + _IK_DAMPING * eye, err[..., None])
         dq = (jt @ step)[..., 0]
         dq *= np.minimum(1.0, max_step_rad / np.maximum(np.max(np.abs(dq), axis=-1, keepdims=True), 1e-300))
         q = q + dq
-        err = _pose_error(target, forward(dh, q))
+        frames = _frames(dh, q)
+        err = _pose_error(target, frames[..., 6, :, :])
     size = np.max(np.abs(err), axis=-1)
     worst = np.unravel_index(int(np.argmax(size)), size.shape) if size.ndim else ()
     raise UnreachablePoseError(

@@ -53,6 +53,14 @@ def sample_motion(flanges_at: Callable[[FloatArray], FloatArray], problem: Plann
     h = DIFF_STEP_S
     t = np.asarray(t_s, dtype=np.float64)
     flanges = flanges_at(np.concatenate([t - h, t, t + h])).reshape(3, len(t), 4, 4)
+    return sample_flanges(flanges, problem, t)
+
+
+def sample_flanges(flanges: FloatArray, problem: PlanningProblem, t_s: FloatArray) -> Sampled:
+    """:class:`Sampled` from the flange poses (3, N, 4, 4) at ``t_s - h``, ``t_s``, ``t_s + h`` (h =
+    :data:`DIFF_STEP_S`)."""
+    h = DIFF_STEP_S
+    t = np.asarray(t_s, dtype=np.float64)
     eyes = se3.inv(problem.base_T_target) @ flanges @ problem.hand_T_eye
     fm, f0, fp = flanges
     w_plus = small_rotvec(np.swapaxes(f0[:, :3, :3], 1, 2) @ fp[:, :3, :3]) / h

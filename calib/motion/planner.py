@@ -26,6 +26,7 @@ from scipy.optimize import minimize
 
 from calib import se3
 from calib.motion import constraints as cons
+from calib.motion.gradient import objective_and_gradient
 from calib.motion.information import (
     PredictedSigmas,
     bias_gradients,
@@ -37,6 +38,7 @@ from calib.motion.information import (
     predicted_sigmas,
     sigma_targets,
 )
+from calib.motion.joints import joints_along, seed_between
 from calib.motion.limits import MotionLimits, PlanningProblem
 from calib.motion.plan import DEFAULT_RATE_HZ, MotionPlan, MotionPlanError
 from calib.motion.trajectory import Excitation, TimeWarp, bootstrap_flanges, n_parameters
@@ -249,17 +251,27 @@ def _stop_grid(duration_s: float, warp: TimeWarp, n: int) -> FloatArray:
     return grid
 
 
+#: every margin on the check grid, the grid (s), the joints along it (None: no robot, or unreachable) and the samples
+Check = tuple[dict[str, FloatArray], FloatArray, FloatArray | None, cons.Sampled]
+
+
 def _check(
-    ex: Excitation, problem: PlanningProblem, limits: MotionLimits, q_start: FloatArray | None, rate_hz: float
-) -> tuple[dict[str, FloatArray], FloatArray, FloatArray | None, cons.Sampled]:
-    """Every margin on a grid at ``rate_hz`` (joints solved along it when a robot model is known)."""
+    ex: Excitation,
+    problem: PlanningProblem,
+    limits: MotionLimits,
+    q_start: FloatArray | None,
+    rate_hz: float,
+    seed: FloatArray | None = None,
+) -> Check:
+    """Every margin on a grid at ``rate_hz`` (joints solved along it when a robot model is known, from ``seed``
+    (N, 6) when given: :func:`calib.motion.joints.joints_along`)."""
     t = np.linspace(0.0, ex.duration_s, int(round(ex.duration_s * rate_hz)) + 1)
     s = cons.sample(ex, problem, t)
     margins = cons.camera_margins(s, problem, limits) | cons.flange_margins(s, problem.base_T_flange_start, limits)
     q = None
     if problem.robot_model and q_start is not None:
         try:
-            q = urk.inverse_along(problem.robot_model, s.base_T_flanges, q_start)
+            q = joints_along(problem.robot_model, s.base_T_flanges, q_start, seed)
         except urk.UnreachablePoseError:
             margins["joint_limits"] = np.full(len(t), -1.0)
         else:
@@ -273,22 +285,34 @@ def _feasible(margins: dict[str, FloatArray]) -> bool:
 
 def _scale_to_limits(
     ex: Excitation, problem: PlanningProblem, limits: MotionLimits, q_start: FloatArray | None
-) -> tuple[float, str | None]:
-    """The largest factor (<= 1) on the amplitudes that keeps every limit, and the limit that stopped it."""
-    margins = _check(ex, problem, limits, q_start, CHECK_RATE_HZ)[0]
+) -> tuple[float, str | None, Check | None]:
+    """The largest factor (<= 1) on the amplitudes that keeps every limit, the limit that stopped it, and the
+    check of the motion at that factor (None when no factor above 0 keeps them).
+
+    The joints of each scaled motion are seeded from those of the nearest solved scales (the start joints at
+    scale 0), so each check is one vectorised solve rather than a continuation along the motion."""
+    check = _check(ex, problem, limits, q_start, CHECK_RATE_HZ)
+    margins = check[0]
     if _feasible(margins):
-        return 1.0, None
+        return 1.0, None, check
+    solved: dict[float, FloatArray] = {}
+    if q_start is not None and check[2] is not None:
+        solved = {0.0: np.broadcast_to(q_start, check[2].shape), 1.0: check[2]}
     lo, hi = 0.0, 1.0
+    best: Check | None = None
     first = min(margins, key=lambda k: float(np.min(margins[k])))
     for _ in range(12):
         mid = 0.5 * (lo + hi)
-        m = _check(ex.with_params(ex.params * mid), problem, limits, q_start, CHECK_RATE_HZ)[0]
+        c = _check(ex.with_params(ex.params * mid), problem, limits, q_start, CHECK_RATE_HZ, seed_between(solved, mid))
+        if c[2] is not None and solved:
+            solved[mid] = c[2]
+        m = c[0]
         if _feasible(m):
-            lo = mid
+            lo, best = mid, c
         else:
             hi = mid
             first = min(m, key=lambda k: float(np.min(m[k])))
-    return lo, first
+    return lo, first, best
 
 
 #: the starting point of the optimiser: an orbit-like motion (tilts, roll about the line of sight, a little
@@ -342,21 +366,25 @@ def plan_excitation(problem: PlanningProblem, options: PlanOptions) -> PlanOutco
         grid = _stop_grid(options.duration_s, warp, int(np.clip(options.duration_s * density, 40, 240)))
         info_w = _info_weights(grid, warp, problem.eye_rate_hz, options.still_s)
 
-        def fun(zz: FloatArray, grid: FloatArray = grid, info_w: FloatArray = info_w, weight: float = weight) -> float:
-            value, penalty, _ = _objective_parts(ex.with_params(zz * unit), problem, limits, grid, info_w)
-            total = value + weight * penalty
+        def fun(
+            zz: FloatArray, grid: FloatArray = grid, info_w: FloatArray = info_w, weight: float = weight
+        ) -> tuple[float, FloatArray]:
+            # the objective and its exact gradient in one pass (calib.motion.gradient): one evaluation per step
+            total, grad = objective_and_gradient(ex.with_params(zz * unit), problem, limits, grid, info_w, weight)
             # a motion the information cannot be evaluated on (NaN or inf) is the worst there is: scipy's L-BFGS-B
-            # fed a non-finite value or difference gradient can loop inside setulb forever, holding the GIL
-            return float(total) if np.isfinite(total) else NON_FINITE_OBJECTIVE
+            # fed a non-finite value or gradient can loop inside setulb forever, holding the GIL
+            if not (np.isfinite(total) and np.all(np.isfinite(grad))):
+                return NON_FINITE_OBJECTIVE, np.zeros_like(zz)
+            return total, grad * unit
 
         result = minimize(
-            fun, z, method="L-BFGS-B", bounds=z_bounds,
-            options={"maxiter": options.max_iterations, "eps": 1e-4, "maxfun": 60 * options.max_iterations},
+            fun, z, method="L-BFGS-B", jac=True, bounds=z_bounds,
+            options={"maxiter": options.max_iterations, "maxfun": 60 * options.max_iterations},
         )  # fmt: skip
         iterations += int(result.nit)
         log.debug("optimiser: %d iterations, %d evaluations, %s", result.nit, result.nfev, result.message)
         best = ex.with_params(result.x * unit)
-        scale, stopped_by = _scale_to_limits(best, problem, limits, q_start)
+        scale, stopped_by, check = _scale_to_limits(best, problem, limits, q_start)
         if scale >= RETRY_BELOW_SCALE:
             break
         z = result.x * max(scale, MIN_SCALE)
@@ -366,7 +394,8 @@ def plan_excitation(problem: PlanningProblem, options: PlanOptions) -> PlanOutco
             f"{scale * 100:.1f} % of the planned motion"
         )
     final = best.with_params(best.params * scale)
-    return _outcome(final, problem, options, q_start, scale, stopped_by, (started, started_cpu), iterations)
+    assert check is not None  # a scale >= MIN_SCALE > 0 was checked
+    return _outcome(final, problem, options, q_start, scale, stopped_by, (started, started_cpu), iterations, check)
 
 
 def _outcome(
@@ -378,15 +407,21 @@ def _outcome(
     stopped_by: str | None,
     started: tuple[float, float],
     iterations: int,
+    check: Check,
 ) -> PlanOutcome:
+    """The plan of ``ex`` (whose :func:`_check` is ``check``) sampled at the plan's rate, and what it predicts."""
     limits = options.limits
-    margins, t_check, _, s_check = _check(ex, problem, limits, q_start, CHECK_RATE_HZ)
+    margins, t_check, q_check, s_check = check
+    margins = dict(margins)
     n = int(round(options.duration_s * options.rate_hz)) + 1
     t = np.arange(n) / options.rate_hz
     poses = ex.base_T_flanges(t)
     q = None
     if problem.robot_model and q_start is not None:
-        q = urk.inverse_along(problem.robot_model, poses, q_start)
+        seed = None
+        if q_check is not None:  # the check grid's joints, interpolated in time
+            seed = np.stack([np.interp(t, t_check, q_check[:, k]) for k in range(6)], axis=-1)
+        q = joints_along(problem.robot_model, poses, q_start, seed)
         margins |= cons.kinematic_margins(problem.robot_model, q, t, limits)
     stopgo = options.n_stops > 0
     frames = np.arange(0.0, options.duration_s, 1.0 / problem.eye_rate_hz)

@@ -109,3 +109,17 @@ def test_an_unreachable_pose_is_one_clear_error() -> None:
         forward("UR7", np.zeros(6))
     with pytest.raises(HandEyeError, match="shape"):
         forward("UR5e", np.zeros(5))
+
+
+def test_the_inverses_rotation_error_is_the_rotation_vector_also_near_half_a_turn() -> None:
+    from common.ur_kinematics import _rotvec_from_matrix
+
+    rng = np.random.default_rng(4)
+    rot = Rotation.random(2000, random_state=5)
+    axes = rng.normal(size=(4, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    edge = Rotation.from_rotvec(axes * np.array([0.0, 1e-9, np.pi - 1e-7, np.pi])[:, None])
+    for r in (rot, edge):
+        got = Rotation.from_rotvec(_rotvec_from_matrix(r.as_matrix()))
+        assert np.max((got.inv() * r).magnitude()) < 1e-12
+    np.testing.assert_allclose(_rotvec_from_matrix(rot.as_matrix()), rot.as_rotvec(), atol=1e-12)

@@ -1,0 +1,504 @@
+"""The planner's objective and its exact gradient with respect to the amplitudes, in one pass.
+
+:func:`objective_and_gradient` evaluates the objective of :mod:`calib.motion.planner` (the 8-norm of the
+predicted sigmas over their targets, the mean log, the penalty of the constraint margins on the grid) and carries
+alongside every intermediate its derivative by each of the :func:`~calib.motion.trajectory.n_parameters`
+amplitudes (forward mode, the derivatives hand-derived and vectorised over the amplitudes, the grid and the
+board's corners): the coordinates ``g(t)`` are linear in the amplitudes; the flange and camera poses follow through
+the derivative of the Rodrigues formula; speeds and accelerations through the central differences; the corners'
+pixels and their information matrices through the projection; the information, the detection-bias gradients and
+the persisting errors' middle are sums of products; the covariance follows from ``d A^-1 = -A^-1 dA A^-1``; its
+principal sigmas from ``d lambda_i = v_i^T dC v_i``. L-BFGS-B then needs one evaluation per step instead of one per
+amplitude and one more (finite differences). Piecewise pieces (the worst corner of the view margin, the worst axis
+of the workspace box, ``min(0, margin)``) take the derivative of the active piece. Tested against central
+differences (tests/calib/motion/test_gradient.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib import se3
+from calib.motion import constraints as cons
+from calib.motion.information import (
+    DENSE_MIDDLE_FRAMES,
+    CornerFrames,
+    bias_gradients,
+    corner_frames,
+    correlated_middle,
+    correlated_scores,
+    fast_sigmas,
+    frame_information_matrix,
+    sigma_targets,
+)
+from calib.motion.limits import CornerNoise, MotionLimits, PlanningProblem
+from calib.motion.trajectory import N_COORDS, N_HARMONICS, Excitation, rodrigues
+
+FloatArray = NDArray[np.float64]
+
+
+def _einsum(subscripts: str, *operands: FloatArray) -> FloatArray:
+    """``np.einsum`` contracting pairwise in the best order (BLAS where it can): the tangents' products are large."""
+    return np.asarray(np.einsum(subscripts, *operands, optimize=len(operands) > 2), dtype=np.float64)
+
+
+#: below this angle (rad) the derivative coefficients of the Rodrigues formula are their series
+_SERIES_ANGLE = 1e-3
+
+
+def _hat(v: FloatArray) -> FloatArray:
+    """Skew matrices (..., 3, 3) of vectors (..., 3)."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    zero = np.zeros_like(x)
+    return np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
+
+
+def _swap(m: FloatArray) -> FloatArray:
+    return np.swapaxes(m, -1, -2)
+
+
+@dataclass(frozen=True)
+class EyeTangents:
+    """Camera poses along the motion and their derivatives.
+
+    ``eyes`` (T, 4, 4) ``target_T_eye``; ``local`` (6, T, 4, 4) their derivatives by the coordinates ``g(t)``;
+    ``basis`` (P, T) the derivative of amplitude ``p``'s coordinate by it (``g`` is linear in the amplitudes, each
+    moving one coordinate, :data:`COORD_OF`), so the derivative by amplitude ``p`` is ``basis[p] * local[c(p)]``.
+    """
+
+    eyes: FloatArray
+    local: FloatArray
+    basis: FloatArray
+
+    def by_params(self, local: FloatArray) -> FloatArray:
+        """Derivatives (P, T, ...) by the amplitudes of a quantity whose derivatives by the coordinates are
+        ``local`` (6, T, ...)."""
+        extra = (None,) * (local.ndim - 2)
+        return np.asarray(local[COORD_OF] * self.basis[(slice(None), slice(None), *extra)], dtype=np.float64)
+
+
+#: the coordinate of g each amplitude moves (``params`` is (coordinate, harmonic, sin|cos) in C order)
+COORD_OF = np.arange(N_COORDS * N_HARMONICS * 2) // (N_HARMONICS * 2)
+
+
+def eyes_with_tangents(ex: Excitation, t_s: FloatArray) -> EyeTangents:
+    """``target_T_eye`` at ``t_s`` and its derivatives (:class:`EyeTangents`)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    tau = ex.warp.tau(t)
+    w = 2.0 * np.pi * ex.frequencies_hz()  # (6, K)
+    phase = w[None, :, :] * tau[:, None, None]  # (T, 6, K)
+    # g_c(t) = ramp(t) sum_k a_ck sin(w tau) + b_ck (cos(w tau) - 1): linear in the amplitudes
+    basis = np.stack([np.sin(phase), np.cos(phase) - 1.0], axis=-1) * ex.ramp(t)[:, None, None, None]
+    p = ex.params.reshape(N_COORDS, N_HARMONICS, 2)
+    g = np.einsum("tckj,ckj->tc", basis, p)
+
+    theta_v = g[:, :3]
+    theta = np.linalg.norm(theta_v, axis=1)
+    big = theta >= _SERIES_ANGLE
+    safe = np.where(big, theta, 1.0)
+    a = np.where(theta < 1e-8, 1.0 - theta**2 / 6.0, np.sin(theta) / safe)
+    b = np.where(theta < 1e-8, 0.5 - theta**2 / 24.0, (1.0 - np.cos(theta)) / safe**2)
+    # d a / d theta_i = ca theta_i, d b / d theta_i = cb theta_i
+    ca = np.where(big, (safe * np.cos(safe) - np.sin(safe)) / safe**3, -1.0 / 3.0 + theta**2 / 30.0)
+    cb = np.where(big, (safe * np.sin(safe) - 2.0 * (1.0 - np.cos(safe))) / safe**4, -1.0 / 12.0 + theta**2 / 180.0)
+    hat = _hat(theta_v)  # (T, 3, 3)
+    hat2 = hat @ hat
+    units = _hat(np.eye(3))[:, None]  # (3, 1, 3, 3): the derivative of hat by each component
+    proj = theta_v.T[:, :, None, None]  # (3, T, 1, 1)
+    d_rot = (
+        ca[:, None, None] * proj * hat
+        + a[:, None, None] * units
+        + cb[:, None, None] * proj * hat2
+        + b[:, None, None] * (units @ hat + hat @ units)
+    )  # (3, T, 3, 3)
+    motion = np.zeros((len(t), 4, 4))
+    motion[:, :3, :3] = rodrigues(theta_v)
+    motion[:, :3, 3] = g[:, 3:]
+    motion[:, 3, 3] = 1.0
+    d_motion = np.zeros((N_COORDS, len(t), 4, 4))
+    d_motion[:3, :, :3, :3] = d_rot
+    d_motion[3:, :, :3, 3] = np.eye(3)[:, None, :]
+    tz = np.eye(4)
+    tz[2, 3] = ex.pivot_depth_m
+    pivot = ex.target_T_eye0 @ tz
+    tz[2, 3] = -ex.pivot_depth_m
+    coeff = np.moveaxis(basis, 0, -1).reshape(-1, len(t))  # (P, T)
+    return EyeTangents(pivot @ motion @ tz, pivot @ d_motion @ tz, coeff)
+
+
+def _small_rotvec_tangent(rot: FloatArray, d_rot: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`calib.motion.constraints.small_rotvec` (..., 3) and its tangents (P, ..., 3)."""
+
+    def vee(m: FloatArray) -> FloatArray:
+        return 0.5 * np.stack(
+            [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1
+        )
+
+    v, dv = vee(rot), vee(d_rot)
+    s = np.linalg.norm(v, axis=-1)
+    sc = np.clip(s, 0.0, 1.0 - 1e-12)
+    big = s >= _SERIES_ANGLE
+    safe = np.where(big, sc, 0.5)
+    f = np.where(s > 1e-12, np.arcsin(sc) / np.maximum(s, 1e-300), 1.0)
+    # f'(s) / s, with f = arcsin(s) / s
+    fs = np.where(big, (safe / np.sqrt(1.0 - safe**2) - np.arcsin(safe)) / safe**3, 1.0 / 3.0 + 0.3 * s**2)
+    dot = _einsum("...i,p...i->p...", v, dv)
+    return v * f[..., None], dv * f[..., None] + v * (fs * dot)[..., None]
+
+
+def _norm_tangent(x: FloatArray, dx: FloatArray) -> FloatArray:
+    """Tangents (P, ...) of ``|x|`` over the last axis (0 where ``x`` is 0: its margins are far from a limit)."""
+    n = np.linalg.norm(x, axis=-1)
+    return _einsum("...i,p...i->p...", x, dx) / np.where(n > 1e-300, n, np.inf)
+
+
+def _project_tangent(k: FloatArray, eyes: FloatArray, d_eyes: FloatArray, points: FloatArray) -> FloatArray:
+    """Tangents (P, ..., M, 2) of :func:`calib.motion.constraints._project`."""
+    rot, pos = eyes[..., :3, :3], eyes[..., :3, 3]
+    rel = points[None, :, :] - pos[..., None, :]
+    cam = rel @ rot
+    d_cam = -d_eyes[..., None, :3, 3] @ rot + rel @ d_eyes[..., :3, :3]
+    z = cam[..., 2]
+    front = z > 1e-3
+    zs = np.where(front, z, 1.0)
+    du = k[0, 0] * (d_cam[..., 0] / zs - cam[..., 0] * d_cam[..., 2] / zs**2) * front
+    dv = k[1, 1] * (d_cam[..., 1] / zs - cam[..., 1] * d_cam[..., 2] / zs**2) * front
+    return np.stack([du, dv], axis=-1)
+
+
+def _take(values: FloatArray, index: NDArray[np.intp]) -> FloatArray:
+    """``values`` (P, N, C) at ``index`` (N,) along the last axis: the tangent of the active piece."""
+    return np.take_along_axis(values, np.broadcast_to(index[None, :, None], (len(values), len(index), 1)), -1)[..., 0]
+
+
+def _margin_tangents(
+    s: cons.Sampled,
+    d: dict[str, FloatArray],
+    problem: PlanningProblem,
+    limits: MotionLimits,
+) -> dict[str, FloatArray]:
+    """Tangents (P, N) of :func:`~calib.motion.constraints.camera_margins` and
+    :func:`~calib.motion.constraints.flange_margins`, from those of the samples ``d``."""
+    u, v = s.pixels[..., 0], s.pixels[..., 1]
+    du, dv = d["pixels"][..., 0], d["pixels"][..., 1]
+    n = len(s.t_s)
+    candidates = np.stack([u, v, problem.width_px - 1 - u, problem.height_px - 1 - v], -1).reshape(n, -1)
+    d_candidates = np.stack([du, dv, -du, -dv], -1).reshape(len(du), n, -1)
+    d_view = _take(d_candidates, np.argmin(candidates, axis=1))
+    d_blur = _take(d["pixel_speed"], np.argmax(s.pixel_speed, axis=1)) * limits.exposure_s
+    start = problem.base_T_flange_start[:3, 3]
+    half = np.asarray(limits.workspace_half_extent_m)
+    off = s.base_T_flanges[:, :3, 3] - start
+    d_off = np.sign(off) * d["position"] / half
+    return {
+        "view_margin_px": d_view / cons._PX_SCALE,
+        "max_view_angle_rad": d["view_cos"],
+        "min_standoff_m": d["depth_m"] / limits.min_standoff_m,
+        "max_standoff_m": -d["depth_m"] / limits.max_standoff_m,
+        "blur_limit_px": -d_blur / limits.blur_limit_px,
+        "workspace_half_extent_m": -_take(d_off, np.argmax(np.abs(off) / half, axis=1)),
+        "max_speed_m_s": -_norm_tangent(s.velocity, d["velocity"]) / limits.max_speed_m_s,
+        "max_angular_speed_rad_s": -_norm_tangent(s.omega_body, d["omega_body"]) / limits.max_angular_speed_rad_s,
+        "max_acceleration_m_s2": -_norm_tangent(s.acceleration, d["acceleration"]) / limits.max_acceleration_m_s2,
+        "max_angular_acceleration_rad_s2": -_norm_tangent(s.angular_acceleration, d["angular_acceleration"])
+        / limits.max_angular_acceleration_rad_s2,
+    }
+
+
+def sample_with_tangents(
+    ex: Excitation, problem: PlanningProblem, t_s: FloatArray
+) -> tuple[cons.Sampled, dict[str, FloatArray]]:
+    """:func:`calib.motion.constraints.sample` and the tangents (P, ...) of its fields (and of the camera and
+    flange poses at ``t_s``: ``eyes``, ``flanges``)."""
+    h = cons.DIFF_STEP_S
+    t = np.asarray(t_s, dtype=np.float64)
+    n = len(t)
+    et = eyes_with_tangents(ex, np.concatenate([t - h, t, t + h]))
+    eyes = et.eyes
+    y, x_inv = ex.base_T_target, se3.inv(ex.hand_T_eye)
+    flanges = (y @ eyes @ x_inv).reshape(3, n, 4, 4)
+    d_eyes_local = et.local
+    d_fl = et.by_params(y @ d_eyes_local @ x_inv).reshape(-1, 3, n, 4, 4)
+    s = cons.sample_flanges(flanges, problem, t)
+    fm, f0, fp = flanges[0, :, :3, :3], flanges[1, :, :3, :3], flanges[2, :, :3, :3]
+    dm, d0, dp = d_fl[:, 0, :, :3, :3], d_fl[:, 1, :, :3, :3], d_fl[:, 2, :, :3, :3]
+    _, dw_plus = _small_rotvec_tangent(_swap(f0) @ fp, _swap(d0) @ fp + _swap(f0) @ dp)
+    _, dw_minus = _small_rotvec_tangent(_swap(fm) @ f0, _swap(dm) @ f0 + _swap(fm) @ d0)
+    dw_plus, dw_minus = dw_plus / h, dw_minus / h
+    dpos = d_fl[..., :3, 3]  # (P, 3, N, 3)
+    # linear in the camera pose's tangent: by the 6 coordinates, then by the amplitudes
+    d_pix = et.by_params(_project_tangent(problem.K, eyes, d_eyes_local, problem.board_outline())).reshape(
+        -1, 3, n, 4, 2
+    )
+    pix = np.asarray(cons._project(problem.K, eyes.reshape(3, n, 4, 4), problem.board_outline()))
+    diff = pix[2] - pix[0]
+    e0 = eyes.reshape(3, n, 4, 4)[1]
+    sight = np.asarray(problem.board_center, dtype=np.float64)[None, :] - e0[:, :3, 3]
+    d_sight = -et.by_params(d_eyes_local[..., :3, 3]).reshape(-1, 3, n, 3)[:, 1]
+    depth = np.linalg.norm(sight, axis=1)
+    d_depth = _norm_tangent(sight, d_sight)
+    d_view_cos = (
+        np.sign(sight[:, 2]) * d_sight[..., 2] / np.maximum(depth, 1e-12)
+        - np.abs(sight[:, 2]) * d_depth / np.maximum(depth, 1e-12) ** 2
+    )
+    tangents = {
+        "eyes_local": d_eyes_local.reshape(N_COORDS, 3, n, 4, 4)[:, 1],
+        "basis": et.basis.reshape(-1, 3, n)[:, 1],
+        "flanges": d_fl[:, 1],
+        "position": dpos[:, 1],
+        "omega_body": 0.5 * (dw_plus + dw_minus),
+        "velocity": (dpos[:, 2] - dpos[:, 0]) / (2 * h),
+        "angular_acceleration": (dw_plus - dw_minus) / h,
+        "acceleration": (dpos[:, 2] - 2 * dpos[:, 1] + dpos[:, 0]) / h**2,
+        "pixels": d_pix[:, 1],
+        "pixel_speed": _norm_tangent(diff, d_pix[:, 2] - d_pix[:, 0]) / (2 * h),
+        "depth_m": d_depth,
+        "view_cos": d_view_cos,
+    }
+    return s, tangents
+
+
+def _corner_tangents(
+    eyes: FloatArray, d_eyes: FloatArray, problem: PlanningProblem
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Tangents of :class:`~calib.motion.information.CornerFrames`' ``information`` (P, K, 6, 6), ``pixel_sum``
+    (P, K, 2, 6) and ``tilt`` (P, K, 2) (the corners in view held fixed: the set changes only at a step)."""
+    k_mat = problem.K
+    pts = problem.board_points
+    rot, pos = eyes[:, :3, :3], eyes[:, :3, 3]
+    d_rot, d_pos = d_eyes[..., :3, :3], d_eyes[..., :3, 3]
+    rel = pts[None, :, :] - pos[:, None, :]
+    cam = _einsum("kji,kmj->kmi", rot, rel)
+    d_cam = _einsum("pkji,kmj->pkmi", d_rot, rel) - _einsum("kji,pkj->pki", rot, d_pos)[:, :, None, :]
+    z = cam[..., 2]
+    zs = np.where(z > 1e-3, z, 1e-3)
+    fx, fy = float(k_mat[0, 0]), float(k_mat[1, 1])
+    u = fx * cam[..., 0] / zs + k_mat[0, 2]
+    v = fy * cam[..., 1] / zs + k_mat[1, 2]
+    seen = (z > 1e-3) & (u >= 0) & (v >= 0) & (u <= problem.width_px - 1) & (v <= problem.height_px - 1)
+    x, y = cam[..., 0], cam[..., 1]
+    dx, dy, dz = d_cam[..., 0], d_cam[..., 1], d_cam[..., 2]
+    d_proj = np.zeros((*z.shape, 2, 3))
+    d_proj[..., 0, 0] = fx / zs
+    d_proj[..., 0, 2] = -fx * x / zs**2
+    d_proj[..., 1, 1] = fy / zs
+    d_proj[..., 1, 2] = -fy * y / zs**2
+    dd_proj = np.zeros((len(d_eyes), *z.shape, 2, 3))
+    dd_proj[..., 0, 0] = -fx * dz / zs**2
+    dd_proj[..., 0, 2] = -fx * (dx / zs**2 - 2 * x * dz / zs**3)
+    dd_proj[..., 1, 1] = -fy * dz / zs**2
+    dd_proj[..., 1, 2] = -fy * (dy / zs**2 - 2 * y * dz / zs**3)
+    rt = np.broadcast_to(_swap(rot)[:, None], (*z.shape, 3, 3))
+    d_pose = np.concatenate([_hat(cam), -rt], axis=-1)  # (K, M, 3, 6)
+    d_rt = np.broadcast_to(_swap(d_rot)[:, :, None], (len(d_eyes), *z.shape, 3, 3))
+    dd_pose = np.concatenate([_hat(d_cam), -d_rt], axis=-1)
+    mask = seen[..., None, None]
+    p = (d_proj @ d_pose) * mask  # (K, M, 2, 6)
+    dp = (dd_proj @ d_pose + d_proj @ dd_pose) * mask  # (P, K, M, 2, 6)
+    half = _einsum("pkmai,kmaj->pkij", dp, p) / problem.corners.pixel_px**2
+    return half + _swap(half), dp.sum(axis=2), d_rot[:, :, 2, :2]
+
+
+def _jacobian_tangent(
+    rot_f: FloatArray,
+    d_rot_f: FloatArray,
+    d_pos_f: FloatArray,
+    omega: FloatArray,
+    d_omega: FloatArray,
+    d_velocity: FloatArray,
+    hand_T_eye: FloatArray,
+    base_T_target: FloatArray,
+    estimate_offset: bool,
+) -> FloatArray:
+    """Tangents (P, K, 6, n) of :func:`calib.motion.information.lean_motion_jacobian`."""
+    rx, px = hand_T_eye[:3, :3], hand_T_eye[:3, 3]
+    ry = base_T_target[:3, :3]
+    d_rot_p = ry.T @ d_rot_f @ rx
+    d_pos_p = (d_rot_f @ px + d_pos_f) @ ry
+    shape = (*d_rot_f.shape[:2], 6, 12 + int(estimate_offset))
+    d_jac = np.zeros(shape)
+    d_jac[..., 3:6, 0:3] = d_rot_p
+    d_jac[..., 0:3, 9:12] = -_swap(d_rot_p)
+    d_jac[..., 3:6, 9:12] = _hat(d_pos_p)
+    if estimate_offset:
+        d_jac[..., 0:3, 12] = d_omega @ rx
+        w_x = np.cross(omega, px)
+        d_jac[..., 3:6, 12] = (
+            _einsum("pkij,kj->pki", d_rot_f, w_x) + _einsum("kij,pkj->pki", rot_f, np.cross(d_omega, px)) + d_velocity
+        ) @ ry
+    return d_jac
+
+
+def objective_and_gradient(
+    ex: Excitation,
+    problem: PlanningProblem,
+    limits: MotionLimits,
+    grid: FloatArray,
+    info_w: FloatArray,
+    weight: float,
+) -> tuple[float, FloatArray]:
+    """The planner's objective ``value + weight * penalty`` of ``ex`` on ``grid`` (information from the instants
+    with ``info_w`` > 0, each standing for that many frames) and its gradient (P,) by ``ex.params``."""
+    s, d = sample_with_tangents(ex, problem, grid)
+    margins = cons.camera_margins(s, problem, limits) | cons.flange_margins(s, problem.base_T_flange_start, limits)
+    d_margins = _margin_tangents(s, d, problem, limits)
+    penalty = float(sum(np.mean(np.minimum(m, 0.0) ** 2) for m in margins.values()))
+    d_penalty = sum(np.mean(2.0 * np.minimum(margins[k], 0.0) * d_margins[k], axis=1) for k in margins)
+
+    stopgo = ex.warp.n_stops > 0
+    offset = not stopgo
+    keep = info_w > 0
+    w = info_w[keep]
+    c = problem.corners
+    # the information, its floor and the persisting errors' middle as flange_information computes them
+    eyes = se3.inv(problem.base_T_target) @ s.base_T_flanges[keep] @ problem.hand_T_eye
+    frames = corner_frames(eyes, problem.K, problem.board_points, problem.width_px, problem.height_px, c.pixel_px)
+    info, jac = frame_information_matrix(
+        s.base_T_flanges[keep], s.omega_body[keep], s.velocity[keep], problem.hand_T_eye, problem.base_T_target,
+        frames, estimate_offset=offset, weight=w,
+    )  # fmt: skip
+    bias = middle = None
+    if offset and c.bias_floor_px > 0:
+        bias = bias_gradients(jac, frames, c.bias_floor_px, c.pixel_px, w)
+    if offset and (max(c.shift_px) > 0 or c.timing_s > 0):
+        scores = correlated_scores(jac, frames, c.pixel_px)
+        middle = correlated_middle(scores, s.t_s[keep], np.array([*c.shift_px, c.timing_s]), c.corr_s, w)
+    # the corners see the camera pose alone: derivatives by its 6 coordinates, then by the amplitudes
+    local = _corner_tangents(eyes, d["eyes_local"][:, keep], problem)
+    basis = d["basis"][:, keep]
+    d_info_k, d_pixel_sum, d_tilt = (
+        np.asarray(x[COORD_OF] * basis[(slice(None), slice(None), *(None,) * (x.ndim - 2))]) for x in local
+    )
+    rot_f = s.base_T_flanges[keep, :3, :3]
+    d_jac = _jacobian_tangent(
+        rot_f, d["flanges"][:, keep][..., :3, :3], d["flanges"][:, keep][..., :3, 3], s.omega_body[keep],
+        d["omega_body"][:, keep], d["velocity"][:, keep], problem.hand_T_eye, problem.base_T_target, offset,
+    )  # fmt: skip
+    m_k = frames.information
+    n_par = jac.shape[2]
+    # sum_k w_k (J^T M dJ + dJ^T M J + J^T dM J), each sum over k a product of (n, 6K) and (P, 6K, n)
+    wjt = (w[:, None, None] * _swap(jac)).transpose(1, 0, 2).reshape(n_par, -1)
+    wjtm = (w[:, None, None] * (_swap(jac) @ m_k)).transpose(1, 0, 2).reshape(n_par, -1)
+    half = wjtm @ d_jac.reshape(len(d_jac), -1, n_par)
+    d_info = half + _swap(half) + wjt @ (d_info_k @ jac).reshape(len(d_jac), -1, n_par)
+
+    d_bias = None if bias is None else _bias_tangent(frames, d_pixel_sum, d_tilt, jac, d_jac, w, c)
+    d_middle = None
+    if middle is not None:
+        d_middle = _middle_tangent(frames, d_info_k, d_pixel_sum, jac, d_jac, w, s.t_s[keep], c, offset)
+
+    value, d_value = _value_and_tangent(info, bias, middle, d_info, d_bias, d_middle, offset)
+    total = value + weight * penalty
+    return float(total), np.asarray(d_value + weight * d_penalty, dtype=np.float64)
+
+
+def _bias_tangent(
+    frames: CornerFrames,
+    d_pixel_sum: FloatArray,
+    d_tilt: FloatArray,
+    jac: FloatArray,
+    d_jac: FloatArray,
+    w: FloatArray,
+    c: CornerNoise,
+) -> FloatArray:
+    """Tangents (P, n, 2) of :func:`calib.motion.information.bias_gradients`."""
+    cols = []
+    for rotate in (False, True):
+        tilt, dt = frames.tilt, d_tilt
+        if rotate:
+            tilt = np.stack([-tilt[:, 1], tilt[:, 0]], axis=1)
+            dt = np.stack([-dt[..., 1], dt[..., 0]], axis=-1)
+        shift, d_shift = c.bias_floor_px * tilt, c.bias_floor_px * dt
+        pose_g = _einsum("kai,ka->ki", frames.pixel_sum, shift) / c.pixel_px**2
+        d_pose_g = (
+            _einsum("pkai,ka->pki", d_pixel_sum, shift) + _einsum("kai,pka->pki", frames.pixel_sum, d_shift)
+        ) / c.pixel_px**2
+        cols.append(_einsum("k,pkin,ki->pn", w, d_jac, pose_g) + _einsum("k,kin,pki->pn", w, jac, d_pose_g))
+    return np.stack(cols, axis=-1)
+
+
+def _middle_tangent(
+    frames: CornerFrames,
+    d_info_k: FloatArray,
+    d_pixel_sum: FloatArray,
+    jac: FloatArray,
+    d_jac: FloatArray,
+    w: FloatArray,
+    t_k: FloatArray,
+    c: CornerNoise,
+    offset: bool,
+) -> FloatArray:
+    """Tangents (P, n, n) of :func:`calib.motion.information.correlated_middle` of the scores of
+    :func:`calib.motion.information.correlated_scores` (its dense form: the optimiser's grid)."""
+    if len(t_k) > DENSE_MIDDLE_FRAMES:
+        raise ValueError(f"the gradient's grid has {len(t_k)} information instants (at most {DENSE_MIDDLE_FRAMES})")
+    pose = _swap(frames.pixel_sum) / c.pixel_px**2  # (K, 6, 2)
+    d_pose = _swap(d_pixel_sum) / c.pixel_px**2
+    if offset:
+        m_k = frames.information
+        timing = _einsum("kij,kj->ki", m_k, jac[:, :, 12])[:, :, None]
+        d_timing = (_einsum("pkij,kj->pki", d_info_k, jac[:, :, 12]) + _einsum("kij,pkj->pki", m_k, d_jac[..., 12]))[
+            ..., None
+        ]
+        pose, d_pose = np.concatenate([pose, timing], axis=2), np.concatenate([d_pose, d_timing], axis=3)
+    scores = _einsum("kin,kim->knm", jac, pose)
+    d_scores = _einsum("pkin,kim->pknm", d_jac, pose) + _einsum("kin,pkim->pknm", jac, d_pose)
+    rho = np.exp(-np.abs(np.subtract.outer(t_k, t_k)) / max(c.corr_s, 1e-9)) * np.outer(w, w)
+    sizes = np.asarray([*c.shift_px, c.timing_s], dtype=np.float64)[: scores.shape[2]]
+    d_middle = np.zeros((len(d_jac), jac.shape[2], jac.shape[2]))
+    for m, size in enumerate(sizes):
+        u = _einsum("pkn,kl,lm->pnm", d_scores[..., m], rho, scores[:, :, m]) * size**2
+        d_middle += u + _swap(u)
+    return d_middle
+
+
+def _value_and_tangent(
+    info: FloatArray,
+    bias: FloatArray | None,
+    middle: FloatArray | None,
+    d_info: FloatArray,
+    d_bias: FloatArray | None,
+    d_middle: FloatArray | None,
+    offset: bool,
+) -> tuple[float, FloatArray]:
+    """``log || sigma / target ||_8 + 0.05 mean log(sigma / target)`` of the covariance (with the floor and the
+    persisting errors) and its tangents (P,)."""
+    targets = sigma_targets(offset)
+    zero = np.zeros(len(d_info))
+    try:
+        dd = np.sqrt(np.clip(np.diag(info), 1e-300, None))
+        a = np.linalg.inv(info / np.outer(dd, dd) + 1e-12 * np.eye(len(dd))) / np.outer(dd, dd)
+    except np.linalg.LinAlgError:  # fast_sigmas' constant 1e3 sigmas: flat
+        ratios = np.maximum(fast_sigmas(info, estimate_offset=offset, bias=bias, middle=middle) / targets, 1e-9)
+        return float(np.log(np.sum(ratios**8) ** 0.125) + 0.05 * np.mean(np.log(ratios))), zero
+    d_a = -a @ d_info @ a
+    cov = a
+    d_cov = d_a
+    if middle is not None and d_middle is not None:
+        cov = cov + a @ middle @ a
+        d_cov = d_cov + d_a @ middle @ a + a @ d_middle @ a + a @ middle @ d_a
+    if bias is not None and d_bias is not None:
+        shift = a @ bias
+        d_shift = d_a @ bias + a @ d_bias
+        cov = cov + shift @ shift.T
+        d_cov = d_cov + d_shift @ shift.T + shift @ _swap(d_shift)
+    sig, d_sig = [], []
+    for block in (slice(0, 3), slice(3, 6)):
+        lam, vec = np.linalg.eigh(cov[block, block])
+        d_lam = _einsum("ai,pab,bi->pi", vec, d_cov[:, block, block], vec)
+        sd = np.sqrt(np.clip(lam, 0.0, None))
+        sig.extend(sd)
+        d_sig.append(np.where(sd > 0, d_lam / (2 * np.where(sd > 0, sd, 1.0)), 0.0))
+    if offset:
+        so = float(np.sqrt(max(cov[12, 12], 0.0)))
+        sig.append(so)
+        d_sig.append((d_cov[:, 12, 12] / (2 * so) if so > 0 else zero)[:, None])
+    raw = np.asarray(sig) / targets
+    d_ratios = np.concatenate(d_sig, axis=1) / targets * (raw > 1e-9)
+    ratios = np.maximum(raw, 1e-9)
+    value = float(np.log(np.sum(ratios**8) ** 0.125) + 0.05 * np.mean(np.log(ratios)))
+    d_value = d_ratios @ (ratios**7) / np.sum(ratios**8) + 0.05 * np.mean(d_ratios / ratios, axis=1)
+    return value, np.asarray(d_value, dtype=np.float64)
