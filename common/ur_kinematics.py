@@ -248,17 +248,38 @@ def inverse(
     three iterations. Raises :class:`UnreachablePoseError` naming the worst pose when it does not converge.
     """
     dh = get_model(model)
+    q, size = inverse_each(dh, base_T_flange, q_near, max_step_rad=max_step_rad)
+    if np.all(size < IK_TOLERANCE_M):
+        return q
+    worst = np.unravel_index(int(np.argmax(size)), size.shape) if size.ndim else ()
+    raise UnreachablePoseError(
+        f"{dh.name}: no joint solution near the seed for pose {worst} (residual {float(np.max(size)):.3g} "
+        f"m or rad after {_IK_MAX_ITERATIONS} iterations): outside the workspace or through a singularity"
+    )
+
+
+def inverse_each(
+    model: str | DH,
+    base_T_flange: npt.ArrayLike,
+    q_near: npt.ArrayLike,
+    *,
+    max_step_rad: float = 0.25,
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`inverse` without raising: the joints ``(..., 6)`` and each pose's residual ``(...,)`` (m or rad;
+    converged where below :data:`IK_TOLERANCE_M`), for many seeds or poses of which some may not converge."""
+    dh = get_model(model)
     target = np.asarray(base_T_flange, dtype=np.float64)
     if target.shape[-2:] != (4, 4):
         raise HandEyeError(f"base_T_flange must have shape (..., 4, 4), got {target.shape}")
-    q = np.broadcast_to(_as_joints(q_near), (*target.shape[:-2], 6)).copy()
+    q_seed = _as_joints(q_near)
+    q = np.broadcast_to(q_seed, (*np.broadcast_shapes(target.shape[:-2], q_seed.shape[:-1]), 6)).copy()
     eye = np.eye(6)
     frames = _frames(dh, q)  # one pass of the links per iteration gives the pose and the Jacobian
     err = _pose_error(target, frames[..., 6, :, :])
+    size = np.max(np.abs(err), axis=-1)
     for _ in range(_IK_MAX_ITERATIONS):
-        size = np.max(np.abs(err), axis=-1)
         if np.all(size < IK_TOLERANCE_M):
-            return q
+            break
         jac = _jacobian_of_frames(frames)
         jt = np.swapaxes(jac, -1, -2)
         step = np.linalg.solve(jac @ jt + _IK_DAMPING * eye, err[..., None])
@@ -267,12 +288,8 @@ def inverse(
         q = q + dq
         frames = _frames(dh, q)
         err = _pose_error(target, frames[..., 6, :, :])
-    size = np.max(np.abs(err), axis=-1)
-    worst = np.unravel_index(int(np.argmax(size)), size.shape) if size.ndim else ()
-    raise UnreachablePoseError(
-        f"{dh.name}: no joint solution near the seed for pose {worst} (residual {float(np.max(size)):.3g} "
-        f"m or rad after {_IK_MAX_ITERATIONS} iterations): outside the workspace or through a singularity"
-    )
+        size = np.max(np.abs(err), axis=-1)
+    return q, size
 
 
 def inverse_along(model: str | DH, base_T_flanges: npt.ArrayLike, q_start: npt.ArrayLike) -> FloatArray:

@@ -339,14 +339,17 @@ def objective_and_gradient(
     grid: FloatArray,
     info_w: FloatArray,
     weight: float,
+    penalty_start: float = 0.0,
 ) -> tuple[float, FloatArray]:
     """The planner's objective ``value + weight * penalty`` of ``ex`` on ``grid`` (information from the instants
-    with ``info_w`` > 0, each standing for that many frames) and its gradient (P,) by ``ex.params``."""
+    with ``info_w`` > 0, each standing for that many frames; the penalty on margins below ``penalty_start``) and
+    its gradient (P,) by ``ex.params``."""
     s, d = sample_with_tangents(ex, problem, grid)
     margins = cons.camera_margins(s, problem, limits) | cons.flange_margins(s, problem.base_T_flange_start, limits)
     d_margins = _margin_tangents(s, d, problem, limits)
-    penalty = float(sum(np.mean(np.minimum(m, 0.0) ** 2) for m in margins.values()))
-    d_penalty = sum(np.mean(2.0 * np.minimum(margins[k], 0.0) * d_margins[k], axis=1) for k in margins)
+    short = {k: np.minimum(m - penalty_start, 0.0) for k, m in margins.items()}
+    penalty = float(sum(np.mean(v**2) for v in short.values()))
+    d_penalty = sum(np.mean(2.0 * short[k] * d_margins[k], axis=1) for k in margins)
 
     stopgo = ex.warp.n_stops > 0
     offset = not stopgo

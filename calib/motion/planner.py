@@ -38,7 +38,7 @@ from calib.motion.information import (
     predicted_sigmas,
     sigma_targets,
 )
-from calib.motion.joints import joints_along, seed_between
+from calib.motion.joints import joints_along, joints_through_scales, seed_between
 from calib.motion.limits import MotionLimits, PlanningProblem
 from calib.motion.plan import DEFAULT_RATE_HZ, MotionPlan, MotionPlanError
 from calib.motion.trajectory import Excitation, TimeWarp, bootstrap_flanges, n_parameters
@@ -58,6 +58,9 @@ MAX_TRANSLATION_AMPLITUDE_M = 0.12
 MIN_SCALE = 0.05
 #: an optimum the limits scale below this is optimised again from the scaled motion, on a denser grid
 RETRY_BELOW_SCALE = 0.8
+#: round 2's penalty starts this far inside each limit (normalised margin): an optimum with exact gradients sits
+#: on the penalty's edge, a little past it, and the check grid is finer than the optimiser's
+RETRY_PENALTY_START = 0.03
 #: the plan keeps every normalised margin at least this on its check grid, so a check on any other grid (a plan
 #: file checked before it runs) finds none crossed between the samples
 SAFETY_MARGIN = 0.01
@@ -78,7 +81,7 @@ class PlanOptions:
     still_s: float = 1.5
     rate_hz: float = DEFAULT_RATE_HZ
     limits: MotionLimits = field(default_factory=MotionLimits)
-    max_iterations: int = 30
+    max_iterations: int = 60
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -129,21 +132,15 @@ def choose_start_joints(model: str, base_T_flange: FloatArray, limits: MotionLim
         for s3 in (-1.5, -0.5)
         for s4 in (1.5, -1.5)
     ]
-    best: tuple[float, FloatArray] | None = None
-    for seed in seeds:
-        try:
-            q = urk.inverse(model, base_T_flange, np.asarray(seed))
-        except urk.UnreachablePoseError:
-            continue
-        q = (q + np.pi) % (2 * np.pi) - np.pi
-        sing = urk.singularity_distances(model, q)
-        score = min(
-            float(sing.wrist) / limits.min_wrist_sin,
-            float(sing.elbow) / limits.min_elbow_sin,
-            float(sing.shoulder_m) / limits.min_shoulder_m,
-        )
-        if best is None or score > best[0]:
-            best = (score, q)
+    # every seed at once: the seeds that do not converge are dropped
+    q_all, residual = urk.inverse_each(model, base_T_flange, np.asarray(seeds))
+    q_all = (q_all + np.pi) % (2 * np.pi) - np.pi
+    sing = urk.singularity_distances(model, q_all)
+    scores = np.minimum.reduce([
+        sing.wrist / limits.min_wrist_sin, sing.elbow / limits.min_elbow_sin, sing.shoulder_m / limits.min_shoulder_m,
+    ])  # fmt: skip
+    scores = np.where(residual < urk.IK_TOLERANCE_M, scores, -np.inf)
+    best = None if not np.any(np.isfinite(scores)) else (float(np.max(scores)), q_all[int(np.argmax(scores))])
     if best is None:
         pos = np.round(base_T_flange[:3, 3], 3).tolist()
         raise PlanningError(f"the start pose (flange at {pos} m) is out of reach of a {model}")
@@ -169,7 +166,12 @@ def _check_start(problem: PlanningProblem, limits: MotionLimits, q_start: FloatA
 
 
 def _objective_parts(
-    ex: Excitation, problem: PlanningProblem, limits: MotionLimits, grid: FloatArray, info_w: FloatArray
+    ex: Excitation,
+    problem: PlanningProblem,
+    limits: MotionLimits,
+    grid: FloatArray,
+    info_w: FloatArray,
+    penalty_start: float = 0.0,
 ) -> tuple[float, float, FloatArray]:
     s = cons.sample(ex, problem, grid)
     stopgo = ex.warp.n_stops > 0
@@ -179,7 +181,7 @@ def _objective_parts(
     ratios = np.maximum(ratios, 1e-9)
     value = float(np.log(np.sum(ratios**8) ** 0.125) + 0.05 * np.mean(np.log(ratios)))
     margins = cons.camera_margins(s, problem, limits) | cons.flange_margins(s, problem.base_T_flange_start, limits)
-    penalty = float(sum(np.mean(np.minimum(m, 0.0) ** 2) for m in margins.values()))
+    penalty = float(sum(np.mean(np.minimum(m - penalty_start, 0.0) ** 2) for m in margins.values()))
     return value, penalty, ratios
 
 
@@ -265,7 +267,7 @@ def _check(
 ) -> Check:
     """Every margin on a grid at ``rate_hz`` (joints solved along it when a robot model is known, from ``seed``
     (N, 6) when given: :func:`calib.motion.joints.joints_along`)."""
-    t = np.linspace(0.0, ex.duration_s, int(round(ex.duration_s * rate_hz)) + 1)
+    t = _check_grid(ex.duration_s, rate_hz)
     s = cons.sample(ex, problem, t)
     margins = cons.camera_margins(s, problem, limits) | cons.flange_margins(s, problem.base_T_flange_start, limits)
     q = None
@@ -277,6 +279,14 @@ def _check(
         else:
             margins |= cons.kinematic_margins(problem.robot_model, q, t, limits)
     return margins, t, q, s
+
+
+def _check_grid(duration_s: float, rate_hz: float) -> FloatArray:
+    return np.linspace(0.0, duration_s, int(round(duration_s * rate_hz)) + 1)
+
+
+#: the scales through which the unscaled motion's joints are reached from the start joints (calib.motion.joints)
+HOMOTOPY_SCALES = (0.25, 0.5, 0.75, 1.0)
 
 
 def _feasible(margins: dict[str, FloatArray]) -> bool:
@@ -291,13 +301,18 @@ def _scale_to_limits(
 
     The joints of each scaled motion are seeded from those of the nearest solved scales (the start joints at
     scale 0), so each check is one vectorised solve rather than a continuation along the motion."""
-    check = _check(ex, problem, limits, q_start, CHECK_RATE_HZ)
+    solved: dict[float, FloatArray] = {}
+    if problem.robot_model and q_start is not None:
+        t = _check_grid(ex.duration_s, CHECK_RATE_HZ)
+        model = problem.robot_model
+        solved = joints_through_scales(model, lambda f: ex.with_params(ex.params * f).base_T_flanges(t), q_start,
+                                       HOMOTOPY_SCALES)  # fmt: skip
+    check = _check(ex, problem, limits, q_start, CHECK_RATE_HZ, solved.get(1.0))
     margins = check[0]
     if _feasible(margins):
         return 1.0, None, check
-    solved: dict[float, FloatArray] = {}
-    if q_start is not None and check[2] is not None:
-        solved = {0.0: np.broadcast_to(q_start, check[2].shape), 1.0: check[2]}
+    if check[2] is not None:
+        solved[1.0] = check[2]
     lo, hi = 0.0, 1.0
     best: Check | None = None
     first = min(margins, key=lambda k: float(np.min(margins[k])))
@@ -361,16 +376,22 @@ def plan_excitation(problem: PlanningProblem, options: PlanOptions) -> PlanOutco
     iterations = 0
     # Round 1 on a coarse grid; when the limits then scale the optimum far down (a limit crossed between the
     # grid's instants, or a start close to a limit), round 2 goes on from the scaled motion on a grid twice as
-    # dense with a stronger penalty.
-    for density, weight in ((2.5, PENALTY_WEIGHT), (5.0, 5 * PENALTY_WEIGHT)):
+    # dense with a stronger penalty that starts inside the limits (RETRY_PENALTY_START).
+    for density, weight, start in ((2.5, PENALTY_WEIGHT, 0.0), (5.0, 5 * PENALTY_WEIGHT, RETRY_PENALTY_START)):
         grid = _stop_grid(options.duration_s, warp, int(np.clip(options.duration_s * density, 40, 240)))
         info_w = _info_weights(grid, warp, problem.eye_rate_hz, options.still_s)
 
         def fun(
-            zz: FloatArray, grid: FloatArray = grid, info_w: FloatArray = info_w, weight: float = weight
+            zz: FloatArray,
+            grid: FloatArray = grid,
+            info_w: FloatArray = info_w,
+            weight: float = weight,
+            start: float = start,
         ) -> tuple[float, FloatArray]:
             # the objective and its exact gradient in one pass (calib.motion.gradient): one evaluation per step
-            total, grad = objective_and_gradient(ex.with_params(zz * unit), problem, limits, grid, info_w, weight)
+            total, grad = objective_and_gradient(
+                ex.with_params(zz * unit), problem, limits, grid, info_w, weight, start
+            )
             # a motion the information cannot be evaluated on (NaN or inf) is the worst there is: scipy's L-BFGS-B
             # fed a non-finite value or gradient can loop inside setulb forever, holding the GIL
             if not (np.isfinite(total) and np.all(np.isfinite(grad))):

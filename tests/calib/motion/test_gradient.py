@@ -9,7 +9,13 @@ import pytest
 
 from calib.motion.gradient import eyes_with_tangents, objective_and_gradient
 from calib.motion.limits import CornerNoise, MotionLimits, PlanningProblem
-from calib.motion.planner import PENALTY_WEIGHT, _info_weights, _objective_parts, _stop_grid
+from calib.motion.planner import (
+    PENALTY_WEIGHT,
+    RETRY_PENALTY_START,
+    _info_weights,
+    _objective_parts,
+    _stop_grid,
+)
 from calib.motion.trajectory import Excitation, TimeWarp, n_parameters
 
 #: the amplitudes' scales (rotations rad, translations m) of the optimiser's unit
@@ -24,20 +30,27 @@ def _excitation(problem: PlanningProblem, warp: TimeWarp, rng: np.random.Generat
     )  # fmt: skip
 
 
-def _objective(ex: Excitation, problem: PlanningProblem, grid: np.ndarray, info_w: np.ndarray) -> float:
-    value, penalty, _ = _objective_parts(ex, problem, MotionLimits(), grid, info_w)
+def _objective(
+    ex: Excitation, problem: PlanningProblem, grid: np.ndarray, info_w: np.ndarray, start: float = 0.0
+) -> float:
+    value, penalty, _ = _objective_parts(ex, problem, MotionLimits(), grid, info_w, start)
     return value + PENALTY_WEIGHT * penalty
 
 
 def _central_differences(
-    ex: Excitation, problem: PlanningProblem, grid: np.ndarray, info_w: np.ndarray, step: float = 1e-6
+    ex: Excitation,
+    problem: PlanningProblem,
+    grid: np.ndarray,
+    info_w: np.ndarray,
+    step: float = 1e-6,
+    start: float = 0.0,
 ) -> np.ndarray:
     out = np.zeros(n_parameters())
     for i in range(n_parameters()):
         d = np.zeros(n_parameters())
         d[i] = step
-        plus = _objective(ex.with_params(ex.params + d), problem, grid, info_w)
-        minus = _objective(ex.with_params(ex.params - d), problem, grid, info_w)
+        plus = _objective(ex.with_params(ex.params + d), problem, grid, info_w, start)
+        minus = _objective(ex.with_params(ex.params - d), problem, grid, info_w, start)
         out[i] = (plus - minus) / (2 * step)
     return out
 
@@ -74,6 +87,11 @@ def test_the_penalty_is_part_of_the_gradient(problem: PlanningProblem) -> None:
     _, grad_no_penalty = objective_and_gradient(ex, problem, MotionLimits(), grid, info_w, 0.0)
     fd = _central_differences(ex, problem, grid, info_w)
     assert np.linalg.norm(grad - grad_no_penalty) > 10 * np.linalg.norm(grad_no_penalty)
+    assert np.linalg.norm(grad - fd) / np.linalg.norm(fd) < 1e-5
+    # round 2's penalty, starting inside the limits
+    value, grad = objective_and_gradient(ex, problem, MotionLimits(), grid, info_w, PENALTY_WEIGHT, RETRY_PENALTY_START)
+    assert value == pytest.approx(_objective(ex, problem, grid, info_w, RETRY_PENALTY_START), rel=1e-9)
+    fd = _central_differences(ex, problem, grid, info_w, start=RETRY_PENALTY_START)
     assert np.linalg.norm(grad - fd) / np.linalg.norm(fd) < 1e-5
 
 

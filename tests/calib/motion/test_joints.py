@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.motion.joints import joints_along, seed_between
+from calib.motion.joints import joints_along, joints_through_scales, seed_between
 from common.ur_kinematics import forward, inverse_along
 
 Q0 = np.array([0.2, -1.3, 1.5, -1.8, -1.5, 0.1])
@@ -35,9 +35,32 @@ def test_a_seed_on_another_branch_falls_back_to_the_continuation() -> None:
     np.testing.assert_allclose(q, _path(1.0, t), atol=1e-7)
 
 
-def test_no_solved_scale_above_gives_no_seed() -> None:
+def test_seeds_between_solved_scales_or_beyond_the_last_two() -> None:
     assert seed_between({0.0: np.zeros((3, 6))}, 0.5) is None
     assert seed_between({}, 0.5) is None
+    beyond = seed_between({0.0: np.zeros((3, 6)), 0.25: np.ones((3, 6))}, 0.5)
+    assert beyond is not None
+    np.testing.assert_allclose(beyond, 2.0)
     mid = seed_between({0.0: np.zeros((3, 6)), 0.5: np.ones((3, 6))}, 0.25)
     assert mid is not None
     np.testing.assert_allclose(mid, 0.5)
+
+
+def test_the_unscaled_motion_is_reached_through_growing_scales() -> None:
+    t = np.linspace(0.0, 6.0, 301)
+    solved = joints_through_scales("UR5e", lambda f: forward("UR5e", _path(f, t)), Q0, (0.25, 0.5, 0.75, 1.0))
+    assert sorted(solved) == [0.0, 0.25, 0.5, 0.75, 1.0]
+    np.testing.assert_allclose(solved[1.0], _path(1.0, t), atol=1e-7)
+
+
+def test_scales_beyond_the_reach_stop_the_homotopy() -> None:
+    t = np.linspace(0.0, 6.0, 301)
+
+    def flanges(f: float) -> np.ndarray:
+        poses = forward("UR5e", _path(min(f, 0.5), t))
+        if f > 0.5:  # out of a UR5e's reach: 3 m from the base
+            poses[150:, :3, 3] = [3.0, 0.0, 0.5]
+        return poses
+
+    solved = joints_through_scales("UR5e", flanges, Q0, (0.25, 0.5, 0.75, 1.0))
+    assert sorted(solved) == [0.0, 0.25, 0.5]
