@@ -80,15 +80,13 @@ def _margin_figure(outcome: PlanOutcome, limits: Mapping[str, Any]) -> Figure:
 
 
 def _coverage(outcome: PlanOutcome) -> Figure | str:
+    from calib.handeye import axis_spread_deg
     from station.report import figures as figs
 
     axes = outcome.rotation_axes
     if len(axes) < 3:
         return "the plan barely turns: no rotation axes to show"
-    scatter = axes.T @ axes
-    eig = np.sort(np.linalg.eigvalsh(scatter))[::-1]
-    spread = float(np.degrees(np.arctan(np.sqrt(max(eig[1], 0.0) / max(eig[0], 1e-12)))))
-    return figs.coverage_figure(axes, np.full(len(axes), 1.0), spread, "flange (body)")
+    return figs.coverage_figure(axes, np.full(len(axes), 1.0), axis_spread_deg(axes), "flange (body)")
 
 
 def _sigma_rows(name: str, p: PredictedSigmas) -> list[str]:
