@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import logging
+import multiprocessing
+import threading
+from collections.abc import Callable
+
 import numpy as np
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
@@ -18,6 +23,7 @@ from station.report import figures as figs
 from station.report.blocks import RenderedFigure, render
 
 FloatArray = NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 RECOVERY_SEGMENT_S = 2.0
 
@@ -144,44 +150,88 @@ def coverage_figure(cal: Calibration) -> Figure | str:
 
 
 def render_figures(
-    cal: Calibration, prediction: PredictionValidation | None, reprojection: ReprojectionValidation | None
+    cal: Calibration,
+    prediction: PredictionValidation | None,
+    reprojection: ReprojectionValidation | None,
+    *,
+    processes: int = 1,
 ) -> list[RenderedFigure]:
-    """Every figure of the report, drawn (or the reason it is not), in page order."""
+    """Every figure of the report, drawn (or the reason it is not), in page order; on up to ``processes``
+    processes (:func:`_draw_in_parallel`), else in this one."""
+    specs = _figure_specs(cal, prediction, reprojection)
+    if processes > 1:
+        drawn = _draw_in_parallel(specs, processes)
+        if drawn is not None:
+            return drawn
+    return [render(*spec) for spec in specs]
+
+
+_FigureSpec = tuple[str, str, str, Callable[[], "Figure | str"]]
+#: the figures being drawn by :func:`_draw_in_parallel` (its forked workers find them here)
+_SPECS: list[_FigureSpec] = []
+
+
+def _draw_one(index: int) -> RenderedFigure:
+    return render(*_SPECS[index])
+
+
+def _draw_in_parallel(specs: list[_FigureSpec], processes: int) -> list[RenderedFigure] | None:
+    """The figures drawn by forked workers (matplotlib spends the report's seconds in one thread: laying out and
+    rasterising the seven figures), or None where a fork is not safe (another thread runs in this process, or the
+    platform has no fork) or fails; the caller draws them then."""
+    global _SPECS
+    if threading.active_count() > 1 or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    _SPECS = specs
+    try:
+        with multiprocessing.get_context("fork").Pool(min(processes, len(specs))) as pool:
+            return pool.map(_draw_one, range(len(specs)), chunksize=1)
+    except (OSError, multiprocessing.ProcessError) as exc:
+        log.warning("report figures: drawing them in parallel failed (%s); drawing them here", exc)
+        return None
+    finally:
+        _SPECS = []
+
+
+def _figure_specs(
+    cal: Calibration, prediction: PredictionValidation | None, reprojection: ReprojectionValidation | None
+) -> list[_FigureSpec]:
+    """What each figure is and how it is built, in page order."""
     return [
-        render("sync", "Synchronisation of the screw signals",
-                "Angular speed θ/Δt and the translational screw invariant of both streams (paper Figs. 3 and 11). "
-                "Left: at their own time stamps; right: the eye shifted by the estimated offset. After "
-                "synchronisation both curves should lie on top of each other.",
-                lambda: sync_figure(cal)),
-        render("correlation", "Time-offset correlation",
-                "Normalised cross-correlation of the complex screw signals against the lag. The vertical line is "
-                "the offset, the band its one-sigma; the right panel shows the whole search range (a second peak of "
-                "similar height would make the offset ambiguous).",
-                lambda: correlation_figure(cal)),
-        render("recovery", "Recovered versus linearly interpolated poses",
-                f"A {RECOVERY_SEGMENT_S:g} s segment of the slower stream at the faster stream's instants "
-                "(paper Fig. 12): screw-constrained recovery (solid) and SLERP/linear interpolation (dashed) "
-                "between the measured samples (circles); bottom: their difference.",
-                lambda: recovery_figure(cal)),
-        render("residuals", "Residuals over time",
-                "Measured slow-stream pose against the pose predicted by the calibration, per sample. Spikes "
-                "point at bad detections or dropped frames; a slow trend at clock drift.",
-                lambda: residuals_figure(cal, reprojection)),
-        render("prediction", "Camera-pose prediction, eq. (18)",
-                "Each camera pose predicted from an earlier one and the hand motion in between, "
-                "E(t') = E(t) inv(X) B X, for several horizons. Errors that grow with the horizon point at X or "
-                "the offset; a flat floor is the camera's own pose noise.",
-                (lambda: figs.prediction_figure(prediction)) if prediction is not None
-                else (lambda: "not computed (pass prediction=predict_from_streams(...))")),
-        render("cross_validation", "Cross-validation over time folds",
-                "Each contiguous time fold calibrated alone: its estimate minus the full result, with its own "
-                "one-sigma error bar (HAC). The band is the full result's one-sigma. Honest sigmas: the fold "
-                "estimates scatter about zero by about their error bars; a fold far out marks a stretch of the "
-                "recording that disagrees with the rest.",
-                lambda: cross_validation_figure(cal)),
-        render("coverage", "Motion coverage",
-                "Rotation axes of the hand's relative motions over 0.5 s on both hemispheres (equal-area "
-                "projection, hand frame). Axes bunched in one spot leave part of X unobservable; spread them by "
-                "rotating about different axes.",
-                lambda: coverage_figure(cal)),
+        ("sync", "Synchronisation of the screw signals",
+            "Angular speed θ/Δt and the translational screw invariant of both streams (paper Figs. 3 and 11). "
+            "Left: at their own time stamps; right: the eye shifted by the estimated offset. After "
+            "synchronisation both curves should lie on top of each other.",
+            lambda: sync_figure(cal)),
+        ("correlation", "Time-offset correlation",
+            "Normalised cross-correlation of the complex screw signals against the lag. The vertical line is "
+            "the offset, the band its one-sigma; the right panel shows the whole search range (a second peak of "
+            "similar height would make the offset ambiguous).",
+            lambda: correlation_figure(cal)),
+        ("recovery", "Recovered versus linearly interpolated poses",
+            f"A {RECOVERY_SEGMENT_S:g} s segment of the slower stream at the faster stream's instants "
+            "(paper Fig. 12): screw-constrained recovery (solid) and SLERP/linear interpolation (dashed) "
+            "between the measured samples (circles); bottom: their difference.",
+            lambda: recovery_figure(cal)),
+        ("residuals", "Residuals over time",
+            "Measured slow-stream pose against the pose predicted by the calibration, per sample. Spikes "
+            "point at bad detections or dropped frames; a slow trend at clock drift.",
+            lambda: residuals_figure(cal, reprojection)),
+        ("prediction", "Camera-pose prediction, eq. (18)",
+            "Each camera pose predicted from an earlier one and the hand motion in between, "
+            "E(t') = E(t) inv(X) B X, for several horizons. Errors that grow with the horizon point at X or "
+            "the offset; a flat floor is the camera's own pose noise.",
+            (lambda: figs.prediction_figure(prediction)) if prediction is not None
+            else (lambda: "not computed (pass prediction=predict_from_streams(...))")),
+        ("cross_validation", "Cross-validation over time folds",
+            "Each contiguous time fold calibrated alone: its estimate minus the full result, with its own "
+            "one-sigma error bar (HAC). The band is the full result's one-sigma. Honest sigmas: the fold "
+            "estimates scatter about zero by about their error bars; a fold far out marks a stretch of the "
+            "recording that disagrees with the rest.",
+            lambda: cross_validation_figure(cal)),
+        ("coverage", "Motion coverage",
+            "Rotation axes of the hand's relative motions over 0.5 s on both hemispheres (equal-area "
+            "projection, hand frame). Axes bunched in one spot leave part of X unobservable; spread them by "
+            "rotating about different axes.",
+            lambda: coverage_figure(cal)),
     ]  # fmt: skip

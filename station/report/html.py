@@ -14,6 +14,7 @@ import datetime as _dt
 import html
 import json
 import logging
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -70,6 +71,7 @@ def write_report(
     truth: Mapping[str, Any] | None = None,
     exports: Mapping[str, str] | None = None,
     title: str = "Hand-eye calibration report",
+    processes: int | None = None,
 ) -> Path:
     """Write ``folder/index.html`` (self-contained) and every figure as ``folder/fig_<section>.png``.
 
@@ -86,6 +88,7 @@ def write_report(
         a :class:`calib.simulation.GroundTruth` works too.
     exports : export name -> text (:func:`station.report.exports.export_texts`); default: computed from ``cal`` with
         the frames ``tool0`` -> ``camera_optical_frame``.
+    processes : the figures are drawn on up to this many processes (None: one per core; 1: in this process).
 
     Returns
     -------
@@ -97,7 +100,8 @@ def write_report(
     export_map = dict(exports) if exports is not None else export_texts(cal.hand_T_eye, setup=cal.setup)
     warnings = checks(cal, detections, intrinsics, reprojection)
 
-    figures = render_figures(cal, prediction, reprojection)
+    n_proc = (os.cpu_count() or 1) if processes is None else processes
+    figures = render_figures(cal, prediction, reprojection, processes=n_proc)
     for f in figures:
         if f.png is not None:
             write_atomic(out / f"fig_{f.key}.png", f.png)

@@ -156,3 +156,37 @@ def test_a_full_disk_leaves_the_previous_report_whole(
         write_report(tmp_path, refined)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
     assert index.read_text(encoding="utf-8").rstrip().endswith("</html>")
+
+
+def test_the_figures_drawn_in_parallel_are_those_drawn_in_one_process(refined: Calibration) -> None:
+    from station.report.charts import render_figures
+
+    alone = render_figures(refined, None, None, processes=1)
+    parallel = render_figures(refined, None, None, processes=2)
+    assert [f.key for f in parallel] == [f.key for f in alone]
+    assert sum(f.png is not None for f in alone) >= 5
+    for a, b in zip(alone, parallel, strict=True):
+        assert (a.title, a.note) == (b.title, b.note)
+        assert a.png == b.png, f"figure {a.key} differs when drawn in a worker"
+
+
+def test_the_figures_are_drawn_here_while_another_thread_runs(
+    refined: Calibration, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import threading
+
+    from station.report import charts
+
+    def no_fork(*args: object, **kwargs: object) -> None:
+        raise AssertionError("forked while another thread ran")
+
+    monkeypatch.setattr(charts.multiprocessing, "get_context", no_fork)
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait, daemon=True)
+    other.start()
+    try:
+        drawn = charts.render_figures(refined, None, None, processes=2)
+    finally:
+        stop.set()
+        other.join()
+    assert sum(f.png is not None for f in drawn) >= 5
