@@ -10,7 +10,7 @@ from __future__ import annotations
 import io
 from collections.abc import Sequence
 from contextlib import AbstractContextManager
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -25,9 +25,11 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.problems import MIN_AXIS_SPREAD_DEG
-from calib.screw import ScrewSignal
-from calib.sync import TimeOffsetEstimate
-from calib.validation import PredictionValidation, ReprojectionValidation
+
+if TYPE_CHECKING:  # annotations only: calib.sync alone pulls in scipy.signal (seconds), which a plan page never needs
+    from calib.screw import ScrewSignal
+    from calib.sync import TimeOffsetEstimate
+    from calib.validation import PredictionValidation, ReprojectionValidation
 
 FloatArray = NDArray[np.float64]
 
