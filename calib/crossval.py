@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -140,10 +140,17 @@ class CrossValidation:
     fold_sigma_translation_m: FloatArray
     fold_z_rms: dict[str, float]
     elapsed_s: float
+    #: what the folds are fits of: ``"absolute"`` (the joint refinement's samples), ``"relative-spans"`` (the
+    #: relative motions of a drifting eye frame, :mod:`calib.crossval_relative`), ``"stops"`` (the jackknife)
+    basis: str = "absolute"
+    #: the fold differences in the sigma the full result's own sigma implies for a fold of that size (rotation,
+    #: translation; relative-spans folds only: :func:`summarise_folds`)
+    fold_z_rms_reported: dict[str, float] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready digest (``quality.cross_validation``)."""
         return {
+            "basis": self.basis,
             "folds": len(self.folds) + len(self.failed),
             "folds_calibrated": len(self.folds),
             "failed": [{"index": i, "reason": r} for i, r in self.failed],
@@ -158,6 +165,11 @@ class CrossValidation:
                 "translation_mm": (self.fold_sigma_translation_m * 1e3).round(4).tolist(),
             },
             "fold_z_rms": {k: round(v, 3) for k, v in self.fold_z_rms.items()},
+            **(
+                {"fold_z_rms_against_reported": {k: round(v, 3) for k, v in self.fold_z_rms_reported.items()}}
+                if self.fold_z_rms_reported
+                else {}
+            ),
             "per_fold": [f.summary() for f in self.folds],
             "elapsed_s": round(self.elapsed_s, 4),
         }
@@ -189,11 +201,38 @@ class FoldCheck:
     reported_sigma_rotation_rad: FloatArray
     reported_sigma_translation_m: FloatArray
     limit: float = FOLD_Z_LIMIT
+    #: :attr:`CrossValidation.basis` of the folds
+    basis: str = "absolute"
+    #: :attr:`CrossValidation.fold_z_rms_reported` (relative-spans folds)
+    fold_z_rms_reported: dict[str, float] = field(default_factory=dict)
 
     @property
     def failing(self) -> list[str]:
         """The components (``rotation``, ``translation``) whose fold z rms is over the limit."""
         return [k for k in ("rotation", "translation") if self.fold_z_rms.get(k, 0.0) > self.limit]
+
+    @property
+    def widened(self) -> list[str]:
+        """The components whose sigma shown is the fold-implied one (:func:`calib.result.widen_to_folds`): the
+        failing ones, and those whose folds differ by more than the limit in the reported sigma (relative-spans
+        folds, whose own sigmas come from another estimator than the reported one: the result is not refused
+        for that, its sigma is widened)."""
+        return [
+            k for k in ("rotation", "translation")
+            if k in self.failing or self.fold_z_rms_reported.get(k, 0.0) > self.limit
+        ]  # fmt: skip
+
+    def notes(self) -> list[str]:
+        """A warning when a sigma is widened without a refusal."""
+        quiet = [k for k in self.widened if k not in self.failing]
+        if not quiet:
+            return []
+        z = ", ".join(f"{k} {self.fold_z_rms_reported[k]:.1f}" for k in quiet)
+        return [
+            f"cross-validation: the time folds of relative motions differ by {z} times the reported sigma (rms; over "
+            f"{self.limit:g}): the sigma shown for {' and '.join(quiet)} is the fold-implied one (the model's: "
+            f"{_mm_deg(self.reported_sigma_translation_m, self.reported_sigma_rotation_rad)})"
+        ]
 
     def problems(self) -> list[str]:
         if not self.failing:
@@ -203,8 +242,10 @@ class FoldCheck:
         rep_mm = np.array2string(self.reported_sigma_translation_m * 1e3, precision=1, separator=", ")
         fold_deg = np.array2string(np.rad2deg(self.fold_sigma_rotation_rad), precision=2, separator=", ")
         rep_deg = np.array2string(np.rad2deg(self.reported_sigma_rotation_rad), precision=2, separator=", ")
+        folds = {"stops": "the refits leaving one stop out", "relative-spans": "the time folds of relative motions"}
         return [
-            f"cross-validation: the time folds differ by {z} times their sigmas (rms; over {self.limit:g} for honest "
+            f"cross-validation: {folds.get(self.basis, 'the time folds')} differ by {z} times their sigmas (rms; "
+            f"over {self.limit:g} for honest "
             f"sigmas less than once in a thousand): fold-implied sigma {fold_mm} mm, {fold_deg} deg against a "
             f"reported {rep_mm} mm, {rep_deg} deg; the reported sigma does not hold (a pose-dependent error the "
             "noise model lacks)"
@@ -212,14 +253,26 @@ class FoldCheck:
 
     def summary(self) -> dict[str, Any]:
         return {
+            "basis": self.basis,
             "limit": self.limit,
             "fold_z_rms": {k: round(v, 3) for k, v in self.fold_z_rms.items()},
             "failing": self.failing,
+            "widened": self.widened,
+            **(
+                {"fold_z_rms_against_reported": {k: round(v, 3) for k, v in self.fold_z_rms_reported.items()}}
+                if self.fold_z_rms_reported
+                else {}
+            ),
             "fold_implied_sigma_mm": (self.fold_sigma_translation_m * 1e3).round(4).tolist(),
             "fold_implied_sigma_deg": np.rad2deg(self.fold_sigma_rotation_rad).round(5).tolist(),
             "reported_sigma_mm": (self.reported_sigma_translation_m * 1e3).round(4).tolist(),
             "reported_sigma_deg": np.rad2deg(self.reported_sigma_rotation_rad).round(5).tolist(),
         }
+
+
+def _mm_deg(translation_m: FloatArray, rotation_rad: FloatArray) -> str:
+    mm = np.array2string(translation_m * 1e3, precision=1, separator=", ")
+    return f"{mm} mm, {np.array2string(np.rad2deg(rotation_rad), precision=2, separator=', ')} deg"
 
 
 def check_fold_sigmas(
@@ -230,7 +283,8 @@ def check_fold_sigmas(
         return None
     return FoldCheck(dict(cv.fold_z_rms), cv.fold_sigma_rotation_rad, cv.fold_sigma_translation_m,
                      np.asarray(sigma_rotation_rad, dtype=np.float64),
-                     np.asarray(sigma_translation_m, dtype=np.float64))  # fmt: skip
+                     np.asarray(sigma_translation_m, dtype=np.float64), basis=cv.basis,
+                     fold_z_rms_reported=dict(cv.fold_z_rms_reported))  # fmt: skip
 
 
 def _linear_fit(full: RefinementResult, rows: NDArray[np.bool_], estimate_offset: bool) -> _Fit:
@@ -375,7 +429,7 @@ def _fold_result(
     _, h_rot, h_trans = slow_residuals(
         held_hand, held_eye, fit.hand_T_eye, fit.base_T_target, fit.time_offset_s, full.slow, origin_ns
     )
-    pred_rot, pred_trans = _heldout_prediction(hand, eye, fit, origin_ns, eye_shift, a, b)
+    pred_rot, pred_trans = heldout_prediction(hand, eye, fit.hand_T_eye, fit.time_offset_s, origin_ns, eye_shift, a, b)
     rot_delta = se3.rotvec_from_matrix(fit.hand_T_eye[:3, :3] @ full.hand_T_eye[:3, :3].T)
     return FoldResult(
         index=i,
@@ -404,14 +458,23 @@ def _outside(stream: PoseStream, origin_ns: int, shift_s: float, a: float, b: fl
     return stream.select(np.flatnonzero((t < a) | (t >= b)))
 
 
-def _heldout_prediction(
-    hand: PoseStream, eye: PoseStream, r: _Fit, origin_ns: int, shift_s: float, a: float, b: float
+def heldout_prediction(
+    hand: PoseStream,
+    eye: PoseStream,
+    x: FloatArray,
+    offset_s: float,
+    origin_ns: int,
+    shift_s: float,
+    a: float,
+    b: float,
 ) -> tuple[float, float]:
+    """Median eq. (18) error (deg, mm) at :data:`HELDOUT_HORIZON_S` of ``x`` and ``offset_s`` on the eye samples
+    outside ``[a, b)`` (seconds since ``origin_ns``, the eye shifted by ``shift_s``); NaN when none."""
     held_eye = _outside(eye, origin_ns, shift_s, a, b)
     if len(held_eye) < 3:
         return float("nan"), float("nan")
     try:
-        pred = predict_from_streams(hand, held_eye, r.hand_T_eye, r.time_offset_s, horizons_s=(HELDOUT_HORIZON_S,))
+        pred = predict_from_streams(hand, held_eye, x, offset_s, horizons_s=(HELDOUT_HORIZON_S,))
     except CalibrationError:
         return float("nan"), float("nan")
     h = pred.horizons[0]
@@ -427,10 +490,32 @@ def _summarise(
     estimate_offset: bool,
     elapsed_s: float,
 ) -> CrossValidation:
+    s = full.spread
+    return summarise_folds(
+        folds, failed, s.sigma_rotation_rad, s.sigma_translation_m,
+        (full.time_offset_s, s.sigma_offset_s) if estimate_offset else None, elapsed_s,
+    )  # fmt: skip
+
+
+def summarise_folds(
+    folds: list[FoldResult],
+    failed: list[tuple[int, str]],
+    sigma_rotation_rad: FloatArray,
+    sigma_translation_m: FloatArray,
+    offset: tuple[float, float] | None,
+    elapsed_s: float,
+    basis: str = "absolute",
+    against_reported: bool = False,
+) -> CrossValidation:
+    """Spread, fold-implied sigma and fold z rms of ``folds`` about the full fit whose sigmas are given
+    (``offset``: the full offset and its sigma, None when it is not estimated). The differences are in
+    ``sqrt(sigma_fold^2 - sigma_full^2)``; ``against_reported`` adds ``fold_z_rms_reported``, the differences in
+    ``sqrt(1/s - 1) sigma_full`` for a fold holding the share ``s`` of the samples: the full sigma alone is tested,
+    for folds whose sigmas come from another estimator than the full one's."""
     nan3 = np.full(3, np.nan)
     if len(folds) < 2:
         return CrossValidation(tuple(folds), tuple(failed), float("nan"), nan3, nan3, float("nan"), nan3, nan3,
-                               {}, elapsed_s)  # fmt: skip
+                               {}, elapsed_s, basis)  # fmt: skip
     k = len(folds)
     off = np.array([f.time_offset_s for f in folds])
     rot = np.array([f.rotation_delta_rad for f in folds])
@@ -439,22 +524,35 @@ def _summarise(
     spread_rot = rot.std(axis=0, ddof=1)
     spread_trans = trans.std(axis=0, ddof=1)
 
-    def z_rms(delta: FloatArray, sig: FloatArray, sig_full: FloatArray | float) -> float:
-        var = np.maximum(sig**2 - np.asarray(sig_full) ** 2, 0.25 * sig**2)
+    share = np.array([f.samples for f in folds], dtype=np.float64)
+    share /= share.sum()
+
+    def z_rms(delta: FloatArray, sig: FloatArray, sig_full: FloatArray | float, reported: bool = False) -> float:
+        if reported:  # a fold holding a share s of the data: var(fold - full) = (1/s - 1) sigma_full^2
+            s = share.reshape(-1, *([1] * (sig.ndim - 1)))
+            var = (1.0 / s - 1.0) * np.asarray(sig_full) ** 2 * np.ones_like(sig)
+        else:
+            var = np.maximum(sig**2 - np.asarray(sig_full) ** 2, 0.25 * sig**2)
         # a component kept fixed (sigma 0) or not determined at all (inf) says nothing about consistency
         ok = np.isfinite(var) & (var > 0) & np.isfinite(delta)
         if not np.any(ok):
             return float("nan")
         return float(np.sqrt(np.mean(delta[ok] ** 2 / var[ok])))
 
+    sig_rot = np.array([f.sigma_rotation_rad for f in folds])
+    sig_trans = np.array([f.sigma_translation_m for f in folds])
     z = {
-        "rotation": z_rms(rot, np.array([f.sigma_rotation_rad for f in folds]), full.spread.sigma_rotation_rad),
-        "translation": z_rms(trans, np.array([f.sigma_translation_m for f in folds]), full.spread.sigma_translation_m),
+        "rotation": z_rms(rot, sig_rot, sigma_rotation_rad),
+        "translation": z_rms(trans, sig_trans, sigma_translation_m),
     }
-    if estimate_offset:
-        z["time_offset"] = z_rms(
-            off - full.time_offset_s, np.array([f.sigma_offset_s for f in folds]), full.spread.sigma_offset_s
-        )
+    if offset is not None:
+        z["time_offset"] = z_rms(off - offset[0], np.array([f.sigma_offset_s for f in folds]), offset[1])
+    z_reported: dict[str, float] = {}
+    if against_reported:
+        z_reported = {
+            "rotation": z_rms(rot, sig_rot, sigma_rotation_rad, reported=True),
+            "translation": z_rms(trans, sig_trans, sigma_translation_m, reported=True),
+        }
     return CrossValidation(
         folds=tuple(folds),
         failed=tuple(failed),
@@ -466,4 +564,6 @@ def _summarise(
         fold_sigma_translation_m=spread_trans / np.sqrt(k),
         fold_z_rms=z,
         elapsed_s=elapsed_s,
+        basis=basis,
+        fold_z_rms_reported=z_reported,
     )

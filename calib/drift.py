@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -183,6 +183,16 @@ class RelativeRefinement:
     translation_residual_m: FloatArray
     pairs: int
     span_s: float
+    #: for the time folds (:mod:`calib.crossval_relative`): the pairs' ends (s, like ``residual_t_s``), the noise
+    #: levels the residuals are scaled by, the scaled residuals (P, 6: rotation, translation) and their Jacobian
+    #: (P, 6, n) at the solution, the prior rows' residuals (6,) and the parameters (X twist, offset)
+    pair_end_t_s: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
+    noise_rotation_rad: float = float("nan")
+    noise_translation_m: float = float("nan")
+    scaled_residuals: FloatArray = field(default_factory=lambda: np.zeros((0, 6)), repr=False)
+    scaled_jacobian: FloatArray = field(default_factory=lambda: np.zeros((0, 6, 6)), repr=False)
+    prior_residuals: FloatArray = field(default_factory=lambda: np.zeros(6), repr=False)
+    estimate_offset: bool = True
 
 
 def refine_relative(
@@ -239,7 +249,19 @@ def refine_relative(
     if not success:
         raise NotConvergedError(f"refinement on relative motions did not converge: {message}")
     x, offset = model.unpack(p)
-    cov = _sandwich(scaled, p, sig_r, sig_t, slow_t[i_a], huber_sigmas, len(i_a))
+    cov, r_all, jac_all = _sandwich(scaled, p, sig_r, sig_t, slow_t[i_a], huber_sigmas, len(i_a))
+    n_pairs, n_par = len(i_a), model.n_par
+    # rows: rotation xyz per pair, then translation xyz per pair, then the prior's 6: per pair (P, 6[, n])
+    per_pair_r = np.concatenate(
+        [r_all[: 3 * n_pairs].reshape(n_pairs, 3), r_all[3 * n_pairs : 6 * n_pairs].reshape(n_pairs, 3)], axis=1
+    )
+    per_pair_j = np.concatenate(
+        [
+            jac_all[: 3 * n_pairs].reshape(n_pairs, 3, n_par),
+            jac_all[3 * n_pairs : 6 * n_pairs].reshape(n_pairs, 3, n_par),
+        ],
+        axis=1,
+    )
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     rx = x[:3, :3]
     cov_t = rx @ cov[0:3, 0:3] @ rx.T  # eye-frame twist -> hand frame
@@ -259,6 +281,13 @@ def refine_relative(
         translation_residual_m=np.linalg.norm(trans, axis=1),
         pairs=len(i_a),
         span_s=span_s,
+        pair_end_t_s=slow_t[i_b],
+        noise_rotation_rad=sig_r,
+        noise_translation_m=sig_t,
+        scaled_residuals=per_pair_r,
+        scaled_jacobian=per_pair_j,
+        prior_residuals=r_all[6 * n_pairs :],
+        estimate_offset=estimate_offset,
     )
 
 
@@ -344,8 +373,9 @@ class _RelativeModel:
 
 def _sandwich(
     fun: Any, p: FloatArray, sig_r: float, sig_t: float, t_pairs: FloatArray, huber: float, n_pairs: int
-) -> FloatArray:
-    """Cluster-robust covariance ``B^-1 M B^-1`` with the scores summed over blocks of BLOCK_S seconds."""
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Cluster-robust covariance ``B^-1 M B^-1`` with the scores summed over blocks of BLOCK_S seconds; and the
+    scaled residuals and their (numeric) Jacobian, every row (the prior's last)."""
     r0 = fun(p, sig_r, sig_t)
     jac = np.empty((len(r0), len(p)))
     for k in range(len(p)):
@@ -354,6 +384,7 @@ def _sandwich(
         dp[k] = h
         jac[:, k] = (fun(p + dp, sig_r, sig_t) - r0) / h
     data = 6 * n_pairs
+    r0_all, jac_all = r0, jac
     r, jac = r0[:data], jac[:data]
     w = np.minimum(1.0, huber / np.maximum(np.abs(r), 1e-300))
     bread = (jac * w[:, None]).T @ jac
@@ -367,5 +398,5 @@ def _sandwich(
     try:
         inv = np.linalg.inv(bread)
     except np.linalg.LinAlgError:
-        return np.full((len(p), len(p)), np.inf)
-    return np.asarray(inv @ meat @ inv, dtype=np.float64)
+        return np.full((len(p), len(p)), np.inf), r0_all, jac_all
+    return np.asarray(inv @ meat @ inv, dtype=np.float64), r0_all, jac_all

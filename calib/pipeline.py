@@ -29,6 +29,7 @@ from calib import se3
 from calib.classic import CLASSIC_METHODS, solve_classic
 from calib.convention import calibrate_in_conventions
 from calib.crossval import CrossValidation, FoldCheck, check_fold_sigmas, cross_validate
+from calib.crossval_relative import cross_validate_relative
 from calib.drift import FixedFrameDrift, RelativeRefinement, detect_fixed_frame_drift, refine_relative
 from calib.errors import CalibrationError
 from calib.handeye import estimate_base_T_target, rotvec_spread_deg, solve_handeye_screw
@@ -38,7 +39,14 @@ from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
 from calib.problems import MIN_AXIS_SPREAD_DEG, Code, Problem
 from calib.recovery import RecoveredPoses
 from calib.refine import RefinementResult, refine_jointly
-from calib.result import Calibration, Quality, Uncertainty, honour_observability, uncertainty_from_refinement
+from calib.result import (
+    Calibration,
+    Quality,
+    Uncertainty,
+    honour_observability,
+    uncertainty_from_refinement,
+    widen_to_folds,
+)
 from calib.setups import Setup, parse_setup, solver_streams
 from calib.streams import PoseStream, slow_stream_name
 from calib.sync import MAX_AMBIGUITY, MIN_PEAK, TimeOffsetEstimate, estimate_time_offset
@@ -148,13 +156,16 @@ def _calibrate_streams(
                 time_offset_s is None, estimate_drift, fixed, fixed_translation_map(fixed), options.folds
             )
             solution = _refine(run, solution, offset_est, refine)
+    quality = _quality(run, solution, offset_est)
+    if quality.fold_check is not None and quality.fold_check.notes():
+        quality = dataclasses.replace(quality, warnings=(*quality.warnings, *quality.fold_check.notes()))
     return Calibration(
         hand_T_eye=solution.hand_T_eye,
         base_T_target=solution.base_T_target,
         time_offset_s=float(solution.time_offset_s),
         method=method,
-        quality=_quality(run, solution, offset_est),
-        uncertainty=solution.uncertainty,
+        quality=quality,
+        uncertainty=widen_to_folds(solution.uncertainty, quality.fold_check),
         clock_drift=float(solution.clock_drift),
         drift_ref_ns=solution.drift_ref_ns,
         offset_estimate=offset_est,
@@ -327,6 +338,10 @@ def _refine(run: _Run, start: _Solution, offset_est: TimeOffsetEstimate | None, 
         estimate_clock_drift=options.estimate_drift, fixed_map=options.fixed_map, warnings=run.warnings,
     )  # fmt: skip
     if relative is not None:
+        if options.folds >= 2:  # the folds of the result: of its relative motions
+            cross_validation = cross_validate_relative(
+                hand, eye, relative, folds=options.folds, origin_ns=run.origin_ns, fixed_translation_m=options.fixed_map
+            )
         # The drift's increments follow the motion's speed, as an offset error does: the offset is no
         # better known than the two models of the target (fixed, drifting) agree on it.
         sigma_offset = max(relative.sigma_offset_s, abs(relative.time_offset_s - offset))
@@ -446,9 +461,9 @@ def _quality(run: _Run, solution: _Solution, offset_est: TimeOffsetEstimate | No
 
 
 def _fold_check(solution: _Solution) -> FoldCheck | None:
-    """The folds against the sigma reported (the absolute refinement's: the folds are its fits; not when the
-    result comes from relative motions under a drifting eye frame, whose sigma the absolute folds do not test)."""
-    if solution.relative is not None or solution.uncertainty is None:
+    """The folds against the sigma reported (the folds are fits of what the result is fitted on: the absolute
+    refinement's samples, or the relative motions under a drifting eye frame)."""
+    if solution.uncertainty is None:
         return None
     u = solution.uncertainty
     return check_fold_sigmas(solution.cross_validation, u.rotation_rad, u.translation_m)

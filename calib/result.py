@@ -49,6 +49,8 @@ class Uncertainty:
     hac_bandwidth_samples: int = 0
     #: (7, 7) covariance of X (rotation, translation along the hand axes; rad, m) and the offset (s)
     covariance: FloatArray | None = None
+    #: the parts (``rotation``, ``translation``) widened to the fold-implied sigma (:func:`widen_to_folds`)
+    widened_to_folds: tuple[str, ...] = ()
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready digest (``quality.uncertainty``)."""
@@ -63,6 +65,8 @@ class Uncertainty:
         }
         if self.covariance is not None:
             out["covariance"] = {"order": list(HAND_FRAME_ORDER), "matrix": self.covariance.tolist()}
+        if self.widened_to_folds:
+            out["widened_to_fold_implied"] = list(self.widened_to_folds)
         if self.white_rotation_rad is not None and self.white_translation_m is not None:
             out["white_noise"] = {
                 "time_offset_s": self.white_time_offset_s,
@@ -231,3 +235,26 @@ def honour_observability(u: Uncertainty, obs: Observability) -> Uncertainty:
         trans[f.axis] = 0.0
     rot = np.maximum(u.rotation_rad, obs.marginal_sigma_rotation_rad())
     return dataclasses.replace(u, translation_m=trans, rotation_rad=rot)
+
+
+def widen_to_folds(u: Uncertainty | None, check: FoldCheck | None) -> Uncertainty | None:
+    """The sigma shown when the folds disagree with it beyond chance (``check.widened``): per hand axis the larger
+    of the reported and the fold-implied one, in those parts only (the covariance scaled alike, its correlations
+    kept); ``u`` unchanged otherwise. A failing part is refused all the same (:class:`FoldCheck`); the model's
+    sigma stays in ``check.reported_sigma_*``."""
+    if u is None or check is None or not check.widened:
+        return u
+    rot, trans = u.rotation_rad.copy(), u.translation_m.copy()
+    if "rotation" in check.widened:
+        rot = np.fmax(rot, check.fold_sigma_rotation_rad)
+    if "translation" in check.widened:
+        trans = np.fmax(trans, check.fold_sigma_translation_m)
+    cov = u.covariance
+    if cov is not None:
+        old = np.concatenate([u.rotation_rad, u.translation_m])
+        scale = np.ones(len(cov))
+        usable = np.isfinite(old) & (old > 0)  # an undetermined direction (inf) or a fixed one (0) stays
+        scale[:6] = np.where(usable, np.concatenate([rot, trans]) / np.where(usable, old, 1.0), 1.0)
+        cov = cov * np.outer(scale, scale)
+    return dataclasses.replace(u, rotation_rad=rot, translation_m=trans, covariance=cov,
+                               widened_to_folds=tuple(check.widened))  # fmt: skip

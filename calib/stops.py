@@ -46,7 +46,7 @@ from calib.convention import (
     per_axis_from_norms,
     swapped_roles,
 )
-from calib.crossval import CrossValidation, FoldResult
+from calib.crossval import CrossValidation, FoldResult, check_fold_sigmas
 from calib.errors import CalibrationError, ConventionError, InsufficientMotionError, PoseDataError
 from calib.handeye import estimate_base_T_target, rotvec_spread_deg, solve_handeye_screw
 from calib.observability import FixedComponent, analyse_observability, fixed_translation_map
@@ -54,7 +54,7 @@ from calib.options import CalibrationOptions
 from calib.pairs import MotionPairs
 from calib.pipeline import METHODS
 from calib.problems import MIN_AXIS_SPREAD_DEG
-from calib.result import Calibration, Quality, Uncertainty, honour_observability
+from calib.result import Calibration, Quality, Uncertainty, honour_observability, widen_to_folds
 from calib.setups import Setup, parse_setup
 from calib.streams import PoseStream
 from calib.uncertainty import hand_frame_covariance, hand_frame_sigmas
@@ -351,24 +351,65 @@ def jackknife(
     rot = np.array([f.rotation_delta_rad for f in folds])
     trans = np.array([f.translation_delta_m for f in folds])
     jack = np.sqrt((m - 1) / m)
+    var_rot, var_trans = _left_out_variances(stops, full, [f.index for f in folds], fixed_translation_m)
 
-    def z_rms(delta: FloatArray, sig: FloatArray, sig_full: FloatArray) -> float:
-        var = np.maximum(sig**2 - sig_full**2, 0.25 * sig**2 / m)
+    def z_rms(delta: FloatArray, var: FloatArray) -> float:
         ok = np.isfinite(var) & (var > 0)
         return float(np.sqrt(np.mean(delta[ok] ** 2 / var[ok]))) if np.any(ok) else float("nan")
 
-    z = {
-        "rotation": z_rms(rot, np.array([f.sigma_rotation_rad for f in folds]), full.sigma_rotation_rad),
-        "translation": z_rms(trans, np.array([f.sigma_translation_m for f in folds]), full.sigma_translation_m),
-    }
+    z = {"rotation": z_rms(rot, var_rot), "translation": z_rms(trans, var_trans)}
     spread_rot, spread_trans = rot.std(axis=0, ddof=1), trans.std(axis=0, ddof=1)
     return CrossValidation(
         folds=tuple(folds), failed=tuple(failed), spread_offset_s=0.0, spread_rotation_rad=spread_rot,
         spread_translation_m=spread_trans, fold_sigma_offset_s=0.0,
         fold_sigma_rotation_rad=jack * rot.std(axis=0, ddof=0) * np.sqrt(m),
         fold_sigma_translation_m=jack * trans.std(axis=0, ddof=0) * np.sqrt(m),
-        fold_z_rms=z, elapsed_s=time.perf_counter() - started,
+        fold_z_rms=z, elapsed_s=time.perf_counter() - started, basis="stops",
     )  # fmt: skip
+
+
+def _left_out_variances(
+    stops: Stops, full: StopFit, left_out: list[int], fixed_translation_m: dict[int, float] | None
+) -> tuple[FloatArray, FloatArray]:
+    """(m, 3) hand-frame variances of ``theta_-k - theta_full`` for each stop ``k`` left out: the difference of
+    the nested covariances ``(I - I_k)^-1 - I^-1`` with one noise level, the full fit's (``I_k`` the information
+    of stop ``k`` alone). Each refit's own noise level, re-estimated from N - 1 stops, scatters by ~10 % at 8
+    stops, and the difference of two such covariances is far noisier than either (fold z rms median 1.4-1.8 in
+    simulation where 1 is honest)."""
+    n = len(stops)
+    sig = (full.noise_rotation_rad, full.noise_translation_m)
+    jac = _numeric_jacobian(stops, full.hand_T_eye, full.base_T_target, sig)
+    rot, pos = _residuals(stops, full.hand_T_eye, full.base_T_target)
+    r = np.concatenate([(rot / sig[0]).ravel(), (pos / sig[1]).ravel()])
+    w = np.minimum(1.0, HUBER_SIGMAS / np.maximum(np.abs(r), 1e-300))
+    basis = _free_basis(full.hand_T_eye, dict(fixed_translation_m or {}))
+    s2 = max(float(np.sum(w * r**2) / max(len(r) - basis.shape[1], 1)), 1e-300)
+    jw = jac * np.sqrt(w)[:, None] @ basis
+    info = jw.T @ jw / s2
+    cov_full = basis @ np.linalg.pinv(info) @ basis.T
+    rx = full.hand_T_eye[:3, :3]
+    var_rot, var_trans = np.full((len(left_out), 3), np.nan), np.full((len(left_out), 3), np.nan)
+    for row, k in enumerate(left_out):
+        rows = np.r_[3 * k : 3 * k + 3, 3 * n + 3 * k : 3 * n + 3 * k + 3]
+        info_k = info - jw[rows].T @ jw[rows] / s2
+        diff = basis @ np.linalg.pinv(info_k) @ basis.T - cov_full
+        sd_rot, sd_trans = hand_frame_sigmas(diff, rx)
+        var_rot[row], var_trans[row] = sd_rot**2, sd_trans**2
+    return var_rot, var_trans
+
+
+def _free_basis(x: FloatArray, fixed: dict[int, float]) -> FloatArray:
+    """(12, n_v + 9) columns spanning the free directions of (X twist, Y twist): X's eye-frame translation twist
+    orthogonal to ``R_X^T e_axis`` for each fixed hand axis (as :func:`fit_stops` parametrises it)."""
+    free_v = np.eye(3)
+    if fixed:
+        u, _, _ = np.linalg.svd(x[:3, :3].T[:, sorted(fixed)], full_matrices=True)
+        free_v = u[:, len(fixed) :]
+    n_v = free_v.shape[1]
+    basis = np.zeros((12, n_v + 9))
+    basis[0:3, 0:n_v] = free_v
+    basis[3:, n_v:] = np.eye(9)
+    return basis
 
 
 def _rms(v: FloatArray) -> float:
@@ -519,10 +560,13 @@ def _calibrate(
         motions_used=pairs, motion_stats={"stops": len(stops), "pairs": pairs, "notes": list(stops.notes)},
         offset_peak=None, offset_ambiguity=None, rotation_axis_spread_deg=spread, warnings=tuple(warnings),
         elapsed_s=timings, cross_validation=cross_validation, observability=observability,
+        fold_check=None if uncertainty is None else check_fold_sigmas(
+            cross_validation, uncertainty.rotation_rad, uncertainty.translation_m),
     )  # fmt: skip
     return Calibration(
         hand_T_eye=x, base_T_target=y, time_offset_s=0.0, method=method, quality=quality,
-        uncertainty=uncertainty, hand=hand, eye=eye, setup=Setup.EYE_IN_HAND, stops=len(stops),
+        uncertainty=widen_to_folds(uncertainty, quality.fold_check), hand=hand, eye=eye, setup=Setup.EYE_IN_HAND,
+        stops=len(stops),
     )  # fmt: skip
 
 

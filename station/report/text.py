@@ -112,6 +112,13 @@ def _uncertainty_lines(cal: Calibration) -> list[str]:
             f"[{', '.join(f'{v:.3f}' for v in u.white_translation_m * 1e3)}] mm, "
             f"[{', '.join(f'{v:.4f}' for v in np.rad2deg(u.white_rotation_rad))}] deg"
         )
+    check = cal.quality.fold_check
+    if u is not None and u.widened_to_folds and check is not None:
+        lines.append(
+            f"uncertainty  {' and '.join(u.widened_to_folds)} widened to the fold-implied sigma (the folds disagree "
+            f"with the model's: [{', '.join(f'{v:.3f}' for v in check.reported_sigma_translation_m * 1e3)}] mm, "
+            f"[{', '.join(f'{v:.4f}' for v in np.rad2deg(check.reported_sigma_rotation_rad))}] deg)"
+        )
     return lines
 
 

@@ -3,10 +3,13 @@ sigmas against repetition; bad stops refused with one clear error or the observa
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from calib import se3
+from calib.crossval import FOLD_Z_LIMIT, check_fold_sigmas
 from calib.errors import InsufficientMotionError, PoseDataError
 from calib.options import CalibrationOptions
 from calib.simulation import World, perturb_poses, simulate_streams
@@ -121,3 +124,29 @@ def test_both_files_inverted_with_a_long_hand_eye_are_refused() -> None:
     both = Stops.from_poses(se3.inv(s.base_T_hands), se3.inv(s.target_T_eyes))
     cal = calibrate_stops(both)
     assert any("--invert-hand --invert-eye" in p for p in cal.quality.problems())
+
+
+def test_the_leave_one_stop_out_check_finds_honest_sigmas_honest() -> None:
+    """Fold z rms of the jackknife near 1 on good stops (8 stops, 6 worlds), none refused: the differences are
+    judged in the nested covariances with the full fit's noise level (each refit's own re-estimated noise gave a
+    median of 1.4-1.8 and refused 13 % of such sets at the limit)."""
+    z = []
+    for seed in range(6):
+        rng = np.random.default_rng(9000 + seed)
+        cal = calibrate_stops(world_stops(World.random(rng), rng, n=8), CalibrationOptions(check_convention=False))
+        check = cal.quality.fold_check
+        assert check is not None and check.basis == "stops" and not check.failing, check
+        z += [check.fold_z_rms["rotation"], check.fold_z_rms["translation"]]
+    assert 0.7 < float(np.median(z)) < 1.3 and max(z) < FOLD_Z_LIMIT, z
+
+
+def test_stops_whose_refits_disagree_are_refused_with_both_sigmas() -> None:
+    rng = np.random.default_rng(5)
+    cal = calibrate_stops(world_stops(World.random(rng), rng, n=8), CalibrationOptions(check_convention=False))
+    cv = cal.quality.cross_validation
+    assert cv is not None and cal.uncertainty is not None
+    wide = dataclasses.replace(cv, fold_z_rms={"rotation": 3.0, "translation": 0.5})
+    check = check_fold_sigmas(wide, cal.uncertainty.rotation_rad, cal.uncertainty.translation_m)
+    assert check is not None and check.failing == ["rotation"]
+    (message,) = check.problems()
+    assert "leaving one stop out" in message and "fold-implied sigma" in message

@@ -204,6 +204,9 @@ def test_visp_stops_through_the_cli_land_on_the_published_result(tmp_path, capsy
     # the least squares on the absolute loop and ViSP's solver agree far inside the result's own sigma
     assert se3.translation_error(x, VISP_REF) * 1e3 < 0.5 * float(np.min(sigma_mm))
     assert np.rad2deg(se3.rotation_error_rad(x, VISP_REF)) < 0.05
+    # the leave-one-stop-out check passes ViSP's set (fold z rms 1.22 rotation, 0.81 translation)
+    check = doc["quality"]["fold_check"]
+    assert check["basis"] == "stops" and check["failing"] == [] and max(check["fold_z_rms"].values()) < 2.0
 
 
 def _stop_table(path: Path, poses: np.ndarray) -> None:
