@@ -36,7 +36,7 @@ from calib.crossval import FOLD_Z_LIMIT
 from calib.errors import CalibrationError
 from calib.options import CalibrationOptions
 from calib.pipeline import calibrate
-from calib.problems import Code, Scope, refusals
+from calib.problems import Code
 from calib.simulation import World, perturb_poses, simulate_streams
 from calib.stops import Stops, calibrate_stops
 from calib.streams import PoseStream
@@ -107,7 +107,7 @@ def run(sc: Scenario, seeds: int, duration: float, limit: float) -> str:
         if cv is None or not cv.fold_z_rms:
             failures += 1
             continue
-        refused = any(p.code is Code.FOLDS for p in refusals(cal.quality.all_problems(), Scope.ANY))
+        refused = any(p.code is Code.FOLDS for p in cal.quality.problems())
         relative = cv.basis == "relative-spans"
         if max(cv.fold_z_rms["rotation"], cv.fold_z_rms["translation"]) > limit:
             print(f"{sc.name} seed {seed}: fold z rms {cv.fold_z_rms}", file=sys.stderr)
@@ -141,7 +141,7 @@ def run_stops(n_stops: int, seeds: int, limit: float) -> str:
         cal = calibrate_stops(Stops.from_poses(world.base_T_hand(t), eyes), CalibrationOptions(check_convention=False))
         cv = cal.quality.cross_validation
         assert cv is not None
-        refused = any(p.code is Code.FOLDS for p in refusals(cal.quality.all_problems(), Scope.ANY))
+        refused = any(p.code is Code.FOLDS for p in cal.quality.problems())
         rows.append((cv.fold_z_rms["rotation"], cv.fold_z_rms["translation"], float(refused)))
     a = np.array(rows)
     worst = np.maximum(a[:, 0], a[:, 1])
