@@ -9,11 +9,15 @@ over :data:`calib.crossval.FOLD_Z_LIMIT` in rotation or in translation. Per scen
 (500 Hz robot / 30 Hz camera, eye noise 0.2 deg / 0.5 mm), over seeded runs of the default pipeline: the median,
 99th percentile and largest fold z rms, and the fraction refused at the limit.
 
-Good data (the reported sigma is honest, ``docs/uncertainty.md``): white eye noise, AR(1) eye noise and a
-random-walk eye frame; the false-refusal rate there must stay under 1 %. A limit of the check
-(``--skip-bad`` leaves it out): an error the noise model lacks that biases every fold alike (the eye translations
-scaled by 3 %, as a wrong board square size gives, with the eye's noise correlated over 3 s) leaves the folds in
-agreement, and the check cannot see it (measured: fold z rms as for good data, none refused).
+Good data (``docs/uncertainty.md``): white eye noise, AR(1) eye noise, a random-walk eye frame, an eye frame
+drifting 1 % of the distance travelled (detected: the result and its folds come from relative motions,
+``calib.crossval_relative``), and ``--stops`` sets of static stops (the leave-one-stop-out refits); the
+false-refusal rate there must stay under 1 %. Also shown: how often the sigma shown is the fold-implied one
+(``calib.result.widen_to_folds``) and the z of the truth in the sigma shown. Limits of the check (``--skip-bad``
+leaves them out): an error the noise model lacks that biases every fold alike (the eye translations scaled by 3 %,
+as a wrong board square size gives, with the eye's noise correlated over 3 s) leaves the folds in agreement, and
+the check cannot see it (measured: fold z rms as for good data, none refused); a mount that slips half way shows
+in the residuals and inflates the folds' and the reported sandwich alike (not refused either).
 """
 
 from __future__ import annotations
