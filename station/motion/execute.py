@@ -50,6 +50,9 @@ REST_SPEED_M_S = 1e-4
 LATE_CYCLES_SLIDE = 5
 #: servo cycles between two progress reports of the motion process
 PROGRESS_CYCLES = 50
+#: a motion process that, once streaming, reports nothing for this long is ended (:meth:`MotionProcess.wait`):
+#: longer than what follows the last report (servoing onto the end, SETTLE_TIMEOUT_S; coming to rest, 10 s)
+MOTION_STALL_S = 30.0
 #: after the last servo target: how long to keep servoing to the plan's end, how close counts as there
 SETTLE_TIMEOUT_S = 2.0
 SETTLED_M = 2e-4
@@ -597,7 +600,9 @@ class MotionProcess:
 
     :meth:`start`, then :meth:`abort` (any thread) or :meth:`wait`; :attr:`plan_t` is the newest plan time
     reported. A process that dies is a :class:`MotionError` naming how, after the controller's program is stopped
-    through its dashboard (the robot then stops).
+    through its dashboard (the robot then stops); so is one that, once streaming, reports nothing for
+    :data:`MOTION_STALL_S` (ur_rtde can hang reconnecting to a controller that dropped the connection): it is
+    killed first.
     """
 
     def __init__(self, plan: PlanLike, options: ExecuteOptions, limits: MotionLimits) -> None:
@@ -672,10 +677,23 @@ class MotionProcess:
         import time as _time
 
         deadline = None if timeout_s is None else _time.monotonic() + timeout_s
+        heard, seen = _time.monotonic(), self._plan_t  # the newest progress and when it was first seen here
         while self._result is None and self._process.is_alive():
-            if deadline is not None and _time.monotonic() > deadline:
+            now = _time.monotonic()
+            if deadline is not None and now > deadline:
                 raise MotionError(f"the motion did not end within {timeout_s:g} s")
             self._drain(0.1)
+            if self._plan_t != seen:  # also a report another thread read (plan_t)
+                heard, seen = now, self._plan_t
+            elif self._plan_t is not None and now - heard > MOTION_STALL_S and self._result is None:
+                self._process.kill()
+                self._process.join(5.0)
+                self._stop_program()
+                raise MotionError(
+                    f"the motion process stopped reporting for {MOTION_STALL_S:g} s at t = {self._plan_t:.2f} s of "
+                    f"the plan and was ended (ur_rtde hangs so reconnecting to a controller at {self.options.host} "
+                    "that dropped the connection); the controller's program was stopped"
+                )
         self._drain(0.0)
         self._process.join(5.0)
         result, self._result = self._result, None

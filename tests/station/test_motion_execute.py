@@ -6,6 +6,7 @@ ur_rtde client always uses the fixed ports 29999, 30003 and 30004.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -214,7 +215,9 @@ def test_a_start_the_plan_cannot_reach_moves_nothing() -> None:
 
 @pytest.mark.parametrize(
     ("fault", "message"),
-    [(ObeyConfig(disconnect_after_commands=700), "connection to the UR controller .* was lost|motion process ended"),
+    # ur_rtde raises, crashes, or hangs reconnecting (then ended after MOTION_STALL_S without a report)
+    [(ObeyConfig(disconnect_after_commands=700),
+      "connection to the UR controller .* was lost|motion process ended|motion process stopped reporting"),
      (ObeyConfig(emergency_stop_after_commands=700), "emergency stop")],
 )  # fmt: skip
 def test_a_controller_fault_mid_motion_ends_it_and_the_robot_stops(fault: ObeyConfig, message: str) -> None:
@@ -242,6 +245,27 @@ def test_the_motion_process_completes_and_aborts() -> None:
             motion.close()
     assert report.outcome == "aborted"
     assert report.stop_distance_m is not None and report.stop_distance_m <= MotionLimits().stopping_distance_m
+
+
+def _stalling_child(plan: Any, options: Any, limits: Any, abort: Any, conn: Any, parent_pid: int) -> None:
+    """A motion child that reports once, then hangs (as ur_rtde reconnecting to a controller that went away)."""
+    conn.send(("progress", 0.5))
+    threading.Event().wait(600.0)  # the hang itself: the parent must end it
+
+
+def test_a_motion_process_that_stops_reporting_is_ended(monkeypatch: pytest.MonkeyPatch) -> None:
+    import station.motion.execute as execute
+
+    monkeypatch.setattr(execute, "_motion_child", _stalling_child)
+    monkeypatch.setattr(execute, "MOTION_STALL_S", 1.0)
+    address = free_loopback_address(UR_PORTS)  # no controller there: stopping its program fails, with a warning
+    motion = MotionProcess(wiggle_plan(), ExecuteOptions(address), MotionLimits()).start()
+    try:
+        with pytest.raises(MotionError, match=r"stopped reporting for 1 s at t = 0.50 s of the plan and was ended"):
+            motion.wait(20.0)
+        assert not motion._process.is_alive()
+    finally:
+        motion.close()
 
 
 def test_the_report_survives_progress_polls_from_another_thread() -> None:
