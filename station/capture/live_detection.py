@@ -76,6 +76,7 @@ class LiveDetection:
         self._cond = threading.Condition()
         self._closed = False  # no more frames will be offered
         self._ended = threading.Event()  # the worker detected everything it was sent, or is gone
+        self._finished = False  # the worker said it detected everything it was sent (it exits by itself)
         self._proc: Any = None
         self._threads: list[threading.Thread] = []
         self.offered = 0
@@ -151,7 +152,10 @@ class LiveDetection:
         self.skipped += left
         proc = self._proc
         if proc is not None:
-            if not self._ended.is_set():
+            # a worker that finished exits by itself; any other (busy, or started too late to be read, whose
+            # results would fill a pipe nobody reads) is killed
+            proc.join(timeout=0.5 if self._finished else 0.0)
+            if proc.is_alive():
                 proc.kill()
             proc.join(timeout=5.0)
         # the worker is gone: the feeder's send fails (a broken pipe), the receiver reads the end of its pipe
@@ -185,17 +189,20 @@ class LiveDetection:
                     item = self._queue.popleft()
                 self._frames_conn.send(item)
             self._frames_conn.send(None)
-        except (OSError, ValueError) as exc:  # the worker is gone (stopped, or died): the receiver says which
+        except (OSError, ValueError, TypeError) as exc:  # the worker is gone (stopped, or died; TypeError: the pipe
+            # was closed under a send by a stop() that gave up waiting): the receiver says which
             log.debug("detection feed ended: %s", exc)
 
     def _receive(self) -> None:
         try:
             if not self._results_conn.poll(START_TIMEOUT_S):
+                self._proc.kill()  # it would detect frames nobody reads, then block on its full pipe
                 raise EOFError(f"did not start within {START_TIMEOUT_S:g} s")
             _, self.worker_policy = self._results_conn.recv()  # ("ready", its scheduling policy)
             while True:
                 item = self._results_conn.recv()
                 if item is None:
+                    self._finished = True
                     break
                 det, cpu_s = item
                 self._results.append(det)
