@@ -506,12 +506,15 @@ def summarise_folds(
     elapsed_s: float,
     basis: str = "absolute",
     against_reported: bool = False,
+    total_samples: int | None = None,
 ) -> CrossValidation:
     """Spread, fold-implied sigma and fold z rms of ``folds`` about the full fit whose sigmas are given
     (``offset``: the full offset and its sigma, None when it is not estimated). The differences are in
     ``sqrt(sigma_fold^2 - sigma_full^2)``; ``against_reported`` adds ``fold_z_rms_reported``, the differences in
     ``sqrt(1/s - 1) sigma_full`` for a fold holding the share ``s`` of the samples: the full sigma alone is tested,
-    for folds whose sigmas come from another estimator than the full one's."""
+    for folds whose sigmas come from another estimator than the full one's; ``s`` is a fold's samples over the
+    full fit's ``total_samples`` (default: over the folds' sum), so samples no fold holds (pairs across a cut, a
+    fold that failed) do not inflate the shares."""
     nan3 = np.full(3, np.nan)
     if len(folds) < 2:
         return CrossValidation(tuple(folds), tuple(failed), float("nan"), nan3, nan3, float("nan"), nan3, nan3,
@@ -525,7 +528,7 @@ def summarise_folds(
     spread_trans = trans.std(axis=0, ddof=1)
 
     share = np.array([f.samples for f in folds], dtype=np.float64)
-    share /= share.sum()
+    share /= share.sum() if total_samples is None else max(total_samples, share.sum())
 
     def z_rms(delta: FloatArray, sig: FloatArray, sig_full: FloatArray | float, reported: bool = False) -> float:
         if reported:  # a fold holding a share s of the data: var(fold - full) = (1/s - 1) sigma_full^2

@@ -82,7 +82,7 @@ def cross_validate_relative(
     offset = (full.time_offset_s, full.sigma_offset_s) if full.estimate_offset else None
     return summarise_folds(
         results, failed, full.sigma_rotation_rad, full.sigma_translation_m, offset, time.perf_counter() - started,
-        basis="relative-spans", against_reported=True,
+        basis="relative-spans", against_reported=True, total_samples=len(t_a),
     )  # fmt: skip
 
 
