@@ -228,8 +228,9 @@ class _Server:
                 last_send = now
                 self._tick(k)
                 if self.obedience is not None and now - nominal > self.period_s:
-                    # the arm was stepped through the late ticks on the target read before them
-                    self.obedience.arm.allow_following_lag(now - nominal)
+                    # the arm was stepped through the late ticks (at most MAX_CATCH_UP_TICKS, _obey) on the target
+                    # read before them
+                    self.obedience.arm.allow_following_lag(min(now - nominal, self.MAX_CATCH_UP_TICKS * self.period_s))
                 k += 1
                 self._prepare(k)  # in the slack after a send, not at the next deadline
                 continue

@@ -1,5 +1,6 @@
-"""The calibration of a recording in a process of its own, at a lower priority, so that it disturbs neither the
-live streams nor a recording that runs meanwhile.
+"""The calibration of a recording in a process of its own, at a lower priority, so that its work disturbs neither
+the live streams nor a recording that runs meanwhile (its 2-3 s start-up runs at the caller's priority, below: on
+a 2-core machine a recording meanwhile may lose frames to it, which its summary counts).
 
 :func:`calibrate_in_background` starts a ``spawn`` process (a clean interpreter: the caller may be a threaded UI)
 that runs :func:`station.tui.outcome.calibrate_and_report` at niceness +:data:`CALIBRATION_NICE` (its board
