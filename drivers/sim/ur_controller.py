@@ -211,6 +211,12 @@ class _Server:
                     logger.warning("parent process %s is gone; stopping", parent_pid)
                     return
             if now >= deadline:
+                if self.obedience is not None and now - nominal > self.period_s:
+                    # late: read what the client sent meanwhile before stepping the arm through the late ticks, as
+                    # a controller that is never late would have (a servoStop or a new target acts from the first
+                    # of them, not after them); the deviation the lateness makes is granted
+                    self.obedience.arm.allow_following_lag(min(now - nominal, self.MAX_CATCH_UP_TICKS * self.period_s))
+                    self._poll(0.0)
                 lag = int((now - nominal) / self.period_s)
                 if lag * self.period_s > self.MAX_CATCH_UP_S:
                     self.stats["skipped_ticks"] += lag
