@@ -475,5 +475,5 @@ def rotation_axis_spread_deg(stream: PoseStream, span_s: float = 0.5) -> float:
     k = max(1, int(round(span_s * stream.rate_hz)))
     if len(stream) <= k:
         return 0.0
-    rel = se3.relative(stream.poses[:-k], stream.poses[k:])
-    return axis_spread_deg(se3.rotvec_from_matrix(rel[:, :3, :3]))
+    quat = stream.quat_xyzw
+    return axis_spread_deg(se3.rotvec_from_quat(se3.quat_conj_mul(quat[:-k], quat[k:])))

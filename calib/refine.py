@@ -145,8 +145,7 @@ class _FastInterpolator:
 
     def __init__(self, t_s: FloatArray, poses: FloatArray, gap_s: float, delta: FloatArray | None = None) -> None:
         self.t = t_s
-        self.rot0 = poses[:-1, :3, :3]
-        self.pos = poses[:, :3, 3]
+        self.poses = np.ascontiguousarray(poses)  # whole rows are gathered (a strided 3x3 gather costs 5x more)
         # the rotation of each segment, :func:`rotation_steps` (given when the caller has it already)
         self.delta = rotation_steps(poses) if delta is None else delta
         self.seg_ok = np.diff(t_s) <= gap_s
@@ -169,15 +168,19 @@ class _FastInterpolator:
         idx = np.clip(np.searchsorted(self.t, q, side="right") - 1, 0, len(self.t) - 2)
         dt = self.t[idx + 1] - self.t[idx]
         frac = np.clip((q - self.t[idx]) / dt, 0.0, 1.0)
-        rot = self.rot0[idx] @ Rotation.from_rotvec(self.delta[idx] * frac[:, None]).as_matrix()
-        step = self.pos[idx + 1] - self.pos[idx]
-        pos = self.pos[idx] + frac[:, None] * step
+        start, end = np.take(self.poses, idx, axis=0), np.take(self.poses, idx + 1, axis=0)
+        rot0 = np.ascontiguousarray(start[:, :3, :3])
+        rot = rot0 @ Rotation.from_rotvec(self.delta[idx] * frac[:, None]).as_matrix()
+        step = end[:, :3, 3] - start[:, :3, 3]
+        pos = start[:, :3, 3] + frac[:, None] * step
         return rot, pos, self.delta[idx] / dt[:, None], step / dt[:, None]
 
 
-def rotation_steps(poses: FloatArray) -> FloatArray:
-    """(N-1, 3) rotation vectors of ``R_k^T R_k+1``, the body rotation from each sample to the next."""
-    return se3.rotvec_from_matrix(np.swapaxes(poses[:-1, :3, :3], 1, 2) @ poses[1:, :3, :3])
+def rotation_steps(poses: FloatArray, quat_xyzw: FloatArray | None = None) -> FloatArray:
+    """(N-1, 3) rotation vectors of ``R_k^T R_k+1``, the body rotation from each sample to the next, from the
+    rotations' quaternions ``quat_xyzw`` (N, 4) (computed here unless given; no stacked 3x3 products)."""
+    quat = se3.quat_from_matrix(poses[:, :3, :3]) if quat_xyzw is None else quat_xyzw
+    return se3.rotvec_from_quat(se3.quat_conj_mul(quat[:-1], quat[1:]))
 
 
 def stream_noise(poses: FloatArray, steps: FloatArray | None = None) -> tuple[float, float]:
@@ -382,7 +385,7 @@ def _fast_interpolator(
     fast_poses = np.asarray(fast_stream.poses)
     steps = None  # the noise estimate's rotation steps are the interpolator's segments unless smoothed
     if smooth_fast is None:
-        steps = rotation_steps(fast_poses)
+        steps = rotation_steps(fast_poses, fast_stream.quat_xyzw)
         noise_r, noise_t = stream_noise(fast_poses, steps)
         smooth_fast = noise_r > SMOOTH_ABOVE_NOISE[0] or noise_t > SMOOTH_ABOVE_NOISE[1]
         log.debug("fast stream noise %.2e rad, %.2e m: smoothing %s", noise_r, noise_t, smooth_fast)

@@ -97,36 +97,41 @@ class ScrewSignal:
         return self.step / self.rate_hz
 
 
-def relative_screw(fixed_T_a: FloatArray, fixed_T_b: FloatArray) -> tuple[FloatArray, FloatArray]:
+def relative_screw(
+    fixed_T_a: FloatArray,
+    fixed_T_b: FloatArray,
+    quat_a: FloatArray | None = None,
+    quat_b: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray]:
     """Screw invariants ``(theta, d)`` of the relative motions ``inv(T_a) @ T_b``, eq. (4), vectorised.
 
     Same values as :func:`calib.se3.screw_parameters` of :func:`calib.se3.relative`, several times faster on
-    large batches: ``theta = atan2(|a|, (trace(R) - 1) / 2)`` with the axial vector ``a = sin(theta) l`` of ``R``
-    (well conditioned for small angles, unlike ``arccos``), and ``d = t . l``. Rotations within 1e-3 rad of pi,
-    where ``a`` no longer fixes the axis, go through the general routine.
+    large batches: from the relative rotation's quaternion ``conj(q_a) q_b = (sin(theta/2) l, cos(theta/2))``,
+    ``theta = 2 atan2(|vec|, |w|)`` (well conditioned at any angle, unlike ``arccos``) and ``d = t . l`` with
+    ``t = R_a^T (t_b - t_a)``. No 3x3 product is formed: on a million poses those stacked products cost more than
+    the quaternions of both streams.
 
     Parameters
     ----------
     fixed_T_a, fixed_T_b : (N, 4, 4)
+    quat_a, quat_b : (N, 4) their rotations' unit quaternions (x, y, z, w; either sign) when the caller has them
+        (:attr:`calib.streams.PoseStream.quat_xyzw`); computed here otherwise.
 
     Returns
     -------
     theta : (N,) rotation angle in [0, pi] (rad)
     d : (N,) translation along the rotation axis (translation units; 0 without rotation)
     """
-    rot_a, rot_b = fixed_T_a[:, :3, :3], fixed_T_b[:, :3, :3]
-    rot_a_t = np.swapaxes(rot_a, 1, 2)
-    rot = rot_a_t @ rot_b  # R_a^T R_b
-    trans = (rot_a_t @ (fixed_T_b[:, :3, 3] - fixed_T_a[:, :3, 3])[:, :, None])[:, :, 0]
-    axial = 0.5 * np.stack([rot[:, 2, 1] - rot[:, 1, 2], rot[:, 0, 2] - rot[:, 2, 0], rot[:, 1, 0] - rot[:, 0, 1]], 1)
-    sin_theta = np.linalg.norm(axial, axis=1)
-    cos_theta = 0.5 * (np.einsum("nii->n", rot) - 1.0)
-    theta = np.arctan2(sin_theta, cos_theta)
+    qa = se3.quat_from_matrix(fixed_T_a[:, :3, :3]) if quat_a is None else quat_a
+    qb = se3.quat_from_matrix(fixed_T_b[:, :3, :3]) if quat_b is None else quat_b
+    rel = se3.quat_conj_mul(qa, qb)
+    vec, w = rel[:, :3], rel[:, 3]
+    sin_half = np.sqrt(np.einsum("ni,ni->n", vec, vec))
+    theta = 2.0 * np.arctan2(sin_half, np.abs(w))
+    trans = se3.rotate_inverse(qa, fixed_T_b[:, :3, 3] - fixed_T_a[:, :3, 3])
     with np.errstate(invalid="ignore", divide="ignore"):
-        d = np.where(sin_theta > 1e-300, np.einsum("ni,ni->n", trans, axial) / sin_theta, 0.0)
-    near_pi = theta > np.pi - 1e-3
-    if np.any(near_pi):
-        theta[near_pi], d[near_pi], _ = se3.screw_parameters(se3.relative(fixed_T_a[near_pi], fixed_T_b[near_pi]))
+        # the axis l = sign(w) vec / |vec| of the angle in [0, pi]
+        d = np.where(sin_half > 1e-300, np.sign(w + (w == 0)) * np.einsum("ni,ni->n", trans, vec) / sin_half, 0.0)
     return theta, d
 
 
@@ -173,7 +178,8 @@ def screw_invariants(stream: PoseStream, origin_ns: int, span_s: float | None = 
             f"(span {k / rate_hz:.3f} s at {rate_hz:.1f} Hz)"
         )
     t_ns = stream.t_ns
-    theta, d = relative_screw(stream.poses[:-k], stream.poses[k:])  # eq. (4) of inv(T_i) @ T_{i+k}
+    quat = stream.quat_xyzw
+    theta, d = relative_screw(stream.poses[:-k], stream.poses[k:], quat[:-k], quat[k:])  # eq. (4), inv(T_i) T_{i+k}
     span_ns = t_ns[k:] - t_ns[:-k]
     span = span_ns.astype(np.float64) / NS_PER_S
     # Midpoint in integer ns first, so epoch-sized stamps keep their precision.

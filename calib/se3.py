@@ -84,6 +84,53 @@ def rotvec_from_matrix(rotations: ArrayLike) -> FloatArray:
     return _rotvec_from_quat(quat).reshape(*rot.shape[:-2], 3)
 
 
+def quat_from_matrix(rotations: ArrayLike) -> FloatArray:
+    """Unit quaternions ``(..., 4)`` (x, y, z, w; either sign) of rotation matrices ``(..., 3, 3)``, taken as proper
+    rotations like :func:`rotvec_from_matrix` (scipy's checks skipped)."""
+    rot = np.asarray(rotations, dtype=np.float64)
+    return Rotation.from_matrix(rot.reshape(-1, 3, 3), **_SKIP_CHECKS).as_quat().reshape(*rot.shape[:-2], 4)
+
+
+def _components(arr: FloatArray) -> FloatArray:
+    """The last axis first, each component contiguous: elementwise arithmetic on long batches of 3- and 4-vectors
+    runs about twice as fast on these rows as on the strided columns."""
+    return np.ascontiguousarray(np.moveaxis(arr, -1, 0))
+
+
+def quat_conj_mul(p_xyzw: FloatArray, q_xyzw: FloatArray) -> FloatArray:
+    """``conj(p) (x) q`` (Hamilton product, scalar last): the quaternion of ``R_p^T R_q``, broadcast over leading
+    axes."""
+    px, py, pz, pw = _components(np.asarray(p_xyzw, dtype=np.float64))
+    qx, qy, qz, qw = _components(np.asarray(q_xyzw, dtype=np.float64))
+    out = np.empty((*np.broadcast_shapes(px.shape, qx.shape), 4))
+    # vec = pw qv - qw pv - pv x qv, w = pw qw + pv . qv
+    out[..., 0] = pw * qx - qw * px - (py * qz - pz * qy)
+    out[..., 1] = pw * qy - qw * py - (pz * qx - px * qz)
+    out[..., 2] = pw * qz - qw * pz - (px * qy - py * qx)
+    out[..., 3] = pw * qw + px * qx + py * qy + pz * qz
+    return out
+
+
+def rotate_inverse(quat_xyzw: FloatArray, vectors: FloatArray) -> FloatArray:
+    """``R^T v`` for the rotations of unit quaternions ``(..., 4)`` and vectors ``(..., 3)``:
+    ``v + 2 w (u x v) + 2 u x (u x v)`` with ``u = -vec(q)``."""
+    qx, qy, qz, w = _components(np.asarray(quat_xyzw, dtype=np.float64))
+    vx, vy, vz = _components(np.asarray(vectors, dtype=np.float64))
+    ux, uy, uz = -qx, -qy, -qz
+    cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx  # u x v
+    out = np.empty((*np.broadcast_shapes(qx.shape, vx.shape), 3))
+    out[..., 0] = vx + 2.0 * (w * cx + (uy * cz - uz * cy))
+    out[..., 1] = vy + 2.0 * (w * cy + (uz * cx - ux * cz))
+    out[..., 2] = vz + 2.0 * (w * cz + (ux * cy - uy * cx))
+    return out
+
+
+def rotvec_from_quat(quat_xyzw: ArrayLike) -> FloatArray:
+    """Rotation vectors ``(..., 3)`` of unit quaternions ``(..., 4)`` (either sign), angle in [0, pi]."""
+    quat = np.asarray(quat_xyzw, dtype=np.float64)
+    return _rotvec_from_quat(quat.reshape(-1, 4)).reshape(*quat.shape[:-1], 3)
+
+
 def _rotvec_from_quat(quat_xyzw: FloatArray) -> FloatArray:
     """Rotation vectors ``(N, 3)`` of unit quaternions ``(N, 4)``, angle in [0, pi].
 
@@ -219,9 +266,11 @@ def interpolate_poses(t_s: ArrayLike, poses: ArrayLike, t_query_s: ArrayLike) ->
     poses = as_poses(poses)
     idx = np.clip(np.searchsorted(t, q, side="right") - 1, 0, len(t) - 2)
     frac = (q - t[idx]) / (t[idx + 1] - t[idx])
-    r0 = poses[idx, :3, :3]
-    r1 = poses[idx + 1, :3, :3]
+    # whole rows gathered, then sliced (gathering strided 3x3 blocks of a long stream costs several times more)
+    start, end = np.take(poses, idx, axis=0), np.take(poses, idx + 1, axis=0)
+    r0 = np.ascontiguousarray(start[:, :3, :3])
+    r1 = np.ascontiguousarray(end[:, :3, :3])
     delta = rotvec_from_matrix(np.swapaxes(r0, -1, -2) @ r1)
     rot = r0 @ Rotation.from_rotvec(delta * frac[:, None]).as_matrix()
-    trans = (1.0 - frac)[:, None] * poses[idx, :3, 3] + frac[:, None] * poses[idx + 1, :3, 3]
+    trans = (1.0 - frac)[:, None] * start[:, :3, 3] + frac[:, None] * end[:, :3, 3]
     return make_poses(rot, trans)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -21,6 +22,18 @@ SLOW_RATE_FRACTION = 0.99
 def _frozen(arr: np.ndarray) -> np.ndarray:
     arr.flags.writeable = False
     return arr
+
+
+def _check_times(t: NDArray[np.int64], name: str) -> None:
+    if len(t) < 2:
+        raise PoseDataError(f"{name}: need at least 2 poses, got {len(t)}")
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0))
+        raise PoseDataError(
+            f"{name}: timestamps must increase strictly; sample {i + 1} is at "
+            f"{t[i + 1] / NS_PER_S:.6f} s after {t[i] / NS_PER_S:.6f} s"
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,13 +67,7 @@ class PoseStream:
         if not np.all(np.isfinite(p)):
             bad = int(np.count_nonzero(~np.isfinite(p).all(axis=(1, 2))))
             raise PoseDataError(f"{self.name}: {bad} poses contain NaN or infinite values")
-        steps = np.diff(t)
-        if np.any(steps <= 0):
-            i = int(np.argmax(steps <= 0))
-            raise PoseDataError(
-                f"{self.name}: timestamps must increase strictly; sample {i + 1} is at "
-                f"{t[i + 1] / NS_PER_S:.6f} s after {t[i] / NS_PER_S:.6f} s"
-            )
+        _check_times(t, self.name)
         rot = p[:, :3, :3]
         ortho = np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max(axis=(1, 2))
         if np.any(ortho > 1e-6) or np.any(np.linalg.det(rot) < 0):
@@ -71,6 +78,18 @@ class PoseStream:
         object.__setattr__(self, "t_ns", _frozen(t))
         object.__setattr__(self, "poses", _frozen(p))
         object.__setattr__(self, "notes", tuple(self.notes))
+
+    def _derived(self, t_ns: NDArray[np.int64], poses: NDArray[np.float64], notes: tuple[str, ...]) -> PoseStream:
+        """A stream of samples of this one (a subset, or the times shifted): the poses passed the checks already,
+        so only the times are checked again (on a 1e6-sample stream the pose checks cost ~25 ms per copy)."""
+        # a new array (an index, a shift) is this stream's alone; a view of the frozen arrays stays frozen
+        t = _frozen(t_ns) if t_ns.flags.writeable else t_ns
+        p = _frozen(poses) if poses.flags.writeable else poses
+        _check_times(t, self.name)
+        out = object.__new__(PoseStream)
+        for name, value in (("t_ns", t), ("poses", p), ("name", self.name), ("notes", tuple(notes))):
+            object.__setattr__(out, name, value)
+        return out
 
     @classmethod
     def from_seconds(
@@ -91,25 +110,39 @@ class PoseStream:
     def duration_s(self) -> float:
         return float(self.t_ns[-1] - self.t_ns[0]) / NS_PER_S
 
-    @property
+    @cached_property
     def rate_hz(self) -> float:
-        """Nominal rate: 1 / median sample interval (robust to gaps and jitter)."""
+        """Nominal rate: 1 / median sample interval (robust to gaps and jitter); computed once per stream."""
         return float(NS_PER_S / np.median(np.diff(self.t_ns)))
 
     @property
     def positions(self) -> NDArray[np.float64]:
         return self.poses[:, :3, 3]
 
+    @cached_property
+    def quat_xyzw(self) -> NDArray[np.float64]:
+        """(N, 4) unit quaternions of the rotations (either sign, :func:`calib.se3.quat_from_matrix`), computed once
+        per stream (and handed on to its shifted copies and subsets): the relative rotations of the screw
+        invariants, the refinement and the axis spread come from them, not from 3x3 products."""
+        return _frozen(se3.quat_from_matrix(self.poses[:, :3, :3]))
+
     def select(
         self, mask_or_index: NDArray[np.bool_] | NDArray[np.intp] | slice, note: str | None = None
     ) -> PoseStream:
         """A new stream with the chosen samples."""
         notes = self.notes if note is None else (*self.notes, note)
-        return PoseStream(self.t_ns[mask_or_index], self.poses[mask_or_index], self.name, notes)
+        out = self._derived(self.t_ns[mask_or_index], self.poses[mask_or_index], notes)
+        if "quat_xyzw" in self.__dict__:
+            out.__dict__["quat_xyzw"] = _frozen(self.__dict__["quat_xyzw"][mask_or_index])
+        return out
 
     def shifted(self, offset_ns: int) -> PoseStream:
         """A new stream with every timestamp moved by ``offset_ns``."""
-        return PoseStream(self.t_ns + np.int64(offset_ns), self.poses, self.name, self.notes)
+        out = self._derived(self.t_ns + np.int64(offset_ns), self.poses, self.notes)
+        for name in ("rate_hz", "quat_xyzw"):  # the same intervals and poses
+            if name in self.__dict__:
+                out.__dict__[name] = self.__dict__[name]
+        return out
 
     def gaps(self, factor: float = GAP_PERIODS) -> NDArray[np.int64]:
         """Indices ``i`` where the interval ``t[i] -> t[i+1]`` exceeds ``factor`` nominal periods."""
