@@ -432,14 +432,8 @@ def recover_screw_consistent(
     todo = todo[np.argsort(query_t[todo], kind="stable")]  # chunks of neighbouring instants share their range
     fq_real, fq_dual = _dual_quat(f_query)
     g_quat = _quat_from_matrix(guess[:, :3, :3])
-    # Without a window every query sees every synchronised instant: the sums over them become moments of the slow
-    # dual quaternions, computed once (_Moments), and a Gauss-Newton step no longer grows with their number.
-    shared = _Moments.of(constraints) if window_s is None and n_sync else None
-    for sel, k0, k1 in _chunks(todo, lo, hi):
-        rot, trans = _recover_chunk(
-            constraints, shared, slice(k0, k1), lo[sel], hi[sel], fq_real[sel], fq_dual[sel], g_quat[sel],
-            guess[sel, :3, 3], iterations,
-        )  # fmt: skip
+    fits = _solve_queries(constraints, window_s is None, todo, lo, hi, fq_real, fq_dual, g_quat, guess, iterations)
+    for sel, rot, trans in fits:
         poses[sel] = se3.make_poses(_matrix_from_quat(rot.quat), trans.t)
         determined[sel] = rot.determined & trans.determined
         converged[sel] = rot.converged & trans.converged
@@ -456,9 +450,43 @@ def recover_screw_consistent(
     return RecoveredPoses(query_t, poses, valid & determined, "screw", rot_rms, trans_rms, n_sync, converged)
 
 
+def _solve_queries(
+    c: _Constraints,
+    shared: bool,
+    todo: IntArray,
+    lo: IntArray,
+    hi: IntArray,
+    fq_real: FloatArray,
+    fq_dual: FloatArray,
+    g_quat: FloatArray,
+    guess: FloatArray,
+    iterations: int,
+) -> list[tuple[IntArray, _RotationFit, _TranslationFit]]:
+    """eqs. (10)-(12) for the query instants ``todo``, as fits of index sets of them.
+
+    Without a window (``shared``) every query sees every synchronised instant: the sums over them become moments
+    of the dual quaternions, computed once (:class:`_Moments`); a Gauss-Newton step no longer grows with their
+    number, and every query is solved in one batch (only the residual RMS at the end passes over the instants).
+    With a window, chunks of neighbouring queries sum over their instants one by one.
+    """
+    if shared and len(c.s_real):
+        moments = _Moments.of(c)
+        rot = _solve_rotation_shared(moments, fq_real[todo], g_quat[todo], iterations)
+        trans = _solve_translation_shared(moments, fq_real[todo], fq_dual[todo], rot.quat, guess[todo, :3, 3],
+                                          iterations)  # fmt: skip
+        return [(todo, rot, trans)]
+    fits = []
+    for sel, k0, k1 in _chunks(todo, lo, hi):
+        rot, trans = _recover_chunk(
+            c, slice(k0, k1), lo[sel], hi[sel], fq_real[sel], fq_dual[sel], g_quat[sel], guess[sel, :3, 3],
+            iterations,
+        )  # fmt: skip
+        fits.append((sel, rot, trans))
+    return fits
+
+
 def _recover_chunk(
     c: _Constraints,
-    shared: _Moments | None,
     rng: slice,
     lo: IntArray,
     hi: IntArray,
@@ -470,14 +498,10 @@ def _recover_chunk(
 ) -> tuple[_RotationFit, _TranslationFit]:
     """A chunk of query instants (their windows ``[lo, hi)`` within the synchronised instants ``rng``; the fast
     stream's dual quaternions there ``fq_real``, ``fq_dual``; the guess ``q0``, ``t0``): eq. (10) for the
-    rotations, then eq. (12) for the translations with the rotations known. ``shared``: every query sees every
-    instant, and the sums come from its moments."""
+    rotations, then eq. (12) for the translations with the rotations known, instant by instant."""
     # eqs. (8)-(9) on the fast side: scalar parts of inv(F_i) F_b, of the rotation and of the dual quaternion
     cos2 = (fq_real @ c.f_real[rng].T) ** 2
     dual2 = (fq_dual @ c.f_real[rng].T + fq_real @ c.f_dual[rng].T) ** 2
-    if shared is not None:
-        rot = _solve_rotation_shared(shared, cos2, q0, iterations)
-        return rot, _solve_translation_shared(shared, dual2, rot.quat, t0, iterations)
     w = _window(rng, lo, hi)
     rot = _solve_rotation(c.s_real[rng], c.s_outer[rng], w, cos2, q0, iterations)
     return rot, _solve_translation(c.s_real[rng], c.s_dual[rng], c.s_outer[rng], w, dual2, rot.quat, t0, iterations)
@@ -501,92 +525,137 @@ def _thinned_instants(
 class _Moments:
     """Sums over all K synchronised instants that eqs. (10)-(12) need, independent of the query instant.
 
-    The slow stream's fixed frame is moved to ``centre`` (the mean of its synchronised translations) first: the
-    relative motions ``inv(S_i) S_b`` do not change, and the dual parts stay small, which keeps the moment sums
-    free of cancellation. ``rot4`` (16, 16): ``sum s s^T (x) s s^T`` of the real parts ``s_i``, so that
-    ``sum (s_i . q)^2 s_i s_i^T`` is ``rot4 @ vec(q q^T)``; ``z4`` (64, 64): the same for ``z_i = (s_i, d_i)``,
-    with ``d_i`` the centred dual parts; ``s_real``, ``s_dual`` (K, 4), ``s_outer`` (K, 16) and ``s_z`` (K, 32,
-    ``s_i z_i^T``) for the query-dependent sums.
+    Both streams' fixed frames are moved to the mean of their synchronised translations first (``centre``,
+    ``fast_centre``): the relative motions ``inv(S_i) S_b`` and ``inv(F_i) F_b`` do not change, and the dual parts
+    stay small, which keeps the moment sums free of cancellation. ``rot4`` (16, 16): ``sum s s^T (x) s s^T`` of
+    the slow real parts ``s_i``, so that ``sum (s_i . q)^2 s_i s_i^T`` is ``rot4 @ vec(q q^T)``; ``z4_s`` (64,
+    32): ``sum z z^T (x) s z^T`` for ``z_i = (s_i, d_i)``, with ``d_i`` the centred dual parts (the rows of
+    ``sum (z_i . v)^2 z_i z_i^T`` that eq. (12) needs). The query's side of the equations is a
+    quadratic form too: ``cos^2_i = (f_i . p)^2`` for the fast real parts ``f_i`` and the query's ``p``, and the
+    dual scalar ``g_i . u`` with ``g_i = (e_i, f_i)`` (the centred fast dual parts ``e_i``) and ``u = (p, e)``,
+    so ``rhs_rot`` (16, 16) ``= sum vec(f f^T) vec(s s^T)^T`` and ``rhs_dual`` (64, 32) ``= sum vec(g g^T)
+    vec(s z^T)^T`` give the right-hand sides ``sum cos^2_i s_i s_i^T`` and ``sum dual^2_i s_i z_i^T``. ``s_real``,
+    ``s_dual``, ``f_real``, ``f_dual`` (K, 4) are kept for the residual RMS.
     """
 
     centre: FloatArray
+    fast_centre: FloatArray
     s_real: FloatArray
     s_dual: FloatArray
-    s_outer: FloatArray
-    s_z: FloatArray
+    f_real: FloatArray
+    f_dual: FloatArray
     rot4: FloatArray
-    z4: FloatArray
+    z4_s: FloatArray
+    rhs_rot: FloatArray
+    rhs_dual: FloatArray
 
     @classmethod
     def of(cls, c: _Constraints) -> _Moments:
         centre = c.translation.mean(axis=0)
-        s_real = c.s_real
+        fast_centre = c.fast_translation.mean(axis=0)
+        s_real, f_real = c.s_real, c.f_real
         s_dual = 0.5 * (_left_translation(s_real) @ (c.translation - centre)[..., None])[..., 0]
+        f_dual = 0.5 * (_left_translation(f_real) @ (c.fast_translation - fast_centre)[..., None])[..., 0]
         z = np.concatenate([s_real, s_dual], axis=1)
+        g = np.concatenate([f_dual, f_real], axis=1)
         z_outer = (z[:, :, None] * z[:, None, :]).reshape(-1, 64)
         s_z = (s_real[:, :, None] * z[:, None, :]).reshape(-1, 32)
-        return cls(centre, s_real, s_dual, c.s_outer, s_z, c.s_outer.T @ c.s_outer, z_outer.T @ z_outer)
+        f_outer = (f_real[:, :, None] * f_real[:, None, :]).reshape(-1, 16)
+        g_outer = (g[:, :, None] * g[:, None, :]).reshape(-1, 64)
+        return cls(
+            centre, fast_centre, s_real, s_dual, f_real, f_dual, c.s_outer.T @ c.s_outer, z_outer.T @ s_z,
+            f_outer.T @ c.s_outer, g_outer.T @ s_z,
+        )  # fmt: skip
+
+    def fast_dual(self, fq_real: FloatArray, fq_dual: FloatArray) -> FloatArray:
+        """Dual parts of the query instants' fast poses (C, 4) in the centred fast frame: ``d - 1/2 (c, 0) r``."""
+        return fq_dual - 0.5 * (_left_translation(fq_real) @ self.fast_centre)
 
 
 def _quadratic(moment4: FloatArray, v: FloatArray) -> FloatArray:
     """``sum_i (z_i . v)^2 z_i z_i^T`` for each row ``v`` (C, n), from the fourth moment ``moment4`` (n*n, n*n) of
-    :class:`_Moments`: (C, n, n)."""
-    n_query, n = v.shape
-    return ((v[:, :, None] * v[:, None, :]).reshape(n_query, -1) @ moment4).reshape(n_query, n, n)
+    :class:`_Moments` (or a right-hand side's (n*n, m)): (C, n*n) or (C, m), flat."""
+    return np.asarray((v[:, :, None] * v[:, None, :]).reshape(len(v), v.shape[1] ** 2) @ moment4)
 
 
-def _solve_rotation_shared(m: _Moments, cos2: FloatArray, q0: FloatArray, iterations: int) -> _RotationFit:
+def _row_chunks(n_rows: int, n_cols: int) -> Iterator[slice]:
+    """Slices of ``n_rows`` rows whose (rows, ``n_cols``) arrays hold about :data:`_CHUNK_ROWS` numbers."""
+    size = max(1, _CHUNK_ROWS // max(n_cols, 1))
+    for a in range(0, n_rows, size):
+        yield slice(a, min(a + size, n_rows))
+
+
+def _solve_rotation_shared(m: _Moments, fq_real: FloatArray, q0: FloatArray, iterations: int) -> _RotationFit:
     """:func:`_solve_rotation` for queries that all see every synchronised instant, from moments (:class:`_Moments`).
 
     The same Gauss-Newton steps on the same sums: with ``p_i = s_i . q`` (eq. (10)) the normal matrix is
     ``B^T (4 sum p_i^2 s_i s_i^T) B`` and the gradient ``B^T 2 sum p_i (p_i^2 - cos^2_i) s_i``; the sums of
-    ``p_i^2 s_i s_i^T`` come from ``rot4``, the one of ``cos^2_i s_i s_i^T`` once per query. Only the residual RMS
-    at the end goes through every instant again.
+    ``p_i^2 s_i s_i^T`` come from ``rot4``, those of ``cos^2_i s_i s_i^T`` from ``rhs_rot``. Each step works on
+    the queries still moving only. The residual RMS at the end goes through every instant.
     """
     n_eq = float(len(m.s_real))
-    mc = (cos2 @ m.s_outer).reshape(-1, 4, 4)  # sum_i cos^2_i s_i s_i^T per query
+    n_q = len(q0)
+    mc = _quadratic(m.rhs_rot, fq_real).reshape(-1, 4, 4)  # sum_i cos^2_i s_i s_i^T per query
     q = q0.copy()
-    active = np.ones(len(q0), dtype=bool)
+    active = np.ones(n_q, dtype=bool)
+    rows = np.arange(n_q)
     for _ in range(iterations):
-        basis = _tangent_basis(q)
-        a2 = _quadratic(m.rot4, q)
-        resid = ((a2 - mc) @ q[..., None])[..., 0]  # sum_i p_i (p_i^2 - cos^2_i) s_i
+        qa = q[rows]
+        basis = _tangent_basis(qa)
+        a2 = _quadratic(m.rot4, qa).reshape(-1, 4, 4)
+        resid = ((a2 - mc[rows]) @ qa[..., None])[..., 0]  # sum_i p_i (p_i^2 - cos^2_i) s_i
         normal = np.swapaxes(basis, 1, 2) @ (4.0 * a2) @ basis
         step = _gauss_newton_step(normal, (np.swapaxes(basis, 1, 2) @ (2.0 * resid)[..., None])[..., 0])
-        q, active = _rotation_step(q, basis, step, active)
-        if not np.any(active):
+        q[rows], moving = _rotation_step(qa, basis, step, np.ones(len(rows), dtype=bool))
+        active[rows] = moving
+        rows = rows[moving]
+        if not len(rows):
             break
     basis = _tangent_basis(q)
-    determined = _well_conditioned(np.swapaxes(basis, 1, 2) @ (4.0 * _quadratic(m.rot4, q)) @ basis)
-    dot = q @ m.s_real.T
-    rms = np.sqrt(np.sum((np.abs(dot) - np.sqrt(cos2)) ** 2, axis=1) / n_eq)
+    determined = _well_conditioned(np.swapaxes(basis, 1, 2) @ (4.0 * _quadratic(m.rot4, q).reshape(-1, 4, 4)) @ basis)
+    rms = np.empty(n_q)
+    for sel in _row_chunks(n_q, len(m.s_real)):
+        dot = q[sel] @ m.s_real.T
+        fdot = fq_real[sel] @ m.f_real.T
+        rms[sel] = np.sqrt(np.sum((np.abs(dot) - np.abs(fdot)) ** 2, axis=1) / n_eq)
     return _RotationFit(q, determined, rms, ~active)
 
 
 def _solve_translation_shared(
-    m: _Moments, dual2: FloatArray, q: FloatArray, t0: FloatArray, iterations: int
+    m: _Moments, fq_real: FloatArray, fq_dual: FloatArray, q: FloatArray, t0: FloatArray, iterations: int
 ) -> _TranslationFit:
     """:func:`_solve_translation` from moments (:class:`_Moments`): eq. (12) with ``y_i = z_i . (L t, q)``, linear
-    in ``t`` (solved relative to ``m.centre``), its sums from ``z4`` as the rotation's come from ``rot4``."""
+    in ``t`` (solved relative to ``m.centre``), its sums from ``z4_s`` and ``rhs_dual`` as the rotation's come from
+    ``rot4`` and ``rhs_rot``; each step on the queries still moving only."""
     n_eq = float(len(m.s_real))
+    n_q = len(q)
     lmat = 0.5 * _left_translation(q)
     lmat_t = np.swapaxes(lmat, 1, 2)
-    e_sz = (dual2 @ m.s_z).reshape(-1, 4, 8)  # sum_i dual^2_i s_i z_i^T per query
+    fq_dual_c = m.fast_dual(fq_real, fq_dual)
+    u = np.concatenate([fq_real, fq_dual_c], axis=1)  # the dual scalar of inv(F_i) F_b is g_i . u
+    e_sz = _quadratic(m.rhs_dual, u).reshape(-1, 4, 8)  # sum_i dual^2_i s_i z_i^T per query
     t = t0 - m.centre
-    active = np.ones(len(q), dtype=bool)
+    active = np.ones(n_q, dtype=bool)
+    rows = np.arange(n_q)
     for _ in range(iterations):
-        v = np.concatenate([(lmat @ t[..., None])[..., 0], q], axis=1)  # y_i = z_i . v
-        a2 = _quadratic(m.z4, v)[:, :4, :]  # sum_i y_i^2 s_i z_i^T
-        resid = ((a2 - e_sz) @ v[..., None])[..., 0]  # sum_i y_i (y_i^2 - dual^2_i) s_i
-        normal = lmat_t @ (4.0 * a2[:, :, :4]) @ lmat
-        step = _gauss_newton_step(normal, (lmat_t @ (2.0 * resid)[..., None])[..., 0])
-        t, active = _translation_step(t, step, active)
-        if not np.any(active):
+        la, la_t, ta = lmat[rows], lmat_t[rows], t[rows]
+        v = np.concatenate([(la @ ta[..., None])[..., 0], q[rows]], axis=1)  # y_i = z_i . v
+        a2 = _quadratic(m.z4_s, v).reshape(-1, 4, 8)  # sum_i y_i^2 s_i z_i^T
+        resid = ((a2 - e_sz[rows]) @ v[..., None])[..., 0]  # sum_i y_i (y_i^2 - dual^2_i) s_i
+        normal = la_t @ (4.0 * a2[:, :, :4]) @ la
+        step = _gauss_newton_step(normal, (la_t @ (2.0 * resid)[..., None])[..., 0])
+        t[rows], moving = _translation_step(ta, step, np.ones(len(rows), dtype=bool))
+        active[rows] = moving
+        rows = rows[moving]
+        if not len(rows):
             break
     v = np.concatenate([(lmat @ t[..., None])[..., 0], q], axis=1)
-    determined = _well_conditioned(lmat_t @ (4.0 * _quadratic(m.z4, v)[:, :4, :4]) @ lmat)
-    y = ((lmat @ t[..., None])[..., 0]) @ m.s_real.T + q @ m.s_dual.T
-    rms_m = 2.0 * np.sqrt(np.sum((np.abs(y) - np.sqrt(dual2)) ** 2, axis=1) / n_eq)
+    determined = _well_conditioned(lmat_t @ (4.0 * _quadratic(m.z4_s, v).reshape(-1, 4, 8)[:, :, :4]) @ lmat)
+    rms_m = np.empty(n_q)
+    for sel in _row_chunks(n_q, len(m.s_real)):
+        y = ((lmat[sel] @ t[sel, :, None])[..., 0]) @ m.s_real.T + q[sel] @ m.s_dual.T
+        dual = fq_dual_c[sel] @ m.f_real.T + fq_real[sel] @ m.f_dual.T
+        rms_m[sel] = 2.0 * np.sqrt(np.sum((np.abs(y) - np.abs(dual)) ** 2, axis=1) / n_eq)
     return _TranslationFit(t + m.centre, determined, rms_m, ~active)
 
 
@@ -601,13 +670,14 @@ class _Constraints:
     f_real: FloatArray
     f_dual: FloatArray
     translation: FloatArray  # (K, 3) the slow translations
+    fast_translation: FloatArray  # (K, 3) the fast ones
 
     @classmethod
     def of(cls, slow_sync: FloatArray, fast_sync: FloatArray) -> _Constraints:
         s_real, s_dual = _dual_quat(slow_sync)
         f_real, f_dual = _dual_quat(fast_sync)
         s_outer = (s_real[:, :, None] * s_real[:, None, :]).reshape(-1, 16)
-        return cls(s_real, s_dual, s_outer, f_real, f_dual, slow_sync[:, :3, 3])
+        return cls(s_real, s_dual, s_outer, f_real, f_dual, slow_sync[:, :3, 3], fast_sync[:, :3, 3])
 
 
 def _chunks(
