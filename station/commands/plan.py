@@ -20,7 +20,6 @@ if TYPE_CHECKING:
     from calib.motion.limits import PlanningProblem
     from calib.motion.planner import PlanOutcome
     from station.config import StationConfig
-    from station.motion.setup import RoughRig
 
 DEFAULT_CONFIG = Path("sim")  # the bundled configuration (station.config.config_source)
 
@@ -53,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from station.commands import checks
     from station.config import load_config
     from station.errors import ConfigError
-    from station.motion.setup import nominal_rig, plan_options, planning_problem
+    from station.motion.setup import nominal_rig, plan_options, planning_problem, recorded_rig
 
     checks.non_negative("--seed", args.seed)
     if args.stops < 0:
@@ -62,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     if args.check is not None:
         return _check(config, args.check)
     _check_outputs(args)
-    rig = _bootstrap_rig(config, args.bootstrap) if args.bootstrap else nominal_rig(config)
+    rig = recorded_rig(args.bootstrap) if args.bootstrap else nominal_rig(config)
     problem = planning_problem(config, rig)
     if args.bootstrap_plan:
         return _write_bootstrap(args, config, problem)
@@ -113,26 +112,6 @@ def _check(config: StationConfig, path: Path) -> int:
     checked = "flange, joint and camera" if problem is not None else "flange and joint"
     print(f"plan {plan.plan_id} ({path}) keeps every {checked} limit of {config.source}")
     return 0
-
-
-def _bootstrap_rig(config: StationConfig, path: Path) -> RoughRig:
-    import numpy as np
-
-    from calib.options import CalibrationOptions
-    from station.calibration.calibrate import calibrate_recording
-    from station.calibration.options import RecordingOptions
-    from station.errors import ConfigError
-    from station.motion.setup import RoughRig
-
-    result = calibrate_recording(path, RecordingOptions(CalibrationOptions(strict=False)))
-    cal = result.calibration
-    if cal.hand is None:
-        raise ConfigError(f"{path}: the calibration kept no hand stream to take the start pose from")
-    width, height = result.intrinsics.image_size
-    return RoughRig(
-        np.asarray(cal.hand_T_eye), np.asarray(cal.base_T_target), np.asarray(cal.hand.poses[-1]),
-        np.asarray(result.intrinsics.K), int(width), int(height), f"bootstrap {path.name}",
-    )  # fmt: skip
 
 
 def _orbit_comparison(
