@@ -363,6 +363,7 @@ class KukaUDPDriver(Driver):
             "reply_errors": self.reply_errors,
             "rtt": asdict(self.rtt_stats()),
             "kernel_timestamps": self._kernel_stamps,
+            "clock_mapping": self._clock.mapping_record(),
         }
         if self.stats.samples:
             extra.update(self._clock.summary())

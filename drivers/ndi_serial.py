@@ -372,6 +372,7 @@ class NDISerialDriver(Driver):
             "reply_timeouts": self.reply_timeouts,
             "handle": None if self._handle is None else f"{self._handle:02X}",
             "firmware": self.firmware,
+            "clock_mapping": self._clock.mapping_record(),
         }
         if self.stats.samples:
             extra.update(self._clock.summary())

@@ -421,6 +421,7 @@ class URRTDEDriver(Driver):
             poll_gap_max_ms=1e3 * self._poll_gap_max_all,
             gaps_poller_late=self._gaps_poller_late,
             gaps_upstream=self._gaps_upstream,
+            clock_mapping=self._clock.mapping_record(),
         )
         if self._last_ts is not None:
             info["clock_offset_ns"] = round(self._clock.offset_ns)

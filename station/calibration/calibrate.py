@@ -89,6 +89,8 @@ class RecordingCalibration:
     #: frames whose detection was read from the recording (made while recording), and why not when it has some
     detections_from_recording: int = 0
     recorded_detections_not_used: str = ""
+    #: the hand stamps' clock mapping (``recording.hand_clock`` of the JSON, :meth:`RecordingInputs.hand_clock_doc`)
+    hand_clock: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """The result JSON: the fields of ``calibrate-poses`` plus intrinsics, detection and validation."""
@@ -96,6 +98,8 @@ class RecordingCalibration:
         det = self.detections
         doc["recording"] = {"file": str(self.path), "hand_topic": self.hand_topic, "eye_topic": self.eye_topic}
         doc["recording"].update(kind=self.source_kind, stamps=self.stamps, notes=list(self.input_notes))
+        if self.hand_clock:
+            doc["recording"]["hand_clock"] = self.hand_clock
         doc["intrinsics"] = {"source": self.intrinsics_source, **self.intrinsics.to_dict()}
         doc["detection"] = {
             "frames_total": det.frames_total,
@@ -182,7 +186,8 @@ def calibrate_recording(
     timings: dict[str, float] = {}
     p = Path(path)
     inputs = open_inputs(p, hand_topic=o.hand_topic, eye_topic=o.eye_topic, hand_frames=o.hand_frames,
-                         stamps=o.stamps, target_path=o.target_path, recover=o.recover)  # fmt: skip
+                         stamps=o.stamps, target_path=o.target_path, recover=o.recover,
+                         recorded_stamps=o.recorded_stamps)  # fmt: skip
     setup = _resolve_setup(o.setup, inputs.setup)
     spec = inputs.board()
     hand = inputs.hand
@@ -248,6 +253,7 @@ def calibrate_recording(
         stamps=inputs.stamps, input_notes=inputs.notes, heldout_reprojection=heldout, camera=camera_doc,
         refine=refine, corner_refinement=corner_fit, line_delay_source=line_delay_source,
         detections_from_recording=framed.from_recording, recorded_detections_not_used=framed.not_used,
+        hand_clock=inputs.hand_clock_doc(),
     )  # fmt: skip
 
 

@@ -40,6 +40,8 @@ class RecordingOptions:
     stops : ``"auto"``: calibrate from the still segments of a stop-and-go recording.
     redetect : detect the board in every frame, even where the recording holds the detections made while
         recording (:mod:`station.calibration.recorded`).
+    recorded_stamps : the hand stamps as recorded (the driver's online clock mapping) instead of its device clock
+        fitted over the whole recording (:mod:`station.recording.clock`).
     """
 
     calibration: CalibrationOptions = field(default_factory=CalibrationOptions)
@@ -56,6 +58,7 @@ class RecordingOptions:
     line_delay: LineDelay | None = None
     stops: str | None = None
     redetect: bool = False
+    recorded_stamps: bool = False
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -141,6 +141,11 @@ def add_input_arguments(parser: argparse.ArgumentParser) -> None:
         "--stamp", choices=("header", "log"), default="header", help="message header stamps (default) or receive times"
     )
     parser.add_argument(
+        "--recorded-stamps", action="store_true",
+        help="a station recording's hand stamps as recorded (the driver's online clock mapping), not its device "
+        "clock fitted over the whole recording (the default)",
+    )  # fmt: skip
+    parser.add_argument(
         "--target", type=Path, metavar="TOML", help="the board: a [target] table as in station/configs/*.toml"
     )
 
@@ -153,6 +158,7 @@ def input_options(args: argparse.Namespace) -> dict[str, Any]:
         "hand_frames": tuple(args.hand_tf) if args.hand_tf else None,
         "stamps": args.stamp,
         "target_path": args.target,
+        "recorded_stamps": args.recorded_stamps,
     }
 
 
@@ -173,6 +179,7 @@ def recording_options(args: argparse.Namespace, *, strict: bool) -> RecordingOpt
         hand_frames=inputs["hand_frames"],
         stamps=inputs["stamps"],
         target_path=inputs["target_path"],
+        recorded_stamps=inputs["recorded_stamps"],
         recover=args.recover,
         intrinsics_path=args.intrinsics,
         camera=camera,

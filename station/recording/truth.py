@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from calib.setups import EYE_IN_HAND, EYE_TO_HAND, frames
 from common.units import NS_PER_S
 from station.errors import RecordingFormatError
+from station.recording.clock import RecordedClock, fit_recorded_clock
 from station.recording.reader import Recording
 from station.recording.topics import META_GROUND_TRUTH
 
@@ -42,9 +43,18 @@ class GroundTruthRecord:
         return str(self.values.get("setup", EYE_IN_HAND))
 
 
-def recorded_truth(rec: Recording) -> GroundTruthRecord | None:
+#: which hand stamps :func:`recorded_truth` measures: the whole-recording clock fit's, or the recorded ones
+TRUTH_STAMPS = ("fitted", "recorded")
+
+
+def recorded_truth(
+    rec: Recording, *, stamps: str = "fitted", hand_clock: RecordedClock | None = None
+) -> GroundTruthRecord | None:
     """The ground truth of ``rec``, with the hand stamps' measured error when it can be measured; None for a
-    recording that is not simulated."""
+    recording that is not simulated. ``stamps``: measure the whole-recording clock fit's stamps (``hand_clock``
+    when given, else fitted here) or the recorded ones (module docstring)."""
+    if stamps not in TRUTH_STAMPS:
+        raise ValueError(f"stamps must be one of {TRUTH_STAMPS}, got {stamps!r}")
     if META_GROUND_TRUTH not in rec.metadata:
         return None
     values = rec.metadata_json(META_GROUND_TRUTH)
@@ -59,6 +69,14 @@ def recorded_truth(rec: Recording) -> GroundTruthRecord | None:
         raise RecordingFormatError(f"{rec.path}: ground_truth poses must be 4x4, got {x.shape}, {target.shape}")
     measured = _measured_hand_stamp_error_s(rec, values)
     if measured is not None:
+        values["hand_stamp_error_recorded_s"] = measured
+        values["hand_stamps"] = "recorded"
+        if stamps == "fitted" and rec.hand_topic:
+            clock = hand_clock if hand_clock is not None else fit_recorded_clock(rec, rec.hand_topic)
+            if clock is not None and len(clock.device_ns):
+                errors = clock.fitted_ns - clock.device_ns - int(values["hand_true_minus_device_ns"])
+                measured = float(np.median(errors)) / NS_PER_S
+                values["hand_stamps"] = "fitted"
         values["hand_stamp_error_nominal_s"] = values.get("hand_stamp_error_s")
         values["hand_stamp_error_s"] = measured
         offset = measured - float(values["eye_stamp_error_s"])

@@ -3,7 +3,10 @@ stamps, the camera intrinsics when the file has them, the target, and the ground
 
 Stamps: ``"header"`` (default) takes each message's own stamp (``header.stamp`` of ROS messages, ``timestamp``
 of Foxglove's: when the sample was true); ``"log"`` takes the receive (log/bag) time instead, for files whose
-drivers leave the header stamp empty or on another clock.
+drivers leave the header stamp empty or on another clock. With header stamps, a station recording's hand stream
+whose device maps a clock is stamped from that clock fitted over the whole recording
+(:mod:`station.recording.clock`; ``recorded_stamps`` keeps the recorded ones), and its ground truth is measured on
+the same stamps.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from calib import se3
 from calib.streams import PoseStream, time_order
 from calib.vision.board import BoardSpec, BoardSpecError
 from station.errors import ConfigError, RecordingFormatError
+from station.recording.clock import RecordedClock
 from station.recording.reader import CameraCalibrationRecord
 from station.recording.truth import GroundTruthRecord
 from station.sources.decode import PoseSample, camera_intrinsics, image_input, image_stamp_ns, pose_samples
@@ -65,6 +69,16 @@ class RecordingInputs:
     source: MessageSource = field(repr=False)
     #: the eye camera's timing as the recording says it (the ``camera`` record), None for other tools' files
     camera_meta: dict[str, Any] | None = None
+    #: the whole-recording clock fit the hand stream was stamped from, None when it keeps the file's stamps
+    hand_clock: RecordedClock | None = None
+    #: why the hand keeps the file's stamps ("" when it was stamped from ``hand_clock``)
+    hand_clock_not_used: str = ""
+
+    def hand_clock_doc(self) -> dict[str, Any]:
+        """The result JSON's ``recording.hand_clock``: the mapping used, or which stamps and why."""
+        if self.hand_clock is not None:
+            return self.hand_clock.to_dict()
+        return {"stamps": "log" if self.stamps == "log" else "recorded", "why": self.hand_clock_not_used}
 
     def frames(self) -> Iterator[Frame]:
         """``(t_ns, image)`` of every eye frame in file order (re-reads the file): encoded bytes or a grey array."""
@@ -92,16 +106,24 @@ def open_inputs(
     stamps: str = "header",
     target_path: str | Path | None = None,
     recover: bool = False,
+    recorded_stamps: bool = False,
 ) -> RecordingInputs:
     """Read the inputs of a calibration from an MCAP file, a ROS 2 bag or a ROS 1 bag (see the module docstrings)."""
     if stamps not in STAMPS:
         raise ConfigError(f"--stamp must be one of {', '.join(STAMPS)}, got {stamps!r}")
+    if recorded_stamps and stamps == "log":
+        raise ConfigError("--recorded-stamps chooses among header stamps; it has no meaning with --stamp log")
     p = Path(path)
     source = open_source(p, recover=recover)
-    meta = source.station_metadata()
+    fitted = stamps == "header" and not recorded_stamps
+    meta = source.station_metadata(fitted=fitted)
     choice = choose_topics(source, meta, hand_topic, eye_topic, hand_frames)
     notes = list(choice.notes)
-    hand_poses = _hand_stream(source, choice.hand_topic, hand_frames, stamps, notes)
+    clock = source.device_clock(choice.hand_topic) if fitted else None
+    why = _why_recorded(source, choice.hand_topic, stamps, recorded_stamps) if clock is None else ""
+    hand_poses = _hand_stream(source, choice.hand_topic, hand_frames, stamps, notes, clock)
+    if clock is not None:
+        notes.append(clock.summary())
     camera = None
     if choice.calibration_topic is not None:
         camera = _last_intrinsics(source, choice.calibration_topic)
@@ -117,25 +139,47 @@ def open_inputs(
         eye_count=source.topics[choice.eye_topic].count, stamps=stamps, camera=camera,
         camera_topic=choice.calibration_topic if camera is not None else None, target=target,
         target_source=target_source, truth=meta.truth, hand_frames=hand_frames, notes=tuple(notes), setup=meta.setup,
-        source=source, camera_meta=meta.camera,
+        source=source, camera_meta=meta.camera, hand_clock=clock, hand_clock_not_used=why,
     )  # fmt: skip
 
 
+def _why_recorded(source: MessageSource, topic: str, stamps: str, recorded_stamps: bool) -> str:
+    """Why the hand stream keeps the file's stamps (no whole-recording clock fit)."""
+    if stamps == "log":
+        return "--stamp log: receive times"
+    if recorded_stamps:
+        return "--recorded-stamps"
+    if source.device_clock(topic) is None:
+        return f"{topic}'s device has no clock fit (no device times, or its driver does not map a device clock)"
+    return ""  # pragma: no cover
+
+
 def _hand_stream(
-    source: MessageSource, topic: str, hand_frames: tuple[str, str] | None, stamps: str, notes: list[str]
+    source: MessageSource,
+    topic: str,
+    hand_frames: tuple[str, str] | None,
+    stamps: str,
+    notes: list[str],
+    clock: RecordedClock | None = None,
 ) -> PoseStream:
     schema = source.topics[topic].schema
     if kind_of(schema) == TRANSFORM:
         return _tf_stream(source, topic, hand_frames, stamps, notes)
     stamp_list: list[int] = []
+    log_list: list[int] = []
     pos, quat = [], []
     for _, log_ns, msg in source.messages([topic]):
         for t_ns, _, _, p, q in pose_samples(schema, msg, topic):
             stamp_list.append(log_ns if stamps == "log" else t_ns)
+            log_list.append(log_ns)
             pos.append(p)
             quat.append(q)
     t = np.array(stamp_list, dtype=np.int64)
     _check_stamps(t, topic, stamps)
+    if clock is not None:
+        t, missing = clock.restamp(np.array(log_list, dtype=np.int64), t)
+        if missing:
+            notes.append(f"{missing} samples of {topic} have no raw device time: their recorded stamps are kept")
     quats = np.array(quat, dtype=np.float64).reshape(-1, 4)
     positions = np.array(pos, dtype=np.float64).reshape(-1, 3)
     good = np.isfinite(positions).all(axis=1) & np.isfinite(quats).all(axis=1)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from station.errors import RecordingFormatError
+from station.recording.clock import RecordedClock, fit_recorded_clock
 from station.recording.reader import Recording, open_recording
 from station.recording.truth import GroundTruthRecord, recorded_truth
 from station.sources.schemas import normalise_schema
@@ -52,7 +53,14 @@ class MessageSource(Protocol):
         """``(topic, log_ns, message)``: ``log_ns`` is the receive (log) time, int64 ns."""
         ...
 
-    def station_metadata(self) -> StationMetadata: ...
+    def station_metadata(self, fitted: bool = True) -> StationMetadata:
+        """What a station recording says about itself; the truth measured on the fitted hand stamps (``fitted``,
+        :func:`station.recording.truth.recorded_truth`) or on the recorded ones."""
+        ...
+
+    def device_clock(self, topic: str) -> RecordedClock | None:
+        """The whole-recording fit of the device clock of ``topic`` (:mod:`station.recording.clock`), or None."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -73,6 +81,7 @@ class McapSource:
     def __init__(self, path: Path, recover: bool) -> None:
         self.path = path
         self.recording: Recording = open_recording(path, recover=recover)
+        self._clocks: dict[str, RecordedClock | None] = {}
         encodings = {t.message_encoding for t in self.recording.topics.values()}
         if self.recording.hand_topic is not None:
             self.kind = "station recording (MCAP)"
@@ -92,12 +101,18 @@ class McapSource:
         for m in self.recording.iter_messages(list(topics)):
             yield m.topic, m.log_ns, m.message
 
-    def station_metadata(self) -> StationMetadata:
+    def station_metadata(self, fitted: bool = True) -> StationMetadata:
         rec = self.recording
+        clock = self.device_clock(rec.hand_topic) if fitted and rec.hand_topic else None
+        truth = recorded_truth(rec, stamps="fitted" if fitted else "recorded", hand_clock=clock)
         return StationMetadata(
-            rec.hand_topic, rec.eye_topic, rec.calibration_target(), recorded_truth(rec), rec.setup,
-            rec.camera_metadata(),
-        )  # fmt: skip
+            rec.hand_topic, rec.eye_topic, rec.calibration_target(), truth, rec.setup, rec.camera_metadata()
+        )
+
+    def device_clock(self, topic: str) -> RecordedClock | None:
+        if topic not in self._clocks:
+            self._clocks[topic] = fit_recorded_clock(self.recording, topic)
+        return self._clocks[topic]
 
 
 def _rosbag_errors() -> tuple[type[Exception], ...]:
@@ -177,8 +192,11 @@ class RosbagSource:
         finally:
             reader.close()
 
-    def station_metadata(self) -> StationMetadata:
+    def station_metadata(self, fitted: bool = True) -> StationMetadata:
         return StationMetadata()
+
+    def device_clock(self, topic: str) -> RecordedClock | None:
+        return None
 
 
 def open_source(path: str | Path, *, recover: bool = False) -> MessageSource:

@@ -1,0 +1,117 @@
+"""The hand's device clock fitted over the whole recording (station.recording.clock) when a recording is read for a
+calibration: the stamps, the ground truth measured on them, the result JSON, and ``--recorded-stamps``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib.simulation import World
+from station import cli
+from station.errors import ConfigError
+from station.recording.clock import fit_recorded_clock, fitted_pose_stream
+from station.recording.reader import open_recording
+from station.recording.topics import ROBOT_POSE
+from station.recording.truth import recorded_truth
+from station.sources import open_inputs
+from tests.station.support.synthetic_recording import DEFAULT_TIME_OFFSET_S, write_synthetic_recording
+
+HAND_RATE_HZ = 100.0
+DURATION_S = 8.0
+LEAST_DELAY_NS = 200_000
+
+
+def _loaded_start_delays(rng: np.random.Generator) -> np.ndarray:
+    """Each hand sample's delay to the host (ns): at least 0.2 ms, and over the first second a backlog read late by
+    a loaded host (3 ms late at first, on time after a second)."""
+    n = len(np.arange(0, DURATION_S, 1 / HAND_RATE_HZ))
+    delays = LEAST_DELAY_NS + rng.exponential(300_000, n)
+    late = int(HAND_RATE_HZ)
+    delays[:late] += np.linspace(3_000_000, 0, late)
+    return delays.astype(np.int64)
+
+
+@pytest.fixture(scope="module")
+def loaded_start(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray]:
+    """A synthetic recording whose robot clock is recorded (``/robot/raw``) and whose first second reached the host
+    late; (path, each hand sample's true time in ns)."""
+    world = World.random(np.random.default_rng(41))
+    path = tmp_path_factory.mktemp("clock") / "loaded_start.mcap"
+    write_synthetic_recording(path, world, duration_s=DURATION_S, hand_rate_hz=HAND_RATE_HZ,
+                              hand_delays_ns=_loaded_start_delays(np.random.default_rng(42)))  # fmt: skip
+    t0 = world.epoch_ns + 5 * 1_000_000_000
+    return path, (t0 + np.arange(0, DURATION_S, 1 / HAND_RATE_HZ) * 1e9).astype(np.int64)
+
+
+def test_the_hand_is_stamped_from_its_clock_fitted_over_the_whole_recording(
+    loaded_start: tuple[Path, np.ndarray],
+) -> None:
+    path, true_ns = loaded_start
+    fitted = open_inputs(path)
+    recorded = open_inputs(path, recorded_stamps=True)
+    # the online mapping (the recorded stamps) was fooled by the late start: some stamps before the samples were true
+    recorded_ms = (recorded.hand.t_ns - true_ns) / 1e6
+    assert recorded_ms.min() < -0.1 and recorded.hand_clock is None
+    # the whole-recording fit carries the least delay only, from the first sample on
+    fitted_ms = (fitted.hand.t_ns - true_ns) / 1e6
+    assert np.all(np.abs(fitted_ms - LEAST_DELAY_NS / 1e6) < 0.03), (fitted_ms.min(), fitted_ms.max())
+    assert fitted.hand_clock is not None and any("fitted over the whole recording" in n for n in fitted.notes)
+    doc = fitted.hand_clock_doc()
+    (session,) = doc["sessions"]
+    assert doc["stamps"] == "fitted" and doc["topic"] == ROBOT_POSE and doc["min_delay_ns"] == 0
+    assert abs(session["drift_ppm"]) < 10 and session["samples"] == len(true_ns)
+    assert 0 < session["delay_us"]["median"] < session["delay_us"]["p95"] < session["delay_us"]["max"]
+    assert doc["recorded_minus_fitted_us"]["max_abs"] > 100  # how far the online stamps were off
+    assert recorded.hand_clock_doc() == {"stamps": "recorded", "why": "--recorded-stamps"}
+    # the recording's reader gives the same fitted stamps; the file's own are untouched
+    rec = open_recording(path)
+    np.testing.assert_array_equal(fitted_pose_stream(rec, ROBOT_POSE).t_ns, fitted.hand.t_ns)
+    np.testing.assert_array_equal(rec.read_pose_stream(ROBOT_POSE).t_ns, recorded.hand.t_ns)
+
+
+def test_the_truth_is_measured_on_the_stamps_the_calibration_uses(loaded_start: tuple[Path, np.ndarray]) -> None:
+    path, true_ns = loaded_start
+    rec = open_recording(path)
+    fitted, recorded = recorded_truth(rec), recorded_truth(rec, stamps="recorded")
+    assert fitted is not None and recorded is not None
+    assert fitted.values["hand_stamps"] == "fitted" and recorded.values["hand_stamps"] == "recorded"
+    # e_h: the median error of the hand stamps the calibration reads, each way
+    for truth, stamps in ((fitted, open_inputs(path).hand.t_ns), (recorded, rec.read_pose_stream(ROBOT_POSE).t_ns)):
+        e_h = float(np.median(stamps - true_ns)) / 1e9
+        assert truth.values["hand_stamp_error_s"] == pytest.approx(e_h, abs=1e-9)
+        assert truth.time_offset_s == pytest.approx(e_h + DEFAULT_TIME_OFFSET_S, abs=1e-9)
+    assert fitted.values["hand_stamp_error_recorded_s"] == recorded.values["hand_stamp_error_s"]
+    for flag, truth in ((False, fitted), (True, recorded)):  # the calibration's inputs carry the same truth
+        given = open_inputs(path, recorded_stamps=flag).truth
+        assert given is not None and given.values["hand_stamps"] == truth.values["hand_stamps"]
+        assert given.time_offset_s == truth.time_offset_s
+
+
+def test_the_result_json_says_which_mapping_was_used(
+    loaded_start: tuple[Path, np.ndarray], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, _ = loaded_start
+    out = tmp_path / "result.json"
+    assert cli.main(["calibrate", str(path), "--out", str(out), "--refine", "poses"]) == 0, capsys.readouterr().err
+    doc = json.loads(out.read_text())
+    clock = doc["recording"]["hand_clock"]
+    assert clock["stamps"] == "fitted" and len(clock["sessions"]) == 1
+    assert {"offset_s", "drift_ppm", "delay_us"} <= set(clock["sessions"][0])
+    assert "fitted over the whole recording" in capsys.readouterr().out
+
+
+def test_files_without_a_device_clock_keep_their_stamps(good_recording: tuple[Path, World]) -> None:
+    path, _ = good_recording
+    inputs = open_inputs(path)
+    assert inputs.hand_clock is None and inputs.hand_clock_doc()["stamps"] == "recorded"
+    assert "no clock fit" in inputs.hand_clock_doc()["why"]
+    assert fit_recorded_clock(open_recording(path), ROBOT_POSE) is None
+    np.testing.assert_array_equal(inputs.hand.t_ns, open_inputs(path, recorded_stamps=True).hand.t_ns)
+
+
+def test_recorded_stamps_with_receive_times_is_refused(good_recording: tuple[Path, World]) -> None:
+    with pytest.raises(ConfigError, match="--recorded-stamps .* no meaning with --stamp log"):
+        open_inputs(good_recording[0], stamps="log", recorded_stamps=True)
