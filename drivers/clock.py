@@ -24,9 +24,9 @@ from numpy.typing import NDArray
 
 from common.units import NS_PER_MS, NS_PER_S, NS_PER_US
 
-#: the device clock was reset (a new session of it) where the lower envelope of ``host - device`` steps by more
-#: than this between the second before a sample and the second from it on (a late stretch raises the envelope for
-#: a moment only), or where the device time does not increase
+#: the device clock was reset (a new session of it) where the device time does not increase, or where the lower
+#: envelope of ``host - device`` steps by more than this between the second before a sample and the second from it
+#: on (a late stretch raises the envelope for a moment only; each side must hold half a second of samples)
 CLOCK_STEP_NS = 100 * NS_PER_MS
 CLOCK_STEP_WINDOW_NS = NS_PER_S
 #: the whole-recording fit's buckets of device time (narrowed to make at least FIT_MIN_BUCKETS of a short
@@ -38,6 +38,10 @@ FIT_MAX_BUCKETS = 2000
 #: a bucket whose least delay is this far above the convex-hull line (and beyond five of the buckets' robust
 #: spreads) was late throughout, such as the first buckets of a start on a loaded host: it does not enter the drift
 LATE_BUCKET_NS = 200 * NS_PER_US
+#: a device clock's crystal keeps within about 100 ppm of its nominal rate, as does the host's: a fitted drift
+#: beyond this is the floor of the delays moving with the host's load (a short recording on a busy host), not a
+#: clock, and is held to it
+MAX_DRIFT = 200e-6
 #: what ``describe()`` of a driver that maps its device clock with :class:`ClockMapper` records of it
 MAPPING_METHOD = "min_delay_envelope"
 
@@ -208,6 +212,7 @@ class ClockSegment:
             "ref_device_ns": self.ref_device_ns,
             "offset_s": self.offset_ns / NS_PER_S,
             "drift_ppm": round(self.drift * 1e6, 4),
+            "drift_at_limit": abs(self.drift) >= MAX_DRIFT,
             "delay_us": {
                 "median": round(self.delay_median_ns / NS_PER_US, 2),
                 "p95": round(self.delay_p95_ns / NS_PER_US, 2),
@@ -257,7 +262,8 @@ def fit_device_clock(device_ns: NDArray[np.int64], host_ns: NDArray[np.int64], m
 def _envelope_drift(x: np.ndarray, y: np.ndarray, icpt: float, slope: float) -> float:
     """The drift of a session: the median of the pairwise slopes (Theil-Sen) of its buckets' least delays, the
     late buckets left out against the linear program's line ``icpt + slope x`` (which rests on two samples only,
-    so a floor of delays that moves by tens of microseconds with the host's load tilts it by ppm)."""
+    so a floor of delays that moves by tens of microseconds with the host's load tilts it by ppm); held within
+    :data:`MAX_DRIFT`."""
     span = float(np.ptp(x))
     width = max(min(float(FIT_BUCKET_NS), span / FIT_MIN_BUCKETS), span / FIT_MAX_BUCKETS)
     bucket = np.floor(x / width).astype(np.int64)
@@ -269,9 +275,9 @@ def _envelope_drift(x: np.ndarray, y: np.ndarray, icpt: float, slope: float) -> 
     keep = r <= float(np.median(r)) + max(5.0 * spread, float(LATE_BUCKET_NS))
     bx, by = bx[keep], by[keep]
     if len(bx) < 3:
-        return slope
+        return float(np.clip(slope, -MAX_DRIFT, MAX_DRIFT))
     i, j = np.triu_indices(len(bx), 1)
-    return float(np.median((by[j] - by[i]) / (bx[j] - bx[i])))
+    return float(np.clip(np.median((by[j] - by[i]) / (bx[j] - bx[i])), -MAX_DRIFT, MAX_DRIFT))
 
 
 def _sessions(device: NDArray[np.int64], delta: NDArray[np.int64]) -> list[tuple[int, int]]:
@@ -285,9 +291,12 @@ def _sessions(device: NDArray[np.int64], delta: NDArray[np.int64]) -> list[tuple
             continue
         lo = max((c for c in cuts if c < i), default=0)
         hi = min((c for c in cuts if c > i), default=n)
-        before = delta[lo + int(np.searchsorted(device[lo:i], device[i - 1] - CLOCK_STEP_WINDOW_NS)) : i]
-        after = delta[i : i + int(np.searchsorted(device[i:hi], device[i] + CLOCK_STEP_WINDOW_NS))]
-        if len(after) and abs(int(after.min()) - int(before.min())) > CLOCK_STEP_NS:
+        j = lo + int(np.searchsorted(device[lo:i], device[i - 1] - CLOCK_STEP_WINDOW_NS))
+        k = i + int(np.searchsorted(device[i:hi], device[i] + CLOCK_STEP_WINDOW_NS))
+        # both sides must hold half a window: a recording's first samples, read late, are no session of their own
+        if min(device[i - 1] - device[j], device[k - 1] - device[i]) < CLOCK_STEP_WINDOW_NS // 2:
+            continue
+        if abs(int(delta[i:k].min()) - int(delta[j:i].min())) > CLOCK_STEP_NS:
             cuts.add(i)
     bounds = [0, *sorted(cuts), n]
     return list(pairwise(bounds))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.clock import ClockMapper, fit_device_clock
+from drivers.clock import MAX_DRIFT, ClockMapper, fit_device_clock
 
 NS = 1_000_000_000
 
@@ -135,3 +135,17 @@ def test_the_whole_recording_fit_of_few_samples() -> None:
     assert empty.segments == () and empty.stamp_ns.shape == (0,)
     with pytest.raises(ValueError, match=r"\(N,\) arrays"):
         fit_device_clock(np.zeros(3, np.int64), np.zeros(2, np.int64))
+
+
+def test_a_drift_beyond_any_clock_is_the_delays_moving_and_is_held() -> None:
+    # 2.5 s on a host whose load eased: the least delay fell by 2 ms over the recording (-800 ppm of apparent
+    # drift, more than a crystal's). The drift is held at the limit, which the session's record says.
+    offset = 3600 * NS
+    device_ns, host_ns = _observations(np.random.default_rng(7), 2.5, 250.0, offset, 0.0)
+    host_ns = host_ns + np.linspace(2_000_000, 0, len(host_ns)).astype(np.int64)
+    (seg,) = fit_device_clock(device_ns, host_ns).segments
+    assert seg.drift == -MAX_DRIFT and seg.to_dict()["drift_at_limit"]
+    # a real drift within the limit is fitted as it is
+    device_ns, host_ns = _observations(np.random.default_rng(8), 2.5, 250.0, offset, 150e-6)
+    (seg,) = fit_device_clock(device_ns, host_ns).segments
+    assert seg.drift == pytest.approx(150e-6, abs=10e-6) and not seg.to_dict()["drift_at_limit"]

@@ -24,6 +24,7 @@ from station.config import (
     parse_config,
 )
 from station.errors import ConfigError, RecordingFormatError
+from station.recording.clock import fitted_pose_stream
 from station.recording.detections import read_detections
 from station.recording.reader import open_recording
 from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE, detections_topic_of
@@ -214,14 +215,16 @@ def test_a_full_disk_under_overwrite_keeps_what_was_recorded_under_the_name_give
 
 
 def check_hand_convention(path: Path, max_error_deg: float) -> None:
-    """Recorded hand poses match the world's ``base_T_flange`` at ``stamp - e_h``, and clearly not at ``stamp``."""
+    """Recorded hand poses match the world's ``base_T_flange`` at ``stamp - e_h``, and clearly not at ``stamp``: the
+    stamps a calibration reads (the device clock fitted over the whole recording), whose error ``e_h`` is."""
     rec = open_recording(path)
     truth = recorded_truth(rec)
     assert truth is not None and rec.hand_topic is not None
     world = World.from_params(truth.values["world"])
     e_h = truth.values["hand_stamp_error_s"]
-    hand = rec.read_pose_stream(rec.hand_topic)
-    settled = slice(len(hand.t_ns) // 3, None)  # after the driver's clock mapping has settled
+    assert truth.values["hand_stamps"] == "fitted"
+    hand = fitted_pose_stream(rec, rec.hand_topic)
+    settled = slice(None)  # from the first sample: the fit needs no settling
 
     def hand_error_deg(shift_s: float) -> float:
         ref = world.base_T_flange((hand.t_ns[settled] - world.epoch_ns) / 1e9 - shift_s)
@@ -257,9 +260,7 @@ def check_hand_timing(path: Path, max_shift_s: float) -> None:
     truth = recorded_truth(rec)
     assert truth is not None and rec.hand_topic is not None
     world = World.from_params(truth.values["world"])
-    hand = rec.read_pose_stream(rec.hand_topic)
-    # Over every sample, as the ground truth's e_h is their median: within a 2 s recording the driver's clock
-    # mapping still moves its line (tens of us), so the median of a part of the recording differs from it by that.
+    hand = fitted_pose_stream(rec, rec.hand_topic)  # the stamps a calibration reads, whose median error e_h is
     settled = slice(None)
     t = (hand.t_ns[settled] - world.epoch_ns) / 1e9 - truth.values["hand_stamp_error_s"]
     p_world = world.base_T_hand(t)[:, :3, 3]

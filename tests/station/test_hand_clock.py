@@ -113,5 +113,5 @@ def test_files_without_a_device_clock_keep_their_stamps(good_recording: tuple[Pa
 
 
 def test_recorded_stamps_with_receive_times_is_refused(good_recording: tuple[Path, World]) -> None:
-    with pytest.raises(ConfigError, match="--recorded-stamps .* no meaning with --stamp log"):
+    with pytest.raises(ConfigError, match=r"--recorded-stamps .* no meaning with --stamp log"):
         open_inputs(good_recording[0], stamps="log", recorded_stamps=True)
