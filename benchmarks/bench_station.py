@@ -40,6 +40,7 @@ from station.calibration.calibrate import calibrate_recording  # noqa: E402
 from station.capture.headless import record_session  # noqa: E402
 from station.config import load_config  # noqa: E402
 from station.errors import StationError  # noqa: E402
+from station.recording.clock import fitted_pose_stream  # noqa: E402
 from station.recording.reader import open_recording  # noqa: E402
 from station.recording.truth import recorded_truth  # noqa: E402
 
@@ -120,8 +121,8 @@ def _hand_link_delay_s(path: Path) -> float:
     truth = recorded_truth(rec)
     assert truth is not None and rec.hand_topic is not None
     world = World.from_params(truth.values["world"])
-    hand = rec.read_pose_stream(rec.hand_topic)
-    keep = slice(len(hand.t_ns) // 4, None, max(1, len(hand.t_ns) // 4000))  # after the clock map settled
+    hand = fitted_pose_stream(rec, rec.hand_topic)  # the stamps a calibration reads, as e_h is measured on them
+    keep = slice(0, None, max(1, len(hand.t_ns) // 4000))
     t_s, poses = (hand.t_ns[keep] - world.epoch_ns) / 1e9, hand.poses[keep]
 
     def cost(shift_s: float) -> float:
