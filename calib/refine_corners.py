@@ -47,7 +47,7 @@ from calib.refine import (  # the pose-level refinement's interpolation, prior a
     _free_basis,
     parameter_names,
 )
-from calib.stats import mad_sigma
+from calib.stats import mad_sigma, weighted_gram
 from calib.streams import PoseStream
 from calib.uncertainty import hand_frame_sigmas, sandwich_covariance
 from common.units import NS_PER_S
@@ -433,9 +433,8 @@ def _fit(model: _CornerModel, free: FloatArray, huber: float, solver: str) -> _F
         if not identity:
             jf = jf @ free
         w = np.minimum(1.0, huber / np.maximum(np.abs(r), 1e-300))
-        # einsum, not BLAS: a multithreaded gemm of this thin shape stalls on a busy machine (calib/uncertainty.py)
-        normal = np.einsum("pi,pj->ij", jf * w[:, None], jf) + prior
-        grad = np.einsum("pi,p->i", jf, w * r) + q / PRIOR_SIGMA**2
+        normal = weighted_gram(jf, w) + prior
+        grad = jf.T @ (w * r) + q / PRIOR_SIGMA**2
         cost = _robust_cost(r, huber) + 0.5 * float(q @ q) / PRIOR_SIGMA**2
         for _ in range(20):  # Levenberg-Marquardt: damp until the robust cost goes down
             step = -np.linalg.solve(normal + damping * np.diag(np.diag(normal)), grad)
@@ -649,21 +648,21 @@ def _bias_floor(model: _CornerModel, fit: _Fit, jac: FloatArray, res: FloatArray
     normals = model.board_normals(fit.p)
     inlier = (np.abs(res / fit.noise_px) <= model.o.huber_sigmas).astype(np.float64).ravel()
     jq = jac.reshape(-1, model.n_par) @ free / fit.noise_px  # (2P, n_q) scaled
-    curvature = np.einsum("pi,pj->ij", jq * inlier[:, None], jq) + np.eye(n_q) / PRIOR_SIGMA**2
+    curvature = weighted_gram(jq, inlier) + np.eye(n_q) / PRIOR_SIGMA**2
     out = np.zeros((n_q, n_q))
     for mode in (normals[:, :2], np.stack([-normals[:, 1], normals[:, 0]], axis=1)):
-        g = np.einsum("pi,p->i", jq, inlier * (size * mode).ravel() / fit.noise_px)
+        g = jq.T @ (inlier * (size * mode).ravel() / fit.noise_px)
         d = np.linalg.solve(curvature, g)
         out += np.outer(d, d)
     return out
 
 
 def _information_matrix(jac: FloatArray, residuals: FloatArray, huber: float) -> FloatArray:
-    """:func:`calib.refine._information` (Huber-weighted ``J^T W J`` over the residual variance) with einsum."""
+    """:func:`calib.refine._information` (Huber-weighted ``J^T W J`` over the residual variance)."""
     weights = np.minimum(1.0, huber / np.maximum(np.abs(residuals), 1e-300))
     dof = max(len(residuals) - jac.shape[1], 1)
     s2 = max(float(np.sum(weights * residuals**2) / dof), 1e-300)
-    return np.asarray(np.einsum("pi,pj->ij", jac * weights[:, None], jac) / s2, dtype=np.float64)
+    return weighted_gram(jac, weights) / s2
 
 
 def _pose_residuals(

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from calib.stats import weighted_gram
+
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 
@@ -154,13 +156,12 @@ def sandwich_covariance(
     weights = np.minimum(1.0, huber / absr)  # IRLS weights: psi(r) / r
     inlier = (np.abs(residuals) <= huber).astype(np.float64)  # psi'(r)
     flat_j = jac.reshape(-1, n)
-    # einsum rather than BLAS for these thin (rows x n)^T (rows x n) products: OpenBLAS multithreads them, and on a
-    # busy 2-core machine its threads wait on each other for seconds (the corner-level refinement's 126,000 rows)
-    information = np.einsum("pi,pj->ij", flat_j * weights.reshape(-1, 1), flat_j)
+    # one BLAS product each (calib.stats.weighted_gram; BLAS on one thread: common/threads.py)
+    information = weighted_gram(flat_j, weights.reshape(-1))
     dof = max(k * residuals.shape[1] - n, 1)
     s2 = float(np.sum(weights * residuals**2) / dof)
     white = s2 * _inverse(information)
-    curvature = np.einsum("pi,pj->ij", flat_j * inlier.reshape(-1, 1), flat_j)
+    curvature = weighted_gram(flat_j, inlier.reshape(-1))
     scores = np.einsum("kmn,km->kn", jac, weights * residuals)  # g_k = J_k^T psi(r_k)
     if bandwidth is None:
         bandwidth, ar1 = andrews_bandwidth(scores)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -122,6 +123,28 @@ def encode_raw(host_ns: int, stamp_ns: int, device_ns: int | None, seq: int, ext
         "extra": jsonable(extra),
     }
     return json.dumps(body, separators=(",", ":")).encode()
+
+
+#: the start of a body written by :func:`encode_raw` (json.dumps keeps its key order, compact separators)
+_RAW_CLOCK = re.compile(
+    rb'\{"timestamp":\{"sec":-?\d+,"nsec":\d+\},"host_ns":-?\d+,"stamp_ns":(-?\d+),"device_ns":(-?\d+|null),'
+)
+
+
+def raw_clock(body: bytes) -> tuple[int, int | None]:
+    """``(stamp_ns, device_ns)`` of a ``{ns}/raw`` message's JSON body (device_ns None when the device has no
+    clock). A body as :func:`encode_raw` writes it is read from its first bytes (json.loads of the whole body cost
+    0.4 s for a minute at 500 Hz, most of it the ``extra`` fields); any other is decoded whole."""
+    m = _RAW_CLOCK.match(body)
+    if m is not None:
+        device = m.group(2)
+        return int(m.group(1)), None if device == b"null" else int(device)
+    try:
+        doc = json.loads(body)
+        device_ns = doc.get("device_ns")
+        return int(doc["stamp_ns"]), None if device_ns is None else int(device_ns)
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise RecordingFormatError(f"a raw sample is not a station.RawSample ({exc})") from None
 
 
 def jsonable(value: Any) -> Any:

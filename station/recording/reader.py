@@ -33,7 +33,7 @@ from calib.streams import PoseStream
 from calib.vision.intrinsics import Intrinsics, IntrinsicsError
 from common.units import NS_PER_S
 from station.errors import RecordingFormatError
-from station.recording.encode import PROTO_CLASSES
+from station.recording.encode import PROTO_CLASSES, raw_clock
 from station.recording.topics import (
     CALIBRATION_SCHEMA,
     CAMERA_CALIBRATION,
@@ -454,12 +454,8 @@ class Recording:
         raw_topic = raw_topic_of(topic)
         if raw_topic not in self.topics:
             return None
-        rows = [
-            (int(m.message["stamp_ns"]), int(m.message["device_ns"]))
-            for m in self.iter_messages([raw_topic])
-            if m.message.get("device_ns") is not None
-        ]
-        return np.array(rows, dtype=np.int64).reshape(-1, 2)
+        rows = [raw_clock(m.message) for m in self.iter_messages([raw_topic], decode=False)]
+        return np.array([r for r in rows if r[1] is not None], dtype=np.int64).reshape(-1, 2)
 
     def stats(self) -> dict[str, Any] | None:
         """The recorder's final per-stream statistics (``recording_stats``), or the last ``/station/stats``."""

@@ -14,7 +14,7 @@ import pytest
 from calib import se3
 from calib.simulation import DEFAULT_EPOCH_NS
 from station.errors import ConfigError, RecordingFormatError
-from station.recording.encode import encode_metadata, encode_pose
+from station.recording.encode import encode_metadata, encode_pose, encode_raw, raw_clock
 from station.recording.reader import open_recording
 from station.recording.topics import (
     CAMERA_CALIBRATION,
@@ -254,3 +254,15 @@ def test_stats_topic_is_json(tmp_path: Path) -> None:
     w.finish()
     (msg,) = list(open_recording(path).iter_messages([STATS_TOPIC]))
     assert msg.message == {"final": False, "streams": {ROBOT_POSE: {"samples": 1, "rate_hz": 2.5}}}
+
+
+@pytest.mark.parametrize("device_ns", [None, 0, 3_600_340_000_000, -5])
+def test_raw_clock_reads_the_head_of_the_station_body_as_json_does(device_ns: int | None) -> None:
+    body = encode_raw(1_798_158_253_791_594_791, -20, device_ns, 7, {"rotvec": [0.1, 0.2], "device_ns": 99})
+    doc = json.loads(body)
+    assert raw_clock(body) == (doc["stamp_ns"], doc["device_ns"])
+    # another writer's key order or spacing: decoded whole
+    other = json.dumps({"device_ns": device_ns, "stamp_ns": 12, "extra": {}}).encode()
+    assert raw_clock(other) == (12, device_ns)
+    with pytest.raises(RecordingFormatError, match="RawSample"):
+        raw_clock(b'{"device_ns": 1}')
