@@ -214,7 +214,7 @@ class _Server:
                 if self.obedience is not None and now - nominal > self.period_s:
                     # late: read what the client sent meanwhile before stepping the arm through the late ticks, as
                     # a controller that is never late would have (a servoStop or a new target acts from the first
-                    # of them, not after them); the deviation the lateness makes is granted
+                    # of them, not after them); the deviation the lateness makes is granted, for the late ticks
                     self.obedience.arm.allow_following_lag(min(now - nominal, self.MAX_CATCH_UP_TICKS * self.period_s))
                     self._poll(0.0)
                 lag = int((now - nominal) / self.period_s)
@@ -232,11 +232,7 @@ class _Server:
                     self.stats["late_over_half_period"] += 1
                     logger.debug("tick %d (t = %.3f s) sent %d us late", k, k * self.period_s, late_us)
                 last_send = now
-                self._tick(k)
-                if self.obedience is not None and now - nominal > self.period_s:
-                    # the arm was stepped through the late ticks (at most MAX_CATCH_UP_TICKS, _obey) on the target
-                    # read before them
-                    self.obedience.arm.allow_following_lag(min(now - nominal, self.MAX_CATCH_UP_TICKS * self.period_s))
+                self._tick(k)  # the allowance granted above is spent on the late ticks: granted once, not again
                 k += 1
                 self._prepare(k)  # in the slack after a send, not at the next deadline
                 continue
