@@ -26,16 +26,21 @@ __all__ = [
 
 
 def descendants(pid: int) -> list[int]:
-    """Process ids of the children of ``pid``, their children, ... (Linux; empty elsewhere)."""
+    """Process ids of the children of ``pid``, their children, ... (Linux; empty elsewhere). A process or thread
+    that exits while they are listed is skipped; a pid listed may be gone by the time the caller reads it."""
     out, todo = [], [pid]
     while todo:
         p = todo.pop()
         try:
-            for task in os.listdir(f"/proc/{p}/task"):
+            tasks = os.listdir(f"/proc/{p}/task")
+        except OSError:  # gone meanwhile
+            continue
+        for task in tasks:
+            try:  # a thread that ended since the listing: skipped, the others still read
                 with open(f"/proc/{p}/task/{task}/children") as f:
                     kids = [int(x) for x in f.read().split()]
-                out.extend(kids)
-                todo.extend(kids)
-        except OSError:
-            continue
+            except OSError:
+                continue
+            out.extend(kids)
+            todo.extend(kids)
     return out

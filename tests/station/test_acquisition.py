@@ -26,7 +26,7 @@ from station.config import load_config
 from station.devices import Station
 from station.recording.reader import open_recording
 from station.tui.background import calibrate_in_background
-from tests.processes import PROJECT_ROOT, process_gone
+from tests.processes import PROJECT_ROOT, process_gone, process_refs
 from tests.station.support.recorder_process import start_recorder
 from tests.station.support.tick_devices import TickDriver, camera, robot
 from tests.waiting import wait_until
@@ -152,7 +152,7 @@ def test_kill_9_of_the_ui_leaves_no_device_process() -> None:
                             stdout=subprocess.PIPE, text=True)  # fmt: skip
     try:
         assert proc.stdout is not None
-        pids = [int(p) for p in proc.stdout.readline().split()]
+        pids = process_refs([int(p) for p in proc.stdout.readline().split()])
         assert len(pids) == 2 and not any(process_gone(p) for p in pids)
     finally:
         proc.send_signal(signal.SIGKILL)
@@ -188,7 +188,7 @@ def test_kill_9_of_station_record_leaves_no_device_process(tmp_path: Path) -> No
     try:
         # the device processes, the camera's render worker and the fake controller, and data on the disk
         wait_until(lambda: len(descendants(proc.pid)) >= 4 and out.stat().st_size > 100_000, 30.0, "the recording")
-        children = descendants(proc.pid)
+        children = process_refs(descendants(proc.pid))
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.communicate(timeout=10)

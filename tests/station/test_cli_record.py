@@ -29,7 +29,7 @@ from station.recording.reader import open_recording
 from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE, detections_topic_of
 from station.recording.truth import recorded_truth
 from tests.diskfull import DiskFullFile
-from tests.processes import PROJECT_ROOT
+from tests.processes import PROJECT_ROOT, children_named, process_gone
 from tests.station.support.recorder_process import IDEAL_CAMERA, SIM, SMALL, sim_args, start_recorder
 from tests.station.support.recording_checker import run_checker
 from tests.waiting import wait_until
@@ -323,17 +323,6 @@ def test_drivers_lists_every_registry_driver(capsys: pytest.CaptureFixture[str])
 
 
 # -- the recorder as a process: kill -9 and Ctrl-C -----------------------------------------------------------------
-def child_pids(pid: int, name: str) -> list[int]:
-    """The pids of the children of process ``pid`` named ``name`` (Linux /proc)."""
-    out = []
-    for children in Path(f"/proc/{pid}/task").glob("*/children"):
-        for child in children.read_text().split():
-            comm = Path(f"/proc/{child}/comm")
-            if comm.exists() and comm.read_text().strip() == name:
-                out.append(int(child))
-    return out
-
-
 def recovered_count(path: Path, topic: str) -> int:
     """Samples of ``topic`` readable so far from the recording being written at ``path``."""
     try:
@@ -355,7 +344,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     proc = start_recorder(out)
     # the board detected while recording too (a worker process at the lowest priority: give it time to start)
     wait_for_samples(out, {ROBOT_POSE: 500, CAMERA_IMAGE: 15, DETECTIONS: 3}, timeout_s=90.0)
-    workers = child_pids(proc.pid, "station-detect")
+    workers = children_named(proc.pid, "station-detect")
     assert len(workers) == 1
     kill_ns = time.time_ns()
     proc.send_signal(signal.SIGKILL)
@@ -376,7 +365,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     check = run_checker(out, "--recover")
     assert check.returncode == 0, check.stderr
     # the worker died with the recorder
-    wait_until(lambda: not any(Path(f"/proc/{pid}").exists() for pid in workers), 10.0, "the detection worker gone")
+    wait_until(lambda: all(process_gone(w) for w in workers), 10.0, "the detection worker gone")
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
