@@ -117,6 +117,9 @@ class RecorderConfig:
     #: seconds the end of a recording waits for the detection of the frames still queued (the rest is left to
     #: ``station calibrate``)
     detect_catch_up_s: float = 2.0
+    #: MiB of encoded frames that may wait for the detection worker; a frame beyond is skipped (and counted), left to
+    #: ``station calibrate``
+    detect_backlog_mib: float = 32.0
 
 
 @dataclass(frozen=True)
@@ -586,6 +589,7 @@ def _recorder(t: _Table) -> RecorderConfig:
         stall_timeout_s=t.number("stall_timeout_s", d.stall_timeout_s, 0.1, 600.0),
         detect=t.get("detect", bool, d.detect),
         detect_catch_up_s=t.number("detect_catch_up_s", d.detect_catch_up_s, 0.0, 600.0),
+        detect_backlog_mib=t.number("detect_backlog_mib", d.detect_backlog_mib, 1.0, 4096.0),
     )
     if cfg.compression not in ("zstd", "lz4", "none"):
         raise t._err("compression", f"must be zstd, lz4 or none, got {cfg.compression!r}")

@@ -1,8 +1,9 @@
 """Detecting the board while recording: a worker process at the lowest priority detects the recorded camera frames
 and the recorder writes what it found as the ``{ns}/detections`` topic (:mod:`station.recording.detections`).
 
-The writer thread offers each image it has written (:meth:`LiveDetection.offer`: never blocks; a frame beyond
-:data:`BACKLOG_FRAMES` waiting is skipped and counted). A feeder thread hands the frames to the worker
+The writer thread offers each image it has written (:meth:`LiveDetection.offer`: never blocks; a frame that would
+take the encoded frames waiting past ``recorder.detect_backlog_mib`` (:data:`BACKLOG_BYTES` by default) is skipped
+and counted). A feeder thread hands the frames to the worker
 (``station-detect``, spawned, ``SCHED_IDLE`` at niceness +:data:`DETECTION_NICE`, one OpenCV thread) through a pipe; the
 worker detects them in order with :class:`calib.vision.tracking.SequenceDetector` (each frame predicted from the ones
 before it) and sends back one :class:`~station.recording.detections.RecordedDetection` per frame, which a receiver
@@ -38,8 +39,9 @@ log = logging.getLogger(__name__)
 
 #: niceness added to the detection worker: below the simulated camera's renderer (+10) and every device process
 DETECTION_NICE = 19
-#: frames waiting for the worker (about 10 s at 30 fps, ~1 MB each decoded but ~0.1 MB as recorded JPEG)
-BACKLOG_FRAMES = 300
+#: bytes of encoded frames that may wait for the worker: bounded in bytes, not frames, as a frame's size depends on the
+#: camera (~10 s of the simulated 1280x720 camera's ~85 kB JPEGs at 30 fps; ~1 s of a 4K camera's ~1 MB ones)
+BACKLOG_BYTES = 32 * 1024 * 1024
 #: seconds the worker may take to start (spawn, imports) before the recording goes on without it
 START_TIMEOUT_S = 60.0
 
@@ -53,7 +55,8 @@ class LiveDetection:
     ----------
     target : the ``calibration_target`` record of the board.
     K, D : the camera's intrinsics (3, 3) and distortion.
-    backlog : frames that may wait for the worker; more are skipped.
+    backlog_bytes : encoded bytes of the frames that may wait for the worker; a frame that would take them past it
+        is skipped (one frame may always wait, whatever its size).
     nice : niceness added to the worker.
     """
 
@@ -63,13 +66,14 @@ class LiveDetection:
         K: NDArray[np.float64],
         D: NDArray[np.float64],
         *,
-        backlog: int = BACKLOG_FRAMES,
+        backlog_bytes: int = BACKLOG_BYTES,
         nice: int = DETECTION_NICE,
     ) -> None:
         self._target = dict(target)
         self._K = np.asarray(K, np.float64)
         self._D = np.asarray(D, np.float64)
-        self._backlog_max = backlog
+        self._backlog_max = int(backlog_bytes)
+        self._queued_bytes = 0  # of the frames in _queue
         self._nice = nice
         self._queue: deque[_Frame] = deque()
         self._results: deque[RecordedDetection] = deque()
@@ -82,6 +86,7 @@ class LiveDetection:
         self.offered = 0
         self.skipped = 0
         self.detected = 0
+        self.peak_waiting_bytes = 0
         self.worker_cpu_s = 0.0
         self.worker_policy = ""
         self.failure: str | None = None
@@ -109,15 +114,19 @@ class LiveDetection:
         return self
 
     def offer(self, host_ns: int, stamp_ns: int, seq: int, data: bytes) -> None:
-        """A recorded frame to detect; never blocks (a frame beyond the backlog is skipped and counted)."""
+        """A recorded frame to detect; never blocks (a frame that would take the backlog past its bytes is skipped
+        and counted)."""
         with self._cond:
             if self._closed:
                 return
             self.offered += 1
-            if len(self._queue) >= self._backlog_max or self.failure is not None:
+            full = bool(self._queue) and self._queued_bytes + len(data) > self._backlog_max
+            if full or self.failure is not None:
                 self.skipped += 1
                 return
             self._queue.append((int(host_ns), int(stamp_ns), int(seq), bytes(data)))
+            self._queued_bytes += len(data)
+            self.peak_waiting_bytes = max(self.peak_waiting_bytes, self._queued_bytes)
             self._cond.notify()
 
     def take(self) -> list[RecordedDetection]:
@@ -142,12 +151,18 @@ class LiveDetection:
         """Frames queued, not yet handed to the worker."""
         return len(self._queue)
 
+    @property
+    def waiting_bytes(self) -> int:
+        """Encoded bytes of the frames queued, not yet handed to the worker."""
+        return self._queued_bytes
+
     def stop(self) -> None:
         """End the worker now (what it did not detect is left to the calibration) and the threads."""
         with self._cond:
             self._closed = True
             left = len(self._queue)
             self._queue.clear()
+            self._queued_bytes = 0
             self._cond.notify()
         self.skipped += left
         proc = self._proc
@@ -171,6 +186,8 @@ class LiveDetection:
             "frames_offered": self.offered,
             "frames_detected": self.detected,
             "frames_skipped": self.offered - self.detected,
+            "backlog_bytes_limit": self._backlog_max,
+            "backlog_bytes_peak": self.peak_waiting_bytes,
             "worker_cpu_s": round(self.worker_cpu_s, 3),
             "worker_nice": self._nice,
             "worker_policy": self.worker_policy,
@@ -187,6 +204,7 @@ class LiveDetection:
                     if not self._queue:
                         break
                     item = self._queue.popleft()
+                    self._queued_bytes -= len(item[3])
                 self._frames_conn.send(item)
             self._frames_conn.send(None)
         except (OSError, ValueError, TypeError) as exc:  # the worker is gone (stopped, or died; TypeError: the pipe
@@ -237,5 +255,6 @@ def start_live_detection(
         K, D = spec.intrinsics.K, spec.intrinsics.D
         record = detection_record(spec.topics.main, spec.topics.detections, target, K, D,
                                   detection_settings(DetectionConfig()))  # fmt: skip
-        return LiveDetection(target, K, D).start(), index, spec.topics.detections, record
+        backlog = round(config.detect_backlog_mib * 1024 * 1024)
+        return LiveDetection(target, K, D, backlog_bytes=backlog).start(), index, spec.topics.detections, record
     return None

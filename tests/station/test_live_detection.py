@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from calib import se3
 from calib.vision.intrinsics import Intrinsics
@@ -109,11 +110,13 @@ def test_no_detection_when_the_recorder_is_told_not_to(tmp_path: Path) -> None:
 
 def test_offering_never_blocks_and_a_full_backlog_skips_frames() -> None:
     frames, _ = _views(1)
-    live = LiveDetection(SPEC.as_dict(), K, np.zeros(5), backlog=3).start()
+    bound = 3 * len(frames[0])  # three frames' bytes
+    live = LiveDetection(SPEC.as_dict(), K, np.zeros(5), backlog_bytes=bound).start()
     try:
         t0 = time.perf_counter()
         for k in range(200):  # far faster than any detection: the backlog fills at once
             live.offer(1_000 + k, 1_000 + k, k, frames[0])
+            assert live.waiting_bytes <= bound
         assert time.perf_counter() - t0 < 1.0
         assert live.offered == 200 and live.skipped >= 200 - 3 - 2  # the feeder may hold one, the pipe one
         live.close_input()
@@ -123,3 +126,48 @@ def test_offering_never_blocks_and_a_full_backlog_skips_frames() -> None:
         live.stop()
     assert 1 <= len(got) <= 5 and all(d.ok for d in got)
     assert live.stats()["frames_skipped"] == 200 - len(got)
+    assert live.stats()["backlog_bytes_limit"] == bound and 0 < live.stats()["backlog_bytes_peak"] <= bound
+
+
+@pytest.mark.parametrize(
+    ("frame_bytes", "bound", "waiting"),
+    [(100_000, 1_000_000, 10), (1_000_000, 4_000_000, 4), (2_000_000, 1_000_000, 1)],
+    ids=["720p-jpeg", "4k-jpeg", "one-frame-over-the-bound"],
+)
+def test_the_backlog_is_bounded_in_bytes_whatever_the_frame_size(frame_bytes: int, bound: int, waiting: int) -> None:
+    # not started: nothing takes the frames from the backlog (one frame may always wait, whatever its size)
+    live = LiveDetection(SPEC.as_dict(), K, np.zeros(5), backlog_bytes=bound)
+    frame = bytes(frame_bytes)
+    for k in range(20):
+        live.offer(k, k, k, frame)
+    assert live.waiting == waiting and live.skipped == 20 - waiting
+    assert live.waiting_bytes == waiting * frame_bytes
+    live.stop()
+    stats = live.stats()
+    assert stats["frames_skipped"] == 20 and stats["backlog_bytes_peak"] == waiting * frame_bytes
+    assert live.waiting == 0 and live.waiting_bytes == 0
+
+
+def test_the_recorder_bounds_the_backlog_as_configured(monkeypatch: pytest.MonkeyPatch) -> None:
+    from station.capture import live_detection
+
+    seen: list[int] = []
+    real = live_detection.LiveDetection
+
+    class Spy(real):  # type: ignore[misc, valid-type]
+        def __init__(self, *args: object, backlog_bytes: int, **kwargs: object) -> None:
+            seen.append(backlog_bytes)
+            super().__init__(*args, backlog_bytes=backlog_bytes, **kwargs)  # type: ignore[arg-type]
+
+        def start(self) -> LiveDetection:
+            return self  # no worker: the bound is what is checked
+
+    monkeypatch.setattr(live_detection, "LiveDetection", Spy)
+    specs = [_camera(BoardCamera([]))]
+    meta = {META_TARGET: SPEC.as_dict()}
+    from station.config import load_config
+
+    config = load_config(Path("sim"), ["recorder.detect_backlog_mib=5"]).recorder  # as [recorder] sets it
+    started = live_detection.start_live_detection(specs, meta, config)
+    assert started is not None and seen == [5 * 1024 * 1024]
+    started[0].stop()
