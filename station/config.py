@@ -106,7 +106,7 @@ class RecorderConfig:
     """Recorder parameters (see :class:`station.capture.recorder.Recorder`)."""
 
     queue_size: int = 2048
-    chunk_size_kib: int = 256
+    chunk_size_kib: int = 1024
     compression: str = "zstd"
     flush_interval_s: float = 0.4
     fsync_interval_s: float = 1.0
@@ -119,7 +119,7 @@ class RecorderConfig:
     detect_catch_up_s: float = 2.0
     #: MiB of encoded frames that may wait for the detection worker; a frame beyond is skipped (and counted), left to
     #: ``station calibrate``
-    detect_backlog_mib: float = 32.0
+    detect_backlog_mib: float = 8.0
 
 
 @dataclass(frozen=True)
