@@ -18,7 +18,7 @@ import tempfile
 import threading
 import time
 from array import array
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -30,7 +30,7 @@ from station.config import RecorderConfig
 from station.devices import StreamSpec
 from station.errors import RecordingFormatError, StationError
 from station.recording.camera import camera_record
-from station.recording.inspect import timing_summary
+from station.recording.timing_stats import timing_summary_of_blocks
 from station.recording.topics import META_CAMERA, META_DETECTION, META_DETECTION_STATS, META_STATION, META_STATS
 from station.recording.writer import RecordingWriter
 
@@ -91,6 +91,24 @@ class TimingLog:
         self._spilled += len(self._memory) // 3
         self._memory = array("q")
 
+    def blocks(self) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """(host_ns, stamp_ns, seq) of the samples in blocks of at most :data:`SPILL_SAMPLES`, in the order written:
+        what the summary reads, in memory of one block whatever the recording's length."""
+        if self._spilled:
+            self._file.seek(0)
+            left = self._spilled
+            while left > 0:
+                count = min(left, SPILL_SAMPLES)
+                table = np.fromfile(self._file, dtype=np.int64, count=3 * count).reshape(-1, 3)
+                if len(table) < count:  # the file shorter than what was spilled: cannot happen, but never loop
+                    break
+                left -= count
+                yield table[:, 0], table[:, 1], table[:, 2]
+            self._file.seek(0, 2)  # appends go on at the end
+        if self._memory:
+            table = np.frombuffer(self._memory, np.int64).reshape(-1, 3)
+            yield table[:, 0], table[:, 1], table[:, 2]
+
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(host_ns, stamp_ns, seq) of every sample, in the order written."""
         parts = [np.frombuffer(self._memory, np.int64)] if self._memory else []
@@ -116,11 +134,21 @@ class StreamState:
         self.calibration_written = False
         self.last_mono = 0.0
         self.times = TimingLog(spec.name)
+        self._final: dict[str, Any] | None = None
 
     def summary(self) -> dict[str, Any]:
-        out = timing_summary(*self.times.arrays(), self.spec.nominal_rate_hz)
+        """Timing (read from :attr:`times` in blocks) and counters; once :meth:`freeze_summary` ran, that one."""
+        if self._final is not None:
+            return self._final
+        out = timing_summary_of_blocks(self.times.blocks, self.spec.nominal_rate_hz)
         out.update(self.snapshot())
         return out
+
+    def freeze_summary(self) -> dict[str, Any]:
+        """The summary at the end (nothing more is written), computed once for the file's records and the result."""
+        self._final = None
+        self._final = self.summary()
+        return self._final
 
     def snapshot(self) -> dict[str, Any]:
         return {
@@ -275,15 +303,22 @@ class WriterThread:
                     if fsync:
                         next_fsync = now + fsync_s
                     self._writer.flush(fsync=fsync)
-            self._write_stats(final=True)
-            self._writer.write_metadata(META_STATS, {s.spec.topics.main: s.summary() for s in self._streams})
-            self._writer.finish()
+            self._write_end()
         except OSError as exc:
             self._disk_failed(exc)
         except Exception as exc:  # a bug in encoding must not leave the file without its data
             self._fail("writer", f"writer failed: {type(exc).__name__}: {exc}")
             self._writer.close()
             raise
+
+    def _write_end(self) -> None:
+        """The summary (computed once: the last stats message, the ``recording_stats`` record, the result), the
+        footer."""
+        for s in self._streams:
+            s.freeze_summary()
+        self._write_stats(final=True)
+        self._writer.write_metadata(META_STATS, {s.spec.topics.main: s.summary() for s in self._streams})
+        self._writer.finish()
 
     def _disk_failed(self, exc: OSError) -> None:
         what = "the disk is full" if exc.errno == errno.ENOSPC else f"write error ({exc.strerror or exc})"

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from common.timing import GAP_PERIODS
 from common.units import NS_PER_MS, NS_PER_S, NS_PER_US
 from station.recording.reader import open_recording
 from station.recording.topics import RAW_SCHEMA
@@ -23,37 +22,13 @@ def timing_summary(
 
     A gap is an interval between consecutive stamps longer than :data:`common.timing.GAP_PERIODS` nominal periods
     (the nominal rate, or the median rate when none is given); ``seq_missing`` counts sequence numbers skipped.
-    Latency is ``host_ns - stamp_ns`` (ms). Returns plain numbers, ready for JSON.
+    Latency is ``host_ns - stamp_ns`` (ms). Returns plain numbers, ready for JSON. The recorder computes the same
+    from its times read in blocks (:func:`station.recording.timing_stats.timing_summary_of_blocks`).
     """
-    n = len(stamp_ns)
-    out: dict[str, Any] = {"samples": int(n)}
-    if n < 2:
-        return out
-    stamps = np.asarray(stamp_ns, dtype=np.int64)
-    dt = np.diff(stamps) / NS_PER_S
-    span = float(stamps[-1] - stamps[0]) / NS_PER_S
-    median_dt = float(np.median(dt))
-    rate = (n - 1) / span if span > 0 else 0.0
-    period = 1.0 / nominal_rate_hz if nominal_rate_hz else median_dt
-    gaps = dt > GAP_PERIODS * period if period > 0 else np.zeros_like(dt, dtype=bool)
-    seq_arr = np.asarray(seq, dtype=np.int64)
-    seq_steps = seq_arr[1:] - seq_arr[:-1]  # not np.diff: numpy's stubs type the diff of int64 as timedelta64
-    latency_ms = (np.asarray(host_ns, dtype=np.int64) - stamps) / NS_PER_MS
-    out.update(
-        duration_s=round(span, 6),
-        rate_hz=round(float(rate), 4),
-        median_rate_hz=round(1.0 / median_dt, 4) if median_dt > 0 else None,
-        nominal_rate_hz=nominal_rate_hz,
-        rate_pct_of_nominal=round(float(100.0 * rate / nominal_rate_hz), 2) if nominal_rate_hz else None,
-        gaps=int(np.count_nonzero(gaps)),
-        max_gap_s=round(float(dt.max()), 6),
-        stamp_non_increasing=int(np.count_nonzero(dt <= 0)),
-        seq_missing=int(np.sum(seq_steps[seq_steps > 1] - 1)),
-        seq_non_increasing=int(np.count_nonzero(seq_steps <= 0)),
-        latency_ms_median=round(float(np.median(latency_ms)), 4),
-        latency_ms_p99=round(float(np.percentile(latency_ms, 99)), 4),
-    )
-    return out
+    from station.recording.timing_stats import timing_summary_of_blocks
+
+    block = (np.asarray(host_ns, np.int64), np.asarray(stamp_ns, np.int64), np.asarray(seq, np.int64))
+    return timing_summary_of_blocks(lambda: [block], nominal_rate_hz)
 
 
 def summarize(path: Path, recover: bool = False) -> dict[str, Any]:

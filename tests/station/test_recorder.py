@@ -263,6 +263,31 @@ def test_the_sample_times_of_a_long_recording_go_to_a_temporary_file_not_to_memo
     assert len(log) == len(table) + 1 and log.arrays()[2][-1] == 3
 
 
+def test_the_summary_of_a_long_recording_reads_its_times_in_blocks() -> None:
+    # the summary at the end: the same numbers as from the whole arrays, in memory of a block (loading 10 minutes
+    # of a 500 Hz robot whole for it was ~17 MB of the recorder's peak at the end)
+    import tracemalloc
+
+    from station.recording.timing_stats import timing_summary_of_blocks
+
+    log = TimingLog("robot")
+    table = _times(12 * SPILL_SAMPLES + 11)  # 196 619 samples, 4.7 MB of times
+    table[5 * SPILL_SAMPLES :, 1] += 40_000_000  # a gap across blocks
+    table[7 * SPILL_SAMPLES - 1, 2] = table[7 * SPILL_SAMPLES - 2, 2]  # a repeated sequence number
+    for row in table.tolist():
+        log.append(*row)
+    whole = timing_summary(table[:, 0], table[:, 1], table[:, 2], 500.0)
+    tracemalloc.start()
+    try:
+        blocks = timing_summary_of_blocks(log.blocks, 500.0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert blocks == whole
+    assert whole["gaps"] == 1 and whole["seq_non_increasing"] == 1 and whole["samples"] == len(table)
+    assert peak < table.nbytes / 2, f"{peak / 1e6:.1f} MB to summarise {table.nbytes / 1e6:.1f} MB of times"
+
+
 def test_sample_times_stay_in_memory_when_no_temporary_file_can_be_written(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
