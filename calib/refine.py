@@ -41,6 +41,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
+from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from calib import se3
@@ -202,8 +203,6 @@ def smooth_poses(t_s: FloatArray, poses: FloatArray, window_s: float = 0.15, gap
     is interpolated continuously, where raw SLERP between noisy samples would make the residual's dependence on
     the time offset rough.
     """
-    from scipy.signal import savgol_filter  # here: importing scipy.signal costs 1-2.5 s (calib/polyphase.py)
-
     rate = 1.0 / np.median(np.diff(t_s))
     window = max(5, round(window_s * rate) | 1)
     if gap_s is None:

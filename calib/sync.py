@@ -38,9 +38,9 @@ import numpy as np
 import scipy.fft
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
+from scipy.signal import resample_poly
 
 from calib.errors import InsufficientMotionError, TimeOffsetError
-from calib.polyphase import HALF_ZEROS, resample_poly_line
 from calib.screw import ScrewSignal, screw_invariants
 from calib.stats import mad_sigma
 from calib.streams import PoseStream
@@ -50,6 +50,9 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 BoolArray = NDArray[np.bool_]
+
+#: Half length of scipy's default resample_poly FIR, in zero crossings of the upsampled rate.
+_FIR_HALF_ZEROS = 10
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,9 +222,8 @@ def resample_signal(
 
     The signal is first interpolated linearly (across timestamp jitter) onto its own uniform grid at
     ``grid_rate_hz * down / up`` ~ its nominal rate, starting on a point of the common grid, then converted with
-    ``scipy.signal.resample_poly``'s filter (:func:`calib.polyphase.resample_poly_line`: zero-stuffing by ``up``,
-    eq. (6), anti-aliasing Kaiser FIR, keeping every ``down``-th sample),
-    ``up / down = Fraction(grid / rate).limit_denominator(max_denominator)``.
+    ``scipy.signal.resample_poly`` (zero-stuffing by ``up``, eq. (6), anti-aliasing Kaiser FIR, keeping every
+    ``down``-th sample), ``up / down = Fraction(grid / rate).limit_denominator(max_denominator)``.
     Own-grid points between two samples more than ``BRIDGE_PERIODS`` nominal periods apart, or next to an
     invalid relative motion, are invalid; they are filled linearly for the filter, and every output sample whose FIR
     support touches them (or runs past either end) is marked invalid.
@@ -250,8 +252,8 @@ def resample_signal(
     if up == down == 1:
         out, half = own, 0.0
     else:
-        out = resample_poly_line(own, up, down)
-        half = HALF_ZEROS * max(up, down) / up  # FIR half-length in own-grid samples
+        out = resample_poly(own, up, down, axis=1, padtype="line")
+        half = _FIR_HALF_ZEROS * max(up, down) / up  # FIR half-length in own-grid samples
     n_out = out.shape[1]
     pos = np.arange(n_out) * (down / up)  # output sample -> own-grid position
     lo = np.floor(pos - half + 1e-9).astype(np.int64)
