@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from common.units import NS_PER_US
 from drivers.clock import MAPPING_METHOD, ClockFit, fit_device_clock
+from station.recording.encode import raw_clock
 from station.recording.reader import PoseStreamData, Recording
 from station.recording.topics import META_STATION, raw_topic_of
 
@@ -106,11 +107,11 @@ def fit_recorded_clock(rec: Recording, topic: str) -> RecordedClock | None:
     if found is None or raw_topic not in rec.topics:
         return None
     driver, mapping = found
-    rows = [
-        (m.log_ns, m.publish_ns, int(m.message["device_ns"]), int(m.message["host_ns"]))
-        for m in rec.iter_messages([raw_topic])
-        if m.message.get("device_ns") is not None
-    ]
+    rows = []
+    for m in rec.iter_messages([raw_topic], decode=False):  # log_time is the sample's host receive time
+        _, device_ns = raw_clock(m.message)
+        if device_ns is not None:
+            rows.append((m.log_ns, m.publish_ns, device_ns, m.log_ns))
     if not rows:
         return None
     a = np.array(rows, dtype=np.int64)
