@@ -24,12 +24,13 @@ from station.config import (
     parse_config,
 )
 from station.errors import ConfigError, RecordingFormatError
+from station.recording.clock import fitted_pose_stream
 from station.recording.detections import read_detections
 from station.recording.reader import open_recording
 from station.recording.topics import CAMERA_IMAGE, ROBOT_POSE, detections_topic_of
 from station.recording.truth import recorded_truth
 from tests.diskfull import DiskFullFile
-from tests.processes import PROJECT_ROOT
+from tests.processes import PROJECT_ROOT, children_named, process_gone
 from tests.station.support.recorder_process import IDEAL_CAMERA, SIM, SMALL, sim_args, start_recorder
 from tests.station.support.recording_checker import run_checker
 from tests.waiting import wait_until
@@ -214,14 +215,16 @@ def test_a_full_disk_under_overwrite_keeps_what_was_recorded_under_the_name_give
 
 
 def check_hand_convention(path: Path, max_error_deg: float) -> None:
-    """Recorded hand poses match the world's ``base_T_flange`` at ``stamp - e_h``, and clearly not at ``stamp``."""
+    """Recorded hand poses match the world's ``base_T_flange`` at ``stamp - e_h``, and clearly not at ``stamp``: the
+    stamps a calibration reads (the device clock fitted over the whole recording), whose error ``e_h`` is."""
     rec = open_recording(path)
     truth = recorded_truth(rec)
     assert truth is not None and rec.hand_topic is not None
     world = World.from_params(truth.values["world"])
     e_h = truth.values["hand_stamp_error_s"]
-    hand = rec.read_pose_stream(rec.hand_topic)
-    settled = slice(len(hand.t_ns) // 3, None)  # after the driver's clock mapping has settled
+    assert truth.values["hand_stamps"] == "fitted"
+    hand = fitted_pose_stream(rec, rec.hand_topic)
+    settled = slice(None)  # from the first sample: the fit needs no settling
 
     def hand_error_deg(shift_s: float) -> float:
         ref = world.base_T_flange((hand.t_ns[settled] - world.epoch_ns) / 1e9 - shift_s)
@@ -257,9 +260,7 @@ def check_hand_timing(path: Path, max_shift_s: float) -> None:
     truth = recorded_truth(rec)
     assert truth is not None and rec.hand_topic is not None
     world = World.from_params(truth.values["world"])
-    hand = rec.read_pose_stream(rec.hand_topic)
-    # Over every sample, as the ground truth's e_h is their median: within a 2 s recording the driver's clock
-    # mapping still moves its line (tens of us), so the median of a part of the recording differs from it by that.
+    hand = fitted_pose_stream(rec, rec.hand_topic)  # the stamps a calibration reads, whose median error e_h is
     settled = slice(None)
     t = (hand.t_ns[settled] - world.epoch_ns) / 1e9 - truth.values["hand_stamp_error_s"]
     p_world = world.base_T_hand(t)[:, :3, 3]
@@ -323,17 +324,6 @@ def test_drivers_lists_every_registry_driver(capsys: pytest.CaptureFixture[str])
 
 
 # -- the recorder as a process: kill -9 and Ctrl-C -----------------------------------------------------------------
-def child_pids(pid: int, name: str) -> list[int]:
-    """The pids of the children of process ``pid`` named ``name`` (Linux /proc)."""
-    out = []
-    for children in Path(f"/proc/{pid}/task").glob("*/children"):
-        for child in children.read_text().split():
-            comm = Path(f"/proc/{child}/comm")
-            if comm.exists() and comm.read_text().strip() == name:
-                out.append(int(child))
-    return out
-
-
 def recovered_count(path: Path, topic: str) -> int:
     """Samples of ``topic`` readable so far from the recording being written at ``path``."""
     try:
@@ -355,7 +345,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     proc = start_recorder(out)
     # the board detected while recording too (a worker process at the lowest priority: give it time to start)
     wait_for_samples(out, {ROBOT_POSE: 500, CAMERA_IMAGE: 15, DETECTIONS: 3}, timeout_s=90.0)
-    workers = child_pids(proc.pid, "station-detect")
+    workers = children_named(proc.pid, "station-detect")
     assert len(workers) == 1
     kill_ns = time.time_ns()
     proc.send_signal(signal.SIGKILL)
@@ -376,7 +366,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
     check = run_checker(out, "--recover")
     assert check.returncode == 0, check.stderr
     # the worker died with the recorder
-    wait_until(lambda: not any(Path(f"/proc/{pid}").exists() for pid in workers), 10.0, "the detection worker gone")
+    wait_until(lambda: all(process_gone(w) for w in workers), 10.0, "the detection worker gone")
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
