@@ -30,6 +30,7 @@ from calib import se3
 from calib.errors import CalibrationError
 from calib.options import CalibrationOptions
 from calib.pipeline import calibrate
+from calib.result import Calibration
 from calib.simulation import World, simulate_streams
 
 
@@ -122,13 +123,16 @@ def accuracy(runs: int, quick: bool) -> None:
             )
 
 
-def _time(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
-    times = []
+def _time(fn, repeats: int) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """Median wall time and minimum CPU time of the process (s) over ``repeats`` calls: on a shared machine the
+    CPU time is the figure to compare (wall time there measures the queue for the cores)."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return float(np.median(wall)), float(np.min(cpu))
 
 
 def speed(quick: bool, plot: Path | None) -> None:
@@ -138,28 +142,35 @@ def speed(quick: bool, plot: Path | None) -> None:
         world, rng, hand_rate_hz=700, eye_rate_hz=30, duration_s=10, time_offset_s=0.2, eye_jitter_s=0.0005
     )
     print("## Speed: the paper's real-data size, 7,000 hand poses at 700 Hz + 300 camera poses at 30 Hz\n")
-    print("| method | median time [s] |")
-    print("|---|---|")
+    print("| method | median wall time [s] | min CPU time [s] |")
+    print("|---|---|---|")
     calibrate(hand, eye)  # warm-up (imports, caches)
     for m in ("refined", "chess", "chess-linear", "park"):
-        print(f"| {m} | {_time(lambda m=m: calibrate(hand, eye, CalibrationOptions(method=m)), 5):.3f} |")
+        wall, cpu = _time(lambda m=m: calibrate(hand, eye, CalibrationOptions(method=m)), 5)
+        print(f"| {m} | {wall:.3f} | {cpu:.3f} |")
     print("\n(the paper: 975 s for synchronisation and recovery on a 2.5 GHz laptop)\n")
     sizes = [1_000, 3_000, 10_000, 30_000, 100_000] if quick else [1_000, 3_000, 10_000, 30_000, 100_000, 300_000,
                                                                    1_000_000]  # fmt: skip
     print("## Scaling: whole pipeline (refined) against the number of hand samples (500 Hz hand, 30 Hz eye)\n")
-    print("| hand samples | duration [s] | eye samples | time [s] |")
-    print("|---|---|---|---|")
+    print("(the steps: wall time of the last run, `Calibration.quality.elapsed_s`)\n")
+    steps = ("time_offset", "recovery", "solve", "refinement", "cross_validation", "fixed_frame_drift")
+    print("| hand samples | duration [s] | eye samples | wall time [s] | CPU time [s] | "
+          + " | ".join(f"{s} [s]" for s in steps) + " |")  # fmt: skip
+    print("|---|---|---|---|---|" + "---|" * len(steps))
     times = []
     for n in sizes:
         h, e, _ = simulate_streams(
             world, rng, hand_rate_hz=500, eye_rate_hz=30, duration_s=n / 500, time_offset_s=0.1,
             eye_jitter_s=0.0005,
         )  # fmt: skip
-        t = _time(lambda h=h, e=e: calibrate(h, e), 3 if n <= 100_000 else 1)
-        times.append(t)
-        print(f"| {len(h)} | {n / 500:.0f} | {len(e)} | {t:.3f} |")
+        last: list[Calibration] = []
+        wall, cpu = _time(lambda h=h, e=e, last=last: last.append(calibrate(h, e)), 3 if n <= 100_000 else 1)
+        times.append(cpu)
+        elapsed = last[-1].quality.elapsed_s  # wall seconds per step of the last run
+        print(f"| {len(h)} | {n / 500:.0f} | {len(e)} | {wall:.3f} | {cpu:.3f} | "
+              + " | ".join(f"{elapsed.get(s, 0.0):.3f}" for s in steps) + " |")  # fmt: skip
     slope = np.polyfit(np.log(sizes), np.log(times), 1)[0]
-    print(f"\nfitted exponent: time ~ N^{slope:.2f}\n")
+    print(f"\nfitted exponent: CPU time ~ N^{slope:.2f}\n")
     if plot is not None:
         import matplotlib
 
@@ -169,7 +180,7 @@ def speed(quick: bool, plot: Path | None) -> None:
         fig, ax = plt.subplots(figsize=(5, 3.5))
         ax.loglog(sizes, times, "o-")
         ax.set_xlabel("hand samples")
-        ax.set_ylabel("calibration time [s]")
+        ax.set_ylabel("calibration CPU time [s]")
         ax.set_title(f"refined pipeline, time ~ N^{slope:.2f}")
         ax.grid(True, which="both", alpha=0.3)
         fig.tight_layout()

@@ -197,14 +197,14 @@ def solve_handeye_screw(
         raise ValueError(f"interpolated must be 'hand', 'eye' or None, got {interpolated!r}")
     which: Interpolated = "hand" if interpolated == "hand" else "eye" if interpolated == "eye" else None
     w = _checked_weights(pairs, weights)
-    rot_a, rot_b = pairs.A[:, :3, :3], pairs.B[:, :3, :3]
-    rv_a = se3.rotvec_from_matrix(rot_a)
-    rv_b = se3.rotvec_from_matrix(rot_b)
+    quat_a = se3.quat_from_matrix(pairs.A[:, :3, :3])
+    quat_b = se3.quat_from_matrix(pairs.B[:, :3, :3])
+    rv_a, rv_b = se3.rotvec_from_quat(quat_a), se3.rotvec_from_quat(quat_b)
     _require_axes(rv_a, w, min_axis_spread_deg)
 
     # Quaternions scalar-first with w >= 0 for both: theta_A = theta_B makes the signs consistent.
-    qa = Rotation.from_matrix(rot_a).as_quat(canonical=True)[:, [3, 0, 1, 2]]
-    qb = Rotation.from_matrix(rot_b).as_quat(canonical=True)[:, [3, 0, 1, 2]]
+    qa = _canonical(quat_a)[:, [3, 0, 1, 2]]
+    qb = _canonical(quat_b)[:, [3, 0, 1, 2]]
     rot, eigval = _rotation_from_k(qa, qb, w)  # eqs. (13)-(14)
     logger.debug("K^T K eigenvalues %s", np.array2string(eigval, precision=3))
     rot, t, iterations, converged, d_rot, d_t = _alternate(pairs, rv_a, rv_b, w, rot, which, max_iter, tol)
@@ -219,6 +219,14 @@ def solve_handeye_screw(
         logger.warning(msg)
     rot_res, trans_res = motion_residuals(pairs, x)
     return HandEyeSolution(x, iterations, converged, rot_res, trans_res, which, (d_rot, d_t))
+
+
+def _canonical(quat_xyzw: FloatArray) -> FloatArray:
+    """The sign of each quaternion (x, y, z, w) that scipy's ``as_quat(canonical=True)`` picks: w > 0, or for
+    w = 0 the first non-zero component positive."""
+    first = np.argmax(np.abs(quat_xyzw[:, [3, 0, 1, 2]]) > 0, axis=1)
+    lead = quat_xyzw[np.arange(len(quat_xyzw)), np.array([3, 0, 1, 2])[first]]
+    return np.where((lead < 0)[:, None], -quat_xyzw, quat_xyzw)
 
 
 def _checked_weights(pairs: MotionPairs, weights: ArrayLike | None) -> FloatArray:

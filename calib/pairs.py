@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from calib import se3
 from calib.errors import InsufficientMotionError, PoseDataError
+from calib.screw import relative_screw
 from calib.stats import mad_sigma
 
 logger = logging.getLogger(__name__)
@@ -157,10 +158,11 @@ def select_motion_pairs(
             f"no motion pairs: the {m} samples cover {t[-1] - t[0]:.3g} s, shorter than every span {spans.tolist()} s"
         )
 
-    a = se3.relative(hands[i_all], hands[j_all])
-    b = se3.relative(eyes[i_all], eyes[j_all])
-    theta_a, d_a, _ = se3.screw_parameters(a)
-    theta_b, d_b, _ = se3.screw_parameters(b)
+    # eq. (4) of every candidate from the instants' quaternions (:func:`calib.screw.relative_screw`); the relative
+    # motions themselves only for the pairs kept
+    q_hands, q_eyes = se3.quat_from_matrix(hands[:, :3, :3]), se3.quat_from_matrix(eyes[:, :3, :3])
+    theta_a, d_a = relative_screw(hands[i_all], hands[j_all], q_hands[i_all], q_hands[j_all])
+    theta_b, d_b = relative_screw(eyes[i_all], eyes[j_all], q_eyes[i_all], q_eyes[j_all])
 
     small = (theta_a < min_rotation_rad) | (theta_b < min_rotation_rad)
     n_small = int(small.sum())
@@ -205,7 +207,10 @@ def select_motion_pairs(
         per_span=per_span,
     )
     logger.info("motion pairs: %s", stats.summary())
-    return MotionPairs(a[kept_idx], b[kept_idx], i_all[kept_idx], j_all[kept_idx], span_all[kept_idx], stats)
+    i_kept, j_kept = i_all[kept_idx], j_all[kept_idx]
+    a = se3.relative(hands[i_kept], hands[j_kept])
+    b = se3.relative(eyes[i_kept], eyes[j_kept])
+    return MotionPairs(a, b, i_kept, j_kept, span_all[kept_idx], stats)
 
 
 def _checked_inputs(

@@ -548,12 +548,16 @@ def _fit(
     """Huber least squares on the free parameters q (p = free @ q, from ``q0`` or 0) with the weak prior rows
     appended: fit, re-estimate the noise levels from the residuals (MAD), fit again."""
     n_free = free.shape[1]
+    # nothing fixed: the parameters are the free ones (a product with the identity is exact, but costs a pass over
+    # the (6K, n) Jacobian per evaluation)
+    identity = free.shape[0] == n_free and bool(np.array_equal(free, np.eye(n_free)))
 
     def solver_fun(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        return np.concatenate([model.scaled(free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
+        return np.concatenate([model.scaled(q if identity else free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
 
     def solver_jac(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        return np.concatenate([model.scaled_jac(free @ q, sig_r, sig_t) @ free, np.eye(n_free) / PRIOR_SIGMA])
+        jac = model.scaled_jac(q if identity else free @ q, sig_r, sig_t)
+        return np.concatenate([jac if identity else jac @ free, np.eye(n_free) / PRIOR_SIGMA])
 
     q = np.zeros(n_free) if q0 is None else np.asarray(q0, dtype=np.float64)
     p = free @ q
