@@ -1,17 +1,23 @@
 """The planner's objective and its exact gradient with respect to the amplitudes, in one pass.
 
 :func:`objective_and_gradient` evaluates the objective of :mod:`calib.motion.planner` (the 8-norm of the
-predicted sigmas over their targets, the mean log, the penalty of the constraint margins on the grid) and carries
-alongside every intermediate its derivative by each of the :func:`~calib.motion.trajectory.n_parameters`
-amplitudes (forward mode, the derivatives hand-derived and vectorised over the amplitudes, the grid and the
-board's corners): the coordinates ``g(t)`` are linear in the amplitudes; the flange and camera poses follow through
-the derivative of the Rodrigues formula; speeds and accelerations through the central differences; the corners'
-pixels and their information matrices through the projection; the information, the detection-bias gradients and
-the persisting errors' middle are sums of products; the covariance follows from ``d A^-1 = -A^-1 dA A^-1``; its
-principal sigmas from ``d lambda_i = v_i^T dC v_i``. L-BFGS-B then needs one evaluation per step instead of one per
-amplitude and one more (finite differences). Piecewise pieces (the worst corner of the view margin, the worst axis
-of the workspace box, ``min(0, margin)``) take the derivative of the active piece. Tested against central
-differences (tests/calib/motion/test_gradient.py).
+predicted sigmas over their targets, the mean log, the penalty of the constraint margins on the grid) and its
+derivative by each of the :func:`~calib.motion.trajectory.n_parameters` amplitudes, hand-derived and vectorised:
+
+* forward, the motion: the coordinates ``g(t)`` are linear in the amplitudes; the flange and camera poses follow
+  through the derivative of the Rodrigues formula; speeds and accelerations through the central differences; the
+  board outline's pixels through the projection; so the margins' tangents, taken only at the samples whose margin
+  is in the penalty and at the information's instants;
+* reverse, the information: from the value, the adjoints of the information, the detection-bias gradients and the
+  persisting errors' middle (through ``d A^-1 = -A^-1 dA A^-1`` and ``d lambda_i = v_i^T dC v_i`` of the principal
+  sigmas), then each frame's adjoints of its Jacobian, its corners' information, pixel sum and tilt, pulled back
+  through every corner's projection to the camera pose (:func:`_corner_pullback`), and contracted at last with the
+  poses' tangents by the 6 coordinates and the Jacobian's by the amplitudes. So no tangent of a corner's
+  derivative or of a frame's information is formed: a value and gradient cost about four objectives.
+
+L-BFGS-B then needs one evaluation per step instead of one per amplitude and one more (finite differences).
+Piecewise pieces (the worst corner of the view margin, the worst axis of the workspace box, ``min(0, margin)``)
+take the derivative of the active piece. Tested against central differences (tests/calib/motion/test_gradient.py).
 """
 
 from __future__ import annotations
@@ -40,9 +46,22 @@ from calib.motion.trajectory import N_COORDS, N_HARMONICS, Excitation, rodrigues
 FloatArray = NDArray[np.float64]
 
 
+#: contraction orders of :func:`_einsum` by subscripts and operand shapes: the planner evaluates the same products
+#: on the same shapes every step, and finding the order costs about as much as a small product
+_PATHS: dict[tuple[str, tuple[tuple[int, ...], ...]], list[object]] = {}
+
+
 def _einsum(subscripts: str, *operands: FloatArray) -> FloatArray:
     """``np.einsum`` contracting pairwise in the best order (BLAS where it can): the tangents' products are large."""
-    return np.asarray(np.einsum(subscripts, *operands, optimize=len(operands) > 2), dtype=np.float64)
+    if len(operands) <= 2:
+        return np.asarray(np.einsum(subscripts, *operands), dtype=np.float64)
+    key = (subscripts, tuple(np.shape(x) for x in operands))
+    path = _PATHS.get(key)
+    if path is None:
+        if len(_PATHS) > 256:  # shapes follow the grid; a long-lived process plans many
+            _PATHS.clear()
+        path = _PATHS[key] = np.einsum_path(subscripts, *operands, optimize="greedy")[0]
+    return np.asarray(np.einsum(subscripts, *operands, optimize=path), dtype=np.float64)
 
 
 #: below this angle (rad) the derivative coefficients of the Rodrigues formula are their series
@@ -261,18 +280,17 @@ def sample_with_tangents(
     return s, tangents
 
 
-def _corner_tangents(
-    eyes: FloatArray, d_eyes: FloatArray, problem: PlanningProblem
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Tangents of :class:`~calib.motion.information.CornerFrames`' ``information`` (P, K, 6, 6), ``pixel_sum``
-    (P, K, 2, 6) and ``tilt`` (P, K, 2) (the corners in view held fixed: the set changes only at a step)."""
+def _corner_pullback(eyes: FloatArray, adj: FrameAdjoints, problem: PlanningProblem) -> tuple[FloatArray, FloatArray]:
+    """The adjoints of the camera poses' rotations (K, 3, 3) and positions (K, 3) from those of the
+    :class:`~calib.motion.information.CornerFrames` (``information``, ``pixel_sum``, ``tilt``; the corners in view
+    held fixed: the set changes only at a step): a tangent ``(d_rot, d_pos)`` of the poses moves the objective by
+    ``<d_rot, G> + <d_pos, h>``. Backwards through each corner's projection derivative ``P_kj``, so no tangent of
+    ``P_kj`` is formed."""
     k_mat = problem.K
     pts = problem.board_points
     rot, pos = eyes[:, :3, :3], eyes[:, :3, 3]
-    d_rot, d_pos = d_eyes[..., :3, :3], d_eyes[..., :3, 3]
     rel = pts[None, :, :] - pos[:, None, :]
-    cam = _einsum("kji,kmj->kmi", rot, rel)
-    d_cam = _einsum("pkji,kmj->pkmi", d_rot, rel) - _einsum("kji,pkj->pki", rot, d_pos)[:, :, None, :]
+    cam = np.einsum("kji,kmj->kmi", rot, rel)
     z = cam[..., 2]
     zs = np.where(z > 1e-3, z, 1e-3)
     fx, fy = float(k_mat[0, 0]), float(k_mat[1, 1])
@@ -280,26 +298,39 @@ def _corner_tangents(
     v = fy * cam[..., 1] / zs + k_mat[1, 2]
     seen = (z > 1e-3) & (u >= 0) & (v >= 0) & (u <= problem.width_px - 1) & (v <= problem.height_px - 1)
     x, y = cam[..., 0], cam[..., 1]
-    dx, dy, dz = d_cam[..., 0], d_cam[..., 1], d_cam[..., 2]
     d_proj = np.zeros((*z.shape, 2, 3))
     d_proj[..., 0, 0] = fx / zs
     d_proj[..., 0, 2] = -fx * x / zs**2
     d_proj[..., 1, 1] = fy / zs
     d_proj[..., 1, 2] = -fy * y / zs**2
-    dd_proj = np.zeros((len(d_eyes), *z.shape, 2, 3))
-    dd_proj[..., 0, 0] = -fx * dz / zs**2
-    dd_proj[..., 0, 2] = -fx * (dx / zs**2 - 2 * x * dz / zs**3)
-    dd_proj[..., 1, 1] = -fy * dz / zs**2
-    dd_proj[..., 1, 2] = -fy * (dy / zs**2 - 2 * y * dz / zs**3)
     rt = np.broadcast_to(_swap(rot)[:, None], (*z.shape, 3, 3))
     d_pose = np.concatenate([_hat(cam), -rt], axis=-1)  # (K, M, 3, 6)
-    d_rt = np.broadcast_to(_swap(d_rot)[:, :, None], (len(d_eyes), *z.shape, 3, 3))
-    dd_pose = np.concatenate([_hat(d_cam), -d_rt], axis=-1)
     mask = seen[..., None, None]
     p = (d_proj @ d_pose) * mask  # (K, M, 2, 6)
-    dp = (dd_proj @ d_pose + d_proj @ dd_pose) * mask  # (P, K, M, 2, 6)
-    half = _einsum("pkmai,kmaj->pkij", dp, p) / problem.corners.pixel_px**2
-    return half + _swap(half), dp.sum(axis=2), d_rot[:, :, 2, :2]
+    m_bar = 0.5 * (adj.information + _swap(adj.information))  # M_k is symmetric
+    # d M_k = sum_j (dP^T P + P^T dP) / s^2, d pixel_sum = sum_j dP: the adjoint of each dP_kj
+    x_bar = (2.0 / problem.corners.pixel_px**2 * (p @ m_bar[:, None]) + adj.pixel_sum[:, None]) * mask
+    # dP = d(d_proj) d_pose + d_proj d(d_pose); both linear in the camera point's tangent d_cam (and d_rot)
+    y1 = x_bar @ _swap(d_pose)  # (K, M, 2, 3): of d(d_proj)
+    y2 = _swap(d_proj) @ x_bar  # (K, M, 3, 6): of d(d_pose) = [hat(d_cam), -d_rot^T]
+    b = np.stack(
+        [
+            -fx * y1[..., 0, 2] / zs**2,
+            -fy * y1[..., 1, 2] / zs**2,
+            -fx * y1[..., 0, 0] / zs**2
+            + 2 * fx * x * y1[..., 0, 2] / zs**3
+            - fy * y1[..., 1, 1] / zs**2
+            + 2 * fy * y * y1[..., 1, 2] / zs**3,
+        ],
+        axis=-1,
+    )
+    ya = y2[..., :3]
+    b = b + np.stack([ya[..., 2, 1] - ya[..., 1, 2], ya[..., 0, 2] - ya[..., 2, 0], ya[..., 1, 0] - ya[..., 0, 1]], -1)
+    # d_cam_kj = d_rot^T rel_kj - rot^T d_pos
+    g = np.einsum("kml,kmi->kli", rel, b) - _swap(y2[..., 3:].sum(axis=1))
+    h = -np.einsum("kli,ki->kl", rot, b.sum(axis=1))
+    g[:, 2, :2] += adj.tilt  # tilt = the rotation's third row's first two entries
+    return g, h
 
 
 def _jacobian_tangent(
@@ -344,17 +375,24 @@ def objective_and_gradient(
     """The planner's objective ``value + weight * penalty`` of ``ex`` on ``grid`` (information from the instants
     with ``info_w`` > 0, each standing for that many frames; the penalty on margins below ``penalty_start``) and
     its gradient (P,) by ``ex.params``."""
-    s, d = sample_with_tangents(ex, problem, grid)
-    margins = cons.camera_margins(s, problem, limits) | cons.flange_margins(s, problem.base_T_flange_start, limits)
-    d_margins = _margin_tangents(s, d, problem, limits)
+    whole = cons.sample(ex, problem, grid)
+    margins = cons.camera_margins(whole, problem, limits) | cons.flange_margins(
+        whole, problem.base_T_flange_start, limits
+    )
     short = {k: np.minimum(m - penalty_start, 0.0) for k, m in margins.items()}
     penalty = float(sum(np.mean(v**2) for v in short.values()))
-    d_penalty = sum(np.mean(2.0 * short[k] * d_margins[k], axis=1) for k in margins)
+    # the tangents only where they are needed: the information's instants and the samples with a margin in the
+    # penalty (elsewhere the penalty is flat)
+    active = np.logical_or.reduce([v < 0 for v in short.values()])
+    need = (info_w > 0) | active
+    s, d = sample_with_tangents(ex, problem, grid[need])
+    d_margins = _margin_tangents(s, d, problem, limits)
+    d_penalty = sum(d_margins[k] @ (2.0 * short[k][need]) for k in margins) / len(grid)
 
     stopgo = ex.warp.n_stops > 0
     offset = not stopgo
-    keep = info_w > 0
-    w = info_w[keep]
+    keep = (info_w > 0)[need]
+    w = info_w[need][keep]
     c = problem.corners
     # the information, its floor and the persisting errors' middle as flange_information computes them
     eyes = se3.inv(problem.base_T_target) @ s.base_T_flanges[keep] @ problem.hand_T_eye
@@ -369,139 +407,155 @@ def objective_and_gradient(
     if offset and (max(c.shift_px) > 0 or c.timing_s > 0):
         scores = correlated_scores(jac, frames, c.pixel_px)
         middle = correlated_middle(scores, s.t_s[keep], np.array([*c.shift_px, c.timing_s]), c.corr_s, w)
-    # the corners see the camera pose alone: derivatives by its 6 coordinates, then by the amplitudes
-    local = _corner_tangents(eyes, d["eyes_local"][:, keep], problem)
-    basis = d["basis"][:, keep]
-    d_info_k, d_pixel_sum, d_tilt = (
-        np.asarray(x[COORD_OF] * basis[(slice(None), slice(None), *(None,) * (x.ndim - 2))]) for x in local
-    )
-    rot_f = s.base_T_flanges[keep, :3, :3]
-    d_jac = _jacobian_tangent(
-        rot_f, d["flanges"][:, keep][..., :3, :3], d["flanges"][:, keep][..., :3, 3], s.omega_body[keep],
-        d["omega_body"][:, keep], d["velocity"][:, keep], problem.hand_T_eye, problem.base_T_target, offset,
-    )  # fmt: skip
-    m_k = frames.information
-    n_par = jac.shape[2]
-    # sum_k w_k (J^T M dJ + dJ^T M J + J^T dM J), each sum over k a product of (n, 6K) and (P, 6K, n)
-    wjt = (w[:, None, None] * _swap(jac)).transpose(1, 0, 2).reshape(n_par, -1)
-    wjtm = (w[:, None, None] * (_swap(jac) @ m_k)).transpose(1, 0, 2).reshape(n_par, -1)
-    half = wjtm @ d_jac.reshape(len(d_jac), -1, n_par)
-    d_info = half + _swap(half) + wjt @ (d_info_k @ jac).reshape(len(d_jac), -1, n_par)
-
-    d_bias = None if bias is None else _bias_tangent(frames, d_pixel_sum, d_tilt, jac, d_jac, w, c)
-    d_middle = None
-    if middle is not None:
-        d_middle = _middle_tangent(frames, d_info_k, d_pixel_sum, jac, d_jac, w, s.t_s[keep], c, offset)
-
-    value, d_value = _value_and_tangent(info, bias, middle, d_info, d_bias, d_middle, offset)
+    # reverse mode from here: the value's adjoints of the information, the floor's gradients and the middle, then
+    # each frame's adjoints of its Jacobian, corner information, pixel sum and tilt, contracted at last with their
+    # tangents (the corners' by the camera pose's 6 coordinates, the Jacobian's by the amplitudes)
+    value, adj = _value_and_adjoints(info, bias, middle, offset)
+    n_params = len(d["basis"])
+    d_value = np.zeros(n_params)
+    if adj is not None:
+        frame_adj = _frame_adjoints(adj, frames, jac, w, s.t_s[keep], c, offset)
+        g_rot, h_pos = _corner_pullback(eyes, frame_adj, problem)
+        local = d["eyes_local"][:, keep]  # the camera poses' tangents by the 6 coordinates
+        by_coord = np.einsum("ckab,kab->ck", local[..., :3, :3], g_rot) + np.einsum(
+            "cka,ka->ck", local[..., :3, 3], h_pos
+        )  # (6, K)
+        d_value = np.sum(by_coord[COORD_OF] * d["basis"][:, keep], axis=1)
+        rot_f = s.base_T_flanges[keep, :3, :3]
+        d_jac = _jacobian_tangent(
+            rot_f, d["flanges"][:, keep][..., :3, :3], d["flanges"][:, keep][..., :3, 3], s.omega_body[keep],
+            d["omega_body"][:, keep], d["velocity"][:, keep], problem.hand_T_eye, problem.base_T_target, offset,
+        )  # fmt: skip
+        d_value = d_value + d_jac.reshape(n_params, -1) @ frame_adj.jacobian.ravel()
     total = value + weight * penalty
     return float(total), np.asarray(d_value + weight * d_penalty, dtype=np.float64)
 
 
-def _bias_tangent(
-    frames: CornerFrames,
-    d_pixel_sum: FloatArray,
-    d_tilt: FloatArray,
-    jac: FloatArray,
-    d_jac: FloatArray,
-    w: FloatArray,
-    c: CornerNoise,
-) -> FloatArray:
-    """Tangents (P, n, 2) of :func:`calib.motion.information.bias_gradients`."""
-    cols = []
-    for rotate in (False, True):
-        tilt, dt = frames.tilt, d_tilt
-        if rotate:
-            tilt = np.stack([-tilt[:, 1], tilt[:, 0]], axis=1)
-            dt = np.stack([-dt[..., 1], dt[..., 0]], axis=-1)
-        shift, d_shift = c.bias_floor_px * tilt, c.bias_floor_px * dt
-        pose_g = _einsum("kai,ka->ki", frames.pixel_sum, shift) / c.pixel_px**2
-        d_pose_g = (
-            _einsum("pkai,ka->pki", d_pixel_sum, shift) + _einsum("kai,pka->pki", frames.pixel_sum, d_shift)
-        ) / c.pixel_px**2
-        cols.append(_einsum("k,pkin,ki->pn", w, d_jac, pose_g) + _einsum("k,kin,pki->pn", w, jac, d_pose_g))
-    return np.stack(cols, axis=-1)
+@dataclass(frozen=True)
+class Adjoints:
+    """The objective's derivatives by the information (n, n), the floor's bias gradients (n, 2) and the persisting
+    errors' middle (n, n) (None where the objective has none), each symmetric where its matrix is."""
+
+    information: FloatArray
+    bias: FloatArray | None
+    middle: FloatArray | None
 
 
-def _middle_tangent(
+@dataclass(frozen=True)
+class FrameAdjoints:
+    """The objective's derivatives by each frame's Jacobian (K, 6, n), corner information ``M_k`` (K, 6, 6), pixel
+    sum (K, 2, 6) and board tilt (K, 2)."""
+
+    jacobian: FloatArray
+    information: FloatArray
+    pixel_sum: FloatArray
+    tilt: FloatArray
+
+
+def _frame_adjoints(
+    adj: Adjoints,
     frames: CornerFrames,
-    d_info_k: FloatArray,
-    d_pixel_sum: FloatArray,
     jac: FloatArray,
-    d_jac: FloatArray,
     w: FloatArray,
     t_k: FloatArray,
     c: CornerNoise,
     offset: bool,
-) -> FloatArray:
-    """Tangents (P, n, n) of :func:`calib.motion.information.correlated_middle` of the scores of
-    :func:`calib.motion.information.correlated_scores` (its dense form: the optimiser's grid)."""
-    if len(t_k) > DENSE_MIDDLE_FRAMES:
-        raise ValueError(f"the gradient's grid has {len(t_k)} information instants (at most {DENSE_MIDDLE_FRAMES})")
-    pose = _swap(frames.pixel_sum) / c.pixel_px**2  # (K, 6, 2)
-    d_pose = _swap(d_pixel_sum) / c.pixel_px**2
-    if offset:
-        m_k = frames.information
-        timing = _einsum("kij,kj->ki", m_k, jac[:, :, 12])[:, :, None]
-        d_timing = (_einsum("pkij,kj->pki", d_info_k, jac[:, :, 12]) + _einsum("kij,pkj->pki", m_k, d_jac[..., 12]))[
-            ..., None
-        ]
-        pose, d_pose = np.concatenate([pose, timing], axis=2), np.concatenate([d_pose, d_timing], axis=3)
-    scores = _einsum("kin,kim->knm", jac, pose)
-    d_scores = _einsum("pkin,kim->pknm", d_jac, pose) + _einsum("kin,pkim->pknm", jac, d_pose)
-    rho = np.exp(-np.abs(np.subtract.outer(t_k, t_k)) / max(c.corr_s, 1e-9)) * np.outer(w, w)
-    sizes = np.asarray([*c.shift_px, c.timing_s], dtype=np.float64)[: scores.shape[2]]
-    d_middle = np.zeros((len(d_jac), jac.shape[2], jac.shape[2]))
-    for m, size in enumerate(sizes):
-        u = _einsum("pkn,kl,lm->pnm", d_scores[..., m], rho, scores[:, :, m]) * size**2
-        d_middle += u + _swap(u)
-    return d_middle
+) -> FrameAdjoints:
+    """:class:`FrameAdjoints` from :class:`Adjoints`, backwards through ``info = sum_k w_k J_k^T M_k J_k``,
+    :func:`calib.motion.information.bias_gradients` and the dense :func:`~calib.motion.information.correlated_middle`
+    of :func:`~calib.motion.information.correlated_scores`."""
+    m_k = frames.information
+    a_info = adj.information
+    mj = m_k @ jac  # (K, 6, n)
+    j_bar = 2.0 * w[:, None, None] * (mj @ a_info)
+    m_bar = w[:, None, None] * (jac @ a_info @ _swap(jac))
+    ps_bar = np.zeros_like(frames.pixel_sum)
+    tilt_bar = np.zeros_like(frames.tilt)
+    s2 = c.pixel_px**2
+    if adj.bias is not None:
+        for col, rotate in enumerate((False, True)):
+            tilt = frames.tilt if not rotate else np.stack([-frames.tilt[:, 1], frames.tilt[:, 0]], axis=1)
+            shift = c.bias_floor_px * tilt  # (K, 2)
+            pose_g = np.einsum("kai,ka->ki", frames.pixel_sum, shift) / s2  # (K, 6)
+            b_col = adj.bias[:, col]
+            j_bar += w[:, None, None] * pose_g[:, :, None] * b_col[None, None, :]
+            g_bar = w[:, None] * (jac @ b_col)  # (K, 6)
+            ps_bar += shift[:, :, None] * g_bar[:, None, :] / s2
+            shift_bar = c.bias_floor_px * np.einsum("kai,ki->ka", frames.pixel_sum, g_bar) / s2
+            if rotate:
+                tilt_bar += np.stack([shift_bar[:, 1], -shift_bar[:, 0]], axis=1)
+            else:
+                tilt_bar += shift_bar
+    if adj.middle is not None:
+        if len(t_k) > DENSE_MIDDLE_FRAMES:
+            raise ValueError(f"the gradient's grid has {len(t_k)} information instants (at most {DENSE_MIDDLE_FRAMES})")
+        pose = _swap(frames.pixel_sum) / s2  # (K, 6, 2)
+        if offset:
+            pose = np.concatenate([pose, mj[:, :, 12:13]], axis=2)  # M_k J_k[:, 12]
+        scores = _swap(jac) @ pose  # (K, n, m)
+        rho = np.exp(-np.abs(np.subtract.outer(t_k, t_k)) / max(c.corr_s, 1e-9)) * np.outer(w, w)
+        sizes = np.asarray([*c.shift_px, c.timing_s], dtype=np.float64)[: scores.shape[2]]
+        pose_bar = np.zeros_like(pose)
+        for m, size in enumerate(sizes):
+            s_bar = 2.0 * size**2 * (rho @ scores[:, :, m] @ adj.middle)  # (K, n)
+            j_bar += pose[:, :, m, None] * s_bar[:, None, :]
+            pose_bar[:, :, m] = np.einsum("kin,kn->ki", jac, s_bar)
+        ps_bar += _swap(pose_bar[:, :, :2]) / s2
+        if offset:
+            p_bar = pose_bar[:, :, 2]  # (K, 6), of M_k J_k[:, 12]
+            m_bar += p_bar[:, :, None] * jac[:, None, :, 12]
+            j_bar[:, :, 12] += np.einsum("kij,ki->kj", m_k, p_bar)
+    return FrameAdjoints(j_bar, m_bar, ps_bar, tilt_bar)
 
 
-def _value_and_tangent(
-    info: FloatArray,
-    bias: FloatArray | None,
-    middle: FloatArray | None,
-    d_info: FloatArray,
-    d_bias: FloatArray | None,
-    d_middle: FloatArray | None,
-    offset: bool,
-) -> tuple[float, FloatArray]:
+def _value_and_adjoints(
+    info: FloatArray, bias: FloatArray | None, middle: FloatArray | None, offset: bool
+) -> tuple[float, Adjoints | None]:
     """``log || sigma / target ||_8 + 0.05 mean log(sigma / target)`` of the covariance (with the floor and the
-    persisting errors) and its tangents (P,)."""
+    persisting errors, :func:`calib.motion.information.covariance_with_floor`) and its :class:`Adjoints` (None
+    where the information cannot be inverted: the value is then :func:`fast_sigmas`' flat one)."""
     targets = sigma_targets(offset)
-    zero = np.zeros(len(d_info))
     try:
         dd = np.sqrt(np.clip(np.diag(info), 1e-300, None))
         a = np.linalg.inv(info / np.outer(dd, dd) + 1e-12 * np.eye(len(dd))) / np.outer(dd, dd)
     except np.linalg.LinAlgError:  # fast_sigmas' constant 1e3 sigmas: flat
         ratios = np.maximum(fast_sigmas(info, estimate_offset=offset, bias=bias, middle=middle) / targets, 1e-9)
-        return float(np.log(np.sum(ratios**8) ** 0.125) + 0.05 * np.mean(np.log(ratios))), zero
-    d_a = -a @ d_info @ a
+        return float(np.log(np.sum(ratios**8) ** 0.125) + 0.05 * np.mean(np.log(ratios))), None
     cov = a
-    d_cov = d_a
-    if middle is not None and d_middle is not None:
+    if middle is not None:
         cov = cov + a @ middle @ a
-        d_cov = d_cov + d_a @ middle @ a + a @ d_middle @ a + a @ middle @ d_a
-    if bias is not None and d_bias is not None:
+    shift = None
+    if bias is not None:
         shift = a @ bias
-        d_shift = d_a @ bias + a @ d_bias
         cov = cov + shift @ shift.T
-        d_cov = d_cov + d_shift @ shift.T + shift @ _swap(d_shift)
-    sig, d_sig = [], []
+    sig, vecs = [], []
     for block in (slice(0, 3), slice(3, 6)):
         lam, vec = np.linalg.eigh(cov[block, block])
-        d_lam = _einsum("ai,pab,bi->pi", vec, d_cov[:, block, block], vec)
-        sd = np.sqrt(np.clip(lam, 0.0, None))
-        sig.extend(sd)
-        d_sig.append(np.where(sd > 0, d_lam / (2 * np.where(sd > 0, sd, 1.0)), 0.0))
+        sig.extend(np.sqrt(np.clip(lam, 0.0, None)))
+        vecs.append(vec)
     if offset:
-        so = float(np.sqrt(max(cov[12, 12], 0.0)))
-        sig.append(so)
-        d_sig.append((d_cov[:, 12, 12] / (2 * so) if so > 0 else zero)[:, None])
-    raw = np.asarray(sig) / targets
-    d_ratios = np.concatenate(d_sig, axis=1) / targets * (raw > 1e-9)
+        sig.append(float(np.sqrt(max(cov[12, 12], 0.0))))
+    sd = np.asarray(sig)
+    raw = sd / targets
     ratios = np.maximum(raw, 1e-9)
     value = float(np.log(np.sum(ratios**8) ** 0.125) + 0.05 * np.mean(np.log(ratios)))
-    d_value = d_ratios @ (ratios**7) / np.sum(ratios**8) + 0.05 * np.mean(d_ratios / ratios, axis=1)
-    return value, np.asarray(d_value, dtype=np.float64)
+    d_ratios = ratios**7 / np.sum(ratios**8) + 0.05 / (len(ratios) * ratios)
+    # d value / d sigma, and d sigma / d cov = v v^T / (2 sigma) (d lambda = v^T dC v)
+    d_var = np.where(sd > 0, d_ratios / targets * (raw > 1e-9) / (2.0 * np.where(sd > 0, sd, 1.0)), 0.0)
+    c_bar = np.zeros_like(cov)
+    for i, block in enumerate((slice(0, 3), slice(3, 6))):
+        v = vecs[i]
+        c_bar[block, block] = (v * d_var[3 * i : 3 * i + 3]) @ v.T
+    if offset:
+        c_bar[12, 12] = d_var[6]
+    # cov = a + a B a + (a b)(a b)^T, a = info^-1: the adjoint of a, then d a = -a d info a
+    a_bar = c_bar.copy()
+    middle_bar = bias_bar = None
+    if middle is not None:
+        a_bar += c_bar @ a @ middle + middle @ a @ c_bar
+        middle_bar = a @ c_bar @ a
+    if bias is not None and shift is not None:
+        a_bar += c_bar @ shift @ bias.T + bias @ shift.T @ c_bar
+        bias_bar = 2.0 * a @ c_bar @ shift
+    info_bar = -a @ a_bar @ a
+    return value, Adjoints(0.5 * (info_bar + info_bar.T), bias_bar, middle_bar)
