@@ -1,13 +1,19 @@
 """Planned motion: plan quality on random rigs, and continuous against stop-and-go at the same duration.
 
     python benchmarks/bench_motion.py [--rigs 10] [--seeds 3] [--duration 30] [--stops 8] [--skip-rigs] [--skip-stopgo]
+        [--no-persisting]
 
 1. Plan quality (``--rigs``): for random simulated rigs (``World.random``: board pose, mount), the plan's
    predicted sigmas (weakest direction of X's translation and rotation, the offset) against the scripted orbit's
    (``station demo``'s motion) over the same duration with the same noise model; the fraction of frames with the
    whole board in view (>= the view margin) for both; the limits the orbit crosses; planning wall and CPU time.
    The rigs are planned without a robot model (random rigs often put the flange out of a UR's reach; the
-   simulated station plans for its UR10e in ``station plan``).
+   simulated station plans for its UR10e in ``station plan``). The orbit does not keep every limit the plan keeps
+   (the workspace box, the view margin, the blur), so it is also shown scaled to keep them: its amplitudes (tilt,
+   roll, standoff swing, wobble) multiplied by the largest factor <= 1 (bisection) with every camera and flange
+   margin >= 0 on a 50 Hz grid. ``--no-persisting``: the noise model without the errors that persist over
+   seconds (``CornerNoise.shift_px``, ``timing_s`` at 0: white corner noise and the detection-bias floor only),
+   for plan and orbit alike.
 2. Continuous against stop-and-go (``--seeds``): the default rig, a plan of ``--duration`` s and one of the same
    duration with ``--stops`` stops; each simulated (500 Hz hand, 30 fps eye with the planner's noise model: each
    frame's pose noise drawn from what its board corners give; a 12 ms offset) and calibrated: continuous by the
@@ -23,6 +29,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +40,7 @@ from calib import se3
 from calib.classic import solve_classic
 from calib.motion import constraints as cons
 from calib.motion.information import corner_frames
-from calib.motion.limits import MotionLimits, PlanningProblem
+from calib.motion.limits import CornerNoise, MotionLimits, PlanningProblem
 from calib.motion.plan import MotionPlan
 from calib.motion.planner import PlanOptions, plan_excitation, scripted_information_sigmas
 from calib.pipeline import calibrate
@@ -48,10 +55,39 @@ OFFSET_S = 0.012
 EPOCH_NS = 1_767_225_600 * 10**9
 
 
-def problem_of(world: World) -> PlanningProblem:
+def problem_of(world: World, corners: CornerNoise | None = None) -> PlanningProblem:
     start = world.base_T_flange(np.array([0.0]))[0]
     return PlanningProblem(world.X, world.target_pose, start, K, 1280, 720, np.asarray(BOARD.object_points()),
-                           np.array(world.target_center))  # fmt: skip
+                           np.array(world.target_center), corners=corners or CornerNoise())  # fmt: skip
+
+
+def orbit_scaled(world: World, factor: float) -> World:
+    """The scripted orbit with its amplitudes (tilt, roll, standoff swing, wobble) times ``factor``."""
+    return replace(
+        world, tilt_rad=world.tilt_rad * factor, roll_rad=world.roll_rad * factor,
+        standoff_amplitude_m=world.standoff_amplitude_m * factor, wobble_m=world.wobble_m * factor,
+    )  # fmt: skip
+
+
+def _orbit_margins(world: World, problem: PlanningProblem, duration_s: float, limits: MotionLimits) -> float:
+    t = np.arange(0.0, duration_s, 1.0 / 50.0)
+    s = cons.sample_motion(world.base_T_flange, problem, t)
+    m = cons.camera_margins(s, problem, limits) | cons.flange_margins(s, problem.base_T_flange_start, limits)
+    return min(float(v.min()) for v in m.values())
+
+
+def orbit_within_limits(world: World, problem: PlanningProblem, duration_s: float, limits: MotionLimits) -> float:
+    """The largest factor <= 1 on the orbit's amplitudes that keeps every camera and flange limit (bisection)."""
+    if _orbit_margins(world, problem, duration_s, limits) >= 0:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        scaled = orbit_scaled(world, mid)
+        ok = _orbit_margins(scaled, replace(problem, base_T_flange_start=scaled.base_T_flange(np.array([0.0]))[0]),
+                            duration_s, limits) >= 0  # fmt: skip
+        lo, hi = (mid, hi) if ok else (lo, mid)
+    return lo
 
 
 def _orbit_view(world: World, problem: PlanningProblem, duration_s: float, limits: MotionLimits) -> tuple:
@@ -69,15 +105,17 @@ def _plan_view(plan: MotionPlan, problem: PlanningProblem, limits: MotionLimits)
     return float(np.mean(cons.camera_margins(s, problem, limits)["view_margin_px"] >= 0))
 
 
-def rigs(n: int, duration_s: float) -> None:
-    print(f"\n## Plan against the scripted orbit, {n} random rigs, {duration_s:g} s (predicted one-sigma)\n")
-    print("| rig | plan t (mm) | orbit t (mm) | plan r (deg) | orbit r (deg) | plan offset (ms) | orbit offset (ms) "
+def rigs(n: int, duration_s: float, corners: CornerNoise) -> None:
+    model = "white corner noise + floor" if max(corners.shift_px) == 0 and corners.timing_s == 0 else "full model"
+    print(f"\n## Plan against the scripted orbit, {n} random rigs, {duration_s:g} s (predicted one-sigma, {model})\n")
+    print("| rig | plan t (mm) | orbit t (mm) | scaled orbit t (mm) | plan r (deg) | orbit r (deg) "
+          "| scaled orbit r (deg) | plan offset (ms) | orbit offset (ms) | scaled orbit offset (ms) | orbit scale "
           "| in view plan / orbit | orbit crosses | binding | plan wall / CPU (s) |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    ratios = []
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    ratios, scaled_ratios, cpu = [], [], []
     for seed in range(1, n + 1):
         world = World.random(np.random.default_rng(seed), target_center=CENTER)
-        problem = problem_of(world)
+        problem = problem_of(world, corners)
         limits = MotionLimits()
         try:
             out = plan_excitation(problem, PlanOptions(duration_s=duration_s, limits=limits))
@@ -86,20 +124,29 @@ def rigs(n: int, duration_s: float) -> None:
             continue
         t = np.arange(0.0, duration_s, 1.0 / 30.0)
         orbit = scripted_information_sigmas(problem, world.base_T_flange(t), t)
+        factor = orbit_within_limits(world, problem, duration_s, limits)
+        small = orbit_scaled(world, factor)
+        small_problem = replace(problem, base_T_flange_start=small.base_T_flange(np.array([0.0]))[0])
+        scaled = scripted_information_sigmas(small_problem, small.base_T_flange(t), t)
         p = out.predicted
         view_orbit, crossed = _orbit_view(world, problem, duration_s, limits)
         view_plan = _plan_view(out.plan, problem, limits)
-        ratios.append([orbit.translation_m[0] / p.translation_m[0], orbit.rotation_rad[0] / p.rotation_rad[0],
-                       (orbit.offset_s or 0) / (p.offset_s or 1)])  # fmt: skip
+        for rows, o in ((ratios, orbit), (scaled_ratios, scaled)):
+            rows.append([o.translation_m[0] / p.translation_m[0], o.rotation_rad[0] / p.rotation_rad[0],
+                         (o.offset_s or 0) / (p.offset_s or 1)])  # fmt: skip
+        cpu.append(out.plan_cpu_s)
         print(f"| {seed} | {p.translation_m[0] * 1e3:.4f} | {orbit.translation_m[0] * 1e3:.4f} | "
-              f"{np.degrees(p.rotation_rad[0]):.5f} | {np.degrees(orbit.rotation_rad[0]):.5f} | "
-              f"{(p.offset_s or 0) * 1e3:.4f} | {(orbit.offset_s or 0) * 1e3:.4f} | {view_plan:.3f} / "
-              f"{view_orbit:.3f} | {', '.join(crossed) or '-'} | {', '.join(out.binding[:3])} | "
-              f"{out.plan_time_s:.1f} / {out.plan_cpu_s:.1f} |")  # fmt: skip
+              f"{scaled.translation_m[0] * 1e3:.4f} | {np.degrees(p.rotation_rad[0]):.5f} | "
+              f"{np.degrees(orbit.rotation_rad[0]):.5f} | {np.degrees(scaled.rotation_rad[0]):.5f} | "
+              f"{(p.offset_s or 0) * 1e3:.4f} | {(orbit.offset_s or 0) * 1e3:.4f} | {(scaled.offset_s or 0) * 1e3:.4f} "
+              f"| {factor:.3f} | {view_plan:.3f} / {view_orbit:.3f} | {', '.join(crossed) or '-'} | "
+              f"{', '.join(out.binding[:3])} | {out.plan_time_s:.1f} / {out.plan_cpu_s:.1f} |")  # fmt: skip
     if ratios:
-        r = np.median(np.asarray(ratios), axis=0)
-        print(f"\nmedian orbit sigma / plan sigma (weakest direction): translation {r[0]:.2f}, rotation {r[1]:.2f}, "
-              f"offset {r[2]:.2f}")  # fmt: skip
+        for label, rows in (("orbit", ratios), ("orbit scaled to the limits", scaled_ratios)):
+            r = np.median(np.asarray(rows), axis=0)
+            print(f"\nmedian {label} sigma / plan sigma (weakest direction): translation {r[0]:.2f}, rotation "
+                  f"{r[1]:.2f}, offset {r[2]:.2f}")  # fmt: skip
+        print(f"\nplanning CPU: median {np.median(cpu):.1f} s, largest {np.max(cpu):.1f} s")
 
 
 def simulate(plan: MotionPlan, world: World, problem: PlanningProblem, rng: np.random.Generator) -> tuple:
@@ -191,9 +238,14 @@ def main() -> None:
     ap.add_argument("--stops", type=int, default=8)
     ap.add_argument("--skip-rigs", action="store_true")
     ap.add_argument("--skip-stopgo", action="store_true")
+    ap.add_argument("--no-persisting", action="store_true", help="white corner noise and the floor only")
     args = ap.parse_args()
     if not args.skip_rigs:
-        rigs(args.rigs, args.duration)
+        rigs(
+            args.rigs,
+            args.duration,
+            CornerNoise(shift_px=(0.0, 0.0), timing_s=0.0) if args.no_persisting else CornerNoise(),
+        )
     if not args.skip_stopgo:
         stop_and_go(args.seeds, args.duration, args.stops)
 
