@@ -11,12 +11,23 @@ against the truth, the share of frames with the board detected, the one-sigmas a
 motion's peaks against the configuration's ``[motion]`` limits (differences of the hand stream at 25 Hz: the
 limits are the planner's, on a smooth trajectory; the twin's servo catching up after a late tick shows as
 short spikes at the stream's own rate).
+
+``--offline DIR``: the configuration's simulated station rendered offline into ``DIR/plan.mcap`` (its
+``--motion auto`` plan) and ``DIR/orbit.mcap`` (the scripted orbit), 30 s each, then evaluated as above. The hand
+stream is the motion itself at 500 Hz; the frames are rendered at 30 fps by the camera twin's own renderer
+(``SyntheticCameraDriver.render_frame``: its exposure, shutter, line delay and stamps) without its real-time clock,
+so every frame is there whatever the machine's load (the live twin renders a frame of the plan in about 0.1 s of
+CPU at 1280x720 with an 8 ms rolling-shutter exposure, and on a 2-core machine delivers a few percent of them). What
+this leaves out of a live recording: the servo's tracking and the stamps' wander under load.
+
+    python benchmarks/bench_record_motion.py --offline /tmp/offline            # station/configs/sim.toml
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +66,13 @@ def evaluate(path: Path, config_name: str) -> dict[str, Any]:
     out["trans_err_mm"] = float(1e3 * np.linalg.norm(x[:3, 3] - xt[:3, 3]))
     out["offset_err_ms"] = float(1e3 * (cal.time_offset_s - truth.time_offset_s))
     det = result.detections
-    out["detected"] = f"{len(det)} of {det.frames_total} frames ({100.0 * len(det) / max(det.frames_total, 1):.1f} %)"
+    assert rec.hand_topic is not None
+    hand_ns = rec.read_pose_stream(rec.hand_topic).t_ns
+    span_s = max(float(hand_ns[-1] - hand_ns[0]) / 1e9, 1e-9)
+    out["detected"] = (
+        f"{len(det)} of {det.frames_total} frames ({100.0 * len(det) / max(det.frames_total, 1):.1f} %; "
+        f"{det.frames_total / span_s:.1f} frames/s recorded over the hand stream's {span_s:.1f} s)"
+    )
     u = cal.uncertainty
     if u is not None and u.covariance is not None:
         c = np.asarray(u.covariance)
@@ -73,7 +90,8 @@ def evaluate(path: Path, config_name: str) -> dict[str, Any]:
         out["floor_rot_deg"] = np.degrees(fit.floor_sigma_rotation_rad)
         out["effective"] = f"{ref.spread.effective_samples:.0f} of {fit.frames} frames"
         out["rms_px"] = fit.rms_px / np.sqrt(2.0)
-        out["executed"] = _executed_prediction(rec, result, truth, out["rms_px"])
+        out["persisting"] = _persisting(ref, fit.noise_px)
+        out["executed"] = _executed_prediction(rec, result, truth, out["rms_px"], out["persisting"])
     predicted = (out["motion"] or {}).get("predicted") or {}
     if predicted and "sigma_rot_deg" in out:
         out["ratio_trans"] = out["sigma_trans_mm"] / np.asarray(predicted["translation_mm"])
@@ -93,7 +111,43 @@ def evaluate(path: Path, config_name: str) -> dict[str, Any]:
     return out
 
 
-def _executed_prediction(rec: Any, result: Any, truth: Any, noise_px: float) -> dict[str, Any]:
+#: the lags (s) over which :func:`_persisting` averages the residuals' autocovariance: past the white noise (the
+#: neighbouring frames), within the prediction's correlation time (``CornerNoise.corr_s``)
+PERSISTING_LAGS_S = (0.2, 2.0)
+
+
+def _persisting(ref: Any, noise_px: float) -> dict[str, float]:
+    """The errors that persist over seconds in a corner-level fit, as the prediction's ``CornerNoise`` has them:
+    each frame's best time shift (ms) and the shift common to its corners once that is removed (px, u and v),
+    their rms from the autocovariance at lags within :data:`PERSISTING_LAGS_S` (white noise has none there)."""
+    sj, sr = ref.spread.scaled_jacobian, ref.spread.scaled_residuals
+    t = np.asarray(ref.residual_t_s, dtype=np.float64)
+    jo = sj[:, :, 12]
+    den = np.einsum("ka,ka->k", jo, jo)
+    num = np.einsum("ka,ka->k", jo, sr)
+    dt = num / np.maximum(den, 1e-30)
+    rest = (sr - jo * dt[:, None]).reshape(len(sr), -1, 2) * noise_px
+    valid = np.any(sj != 0, axis=2).reshape(len(sr), -1, 2)[..., 0]
+    shift = np.array([r[v].mean(axis=0) if v.any() else np.zeros(2) for r, v in zip(rest, valid, strict=True)])
+    lag = np.abs(np.subtract.outer(t, t))
+    band = (lag > PERSISTING_LAGS_S[0]) & (lag <= PERSISTING_LAGS_S[1])
+    moving = den > np.percentile(den, 20)  # a still frame says nothing of its time
+
+    def rms(x: np.ndarray, w: np.ndarray) -> float:
+        x = x - np.average(x, weights=w)
+        ww = np.outer(w, w) * band
+        return float(np.sqrt(max(0.0, float(np.sum(np.outer(x, x) * ww) / max(np.sum(ww), 1e-300)))))
+
+    return {
+        "timing_ms": 1e3 * rms(np.where(moving, dt, 0.0), np.where(moving, den, 0.0)),
+        "shift_u_px": rms(shift[:, 0], np.ones(len(t))),
+        "shift_v_px": rms(shift[:, 1], np.ones(len(t))),
+    }
+
+
+def _executed_prediction(
+    rec: Any, result: Any, truth: Any, noise_px: float, persisting: dict[str, float]
+) -> dict[str, Any]:
     """The planner's model (:func:`calib.motion.planner.flange_information`) on what was executed: the recorded hand
     poses at the detected frames' instants, the true X and target pose, the recording's camera, the corner noise the
     calibration's information divides by (the rms of its residuals per axis; the persisting errors at their
@@ -121,10 +175,95 @@ def _executed_prediction(rec: Any, result: Any, truth: Any, noise_px: float) -> 
     )  # fmt: skip
     info, bias, middle = flange_information(problem, tf, poses[1], omega, velocity, None, estimate_offset=True)
     out: dict[str, Any] = {"frames": len(tf)}
-    for name, b, m in (("white", None, None), ("floor", bias, None), ("full", bias, middle)):
+    # and with the persisting errors as measured in this recording (_persisting) instead of the defaults
+    measured = CornerNoise(pixel_px=noise_px, shift_px=(persisting["shift_u_px"], persisting["shift_v_px"]),
+                           timing_s=1e-3 * persisting["timing_ms"])  # fmt: skip
+    problem = replace(problem, corners=measured)
+    _, _, middle_measured = flange_information(problem, tf, poses[1], omega, velocity, None, estimate_offset=True)
+    variants = (("white", None, None), ("floor", bias, None), ("full", bias, middle), ("measured", bias,
+                middle_measured))  # fmt: skip
+    for name, b, m in variants:
         c = covariance_with_floor(info, b, m)
         out[name] = (1e3 * _principal(c[0:3, 0:3]), np.degrees(_principal(c[3:6, 3:6])), 1e3 * np.sqrt(c[12, 12]))
     return out
+
+
+def render_offline(config_name: str, out_dir: Path, duration_s: float = 30.0) -> list[Path]:
+    """``out_dir/plan.mcap`` and ``out_dir/orbit.mcap``: the station of ``config_name`` rendered offline along its
+    ``--motion auto`` plan and along the scripted orbit (module docstring)."""
+    from calib import se3
+    from calib.setups import frames
+    from drivers.sim.synthetic_camera import SyntheticCameraDriver
+    from station.config import load_config
+    from station.motion.request import auto_request
+    from station.recording.camera import camera_record
+    from station.recording.topics import (
+        CAMERA_CALIBRATION,
+        CAMERA_IMAGE,
+        META_CAMERA,
+        META_GROUND_TRUTH,
+        META_STATION,
+        META_TARGET,
+        ROBOT_POSE,
+    )
+    from station.recording.writer import RecordingWriter
+    from station.sim.world import build_world, eye_camera_truth
+
+    config = load_config(config_name)
+    assert config.sim is not None, "--offline needs a simulated station"
+    epoch_ns = 1_700_000_000 * 1_000_000_000
+    world = build_world(config, epoch_ns)
+    request = auto_request(config, duration_s)
+    plan = request.plan
+    e_h, e_e = config.sim.hand.latency_s, config.sim.eye.stamp_error_s
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, flange in (
+        ("plan", lambda t: plan.pose_at(np.clip(t, 0.0, plan.duration_s))),
+        ("orbit", world.base_T_flange),
+    ):
+        motion = None
+        if name == "plan":
+            motion = {"plan_id": plan.plan_id, "kind": plan.kind, "source": request.source, "mode": "offline",
+                      "predicted": request.predicted}  # fmt: skip
+
+        def eye_at(t_ns: np.ndarray, flange: Any = flange) -> np.ndarray:
+            return np.asarray(se3.inv(flange((np.asarray(t_ns) - epoch_ns) / 1e9 - e_e) @ world.X) @ world.target_pose)
+
+        options = {k: v for k, v in config.device("eye").options.items() if k != "render_process"}
+        cam = SyntheticCameraDriver(pose_at=eye_at, **options)
+        renderer = cam._params.build()
+        t_hand = epoch_ns + np.round(np.arange(-1.0, duration_s + 1.0, 1 / 500) * 1e9).astype(np.int64)
+        t_cam = epoch_ns + np.round(np.arange(0.2, duration_s - 0.2, 1 / cam.fps) * 1e9).astype(np.int64)
+        pos, quat = se3.pos_quat_from_matrix(flange((t_hand - epoch_ns) / 1e9 - e_h))  # stamped e_h late
+        names = frames(world.setup)
+        truth = {names.x_name: world.X.tolist(), names.y_name: world.target_pose.tolist(), "setup": world.setup,
+                 "time_offset_s": e_h - e_e, "eye_camera": eye_camera_truth(config)}  # fmt: skip
+        path = out_dir / f"{name}.mcap"
+        writer = RecordingWriter(path, force=True, chunk_size=256 * 1024)
+        writer.write_metadata(META_TARGET, config.target.as_metadata())
+        station: dict[str, Any] = {"name": "offline", "hand_topic": ROBOT_POSE, "eye_topic": CAMERA_IMAGE,
+                                   "simulated": True}  # fmt: skip
+        if motion is not None:
+            station["motion"] = motion
+        writer.write_metadata(META_STATION, station)
+        writer.write_metadata(META_GROUND_TRUTH, truth)
+        record = camera_record([cam.describe()])
+        assert record is not None
+        writer.write_metadata(META_CAMERA, record)
+        events = sorted([(int(t), 0, k) for k, t in enumerate(t_hand)] + [(int(t), 1, k) for k, t in enumerate(t_cam)])
+        for stamp, kind, k in events:
+            if kind == 0:
+                writer.write_pose(ROBOT_POSE, stamp + 1_000_000, stamp, k, "base", pos[k], quat[k])
+                continue
+            if k == 0:
+                writer.write_calibration(CAMERA_CALIBRATION, stamp, stamp, "camera", cam.K, [0.0] * 5, cam.width,
+                                         cam.height)  # fmt: skip
+            jpeg = cam.render_frame(renderer, stamp)
+            writer.write_image(CAMERA_IMAGE, stamp + 45_000_000, stamp, k, "camera", "jpeg", jpeg)
+        writer.finish()
+        paths.append(path)
+    return paths
 
 
 def _vec(v: Any, digits: int = 4) -> str:
@@ -133,11 +272,19 @@ def _vec(v: Any, digits: int = 4) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("recordings", type=Path, nargs="+")
+    ap.add_argument("recordings", type=Path, nargs="*")
     ap.add_argument("--config", default="sim", help="the configuration whose [motion] limits apply (default sim)")
+    ap.add_argument("--offline", type=Path, metavar="DIR", help="render the station's plan and orbit offline into DIR")
     args = ap.parse_args()
+    from calib.motion.limits import SHIFT_PX, TIMING_S
+
     print(machine_line())
-    for path in args.recordings:
+    recordings = list(args.recordings)
+    if args.offline is not None:
+        recordings += render_offline(args.config, args.offline)
+    if not recordings:
+        ap.error("give recordings or --offline DIR")
+    for path in recordings:
         r = evaluate(path, args.config)
         m = r["motion"]
         what = "scripted orbit" if not m else f"plan {m['plan_id']} ({m['kind']}, {m['source']}, {m['mode']})"
@@ -152,8 +299,14 @@ def main() -> None:
                   f"{r['effective']}; white-noise sigmas (hand axes) rot {_vec(r['white_rot_deg'])} deg, trans "
                   f"{_vec(r['white_trans_mm'])} mm, offset {r['white_offset_ms']:.4f} ms; detection-bias floor rot "
                   f"{_vec(r['floor_rot_deg'])} deg, trans {_vec(r['floor_trans_mm'])} mm")  # fmt: skip
+            q = r["persisting"]
+            print(f"  persisting over {PERSISTING_LAGS_S[0]:g}-{PERSISTING_LAGS_S[1]:g} s (the prediction's defaults: "
+                  f"{1e3 * TIMING_S:.3f} ms, {SHIFT_PX[0]:.4f} / {SHIFT_PX[1]:.4f} px): frame time "
+                  f"{q['timing_ms']:.4f} ms rms, common corner shift u {q['shift_u_px']:.4f} px, v "
+                  f"{q['shift_v_px']:.4f} px")  # fmt: skip
             e = r["executed"]
-            parts = (("white", "white noise"), ("floor", "+ floor"), ("full", "+ floor + persisting errors"))
+            parts = (("white", "white noise"), ("floor", "+ floor"), ("full", "+ floor + persisting errors"),
+                     ("measured", "+ floor + the persisting errors measured here"))  # fmt: skip
             for name, label in parts:
                 t, rot, off = e[name]
                 print(f"  the planner's model on the executed motion ({e['frames']} frames, {label}): rot "
@@ -161,6 +314,9 @@ def main() -> None:
             t, rot, off = e["full"]
             print(f"  achieved / model on the executed motion: trans {_vec(r['sigma_trans_mm'] / t, 2)}, rot "
                   f"{_vec(r['sigma_rot_deg'] / rot, 2)}, offset {r['sigma_offset_ms'] / off:.2f}")  # fmt: skip
+            t, rot, off = e["measured"]
+            print(f"  achieved / model with the measured persisting errors: trans {_vec(r['sigma_trans_mm'] / t, 2)}, "
+                  f"rot {_vec(r['sigma_rot_deg'] / rot, 2)}, offset {r['sigma_offset_ms'] / off:.2f}")  # fmt: skip
         if "ratio_trans" in r:
             off = f", offset {r['ratio_offset']:.2f}" if "ratio_offset" in r else ""
             print(f"  achieved / predicted: trans {_vec(r['ratio_trans'], 2)}, rot {_vec(r['ratio_rot'], 2)}{off}")

@@ -172,7 +172,10 @@ class MotionConfig:
     KUKA); ``nominal_mount = "truth"`` (simulated stations) takes the rough X and target pose from the simulated
     world, else ``hand_T_eye`` / ``base_T_target`` (4x4) give them, else a bootstrap recording must. The limits
     mirror :class:`calib.motion.limits.MotionLimits`; ``corner_noise_px`` is the one-sigma of a detected board corner
-    (:class:`calib.motion.limits.CornerNoise`), from which the planner weighs each frame.
+    (:class:`calib.motion.limits.CornerNoise`), from which the planner weighs each frame; ``corner_shift_px`` (u, v)
+    and ``frame_time_error_ms`` the rms of the errors that persist over seconds (a shift common to a frame's corners,
+    an error of its time; ``CornerNoise.shift_px``, ``timing_s``), as ``benchmarks/bench_record_motion.py`` measures
+    them on a recording of the station (None: the defaults, the camera twin's on a loaded machine).
     """
 
     robot_model: str = "UR5e"
@@ -183,6 +186,8 @@ class MotionConfig:
     duration_s: float = 30.0
     exposure_ms: float = 8.0
     corner_noise_px: float | None = None  # None: calib.motion.limits.CORNER_NOISE_PX, the camera twin's
+    corner_shift_px: tuple[float, ...] | None = None  # None: calib.motion.limits.SHIFT_PX
+    frame_time_error_ms: float | None = None  # None: calib.motion.limits.TIMING_S
     view_margin_px: float = 20.0
     max_view_angle_deg: float = 55.0
     min_standoff_m: float = 0.25
@@ -442,6 +447,9 @@ def _motion(t: _Table, simulated: bool) -> MotionConfig:
     if not all(0.01 <= v <= 2.0 for v in extent):
         raise t._err("workspace_half_extent_m", f"each must be in [0.01, 2] m, got {list(extent)}")
     start_q = _floats(t, "start_q_deg", (6,))
+    shift = _floats(t, "corner_shift_px", (2,))
+    if shift is not None and not all(0.0 <= v <= 1.0 for v in shift):
+        raise t._err("corner_shift_px", f"each must be in [0, 1] px, got {list(shift)}")
     if start_q is not None and not all(abs(v) <= 360.0 for v in start_q):
         raise t._err("start_q_deg", f"each joint must be within +-360 deg, got {list(start_q)}")
     out = MotionConfig(
@@ -453,6 +461,10 @@ def _motion(t: _Table, simulated: bool) -> MotionConfig:
         duration_s=t.number("duration_s", d.duration_s, 4.0, 600.0),
         exposure_ms=t.number("exposure_ms", d.exposure_ms, 0.0, 100.0),
         corner_noise_px=t.number("corner_noise_px", 0.0, 1e-3, 10.0) if "corner_noise_px" in t.data else None,
+        corner_shift_px=shift,
+        frame_time_error_ms=(
+            t.number("frame_time_error_ms", 0.0, 0.0, 10.0) if "frame_time_error_ms" in t.data else None
+        ),
         view_margin_px=t.number("view_margin_px", d.view_margin_px, 0.0, 500.0),
         max_view_angle_deg=t.number("max_view_angle_deg", d.max_view_angle_deg, 5.0, 85.0),
         min_standoff_m=t.number("min_standoff_m", d.min_standoff_m, 0.01, 10.0),

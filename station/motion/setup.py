@@ -10,7 +10,7 @@ hand pose of the bootstrap recording, or ``[motion] start_q_deg`` through the UR
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -171,5 +171,17 @@ def planning_problem(config: StationConfig, rig: RoughRig) -> PlanningProblem:
         eye_rate_hz=eye_rate,
         robot_model=m.robot_model or None,
         q_start=q_start,
-        corners=CornerNoise() if m.corner_noise_px is None else CornerNoise(pixel_px=m.corner_noise_px),
+        corners=corner_noise(m),
     )
+
+
+def corner_noise(m: MotionConfig) -> CornerNoise:
+    """The planner's noise model from ``[motion]``: each key given replaces its default."""
+    noise = CornerNoise()
+    if m.corner_noise_px is not None:
+        noise = replace(noise, pixel_px=m.corner_noise_px)
+    if m.corner_shift_px is not None:
+        noise = replace(noise, shift_px=(float(m.corner_shift_px[0]), float(m.corner_shift_px[1])))
+    if m.frame_time_error_ms is not None:
+        noise = replace(noise, timing_s=m.frame_time_error_ms * 1e-3)
+    return noise
