@@ -158,11 +158,30 @@ def test_a_full_disk_leaves_the_previous_report_whole(
     assert index.read_text(encoding="utf-8").rstrip().endswith("</html>")
 
 
-def test_the_figures_drawn_in_parallel_are_those_drawn_in_one_process(refined: Calibration) -> None:
-    from station.report.charts import render_figures
+def test_the_figures_drawn_in_parallel_are_those_drawn_in_one_process(
+    refined: Calibration, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import os
+    import threading
 
-    alone = render_figures(refined, None, None, processes=1)
-    parallel = render_figures(refined, None, None, processes=2)
+    from station.report import charts
+
+    alone = charts.render_figures(refined, None, None, processes=1)
+    # each figure notes the process that drew it (the forked workers append to the same file)
+    drawn_by = tmp_path / "pids"
+    render = charts.render
+
+    def noted(*spec: object) -> object:
+        with open(drawn_by, "a") as f:
+            f.write(f"{os.getpid()}\n")
+        return render(*spec)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(charts, "render", noted)
+    others = [t.name for t in threading.enumerate() if t is not threading.current_thread()]
+    assert not others, f"threads alive in the test process, so the figures are not forked: {others}"
+    parallel = charts.render_figures(refined, None, None, processes=2)
+    pids = [int(p) for p in drawn_by.read_text().split()]
+    assert len(pids) == len(parallel) and os.getpid() not in pids, "a figure was drawn in the test's process"
     assert [f.key for f in parallel] == [f.key for f in alone]
     assert sum(f.png is not None for f in alone) >= 5
     for a, b in zip(alone, parallel, strict=True):
