@@ -26,7 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", type=Path, metavar="DIR", help="write the HTML report (and figures) here")
     parser.add_argument("--exports", type=Path, metavar="DIR", help="write ROS / URDF / UR / 4x4 exports here")
     add_recording_arguments(parser)
-    parser.add_argument("--processes", type=int, help="detection worker processes (default: all cores)")
+    parser.add_argument(
+        "--processes",
+        type=int,
+        help="worker processes of the board detection and the report's figures (default: all cores)",
+    )
     flags.add_accept_unreliable(parser, "write the result JSON")
     flags.add_overwrite(parser, "the result JSON, the report's and the exports' files")
     add_export_frame_arguments(parser)
@@ -222,6 +226,7 @@ def run(args: argparse.Namespace) -> int:
         args.accept_unreliable,
         args.export_parent_frame,
         args.export_child_frame,
+        processes=args.processes,
     )
 
 
@@ -249,6 +254,8 @@ def present(
     accept_unreliable: bool,
     parent_frame: str | None = None,
     child_frame: str = "camera_optical_frame",
+    *,
+    processes: int | None = None,
 ) -> int:
     """Print the summary, write JSON / report / exports; returns the exit code (3 when unreliable and not
     ``accept_unreliable``). The outputs were checked before the work (:func:`check_outputs`).
@@ -261,7 +268,7 @@ def present(
     print(format_recording_calibration(result, parent_frame, child_frame))
     for problem in result.problems:
         print(f"UNRELIABLE: {problem}", file=sys.stderr)
-    written = write_outputs(result, out, report, exports_dir, accept_unreliable, parent_frame, child_frame)
+    written = write_outputs(result, out, report, exports_dir, accept_unreliable, parent_frame, child_frame, processes)
     if written.report is not None:
         print(f"report     {written.report}")
     if written.exports is not None:

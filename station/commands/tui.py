@@ -21,7 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", type=Path, metavar="DIR", help="recordings and reports go here (default: the config's out_dir)"
     )
-    parser.add_argument("--processes", type=int, help="board-detection worker processes (default: all cores)")
+    parser.add_argument(
+        "--processes",
+        type=int,
+        help="worker processes of the board detection and the report's figures (default: all cores)",
+    )
     parser.add_argument(
         "--no-preview", action="store_true", help="leave the devices closed between recordings (no live panel)"
     )

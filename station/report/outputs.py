@@ -34,9 +34,11 @@ def write_outputs(
     force: bool,
     hand_frame: str | None = None,
     eye_frame: str = "camera_optical_frame",
+    processes: int | None = None,
 ) -> WrittenOutputs:
     """Write the report (``report`` directory) and exports (``exports_dir``) always, the JSON result (``out``) only
-    when the result is reliable or ``force``; ``hand_frame`` default: the result's own parent frame."""
+    when the result is reliable or ``force``; ``hand_frame`` default: the result's own parent frame; the report's
+    figures are drawn on up to ``processes`` processes (None: one per core), as the detection ran."""
     cal = result.calibration
     hand_frame = hand_frame or frames(cal.setup).x_parent_frame
     report_path = None
@@ -44,7 +46,7 @@ def write_outputs(
         from station.report.html import write_report
 
         texts = export_texts(cal.hand_T_eye, hand_frame, eye_frame, cal.setup)
-        report_path = write_report(report, cal, exports=texts, **result.report_inputs())
+        report_path = write_report(report, cal, exports=texts, processes=processes, **result.report_inputs())
     if exports_dir is not None:
         write_exports(exports_dir, cal.hand_T_eye, hand_frame, eye_frame, cal.setup)
     refused = bool(result.problems) and not force

@@ -125,7 +125,7 @@ class StationApp(App[int]):
     ----------
     config : the station configuration (:func:`station.config.load_config`).
     out_dir : where recordings (``<name>-<time>.mcap``) and reports (``report-<recording>/``) go.
-    processes : board-detection worker processes (default: all cores).
+    processes : worker processes of the board detection and of the report's figures (default: all cores).
     preview : stream the devices between recordings (into a discarding sink) so the panels are live.
     station_factory : builds the station from ``config`` (default :func:`station.devices.open_station`).
     motion : plans and runs the ``m`` key's motion (:class:`station.tui.motion.MotionDriver`); None: no ``m`` key.

@@ -109,7 +109,7 @@ def calibrate_and_report(
     report = result_json = None
     report_error = None
     try:
-        report = write_report(folder, cal, exports=texts, **result.report_inputs())
+        report = write_report(folder, cal, exports=texts, processes=processes, **result.report_inputs())
         if not result.problems:
             result_json = folder / "result.json"
             write_atomic(result_json, json.dumps(result.to_dict(), indent=2) + "\n")

@@ -23,7 +23,13 @@ from tests.station.support.synthetic_recording import DEFAULT_TIME_OFFSET_S, wri
 OFFSET = DEFAULT_TIME_OFFSET_S  # that of good_recording (conftest.py)
 
 
-def test_calibrate_recording_end_to_end(good_recording, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_calibrate_recording_end_to_end(good_recording, tmp_path, capsys, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from station.report import charts
+
+    def no_workers(*args: object) -> None:
+        raise AssertionError("--processes 1: the report's figures are drawn in this process, not in workers")
+
+    monkeypatch.setattr(charts, "_draw_in_parallel", no_workers)
     path, world = good_recording
     out, report, exports = tmp_path / "result.json", tmp_path / "report", tmp_path / "exports"
     rc = main(["calibrate", str(path), "--out", str(out), "--report", str(report), "--exports", str(exports),
