@@ -1,19 +1,36 @@
 """``station calibrate`` on a recording that holds the detections made while recording (``/camera/detections``):
-it reads them instead of detecting again, detects only the frames without one, and ``--redetect`` detects all."""
+it reads them instead of detecting again, detects only the frames without one, and ``--redetect`` detects all;
+also on a recording whose detections the recorder's live worker made (station.capture.live_detection)."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
+from calib import se3
 from calib.simulation import World
+from drivers.base import Driver, ImagePayload, PosePayload, Sample, host_time_ns
 from station.calibration.calibrate import calibrate_recording
 from station.calibration.options import RecordingOptions
+from station.capture.inprocess import InProcessAcquisition
+from station.capture.recorder import Recorder
+from station.config import RecorderConfig
+from station.devices import StreamSpec
 from station.recording.detections import read_detections
 from station.recording.reader import open_recording
-from station.recording.topics import CAMERA_IMAGE
+from station.recording.topics import (
+    CAMERA_IMAGE,
+    META_DETECTION_STATS,
+    META_GROUND_TRUTH,
+    META_TARGET,
+    ROBOT_POSE,
+    StreamTopics,
+)
+from station.recording.writer import RecordingWriter
 from station.sources.inputs import RecordingInputs
 from tests.station.support.synthetic_recording import write_synthetic_recording
 
@@ -95,3 +112,99 @@ def test_a_recording_without_them_is_detected_as_before(good_recording: tuple[Pa
     result = calibrate_recording(path, processes=1)
     assert result.detections_from_recording == 0 and len(result.detections) > 0
     assert "recorded_not_used" not in result.to_dict()["detection"]
+
+
+# -- the live worker's detections -----------------------------------------------------------------------------------
+class _Replay(Driver):
+    """Replays recorded samples ``(stamp_ns, seq, payload)`` with their stamps, ``speed`` times faster than
+    recorded, on the host clock."""
+
+    name = "replay"
+
+    def __init__(self, kind: str, items: list[tuple[int, int, Any]], speed: float) -> None:
+        super().__init__()
+        self.kind, self.items, self.speed = kind, items, speed
+        self.emitted = 0
+
+    def _open(self) -> None:
+        self._t0 = time.monotonic()
+
+    def _close(self) -> None:
+        pass
+
+    def _read(self, timeout_s: float) -> Sample | None:
+        if self.emitted >= len(self.items):
+            time.sleep(timeout_s)
+            return None
+        stamp, seq, payload = self.items[self.emitted]
+        due = self._t0 + (stamp - self.items[0][0]) / 1e9 / self.speed
+        wait = due - time.monotonic()
+        if wait > timeout_s:
+            time.sleep(timeout_s)
+            return None
+        time.sleep(max(wait, 0.0))
+        self.emitted += 1
+        host = host_time_ns()
+        return Sample(host, stamp, None, seq, self.kind, payload)
+
+
+def _record_with_the_live_worker(source: Path, out: Path, speed: float = 4.0) -> None:
+    """Record ``source``'s poses and frames again through the recorder, the live detection worker detecting the
+    frames as it does while recording."""
+    rec = open_recording(source)
+    hand = rec.read_pose_stream(ROBOT_POSE)
+    pos, quat = se3.pos_quat_from_matrix(hand.poses)
+    poses = [(int(t), int(q), PosePayload("base", tuple(p), tuple(r))) for t, q, p, r in
+             zip(hand.t_ns, hand.seq, pos.tolist(), quat.tolist(), strict=True)]  # fmt: skip
+    cal = rec.camera_calibration()
+    assert cal is not None
+    intrinsics = cal.intrinsics
+    width, height = intrinsics.image_size
+    frames = [(i.t_ns, i.seq, ImagePayload("camera", i.format, i.data, width, height)) for i in rec.iter_images()]
+    specs = [
+        StreamSpec("robot", "hand", _Replay("pose", poses, speed), StreamTopics("/robot", "pose"), 100.0 * speed),
+        StreamSpec("camera", "eye", _Replay("image", frames, speed), StreamTopics("/camera", "image"), 15.0 * speed,
+                   intrinsics),
+    ]  # fmt: skip
+    meta = {
+        META_TARGET: rec.metadata_json(META_TARGET),
+        META_GROUND_TRUTH: rec.metadata_json(META_GROUND_TRUTH),
+        "station": {"name": "replay", "simulated": True},
+    }
+    duration_s = (frames[-1][0] - poses[0][0]) / 1e9 / speed + 1.0
+    config = RecorderConfig(detect_catch_up_s=300.0)  # a loaded machine: the worker at the lowest priority catches up
+    with InProcessAcquisition(specs).start() as acq:
+        result = Recorder(acq, RecordingWriter(out), meta, config=config).run(duration_s=duration_s)
+    assert result.ok, result.error
+    assert result.streams[CAMERA_IMAGE]["samples"] == len(frames) and result.streams[ROBOT_POSE]["samples"] == len(
+        poses
+    )
+
+
+def test_the_live_workers_detections_calibrate_as_a_detection_at_calibration_time(
+    good_recording: tuple[Path, World], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    source, world = good_recording
+    path = tmp_path / "live.mcap"
+    _record_with_the_live_worker(source, path)
+    rec = open_recording(path)
+    stats = rec.metadata_json(META_DETECTION_STATS)
+    n = rec.topics[CAMERA_IMAGE].count
+    assert stats["frames_offered"] == stats["frames_detected"] == n and stats["failure"] is None, stats
+    redetected = calibrate_recording(path, RecordingOptions(redetect=True), processes=1)
+    assert redetected.detections_from_recording == 0
+
+    def no_images(self: RecordingInputs) -> None:
+        raise AssertionError("every frame has the live worker's detection: no image is read")
+
+    monkeypatch.setattr(RecordingInputs, "frames", no_images)
+    stored = calibrate_recording(path, processes=1)
+    assert stored.detections_from_recording == stored.detections.frames_total == n
+    # the worker detects along the stream as this calibration does with one process: the same numbers, bit for bit
+    det, again = stored.detections, redetected.detections
+    assert np.array_equal(det.t_ns, again.t_ns)
+    assert det.target_T_eyes is not None and again.target_T_eyes is not None
+    assert np.array_equal(det.target_T_eyes, again.target_T_eyes)
+    assert np.array_equal(stored.calibration.hand_T_eye, redetected.calibration.hand_T_eye)
+    assert stored.calibration.time_offset_s == redetected.calibration.time_offset_s
+    assert se3.translation_error(stored.calibration.hand_T_eye, world.X) < 2e-3
