@@ -80,6 +80,8 @@ def _label(pid: int, root: int) -> str:
             cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
     except OSError:
         return f"pid {pid}"
+    if comm == "station-detect":
+        return "detection worker (station-detect)"
     if comm.startswith("station-"):
         return f"device process {comm}"
     if "resource_tracker" in cmd:
@@ -125,6 +127,8 @@ def _watch(proc: subprocess.Popen[str], out: Path, t0: float, traces: dict[int, 
             trace = traces.get(pid)
             if trace is None:
                 trace = traces[pid] = ProcessTrace(_label(pid, proc.pid), _ppid(pid))
+            elif trace.label.startswith("spawned child"):  # it may name itself once it runs (station-detect)
+                trace.label = _label(pid, proc.pid)
             trace.rss.append((now, st[0]))
             trace.hwm_mb = max(trace.hwm_mb, st[1])
         if now >= next_size:
