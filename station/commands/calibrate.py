@@ -26,7 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", type=Path, metavar="DIR", help="write the HTML report (and figures) here")
     parser.add_argument("--exports", type=Path, metavar="DIR", help="write ROS / URDF / UR / 4x4 exports here")
     add_recording_arguments(parser)
-    parser.add_argument("--processes", type=int, help="detection worker processes (default: all cores)")
+    parser.add_argument(
+        "--processes",
+        type=int,
+        help="worker processes of the board detection and the report's figures (default: all cores)",
+    )
     flags.add_accept_unreliable(parser, "write the result JSON")
     flags.add_overwrite(parser, "the result JSON, the report's and the exports' files")
     add_export_frame_arguments(parser)
@@ -141,6 +145,11 @@ def add_input_arguments(parser: argparse.ArgumentParser) -> None:
         "--stamp", choices=("header", "log"), default="header", help="message header stamps (default) or receive times"
     )
     parser.add_argument(
+        "--recorded-stamps", action="store_true",
+        help="a station recording's hand stamps as recorded (the driver's online clock mapping), not its device "
+        "clock fitted over the whole recording (the default)",
+    )  # fmt: skip
+    parser.add_argument(
         "--target", type=Path, metavar="TOML", help="the board: a [target] table as in station/configs/*.toml"
     )
 
@@ -153,6 +162,7 @@ def input_options(args: argparse.Namespace) -> dict[str, Any]:
         "hand_frames": tuple(args.hand_tf) if args.hand_tf else None,
         "stamps": args.stamp,
         "target_path": args.target,
+        "recorded_stamps": args.recorded_stamps,
     }
 
 
@@ -173,6 +183,7 @@ def recording_options(args: argparse.Namespace, *, strict: bool) -> RecordingOpt
         hand_frames=inputs["hand_frames"],
         stamps=inputs["stamps"],
         target_path=inputs["target_path"],
+        recorded_stamps=inputs["recorded_stamps"],
         recover=args.recover,
         intrinsics_path=args.intrinsics,
         camera=camera,
@@ -222,6 +233,7 @@ def run(args: argparse.Namespace) -> int:
         args.accept_unreliable,
         args.export_parent_frame,
         args.export_child_frame,
+        processes=args.processes,
     )
 
 
@@ -249,6 +261,8 @@ def present(
     accept_unreliable: bool,
     parent_frame: str | None = None,
     child_frame: str = "camera_optical_frame",
+    *,
+    processes: int | None = None,
 ) -> int:
     """Print the summary, write JSON / report / exports; returns the exit code (3 when unreliable and not
     ``accept_unreliable``). The outputs were checked before the work (:func:`check_outputs`).
@@ -261,7 +275,7 @@ def present(
     print(format_recording_calibration(result, parent_frame, child_frame))
     for problem in result.problems:
         print(f"UNRELIABLE: {problem}", file=sys.stderr)
-    written = write_outputs(result, out, report, exports_dir, accept_unreliable, parent_frame, child_frame)
+    written = write_outputs(result, out, report, exports_dir, accept_unreliable, parent_frame, child_frame, processes)
     if written.report is not None:
         print(f"report     {written.report}")
     if written.exports is not None:
