@@ -6,7 +6,8 @@ Every second it reads the resident memory (VmRSS) and the peak (VmHWM) of the re
 it (device processes, the fake controller, the camera's render worker) and the size of the growing file. At the
 end it reads the finished file. It prints
 
-- memory per process at 1 minute and at the end (RSS), the peak, and the change from 1 minute to the end;
+- memory per process at 10 s, at every minute and at the end (RSS), the peak, and the change from 1 minute to the
+  end;
 - file size at every minute and the growth per minute;
 - per topic over the whole run: samples, rate, share of the nominal rate, gaps (steps over 1.5 periods) and the
   largest, as the recording's own summary has them.
@@ -34,6 +35,8 @@ if str(ROOT) not in sys.path:
 from benchmarks.support import descendants, machine_line  # noqa: E402
 
 MB = 1024.0  # kB per MB in /proc/<pid>/status
+#: seconds after the recording started of the first memory column ("start": every process running)
+START_S = 10.0
 
 
 @dataclass
@@ -142,11 +145,11 @@ def _watch(proc: subprocess.Popen[str], out: Path, t0: float, traces: dict[int, 
 
 def _print_memory(traces: dict[int, ProcessTrace], end_s: float) -> None:
     minutes = [60.0 * m for m in range(1, int(end_s // 60.0) + 1)]
-    print(f"\nmemory per process (RSS MB at every minute and at the end, {end_s:.0f} s; peak VmHWM)")
-    print(f"  {'process':<40} {'pid':>7} " + " ".join(f"{m / 60:>5.0f}m" for m in minutes)
+    print(f"\nmemory per process (RSS MB at {START_S:g} s, at every minute and at the end, {end_s:.0f} s; peak VmHWM)")
+    print(f"  {'process':<40} {'pid':>7} {START_S:>5.0f}s " + " ".join(f"{m / 60:>5.0f}m" for m in minutes)
           + f" {'end':>7} {'1m->end':>8} {'peak':>7}")  # fmt: skip
     for pid, tr in sorted(traces.items()):
-        at = [tr.rss_at(m) for m in minutes]
+        at = [tr.rss_at(m) for m in [START_S, *minutes]]
         at1, end = tr.rss_at(60.0), tr.rss_at(end_s)
         change = "" if at1 is None or end is None else f"{end - at1:+8.1f}"
         cols = " ".join("      " if v is None else f"{v:6.1f}" for v in at)
