@@ -46,6 +46,14 @@ def format_summary(r: dict[str, Any]) -> str:
                 f"{c['mapping_residual_us_std']:.1f} us, host - stamp min {c['host_minus_stamp_ms_min']:.3f} ms "
                 f"median {c['host_minus_stamp_ms_median']:.3f} ms"
             )
+            fit = c.get("whole_recording_fit")
+            if fit:
+                drifts = ", ".join(f"{s['drift_ppm']:+.2f} ppm over {s['span_s']:.1f} s" for s in fit["sessions"])
+                moved = fit["recorded_minus_fitted_us"]
+                lines.append(
+                    f"  {'':<22} calibration refits it over the whole recording: drift {drifts}; the recorded stamps "
+                    f"are {moved['rms_about_median']:.1f} us rms (max {moved['max_abs']:.1f} us) off the fit"
+                )
     if r.get("calibration_target"):
         lines.append(f"calibration target: {json.dumps(r['calibration_target'])}")
     if "ground_truth" in r:

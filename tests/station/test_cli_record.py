@@ -191,6 +191,11 @@ def test_record_the_simulated_station_then_inspect(tmp_path: Path, capsys: pytes
     # The camera's latency_s (45 ms) is the least delay between capture and delivery; a busy host adds to it.
     assert topics[CAMERA_IMAGE]["latency_ms_median"] >= 45.0 - 0.5
     assert topics["/robot/raw"]["clock"]["samples"] == rec.topics[ROBOT_POSE].count
+    # the robot's clock as a calibration refits it; the camera's buffer stamps are not refitted
+    (session,) = topics["/robot/raw"]["clock"]["whole_recording_fit"]["sessions"]
+    assert session["samples"] == rec.topics[ROBOT_POSE].count and abs(session["drift_ppm"]) < 200
+    assert "whole_recording_fit" not in topics["/camera/raw"]["clock"]
+    assert "calibration refits it over the whole recording" in text
     assert report["ground_truth"]["time_offset_s"] == pytest.approx(truth.time_offset_s, abs=1e-9)
     check_ground_truth_conventions(out)
     check_hand_timing(out, max_shift_s=3e-5)
