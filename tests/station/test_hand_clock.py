@@ -101,6 +101,12 @@ def test_the_result_json_says_which_mapping_was_used(
     assert clock["stamps"] == "fitted" and len(clock["sessions"]) == 1
     assert {"offset_s", "drift_ppm", "delay_us"} <= set(clock["sessions"][0])
     assert "fitted over the whole recording" in capsys.readouterr().out
+    # the flag calibrates with the recorded stamps, and says so
+    argv = ["calibrate", str(path), "--out", str(out), "--overwrite", "--refine", "poses", "--recorded-stamps"]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    recorded = json.loads(out.read_text())
+    assert recorded["recording"]["hand_clock"] == {"stamps": "recorded", "why": "--recorded-stamps"}
+    assert recorded["time_offset_s"] != doc["time_offset_s"]
 
 
 def test_files_without_a_device_clock_keep_their_stamps(good_recording: tuple[Path, World]) -> None:
