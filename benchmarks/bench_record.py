@@ -11,6 +11,10 @@ Modes (``--mode``):
 - ``inprocess``: the devices read in threads of the recorder process (the layout before the acquisition
   processes), for comparison.
 
+``--calibrate`` (``--mode tui``): after the second ``r``, press ``c`` as soon as the file is finalised and time,
+from the second ``r``, the file, the result on screen and the report written (the issue's "second r to the
+result on screen"); ``--no-warm`` without the calibration process the TUI starts when the recording starts.
+
 ``--background-calibration`` first records ``--calibration-recording`` seconds, then calibrates that file in the
 background (the TUI's ``c``: a niced process of its own) while the measured recording runs.
 
@@ -24,6 +28,7 @@ station, and the machine's load average before and after.
     python benchmarks/bench_record.py --duration 60 --mode tui
     python benchmarks/bench_record.py --duration 60 --mode tui --background-calibration
     python benchmarks/bench_record.py --duration 60 --mode tui --no-detect  # without detection while recording
+    python benchmarks/bench_record.py --duration 60 --mode tui --calibrate [--no-warm]  # second r to the result
     python benchmarks/bench_record.py --duration 30 --config sim_kuka  # another simulated station
 """
 
@@ -134,6 +139,8 @@ class RunResult:
     camera_recorded: int = 0
     first_sample_ms: float | None = None
     calibration_overlap_s: float | None = None
+    #: --calibrate: seconds from the second r to the file, the result on screen, the report
+    second_r: dict[str, float] = field(default_factory=dict)
     error: str | None = None
     notes: list[str] = field(default_factory=list)
 
@@ -300,6 +307,28 @@ async def _until(pilot: Any, cond: Any, timeout_s: float, what: str) -> None:
         await pilot.pause(0.1)
 
 
+async def _second_r_to_result(args: argparse.Namespace, pilot: Any, app: Any, t_r2: float, res: RunResult) -> None:
+    """``--calibrate``: press ``c`` once the file is there; the times from the second ``r`` to the file, the result
+    on screen and the report written."""
+    from station.tui.widgets import ResultPanel
+
+    if not args.calibrate:
+        return
+    t_file = time.monotonic()
+    await pilot.press("c")
+    worker = app._jobs["calibrate"]
+    panel = app.query_one("#result", ResultPanel)
+    shown = lambda: app.outcome is not None or getattr(panel, "refusal", None)  # noqa: E731
+    await _until(pilot, shown, 600, "the result on screen")
+    t_result = time.monotonic()
+    await _until(pilot, lambda: worker.is_finished, 600, "the report")
+    t_report = time.monotonic()
+    verdict = app.outcome.verdict if app.outcome is not None else "refused"
+    res.notes.append(f"calibration: {verdict}")
+    res.second_r = {"file finalised": t_file - t_r2, "result on screen": t_result - t_r2,
+                    "report written": t_report - t_r2}  # fmt: skip
+
+
 def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
     from station.tui.app import StationApp
     from station.tui.widgets import CalibrationRow
@@ -307,6 +336,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
     config = _config(args)
     source = _calibration_recording(config, tmp, args.calibration_recording) if args.background_calibration else None
     app = StationApp(config, tmp, processes=None)
+    app._warm_calibration = (lambda: None) if args.no_warm else app._warm_calibration  # type: ignore[method-assign]
     labels: dict[int, str] = {}
     twins: list[Any] = []
     camera_info: dict[str, Any] = {}
@@ -343,8 +373,10 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
             start.append(session.requested_ns or 0)
             sampler.stop()
             previous = app.last_recording
+            t_r2 = time.monotonic()
             await pilot.press("r")
             await _until(pilot, lambda: app.last_recording not in (None, previous), 30, "the file")
+            await _second_r_to_result(args, pilot, app, t_r2, res)
             if calib_span and len(calib_span) == 1:
                 calib_span.append(time.monotonic())
             assert app.last_recording is not None
@@ -399,6 +431,10 @@ def main() -> int:
         action="store_true",
         help="record without detecting the board while recording (recorder.detect = false), to compare",
     )
+    ap.add_argument("--calibrate", action="store_true",
+                    help="--mode tui: press c after the second r and time it to the result on screen")  # fmt: skip
+    ap.add_argument("--no-warm", action="store_true",
+                    help="--calibrate without the calibration process started with the recording")  # fmt: skip
     ap.add_argument("--keep", type=Path, help="keep the (last) recording here (default: a temporary file)")
     args = ap.parse_args()
     if args.runs < 1 or args.duration <= 0:
@@ -416,6 +452,10 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             (_run_tui if args.mode == "tui" else _run_headless)(args, Path(tmp), res, ProcessSampler())
         res.load_after = os.getloadavg()
+        if res.second_r:
+            print("| from the second r to | s |\n| --- | --- |")
+            for what, dt in res.second_r.items():
+                print(f"| {what} | {dt:.2f} |")
         if res.calibration_overlap_s is not None:
             print(f"the background calibration ran during {res.calibration_overlap_s:.1f} s of the recording")
         for note in res.notes:

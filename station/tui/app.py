@@ -169,6 +169,9 @@ class StationApp(App[int]):
         self._station_lock = threading.Lock()
         self._quitting = False
         self._jobs: dict[str, Worker[Any]] = {}
+        #: the calibration process started with a recording (station.tui.background.WarmCalibration)
+        self._warm: Any = None
+        self._warm_lock = threading.Lock()
         self._coach_busy = False
         self._detector: Any = None
         self._frames_recorded = 0
@@ -263,6 +266,7 @@ class StationApp(App[int]):
             if event.mode == "recording":
                 self.query_one("#coach", CoachPanel).new_recording()
                 self.notify(f"recording to {event.path}")
+                self._warm_calibration()
                 self._start_motion(event.path)
         elif isinstance(event, RecordingFinished):
             r = event.result
@@ -442,6 +446,7 @@ class StationApp(App[int]):
         calibrating = self._jobs.get("calibrate")
         if calibrating is not None:
             calibrating.cancel()
+        await asyncio.to_thread(self._close_warm)
         for worker in list(self._jobs.values()):
             try:
                 await worker.wait()
@@ -449,6 +454,13 @@ class StationApp(App[int]):
                 log.debug("worker %s: %s", worker.name, exc)
         await asyncio.to_thread(self._close_station)
         self.exit(0)
+
+    def _close_warm(self) -> None:
+        with self._warm_lock:
+            self._quitting = True  # no new one
+        warm = self._take_warm()
+        if warm is not None:
+            warm.close()
 
     def _close_station(self) -> None:
         if self.session is not None and not self.session.wait(15.0):
@@ -470,6 +482,7 @@ class StationApp(App[int]):
                 motion.run.cancel()
         if self.session is not None:
             self.session.shutdown()
+        self._close_warm()
         self._close_station()
         root = logging.getLogger()
         root.removeHandler(self._log_handler)
@@ -482,6 +495,20 @@ class StationApp(App[int]):
         self.query_one("#errors", MessagesPanel).add(Text(message.text, style=style))
 
     # -- calibration ----------------------------------------------------------------------------------------------
+    def _warm_calibration(self) -> None:
+        """Start the next calibration's process now, beside the recording (from this thread, which outlives it),
+        so that its start-up is over when the recording ends."""
+        from station.tui.background import WarmCalibration
+
+        with self._warm_lock:
+            if self._warm is None and not self._quitting:
+                self._warm = WarmCalibration()
+
+    def _take_warm(self) -> Any:
+        with self._warm_lock:
+            warm, self._warm = self._warm, None
+        return warm
+
     @work(thread=True, group="calibrate", exit_on_error=True)
     def _calibrate(self, path: Path) -> None:
         from common.errors import HandEyeError
@@ -496,9 +523,13 @@ class StationApp(App[int]):
                 posted[0] = now
                 self.post_message(CalibrationProgress(stage, done, total))
 
+        def early(outcome: Any) -> None:  # the result before its report is written: on screen at once
+            self.post_message(CalibrationFinished(path, outcome, None))
+
         try:
             outcome = calibrate_in_background(path, self.out_dir, processes=self.processes, progress=progress,
-                                              cancelled=lambda: worker.is_cancelled)  # fmt: skip
+                                              cancelled=lambda: worker.is_cancelled, warm=self._take_warm(),
+                                              on_result=early)  # fmt: skip
         except CalibrationCancelled:
             return
         except HandEyeError as exc:

@@ -10,6 +10,9 @@ calibration takes) before it lowers its priority: niced, this start-up waited be
 4 s recording took 45 s and more to calibrate on a loaded machine. The caller's thread blocks
 until the outcome; cancelling asks the process to stop at its next progress step (its pool is shut down
 cleanly) and kills it when it does not. The process dies with the thread that started it (``PR_SET_PDEATHSIG``).
+
+:class:`WarmCalibration` starts such a process when a recording starts (niced *before* its imports, since a
+recording runs meanwhile), so that at the recording's end only the calibration itself remains.
 """
 
 from __future__ import annotations
@@ -56,12 +59,9 @@ class _PipeLogHandler(logging.Handler):
             self.handleError(record)
 
 
-def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
-           cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
-    from common.errors import HandEyeError
+def _setup_child(conn: multiprocessing.connection.Connection, parent_pid: int) -> None:
     from drivers.process import die_with_parent
     from station.capture.device_process import set_process_name
-    from station.tui.outcome import calibrate_and_report, load_modules
 
     die_with_parent(parent_pid)
     set_process_name("station-calib")
@@ -69,11 +69,52 @@ def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessi
     for h in list(root.handlers):
         root.removeHandler(h)
     root.addHandler(_PipeLogHandler(conn))
-    load_modules()  # the start-up at the caller's priority: under load, niced, it took 45 s instead of 10
+
+
+def _lower_priority(nice: int) -> None:
     try:
         os.nice(nice)
     except OSError as exc:
         log.warning("calibration: cannot lower its priority: %s", exc)
+
+
+def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
+           cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
+    from station.tui.outcome import load_modules
+
+    _setup_child(conn, parent_pid)
+    load_modules()  # the start-up at the caller's priority: under load, niced, it took 45 s instead of 10
+    _lower_priority(nice)
+    _run(path, out_dir, processes, conn, cancel)
+
+
+def _warm_child(requests: multiprocessing.connection.Connection, conn: multiprocessing.connection.Connection,
+                cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
+    """A calibration process started ahead of its recording's end: niced first, then its imports (it runs while
+    a recording is made: :class:`WarmCalibration`), then it waits for the recording to calibrate."""
+    from station.tui.outcome import load_modules
+
+    _setup_child(conn, parent_pid)
+    _lower_priority(nice)
+    load_modules()
+    conn.send(("ready",))
+    try:
+        request = requests.recv()
+    except EOFError:  # the parent let it go unused
+        return
+    finally:
+        requests.close()
+    if request is None:
+        return
+    path, out_dir, processes = request
+    _run(path, out_dir, processes, conn, cancel)
+
+
+def _run(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
+         cancel: Any) -> None:  # fmt: skip
+    from common.errors import HandEyeError
+    from station.tui.outcome import calibrate_and_report
+
     last = [0.0]
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -85,7 +126,9 @@ def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessi
             conn.send(("progress", stage, done, total))
 
     try:
-        outcome = calibrate_and_report(path, out_dir, processes=processes, progress=progress)
+        outcome = calibrate_and_report(
+            path, out_dir, processes=processes, progress=progress, on_result=lambda early: conn.send(("result", early))
+        )
         conn.send(("done", outcome))
     except _Stop:
         conn.send(("cancelled",))
@@ -97,6 +140,62 @@ def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessi
         conn.close()
 
 
+class WarmCalibration:
+    """A calibration process started while a recording is made, so that its 2-3 s start-up (spawn, numpy, SciPy,
+    OpenCV, matplotlib) is over when the recording ends: :func:`calibrate_in_background` takes it (``warm=``).
+
+    It lowers its priority *before* its imports (unlike a process started for a calibration at once): it runs
+    beside a recording, whose acquisition must not lose samples to it. If it is not ready when the calibration is
+    asked for (a loaded machine: niced imports can take tens of seconds), it is killed and a process is started
+    as without it. Start it from a thread that outlives it (:func:`drivers.process.die_with_parent`): the app's
+    own. :meth:`close` ends an unused one.
+    """
+
+    def __init__(self, nice: int = CALIBRATION_NICE) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self.receive, send = ctx.Pipe(duplex=False)
+        take, self.requests = ctx.Pipe(duplex=False)
+        self.cancel = ctx.Event()
+        self.proc = ctx.Process(target=_warm_child, args=(take, send, self.cancel, os.getpid(), nice),
+                                name="station-calibration", daemon=False)  # fmt: skip
+        self.proc.start()
+        send.close()
+        take.close()
+        self.ready = False
+        self.taken = False
+
+    def poll_ready(self) -> bool:
+        """True once the process has imported its modules (reads its "ready" message, nothing else)."""
+        if not self.ready and self.proc.is_alive():
+            try:
+                while self.receive.poll(0):
+                    msg = tuple(self.receive.recv())
+                    if msg[0] == "ready":
+                        self.ready = True
+                        break
+                    _handle(msg, None)  # a warning logged during its imports
+            except (EOFError, OSError):
+                return False
+        return self.ready
+
+    def close(self) -> None:
+        """End the process unless a calibration took it (then :func:`calibrate_in_background` ends it)."""
+        if self.taken:
+            return
+        self.taken = True
+        try:
+            self.requests.send(None)
+        except OSError:
+            pass
+        self.requests.close()
+        if self.poll_ready():  # waiting for a request: it ends at once
+            self.proc.join(2.0)
+        if self.proc.is_alive():  # still importing (or stuck): nothing of it is worth waiting for
+            self.proc.kill()
+        self.proc.join(5.0)
+        self.receive.close()
+
+
 def calibrate_in_background(
     path: Path,
     out_dir: Path,
@@ -105,19 +204,34 @@ def calibrate_in_background(
     progress: Callable[[str, int, int], None] | None = None,
     cancelled: Callable[[], bool] = lambda: False,
     nice: int = CALIBRATION_NICE,
+    warm: WarmCalibration | None = None,
+    on_result: Callable[[Any], None] | None = None,
 ) -> Any:
     """Calibrate ``path`` in a niced child process; returns its :class:`~station.tui.outcome.CalibrationOutcome`.
 
+    ``warm``: a process started ahead (:class:`WarmCalibration`), used when it is ready, else ended.
+    ``on_result``: called with the outcome before its report is written (``report_pending``), in this thread.
     Raises :class:`StationError` with the child's one-line message for a refused calibration or an unreadable
     file, :class:`CalibrationCancelled` when ``cancelled()`` turned true, and :class:`RuntimeError` for a bug.
     """
-    ctx = multiprocessing.get_context("spawn")
-    receive, send = ctx.Pipe(duplex=False)
-    cancel = ctx.Event()
-    proc = ctx.Process(target=_child, args=(path, out_dir, processes, send, cancel, os.getpid(), nice),
-                       name="station-calibration", daemon=False)  # fmt: skip
-    proc.start()
-    send.close()
+    if warm is not None and not warm.taken and warm.poll_ready():
+        warm.taken = True
+        proc, receive, cancel = warm.proc, warm.receive, warm.cancel
+        try:
+            warm.requests.send((path, out_dir, processes))
+        except OSError:
+            pass  # it died: reported below as a process that ended without a result
+        warm.requests.close()
+    else:
+        if warm is not None:
+            warm.close()
+        ctx = multiprocessing.get_context("spawn")
+        receive, send = ctx.Pipe(duplex=False)
+        cancel = ctx.Event()
+        proc = ctx.Process(target=_child, args=(path, out_dir, processes, send, cancel, os.getpid(), nice),
+                           name="station-calibration", daemon=False)  # fmt: skip
+        proc.start()
+        send.close()
     try:
         while True:
             if cancelled():
@@ -128,6 +242,10 @@ def calibrate_in_background(
                 continue
             if msg[0] == "done":
                 return msg[1]
+            if msg[0] == "result":
+                if on_result is not None:
+                    on_result(msg[1])
+                continue
             _handle(msg, progress)
     finally:
         proc.join(10.0 if cancel.is_set() else 5.0)

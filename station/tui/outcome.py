@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -39,6 +40,8 @@ class CalibrationOutcome:
     verdict: str = "OK"
     #: the one-sigmas as numbers (:func:`achieved_sigmas`), None without an uncertainty
     sigmas: dict[str, Any] | None = None
+    #: the result before its report: the report and result.json are still being written
+    report_pending: bool = False
 
 
 _NAN = re.compile(r"[+-]?\bnan\b(?: ?(?:px|ms|mm|deg|ppm)\b)?", re.IGNORECASE)
@@ -75,9 +78,13 @@ def calibrate_and_report(
     *,
     processes: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    on_result: Callable[[CalibrationOutcome], None] | None = None,
 ) -> CalibrationOutcome:
     """Calibrate the recording at ``path``, write its report to ``out_dir/report-<stem>/`` (and ``result.json``
     there when the result is reliable) and return the texts to show.
+
+    ``on_result``: called with the outcome before the report is written (``report_pending``): its figures cost
+    more than the calibration of a minute's recording, and the result need not wait for them.
 
     Raises the project's errors (:class:`StationError`, :class:`calib.errors.CalibrationError`) unchanged.
     """
@@ -105,6 +112,14 @@ def calibrate_and_report(
         comparison = format_comparison_compact(cal.hand_T_eye, cal.time_offset_s, result.truth.hand_T_eye,
                                                result.truth.time_offset_s)  # fmt: skip
     texts = export_texts(cal.hand_T_eye)
+    exports = tuple(texts[k] for k in ("ros2", "ur_tcp") if k in texts)
+    truth = None if result.truth is None else (result.truth.hand_T_eye, result.truth.time_offset_s)
+    headline = tuple(unknown_for_nan(line) for line in result_headline(cal, truth))
+    outcome = CalibrationOutcome(path, summary, tuple(result.problems), comparison, exports, None, None, None,
+                                 headline, "UNRELIABLE" if result.problems else "OK",
+                                 achieved_sigmas(cal.uncertainty), report_pending=True)  # fmt: skip
+    if on_result is not None:
+        on_result(outcome)
     folder = out_dir / f"report-{path.stem}"
     report = result_json = None
     report_error = None
@@ -117,12 +132,9 @@ def calibrate_and_report(
         report_error = str(exc)
     except OSError as exc:  # the folder itself
         report_error = f"cannot write the report to {folder}: {exc.strerror or exc}"
-    exports = tuple(texts[k] for k in ("ros2", "ur_tcp") if k in texts)
-    truth = None if result.truth is None else (result.truth.hand_T_eye, result.truth.time_offset_s)
-    headline = tuple(unknown_for_nan(line) for line in result_headline(cal, truth))
-    return CalibrationOutcome(path, summary, tuple(result.problems), comparison, exports, report, result_json,
-                              report_error, headline, "UNRELIABLE" if result.problems else "OK",
-                              achieved_sigmas(cal.uncertainty))  # fmt: skip
+    return dataclasses.replace(
+        outcome, report=report, result_json=result_json, report_error=report_error, report_pending=False
+    )
 
 
 def result_headline(cal: Calibration, truth: tuple[NDArray[np.float64], float] | None = None) -> list[str]:

@@ -364,6 +364,8 @@ def result_text(o: CalibrationOutcome, motion: tuple[MotionOffer, MotionEnd] | N
     text = result_head(o, motion)
     for p in o.problems:
         text.append(f"  - {p}\n", "bold red")
+    if o.report_pending:
+        text.append("report     being written...\n", "italic")
     if o.report is not None:
         text.append(f"report     {o.report}\n", "bold")
     if o.result_json is not None:

@@ -24,8 +24,9 @@ from station.capture.acquisition import Acquisition
 from station.capture.session import CaptureSession, RecordingFinished
 from station.config import load_config
 from station.devices import Station
+from station.errors import StationError
 from station.recording.reader import open_recording
-from station.tui.background import calibrate_in_background
+from station.tui.background import WarmCalibration, calibrate_in_background
 from tests.processes import PROJECT_ROOT, process_gone, process_refs
 from tests.station.support.recorder_process import start_recorder
 from tests.station.support.tick_devices import TickDriver, camera, robot
@@ -179,6 +180,44 @@ def test_calibration_runs_niced_in_a_process_of_its_own(good_recording: tuple[Pa
     assert seen, "no progress came from the calibration process"
     mine = os.getpriority(os.PRIO_PROCESS, 0)
     assert all(pid != os.getpid() and nice >= min(19, mine + 10) for pid, nice in seen), seen
+
+
+def test_a_warm_calibration_process_calibrates_and_shows_the_result_before_its_report(
+    good_recording: tuple[Path, World], tmp_path: Path
+) -> None:
+    path, _ = good_recording
+    warm = WarmCalibration()  # as the TUI starts it with a recording
+    assert warm.proc.pid is not None and os.getpriority(os.PRIO_PROCESS, warm.proc.pid) >= 0
+    wait_until(warm.poll_ready, 120.0, "the warm process's imports")
+    workers: set[int] = set()
+
+    def progress(stage: str, done: int, total: int) -> None:
+        import multiprocessing
+
+        workers.update(c.pid for c in multiprocessing.active_children()
+                       if c.name == "station-calibration" and c.pid is not None)  # fmt: skip
+
+    early: list[Any] = []
+    outcome = calibrate_in_background(path, tmp_path, processes=1, progress=progress, warm=warm,
+                                      on_result=early.append)  # fmt: skip
+    assert workers == {warm.proc.pid}  # no second process was started
+    assert warm.proc.exitcode == 0
+    assert len(early) == 1 and early[0].report_pending and early[0].report is None
+    assert early[0].headline == outcome.headline and early[0].summary == outcome.summary
+    assert not outcome.report_pending and outcome.report is not None and outcome.report.is_file()
+    assert outcome.result_json is not None and outcome.result_json.is_file()
+
+
+def test_a_warm_calibration_process_that_is_not_ready_or_unused_is_ended(tmp_path: Path) -> None:
+    warm = WarmCalibration()
+    # not ready yet (its imports take seconds): ended, and the calibration runs in a process of its own
+    with pytest.raises(StationError, match="no recording at"):
+        calibrate_in_background(tmp_path / "missing.mcap", tmp_path, processes=1, warm=warm)
+    assert warm.taken and warm.proc.exitcode is not None
+    unused = WarmCalibration()
+    wait_until(unused.poll_ready, 120.0, "the warm process's imports")
+    unused.close()  # the app quits without calibrating
+    assert unused.proc.exitcode == 0
 
 
 @pytest.mark.realtime

@@ -279,7 +279,9 @@ def test_the_calibration_process_imports_its_modules_before_it_lowers_its_priori
     imported = re.findall(r"^ +from (\S+) import", inspect.getsource(outcome.calibrate_and_report), re.MULTILINE)
     assert tuple(imported) == outcome.SERVICE_MODULES
     child = inspect.getsource(background._child)
-    assert child.index("load_modules()") < child.index("os.nice(nice)")
+    assert child.index("load_modules()") < child.index("_lower_priority(nice)")
+    warm = inspect.getsource(background._warm_child)  # beside a recording: niced first
+    assert warm.index("_lower_priority(nice)") < warm.index("load_modules()")
 
 
 # -- the app --------------------------------------------------------------------------------------------------------
