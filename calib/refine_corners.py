@@ -438,7 +438,8 @@ def _fit(model: _CornerModel, free: FloatArray, huber: float, solver: str) -> _F
         cost = _robust_cost(r, huber) + 0.5 * float(q @ q) / PRIOR_SIGMA**2
         for _ in range(20):  # Levenberg-Marquardt: damp until the robust cost goes down
             step = -np.linalg.solve(normal + damping * np.diag(np.diag(normal)), grad)
-            trial = model(free @ (q + step), False)[0].ravel() / sig
+            trial_res = model(free @ (q + step), False)[0]
+            trial = trial_res.ravel() / sig
             nfev += 1
             new_cost = _robust_cost(trial, huber) + 0.5 * float((q + step) @ (q + step)) / PRIOR_SIGMA**2
             if new_cost <= cost:
@@ -448,13 +449,12 @@ def _fit(model: _CornerModel, free: FloatArray, huber: float, solver: str) -> _F
         else:
             return _Fit(free @ q, res, sig, nfev, False, "the damped step did not lower the cost")
         q = q + step
+        res = trial_res  # the residuals at the new q (the model is not evaluated there again)
         # converged when the step is tiny against the parameters' own sigmas
         if float(step @ normal @ step) < STEP_TOLERANCE:
             success = True
             break
-        sig = max(mad_sigma(model(free @ q, False)[0]), MIN_NOISE_PX)
-        nfev += 1
-    res, _ = model(free @ q, False)
+        sig = max(mad_sigma(res), MIN_NOISE_PX)
     message = "converged" if success else f"no convergence in {MAX_ITERATIONS} iterations"
     return _Fit(free @ q, res, max(mad_sigma(res), MIN_NOISE_PX), nfev, success, message)
 
