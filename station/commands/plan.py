@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from station.commands import checks
     from station.config import load_config
     from station.errors import ConfigError
-    from station.motion.setup import nominal_rig, plan_options, planning_problem, recorded_rig
+    from station.motion.setup import nominal_rig, plan_options, planning_problem
+    from station.tui.ur_motion import bootstrap_rig
 
     checks.non_negative("--seed", args.seed)
     if args.stops < 0:
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     if args.check is not None:
         return _check(config, args.check)
     _check_outputs(args)
-    rig = recorded_rig(args.bootstrap) if args.bootstrap else nominal_rig(config)
+    rig = bootstrap_rig(args.bootstrap) if args.bootstrap else nominal_rig(config)
     problem = planning_problem(config, rig)
     if args.bootstrap_plan:
         return _write_bootstrap(args, config, problem)

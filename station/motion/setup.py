@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +21,7 @@ from calib.setups import Setup
 from calib.vision.board import BoardSpec
 from common import ur_kinematics as urk
 from station.config import MotionConfig, StationConfig
-from station.errors import ConfigError, MotionError
+from station.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
@@ -125,25 +124,6 @@ def nominal_rig(config: StationConfig) -> RoughRig:
             "a bootstrap recording"
         )
     return RoughRig(np.array(m.hand_T_eye), np.array(m.base_T_target), start, k, width, height, "nominal mount")
-
-
-def recorded_rig(path: Path) -> RoughRig:
-    """The rough rig of a bootstrap recording (``station plan --bootstrap``, ``station record --motion auto`` and the
-    TUI's ``m`` after the wiggle): its calibration (not strict: the wiggle is short and periodic), intrinsics and
-    last hand pose (where the robot stands, where the plan starts)."""
-    from calib.options import CalibrationOptions
-    from station.calibration.calibrate import calibrate_recording
-    from station.calibration.options import RecordingOptions
-
-    result = calibrate_recording(path, RecordingOptions(CalibrationOptions(strict=False)))
-    cal = result.calibration
-    if cal.hand is None:
-        raise MotionError(f"the bootstrap recording {path.name} calibrated without its hand stream; plan from a file")
-    width, height = result.intrinsics.image_size
-    return RoughRig(
-        np.asarray(cal.hand_T_eye), np.asarray(cal.base_T_target), np.asarray(cal.hand.poses[-1]),
-        np.asarray(result.intrinsics.K), int(width), int(height), f"bootstrap recording {path.name}",
-    )  # fmt: skip
 
 
 def planning_problem(config: StationConfig, rig: RoughRig) -> PlanningProblem:

@@ -18,6 +18,7 @@ from station.errors import MotionError
 if TYPE_CHECKING:
     from station.devices import Station
     from station.motion.recorded import MotionRequest, RecordedMotion
+    from station.motion.setup import RoughRig
     from station.tui.motion import MotionEnd, MotionOffer
 
 
@@ -52,13 +53,34 @@ def plan_after_bootstrap(
     TUI's ``m`` after the wiggle); a calibration that fails says that the plan starts from it."""
     from common.errors import HandEyeError
     from station.motion import request as rq
-    from station.motion.setup import recorded_rig
 
     try:
-        rig = recorded_rig(path)
+        rig = bootstrap_rig(path)
     except HandEyeError as exc:  # the plan needs the wiggle's rough X: say which stage failed
         raise exc.within("the bootstrap wiggle's recording did not calibrate (the plan starts from it)") from None
     return rq.planned_request(config, duration_s, mode, rig, source)
+
+
+def bootstrap_rig(path: Path) -> RoughRig:
+    """The rough rig of a bootstrap recording (``station plan --bootstrap``, ``station record --motion auto`` and the
+    TUI's ``m`` after the wiggle): its calibration (not strict: the wiggle is short and periodic), intrinsics and
+    last hand pose (where the robot stands, where the plan starts)."""
+    import numpy as np
+
+    from calib.options import CalibrationOptions
+    from station.calibration.calibrate import calibrate_recording
+    from station.calibration.options import RecordingOptions
+    from station.motion.setup import RoughRig
+
+    result = calibrate_recording(path, RecordingOptions(CalibrationOptions(strict=False)))
+    cal = result.calibration
+    if cal.hand is None:
+        raise MotionError(f"the bootstrap recording {path.name} calibrated without its hand stream; plan from a file")
+    width, height = result.intrinsics.image_size
+    return RoughRig(
+        np.asarray(cal.hand_T_eye), np.asarray(cal.base_T_target), np.asarray(cal.hand.poses[-1]),
+        np.asarray(result.intrinsics.K), int(width), int(height), f"bootstrap recording {path.name}",
+    )  # fmt: skip
 
 
 class URMotionRun:

@@ -71,7 +71,7 @@ def test_after_a_completed_bootstrap_the_next_offer_plans_from_its_recording(
 ) -> None:
     """The chaining only (calibrating and planning are tested on their own; planning takes a minute here)."""
     from station.motion import request as rq
-    from station.motion import setup
+    from station.tui import ur_motion
 
     config = _config()
     driver = URMotionDriver(config, duration_s=20.0)
@@ -79,7 +79,7 @@ def test_after_a_completed_bootstrap_the_next_offer_plans_from_its_recording(
     assert boot.kind == "bootstrap"
     path = tmp_path / "boot.mcap"
     calls: list[tuple[Any, ...]] = []
-    monkeypatch.setattr(setup, "recorded_rig", lambda p: calls.append(("rig", p)) or "RIG")
+    monkeypatch.setattr(ur_motion, "bootstrap_rig", lambda p: calls.append(("rig", p)) or "RIG")
 
     def planned(config: Any, duration_s: Any, mode: str, rig: Any, source: str) -> Any:
         calls.append(("plan", duration_s, mode, rig, source))
@@ -98,7 +98,7 @@ def test_after_a_completed_bootstrap_the_next_offer_plans_from_its_recording(
 def test_only_a_bootstrap_recording_becomes_the_rig(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """The chain bootstrap -> calibrate -> plan (the rig's calibration and the planner stubbed: the wiring only)."""
     from station.motion import request as rq
-    from station.motion import setup
+    from station.tui import ur_motion as drv
 
     config = _config()
     driver = URMotionDriver(config)
@@ -108,7 +108,7 @@ def test_only_a_bootstrap_recording_becomes_the_rig(monkeypatch: pytest.MonkeyPa
     assert driver.bootstrap is None  # only a bootstrap's recording becomes the rig
     rigs: list[Path] = []
     planned: list[tuple[Any, str]] = []
-    monkeypatch.setattr(setup, "recorded_rig", lambda path: rigs.append(path) or "the rig")
+    monkeypatch.setattr(drv, "bootstrap_rig", lambda path: rigs.append(path) or "the rig")
     monkeypatch.setattr(rq, "planned_request", lambda c, d, m, rig, source: planned.append((rig, source))
                         or dataclasses.replace(boot.request, source=source, kind="excitation"))  # fmt: skip
     driver.recorded(boot, tmp_path / "boot.mcap")
