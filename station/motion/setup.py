@@ -10,8 +10,7 @@ hand pose of the bootstrap recording, or ``[motion] start_q_deg`` through the UR
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from pathlib import Path
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +21,7 @@ from calib.setups import Setup
 from calib.vision.board import BoardSpec
 from common import ur_kinematics as urk
 from station.config import MotionConfig, StationConfig
-from station.errors import ConfigError, MotionError
+from station.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
@@ -127,25 +126,6 @@ def nominal_rig(config: StationConfig) -> RoughRig:
     return RoughRig(np.array(m.hand_T_eye), np.array(m.base_T_target), start, k, width, height, "nominal mount")
 
 
-def recorded_rig(path: Path) -> RoughRig:
-    """The rough rig of a bootstrap recording (``station plan --bootstrap``, ``station record --motion auto`` and the
-    TUI's ``m`` after the wiggle): its calibration (not strict: the wiggle is short and periodic), intrinsics and
-    last hand pose (where the robot stands, where the plan starts)."""
-    from calib.options import CalibrationOptions
-    from station.calibration.calibrate import calibrate_recording
-    from station.calibration.options import RecordingOptions
-
-    result = calibrate_recording(path, RecordingOptions(CalibrationOptions(strict=False)))
-    cal = result.calibration
-    if cal.hand is None:
-        raise MotionError(f"the bootstrap recording {path.name} calibrated without its hand stream; plan from a file")
-    width, height = result.intrinsics.image_size
-    return RoughRig(
-        np.asarray(cal.hand_T_eye), np.asarray(cal.base_T_target), np.asarray(cal.hand.poses[-1]),
-        np.asarray(result.intrinsics.K), int(width), int(height), f"bootstrap recording {path.name}",
-    )  # fmt: skip
-
-
 def planning_problem(config: StationConfig, rig: RoughRig) -> PlanningProblem:
     """The planner's view of the rig: rough X and target pose, camera, board, noise and the arm."""
     if config.setup != Setup.EYE_IN_HAND:
@@ -171,5 +151,17 @@ def planning_problem(config: StationConfig, rig: RoughRig) -> PlanningProblem:
         eye_rate_hz=eye_rate,
         robot_model=m.robot_model or None,
         q_start=q_start,
-        corners=CornerNoise() if m.corner_noise_px is None else CornerNoise(pixel_px=m.corner_noise_px),
+        corners=corner_noise(m),
     )
+
+
+def corner_noise(m: MotionConfig) -> CornerNoise:
+    """The planner's noise model from ``[motion]``: each key given replaces its default."""
+    noise = CornerNoise()
+    if m.corner_noise_px is not None:
+        noise = replace(noise, pixel_px=m.corner_noise_px)
+    if m.corner_shift_px is not None:
+        noise = replace(noise, shift_px=(float(m.corner_shift_px[0]), float(m.corner_shift_px[1])))
+    if m.frame_time_error_ms is not None:
+        noise = replace(noise, timing_s=m.frame_time_error_ms * 1e-3)
+    return noise
