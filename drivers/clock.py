@@ -26,7 +26,8 @@ from common.units import NS_PER_MS, NS_PER_S, NS_PER_US
 
 #: the device clock was reset (a new session of it) where the device time does not increase, or where the lower
 #: envelope of ``host - device`` steps by more than this between the second before a sample and the second from it
-#: on (a late stretch raises the envelope for a moment only; each side must hold half a second of samples)
+#: on (a late stretch raises the envelope for a moment only; a side with less than half a second of samples is
+#: cut off only when its envelope is the lower one, see _sessions)
 CLOCK_STEP_NS = 100 * NS_PER_MS
 CLOCK_STEP_WINDOW_NS = NS_PER_S
 #: the whole-recording fit's buckets of device time (narrowed to make at least FIT_MIN_BUCKETS of a short
@@ -293,11 +294,20 @@ def _sessions(device: NDArray[np.int64], delta: NDArray[np.int64]) -> list[tuple
         hi = min((c for c in cuts if c > i), default=n)
         j = lo + int(np.searchsorted(device[lo:i], device[i - 1] - CLOCK_STEP_WINDOW_NS))
         k = i + int(np.searchsorted(device[i:hi], device[i] + CLOCK_STEP_WINDOW_NS))
-        # both sides must hold half a window: a recording's first samples, read late, are no session of their own
-        if min(device[i - 1] - device[j], device[k - 1] - device[i]) < CLOCK_STEP_WINDOW_NS // 2:
+        step = int(delta[i:k].min()) - int(delta[j:i].min())
+        if abs(step) <= CLOCK_STEP_NS:
             continue
-        if abs(int(delta[i:k].min()) - int(delta[j:i].min())) > CLOCK_STEP_NS:
-            cuts.add(i)
+        # a side with less than half a window (a session's first or last samples) is cut off only when its least
+        # delay is below the other side's: above it, it may be samples read late (a recording's first ones) and the
+        # line below both stamps them right; below it, it is a clock step, and left in it would move every stamp of
+        # the other side by the step (a clock set forward 0.2 s before the end put the rest 1 s early)
+        short_before = device[i - 1] - device[j] < CLOCK_STEP_WINDOW_NS // 2
+        short_after = device[k - 1] - device[i] < CLOCK_STEP_WINDOW_NS // 2
+        if short_before and short_after:
+            continue
+        if (short_before and step < 0) or (short_after and step > 0):
+            continue
+        cuts.add(i)
     bounds = [0, *sorted(cuts), n]
     return list(pairwise(bounds))
 

@@ -149,3 +149,23 @@ def test_a_drift_beyond_any_clock_is_the_delays_moving_and_is_held() -> None:
     device_ns, host_ns = _observations(np.random.default_rng(8), 2.5, 250.0, offset, 150e-6)
     (seg,) = fit_device_clock(device_ns, host_ns).segments
     assert seg.drift == pytest.approx(150e-6, abs=10e-6) and not seg.to_dict()["drift_at_limit"]
+
+
+def test_a_clock_step_near_the_end_is_a_session_of_its_own() -> None:
+    # The device clock set 1 s ahead 0.2 s before the end of a 10 s recording: its last samples' least delay is
+    # 1 s below the rest's. Fitted as one session, the line below both put the other 9.8 s 1 s early.
+    offset = 3600 * NS
+    device_ns, host_ns = _observations(np.random.default_rng(9), 10.0, 250.0, offset, 0.0)
+    device_ns = device_ns.copy()
+    device_ns[-50:] += NS
+    fit = fit_device_clock(device_ns, host_ns)
+    assert [(s.start, s.stop) for s in fit.segments] == [(0, 2450), (2450, 2500)]
+    errors_ms = (fit.stamp_ns[:2450] - device_ns[:2450] - offset) / 1e6
+    assert np.all(np.abs(errors_ms - 0.2) < 0.03)
+    # the same step 0.2 s after the start cannot be told from a late start: those samples alone take it
+    device_ns, host_ns = _observations(np.random.default_rng(9), 10.0, 250.0, offset, 0.0)
+    device_ns = device_ns.copy()
+    device_ns[50:] += NS
+    fit = fit_device_clock(device_ns, host_ns)
+    errors_ms = (fit.stamp_ns[50:] - device_ns[50:] + NS - offset) / 1e6
+    assert len(fit.segments) == 1 and np.all(np.abs(errors_ms - 0.2) < 0.03)
