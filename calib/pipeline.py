@@ -51,6 +51,7 @@ from calib.setups import Setup, parse_setup, solver_streams
 from calib.streams import PoseStream, slow_stream_name
 from calib.sync import MAX_AMBIGUITY, MIN_PEAK, TimeOffsetEstimate, estimate_time_offset
 from calib.synchronised import recover_slow_stream, synchronised_samples
+from common.threads import blas_threads_limited
 from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
@@ -109,10 +110,14 @@ def calibrate_solver_form(
     calibrated, else a problem in ``quality.convention``) unless ``auto_convention``, which recalibrates with the
     convention found and warns. In the eye-to-hand form X is expected to be the longer transform, which turns the
     size test for swapped roles round.
+
+    BLAS runs on one thread meanwhile unless the process set its thread count
+    (:func:`common.threads.blas_threads_limited`).
     """
     options = CalibrationOptions() if options is None else options
     setup = parse_setup(setup)
-    cal = calibrate_in_conventions(hand, eye, options, setup.long_hand_eye, _calibrate_streams)
+    with blas_threads_limited():  # small matrices: one BLAS thread (common/threads.py)
+        cal = calibrate_in_conventions(hand, eye, options, setup.long_hand_eye, _calibrate_streams)
     return cal if setup is Setup.EYE_IN_HAND else dataclasses.replace(cal, setup=setup)
 
 

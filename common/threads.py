@@ -11,6 +11,8 @@ worker.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 #: the environment variables of the BLAS / OpenMP builds numpy and OpenCV may load
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
@@ -23,3 +25,23 @@ def limit_blas_threads(threads: int = 1) -> None:
     """
     for name in THREAD_VARIABLES:
         os.environ.setdefault(name, str(threads))
+
+
+@contextmanager
+def blas_threads_limited(threads: int = 1) -> Iterator[None]:
+    """Within the block, BLAS runs on ``threads`` threads (threadpoolctl), unless a variable of
+    :data:`THREAD_VARIABLES` is set (by the user, or by :func:`limit_blas_threads` at the process's entry: then
+    it wins and nothing changes).
+
+    For the calibration called as a library from a process that started with OpenBLAS's default of one thread per
+    core: the 7,000 + 300 pose calibration (``benchmarks/bench_calib.py``'s data, ``refined``) took 0.50 s of CPU
+    and 0.58 s wall with two threads against 0.25 s and 0.30 s with one (the shared 2-core machine at load 3).
+    Costs about 0.4 ms.
+    """
+    if any(name in os.environ for name in THREAD_VARIABLES):
+        yield
+        return
+    from threadpoolctl import threadpool_limits  # only where a limit is applied
+
+    with threadpool_limits(limits=threads, user_api="blas"):
+        yield

@@ -27,3 +27,16 @@ def test_the_station_command_sets_it_before_numpy_loads() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)
     assert out.stdout.split() == ["False", "1"]
+
+
+def test_a_library_call_limits_blas_only_where_nothing_was_set() -> None:
+    code = (
+        f"import os\nfor n in {THREAD_VARIABLES!r}: os.environ.pop(n, None)\n"
+        "import numpy\nfrom threadpoolctl import threadpool_info\nfrom common.threads import blas_threads_limited\n"
+        "def blas(): return [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n"
+        "before = blas()\nwith blas_threads_limited(): inside = blas()\n"
+        "os.environ['OPENBLAS_NUM_THREADS'] = '1'\nwith blas_threads_limited(): kept = blas()\n"
+        "print(inside == [1] * len(before), blas() == before, kept == before)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)
+    assert out.stdout.split() == ["True", "True", "True"]
