@@ -458,6 +458,12 @@ class _JointModel:
 
     def __call__(self, p: FloatArray, with_jac: bool) -> tuple[FloatArray, FloatArray, FloatArray | None]:
         """Rotation residuals (K, 3), position residuals (K, 3) and, if asked, their Jacobian (K, 6, n)."""
+        rot_err, pos_err, blocks = self._evaluate(p, with_jac)
+        return rot_err, pos_err, None if blocks is None else np.concatenate([blocks[0], blocks[1]], axis=1)
+
+    def _evaluate(self, p: FloatArray, with_jac: bool) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """:meth:`__call__` with the Jacobian as (2, K, 3, n) blocks: the rotation rows, then the position rows
+        (the layout the solver's stacked rows take, so that :meth:`scaled_jac` copies nothing)."""
         x, y, offset, drift = self.unpack(p)
         rot_f, pos_f, omega_f, vel_f = self.interp(self.clock.fast_times(self.slow_t, offset, drift))
         rx, px, ry, py = x[:3, :3], x[:3, 3], y[:3, :3], y[:3, 3]
@@ -481,51 +487,54 @@ class _JointModel:
             return rot_err, pos_err, None
         # First-order Jacobian (the residual rotations are small, so d rotvec(E exp(phi)) ~ phi).
         k = len(self.slow_t)
-        jac = np.zeros((k, 6, self.n_par))
+        blocks = np.zeros((2, k, 3, self.n_par))
+        jac_rot, jac_pos = blocks[0], blocks[1]  # rows 0:3 and 3:6 of each sample
         eye3 = np.broadcast_to(np.eye(3), (k, 3, 3))
         if self.slow == "eye":
-            jac[:, 0:3, 3:6] = eye3  # X rotation
-            jac[:, 3:6, 0:3] = rot_p  # X translation
-            jac[:, 0:3, 9:12] = -np.swapaxes(rot_p, 1, 2)  # Y rotation
-            jac[:, 3:6, 6:9] = -eye3  # Y translation
-            jac[:, 3:6, 9:12] = se3.hat(pos_p)
+            jac_rot[:, :, 3:6] = eye3  # X rotation
+            jac_pos[:, :, 0:3] = rot_p  # X translation
+            jac_rot[:, :, 9:12] = -np.swapaxes(rot_p, 1, 2)  # Y rotation
+            jac_pos[:, :, 6:9] = -eye3  # Y translation
+            jac_pos[:, :, 9:12] = se3.hat(pos_p)
             d_rot = omega_f @ rx  # = R_X^T omega, per row
             d_pos = (np.einsum("kij,kj->ki", rot_f, np.cross(omega_f, px)) + vel_f) @ ry
             dt_doffset = np.ones(k)
             dt_ddrift = self.slow_t - self.clock.drift_ref_s
         else:
             m = rot_f @ rx.T
-            jac[:, 0:3, 9:12] = np.swapaxes(m, 1, 2)  # Y rotation
-            jac[:, 3:6, 6:9] = ry  # Y translation
-            jac[:, 3:6, 9:12] = -ry @ se3.hat(q_e)
-            jac[:, 0:3, 3:6] = -rx  # X rotation
-            jac[:, 3:6, 3:6] = ry @ rot_f @ se3.hat(p_xi)
-            jac[:, 3:6, 0:3] = -ry @ rot_f  # X translation
+            jac_rot[:, :, 9:12] = np.swapaxes(m, 1, 2)  # Y rotation
+            jac_pos[:, :, 6:9] = ry  # Y translation
+            jac_pos[:, :, 9:12] = -ry @ se3.hat(q_e)
+            jac_rot[:, :, 3:6] = -rx  # X rotation
+            jac_pos[:, :, 3:6] = ry @ rot_f @ se3.hat(p_xi)
+            jac_pos[:, :, 0:3] = -ry @ rot_f  # X translation
             d_rot = omega_f @ rx.T  # = R_X omega
             d_pos = (np.einsum("kij,kj->ki", rot_f, np.cross(omega_f, p_xi)) + vel_f) @ ry.T
             s_now = self.clock.fast_times(self.slow_t, offset, drift)
             dt_doffset = np.full(k, -1.0 / (1.0 + drift))
             dt_ddrift = (self.clock.drift_ref_s - s_now) / (1.0 + drift)
         if self.estimate_offset:
-            jac[:, 0:3, 12] = d_rot * dt_doffset[:, None]
-            jac[:, 3:6, 12] = d_pos * dt_doffset[:, None]
+            jac_rot[:, :, 12] = d_rot * dt_doffset[:, None]
+            jac_pos[:, :, 12] = d_pos * dt_doffset[:, None]
         if self.estimate_drift:
-            jac[:, 0:3, self.n_par - 1] = d_rot * dt_ddrift[:, None]
-            jac[:, 3:6, self.n_par - 1] = d_pos * dt_ddrift[:, None]
+            jac_rot[:, :, self.n_par - 1] = d_rot * dt_ddrift[:, None]
+            jac_pos[:, :, self.n_par - 1] = d_pos * dt_ddrift[:, None]
         if board:  # c_p = R_p^T (q - p_p): d c_p = [c_p]x d(rot) - R_p^T d(p_p)
-            jac[:, 3:6] = se3.hat(c_p) @ jac[:, 0:3] - np.swapaxes(rot_p, 1, 2) @ jac[:, 3:6]
-        return rot_err, pos_err, jac
+            blocks[1] = se3.hat(c_p) @ jac_rot - np.swapaxes(rot_p, 1, 2) @ jac_pos
+        return rot_err, pos_err, blocks
 
     def scaled(self, p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        rot_err, pos_err, _ = self(p, False)
+        rot_err, pos_err, _ = self._evaluate(p, False)
         return np.concatenate([(rot_err / sig_r).ravel(), (pos_err / sig_t).ravel()])
 
     def scaled_jac(self, p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        jac = self(p, True)[2]
-        if jac is None:  # pragma: no cover - the model always returns it when asked
+        blocks = self._evaluate(p, True)[2]
+        if blocks is None:  # pragma: no cover - the model always returns it when asked
             raise RuntimeError("model returned no Jacobian")
-        n_par = self.n_par
-        return np.concatenate([jac[:, 0:3].reshape(-1, n_par) / sig_r, jac[:, 3:6].reshape(-1, n_par) / sig_t])
+        rows = blocks.reshape(2, -1, self.n_par)  # the rotation rows of every sample, then the position rows
+        rows[0] /= sig_r
+        rows[1] /= sig_t
+        return rows.reshape(-1, self.n_par)
 
 
 @dataclass(frozen=True)
