@@ -48,7 +48,11 @@ def format_summary(r: dict[str, Any]) -> str:
             )
             fit = c.get("whole_recording_fit")
             if fit:
-                drifts = ", ".join(f"{s['drift_ppm']:+.2f} ppm over {s['span_s']:.1f} s" for s in fit["sessions"])
+                drifts = ", ".join(
+                    f"{s['drift_ppm']:+.2f} ppm{' (held at the limit)' if s.get('drift_at_limit') else ''} over "
+                    f"{s['span_s']:.1f} s"
+                    for s in fit["sessions"]
+                )
                 moved = fit["recorded_minus_fitted_us"]
                 lines.append(
                     f"  {'':<22} calibration refits it over the whole recording: drift {drifts}; the recorded stamps "

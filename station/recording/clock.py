@@ -18,10 +18,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.units import NS_PER_US
-from drivers.clock import MAPPING_METHOD, ClockFit, fit_device_clock
+from drivers.clock import MAPPING_METHOD, MAX_DRIFT, ClockFit, fit_device_clock
 from station.recording.encode import raw_clock
 from station.recording.reader import PoseStreamData, Recording
 from station.recording.topics import META_STATION, raw_topic_of
+
+#: what the summary says of a session whose drift was held at :data:`drivers.clock.MAX_DRIFT`: the delays' floor
+#: moved with the host's load (a short recording), or the clock drifts more than a crystal, and its stamps then
+#: drift from the truth by the difference
+HELD = f" (held at the {MAX_DRIFT * 1e6:.0f} ppm limit)"
 
 
 @dataclass(frozen=True)
@@ -76,8 +81,9 @@ class RecordedClock:
     def summary(self) -> str:
         """One line for the calibration's notes."""
         parts = [
-            f"drift {s.drift * 1e6:+.2f} ppm over {s.span_s:.1f} s, delays above the line median "
-            f"{s.delay_median_ns / NS_PER_US:.0f} us / p95 {s.delay_p95_ns / NS_PER_US:.0f} us"
+            f"drift {s.drift * 1e6:+.2f} ppm{HELD if abs(s.drift) >= MAX_DRIFT else ''} over {s.span_s:.1f} s, "
+            f"delays above the line median {s.delay_median_ns / NS_PER_US:.0f} us / p95 "
+            f"{s.delay_p95_ns / NS_PER_US:.0f} us"
             for s in self.fit.segments
         ]
         sessions = f"{len(parts)} clock sessions: " if len(parts) > 1 else ""

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from calib.simulation import World
+from drivers.clock import MAX_DRIFT, fit_device_clock
 from station import cli
 from station.errors import ConfigError
-from station.recording.clock import fit_recorded_clock, fitted_pose_stream
+from station.recording.clock import RecordedClock, fit_recorded_clock, fitted_pose_stream
 from station.recording.reader import open_recording
 from station.recording.topics import ROBOT_POSE
 from station.recording.truth import recorded_truth
@@ -121,3 +122,15 @@ def test_files_without_a_device_clock_keep_their_stamps(good_recording: tuple[Pa
 def test_recorded_stamps_with_receive_times_is_refused(good_recording: tuple[Path, World]) -> None:
     with pytest.raises(ConfigError, match=r"--recorded-stamps .* no meaning with --stamp log"):
         open_inputs(good_recording[0], stamps="log", recorded_stamps=True)
+
+
+def test_a_drift_held_at_the_limit_is_said_in_the_notes() -> None:
+    # 2.5 s whose least delay fell by 2 ms (-800 ppm of apparent drift): held at the limit, and the line says so
+    device_ns = np.arange(625, dtype=np.int64) * 4_000_000
+    host_ns = device_ns + 3600 * 10**9 + np.linspace(2_000_000, 0, 625).astype(np.int64)
+    fit = fit_device_clock(device_ns, host_ns)
+    clock = RecordedClock(ROBOT_POSE, "ur_rtde", fit, host_ns, fit.stamp_ns, device_ns, host_ns)
+    assert f"{-MAX_DRIFT * 1e6:+.2f} ppm (held at the 200 ppm limit)" in clock.summary()
+    quiet = fit_device_clock(device_ns, device_ns + 3600 * 10**9)
+    assert "held" not in RecordedClock(ROBOT_POSE, "ur_rtde", quiet, host_ns, quiet.stamp_ns, device_ns,
+                                       host_ns).summary()  # fmt: skip
