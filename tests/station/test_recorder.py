@@ -285,6 +285,13 @@ def test_the_summary_of_a_long_recording_reads_its_times_in_blocks() -> None:
         tracemalloc.stop()
     assert blocks == whole
     assert whole["gaps"] == 1 and whole["seq_non_increasing"] == 1 and whole["samples"] == len(table)
+    # timing_summary reads one block itself: the order statistics against numpy's, on the whole arrays
+    latency_ms = (table[:, 0] - table[:, 1]) / 1e6
+    dt_s = np.diff(table[:, 1]) / 1e9
+    assert whole["latency_ms_median"] == round(float(np.median(latency_ms)), 4)
+    assert whole["latency_ms_p99"] == round(float(np.percentile(latency_ms, 99)), 4)
+    assert whole["median_rate_hz"] == pytest.approx(1.0 / float(np.median(dt_s)), abs=1e-4)
+    assert whole["max_gap_s"] == pytest.approx(float(dt_s.max()), abs=1e-6)
     assert peak < table.nbytes / 2, f"{peak / 1e6:.1f} MB to summarise {table.nbytes / 1e6:.1f} MB of times"
 
 
