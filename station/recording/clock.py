@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from common.units import NS_PER_US
 from drivers.clock import MAPPING_METHOD, MAX_DRIFT, ClockFit, fit_device_clock
+from station.errors import RecordingFormatError
 from station.recording.encode import raw_clock
 from station.recording.reader import PoseStreamData, Recording
 from station.recording.topics import META_STATION, raw_topic_of
@@ -93,7 +94,8 @@ class RecordedClock:
 
 def clock_mapping_of(rec: Recording, topic: str) -> tuple[str, dict[str, Any]] | None:
     """``(driver, clock_mapping)`` of the device on main ``topic`` when its driver recorded how it maps its clock
-    (:meth:`drivers.clock.ClockMapper.mapping_record`), else None."""
+    (:meth:`drivers.clock.ClockMapper.mapping_record`), else None; :class:`RecordingFormatError` for a mapping whose
+    ``min_delay_ns`` is not a whole number."""
     station = rec.metadata_json(META_STATION) if META_STATION in rec.metadata else {}
     devices = station.get("devices")
     for dev in devices if isinstance(devices, list) else []:
@@ -101,6 +103,12 @@ def clock_mapping_of(rec: Recording, topic: str) -> tuple[str, dict[str, Any]] |
             continue
         mapping = dev.get("clock_mapping")
         if isinstance(mapping, dict) and mapping.get("method") == MAPPING_METHOD:
+            delay = mapping.get("min_delay_ns", 0)
+            if isinstance(delay, bool) or not isinstance(delay, int):
+                raise RecordingFormatError(
+                    f"{rec.path}: the clock_mapping of {topic}'s device has min_delay_ns {delay!r} (need whole ns); "
+                    "--recorded-stamps calibrates with the recorded stamps"
+                )
             return str(dev.get("driver", "")), mapping
     return None
 

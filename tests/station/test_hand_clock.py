@@ -12,7 +12,7 @@ import pytest
 from calib.simulation import World
 from drivers.clock import MAX_DRIFT, fit_device_clock
 from station import cli
-from station.errors import ConfigError
+from station.errors import ConfigError, RecordingFormatError
 from station.recording.clock import RecordedClock, fit_recorded_clock, fitted_pose_stream
 from station.recording.reader import open_recording
 from station.recording.topics import ROBOT_POSE
@@ -134,3 +134,21 @@ def test_a_drift_held_at_the_limit_is_said_in_the_notes() -> None:
     quiet = fit_device_clock(device_ns, device_ns + 3600 * 10**9)
     assert "held" not in RecordedClock(ROBOT_POSE, "ur_rtde", quiet, host_ns, quiet.stamp_ns, device_ns,
                                        host_ns).summary()  # fmt: skip
+
+
+def test_a_clock_mapping_without_a_whole_delay_is_one_line(tmp_path: Path) -> None:
+    from station.recording.topics import META_STATION, raw_topic_of
+    from station.recording.writer import RecordingWriter
+
+    # a file whose device's min_delay_ns is a string: a clear error (int() of it was a ValueError's traceback)
+    path = tmp_path / "bad.mcap"
+    writer = RecordingWriter(path)
+    mapping = {"method": "min_delay_envelope", "min_delay_ns": "2 ms"}
+    writer.write_metadata(
+        META_STATION, {"devices": [{"topic": ROBOT_POSE, "driver": "ur_rtde", "clock_mapping": mapping}]}
+    )
+    for k in range(3):
+        writer.write_raw(raw_topic_of(ROBOT_POSE), 10**9 + k * 10**7, 10**9 + k * 10**7, k * 10**7, k, {})
+    writer.finish()
+    with pytest.raises(RecordingFormatError, match=r"min_delay_ns '2 ms' \(need whole ns\)"):
+        fit_recorded_clock(open_recording(path), ROBOT_POSE)
