@@ -18,6 +18,7 @@ import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from google.protobuf.message import DecodeError
 from numpy.typing import NDArray
 
 from common.units import NS_PER_S
@@ -164,3 +165,72 @@ def jsonable(value: Any) -> Any:
 def encode_metadata(values: Mapping[str, Any]) -> dict[str, str]:
     """MCAP metadata values are strings: strings stay as they are, everything else becomes JSON."""
     return {str(k): v if isinstance(v, str) else json.dumps(jsonable(v)) for k, v in values.items()}
+
+
+#: the bytes after a PoseInFrame's frame_id when every coordinate is present (proto3 leaves out zeros): field 3
+#: (pose, 67 bytes) = position (27: x, y, z doubles) + orientation (36: x, y, z, w doubles)
+_POSE_TAIL = 69
+_POSE_TAGS = {0: 0x1A, 1: 0x43, 2: 0x0A, 3: 0x1B, 4: 0x09, 13: 0x11, 22: 0x19, 31: 0x12, 32: 0x24, 33: 0x09,
+              42: 0x11, 51: 0x19, 60: 0x21}  # fmt: skip
+_POSE_DOUBLES = (5, 14, 23, 34, 43, 52, 61)  # position x, y, z, orientation x, y, z, w
+
+
+def _varints(
+    buf: NDArray[np.uint8], at: NDArray[np.int64], max_bytes: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The unsigned varints starting at ``at`` in ``buf``: (values, lengths); length 0 where one is longer than
+    ``max_bytes`` (or runs past the buffer)."""
+    idx = np.minimum(at[:, None] + np.arange(max_bytes), len(buf) - 1)
+    b = buf[idx].astype(np.int64)
+    ends = (b & 0x80) == 0
+    length = np.where(ends.any(axis=1), np.argmax(ends, axis=1) + 1, 0)
+    used = np.arange(max_bytes)[None, :] < length[:, None]
+    values = np.sum(np.where(used, (b & 0x7F) << (7 * np.arange(max_bytes))[None, :], 0), axis=1)
+    return values, length
+
+
+def decode_poses(bodies: Sequence[bytes]) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """``foxglove.PoseInFrame`` bodies as arrays: stamps ``(N,)`` ns, positions ``(N, 3)``, quaternions
+    ``(N, 4)`` xyzw, what :data:`PROTO_CLASSES` decodes one by one (34 of 39 us per pose on 30,000 poses).
+
+    Bodies in the layout :func:`encode_pose` writes with every field present are read as arrays; any other (a
+    zero coordinate or nanosecond left out, another writer's field order, a damaged body) is parsed by protobuf.
+    """
+    n = len(bodies)
+    lengths = np.fromiter((len(b) for b in bodies), dtype=np.int64, count=n)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    buf = np.frombuffer(b"".join(bodies) + bytes(16), dtype=np.uint8)
+    ok = lengths >= _POSE_TAIL + 6
+    tail = starts + lengths - _POSE_TAIL
+    for offset, tag in _POSE_TAGS.items():
+        ok &= buf[np.maximum(tail + offset, 0)] == tag
+    # head: 0x0A len [0x08 seconds] [0x10 nanos] 0x12 len frame_id, ending where the tail starts
+    ok &= buf[starts] == 0x0A
+    ts_len = buf[starts + 1].astype(np.int64)
+    ts_end = starts + 2 + ts_len
+    ok &= buf[starts + 2] == 0x08
+    secs, n_secs = _varints(buf, starts + 3, 9)
+    nanos_at = starts + 3 + n_secs
+    has_nanos = (nanos_at < ts_end) & (buf[np.minimum(nanos_at, len(buf) - 1)] == 0x10)
+    nanos, n_nanos = _varints(buf, nanos_at + 1, 5)
+    ok &= (n_secs > 0) & np.where(has_nanos, (n_nanos > 0) & (nanos_at + 1 + n_nanos == ts_end), nanos_at == ts_end)
+    ok &= buf[np.minimum(ts_end, len(buf) - 1)] == 0x12
+    ok &= ts_end + 2 + buf[np.minimum(ts_end + 1, len(buf) - 1)].astype(np.int64) == tail
+    ok &= (nanos < NS_PER_S) & (secs < 9_000_000_000)  # int64 ns
+    t_ns = secs * NS_PER_S + np.where(has_nanos, nanos, 0)
+    values = np.empty((n, 7))
+    for k, offset in enumerate(_POSE_DOUBLES):
+        raw = buf[np.maximum(tail + offset, 0)[:, None] + np.arange(8)]
+        values[:, k] = np.ascontiguousarray(raw).view("<f8")[:, 0]
+    pos, quat = values[:, :3], values[:, 3:]
+    for i in np.flatnonzero(~ok).tolist():  # the rest, one by one
+        msg = PoseInFrame()
+        try:
+            msg.ParseFromString(bodies[i])
+        except DecodeError as exc:
+            raise RecordingFormatError(f"a pose message does not decode ({exc})") from None
+        t_ns[i] = int(msg.timestamp.seconds) * NS_PER_S + int(msg.timestamp.nanos)
+        p, o = msg.pose.position, msg.pose.orientation
+        pos[i] = (p.x, p.y, p.z)
+        quat[i] = (o.x, o.y, o.z, o.w)
+    return t_ns, pos, quat

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from calib import se3
 from calib.streams import PoseStream, time_order
@@ -28,7 +29,7 @@ from station.recording.reader import CameraCalibrationRecord
 from station.recording.truth import GroundTruthRecord
 from station.sources.decode import PoseSample, camera_intrinsics, image_input, image_stamp_ns, pose_samples
 from station.sources.discovery import choose_topics
-from station.sources.readers import MessageSource, open_source
+from station.sources.readers import McapSource, MessageSource, open_source
 from station.sources.schemas import STATIC_TF_TOPIC, TRANSFORM, kind_of
 from station.sources.tf import TransformTree
 
@@ -165,23 +166,18 @@ def _hand_stream(
     schema = source.topics[topic].schema
     if kind_of(schema) == TRANSFORM:
         return _tf_stream(source, topic, hand_frames, stamps, notes)
-    stamp_list: list[int] = []
-    log_list: list[int] = []
-    pos, quat = [], []
-    for _, log_ns, msg in source.messages([topic]):
-        for t_ns, _, _, p, q in pose_samples(schema, msg, topic):
-            stamp_list.append(log_ns if stamps == "log" else t_ns)
-            log_list.append(log_ns)
-            pos.append(p)
-            quat.append(q)
-    t = np.array(stamp_list, dtype=np.int64)
+    arrays = source.pose_arrays(topic) if isinstance(source, McapSource) else None
+    if arrays is not None:  # a station recording's poses: decoded as arrays
+        log_t, t, positions, quats = arrays
+        if stamps == "log":
+            t = log_t.copy()
+    else:
+        log_t, t, positions, quats = _pose_lists(source, topic, schema, stamps)
     _check_stamps(t, topic, stamps)
     if clock is not None:
-        t, missing = clock.restamp(np.array(log_list, dtype=np.int64), t)
+        t, missing = clock.restamp(log_t, t)
         if missing:
             notes.append(f"{missing} samples of {topic} have no raw device time: their recorded stamps are kept")
-    quats = np.array(quat, dtype=np.float64).reshape(-1, 4)
-    positions = np.array(pos, dtype=np.float64).reshape(-1, 3)
     good = np.isfinite(positions).all(axis=1) & np.isfinite(quats).all(axis=1)
     good &= np.linalg.norm(np.where(np.isfinite(quats), quats, 0.0), axis=1) > 1e-6
     stream_notes = []
@@ -191,6 +187,25 @@ def _hand_stream(
         raise RecordingFormatError(f"{topic}: only {int(np.count_nonzero(good))} usable poses")
     poses = se3.matrix_from_pos_quat(positions[good], quats[good])
     return _clean(t[good], poses, topic, stream_notes)
+
+
+def _pose_lists(
+    source: MessageSource, topic: str, schema: str, stamps: str
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """Log times, stamps (the log times with ``stamps == "log"``), positions (N, 3) and quaternions (N, 4) of a
+    pose topic, message by message."""
+    stamp_list: list[int] = []
+    log_list: list[int] = []
+    pos, quat = [], []
+    for _, log_ns, msg in source.messages([topic]):
+        for t_ns, _, _, p, q in pose_samples(schema, msg, topic):
+            stamp_list.append(log_ns if stamps == "log" else t_ns)
+            log_list.append(log_ns)
+            pos.append(p)
+            quat.append(q)
+    positions = np.array(pos, dtype=np.float64).reshape(-1, 3)
+    quats = np.array(quat, dtype=np.float64).reshape(-1, 4)
+    return np.array(log_list, dtype=np.int64), np.array(stamp_list, dtype=np.int64), positions, quats
 
 
 def _tf_stream(

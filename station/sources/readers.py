@@ -17,9 +17,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
+from numpy.typing import NDArray
+
 from station.errors import RecordingFormatError
 from station.recording.clock import RecordedClock, fit_recorded_clock
+from station.recording.encode import decode_poses
 from station.recording.reader import Recording, open_recording
+from station.recording.topics import POSE_SCHEMA
 from station.recording.truth import GroundTruthRecord, recorded_truth
 from station.sources.schemas import normalise_schema
 
@@ -100,6 +105,22 @@ class McapSource:
     def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
         for m in self.recording.iter_messages(list(topics)):
             yield m.topic, m.log_ns, m.message
+
+    def pose_arrays(
+        self, topic: str
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]] | None:
+        """The poses of a protobuf ``foxglove.PoseInFrame`` topic as arrays, decoded all at once
+        (:func:`station.recording.encode.decode_poses`): log times, header stamps (ns), positions (N, 3),
+        quaternions (N, 4) xyzw; None for any other topic (then :meth:`messages` decodes it)."""
+        info = self.recording.topics.get(topic)
+        if info is None or info.schema != POSE_SCHEMA or info.message_encoding != "protobuf":
+            return None
+        log_ns, bodies = [], []
+        for m in self.recording.iter_messages([topic], decode=False):
+            log_ns.append(m.log_ns)
+            bodies.append(m.message)
+        t_ns, pos, quat = decode_poses(bodies)
+        return np.array(log_ns, dtype=np.int64), t_ns, pos, quat
 
     def station_metadata(self, fitted: bool = True) -> StationMetadata:
         rec = self.recording

@@ -266,3 +266,41 @@ def test_raw_clock_reads_the_head_of_the_station_body_as_json_does(device_ns: in
     assert raw_clock(other) == (12, device_ns)
     with pytest.raises(RecordingFormatError, match="RawSample"):
         raw_clock(b'{"device_ns": 1}')
+
+
+def test_poses_decoded_as_arrays_equal_protobuf_message_by_message(tmp_path: Path) -> None:
+    from station.recording.encode import PROTO_CLASSES, decode_poses
+    from station.sources.decode import pose_samples
+
+    rng = np.random.default_rng(5)
+    stamps = [1_798_158_253_791_520_512, 1_798_158_254_000_000_000, 0, -5, 127, 9_200_000_000_000_000_000]
+    positions = [rng.normal(size=3), np.zeros(3), np.array([0.0, 1.5, 0.0]), rng.normal(size=3), np.ones(3),
+                 rng.normal(size=3)]  # fmt: skip
+    quats = [rng.normal(size=4), np.array([0.0, 0.0, 0.0, 1.0]), rng.normal(size=4), np.array([1.0, 0, 0, 0]),
+             rng.normal(size=4), rng.normal(size=4)]  # fmt: skip
+    bodies = [encode_pose(t, frame, p, q).SerializeToString()
+              for t, p, q in zip(stamps, positions, quats, strict=True) for frame in ("base", "")]  # fmt: skip
+    t_ns, pos, quat = decode_poses(bodies)
+    for i, body in enumerate(bodies):  # zeros left out, no nanoseconds, negative and huge stamps: all as protobuf
+        msg = PROTO_CLASSES["foxglove.PoseInFrame"]()
+        msg.ParseFromString(body)
+        t, _, _, p, q = pose_samples("foxglove.PoseInFrame", msg, "/robot/pose")[0]
+        assert (t_ns[i], tuple(pos[i]), tuple(quat[i])) == (t, tuple(p), tuple(q))
+    with pytest.raises(RecordingFormatError, match="does not decode"):
+        decode_poses([b"\x0a\xff\xff"])
+    # a recording's hand poses: the same through the arrays as through the messages
+    from station.sources.readers import McapSource
+
+    path = tmp_path / "poses.mcap"
+    gg.write_golden(path)
+    source = McapSource(path, recover=False)
+    arrays = source.pose_arrays(ROBOT_POSE)
+    assert arrays is not None
+    slow = [(log, *s) for _, log, m in source.messages([ROBOT_POSE])
+            for s in pose_samples("foxglove.PoseInFrame", m, ROBOT_POSE)]  # fmt: skip
+    assert len(slow) > 10
+    np.testing.assert_array_equal(arrays[0], [s[0] for s in slow])
+    np.testing.assert_array_equal(arrays[1], [s[1] for s in slow])
+    np.testing.assert_array_equal(arrays[2], [s[4] for s in slow])
+    np.testing.assert_array_equal(arrays[3], [s[5] for s in slow])
+    assert source.pose_arrays(CAMERA_IMAGE) is None  # not a pose topic: messages decode it
