@@ -110,9 +110,10 @@ def main() -> None:
     for path in args.recording:
         from station.recording.clock import fit_recorded_clock
         from station.recording.reader import open_recording
+        from station.recording.topics import META_GROUND_TRUTH
 
         rec = open_recording(path)
-        truth = rec.metadata_json("ground_truth")
+        truth = rec.metadata_json(META_GROUND_TRUTH)
         clock = fit_recorded_clock(rec, rec.hand_topic or "")
         if clock is None or "hand_true_minus_device_ns" not in truth:
             print(f"{path}: no hand clock or no clock truth")
