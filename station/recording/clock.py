@@ -75,6 +75,7 @@ class RecordedClock:
             "recorded_minus_fitted_us": {
                 "median": round(float(np.median(moved)) / NS_PER_US, 2),
                 "rms": round(float(np.sqrt(np.mean(moved**2))) / NS_PER_US, 2),
+                "rms_about_median": round(float(np.std(moved - np.median(moved))) / NS_PER_US, 2),
                 "max_abs": round(float(np.max(np.abs(moved))) / NS_PER_US, 2),
             },
         }

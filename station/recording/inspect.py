@@ -10,8 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.units import NS_PER_MS, NS_PER_S, NS_PER_US
-from drivers.clock import fit_device_clock
-from station.recording.clock import clock_mapping_of
+from station.recording.clock import fit_recorded_clock
 from station.recording.reader import open_recording
 from station.recording.topics import RAW_SCHEMA, raw_topic_of
 from station.recording.truth import recorded_truth
@@ -49,11 +48,11 @@ def summarize(path: Path, recover: bool = False) -> dict[str, Any]:
             if body.get("device_ns") is not None:
                 raw[m.topic].append((int(body["device_ns"]), int(body["host_ns"]), int(body["stamp_ns"])))
     nominal = {d.get("topic"): d.get("nominal_rate_hz") for d in rec.metadata_json("station").get("devices", [])}
-    mappings = {}  # raw topic -> the clock_mapping of its device (what a calibration refits)
+    fits = {}  # raw topic -> its device clock fitted over the whole recording, as a calibration stamps the stream
     for main in nominal:
-        found = clock_mapping_of(rec, main) if isinstance(main, str) else None
-        if found is not None:
-            mappings[raw_topic_of(main)] = found[1]
+        clock = fit_recorded_clock(rec, main) if isinstance(main, str) else None
+        if clock is not None:
+            fits[raw_topic_of(main)] = clock.to_dict()
     out_topics = []
     for name, info in topics.items():
         log_ns, pub_ns, seq_arr = (np.array(v, dtype=np.int64) for v in times[name])
@@ -63,9 +62,8 @@ def summarize(path: Path, recover: bool = False) -> dict[str, Any]:
             entry["log_rate_hz"] = round(float((len(log_ns) - 1) / ((log_ns[-1] - log_ns[0]) / NS_PER_S)), 4)
         if name in raw and len(raw[name]) >= 2:
             entry["clock"] = clock_relation(np.array(raw[name], dtype=np.int64))
-            mapping = mappings.get(name)
-            if mapping is not None:
-                entry["clock"]["whole_recording_fit"] = whole_recording_fit(np.array(raw[name], np.int64), mapping)
+            if name in fits:
+                entry["clock"]["whole_recording_fit"] = fits[name]
         out_topics.append(entry)
     firsts = [i.first_log_ns for i in topics.values() if i.first_log_ns is not None]
     lasts = [i.last_log_ns for i in topics.values() if i.last_log_ns is not None]
@@ -90,22 +88,6 @@ def summarize(path: Path, recover: bool = False) -> dict[str, Any]:
             "base_T_target": gt.base_T_target.tolist(),
         }
     return report
-
-
-def whole_recording_fit(rows: NDArray[np.int64], mapping: dict[str, Any]) -> dict[str, Any]:
-    """The device clock fitted over the whole recording from ``rows`` (N, 3) = (device_ns, host_ns, stamp_ns), as a
-    calibration stamps the stream (:mod:`station.recording.clock`): its sessions and how far the recorded stamps
-    are from it (us)."""
-    fit = fit_device_clock(rows[:, 0], rows[:, 1], int(mapping.get("min_delay_ns", 0)))
-    moved = (rows[:, 2] - fit.stamp_ns).astype(np.float64)
-    return {
-        "sessions": [s.to_dict() for s in fit.segments],
-        "recorded_minus_fitted_us": {
-            "median": round(float(np.median(moved)) / NS_PER_US, 2),
-            "rms_about_median": round(float(np.std(moved - np.median(moved))) / NS_PER_US, 2),
-            "max_abs": round(float(np.max(np.abs(moved))) / NS_PER_US, 2),
-        },
-    }
 
 
 def clock_relation(rows: NDArray[np.int64]) -> dict[str, Any]:
