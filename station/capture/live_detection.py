@@ -42,8 +42,8 @@ DETECTION_NICE = 19
 #: bytes of encoded frames that may wait for the worker: bounded in bytes, not frames, as a frame's size depends on the
 #: camera (~3 s of the simulated 1280x720 camera's ~85 kB JPEGs at 30 fps; 8 frames of a 4K camera's ~1 MB ones).
 #: A backlog rides out a worker's short lag; a worker slower than the camera skips frames whatever the backlog, which
-#: then only holds the recorder's memory (a 10-minute soak at load 8 filled 32 MiB within 3 minutes), and the end
-#: of a recording waits only ``detect_catch_up_s`` (2 s) for what is left in it
+#: then only holds the recorder's memory (a 300 s recording at load 8 filled the former 32 MiB within 3 minutes), and
+#: the end of a recording waits only ``detect_catch_up_s`` (2 s) for what is left in it
 BACKLOG_BYTES = 8 * 1024 * 1024
 #: seconds the worker may take to start (spawn, imports) before the recording goes on without it
 START_TIMEOUT_S = 60.0
