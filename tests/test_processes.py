@@ -8,6 +8,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from benchmarks.support import descendants
 from tests.processes import ProcessRef, children_named, process_gone, process_ref, process_refs
 from tests.waiting import wait_until
@@ -40,3 +42,28 @@ def test_a_process_that_is_not_there_has_no_children() -> None:
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
     gone.wait(10.0)
     assert children_named(gone.pid, "python") == [] and descendants(gone.pid) == []
+
+
+def test_a_thread_that_ended_since_the_listing_is_skipped(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the task list names a thread that is gone by the time its children are read (listed first, so a reader that
+    # gave up on the process at the first missing thread would miss the child)
+    child = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read()"], stdin=subprocess.PIPE)
+    try:
+        with open(f"/proc/{child.pid}/comm") as f:
+            comm = f.read().strip()
+        wait_until(lambda: child.pid in descendants(os.getpid()), 10.0, "the child")
+        listdir = os.listdir
+        me = f"/proc/{os.getpid()}/task"
+
+        def with_a_gone_thread(path: str) -> list[str]:
+            names = listdir(path)
+            return ["999999999", *names] if path == me else names
+
+        monkeypatch.setattr(os, "listdir", with_a_gone_thread)
+        assert child.pid in descendants(os.getpid())
+        assert child.pid in [r.pid for r in children_named(os.getpid(), comm)]
+    finally:
+        monkeypatch.undo()
+        assert child.stdin is not None
+        child.stdin.close()
+        child.wait(10.0)
