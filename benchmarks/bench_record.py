@@ -325,6 +325,13 @@ async def _second_r_to_result(args: argparse.Namespace, pilot: Any, app: Any, t_
     t_report = time.monotonic()
     verdict = app.outcome.verdict if app.outcome is not None else "refused"
     res.notes.append(f"calibration: {verdict}")
+    from station.commands.record_print import format_detection
+    from station.recording.reader import open_recording
+    from station.recording.topics import META_DETECTION_STATS
+
+    rec = open_recording(app.last_recording)  # what the calibration had to detect itself
+    if META_DETECTION_STATS in rec.metadata:
+        res.notes.append(format_detection(rec.metadata_json(META_DETECTION_STATS)).strip())
     res.second_r = {"file finalised": t_file - t_r2, "result on screen": t_result - t_r2,
                     "report written": t_report - t_r2}  # fmt: skip
 
