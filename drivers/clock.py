@@ -32,10 +32,11 @@ CLOCK_STEP_NS = 100 * NS_PER_MS
 CLOCK_STEP_WINDOW_NS = NS_PER_S
 #: the whole-recording fit's buckets of device time (narrowed to make at least FIT_MIN_BUCKETS of a short
 #: recording, widened to keep at most FIT_MAX_BUCKETS): each one's least delay is a point of the envelope whose
-#: slope is the drift
+#: slope is the drift. The drift is the median of all the buckets' pairwise slopes: 500 buckets are 125,000 pairs
+#: (~6 MB at the peak; 2,000 were 2 million, +92 MB for a 20-minute recording)
 FIT_BUCKET_NS = NS_PER_S // 2
 FIT_MIN_BUCKETS = 20
-FIT_MAX_BUCKETS = 2000
+FIT_MAX_BUCKETS = 500
 #: a bucket whose least delay is this far above the convex-hull line (and beyond five of the buckets' robust
 #: spreads) was late throughout, such as the first buckets of a start on a loaded host: it does not enter the drift
 LATE_BUCKET_NS = 200 * NS_PER_US
