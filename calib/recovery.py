@@ -32,8 +32,9 @@ become fourth moments of the slow dual quaternions, formed once, so a Gauss-Newt
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -92,19 +93,35 @@ class RecoveredPoses:
     sync_instants : synchronised instants the screw recovery used (0 for linear interpolation).
     converged : (Q,) or None, False where the screw recovery's Gauss-Newton steps were still moving at the
         iteration cap (the pose is the last iterate, not a minimum; it depends on the cap and on rounding).
+    residuals : computes ``(rotation_rms, translation_rms_m)`` (None for linear interpolation): the two RMS pass
+        over every (query, synchronised instant) pair, which costs more than the moment-based solve itself, so
+        they are computed when first read.
     """
 
     t_s: FloatArray
     poses: FloatArray
     valid: BoolArray
     method: str
-    rotation_rms: FloatArray | None = None
-    translation_rms_m: FloatArray | None = None
     sync_instants: int = 0
     converged: BoolArray | None = None
+    residuals: Callable[[], tuple[FloatArray, FloatArray]] | None = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return len(self.t_s)
+
+    @cached_property
+    def _residual_rms(self) -> tuple[FloatArray, FloatArray] | None:
+        return None if self.residuals is None else self.residuals()
+
+    @property
+    def rotation_rms(self) -> FloatArray | None:
+        rms = self._residual_rms
+        return None if rms is None else rms[0]
+
+    @property
+    def translation_rms_m(self) -> FloatArray | None:
+        rms = self._residual_rms
+        return None if rms is None else rms[1]
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,7 +156,7 @@ class _RotationFit:
 
     quat: FloatArray
     determined: BoolArray
-    rms: FloatArray
+    rms: Callable[[], FloatArray]
     converged: BoolArray
 
 
@@ -150,7 +167,7 @@ class _TranslationFit:
 
     t: FloatArray
     determined: BoolArray
-    rms_m: FloatArray
+    rms_m: Callable[[], FloatArray]
     converged: BoolArray
 
 
@@ -406,8 +423,6 @@ def recover_screw_consistent(
     valid, _ = _coverage(slow_t, query_t, gap_s)
     guess = se3.interpolate_poses(slow_t, slow, query_t)
     poses = guess.copy()
-    rot_rms = np.zeros(nq)
-    trans_rms = np.zeros(nq)
     determined = np.zeros(nq, dtype=bool)
     converged = np.ones(nq, dtype=bool)  # instants not solved (on a sample, outside the coverage) count as converged
 
@@ -437,7 +452,7 @@ def recover_screw_consistent(
         poses[sel] = se3.make_poses(_matrix_from_quat(rot.quat), trans.t)
         determined[sel] = rot.determined & trans.determined
         converged[sel] = rot.converged & trans.converged
-        rot_rms[sel], trans_rms[sel] = rot.rms, trans.rms_m
+
     undetermined = int(np.count_nonzero(valid & ~determined))
     if undetermined:
         logger.debug("screw recovery: %d of %d query instants not determined by the constraints", undetermined, nq)
@@ -447,7 +462,9 @@ def recover_screw_consistent(
     if not converged.all():
         logger.debug("screw recovery: %d of %d query instants not converged in %d iterations",
                      int(np.count_nonzero(~converged)), nq, iterations)  # fmt: skip
-    return RecoveredPoses(query_t, poses, valid & determined, "screw", rot_rms, trans_rms, n_sync, converged)
+
+    residuals = _Residuals(nq, tuple((sel, rot.rms, trans.rms_m) for sel, rot, trans in fits))
+    return RecoveredPoses(query_t, poses, valid & determined, "screw", n_sync, converged, residuals)
 
 
 def _solve_queries(
@@ -466,7 +483,7 @@ def _solve_queries(
 
     Without a window (``shared``) every query sees every synchronised instant: the sums over them become moments
     of the dual quaternions, computed once (:class:`_Moments`); a Gauss-Newton step no longer grows with their
-    number, and every query is solved in one batch (only the residual RMS at the end passes over the instants).
+    number, and every query is solved in one batch (only the residual RMS passes over the instants, when read).
     With a window, chunks of neighbouring queries sum over their instants one by one.
     """
     if shared and len(c.s_real):
@@ -572,6 +589,68 @@ class _Moments:
         return fq_dual - 0.5 * (_left_translation(fq_real) @ self.fast_centre)
 
 
+@dataclass(frozen=True, eq=False)
+class _Known:
+    """A residual RMS computed already (the windowed solve has its table at hand)."""
+
+    values: FloatArray
+
+    def __call__(self) -> FloatArray:
+        return self.values
+
+
+@dataclass(frozen=True, eq=False)
+class _RotationRms:
+    """eq. (10)'s residual RMS of the moment-based solve, over every synchronised instant, when first read."""
+
+    m: _Moments
+    fq_real: FloatArray
+    q: FloatArray
+
+    def __call__(self) -> FloatArray:
+        m, out = self.m, np.empty(len(self.q))
+        for sel in _row_chunks(len(self.q), len(m.s_real)):
+            dot = self.q[sel] @ m.s_real.T
+            fdot = self.fq_real[sel] @ m.f_real.T
+            out[sel] = np.sqrt(np.sum((np.abs(dot) - np.abs(fdot)) ** 2, axis=1) / float(len(m.s_real)))
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class _TranslationRms:
+    """eq. (12)'s residual RMS (metres of ``d sin(theta / 2)``) of the moment-based solve, when first read; ``t``
+    relative to ``m.centre``."""
+
+    m: _Moments
+    fq_real: FloatArray
+    fq_dual_c: FloatArray
+    q: FloatArray
+    lmat: FloatArray
+    t: FloatArray
+
+    def __call__(self) -> FloatArray:
+        m, out = self.m, np.empty(len(self.q))
+        for sel in _row_chunks(len(self.q), len(m.s_real)):
+            y = ((self.lmat[sel] @ self.t[sel, :, None])[..., 0]) @ m.s_real.T + self.q[sel] @ m.s_dual.T
+            dual = self.fq_dual_c[sel] @ m.f_real.T + self.fq_real[sel] @ m.f_dual.T
+            out[sel] = 2.0 * np.sqrt(np.sum((np.abs(y) - np.abs(dual)) ** 2, axis=1) / float(len(m.s_real)))
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Residuals:
+    """Both residual RMS of every query instant (0 where nothing was solved), from the fits' parts."""
+
+    n_query: int
+    parts: tuple[tuple[IntArray, Callable[[], FloatArray], Callable[[], FloatArray]], ...]
+
+    def __call__(self) -> tuple[FloatArray, FloatArray]:
+        rot_rms, trans_rms = np.zeros(self.n_query), np.zeros(self.n_query)
+        for sel, rot, trans in self.parts:
+            rot_rms[sel], trans_rms[sel] = rot(), trans()
+        return rot_rms, trans_rms
+
+
 def _quadratic(moment4: FloatArray, v: FloatArray) -> FloatArray:
     """``sum_i (z_i . v)^2 z_i z_i^T`` for each row ``v`` (C, n), from the fourth moment ``moment4`` (n*n, n*n) of
     :class:`_Moments` (or a right-hand side's (n*n, m)): (C, n*n) or (C, m), flat."""
@@ -591,9 +670,8 @@ def _solve_rotation_shared(m: _Moments, fq_real: FloatArray, q0: FloatArray, ite
     The same Gauss-Newton steps on the same sums: with ``p_i = s_i . q`` (eq. (10)) the normal matrix is
     ``B^T (4 sum p_i^2 s_i s_i^T) B`` and the gradient ``B^T 2 sum p_i (p_i^2 - cos^2_i) s_i``; the sums of
     ``p_i^2 s_i s_i^T`` come from ``rot4``, those of ``cos^2_i s_i s_i^T`` from ``rhs_rot``. Each step works on
-    the queries still moving only. The residual RMS at the end goes through every instant.
+    the queries still moving only. The residual RMS goes through every instant, when it is read (:class:`_RotationRms`).
     """
-    n_eq = float(len(m.s_real))
     n_q = len(q0)
     mc = _quadratic(m.rhs_rot, fq_real).reshape(-1, 4, 4)  # sum_i cos^2_i s_i s_i^T per query
     q = q0.copy()
@@ -613,12 +691,7 @@ def _solve_rotation_shared(m: _Moments, fq_real: FloatArray, q0: FloatArray, ite
             break
     basis = _tangent_basis(q)
     determined = _well_conditioned(np.swapaxes(basis, 1, 2) @ (4.0 * _quadratic(m.rot4, q).reshape(-1, 4, 4)) @ basis)
-    rms = np.empty(n_q)
-    for sel in _row_chunks(n_q, len(m.s_real)):
-        dot = q[sel] @ m.s_real.T
-        fdot = fq_real[sel] @ m.f_real.T
-        rms[sel] = np.sqrt(np.sum((np.abs(dot) - np.abs(fdot)) ** 2, axis=1) / n_eq)
-    return _RotationFit(q, determined, rms, ~active)
+    return _RotationFit(q, determined, _RotationRms(m, fq_real, q), ~active)
 
 
 def _solve_translation_shared(
@@ -627,7 +700,6 @@ def _solve_translation_shared(
     """:func:`_solve_translation` from moments (:class:`_Moments`): eq. (12) with ``y_i = z_i . (L t, q)``, linear
     in ``t`` (solved relative to ``m.centre``), its sums from ``z4_s`` and ``rhs_dual`` as the rotation's come from
     ``rot4`` and ``rhs_rot``; each step on the queries still moving only."""
-    n_eq = float(len(m.s_real))
     n_q = len(q)
     lmat = 0.5 * _left_translation(q)
     lmat_t = np.swapaxes(lmat, 1, 2)
@@ -651,12 +723,7 @@ def _solve_translation_shared(
             break
     v = np.concatenate([(lmat @ t[..., None])[..., 0], q], axis=1)
     determined = _well_conditioned(lmat_t @ (4.0 * _quadratic(m.z4_s, v).reshape(-1, 4, 8)[:, :, :4]) @ lmat)
-    rms_m = np.empty(n_q)
-    for sel in _row_chunks(n_q, len(m.s_real)):
-        y = ((lmat[sel] @ t[sel, :, None])[..., 0]) @ m.s_real.T + q[sel] @ m.s_dual.T
-        dual = fq_dual_c[sel] @ m.f_real.T + fq_real[sel] @ m.f_dual.T
-        rms_m[sel] = 2.0 * np.sqrt(np.sum((np.abs(y) - np.abs(dual)) ** 2, axis=1) / n_eq)
-    return _TranslationFit(t + m.centre, determined, rms_m, ~active)
+    return _TranslationFit(t + m.centre, determined, _TranslationRms(m, fq_real, fq_dual_c, q, lmat, t), ~active)
 
 
 @dataclass(frozen=True)
@@ -755,7 +822,7 @@ def _solve_rotation(
     dot = q @ s_real.T
     determined = _well_conditioned(_normal(s_outer, _tangent_basis(q), 4.0 * w * dot**2))
     rms = np.sqrt(np.sum(w * (np.abs(dot) - np.sqrt(cos2)) ** 2, axis=1) / n_eq)
-    return _RotationFit(q, determined, rms, ~active)
+    return _RotationFit(q, determined, _Known(rms), ~active)
 
 
 def _solve_translation(
@@ -796,4 +863,4 @@ def _solve_translation(
     y = ((lmat @ t[..., None])[..., 0]) @ s_real.T + offset
     determined = _well_conditioned(_normal(s_outer, lmat, 4.0 * w * y**2))
     rms_m = 2.0 * np.sqrt(np.sum(w * (np.abs(y) - np.sqrt(dual2)) ** 2, axis=1) / n_eq)
-    return _TranslationFit(t, determined, rms_m, ~active)
+    return _TranslationFit(t, determined, _Known(rms_m), ~active)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -217,3 +219,16 @@ def test_moments_give_the_sums_over_every_instant(slow: str) -> None:
     np.testing.assert_allclose(moments.rotation_rms, direct.rotation_rms, rtol=1e-6, atol=1e-12)
     assert moments.translation_rms_m is not None and direct.translation_rms_m is not None
     np.testing.assert_allclose(moments.translation_rms_m, direct.translation_rms_m, rtol=1e-6, atol=1e-12)
+
+
+def test_the_residual_rms_is_computed_when_read_and_survives_pickling() -> None:
+    """The moment-based recovery computes its residual RMS only when read; a pickled result gives the same."""
+    c = _case(World.random(np.random.default_rng(8)), duration_s=6.0)
+    noisy = perturb_poses(c["eye_slow"], np.deg2rad(0.2), 3e-4, np.random.default_rng(3))
+    rec = recover_screw_consistent(c["slow_t"], noisy, c["hand_slow"], c["query_t"][::5], c["hand_query"][::5])
+    copy = pickle.loads(pickle.dumps(rec))
+    assert rec.rotation_rms is not None and rec.translation_rms_m is not None
+    assert copy.rotation_rms is not None and copy.translation_rms_m is not None
+    assert np.median(rec.rotation_rms[rec.valid]) > 0 and np.median(rec.translation_rms_m[rec.valid]) > 0
+    np.testing.assert_array_equal(copy.rotation_rms, rec.rotation_rms)
+    np.testing.assert_array_equal(copy.translation_rms_m, rec.translation_rms_m)
