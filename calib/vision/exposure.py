@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -57,6 +59,7 @@ def correct_rolling_shutter(
     D: NDArray[np.float64],
     iterations: int = 2,
     leave_out: bool = True,
+    threads: int | None = None,
 ) -> tuple[DetectionSet, int]:
     """The per-frame poses of a rolling-shutter camera re-solved at the instant of the middle row.
 
@@ -70,7 +73,9 @@ def correct_rolling_shutter(
     corrected: with ``leave_out`` it is left out and counted under :data:`ROLLING_SHUTTER` (its skew would bias the
     calibration: on the demo station with two thirds of the frames dropped, 1.8 mm median against 0.12 mm for the
     corrected frames' poses), else it keeps its pose. Returns the detections with new ``target_T_eyes`` (the corners as
-    detected) and how many frames were corrected. Needs the stamps at the middle row (:func:`to_mid_exposure`)."""
+    detected) and how many frames were corrected. Needs the stamps at the middle row (:func:`to_mid_exposure`).
+    The frames are re-solved on ``threads`` threads (default ``os.cpu_count()``; OpenCV's projection and
+    Levenberg-Marquardt release the GIL), each frame on its own as on one thread: the result does not depend on it."""
     import cv2
 
     m = len(det)
@@ -87,22 +92,31 @@ def correct_rolling_shutter(
     solved = se3.inv(det.target_T_eyes)  # eye_T_target per frame
     mid_row = (timing.height_px - 1) / 2.0
     dist = np.asarray(D, dtype=np.float64).ravel()
-    for _ in range(iterations):
-        rvecs = [cv2.Rodrigues(p[:3, :3])[0] for p in solved]
-        new = solved.copy()
-        for k in np.flatnonzero(ok):
-            obj = det.object_points[k].reshape(-1, 1, 3)
-            img = det.image_points[k].reshape(-1, 2)
-            a, _ = cv2.projectPoints(obj, rvecs[prev[k]], solved[prev[k], :3, 3], K, dist)
-            b, _ = cv2.projectPoints(obj, rvecs[nxt[k]], solved[nxt[k], :3, 3], K, dist)
-            velocity = (b.reshape(-1, 2) - a.reshape(-1, 2)) / (t[nxt[k]] - t[prev[k]])  # px/s per corner
-            dt = (img[:, 1] - mid_row) * timing.line_delay_s  # each corner's row after the middle row
-            at_mid = (img - velocity * dt[:, None]).reshape(-1, 1, 2)
-            tvec0 = solved[k, :3, 3].reshape(3, 1).copy()  # (3, 1): a (3,) tvec makes the LM step diverge
-            rvec, tvec = cv2.solvePnPRefineLM(obj, at_mid, K, dist, rvecs[k].copy(), tvec0)
-            new[k, :3, :3] = cv2.Rodrigues(rvec)[0]
-            new[k, :3, 3] = np.asarray(tvec).ravel()
-        solved = new
+    frames = np.flatnonzero(ok)
+    n_threads = max(1, min((os.cpu_count() or 1) if threads is None else int(threads), len(frames)))
+    parts = np.array_split(frames, n_threads)
+    with ThreadPoolExecutor(n_threads) as pool:
+        for _ in range(iterations):
+            rvecs = [cv2.Rodrigues(p[:3, :3])[0] for p in solved]
+            new = solved.copy()
+
+            def resolve(part: NDArray[np.int64], solved: NDArray[np.float64] = solved, rvecs: list[Any] = rvecs,
+                        new: NDArray[np.float64] = new) -> None:  # fmt: skip
+                for k in part:
+                    obj = det.object_points[k].reshape(-1, 1, 3)
+                    img = det.image_points[k].reshape(-1, 2)
+                    a, _ = cv2.projectPoints(obj, rvecs[prev[k]], solved[prev[k], :3, 3], K, dist)
+                    b, _ = cv2.projectPoints(obj, rvecs[nxt[k]], solved[nxt[k], :3, 3], K, dist)
+                    velocity = (b.reshape(-1, 2) - a.reshape(-1, 2)) / (t[nxt[k]] - t[prev[k]])  # px/s per corner
+                    dt = (img[:, 1] - mid_row) * timing.line_delay_s  # each corner's row after the middle row
+                    at_mid = (img - velocity * dt[:, None]).reshape(-1, 1, 2)
+                    tvec0 = solved[k, :3, 3].reshape(3, 1).copy()  # (3, 1): a (3,) tvec makes the LM step diverge
+                    rvec, tvec = cv2.solvePnPRefineLM(obj, at_mid, K, dist, rvecs[k].copy(), tvec0)
+                    new[k, :3, :3] = cv2.Rodrigues(rvec)[0]
+                    new[k, :3, 3] = np.asarray(tvec).ravel()
+
+            list(pool.map(resolve, parts))  # each frame reads the previous iteration's poses, writes its own row
+            solved = new
     n = int(ok.sum())
     log.info("rolling shutter: %d of %d frame poses re-solved at the middle row's instant", n, m)
     out = dataclasses.replace(det, target_T_eyes=se3.inv(solved))

@@ -207,7 +207,7 @@ def calibrate_recording(
         given_us = None if line_delay is None or line_delay.estimate else line_delay.value_s * 1e6
         camera = CameraTimingOptions(line_delay_us=given_us)
     detections, camera_doc, resolved = _apply_camera_timing(
-        inputs.camera_meta, camera, detections, intr, inputs.stamps, refine
+        inputs.camera_meta, camera, detections, intr, inputs.stamps, refine, processes
     )
     found = _detection_problems(detections)
     problems = [p.message for p in found]
@@ -264,10 +264,11 @@ def _apply_camera_timing(
     intr: Intrinsics,
     stamps: str,
     refine: str,
+    processes: int | None = None,
 ) -> tuple[DetectionSet, dict[str, Any], ResolvedTiming]:
     """The detections stamped at mid-exposure and without the blurred frames, what was done (the JSON's
     ``camera``) and the timing used. Receive-time stamps (``--stamp log``) are not buffer timestamps: they are not
-    moved."""
+    moved. ``processes`` bounds the rolling-shutter correction's threads (None: one per core)."""
     resolved: ResolvedTiming = resolve_camera_timing(meta, options, intr.image_size[1])
     timing = resolved.timing
     if len(det) >= 2:
@@ -294,7 +295,7 @@ def _apply_camera_timing(
         return det, doc, resolved
     if timing.line_delay_s > 0:
         before = len(det)
-        det, n = correct_rolling_shutter(det, timing, intr.K, intr.D)
+        det, n = correct_rolling_shutter(det, timing, intr.K, intr.D, threads=processes)
         doc["rolling_shutter"] = {
             "frames_corrected": n,
             "frames_left_out": before - len(det),

@@ -29,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--processes",
         type=int,
-        help="worker processes of the board detection and the report's figures (default: all cores)",
+        help="worker processes of the board detection and the report's figures, threads of the rolling-shutter "
+        "correction (default: all cores)",
     )
     flags.add_accept_unreliable(parser, "write the result JSON")
     flags.add_overwrite(parser, "the result JSON, the report's and the exports' files")

@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--processes",
         type=int,
-        help="worker processes of the board detection and the report's figures (default: all cores)",
+        help="worker processes of the board detection and the report's figures, threads of the rolling-shutter "
+        "correction (default: all cores)",
     )
     parser.add_argument(
         "--no-preview", action="store_true", help="leave the devices closed between recordings (no live panel)"

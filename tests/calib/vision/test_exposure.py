@@ -89,6 +89,18 @@ def test_rolling_shutter_poses_are_re_solved_at_the_middle_row() -> None:
     assert correct_rolling_shutter(det, CameraTiming(), K, D) == (det, 0)  # a global shutter is left alone
 
 
+def test_the_rolling_shutter_correction_is_the_same_on_any_number_of_threads() -> None:
+    """Each frame is re-solved from the previous iteration's poses alone: splitting the frames over threads changes
+    nothing (bit for bit), whatever the split (more threads than frames included)."""
+    timing = CameraTiming(0.0, "rolling", 30e-6, "start_of_exposure", 720)
+    det, _ = detections(0.6, timing)
+    one, n_one = correct_rolling_shutter(det, timing, K, D, threads=1)
+    for threads in (2, 3, 1000):
+        many, n_many = correct_rolling_shutter(det, timing, K, D, threads=threads)
+        assert n_many == n_one
+        np.testing.assert_array_equal(many.target_T_eyes, one.target_T_eyes)
+
+
 def test_a_rolling_shutter_frame_without_close_neighbours_is_left_out() -> None:
     timing = CameraTiming(0.0, "rolling", 30e-6, "start_of_exposure", 720)
     det, truth = detections(0.6, timing)
