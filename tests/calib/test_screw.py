@@ -45,7 +45,10 @@ def test_relative_screw_matches_general_routine(pairs: tuple[np.ndarray, np.ndar
     theta, d = relative_screw(a, b)
     theta_ref, d_ref, _ = se3.screw_parameters(se3.relative(a, b))
     np.testing.assert_allclose(theta, theta_ref, atol=1e-12)
-    np.testing.assert_allclose(d[8:], d_ref[8:], atol=1e-9)
+    # A rotation by pi is the same about l and -l, so there d = t . l has no sign: each routine takes the axis its
+    # quaternion gives (w within round-off of 0). Hypothesis draws exactly pi from the general batch's bound.
+    at_pi = np.pi - theta_ref < 1e-12
+    np.testing.assert_allclose(np.where(at_pi, np.abs(d), d)[8:], np.where(at_pi, np.abs(d_ref), d_ref)[8:], atol=1e-9)
     np.testing.assert_allclose(d[:8], d_ref[:8], atol=1e-6)  # axis of a 1e-7 rad rotation: ill-conditioned
 
 

@@ -51,13 +51,18 @@ async def wait_for_calibration(pilot: Any, worker: Any, cpu_budget_s: float) -> 
     """Wait until the app's calibration ``worker`` finished; fail when its process used more than ``cpu_budget_s``
     of CPU first (or hung for :data:`HANG_S`). Returns the CPU time it used (s)."""
     used = [0.0]
+    polls = [0]
 
     def done() -> bool:
+        polls[0] += 1
         used[0] = max(used[0], _calibration_cpu_s() or 0.0)
         if used[0] > cpu_budget_s:
             raise AssertionError(f"the calibration used {used[0]:.1f} s of CPU, over its budget of {cpu_budget_s} s")
         return bool(worker.is_finished)
 
     await wait_until_async(pilot.pause, done, HANG_S, "the calibration worker (hung: it is not over its CPU budget)")
-    assert used[0] > 0.0, f"no process {PROCESS_NAME!r} seen: its CPU time was not measured"
+    # A process alive at any poll is seen with the CPU of its imports (seconds), so one not seen was gone by the
+    # first poll: the app's process started with the recording (station.tui.background.WarmCalibration) can finish
+    # a short recording's calibration (or refusal) before it. Any later, and its CPU must have been measured.
+    assert used[0] > 0.0 or polls[0] == 1, f"no process {PROCESS_NAME!r} seen: its CPU time was not measured"
     return used[0]
