@@ -20,6 +20,7 @@ import logging
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,8 @@ from calib.vision.detection import DetectionSet
 from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
 
 #: the detection set's rejection reason for frames left out by :func:`leave_out_blurred`
 MOTION_BLUR = "motion blur"
@@ -93,29 +96,29 @@ def correct_rolling_shutter(
     mid_row = (timing.height_px - 1) / 2.0
     dist = np.asarray(D, dtype=np.float64).ravel()
     frames = np.flatnonzero(ok)
+
+    def resolve(part: NDArray[np.int64], solved: FloatArray, rvecs: list[Any], new: FloatArray) -> None:
+        """Frames ``part`` re-solved from the previous iteration's poses ``solved``, each into its row of ``new``."""
+        for k in part:
+            obj = det.object_points[k].reshape(-1, 1, 3)
+            img = det.image_points[k].reshape(-1, 2)
+            a, _ = cv2.projectPoints(obj, rvecs[prev[k]], solved[prev[k], :3, 3], K, dist)
+            b, _ = cv2.projectPoints(obj, rvecs[nxt[k]], solved[nxt[k], :3, 3], K, dist)
+            velocity = (b.reshape(-1, 2) - a.reshape(-1, 2)) / (t[nxt[k]] - t[prev[k]])  # px/s per corner
+            dt = (img[:, 1] - mid_row) * timing.line_delay_s  # each corner's row after the middle row
+            at_mid = (img - velocity * dt[:, None]).reshape(-1, 1, 2)
+            tvec0 = solved[k, :3, 3].reshape(3, 1).copy()  # (3, 1): a (3,) tvec makes the LM step diverge
+            rvec, tvec = cv2.solvePnPRefineLM(obj, at_mid, K, dist, rvecs[k].copy(), tvec0)
+            new[k, :3, :3] = cv2.Rodrigues(rvec)[0]
+            new[k, :3, 3] = np.asarray(tvec).ravel()
+
     n_threads = max(1, min((os.cpu_count() or 1) if threads is None else int(threads), len(frames)))
     parts = np.array_split(frames, n_threads)
     with ThreadPoolExecutor(n_threads) as pool:
         for _ in range(iterations):
             rvecs = [cv2.Rodrigues(p[:3, :3])[0] for p in solved]
             new = solved.copy()
-
-            def resolve(part: NDArray[np.int64], solved: NDArray[np.float64] = solved, rvecs: list[Any] = rvecs,
-                        new: NDArray[np.float64] = new) -> None:  # fmt: skip
-                for k in part:
-                    obj = det.object_points[k].reshape(-1, 1, 3)
-                    img = det.image_points[k].reshape(-1, 2)
-                    a, _ = cv2.projectPoints(obj, rvecs[prev[k]], solved[prev[k], :3, 3], K, dist)
-                    b, _ = cv2.projectPoints(obj, rvecs[nxt[k]], solved[nxt[k], :3, 3], K, dist)
-                    velocity = (b.reshape(-1, 2) - a.reshape(-1, 2)) / (t[nxt[k]] - t[prev[k]])  # px/s per corner
-                    dt = (img[:, 1] - mid_row) * timing.line_delay_s  # each corner's row after the middle row
-                    at_mid = (img - velocity * dt[:, None]).reshape(-1, 1, 2)
-                    tvec0 = solved[k, :3, 3].reshape(3, 1).copy()  # (3, 1): a (3,) tvec makes the LM step diverge
-                    rvec, tvec = cv2.solvePnPRefineLM(obj, at_mid, K, dist, rvecs[k].copy(), tvec0)
-                    new[k, :3, :3] = cv2.Rodrigues(rvec)[0]
-                    new[k, :3, 3] = np.asarray(tvec).ravel()
-
-            list(pool.map(resolve, parts))  # each frame reads the previous iteration's poses, writes its own row
+            list(pool.map(partial(resolve, solved=solved, rvecs=rvecs, new=new), parts))
             solved = new
     n = int(ok.sum())
     log.info("rolling shutter: %d of %d frame poses re-solved at the middle row's instant", n, m)
