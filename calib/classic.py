@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from calib import se3
 from calib.errors import CalibrationError, InsufficientMotionError, PoseDataError
 from calib.handeye import estimate_base_T_target
+from calib.options import CLASSIC_METHODS
 
 logger = logging.getLogger(__name__)
 
@@ -41,9 +42,6 @@ _ROBOT_WORLD = {
     "shah": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH,
     "li": cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI,
 }
-
-#: Names accepted by :func:`solve_classic`.
-CLASSIC_METHODS: tuple[str, ...] = (*_HAND_EYE, *_ROBOT_WORLD)
 
 
 @dataclass(frozen=True, eq=False)

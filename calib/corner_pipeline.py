@@ -24,10 +24,6 @@ from common.stopwatch import timed
 
 log = logging.getLogger(__name__)
 
-#: ``--refine``: corner-level (recordings with detections) or pose-level (any pose streams)
-REFINE_LEVELS = ("corners", "poses")
-#: the default for recordings (benchmarks/bench_camera.py, docs/calibration_accuracy.md)
-DEFAULT_RECORDING_REFINE = "corners"
 #: the corner-level fit may move the pose-level offset by at most this much (else it left its basin)
 MAX_OFFSET_CHANGE_S = 0.05
 

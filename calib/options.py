@@ -13,8 +13,22 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from calib.observability import FixedComponent
 
-#: the default method: CHESS, then the joint refinement (:data:`calib.pipeline.METHODS` lists them all)
+#: the CHESS methods of :mod:`calib.pipeline`, the default first
+CHESS_METHODS: tuple[str, ...] = ("refined", "chess", "chess-linear")
+#: the classic solvers of :mod:`calib.classic` (OpenCV's hand-eye, then its robot-world methods)
+CLASSIC_METHODS: tuple[str, ...] = ("tsai", "park", "horaud", "andreff", "daniilidis", "shah", "li")
+#: every method :func:`calib.pipeline.calibrate` takes (the command line's choices, named here so that a parser
+#: is built without importing the pipeline)
+METHODS: tuple[str, ...] = (*CHESS_METHODS, *CLASSIC_METHODS)
+#: the default method: CHESS, then the joint refinement
 DEFAULT_METHOD = "refined"
+#: the refinement levels of a recording (``--refine``, :mod:`calib.corner_pipeline`): corner-level (recordings with
+#: detections) or pose-level (any pose streams)
+REFINE_LEVELS: tuple[str, ...] = ("corners", "poses")
+#: the default for recordings (benchmarks/bench_camera.py, docs/calibration_accuracy.md)
+DEFAULT_RECORDING_REFINE = "corners"
+#: the set-ups' spellings (the values of :class:`calib.setups.Setup`), for the command line's choices
+SETUPS: tuple[str, ...] = ("eye-in-hand", "eye-to-hand")
 #: default search range of the time offset (s): streams recorded by one host are rarely more than a few hundred
 #: milliseconds apart, and a wider search over long, repetitive motion only invites ambiguous peaks
 DEFAULT_MAX_OFFSET_S = 10.0
@@ -26,7 +40,7 @@ DEFAULT_FOLDS = 4
 class CalibrationOptions:
     """How to calibrate two pose streams (or static stops).
 
-    method : one of :data:`calib.pipeline.METHODS`; ``refined`` (default) is the most accurate.
+    method : one of :data:`METHODS`; ``refined`` (default) is the most accurate.
     max_offset_s : search range of the time offset, ``|offset| <= max_offset_s`` (default
         :data:`DEFAULT_MAX_OFFSET_S`, at most half the shorter stream).
     time_offset_s : a known offset: skips the estimation and keeps it fixed (the reference "true offset" run).

@@ -34,7 +34,7 @@ from calib.drift import FixedFrameDrift, RelativeRefinement, detect_fixed_frame_
 from calib.errors import CalibrationError
 from calib.handeye import axis_spread_deg, estimate_base_T_target, solve_handeye_screw
 from calib.observability import FixedComponent, Observability, analyse_observability, fixed_translation_map
-from calib.options import DEFAULT_MAX_OFFSET_S, CalibrationOptions
+from calib.options import DEFAULT_MAX_OFFSET_S, METHODS, CalibrationOptions
 from calib.pairs import MotionPairs, PairSelectionStats, select_motion_pairs
 from calib.problems import MIN_AXIS_SPREAD_DEG, SOLVABLE_AXIS_SPREAD_DEG, Code, Problem
 from calib.recovery import RecoveredPoses
@@ -57,8 +57,6 @@ from common.units import NS_PER_S
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 
-CHESS_METHODS = ("refined", "chess", "chess-linear")
-METHODS: tuple[str, ...] = (*CHESS_METHODS, *CLASSIC_METHODS)
 #: the time-offset estimate's refusal thresholds in strict mode: :func:`calib.sync.estimate_time_offset`'s defaults
 STRICT_MIN_PEAK = MIN_PEAK
 STRICT_MAX_AMBIGUITY = MAX_AMBIGUITY

@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.errors import CalibrationError
+from calib.options import SETUPS
 from calib.streams import PoseStream
 
 
@@ -72,8 +73,6 @@ class Setup(StrEnum):
 
 EYE_IN_HAND = Setup.EYE_IN_HAND
 EYE_TO_HAND = Setup.EYE_TO_HAND
-#: the set-ups' spellings, for the command line's choices
-SETUPS = tuple(s.value for s in Setup)
 
 
 @dataclass(frozen=True)

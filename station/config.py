@@ -413,7 +413,7 @@ def _build(raw: dict[str, Any], source: str) -> StationConfig:
     station = root.table("station")
     name = station.get("name", str, "station")
     out_dir = station.get("out_dir", str, "recordings")
-    from calib.setups import SETUPS
+    from calib.options import SETUPS
 
     setup = station.get("setup", str, SETUPS[0])
     if setup not in SETUPS:

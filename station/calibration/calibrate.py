@@ -21,9 +21,9 @@ from numpy.typing import NDArray
 
 from calib import se3
 from calib.camera_timing import CameraTimingError
-from calib.corner_pipeline import DEFAULT_RECORDING_REFINE, REFINE_LEVELS, LineDelay, refine_on_corners
+from calib.corner_pipeline import LineDelay, refine_on_corners
 from calib.errors import CalibrationError
-from calib.options import CalibrationOptions
+from calib.options import DEFAULT_RECORDING_REFINE, REFINE_LEVELS, CalibrationOptions
 from calib.pipeline import calibrate_solver_form
 from calib.problems import MIN_AXIS_SPREAD_DEG, Code, Problem, Scope, refusals
 from calib.refine_corners import CornerObservations, CornerRefinement

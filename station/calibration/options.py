@@ -14,11 +14,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from calib.options import CalibrationOptions
-from calib.setups import Setup
 from station.errors import ConfigError
 
 if TYPE_CHECKING:
     from calib.corner_pipeline import LineDelay
+    from calib.setups import Setup
     from station.calibration.timing import CameraTimingOptions
 
 
@@ -34,7 +34,7 @@ class RecordingOptions:
     intrinsics_path : the camera's intrinsics when the recording has none (None: the recording's, else
         calibrated from its own board views).
     camera : the command line's camera timing (:mod:`station.calibration.timing`; None: the recording's).
-    refine : ``"corners"`` or ``"poses"`` (None: :data:`calib.corner_pipeline.DEFAULT_RECORDING_REFINE`,
+    refine : ``"corners"`` or ``"poses"`` (None: :data:`calib.options.DEFAULT_RECORDING_REFINE`,
         ``"poses"`` with a clock drift); ``line_delay``: the corner level's (None: the camera timing's, else
         estimated).
     stops : ``"auto"``: calibrate from the still segments of a stop-and-go recording.

@@ -40,10 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def add_recording_arguments(parser: argparse.ArgumentParser) -> None:
     """How to calibrate a recording: every option of :class:`~station.calibration.options.RecordingOptions`
     (``station calibrate`` and ``station calibrate-many``; :func:`recording_options` reads them)."""
-    from calib.corner_pipeline import DEFAULT_RECORDING_REFINE, REFINE_LEVELS
-    from calib.options import DEFAULT_METHOD
-    from calib.pipeline import METHODS
-    from calib.setups import SETUPS
+    from calib.options import DEFAULT_METHOD, DEFAULT_RECORDING_REFINE, METHODS, REFINE_LEVELS, SETUPS
 
     parser.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD, help=f"default: {DEFAULT_METHOD}")
     parser.add_argument("--max-offset", type=float, metavar="S", help="search the time offset within ±S seconds")

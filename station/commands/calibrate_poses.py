@@ -20,9 +20,7 @@ EXIT_UNRELIABLE = 3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from calib.options import DEFAULT_METHOD
-    from calib.pipeline import METHODS
-    from calib.setups import EYE_IN_HAND, SETUPS
+    from calib.options import DEFAULT_METHOD, METHODS, SETUPS
 
     parser.add_argument(
         "hand_file", type=Path, help="hand poses base_T_hand / base_T_flange (TUM or CSV: t x y z qx qy qz qw)"
@@ -42,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--setup",
         choices=SETUPS,
-        default=EYE_IN_HAND,
+        default=SETUPS[0],
         help="eye-in-hand (camera on the flange, default) or eye-to-hand (camera fixed, board on the flange: "
         "the result is base_T_camera and flange_T_target)",
     )

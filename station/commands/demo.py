@@ -28,7 +28,7 @@ EYE_TO_HAND_CONFIG = Path("sim_eye_to_hand")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from calib.setups import SETUPS, Setup
+    from calib.options import SETUPS
 
     parser.add_argument("--duration", type=float, default=20.0, help="seconds to record (default 20)")
     parser.add_argument(
@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--setup",
         choices=SETUPS,
-        default=Setup.EYE_IN_HAND.value,
+        default=SETUPS[0],
         help="eye-to-hand: a fixed camera and the board on the flange (result base_T_camera, flange_T_target)",
     )
     parser.add_argument("--report", type=Path, default=Path("demo-report"), help="report folder (default demo-report)")

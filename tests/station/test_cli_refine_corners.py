@@ -47,8 +47,8 @@ def test_bad_line_delay_is_one_line(good_recording, capsys, value) -> None:  # t
 
 
 def test_the_default_level_for_recordings() -> None:
-    from calib.corner_pipeline import DEFAULT_RECORDING_REFINE
     from calib.errors import CalibrationError
+    from calib.options import DEFAULT_RECORDING_REFINE
     from station.calibration.calibrate import _refine_level
 
     assert DEFAULT_RECORDING_REFINE == "corners"
