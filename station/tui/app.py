@@ -526,10 +526,14 @@ class StationApp(App[int]):
         def early(outcome: Any) -> None:  # the result before its report is written: on screen at once
             self.post_message(CalibrationFinished(path, outcome, None))
 
+        def recording() -> bool:  # the calibration runs niced only beside a recording (station.tui.background)
+            session = self.session
+            return session is not None and session.mode == "recording"
+
         try:
             outcome = calibrate_in_background(path, self.out_dir, processes=self.processes, progress=progress,
                                               cancelled=lambda: worker.is_cancelled, warm=self._take_warm(),
-                                              on_result=early)  # fmt: skip
+                                              on_result=early, recording=recording)  # fmt: skip
         except CalibrationCancelled:
             return
         except HandEyeError as exc:

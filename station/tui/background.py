@@ -3,16 +3,20 @@ the live streams nor a recording that runs meanwhile (its 2-3 s start-up runs at
 a 2-core machine a recording meanwhile may lose frames to it, which its summary counts).
 
 :func:`calibrate_in_background` starts a ``spawn`` process (a clean interpreter: the caller may be a threaded UI)
-that runs :func:`station.tui.outcome.calibrate_and_report` at niceness +:data:`CALIBRATION_NICE` (its board
-detection pool inherits it) and reports progress and the outcome through a pipe. The process imports its modules
+that runs :func:`station.tui.outcome.calibrate_and_report` at niceness +:data:`CALIBRATION_NICE` while a recording
+runs (its board detection pool and threads inherit it; a calibration asked for between recordings runs at the
+caller's priority, and is lowered when a recording starts: :func:`calibrate_in_background`'s ``recording``) and
+reports progress and the outcome through a pipe. The process imports its modules
 (:func:`~station.tui.outcome.load_modules`: one core for 2-3 s of CPU, most of the CPU a short recording's
 calibration takes) before it lowers its priority: niced, this start-up waited behind every busier process and a
 4 s recording took 45 s and more to calibrate on a loaded machine. The caller's thread blocks
 until the outcome; cancelling asks the process to stop at its next progress step (its pool is shut down
 cleanly) and kills it when it does not. The process dies with the thread that started it (``PR_SET_PDEATHSIG``).
 
-:class:`WarmCalibration` starts such a process when a recording starts (niced *before* its imports, since a
-recording runs meanwhile), so that at the recording's end only the calibration itself remains.
+:class:`WarmCalibration` starts such a process when a recording starts, so that at the recording's end only the
+calibration itself remains. Its imports run beside the recording in a thread niced *before* them (a thread's
+niceness is its own on Linux); the process keeps the caller's priority for the calibration, which is lowered only
+if a recording runs when it is asked for: an unprivileged process can raise its niceness, never lower it again.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import logging
 import multiprocessing
 import multiprocessing.connection
 import os
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -72,10 +77,53 @@ def _setup_child(conn: multiprocessing.connection.Connection, parent_pid: int) -
 
 
 def _lower_priority(nice: int) -> None:
+    """The calling thread (and the threads and processes it starts from now on) ``nice`` lower."""
+    if nice <= 0:
+        return
     try:
         os.nice(nice)
     except OSError as exc:
         log.warning("calibration: cannot lower its priority: %s", exc)
+
+
+def _load_modules_niced(nice: int) -> None:
+    """:func:`~station.tui.outcome.load_modules` in a thread of its own niced by ``nice`` first (beside a
+    recording), this thread keeping its priority for the calibration; an import's error is raised here."""
+    from station.tui.outcome import load_modules
+
+    failed: list[BaseException] = []
+
+    def load() -> None:
+        _lower_priority(nice)
+        try:
+            load_modules()
+        except BaseException as exc:  # raised again in the calling thread
+            failed.append(exc)
+
+    thread = threading.Thread(target=load, name="station-calib-imports")
+    thread.start()
+    thread.join()
+    if failed:
+        raise failed[0]
+
+
+def renice_tree(pid: int, nice: int) -> None:
+    """Every thread of process ``pid`` and of the processes below it (its detection pool) at niceness ``nice``
+    or higher (raising a niceness needs no privilege). A process or thread that ends meanwhile is skipped."""
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return
+    for task in tasks:
+        try:
+            tid = int(task.name)
+            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+            children = (task / "children").read_text().split()
+        except (OSError, ValueError):
+            continue
+        for child in children:
+            renice_tree(int(child), nice)
 
 
 def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
@@ -90,13 +138,11 @@ def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessi
 
 def _warm_child(requests: multiprocessing.connection.Connection, conn: multiprocessing.connection.Connection,
                 cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
-    """A calibration process started ahead of its recording's end: niced first, then its imports (it runs while
-    a recording is made: :class:`WarmCalibration`), then it waits for the recording to calibrate."""
-    from station.tui.outcome import load_modules
-
+    """A calibration process started ahead of its recording's end: its imports in a thread niced by ``nice``
+    (it runs while a recording is made: :class:`WarmCalibration`), then it waits for the recording to calibrate
+    and calibrates it at its own priority, lowered by the request's niceness (a recording runs then)."""
     _setup_child(conn, parent_pid)
-    _lower_priority(nice)
-    load_modules()
+    _load_modules_niced(nice)
     conn.send(("ready",))
     try:
         request = requests.recv()
@@ -106,7 +152,8 @@ def _warm_child(requests: multiprocessing.connection.Connection, conn: multiproc
         requests.close()
     if request is None:
         return
-    path, out_dir, processes = request
+    path, out_dir, processes, run_nice = request
+    _lower_priority(run_nice)
     _run(path, out_dir, processes, conn, cancel)
 
 
@@ -144,8 +191,9 @@ class WarmCalibration:
     """A calibration process started while a recording is made, so that its 2-3 s start-up (spawn, numpy, SciPy,
     OpenCV, matplotlib) is over when the recording ends: :func:`calibrate_in_background` takes it (``warm=``).
 
-    It lowers its priority *before* its imports (unlike a process started for a calibration at once): it runs
-    beside a recording, whose acquisition must not lose samples to it. If it is not ready when the calibration is
+    Its imports run in a thread niced *before* them (unlike a process started for a calibration at once): it runs
+    beside a recording, whose acquisition must not lose samples to it. The calibration itself runs at the
+    caller's priority unless a recording runs when it is asked for. If it is not ready when the calibration is
     asked for (a loaded machine: niced imports can take tens of seconds), it is killed and a process is started
     as without it. Start it from a thread that outlives it (:func:`drivers.process.die_with_parent`): the app's
     own. :meth:`close` ends an unused one.
@@ -206,19 +254,26 @@ def calibrate_in_background(
     nice: int = CALIBRATION_NICE,
     warm: WarmCalibration | None = None,
     on_result: Callable[[Any], None] | None = None,
+    recording: Callable[[], bool] = lambda: True,
 ) -> Any:
-    """Calibrate ``path`` in a niced child process; returns its :class:`~station.tui.outcome.CalibrationOutcome`.
+    """Calibrate ``path`` in a child process; returns its :class:`~station.tui.outcome.CalibrationOutcome`.
 
+    The process runs ``nice`` lower than the caller while ``recording()`` is true (a recording runs: its
+    acquisition comes first): from the start if it is true then, else from when it turns true (the process, its
+    threads and its detection workers are lowered then, :func:`renice_tree`); between recordings at the caller's
+    priority (the live preview matters less than the result). The default: always lowered.
     ``warm``: a process started ahead (:class:`WarmCalibration`), used when it is ready, else ended.
     ``on_result``: called with the outcome before its report is written (``report_pending``), in this thread.
     Raises :class:`StationError` with the child's one-line message for a refused calibration or an unreadable
     file, :class:`CalibrationCancelled` when ``cancelled()`` turned true, and :class:`RuntimeError` for a bug.
     """
+    lowered = recording()
+    run_nice = nice if lowered else 0
     if warm is not None and not warm.taken and warm.poll_ready():
         warm.taken = True
         proc, receive, cancel = warm.proc, warm.receive, warm.cancel
         try:
-            warm.requests.send((path, out_dir, processes))
+            warm.requests.send((path, out_dir, processes, run_nice))
         except OSError:
             pass  # it died: reported below as a process that ended without a result
         warm.requests.close()
@@ -228,7 +283,7 @@ def calibrate_in_background(
         ctx = multiprocessing.get_context("spawn")
         receive, send = ctx.Pipe(duplex=False)
         cancel = ctx.Event()
-        proc = ctx.Process(target=_child, args=(path, out_dir, processes, send, cancel, os.getpid(), nice),
+        proc = ctx.Process(target=_child, args=(path, out_dir, processes, send, cancel, os.getpid(), run_nice),
                            name="station-calibration", daemon=False)  # fmt: skip
         proc.start()
         send.close()
@@ -237,6 +292,9 @@ def calibrate_in_background(
             if cancelled():
                 cancel.set()
                 raise CalibrationCancelled
+            if not lowered and nice > 0 and recording() and proc.pid is not None:
+                lowered = True  # a recording started: it comes first
+                renice_tree(proc.pid, min(19, os.getpriority(os.PRIO_PROCESS, 0) + nice))
             msg = _next_message(receive, proc)
             if msg is None:
                 continue

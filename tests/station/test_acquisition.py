@@ -182,6 +182,34 @@ def test_calibration_runs_niced_in_a_process_of_its_own(good_recording: tuple[Pa
     assert all(pid != os.getpid() and nice >= min(19, mine + 10) for pid, nice in seen), seen
 
 
+def test_a_calibration_between_recordings_runs_at_the_callers_priority_until_a_recording_starts(
+    good_recording: tuple[Path, World], tmp_path: Path
+) -> None:
+    path, _ = good_recording
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    recording = [False]
+    before: list[int] = []
+    after: list[int] = []
+
+    def nices() -> list[int]:
+        import multiprocessing
+
+        return [os.getpriority(os.PRIO_PROCESS, c.pid) for c in multiprocessing.active_children()
+                if c.name == "station-calibration" and c.pid is not None]  # fmt: skip
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if not recording[0]:
+            before.extend(nices())
+            recording[0] = True  # a recording starts while it calibrates
+
+    outcome = calibrate_in_background(path, tmp_path, processes=1, progress=progress,
+                                      on_result=lambda _: after.extend(nices()),
+                                      recording=lambda: recording[0])  # fmt: skip
+    assert outcome.report is not None
+    assert before == [mine]  # between recordings: the caller's priority
+    assert after and all(n >= min(19, mine + 10) for n in after), after  # lowered once the recording started
+
+
 def test_a_warm_calibration_process_calibrates_and_shows_the_result_before_its_report(
     good_recording: tuple[Path, World], tmp_path: Path
 ) -> None:
@@ -190,17 +218,21 @@ def test_a_warm_calibration_process_calibrates_and_shows_the_result_before_its_r
     assert warm.proc.pid is not None and os.getpriority(os.PRIO_PROCESS, warm.proc.pid) >= 0
     wait_until(warm.poll_ready, 120.0, "the warm process's imports")
     workers: set[int] = set()
+    nices: list[int] = []
 
     def progress(stage: str, done: int, total: int) -> None:
         import multiprocessing
 
         workers.update(c.pid for c in multiprocessing.active_children()
                        if c.name == "station-calibration" and c.pid is not None)  # fmt: skip
+        nices.extend(os.getpriority(os.PRIO_PROCESS, pid) for pid in workers)
 
     early: list[Any] = []
     outcome = calibrate_in_background(path, tmp_path, processes=1, progress=progress, warm=warm,
-                                      on_result=early.append)  # fmt: skip
+                                      on_result=early.append, recording=lambda: False)  # fmt: skip
     assert workers == {warm.proc.pid}  # no second process was started
+    # its imports ran in a niced thread of their own; no recording runs: it calibrated at the caller's priority
+    assert nices == [os.getpriority(os.PRIO_PROCESS, 0)] * len(nices) and nices
     assert warm.proc.exitcode == 0
     assert len(early) == 1 and early[0].report_pending and early[0].report is None
     assert early[0].headline == outcome.headline and early[0].summary == outcome.summary

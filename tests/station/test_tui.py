@@ -280,8 +280,10 @@ def test_the_calibration_process_imports_its_modules_before_it_lowers_its_priori
     assert tuple(imported) == outcome.SERVICE_MODULES
     child = inspect.getsource(background._child)
     assert child.index("load_modules()") < child.index("_lower_priority(nice)")
-    warm = inspect.getsource(background._warm_child)  # beside a recording: niced first
-    assert warm.index("_lower_priority(nice)") < warm.index("load_modules()")
+    warm = inspect.getsource(background._warm_child)  # beside a recording: its imports in a thread niced first
+    assert "_load_modules_niced(nice)" in warm and "load_modules()" not in warm
+    niced = inspect.getsource(background._load_modules_niced)
+    assert niced.index("_lower_priority(nice)") < niced.index("load_modules()")
 
 
 # -- the app --------------------------------------------------------------------------------------------------------
