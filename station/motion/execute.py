@@ -12,8 +12,9 @@ Safety, in order (``docs/motion.md``):
    by ``lead_s`` to cancel the servo's lag), or ``moveL`` through waypoints every ``waypoint_spacing_s`` with
    blends (``mode="moveL"``).
 4. Every cycle: an abort request (:class:`threading.Event` / ``multiprocessing.Event``) stops the robot with
-   ``servoStop`` at the deceleration that keeps the stopping distance under ``stopping_distance_m`` (measured:
-   the distance from the pose at the request to the pose at rest is in the report); a protective or emergency
+   ``servoStop`` at the deceleration that brakes within ``ABORT_BRAKE_SHARE`` of ``stopping_distance_m``, the
+   rest left for the reaction (:func:`abort_decel`; measured: the distance from the pose at the request to the
+   pose at rest is in the report); a protective or emergency
    stop, or the connection lost, ends the motion with a :class:`MotionError` naming the cause, after the stop.
 
 :func:`execute_plan` blocks (run it where nothing else needs the interpreter: the pybind11 calls of ur_rtde hold
@@ -42,8 +43,15 @@ FloatArray = NDArray[np.float64]
 
 #: the slowest deceleration an abort uses (m/s^2): a stop from creeping speed still ends promptly
 MIN_ABORT_DECEL_M_S2 = 0.5
-#: margin on the stopping distance when the abort's deceleration is chosen
-STOP_MARGIN = 0.8
+#: the share of the stopping distance the abort's braking may use: the rest is left for the reaction, the travel
+#: from the request to the controller's first decelerating cycle (the host's latency: seeing the request, the
+#: command reaching the controller; 30 mm of the default 50 mm are 150 ms at 0.2 m/s). Braking within 0.8 of it,
+#: the TUI's abort on a loaded 2-core machine stopped 61 mm after the request (21 mm of reaction)
+ABORT_BRAKE_SHARE = 0.4
+#: the hardest the abort brakes (m/s^2) when the station's acceleration limit, chosen for a smooth excitation
+#: (1 m/s^2 by default), cannot brake within the share: a stop is not a planned motion (ur_rtde's servoStop and
+#: stopL default to 10 m/s^2)
+ABORT_MAX_DECEL_M_S2 = 4.0
 #: the TCP speed (m/s) under which the robot counts as at rest
 REST_SPEED_M_S = 1e-4
 #: a servo cycle this process is later for than this many cycles moves the schedule back (``_slide_if_late``)
@@ -460,7 +468,7 @@ class _Run:
     def _abort(self, plan_t: float) -> None:
         before = np.asarray(self.receive.getActualTCPPose())
         speed = self._speed()
-        decel = max(MIN_ABORT_DECEL_M_S2, speed * speed / (2.0 * STOP_MARGIN * self.limits.stopping_distance_m))
+        decel = abort_decel(speed, self.limits)
         log.warning("abort at t = %.2f s: stopping from %.3f m/s at %.2f m/s^2", plan_t, speed, decel)
         if self.options.mode == "servoL":
             self.control.servoStop(decel)
@@ -470,6 +478,9 @@ class _Run:
         after = np.asarray(self.receive.getActualTCPPose())
         self.report.stop_distance_m = float(np.linalg.norm(after[:3] - before[:3]))
         self.report.stop_decel_m_s2 = decel
+        travel_mm, braking_mm = 1e3 * self.report.stop_distance_m, 1e3 * speed * speed / (2.0 * decel)
+        log.info("at rest %.1f mm after the request: %.1f mm braking from %.3f m/s, %.1f mm reaction",
+                 travel_mm, braking_mm, speed, travel_mm - braking_mm)  # fmt: skip
         self.report.ended_at_plan_s = plan_t
         self.report.outcome = "aborted"
         self.report.reason = f"aborted at t = {plan_t:.2f} s of the plan"
@@ -491,6 +502,14 @@ class _Run:
                 except RuntimeError as exc:
                     log.info("disconnect: %s", exc)
         self.control = self.receive = None
+
+
+def abort_decel(speed_m_s: float, limits: MotionLimits) -> float:
+    """The abort's deceleration (m/s^2) from TCP speed ``speed_m_s``: braking within ``ABORT_BRAKE_SHARE`` of the
+    stopping distance, at least ``MIN_ABORT_DECEL_M_S2``, at most ``ABORT_MAX_DECEL_M_S2`` or the station's
+    acceleration limit if that is higher (a speed too high to brake within the share brakes at that most)."""
+    wanted = speed_m_s * speed_m_s / (2.0 * ABORT_BRAKE_SHARE * limits.stopping_distance_m)
+    return min(max(MIN_ABORT_DECEL_M_S2, wanted), max(ABORT_MAX_DECEL_M_S2, limits.tcp_accel_m_s2))
 
 
 def _sleep_until(deadline: float) -> None:

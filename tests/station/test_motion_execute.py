@@ -6,6 +6,7 @@ ur_rtde client always uses the fixed ports 29999, 30003 and 30004.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Iterator
@@ -23,9 +24,13 @@ from drivers.sim.ur_obey import ObeyConfig
 from drivers.ur_dashboard import DashboardClient
 from station.errors import MotionError
 from station.motion.execute import (
+    ABORT_BRAKE_SHARE,
+    ABORT_MAX_DECEL_M_S2,
+    MIN_ABORT_DECEL_M_S2,
     ExecuteOptions,
     MotionLimits,
     MotionProcess,
+    abort_decel,
     check_plan,
     controller_failure,
     execute_plan,
@@ -116,6 +121,20 @@ def test_abort_mid_way_stops_within_the_stopping_distance() -> None:
     assert 0.5 < report.ended_at_plan_s < 1.5
     assert report.stop_distance_m is not None
     assert 0.0 < report.stop_distance_m <= limits.stopping_distance_m
+
+
+@pytest.mark.parametrize("accel_m_s2", [1.0, 3.0, 6.0])
+@pytest.mark.parametrize("speed_m_s", [0.0, 0.05, 0.2, 0.35, 0.5, 1.0])
+def test_the_abort_brakes_within_its_share(speed_m_s: float, accel_m_s2: float) -> None:
+    limits = MotionLimits(tcp_accel_m_s2=accel_m_s2)  # stopping within 50 mm
+    most = max(ABORT_MAX_DECEL_M_S2, accel_m_s2)
+    decel = abort_decel(speed_m_s, limits)
+    assert MIN_ABORT_DECEL_M_S2 <= decel <= most
+    braking_m = speed_m_s**2 / (2.0 * decel)
+    if speed_m_s <= math.sqrt(2.0 * most * ABORT_BRAKE_SHARE * limits.stopping_distance_m):
+        assert braking_m <= ABORT_BRAKE_SHARE * limits.stopping_distance_m * (1 + 1e-12)  # room for the reaction
+    else:
+        assert decel == most  # too fast to brake within the share: as hard as allowed
 
 
 def jump_plan() -> Any:
