@@ -79,19 +79,8 @@ def evaluate(path: Path, config_name: str) -> dict[str, Any]:
         out["sigma_rot_deg"] = np.degrees(_principal(c[:3, :3]))
         out["sigma_trans_mm"] = 1e3 * _principal(c[3:6, 3:6])
         out["sigma_offset_ms"] = 1e3 * float(u.time_offset_s)
-    fit = result.corner_refinement
-    if fit is not None:
-        ref = fit.refinement
-        out["noise_px"] = fit.noise_px
-        out["white_trans_mm"] = 1e3 * np.asarray(ref.spread.white_sigma_translation_m)
-        out["white_rot_deg"] = np.degrees(ref.spread.white_sigma_rotation_rad)
-        out["white_offset_ms"] = 1e3 * ref.spread.white_sigma_offset_s
-        out["floor_trans_mm"] = 1e3 * np.asarray(fit.floor_sigma_translation_m)
-        out["floor_rot_deg"] = np.degrees(fit.floor_sigma_rotation_rad)
-        out["effective"] = f"{ref.spread.effective_samples:.0f} of {fit.frames} frames"
-        out["rms_px"] = fit.rms_px / np.sqrt(2.0)
-        out["persisting"] = _persisting(ref, fit.noise_px)
-        out["executed"] = _executed_prediction(rec, result, truth, out["rms_px"], out["persisting"])
+    if result.corner_refinement is not None:
+        out |= _corner_level(rec, result, truth)
     predicted = (out["motion"] or {}).get("predicted") or {}
     if predicted and "sigma_rot_deg" in out:
         out["ratio_trans"] = out["sigma_trans_mm"] / np.asarray(predicted["translation_mm"])
@@ -108,6 +97,28 @@ def evaluate(path: Path, config_name: str) -> dict[str, Any]:
         out["limits"] = "kept"
     except MotionError as exc:
         out["limits"] = str(exc).replace("the plan", "the recorded motion")
+    return out
+
+
+def _corner_level(rec: Any, result: Any, truth: Any) -> dict[str, Any]:
+    """The corner-level fit's noise, white-noise and floor sigmas, persisting errors and the model's prediction."""
+    from calib.motion.executed import information_noise_px
+
+    fit = result.corner_refinement
+    ref = fit.refinement
+    out: dict[str, Any] = {
+        "noise_px": fit.noise_px,
+        "white_trans_mm": 1e3 * np.asarray(ref.spread.white_sigma_translation_m),
+        "white_rot_deg": np.degrees(ref.spread.white_sigma_rotation_rad),
+        "white_offset_ms": 1e3 * ref.spread.white_sigma_offset_s,
+        "floor_trans_mm": 1e3 * np.asarray(fit.floor_sigma_translation_m),
+        "floor_rot_deg": np.degrees(fit.floor_sigma_rotation_rad),
+        "effective": f"{ref.spread.effective_samples:.0f} of {fit.frames} frames",
+        "rms_px": fit.rms_px / np.sqrt(2.0),
+        "information_px": information_noise_px(fit),
+        "persisting": _persisting(ref, fit.noise_px),
+    }
+    out["executed"] = _executed_prediction(rec, result, truth, out["information_px"], out["persisting"])
     return out
 
 
@@ -148,42 +159,37 @@ def _persisting(ref: Any, noise_px: float) -> dict[str, float]:
 def _executed_prediction(
     rec: Any, result: Any, truth: Any, noise_px: float, persisting: dict[str, float]
 ) -> dict[str, Any]:
-    """The planner's model (:func:`calib.motion.planner.flange_information`) on what was executed: the recorded hand
-    poses at the detected frames' instants, the true X and target pose, the recording's camera, the corner noise the
-    calibration's information divides by (the rms of its residuals per axis; the persisting errors at their
-    defaults). Against the plan's prediction it shows what the
-    execution changed (frames lost, the motion tracked); against the achieved sigma what the model leaves out."""
-    from calib import se3
+    """The planner's model on what was executed (:func:`calib.motion.executed.executed_information`): the recorded
+    hand poses at the detected frames' instants, each frame counting the corners detected in it, the true X and
+    target pose, the recording's camera and board, the corner noise the calibration's information divides by
+    (``noise_px``), the persisting errors at their defaults and as measured here. Against the plan's prediction it
+    shows what the execution changed (frames lost, the motion tracked); against the achieved sigma what the model
+    leaves out."""
+    from calib.motion.executed import board_points, executed_information
     from calib.motion.information import covariance_with_floor
     from calib.motion.limits import CornerNoise, PlanningProblem
-    from calib.motion.planner import flange_information
 
     hand = rec.read_pose_stream(rec.hand_topic)
     th = (hand.t_ns - hand.t_ns[0]) / 1e9
     det = result.detections
     tf = (det.t_ns - hand.t_ns[0]) / 1e9 + float(result.calibration.time_offset_s)
-    tf = tf[(tf > th[0] + 0.02) & (tf < th[-1] - 0.02)]
-    h = 0.01
-    poses = se3.interpolate_poses(th, hand.poses, np.concatenate([tf - h, tf, tf + h])).reshape(3, len(tf), 4, 4)
-    omega = se3.rotvec_from_matrix(np.swapaxes(poses[0, :, :3, :3], 1, 2) @ poses[2, :, :3, :3]) / (2 * h)
-    velocity = (poses[2, :, :3, 3] - poses[0, :, :3, 3]) / (2 * h)
+    detected = np.array([len(p) for p in det.image_points])
     intr = result.intrinsics
     width, height = intr.image_size
     problem = PlanningProblem(
-        np.asarray(truth.hand_T_eye), np.asarray(truth.base_T_target), poses[1, 0], np.asarray(intr.K), width,
-        height, np.unique(np.vstack(det.object_points), axis=0), np.zeros(3), corners=CornerNoise(pixel_px=noise_px),
+        np.asarray(truth.hand_T_eye), np.asarray(truth.base_T_target), hand.poses[0], np.asarray(intr.K), width,
+        height, board_points(det.object_points), np.zeros(3), corners=CornerNoise(pixel_px=noise_px),
     )  # fmt: skip
-    info, bias, middle = flange_information(problem, tf, poses[1], omega, velocity, None, estimate_offset=True)
-    out: dict[str, Any] = {"frames": len(tf)}
+    model = executed_information(problem, th, hand.poses, tf, detected)
     # and with the persisting errors as measured in this recording (_persisting) instead of the defaults
     measured = CornerNoise(pixel_px=noise_px, shift_px=(persisting["shift_u_px"], persisting["shift_v_px"]),
                            timing_s=1e-3 * persisting["timing_ms"])  # fmt: skip
-    problem = replace(problem, corners=measured)
-    _, _, middle_measured = flange_information(problem, tf, poses[1], omega, velocity, None, estimate_offset=True)
-    variants = (("white", None, None), ("floor", bias, None), ("full", bias, middle), ("measured", bias,
-                middle_measured))  # fmt: skip
+    middle_measured = executed_information(replace(problem, corners=measured), th, hand.poses, tf, detected).middle
+    out: dict[str, Any] = {"frames": len(model.t_s)}
+    variants = (("white", None, None), ("floor", model.bias, None), ("full", model.bias, model.middle),
+                ("measured", model.bias, middle_measured))  # fmt: skip
     for name, b, m in variants:
-        c = covariance_with_floor(info, b, m)
+        c = covariance_with_floor(model.information, b, m)
         out[name] = (1e3 * _principal(c[0:3, 0:3]), np.degrees(_principal(c[3:6, 3:6])), 1e3 * np.sqrt(c[12, 12]))
     return out
 
@@ -295,7 +301,8 @@ def main() -> None:
             print(f"  one-sigma X rot {_vec(r['sigma_rot_deg'])} deg, trans {_vec(r['sigma_trans_mm'])} mm, "
                   f"offset {r['sigma_offset_ms']:.4f} ms")  # fmt: skip
         if "noise_px" in r:
-            print(f"  corner level: noise {r['noise_px']:.3f} px (MAD), {r['rms_px']:.3f} px (rms), effective samples "
+            print(f"  corner level: noise {r['noise_px']:.3f} px (MAD), {r['rms_px']:.3f} px (rms), "
+                  f"{r['information_px']:.4f} px (its information's), effective samples "
                   f"{r['effective']}; white-noise sigmas (hand axes) rot {_vec(r['white_rot_deg'])} deg, trans "
                   f"{_vec(r['white_trans_mm'])} mm, offset {r['white_offset_ms']:.4f} ms; detection-bias floor rot "
                   f"{_vec(r['floor_rot_deg'])} deg, trans {_vec(r['floor_trans_mm'])} mm")  # fmt: skip

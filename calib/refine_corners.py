@@ -49,7 +49,7 @@ from calib.refine import (  # the pose-level refinement's interpolation, prior a
 )
 from calib.stats import mad_sigma, weighted_gram
 from calib.streams import PoseStream
-from calib.uncertainty import hand_frame_sigmas, sandwich_covariance
+from calib.uncertainty import hand_frame_sigmas, observed_residuals, sandwich_covariance
 from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
@@ -660,7 +660,7 @@ def _bias_floor(model: _CornerModel, fit: _Fit, jac: FloatArray, res: FloatArray
 def _information_matrix(jac: FloatArray, residuals: FloatArray, huber: float) -> FloatArray:
     """:func:`calib.refine._information` (Huber-weighted ``J^T W J`` over the residual variance)."""
     weights = np.minimum(1.0, huber / np.maximum(np.abs(residuals), 1e-300))
-    dof = max(len(residuals) - jac.shape[1], 1)
+    dof = max(observed_residuals(jac, residuals) - jac.shape[1], 1)  # the frames' zero padding is no residual
     s2 = max(float(np.sum(weights * residuals**2) / dof), 1e-300)
     return weighted_gram(jac, weights) / s2
 

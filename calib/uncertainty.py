@@ -132,6 +132,15 @@ def block_long_run_covariance(scores: FloatArray, blocks: int) -> FloatArray:
     return np.asarray(blocks / (blocks - 1.0) * (sums.T @ sums), dtype=np.float64)
 
 
+def observed_residuals(jac: FloatArray, residuals: FloatArray) -> int:
+    """How many of the (R, n) Jacobian's rows are residuals: a row of zeros with a zero residual is padding (the
+    corner-level fit pads every frame to the largest corner count, :func:`calib.refine_corners._per_frame`), and
+    counting it in the degrees of freedom would shrink the residual variance by the padded share (a third of the
+    rows where a frame sees 23 of a board's 35 corners)."""
+    padding = ~np.any(jac != 0.0, axis=1) & (residuals == 0.0)
+    return int(len(residuals) - np.count_nonzero(padding))
+
+
 def sandwich_covariance(
     jac: FloatArray,
     residuals: FloatArray,
@@ -158,7 +167,7 @@ def sandwich_covariance(
     flat_j = jac.reshape(-1, n)
     # one BLAS product each (calib.stats.weighted_gram; BLAS on one thread: common/threads.py)
     information = weighted_gram(flat_j, weights.reshape(-1))
-    dof = max(k * residuals.shape[1] - n, 1)
+    dof = max(observed_residuals(flat_j, residuals.reshape(-1)) - n, 1)
     s2 = float(np.sum(weights * residuals**2) / dof)
     white = s2 * _inverse(information)
     curvature = weighted_gram(flat_j, inlier.reshape(-1))

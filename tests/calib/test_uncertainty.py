@@ -9,7 +9,7 @@ from calib import se3
 from calib.options import CalibrationOptions
 from calib.pipeline import calibrate
 from calib.simulation import World, ar1_normal, simulate_streams
-from calib.uncertainty import andrews_bandwidth, hand_frame_sigmas, sandwich_covariance
+from calib.uncertainty import andrews_bandwidth, hand_frame_sigmas, observed_residuals, sandwich_covariance
 
 
 def _mean_problem(noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,6 +50,23 @@ def test_white_noise_keeps_the_white_sigma() -> None:
     assert np.sqrt(est.covariance[0, 0]) == pytest.approx(np.sqrt(est.white_covariance[0, 0]), rel=0.3)
     assert est.effective_samples == pytest.approx(3000, rel=0.5)
     assert andrews_bandwidth(np.ones((3, 1)))[0] == 1  # degenerate input: the smallest bandwidth
+
+
+def test_padding_rows_are_not_residuals() -> None:
+    """The corner-level fit pads each frame's rows to the largest corner count with zeros (no residual, no
+    Jacobian): the white covariance is that of the observed rows alone, however much padding there is."""
+    rng = np.random.default_rng(4)
+    jac = rng.standard_normal((300, 4, 2))
+    res = 0.1 * rng.standard_normal((300, 4))
+    padded_j = np.concatenate([jac, np.zeros((300, 2, 2))], axis=1)  # a third of the rows padding
+    padded_r = np.concatenate([res, np.zeros((300, 2))], axis=1)
+    plain = sandwich_covariance(jac, res, huber=50.0)
+    padded = sandwich_covariance(padded_j, padded_r, huber=50.0)
+    np.testing.assert_allclose(padded.white_covariance, plain.white_covariance, rtol=1e-12)
+    np.testing.assert_allclose(padded.information, plain.information, rtol=1e-12)
+    # a residual with a zero Jacobian row is still one (it says the noise is there)
+    res[:, 0], jac[:, 0] = 0.5, 0.0
+    assert observed_residuals(jac.reshape(-1, 2), res.ravel()) == 1200
 
 
 def test_hand_frame_sigmas_rotate_the_eye_frame_twist() -> None:
