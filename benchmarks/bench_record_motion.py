@@ -117,9 +117,39 @@ def _corner_level(rec: Any, result: Any, truth: Any) -> dict[str, Any]:
         "rms_px": fit.rms_px / np.sqrt(2.0),
         "information_px": information_noise_px(fit),
         "persisting": _persisting(ref, fit.noise_px),
+        "scatter": _reported_scatter(ref),
     }
     out["executed"] = _executed_prediction(rec, result, truth, out["information_px"], out["persisting"])
     return out
+
+
+#: white-residual draws of :func:`_reported_scatter`
+SCATTER_DRAWS = 50
+
+
+def _reported_scatter(ref: Any, draws: int = SCATTER_DRAWS) -> dict[str, tuple[float, float, float]]:
+    """How far the reported (sandwich) sigma scatters around the white one when the model is exact: white residuals
+    drawn on the fit's own scaled Jacobian (its zero padding kept), the reported covariance's rule applied
+    (:func:`calib.uncertainty.sandwich_covariance`: the larger of the HAC and the block sandwich per parameter);
+    the median, 84th and 95th percentile of reported over white, for X's six parameters pooled and the offset."""
+    from calib.refine_corners import HUBER_SIGMAS
+    from calib.uncertainty import sandwich_covariance
+
+    sj = np.asarray(ref.spread.scaled_jacobian)
+    padding = ~np.any(sj != 0, axis=2)
+    rng = np.random.default_rng(0)
+    ratios = []
+    for _ in range(draws):
+        r = np.where(padding, 0.0, rng.standard_normal(padding.shape))
+        est = sandwich_covariance(sj, r, HUBER_SIGMAS)
+        ratios.append(np.sqrt(np.diag(est.covariance)[:13] / np.diag(est.white_covariance)[:13]))
+    a = np.array(ratios)
+
+    def band(x: np.ndarray) -> tuple[float, float, float]:
+        q = np.percentile(x, [50, 84, 95])
+        return float(q[0]), float(q[1]), float(q[2])
+
+    return {"X": band(a[:, :6].ravel()), "offset": band(a[:, 12])}
 
 
 #: the lags (s) over which :func:`_persisting` averages the residuals' autocovariance: past the white noise (the
@@ -311,6 +341,10 @@ def main() -> None:
                   f"{1e3 * TIMING_S:.3f} ms, {SHIFT_PX[0]:.4f} / {SHIFT_PX[1]:.4f} px): frame time "
                   f"{q['timing_ms']:.4f} ms rms, common corner shift u {q['shift_u_px']:.4f} px, v "
                   f"{q['shift_v_px']:.4f} px")  # fmt: skip
+            sx, so = r["scatter"]["X"], r["scatter"]["offset"]
+            print(f"  the reported sigma's own scatter (white residuals on this fit's Jacobian, {SCATTER_DRAWS} draws; "
+                  f"median / 84 % / 95 % of reported over white): X {sx[0]:.2f} / {sx[1]:.2f} / {sx[2]:.2f}, offset "
+                  f"{so[0]:.2f} / {so[1]:.2f} / {so[2]:.2f}")  # fmt: skip
             e = r["executed"]
             parts = (("white", "white noise"), ("floor", "+ floor"), ("full", "+ floor + persisting errors"),
                      ("measured", "+ floor + the persisting errors measured here"))  # fmt: skip
