@@ -73,31 +73,46 @@ class PoseRing:
     def count(self) -> int:
         return int(self._count[0])
 
-    def _window(self) -> tuple[NDArray[np.int64], FloatArray]:
+    def _window(self) -> tuple[int, int]:
+        """The newest half of the ring as logical record numbers ``[first, count)`` (record ``k`` is stored at
+        ``k % capacity``)."""
         count = int(self._count[0])
         n = min(count, self.capacity // 2)
         if n == 0:
             raise DriverError("pose ring is empty: the controller has not published a pose yet")
-        idx = np.arange(count - n, count) % self.capacity
-        return self._t_ns[idx].copy(), self._poses[idx].copy()
+        return count - n, count
+
+    def _search(self, first: int, count: int, query: NDArray[np.int64]) -> NDArray[np.int64]:
+        """For each instant of ``query``, the number of records of ``[first, count)`` stamped at or before it
+        (``searchsorted(times, query, side="right")`` over the window), read in place: the window is one
+        stretch of the ring or two (wrapped), and copying all of it cost the camera twin milliseconds a call."""
+        a, b = first % self.capacity, count % self.capacity
+        if a < b or b == 0:
+            return np.searchsorted(self._t_ns[a : b or self.capacity], query, side="right")
+        head, tail = self._t_ns[a:], self._t_ns[:b]
+        in_head = np.searchsorted(head, query, side="right")
+        return np.where(in_head < len(head), in_head, len(head) + np.searchsorted(tail, query, side="right"))
 
     def poses_at(self, t_ns: NDArray[np.int64]) -> FloatArray:
         """Poses ``(N, 4, 4)`` at host instants ``t_ns : (N,)``: interpolated between neighbouring records (linear
         position, slerp), held at the oldest / newest record outside them."""
-        times, flat = self._window()
+        first, count = self._window()
         query = np.asarray(t_ns, dtype=np.int64).reshape(-1)
-        rows = flat.reshape(-1, 3, 4)
+        n = count - first
+        j = np.clip(self._search(first, count, query) - 1, 0, n - 1)
+        k = np.minimum(j + 1, n - 1)
+        slot_j, slot_k = (first + j) % self.capacity, (first + k) % self.capacity
+        t_j, t_k = self._t_ns[slot_j], self._t_ns[slot_k]
+        rows_j, rows_k = self._poses[slot_j].reshape(-1, 3, 4), self._poses[slot_k].reshape(-1, 3, 4)
         out = np.zeros((len(query), 4, 4))
         out[:, 3, 3] = 1.0
-        j = np.clip(np.searchsorted(times, query, side="right") - 1, 0, len(times) - 1)
-        k = np.minimum(j + 1, len(times) - 1)
-        span = (times[k] - times[j]).astype(np.float64)
-        frac = np.where(span > 0, np.clip((query - times[j]) / np.where(span > 0, span, 1.0), 0.0, 1.0), 0.0)
-        out[:, :3, 3] = rows[j, :, 3] + frac[:, None] * (rows[k, :, 3] - rows[j, :, 3])
+        span = (t_k - t_j).astype(np.float64)
+        frac = np.where(span > 0, np.clip((query - t_j) / np.where(span > 0, span, 1.0), 0.0, 1.0), 0.0)
+        out[:, :3, 3] = rows_j[:, :, 3] + frac[:, None] * (rows_k[:, :, 3] - rows_j[:, :, 3])
         # slerp, vectorised: R_j exp(frac log(R_j^T R_k)) (a Python loop of Slerp objects cost the camera twin
         # milliseconds per frame of a rolling shutter's many instants)
-        r_j = Rotation.from_matrix(rows[j, :, :3])
-        step = (r_j.inv() * Rotation.from_matrix(rows[k, :, :3])).as_rotvec()
+        r_j = Rotation.from_matrix(rows_j[:, :, :3])
+        step = (r_j.inv() * Rotation.from_matrix(rows_k[:, :, :3])).as_rotvec()
         out[:, :3, :3] = (r_j * Rotation.from_rotvec(step * frac[:, None])).as_matrix()
         return out
 

@@ -143,3 +143,40 @@ def test_pose_ring_interpolates_between_processes_views() -> None:
     finally:
         reader.close()
         ring.close()
+
+
+def _poses_at_by_copy(ring: PoseRing, t_ns: np.ndarray) -> np.ndarray:
+    """The ring read as before it searched in place: the newest half copied out, then interpolated."""
+    count = ring.count
+    n = min(count, ring.capacity // 2)
+    idx = np.arange(count - n, count) % ring.capacity
+    times, rows = ring._t_ns[idx], ring._poses[idx].reshape(-1, 3, 4)
+    j = np.clip(np.searchsorted(times, t_ns, side="right") - 1, 0, n - 1)
+    k = np.minimum(j + 1, n - 1)
+    span = (times[k] - times[j]).astype(np.float64)
+    frac = np.where(span > 0, np.clip((t_ns - times[j]) / np.where(span > 0, span, 1.0), 0.0, 1.0), 0.0)
+    out = np.zeros((len(t_ns), 4, 4))
+    out[:, 3, 3] = 1.0
+    out[:, :3, 3] = rows[j, :, 3] + frac[:, None] * (rows[k, :, 3] - rows[j, :, 3])
+    r_j = Rotation.from_matrix(rows[j, :, :3])
+    step = (r_j.inv() * Rotation.from_matrix(rows[k, :, :3])).as_rotvec()
+    out[:, :3, :3] = (r_j * Rotation.from_rotvec(step * frac[:, None])).as_matrix()
+    return out
+
+
+@pytest.mark.parametrize("records", [1, 20, 32, 33, 63, 64, 65, 96, 127, 128, 129, 1000])
+def test_pose_ring_searched_in_place_reads_what_a_copy_of_its_window_reads(records: int) -> None:
+    """Unwrapped, wrapped, and the window ending exactly at the ring's end: the same poses, bit for bit."""
+    ring = PoseRing.create(64)
+    rng = np.random.default_rng(records)
+    try:
+        t = np.cumsum(rng.integers(1, 3_000_000, records))
+        for k in range(records):
+            p = np.eye(4)
+            p[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, 1.0, 3)).as_matrix()
+            p[:3, 3] = rng.normal(0.0, 0.5, 3)
+            ring.write(int(t[k]), p)
+        query = np.concatenate([t[-40:] - 1, t[-40:], t[-40:] + 1, rng.integers(t[0] - 10**7, t[-1] + 10**7, 200)])
+        np.testing.assert_array_equal(ring.poses_at(query), _poses_at_by_copy(ring, query))
+    finally:
+        ring.close()
