@@ -106,16 +106,27 @@ class MotionPlan:
 
     def pose_at(self, t_s: float | FloatArray) -> FloatArray:
         """Flange pose(s) ``(..., 4, 4)`` at ``t_s`` (clamped to the plan): position linear, rotation slerped."""
-        from scipy.spatial.transform import Rotation, Slerp
-
         tq = np.clip(np.asarray(t_s, dtype=np.float64), 0.0, self.duration_s)
-        slerp = Slerp(self.t_s, Rotation.from_matrix(self.base_T_flanges[:, :3, :3]))
         out = np.zeros((*tq.shape, 4, 4))
-        out[..., :3, :3] = slerp(tq.ravel()).as_matrix().reshape((*tq.shape, 3, 3))
+        out[..., :3, :3] = self._slerp()(tq.ravel()).as_matrix().reshape((*tq.shape, 3, 3))
         for k in range(3):
             out[..., k, 3] = np.interp(tq, self.t_s, self.base_T_flanges[:, k, 3])
         out[..., 3, 3] = 1.0
         return out
+
+    def _slerp(self) -> Any:
+        """The rotations' interpolator, built on first use and kept (building it costs ~25 ms for a 30 s plan at
+        500 Hz, which an offline render of the plan paid at every frame); not pickled."""
+        slerp = self.__dict__.get("_slerp_cache")
+        if slerp is None:
+            from scipy.spatial.transform import Rotation, Slerp
+
+            slerp = Slerp(self.t_s, Rotation.from_matrix(self.base_T_flanges[:, :3, :3]))
+            self.__dict__["_slerp_cache"] = slerp
+        return slerp
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k != "_slerp_cache"}
 
     def still_mask(self) -> NDArray[np.bool_]:
         """(N,) True at the samples inside a stop."""

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from calib.motion import MotionPlan, MotionPlanError
 
@@ -25,6 +27,20 @@ def test_a_plan_gets_a_content_id_and_interpolates() -> None:
     assert again.plan_id == plan.plan_id
     np.testing.assert_allclose(plan.pose_at(plan.t_s[10]), plan.base_T_flanges[10], atol=1e-12)
     assert plan.still_mask().sum() == 101
+
+
+def test_the_interpolator_is_built_once_and_not_pickled() -> None:
+    n = 501
+    plan = MotionPlan(np.arange(n) / 500.0, _poses(n))
+    t = np.linspace(-0.1, 1.1, 97)
+    slerp = Slerp(plan.t_s, Rotation.from_matrix(plan.base_T_flanges[:, :3, :3]))
+    first = plan.pose_at(t)  # as built at every call before it was kept
+    np.testing.assert_array_equal(first[:, :3, :3], slerp(np.clip(t, 0.0, 1.0)).as_matrix())
+    assert plan.__dict__.get("_slerp_cache") is not None
+    np.testing.assert_array_equal(plan.pose_at(t), first)
+    copy = pickle.loads(pickle.dumps(plan))
+    assert "_slerp_cache" not in copy.__dict__ and copy.plan_id == plan.plan_id
+    np.testing.assert_array_equal(copy.pose_at(t), first)
 
 
 @pytest.mark.parametrize(
