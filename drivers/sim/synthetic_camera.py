@@ -3,7 +3,9 @@
 Frames tick on the camera's own clock, ``device_ns = device_offset + k / fps``, which runs ``drift_ppm`` fast
 relative to the host clock. Frame ``k`` is exposed at the host instant its device tick corresponds to (its
 ``stamp_ns``), rendered from ``pose_at([stamp_ns])`` (:mod:`drivers.sim.world`) and delivered ``latency_s`` later
-(``host_ns``), or when rendering finished if that is later. A clock thread keeps to the frame clock; when it falls
+(``host_ns``), or when rendering finished if that is later. It is rendered once the exposure of its last row has
+ended (as a sensor reads a row out only once it is exposed): ``pose_at`` is asked only for instants past, which the
+commanded twin's record of the robot's motion holds. A clock thread keeps to the frame clock; when it falls
 behind it skips to the newest frame and counts the skipped ones as dropped. Delivered frames wait in a bounded
 queue; when the consumer is slow the oldest are dropped and counted. Dropped frames leave gaps in ``seq``; nothing
 is delayed silently.
@@ -179,6 +181,9 @@ class SyntheticCameraDriver(Driver):
             raise DriverError(f"sim_camera: {exc}") from None
         self._subframes = 0  # sub-frame renders asked for, and frames planned (describe: the mean)
         self._planned = 0
+        # a frame is rendered once the exposure of its last row has ended, this long after its stamp: its rows'
+        # poses are then in the past (the commanded twin's come from the robot's record of its motion)
+        self._ready_after_ns = max(0, round(frame_span_s(self.timing)[1] * NS_PER_S))
 
     def _take_delivery_options(self, o: dict[str, Any]) -> None:
         """The camera clock, the latency, the encoding and the queue (checked by :meth:`_check_delivery_options`)."""
@@ -385,11 +390,12 @@ class SyntheticCameraDriver(Driver):
         return newest
 
     def _next_frame(self, k: int) -> tuple[int, int, int]:
-        """The frame to produce next, from ``k`` on (:meth:`_skip_to_newest`): ``(index, capture instant, now)``,
-        host-clock ns."""
+        """The frame to produce next, from ``k`` on (:meth:`_skip_to_newest` over the frames exposed in full by
+        now): ``(index, the instant it may be rendered, now)``, host-clock ns; its stamp is the first minus
+        ``_ready_after_ns``."""
         now = host_time_ns()
-        k = self._skip_to_newest(k, now)
-        return k, self._host_of_device(self._device_tick_ns(k)), now
+        k = self._skip_to_newest(k, now - self._ready_after_ns)
+        return k, self._host_of_device(self._device_tick_ns(k)) + self._ready_after_ns, now
 
     def _count_render_drops(self, n: int) -> None:
         with self._cond:
@@ -450,9 +456,10 @@ class SyntheticCameraDriver(Driver):
         renderer = self._renderer or self._params.build()
         try:
             while not self._stop.is_set():
-                k, capture_ns, now = self._next_frame(k)
-                if capture_ns > now and self._stop.wait((capture_ns - now) / NS_PER_S):
+                k, ready_ns, now = self._next_frame(k)
+                if ready_ns > now and self._stop.wait((ready_ns - now) / NS_PER_S):
                     break
+                capture_ns = ready_ns - self._ready_after_ns
                 data = self.render_frame(renderer, capture_ns)
                 self._deliver(k, capture_ns, data)
                 k += 1
@@ -497,12 +504,13 @@ class SyntheticCameraDriver(Driver):
     def _serve_frames(self, worker: RenderWorker, pending: deque[tuple[int, int]]) -> None:
         """Until closed: each frame's poses to ``worker`` at its capture instant, its finished frames delivered."""
         while not self._stop.is_set():
-            k, capture_ns, now = self._next_frame(self._next_k)
+            k, ready_ns, now = self._next_frame(self._next_k)
             self._next_k = k
-            if capture_ns > now:  # wait for the capture instant, collecting finished frames meanwhile
-                if worker.poll(min((capture_ns - now) / NS_PER_S, 0.05)):
+            if ready_ns > now:  # wait until the frame is exposed, collecting finished frames meanwhile
+                if worker.poll(min((ready_ns - now) / NS_PER_S, 0.05)):
                     self._collect(worker, pending)
                 continue
+            capture_ns = ready_ns - self._ready_after_ns
             if len(pending) >= self.max_in_flight:  # the worker is behind: frame k is lost, and counted
                 self._count_render_drops(1)
                 logger.debug("sim_camera: %d frames pending in the render worker, dropped frame %d",

@@ -14,7 +14,7 @@ import pytest
 
 from common.units import NS_PER_S
 from drivers import registry
-from drivers.base import Driver, Sample
+from drivers.base import Driver, Sample, host_time_ns
 from drivers.errors import DriverError, DriverIOError, DriverTimeoutError
 from drivers.sim.render import BoardRenderer, CharucoSpec, ExposureRamp, default_intrinsics, encode_jpeg
 from drivers.sim.render_worker import RenderParams, RenderWorker
@@ -174,6 +174,41 @@ def read_for(driver: Driver, duration_s: float) -> list[Sample]:
     while time.monotonic() < end:
         samples.append(driver.read(1.0))
     return samples
+
+
+class AskedAhead(RecordingPose):
+    """RecordingPose that also remembers how far ahead of the host clock each instant it is asked for lies."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ahead_ns: list[int] = []
+
+    def __call__(self, t_ns: np.ndarray) -> np.ndarray:
+        ahead = int(np.max(t_ns)) - host_time_ns()
+        with self.lock:
+            self.ahead_ns.append(ahead)
+        return super().__call__(t_ns)
+
+
+@pytest.mark.realtime
+@MODES
+def test_a_frame_is_rendered_once_its_last_row_is_exposed(render_process: bool) -> None:
+    """A rolling-shutter frame stamped at the start of its readout takes its rows' poses up to the end of the last
+    row's exposure: the camera asks for them only once they have happened, as a sensor reads a row out only once
+    it is exposed (the commanded twin's poses come from the robot's past: a pose asked for early was the
+    newest one held, the lower rows frozen at it)."""
+    pose_at = AskedAhead()
+    options = {"exposure_ms": 8.0, "shutter": "rolling", "line_delay_us": 30.0, "timestamp": "start_of_readout"}
+    with SyntheticCameraDriver(pose_at=pose_at, width=320, height=240, fps=30.0, latency_s=0.045,
+                               render_process=render_process, **options) as driver:  # fmt: skip
+        samples = [s for s in read_for(driver, 1.0) if s is not None]
+    assert len(samples) >= 10
+    with pose_at.lock:
+        ahead_ms = np.array(pose_at.ahead_ns) / 1e6
+    assert len(ahead_ms) >= 2 * len(samples) and ahead_ms.max() <= 0.0, f"asked {ahead_ms.max():.2f} ms ahead"
+    # ... and a frame still arrives the latency after its stamp (the readout of 7.2 ms + 8 ms ends before that)
+    latency_ms = np.array([(s.host_ns - s.stamp_ns) / 1e6 for s in samples])
+    assert np.median(latency_ms) < 45.0 + 30.0
 
 
 @pytest.mark.realtime
