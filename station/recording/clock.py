@@ -20,7 +20,6 @@ from numpy.typing import NDArray
 from common.units import NS_PER_US
 from drivers.clock import MAPPING_METHOD, MAX_DRIFT, ClockFit, fit_device_clock
 from station.errors import RecordingFormatError
-from station.recording.encode import raw_clock
 from station.recording.reader import PoseStreamData, Recording
 from station.recording.topics import META_STATION, raw_topic_of
 
@@ -122,14 +121,10 @@ def fit_recorded_clock(rec: Recording, topic: str) -> RecordedClock | None:
     if found is None or raw_topic not in rec.topics:
         return None
     driver, mapping = found
-    rows = []
-    for m in rec.iter_messages([raw_topic], decode=False):  # log_time is the sample's host receive time
-        _, device_ns = raw_clock(m.message)
-        if device_ns is not None:
-            rows.append((m.log_ns, m.publish_ns, device_ns, m.log_ns))
-    if not rows:
+    # log_ns, publish_ns, device_ns, log_ns (the sample's host receive time) of the samples with a device time
+    a = rec.raw_clock_table(raw_topic)[:, [0, 1, 3, 0]]
+    if len(a) == 0:
         return None
-    a = np.array(rows, dtype=np.int64)
     fit = fit_device_clock(a[:, 2], a[:, 3], int(mapping.get("min_delay_ns", 0)))
     return RecordedClock(topic, driver, fit, a[:, 0], a[:, 1], a[:, 2], a[:, 3])
 

@@ -295,6 +295,7 @@ class Recording:
         self._kept: list[Message] = []
         self._kept_bytes: dict[int, int] = {}  # channel id -> bytes kept
         self._dropped: set[int] = set()  # channels too big to keep
+        self._clock_tables: dict[str, NDArray[np.int64]] = {}  # raw topic -> raw_clock_table(raw topic)
         self.recovery = self._scan()
 
     # -- scanning ---------------------------------------------------------------------------------------------
@@ -454,8 +455,22 @@ class Recording:
         raw_topic = raw_topic_of(topic)
         if raw_topic not in self.topics:
             return None
-        rows = [raw_clock(m.message) for m in self.iter_messages([raw_topic], decode=False)]
-        return np.array([r for r in rows if r[1] is not None], dtype=np.int64).reshape(-1, 2)
+        return self.raw_clock_table(raw_topic)[:, 2:4].copy()
+
+    def raw_clock_table(self, raw_topic: str) -> NDArray[np.int64]:
+        """``(N, 4)`` (log_ns, publish_ns, stamp_ns, device_ns) of the messages on ``raw_topic`` that carry a device
+        time, in file order (:func:`station.recording.encode.raw_clock`); read once: the device clock's fit and the
+        ground truth both use it."""
+        table = self._clock_tables.get(raw_topic)
+        if table is None:
+            rows = []
+            for m in self.iter_messages([raw_topic], decode=False):
+                stamp_ns, device_ns = raw_clock(m.message)
+                if device_ns is not None:
+                    rows.append((m.log_ns, m.publish_ns, stamp_ns, device_ns))
+            table = np.array(rows, dtype=np.int64).reshape(-1, 4)
+            self._clock_tables[raw_topic] = table
+        return table
 
     def stats(self) -> dict[str, Any] | None:
         """The recorder's final per-stream statistics (``recording_stats``), or the last ``/station/stats``."""

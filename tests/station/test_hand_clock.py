@@ -152,3 +152,28 @@ def test_a_clock_mapping_without_a_whole_delay_is_one_line(tmp_path: Path) -> No
     writer.finish()
     with pytest.raises(RecordingFormatError, match=r"min_delay_ns '2 ms' \(need whole ns\)"):
         fit_recorded_clock(open_recording(path), ROBOT_POSE)
+
+
+def test_the_raw_clock_is_read_once_for_the_fit_and_the_truth(
+    loaded_start: tuple[Path, np.ndarray], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from station.recording import reader
+
+    path, _ = loaded_start
+    expected = open_inputs(path)
+    reads: list[tuple[str, ...]] = []
+    iter_messages = reader.Recording.iter_messages
+
+    def counted(self: reader.Recording, topics: object = None, **kw: object) -> object:
+        reads.append(tuple(topics or ()))  # type: ignore[arg-type]
+        return iter_messages(self, topics, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(reader.Recording, "iter_messages", counted)
+    inputs = open_inputs(path)
+    assert reads.count(("/robot/raw",)) == 1  # the clock fit and the ground truth share one reading
+    assert inputs.hand_clock is not None and inputs.truth is not None
+    assert expected.truth is not None and np.array_equal(inputs.hand.t_ns, expected.hand.t_ns)
+    assert inputs.truth.time_offset_s == expected.truth.time_offset_s and inputs.truth.values == expected.truth.values
+    rec = open_recording(path)
+    table = rec.raw_clock_table("/robot/raw")
+    assert np.array_equal(rec.device_clock(ROBOT_POSE), table[:, 2:4]) and table.shape[1] == 4
