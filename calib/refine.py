@@ -32,6 +32,7 @@ ETH measurements in ``docs/real_data.md`` show why it is not the default.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import logging
 from collections.abc import Mapping
@@ -239,6 +240,9 @@ SMOOTH_ABOVE_NOISE = (2e-4, 5e-5)
 #: a weak prior (one sigma: 1 m, 1 rad, 1 s in parameter units) holds directions the motion does not determine
 #: where they start instead of letting the solver wander along them; against the data's 1e8 or so it is nothing
 PRIOR_SIGMA = 1.0
+#: the refinement's first fit (which finds the start and the noise levels of the second, on every sample) runs on at
+#: most this many residual samples, evenly spread (:func:`_fit`)
+START_FIT_SAMPLES = 4000
 #: the board-point translation residual is used when its robust noise is below this fraction of the camera-position
 #: residual's (module docstring); eq. (17) noise gives 1.35-1.6 (simulation, 500 Hz / 30 Hz), the ETH recordings
 #: 0.35-0.55
@@ -438,6 +442,13 @@ class _JointModel:
         self.board_point: FloatArray | None = None
         self.slow_board: FloatArray | None = None
 
+    def subset(self, index: NDArray[np.int64]) -> _JointModel:
+        """The same model on the samples ``index`` only (the same interpolator, start and board point)."""
+        sub = copy.copy(self)
+        sub.slow_t, sub.slow_rot_t, sub.slow_pos = self.slow_t[index], self.slow_rot_t[index], self.slow_pos[index]
+        sub.slow_board = None if self.slow_board is None else self.slow_board[index]
+        return sub
+
     def use_board_point(self, q: FloatArray | None) -> None:
         """Compare the eye's translation at the target-frame point ``q`` (camera frame) from now on (None: the
         camera's position in the target frame)."""
@@ -555,19 +566,27 @@ def _fit(
     model: _JointModel, free: FloatArray, huber_sigmas: float, jacobian: str, q0: FloatArray | None = None
 ) -> _Fit:
     """Huber least squares on the free parameters q (p = free @ q, from ``q0`` or 0) with the weak prior rows
-    appended: fit, re-estimate the noise levels from the residuals (MAD), fit again."""
+    appended: fit, re-estimate the noise levels from the residuals (MAD), fit again.
+
+    With more than :data:`START_FIT_SAMPLES` samples the first fit runs on that many of them, evenly spread: it
+    only finds the start and the noise levels of the second, which runs on every sample (and takes a few
+    iterations from there, where the first takes ten or more from CHESS's start)."""
     n_free = free.shape[1]
     # nothing fixed: the parameters are the free ones (a product with the identity is exact, but costs a pass over
     # the (6K, n) Jacobian per evaluation)
     identity = free.shape[0] == n_free and bool(np.array_equal(free, np.eye(n_free)))
 
-    def solver_fun(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        return np.concatenate([model.scaled(q if identity else free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
+    def solver_fun(q: FloatArray, m: _JointModel, sig_r: float, sig_t: float) -> FloatArray:
+        return np.concatenate([m.scaled(q if identity else free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
 
-    def solver_jac(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        jac = model.scaled_jac(q if identity else free @ q, sig_r, sig_t)
+    def solver_jac(q: FloatArray, m: _JointModel, sig_r: float, sig_t: float) -> FloatArray:
+        jac = m.scaled_jac(q if identity else free @ q, sig_r, sig_t)
         return np.concatenate([jac if identity else jac @ free, np.eye(n_free) / PRIOR_SIGMA])
 
+    k = len(model.slow_t)
+    start = model
+    if k > START_FIT_SAMPLES:
+        start = model.subset(np.linspace(0, k - 1, START_FIT_SAMPLES).round().astype(np.int64))
     q = np.zeros(n_free) if q0 is None else np.asarray(q0, dtype=np.float64)
     p = free @ q
     rot_err, pos_err, _ = model(p, False)
@@ -576,9 +595,9 @@ def _fit(
     success = False
     message = ""
     jac: Any = solver_jac if jacobian == "analytic" else "2-point"
-    for _ in range(2):  # fit, re-estimate the noise levels, fit again
+    for m in (start, model):  # fit, re-estimate the noise levels (on every sample), fit again
         result = least_squares(
-            solver_fun, q, jac=jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
+            solver_fun, q, jac=jac, args=(m, sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
             x_scale="jac", xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=100,
         )  # fmt: skip
         q, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
