@@ -41,6 +41,9 @@ FloatArray = NDArray[np.float64]
 #: fewer slow-stream samples than this in a fold: no cross-validation
 MIN_FOLD_SAMPLES = 30
 HELDOUT_HORIZON_S = 0.5
+#: a fold's held-out residuals and eq. (18) predictions are evaluated on at most this many slow-stream samples
+#: (pairs), evenly spread over the held-out time: statistics of them (an rms, a median) to about 1 %
+HELDOUT_MAX_SAMPLES = 5000
 #: the refinement's Huber threshold (in noise sigmas), for the linearised fold fits
 HUBER_SIGMAS = 3.0
 #: fold differences over this rms in their sigmas (rotation or translation): the folds disagree with the reported
@@ -424,8 +427,8 @@ def _fold_result(
 ) -> FoldResult:
     """Fold ``i``'s fit against the full one and judged on the held-out time (the other folds)."""
     origin_ns, eye_shift = full.origin_ns, full.time_offset_s
-    held_hand = hand if full.slow == "eye" else _outside(hand, origin_ns, 0.0, a, b)
-    held_eye = _outside(eye, origin_ns, eye_shift, a, b) if full.slow == "eye" else eye
+    held_hand = hand if full.slow == "eye" else _thinned(_outside(hand, origin_ns, 0.0, a, b))
+    held_eye = _thinned(_outside(eye, origin_ns, eye_shift, a, b)) if full.slow == "eye" else eye
     _, h_rot, h_trans = slow_residuals(
         held_hand, held_eye, fit.hand_T_eye, fit.base_T_target, fit.time_offset_s, full.slow, origin_ns
     )
@@ -458,6 +461,13 @@ def _outside(stream: PoseStream, origin_ns: int, shift_s: float, a: float, b: fl
     return stream.select(np.flatnonzero((t < a) | (t >= b)))
 
 
+def _thinned(stream: PoseStream) -> PoseStream:
+    """``stream`` evenly thinned to at most :data:`HELDOUT_MAX_SAMPLES` samples (the held-out statistics)."""
+    if len(stream) <= HELDOUT_MAX_SAMPLES:
+        return stream
+    return stream.select(np.linspace(0, len(stream) - 1, HELDOUT_MAX_SAMPLES).round().astype(np.intp))
+
+
 def heldout_prediction(
     hand: PoseStream,
     eye: PoseStream,
@@ -474,7 +484,9 @@ def heldout_prediction(
     if len(held_eye) < 3:
         return float("nan"), float("nan")
     try:
-        pred = predict_from_streams(hand, held_eye, x, offset_s, horizons_s=(HELDOUT_HORIZON_S,))
+        pred = predict_from_streams(
+            hand, held_eye, x, offset_s, horizons_s=(HELDOUT_HORIZON_S,), max_pairs=HELDOUT_MAX_SAMPLES
+        )
     except CalibrationError:
         return float("nan"), float("nan")
     h = pred.horizons[0]

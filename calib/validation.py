@@ -219,6 +219,7 @@ def predict_camera_poses(
     horizons_s: Sequence[float] = DEFAULT_HORIZONS_S,
     tolerance_s: float | None = None,
     gap_s: float | None = None,
+    max_pairs: int | None = None,
 ) -> PredictionValidation:
     """eq. (18): predict each camera pose from an earlier one and the hand motion in between.
 
@@ -238,6 +239,7 @@ def predict_camera_poses(
     tolerance_s : largest ``|t_k' - t_k - h|`` accepted; default 0.6 median eye intervals.
     gap_s : hand intervals longer than this are not bridged (the hand is not interpolated there); default
         ``BRIDGE_PERIODS`` median hand intervals. Eye pairs are formed only where both instants are covered.
+    max_pairs : at most this many pairs per horizon, evenly spread over those formed (None: all).
 
     Returns
     -------
@@ -245,17 +247,30 @@ def predict_camera_poses(
     """
     t_h, hands = _check_stream(hand_t_s, base_T_hands, "hand")
     t_e, eyes = _check_stream(eye_t_s, target_T_eyes, "eye")
+    gap = BRIDGE_PERIODS * float(np.median(np.diff(t_h))) if gap_s is None else float(gap_s)
+    return _predict(t_h, hands, t_e, eyes, hand_T_eye, horizons_s, tolerance_s, gap, max_pairs)
+
+
+def _predict(
+    t_h: FloatArray,
+    hands: FloatArray,
+    t_e: FloatArray,
+    eyes: FloatArray,
+    hand_T_eye: ArrayLike,
+    horizons_s: Sequence[float],
+    tolerance_s: float | None,
+    gap: float,
+    max_pairs: int | None,
+) -> PredictionValidation:
+    """:func:`predict_camera_poses` on checked streams (``gap``: the hand's longest bridged interval, s)."""
     x = _check_rigid(hand_T_eye, "hand_T_eye")
     hs = [float(h) for h in horizons_s]
     if not hs or any(not (np.isfinite(h) and h > 0) for h in hs):
         raise CalibrationError(f"prediction horizons must be positive seconds, got {list(horizons_s)}")
     tol = 0.6 * float(np.median(np.diff(t_e))) if tolerance_s is None else float(tolerance_s)
-    gap = BRIDGE_PERIODS * float(np.median(np.diff(t_h))) if gap_s is None else float(gap_s)
 
     ok_eye = gap_free(t_h, t_e, gap)
-    hand_at_eye = se3.interpolate_poses(t_h, hands, t_e)
-    x_inv = se3.inv(x)
-    results = []
+    pairs = []
     for h in hs:
         j = np.clip(np.searchsorted(t_e, t_e + h), 1, len(t_e) - 1)
         # nearest of the two neighbours of t_k + h
@@ -263,7 +278,17 @@ def predict_camera_poses(
         k = np.arange(len(t_e))
         use = (j > k) & (np.abs(t_e[j] - t_e - h) <= tol) & ok_eye & ok_eye[j]
         k, j = k[use], j[use]
-        b = se3.relative(hand_at_eye[k], hand_at_eye[j])  # hand motion, hand frame at t_k
+        if max_pairs is not None and len(k) > max_pairs:  # evenly spread over the pairs
+            keep = np.linspace(0, len(k) - 1, max_pairs).round().astype(np.int64)
+            k, j = k[keep], j[keep]
+        pairs.append((k, j))
+    # the hand interpolated only at the eye instants some pair uses
+    need = np.unique(np.concatenate([np.concatenate([k, j]) for k, j in pairs]))
+    hand_at = se3.interpolate_poses(t_h, hands, t_e[need])
+    x_inv = se3.inv(x)
+    results = []
+    for h, (k, j) in zip(hs, pairs, strict=True):
+        b = se3.relative(hand_at[np.searchsorted(need, k)], hand_at[np.searchsorted(need, j)])  # hand frame at t_k
         pred = eyes[k] @ x_inv @ b @ x  # eq. (18)
         rot_err = np.rad2deg(se3.rotation_error_rad(eyes[j], pred))
         trans_err = se3.translation_error(eyes[j], pred) * 1e3
@@ -292,23 +317,27 @@ def predict_from_streams(
     drift_ref_ns: int | None = None,
     horizons_s: Sequence[float] = DEFAULT_HORIZONS_S,
     tolerance_s: float | None = None,
+    max_pairs: int | None = None,
 ) -> PredictionValidation:
     """:func:`predict_camera_poses` on two pose streams with a calibration's offset (and drift).
 
-    Times of the result are seconds since the hand stream's first sample (like ``Quality.residual_t_s``).
+    Times of the result are seconds since the hand stream's first sample (like ``Quality.residual_t_s``). The
+    streams are not checked again (a :class:`~calib.streams.PoseStream` was checked when it was built).
     """
     origin = int(hand.t_ns[0])
     eye_t = eye_times_on_hand_clock(eye.t_ns, origin, time_offset_s, clock_drift, drift_ref_ns)
     order = np.argsort(eye_t, kind="stable")
     keep = np.concatenate([[True], np.diff(eye_t[order]) > 0])
-    return predict_camera_poses(
+    return _predict(
         hand.t_s(origin),
         hand.poses,
         eye_t[order][keep],
         eye.poses[order][keep],
         hand_T_eye,
-        horizons_s=horizons_s,
-        tolerance_s=tolerance_s,
+        horizons_s,
+        tolerance_s,
+        BRIDGE_PERIODS / hand.rate_hz,
+        max_pairs,
     )
 
 

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from calib import drift, se3
+from calib import crossval, drift, se3
 from calib.crossval import FOLD_Z_LIMIT, check_fold_sigmas, cross_validate
 from calib.options import CalibrationOptions
 from calib.pipeline import calibrate
@@ -53,6 +53,20 @@ def test_linearised_folds_match_full_refits(cal) -> None:  # type: ignore[no-unt
     for a, b in zip(fast.folds, slow.folds, strict=True):
         assert abs(a.time_offset_s - b.time_offset_s) < 0.75 * b.sigma_offset_s
         assert se3.translation_error(a.hand_T_eye, b.hand_T_eye) < 0.75 * np.linalg.norm(b.sigma_translation_m)
+
+
+def test_heldout_statistics_on_a_thinned_heldout_set_match_all_of_it(cal, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    c, _ = cal
+    full = c.quality.cross_validation
+    monkeypatch.setattr(crossval, "HELDOUT_MAX_SAMPLES", 300)  # of ~900 held-out camera poses per fold
+    thin = cross_validate(c.hand, c.eye, c.refinement)
+    assert full is not None and thin is not None
+    for a, b in zip(full.folds, thin.folds, strict=True):
+        assert b.time_offset_s == a.time_offset_s and b.samples == a.samples  # the fits do not change
+        for name in ("heldout_rotation_rms_deg", "heldout_translation_rms_mm",
+                     "heldout_prediction_rotation_deg", "heldout_prediction_translation_mm"):  # fmt: skip
+            assert getattr(b, name) != getattr(a, name)  # computed on fewer samples...
+            assert getattr(b, name) == pytest.approx(getattr(a, name), rel=0.15)  # ...the same statistic
 
 
 def test_no_folds_when_asked_or_too_short(cal) -> None:  # type: ignore[no-untyped-def]

@@ -65,6 +65,21 @@ def test_wrong_hand_eye_or_offset_is_caught(clean: tuple[PoseStream, PoseStream,
     assert wrong_offset.horizons[0].summary()["rotation_deg"]["median"] > 0.05
 
 
+def test_max_pairs_keeps_an_even_subset_of_the_pairs(clean: tuple[PoseStream, PoseStream, World]) -> None:
+    hand, eye, world = clean
+    x = _perturbed(world.X, 0.004, 0.02)
+    full = predict_from_streams(hand, eye, x, OFFSET_S, horizons_s=(0.1, 0.5))
+    thin = predict_from_streams(hand, eye, x, OFFSET_S, horizons_s=(0.1, 0.5), max_pairs=50)
+    for f, t in zip(full.horizons, thin.horizons, strict=True):
+        assert len(f) > 300 and len(t) == 50
+        at = np.searchsorted(f.t_s, t.t_s)
+        np.testing.assert_array_equal(f.t_s[at], t.t_s)  # the same pairs, with the same errors
+        np.testing.assert_allclose(f.rotation_error_deg[at], t.rotation_error_deg, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f.translation_error_mm[at], t.translation_error_mm, rtol=0, atol=1e-12)
+        assert t.t_s[0] == f.t_s[0] and t.t_s[-1] == f.t_s[-1]  # spread over the whole span
+        assert np.max(np.diff(at)) <= np.ceil(len(f) / 49)
+
+
 def test_batch_matches_a_loop_over_eq_18(clean: tuple[PoseStream, PoseStream, World]) -> None:
     hand, eye, world = clean
     x = _perturbed(world.X, 0.004, 0.02)
