@@ -240,6 +240,9 @@ SMOOTH_ABOVE_NOISE = (2e-4, 5e-5)
 #: a weak prior (one sigma: 1 m, 1 rad, 1 s in parameter units) holds directions the motion does not determine
 #: where they start instead of letting the solver wander along them; against the data's 1e8 or so it is nothing
 PRIOR_SIGMA = 1.0
+#: the size of a parameter change the solver's first trust region allows (m, rad, s): about the start's errors
+PARAMETER_SCALE = 0.01
+DRIFT_SCALE = 1e-4
 #: the refinement's first fit (which finds the start and the noise levels of the second, on every sample) runs on at
 #: most this many residual samples, evenly spread (:func:`_fit`)
 START_FIT_SAMPLES = 4000
@@ -595,10 +598,13 @@ def _fit(
     success = False
     message = ""
     jac: Any = solver_jac if jacobian == "analytic" else "2-point"
+    x_scale = np.full(n_free, PARAMETER_SCALE)
+    if model.estimate_drift:
+        x_scale[-1] = DRIFT_SCALE
     for m in (start, model):  # fit, re-estimate the noise levels (on every sample), fit again
         result = least_squares(
             solver_fun, q, jac=jac, args=(m, sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
-            x_scale="jac", xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=100,
+            x_scale=x_scale, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=100,
         )  # fmt: skip
         q, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
         p = free @ q
