@@ -19,9 +19,10 @@ The imaginary part is by default ``theta_rate * d_rate`` (= ``v . omega``, also 
 paper's ``d``, which has kinks wherever the rotation slows down; see :func:`resample_to_grid`.
 
 Sub-sample refinement is a three-point parabola on the correlation coefficient around the best lag. The screw
-signals carry motion below a few Hz while the grid runs at tens to hundreds of Hz, so the main lobe spans tens to
-hundreds of grid samples and is locally a parabola to high accuracy: on noise-free simulations with offsets off
-the grid the whole chain is biased by under 0.01 ms, below 1 % of a grid period even at 30-60 Hz (tested),
+signals carry motion below a few Hz while the grid runs at the faster stream's rate divided down to no less than
+four times the slower one's (125 Hz for 500 Hz and 30 Hz, :func:`default_grid_rate_hz`), so the main lobe spans tens
+of grid samples or more and is locally a parabola to high accuracy: on noise-free simulations with offsets off the
+grid the whole chain is biased by under 0.01 ms, below 1 % of a grid period even at 30-60 Hz (tested),
 whereas a Hilbert-envelope fit assumes a band-pass signal with a carrier, which the low-pass screw signals are
 not. The curvature of that parabola and the residual at the peak give a one-sigma of the offset; on the
 benchmark (500 Hz hand, 30 Hz eye, eq. (17) noise) it matches the rms error to within about 1.5x.
@@ -53,6 +54,12 @@ BoolArray = NDArray[np.bool_]
 
 #: Half length of scipy's default resample_poly FIR, in zero crossings of the upsampled rate.
 _FIR_HALF_ZEROS = 10
+#: a stream with at least this many samples per span of its relative motions goes onto its own uniform grid by linear
+#: interpolation, not a cubic spline (:func:`resample_signal`)
+LINEAR_MIN_STEP = 50
+#: the correlation grid runs at the faster stream's rate divided by the largest integer that keeps it at least this
+#: many times the slower stream's rate (:func:`default_grid_rate_hz`)
+GRID_PER_SLOW_RATE = 4.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,9 +249,11 @@ def resample_signal(
     own_valid = ok[i] & ok[i + 1] & ((t[i + 1] - t[i]) <= BRIDGE_PERIODS / sig.rate_hz)
     tv = t[ok]
     u = d_scale * sig.translation_rate(translation)[ok]
-    if len(tv) >= 4:
+    if len(tv) >= 4 and sig.step < LINEAR_MIN_STEP:
         # Cubic: linear interpolation at a constant fractional position delays a signal by a few percent of a
         # sample period at the motion's frequencies (0.2 ms at 20 Hz); a cubic spline makes that negligible.
+        # A stream with LINEAR_MIN_STEP samples or more per span is interpolated linearly: the span's boxcar keeps
+        # its signal below 1 / span, where linear interpolation errs by under (pi / step)^2 / 2 = 5e-4 of it.
         spline = CubicSpline(tv, np.stack([sig.theta_rate[ok], u], axis=1), axis=0)
         own = spline(g).T
     else:
@@ -395,6 +404,21 @@ def default_span_s(hand: PoseStream, eye: PoseStream) -> float:
     return max(0.2, 3.0 / min(hand.rate_hz, eye.rate_hz))
 
 
+def default_grid_rate_hz(hand: PoseStream, eye: PoseStream, max_grid_rate_hz: float = 1000.0) -> float:
+    """Rate of the correlation grid: the faster stream's rate (capped at ``max_grid_rate_hz``) divided by the
+    largest integer that keeps it at least :data:`GRID_PER_SLOW_RATE` times the slower stream's rate.
+
+    The screw signals carry the motion below ``1 / span`` (a few Hz), and the slower stream nothing above its
+    Nyquist rate; the correlation's peak is a parabola over many grid periods at any of these rates (module
+    docstring), so a finer grid adds cost (FFTs of the whole grid), not precision: on the benchmark's 500 Hz /
+    30 Hz case a 125 Hz grid gives the offset error of the 500 Hz one (median 0.73 against 0.72 ms over 20
+    seeds, differences 0.16 ms rms against errors of 0.9 ms rms).
+    """
+    fast = float(min(max(hand.rate_hz, eye.rate_hz), max_grid_rate_hz))
+    slow = min(hand.rate_hz, eye.rate_hz)
+    return fast / max(1, math.floor(fast / (GRID_PER_SLOW_RATE * slow)))
+
+
 #: a correlation peak below this is refused (the pipeline's strict mode uses these defaults: one rule)
 MIN_PEAK = 0.3
 #: a second peak above this fraction of the main one makes the offset ambiguous: refused
@@ -427,7 +451,8 @@ def estimate_time_offset(
     max_offset_s : float, optional
         Search ``|offset| <= max_offset_s``; default half the duration of the shorter stream.
     grid_rate_hz : float, optional
-        Rate of the common grid; default the faster stream's rate, capped at ``max_grid_rate_hz``.
+        Rate of the common grid; default :func:`default_grid_rate_hz` (the faster stream's rate, capped at
+        ``max_grid_rate_hz``, divided down to a few times the slower stream's rate).
     min_peak : float
         Refuse when the normalised correlation at the peak is below this.
     max_ambiguity : float
@@ -467,7 +492,7 @@ def estimate_time_offset(
     sig_e = screw_invariants(eye, origin_ns, span)
     for sig in (sig_h, sig_e):
         _require_rotation(sig, min_angular_speed_std)
-    fs = float(min(max(hand.rate_hz, eye.rate_hz), max_grid_rate_hz)) if grid_rate_hz is None else grid_rate_hz
+    fs = default_grid_rate_hz(hand, eye, max_grid_rate_hz) if grid_rate_hz is None else grid_rate_hz
     pair = resample_to_grid(sig_h, sig_e, fs, d_scale=d_scale, translation=translation)
     if max_offset_s is None:
         max_offset_s = 0.5 * min(hand.duration_s, eye.duration_s)

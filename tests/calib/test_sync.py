@@ -12,7 +12,15 @@ from calib.errors import InsufficientMotionError, TimeOffsetError
 from calib.screw import ScrewSignal
 from calib.simulation import World, perturb_poses, simulate_streams
 from calib.streams import PoseStream
-from calib.sync import estimate_time_offset, masked_ncc, resample_signal, resample_to_grid, screw_scale
+from calib.sync import (
+    GRID_PER_SLOW_RATE,
+    default_grid_rate_hz,
+    estimate_time_offset,
+    masked_ncc,
+    resample_signal,
+    resample_to_grid,
+    screw_scale,
+)
 
 NOISE = (np.deg2rad(0.2), 0.0005)
 
@@ -178,8 +186,9 @@ def test_offset_sign_convention_both_ways(offset_s: float) -> None:
 
 @pytest.mark.parametrize(
     ("hand_rate", "eye_rate", "offset_s"),
-    [(100.0, 30.0, 0.0137), (100.0, 30.0, -0.2562), (20.0, 60.0, 0.0031), (30.0, 30.0, 0.4444)],
-)
+    [(100.0, 30.0, 0.0137), (100.0, 30.0, -0.2562), (20.0, 60.0, 0.0031), (30.0, 30.0, 0.4444),
+     (500.0, 30.0, 0.0137), (700.0, 30.0, -0.3131)],  # the last two on a grid divided down to 125 and 140 Hz
+)  # fmt: skip
 def test_sub_sample_accuracy_without_noise(hand_rate: float, eye_rate: float, offset_s: float) -> None:
     hand, eye, truth = simulate(4, offset_s, hand_rate_hz=hand_rate, eye_rate_hz=eye_rate, eye_noise=(0.0, 0.0))
     est = estimate_time_offset(hand, eye, max_offset_s=1.0)
@@ -187,6 +196,22 @@ def test_sub_sample_accuracy_without_noise(hand_rate: float, eye_rate: float, of
     assert abs(truth * est.grid_rate_hz - round(truth * est.grid_rate_hz)) > 0.1  # not on the grid
     assert abs(est.offset_s - truth) < 0.01 * period  # bias of the parabolic peak + resampling
     assert est.offset_s == pytest.approx(truth, abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("hand_rate", "eye_rate", "grid_rate"),
+    [(500.0, 30.0, 125.0), (700.0, 30.0, 140.0), (1000.0, 30.0, 125.0), (2000.0, 30.0, 125.0), (200.0, 30.0, 200.0),
+     (100.0, 30.0, 100.0), (20.0, 60.0, 60.0), (30.0, 30.0, 30.0), (30.0, 500.0, 125.0)],
+)  # fmt: skip
+def test_the_grid_is_the_faster_rate_divided_down_to_a_few_times_the_slower(
+    hand_rate: float, eye_rate: float, grid_rate: float
+) -> None:
+    def stream(rate_hz: float) -> PoseStream:
+        return PoseStream(np.arange(round(rate_hz)) * round(1e9 / rate_hz), np.tile(np.eye(4), (round(rate_hz), 1, 1)))
+
+    fs = default_grid_rate_hz(stream(hand_rate), stream(eye_rate))
+    assert fs == pytest.approx(grid_rate, rel=1e-6)
+    assert fs >= GRID_PER_SLOW_RATE * min(hand_rate, eye_rate) or fs == pytest.approx(max(hand_rate, eye_rate))
 
 
 def test_eye_faster_gaps_and_different_start_stop() -> None:
