@@ -37,7 +37,7 @@ from calib import se3
 from calib.classic import solve_classic
 from calib.errors import CalibrationError, ConventionError, InsufficientMotionError, NotConvergedError
 from calib.options import DEFAULT_MAX_OFFSET_S, CalibrationOptions
-from calib.stats import mad_sigma
+from calib.stats import mad_sigma, noise_blocks
 from calib.streams import PoseStream, slow_stream_name
 from calib.sync import estimate_time_offset
 from calib.synchronised import synchronised_samples
@@ -90,29 +90,18 @@ def apply_convention(
     )
 
 
-#: a longer stream's noise is measured on this many samples, in blocks of consecutive ones spread over it (the
-#: MAD of 1e5 third differences is within about 0.5 % of the whole stream's; a million-sample stream took a tenth
-#: of its calibration's time here)
-NOISE_SAMPLES = 100_000
-NOISE_BLOCK = 1_000
-
-
 def high_frequency_noise(poses: FloatArray) -> tuple[float, float]:
     """Per-axis white noise of a pose stream (rad, m) from its third differences (std ``sqrt(20) s``).
 
     Third differences cancel motion up to constant acceleration, so what remains at camera and robot rates is the
-    measurement noise; the MAD ignores outliers. Streams longer than :data:`NOISE_SAMPLES` are measured on
-    blocks of :data:`NOISE_BLOCK` consecutive samples spread evenly over them.
+    measurement noise; the MAD ignores outliers. Streams longer than :data:`calib.stats.NOISE_SAMPLES` are measured on
+    blocks of :data:`calib.stats.NOISE_BLOCK` consecutive samples spread evenly over them.
     """
     p = np.asarray(poses, dtype=np.float64)
     if len(p) < 5:
         return float("nan"), float("nan")
-    if len(p) > NOISE_SAMPLES:
-        n_blocks = NOISE_SAMPLES // NOISE_BLOCK
-        starts = np.linspace(0, len(p) - NOISE_BLOCK, n_blocks).astype(np.intp)
-        blocks = p[starts[:, None] + np.arange(NOISE_BLOCK)]
-    else:
-        blocks = p[None]
+    index = noise_blocks(len(p))
+    blocks = p[None] if index is None else p[index]
     rot = blocks[:, :, :3, :3]
     steps = se3.rotvec_from_matrix(np.swapaxes(rot[:, :-1], -1, -2) @ rot[:, 1:])
     d3_rot = (steps[:, 2:] - 2.0 * steps[:, 1:-1] + steps[:, :-2]).reshape(-1, 3)

@@ -47,7 +47,7 @@ from scipy.spatial.transform import Rotation
 
 from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError
-from calib.stats import mad_sigma
+from calib.stats import mad_sigma, noise_blocks
 from calib.streams import PoseStream, slow_stream_name
 from calib.uncertainty import hand_frame_sigmas, sandwich_covariance
 from common.timing import bridge_s
@@ -142,14 +142,28 @@ class RefinementResult:
 
 
 class _FastInterpolator:
-    """Pose of a dense stream at arbitrary times: SLERP + lerp inside segments that are not gaps."""
+    """Pose of a dense stream at arbitrary times: SLERP + lerp inside segments that are not gaps.
 
-    def __init__(self, t_s: FloatArray, poses: FloatArray, gap_s: float, delta: FloatArray | None = None) -> None:
+    ``quat_xyzw`` (N, 4): the poses' rotations as quaternions; each segment's rotation (:func:`rotation_steps`) is
+    computed from them when a query first falls in it (a long stream's queries touch a few of its segments).
+    """
+
+    def __init__(self, t_s: FloatArray, poses: FloatArray, gap_s: float, quat_xyzw: FloatArray) -> None:
         self.t = t_s
         self.poses = np.ascontiguousarray(poses)  # whole rows are gathered (a strided 3x3 gather costs 5x more)
-        # the rotation of each segment, :func:`rotation_steps` (given when the caller has it already)
-        self.delta = rotation_steps(poses) if delta is None else delta
+        self.quat = quat_xyzw
+        self._delta = np.empty((max(len(t_s) - 1, 0), 3))
+        self._known = np.zeros(len(self._delta), dtype=bool)
         self.seg_ok = np.diff(t_s) <= gap_s
+
+    def delta(self, idx: NDArray[np.intp]) -> FloatArray:
+        """(K, 3) rotation vectors of the segments ``idx`` (the body rotation from sample ``i`` to ``i + 1``)."""
+        new = idx[~self._known[idx]]
+        if len(new):
+            new = np.unique(new)
+            self._delta[new] = se3.rotvec_from_quat(se3.quat_conj_mul(self.quat[new], self.quat[new + 1]))
+            self._known[new] = True
+        return self._delta[idx]
 
     def covered(self, q: FloatArray, margin_s: float) -> NDArray[np.bool_]:
         """Queries whose whole ``+-margin_s`` neighbourhood lies in segments that are not gaps."""
@@ -171,10 +185,11 @@ class _FastInterpolator:
         frac = np.clip((q - self.t[idx]) / dt, 0.0, 1.0)
         start, end = np.take(self.poses, idx, axis=0), np.take(self.poses, idx + 1, axis=0)
         rot0 = np.ascontiguousarray(start[:, :3, :3])
-        rot = rot0 @ Rotation.from_rotvec(self.delta[idx] * frac[:, None]).as_matrix()
+        delta = self.delta(idx)
+        rot = rot0 @ Rotation.from_rotvec(delta * frac[:, None]).as_matrix()
         step = end[:, :3, 3] - start[:, :3, 3]
         pos = start[:, :3, 3] + frac[:, None] * step
-        return rot, pos, self.delta[idx] / dt[:, None], step / dt[:, None]
+        return rot, pos, delta / dt[:, None], step / dt[:, None]
 
 
 def rotation_steps(poses: FloatArray, quat_xyzw: FloatArray | None = None) -> FloatArray:
@@ -184,18 +199,24 @@ def rotation_steps(poses: FloatArray, quat_xyzw: FloatArray | None = None) -> Fl
     return se3.rotvec_from_quat(se3.quat_conj_mul(quat[:-1], quat[1:]))
 
 
-def stream_noise(poses: FloatArray, steps: FloatArray | None = None) -> tuple[float, float]:
+def stream_noise(poses: FloatArray, quat_xyzw: FloatArray | None = None) -> tuple[float, float]:
     """Per-axis noise of a densely sampled trajectory from its second differences (rad, translation units).
 
     For white noise of std s on smooth motion, the second difference has std ``s * sqrt(6)``; the MAD keeps the
-    estimate robust to the motion's own curvature and to outliers. ``steps``: :func:`rotation_steps` of ``poses``
-    when the caller has them already.
+    estimate robust to the motion's own curvature and to outliers. A stream longer than
+    :data:`calib.stats.NOISE_SAMPLES` is measured on blocks of consecutive samples spread over it
+    (:func:`calib.stats.noise_blocks`). ``quat_xyzw``: the rotations' quaternions when the caller has them.
     """
-    rv_all = rotation_steps(poses) if steps is None else steps
-    rv, rv_prev = rv_all[1:], rv_all[:-1]
-    pos = poses[:, :3, 3]
-    d2_rot = rv - rv_prev
-    d2_pos = pos[2:] - 2 * pos[1:-1] + pos[:-2]
+    index = noise_blocks(len(poses))
+    blocks = poses[None] if index is None else poses[index]
+    quat = (
+        se3.quat_from_matrix(blocks[..., :3, :3]) if quat_xyzw is None else quat_xyzw[None if index is None else index]
+    )
+    quat = quat.reshape(len(blocks), -1, 4)
+    rv_all = se3.rotvec_from_quat(se3.quat_conj_mul(quat[:, :-1], quat[:, 1:]))  # rotation_steps, per block
+    d2_rot = (rv_all[:, 1:] - rv_all[:, :-1]).reshape(-1, 3)
+    pos = blocks[..., :3, 3]
+    d2_pos = (pos[:, 2:] - 2 * pos[:, 1:-1] + pos[:, :-2]).reshape(-1, 3)
     return mad_sigma(d2_rot) / np.sqrt(6.0), mad_sigma(d2_pos) / np.sqrt(6.0)
 
 
@@ -390,16 +411,16 @@ def _fast_interpolator(
     """The dense stream's continuous interpolation, smoothed first when asked (or, by default, when noisy)."""
     fast_t = fast_stream.t_s(origin_ns)
     fast_poses = np.asarray(fast_stream.poses)
-    steps = None  # the noise estimate's rotation steps are the interpolator's segments unless smoothed
+    quat = fast_stream.quat_xyzw
     if smooth_fast is None:
-        steps = rotation_steps(fast_poses, fast_stream.quat_xyzw)
-        noise_r, noise_t = stream_noise(fast_poses, steps)
+        noise_r, noise_t = stream_noise(fast_poses, quat)
         smooth_fast = noise_r > SMOOTH_ABOVE_NOISE[0] or noise_t > SMOOTH_ABOVE_NOISE[1]
         log.debug("fast stream noise %.2e rad, %.2e m: smoothing %s", noise_r, noise_t, smooth_fast)
     if smooth_fast:
-        fast_poses, steps = smooth_poses(fast_t, fast_poses), None
+        fast_poses = smooth_poses(fast_t, fast_poses)
+        quat = se3.quat_from_matrix(fast_poses[:, :3, :3])
     gap_s = interpolation_gap_s(fast_stream.rate_hz)
-    return _FastInterpolator(fast_t, fast_poses, gap_s, steps), bool(smooth_fast)
+    return _FastInterpolator(fast_t, fast_poses, gap_s, quat), bool(smooth_fast)
 
 
 @dataclass(frozen=True)

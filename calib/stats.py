@@ -17,6 +17,22 @@ def mad_sigma(values: ArrayLike) -> float:
     return float(MAD_TO_SIGMA * np.median(np.abs(x - np.median(x))))
 
 
+#: a longer stream's noise is measured on this many samples, in blocks of consecutive ones spread over it (the
+#: MAD of 1e5 differences is within about 0.5 % of the whole stream's; a million-sample stream took a tenth of its
+#: calibration's time in :mod:`calib.convention` before)
+NOISE_SAMPLES = 100_000
+NOISE_BLOCK = 1_000
+
+
+def noise_blocks(n: int) -> NDArray[np.intp] | None:
+    """(blocks, :data:`NOISE_BLOCK`) indices of consecutive samples spread evenly over a stream of ``n`` samples
+    longer than :data:`NOISE_SAMPLES`, where its noise is measured; None for a shorter stream (all of it)."""
+    if n <= NOISE_SAMPLES:
+        return None
+    starts = np.linspace(0, n - NOISE_BLOCK, NOISE_SAMPLES // NOISE_BLOCK).astype(np.intp)
+    return starts[:, None] + np.arange(NOISE_BLOCK)
+
+
 def summary_stats(values: ArrayLike, digits: int | None = None) -> dict[str, float]:
     """Median, RMS, 95th percentile and maximum of ``values`` (NaN for no values), rounded to ``digits``."""
     x = np.asarray(values, dtype=np.float64).ravel()

@@ -145,3 +145,33 @@ def test_the_board_point_is_found_for_pnp_like_errors_and_not_for_eq17_noise() -
     )
     numeric = refine_jointly(hand, tilted, *_start(truth), board_point=True, jacobian="numeric")
     assert se3.translation_error(on.hand_T_eye, numeric.hand_T_eye) < 1e-6
+
+
+def test_a_long_streams_noise_from_blocks_matches_the_whole_streams(monkeypatch: pytest.MonkeyPatch) -> None:
+    from calib import stats
+    from calib.refine import stream_noise
+    from calib.simulation import perturb_poses
+
+    t = np.arange(0, 300, 1 / 500)  # 150,000 samples: more than stats.NOISE_SAMPLES
+    noisy = perturb_poses(World().base_T_hand(t), 1e-4, 2e-5, np.random.default_rng(9))
+    blocks = stream_noise(noisy)
+    monkeypatch.setattr(stats, "NOISE_SAMPLES", len(t))
+    whole = stream_noise(noisy)
+    assert blocks != whole  # measured on fewer samples ...
+    assert blocks == pytest.approx(whole, rel=0.01)  # ... to the same noise
+    assert whole == pytest.approx((1e-4, 2e-5), rel=0.05)
+
+
+def test_the_interpolators_segment_rotations_are_the_streams_steps_computed_when_first_needed() -> None:
+    from calib.refine import _FastInterpolator, rotation_steps
+
+    hand, _, _ = simulate_streams(World(), np.random.default_rng(10), duration_s=5, time_offset_s=0.0)
+    t = hand.t_s(int(hand.t_ns[0]))
+    interp = _FastInterpolator(t, hand.poses, 0.01, hand.quat_xyzw)
+    steps = rotation_steps(hand.poses)
+    idx = np.random.default_rng(11).integers(0, len(t) - 1, 300)
+    np.testing.assert_array_equal(interp.delta(idx), steps[idx])
+    np.testing.assert_array_equal(interp.delta(idx[::-1]), steps[idx[::-1]])  # the known ones again
+    assert np.count_nonzero(interp._known) == len(np.unique(idx))
+    omega = interp(t[:-1] + 0.3 * np.diff(t))[2]
+    np.testing.assert_allclose(omega * np.diff(t)[:, None], steps, rtol=0, atol=1e-15)
