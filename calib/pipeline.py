@@ -65,6 +65,8 @@ REFINED_MAX_RECOVERY_INSTANTS = 3_000
 #: ``chess`` recovers the slower stream at most at this many instants of the faster one (evenly thinned beyond:
 #: 20 s at 500 Hz; the motion pairs are capped at 10,000 anyway)
 CHESS_MAX_RECOVERY_INSTANTS = 10_000
+#: the hand's axis spread (:func:`rotation_axis_spread_deg`) is taken over at most this many of its relative motions
+AXIS_SPREAD_MAX_MOTIONS = 100_000
 #: a correlation peak below this is accepted (above STRICT_MIN_PEAK) but reported as weak
 WEAK_PEAK = 0.5
 
@@ -474,9 +476,13 @@ def _fold_check(solution: _Solution) -> FoldCheck | None:
 
 def rotation_axis_spread_deg(stream: PoseStream, span_s: float = 0.5) -> float:
     """How far the hand's rotation axes spread, deg: :func:`calib.handeye.axis_spread_deg` of the rotation vectors
-    of its relative motions over ``span_s`` (judged against :data:`calib.problems.MIN_AXIS_SPREAD_DEG`)."""
+    of its relative motions over ``span_s`` (at most :data:`AXIS_SPREAD_MAX_MOTIONS` of them, evenly spread;
+    judged against :data:`calib.problems.MIN_AXIS_SPREAD_DEG`)."""
     k = max(1, int(round(span_s * stream.rate_hz)))
     if len(stream) <= k:
         return 0.0
     quat = stream.quat_xyzw
-    return axis_spread_deg(se3.rotvec_from_quat(se3.quat_conj_mul(quat[:-k], quat[k:])))
+    start = np.arange(len(stream) - k)
+    if len(start) > AXIS_SPREAD_MAX_MOTIONS:  # evenly spread: the scatter matrix of a sample of the motions
+        start = np.linspace(0, len(stream) - k - 1, AXIS_SPREAD_MAX_MOTIONS).round().astype(np.intp)
+    return axis_spread_deg(se3.rotvec_from_quat(se3.quat_conj_mul(quat[start], quat[start + k])))
