@@ -43,11 +43,9 @@ from calib.vision.intrinsics import Intrinsics
 from common.stopwatch import timed
 from common.units import NS_PER_S
 from station.calibration.options import RecordingOptions
-from station.calibration.recorded import detect_recording
+from station.calibration.reading import ReadAhead, read_recording
 from station.calibration.timing import CameraTimingOptions, ResolvedTiming, resolve_camera_timing
 from station.recording.truth import GroundTruthRecord
-from station.sources import open_inputs
-from station.sources.intrinsics import resolve_intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -164,6 +162,7 @@ def calibrate_recording(
     *,
     processes: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    read_ahead: ReadAhead | None = None,
 ) -> RecordingCalibration:
     """Calibrate X and the time offset from a recording (see the module docstring), as ``options`` say
     (:class:`~station.calibration.options.RecordingOptions`; default: all defaults).
@@ -178,31 +177,21 @@ def calibrate_recording(
     timing's when the recording or the options give it, else estimated). ``stops="auto"``: a stop-and-go recording
     calibrated from its still segments, each averaged (:func:`calib.stops.stops_from_streams`,
     :func:`calib.stops.calibrate_stops`; no time offset, no corner refinement, no eq. (18) prediction; the
-    reprojection through the chain is of the frames in the stops).
+    reprojection through the chain is of the frames in the stops). ``read_ahead``: the recording read by a
+    :class:`~station.calibration.reading.ReadAhead` of the same path and options (read here if it failed).
     """
     o = RecordingOptions() if options is None else options
     calibration, camera, line_delay = o.calibration, o.camera, o.line_delay
     refine = _refine_level(o.refine, calibration.method, o.stops, calibration.estimate_drift)
-    timings: dict[str, float] = {}
     p = Path(path)
-    inputs = open_inputs(p, hand_topic=o.hand_topic, eye_topic=o.eye_topic, hand_frames=o.hand_frames,
-                         stamps=o.stamps, target_path=o.target_path, recover=o.recover,
-                         recorded_stamps=o.recorded_stamps)  # fmt: skip
+    read = None if read_ahead is None else read_ahead.result()
+    if read is None:
+        read = read_recording(p, o, processes, progress)
+    inputs, intr, source, framed = read.inputs, read.intrinsics, read.intrinsics_source, read.framed
+    timings: dict[str, float] = dict(read.timings_s)
     setup = _resolve_setup(o.setup, inputs.setup)
-    spec = inputs.board()
     hand = inputs.hand
-
-    def stage(name: str) -> Callable[[int, int], None] | None:
-        return None if progress is None else (lambda done, total: progress(name, done, total))
-
-    with timed(timings, "intrinsics"):
-        intr, source, _ = resolve_intrinsics(
-            inputs, Path(o.intrinsics_path) if o.intrinsics_path else None, spec, processes, stage("intrinsics")
-        )
-    with timed(timings, "detection"):
-        framed = detect_recording(inputs, spec, intr, processes=processes, progress=stage("detect"),
-                                  redetect=o.redetect)  # fmt: skip
-        detections = framed.detections
+    detections = framed.detections
     if camera is None:  # the corner-level line delay, when given, is the camera's
         given_us = None if line_delay is None or line_delay.estimate else line_delay.value_s * 1e6
         camera = CameraTimingOptions(line_delay_us=given_us)

@@ -209,7 +209,7 @@ def line_delay_option(text: str | None) -> LineDelay | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from station.calibration.calibrate import calibrate_recording
+    from station.calibration.reading import ReadAhead
     from station.commands import checks
     from station.commands.progress import ProgressLine
     from station.errors import ConfigError
@@ -222,7 +222,13 @@ def run(args: argparse.Namespace) -> int:
     inputs = tuple(p for p in (args.recording, args.intrinsics, args.target) if p is not None)
     check_outputs(args.out, args.report, args.exports, args.overwrite, inputs=inputs)
     options = recording_options(args, strict=not args.accept_unreliable)
-    result = calibrate_recording(args.recording, options, processes=args.processes, progress=ProgressLine())
+    progress = ProgressLine()
+    # the recording read in a process of its own while this one imports the pipeline (about a second each)
+    ahead = ReadAhead(args.recording, options, args.processes, progress)
+    from station.calibration.calibrate import calibrate_recording
+
+    result = calibrate_recording(args.recording, options, processes=args.processes, progress=progress,
+                                 read_ahead=ahead)  # fmt: skip
     return present(
         result,
         args.out,

@@ -67,7 +67,8 @@ class RecordingInputs:
     hand_frames: tuple[str, str] | None
     notes: tuple[str, ...]
     setup: str | None  # the recording's set-up (station metadata), None when it does not say
-    source: MessageSource = field(repr=False)
+    #: the open file (None once the inputs crossed to another process: :class:`station.calibration.reading.ReadAhead`)
+    source: MessageSource | None = field(repr=False)
     #: the eye camera's timing as the recording says it (the ``camera`` record), None for other tools' files
     camera_meta: dict[str, Any] | None = None
     #: the whole-recording clock fit the hand stream was stamped from, None when it keeps the file's stamps
@@ -83,6 +84,8 @@ class RecordingInputs:
 
     def frames(self) -> Iterator[Frame]:
         """``(t_ns, image)`` of every eye frame in file order (re-reads the file): encoded bytes or a grey array."""
+        if self.source is None:
+            raise RecordingFormatError(f"{self.path}: its inputs were read in another process, without its frames")
         schema = self.source.topics[self.eye_topic].schema
         for topic, log_ns, msg in self.source.messages([self.eye_topic]):
             t_ns = log_ns if self.stamps == "log" else image_stamp_ns(schema, msg)
