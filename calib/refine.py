@@ -264,6 +264,11 @@ PRIOR_SIGMA = 1.0
 #: the size of a parameter change the solver's first trust region allows (m, rad, s): about the start's errors
 PARAMETER_SCALE = 0.01
 DRIFT_SCALE = 1e-4
+#: the fits stop when an iteration lowers the robust cost by less than this fraction of it: the cost is about half
+#: the number of residual values and k sigmas from the optimum add k^2 / 2 to it, so 1e-10 stops within 0.004 sigma
+#: of the optimum at a million residual values (a Gauss-Newton step before that lands far closer); 1e-12 took one more
+#: iteration that moved nothing
+FIT_FTOL = 1e-10
 #: the refinement's first fit (which finds the start and the noise levels of the second, on every sample) runs on at
 #: most this many residual samples, evenly spread (:func:`_fit`)
 START_FIT_SAMPLES = 4000
@@ -625,7 +630,7 @@ def _fit(
     for m in (start, model):  # fit, re-estimate the noise levels (on every sample), fit again
         result = least_squares(
             solver_fun, q, jac=jac, args=(m, sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
-            x_scale=x_scale, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=100,
+            x_scale=x_scale, xtol=1e-10, ftol=FIT_FTOL, gtol=1e-10, max_nfev=100,
         )  # fmt: skip
         q, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
         p = free @ q
