@@ -37,7 +37,7 @@ from scipy.optimize import least_squares
 
 from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError
-from calib.stats import mad_sigma
+from calib.stats import MAD_TO_SIGMA, mad_sigma
 from calib.streams import PoseStream, gap_free, slow_stream_name
 
 log = logging.getLogger(__name__)
@@ -139,7 +139,7 @@ def detect_fixed_frame_drift(
         if len(c) < 5:
             continue
         med = np.median(c, axis=0)
-        sig = np.array([mad_sigma(c[:, k]) for k in range(6)])
+        sig = MAD_TO_SIGMA * np.median(np.abs(c - med), axis=0)  # mad_sigma of each column
         medians.append(med)
         sigmas.append(sig)
         errors.append(_MEDIAN_SE * sig / np.sqrt(len(c)))
