@@ -6,7 +6,9 @@ settings (the ``board_detection`` record); otherwise, with ``redetect``, or for 
 recordings, other tools' files), every frame is detected as before (:func:`calib.vision.detection.detect_stream`).
 Frames without a recorded detection (skipped by a busy recorder, or after a kill) are detected now, in order, so
 the prediction along the stream (:mod:`calib.vision.tracking`) works within each run of such frames. When every
-frame has one, the images are not read at all.
+frame has one, the images are not read at all. A few such frames (up to :data:`IN_PROCESS_MAX_FRAMES`) are detected
+in this process, in the detection pool's chunks (each tracked from its first frame, OpenCV on one thread, as in a
+worker: the same detections): starting the pool's processes would cost more than detecting them.
 """
 
 from __future__ import annotations
@@ -30,6 +32,12 @@ from station.recording.reader import Recording
 from station.sources.inputs import Frame, RecordingInputs
 
 log = logging.getLogger(__name__)
+
+#: at most this many frames left to detect are detected in the calling process rather than by a pool of worker
+#: processes (whose start, about 1 s on 2 cores, costs as much as detecting some 100 frames from scratch here)
+IN_PROCESS_MAX_FRAMES = 120
+#: frames per chunk of the detection (calib.vision.detection.detect_frames' default): each tracked from its first
+CHUNK_FRAMES = 30
 
 
 @dataclass(frozen=True)
@@ -133,7 +141,12 @@ def detect_recording(
                 if d is None:
                     yield t_ns, image
 
-        new_times, new_dets = detect_frames(missing(), spec, intr.K, intr.D, processes=n_proc, progress=progress)
+        if n_proc > 1 and inputs.eye_count - len(stored) <= IN_PROCESS_MAX_FRAMES:
+            n_proc = 1
+            new_times, new_dets = _detect_here(missing(), spec, intr, progress)
+        else:
+            new_times, new_dets = detect_frames(missing(), spec, intr.K, intr.D, processes=n_proc,
+                                                progress=progress)  # fmt: skip
     fresh = iter(new_dets)
     dets = [d if d is not None else next(fresh) for d in slots]
     out = assemble_detections(times, dets, True, time.perf_counter() - clock, n_proc)
@@ -142,3 +155,31 @@ def detect_recording(
              out.elapsed_s, used, len(new_dets), n_proc)  # fmt: skip
     del new_times
     return FrameDetections(out, used, why)
+
+
+def _detect_here(
+    frames: Iterator[Frame], spec: BoardSpec, intr: Intrinsics, progress: Callable[[int, int], None] | None
+) -> tuple[list[int], list[Detection]]:
+    """:func:`detect_frames` of ``frames`` as its worker processes detect them, in this process: chunks of
+    :data:`CHUNK_FRAMES`, each tracked from its first frame (a sequence of its own), OpenCV on one thread."""
+    import cv2
+
+    times: list[int] = []
+    dets: list[Detection] = []
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        chunk: list[Frame] = []
+        for frame in [*frames, None]:
+            if frame is not None:
+                chunk.append(frame)
+            if chunk and (frame is None or len(chunk) == CHUNK_FRAMES):
+                t, d = detect_frames(chunk, spec, intr.K, intr.D, processes=1, chunk_size=CHUNK_FRAMES)
+                times += t
+                dets += d
+                chunk = []
+                if progress is not None:
+                    progress(len(dets), 0)
+    finally:
+        cv2.setNumThreads(threads)
+    return times, dets

@@ -208,3 +208,35 @@ def test_the_live_workers_detections_calibrate_as_a_detection_at_calibration_tim
     assert np.array_equal(stored.calibration.hand_T_eye, redetected.calibration.hand_T_eye)
     assert stored.calibration.time_offset_s == redetected.calibration.time_offset_s
     assert se3.translation_error(stored.calibration.hand_T_eye, world.X) < 2e-3
+
+
+def test_a_few_frames_left_to_detect_are_detected_here_as_the_pool_would(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from calib.vision.detection import detect_frames
+    from station.calibration import recorded
+    from station.sources import open_inputs
+    from station.sources.intrinsics import resolve_intrinsics
+
+    path = _recording(tmp_path, "most.mcap", detected=0.7)
+    inputs = open_inputs(path)
+    spec = inputs.board()
+    intr, _, _ = resolve_intrinsics(inputs, None, spec, None, None)
+    left = inputs.eye_count - round(0.7 * inputs.eye_count)
+    assert recorded.CHUNK_FRAMES < left <= recorded.IN_PROCESS_MAX_FRAMES  # more than one chunk, few enough
+    # no pool is started for them, and their detections are the pool's, bit for bit
+    here = recorded.detect_recording(inputs, spec, intr, processes=2)
+    assert here.detections.processes == 1 and here.from_recording == inputs.eye_count - left
+    stored, _ = recorded.recorded_detections(inputs, spec, intr)
+    frames = [(t, image) for t, image in inputs.frames() if int(t) not in stored]
+    pool_t, pool = detect_frames(iter(frames), spec, intr.K, intr.D, processes=2)
+    mine_t, mine = recorded._detect_here(iter(frames), spec, intr, None)
+    assert mine_t == pool_t and len(mine) == len(pool) == left
+    for a, b in zip(mine, pool, strict=True):
+        assert (a.ok, a.reason, a.tracked) == (b.ok, b.reason, b.tracked)
+        assert np.array_equal(a.image_points, b.image_points) and np.array_equal(a.corner_ids, b.corner_ids)
+        assert (a.eye_T_target is None) == (b.eye_T_target is None)
+        assert a.eye_T_target is None or np.array_equal(a.eye_T_target, b.eye_T_target)
+    # more than that: the pool
+    monkeypatch.setattr(recorded, "IN_PROCESS_MAX_FRAMES", left - 1)
+    assert recorded.detect_recording(inputs, spec, intr, processes=2).detections.processes == 2
