@@ -68,9 +68,10 @@ class NoiseModel:
 
 
 #: one-sigma of a detected corner (px, per axis) on the station's rendered camera twin at 640x480: the rms of the
-#: corner-level refinement's residuals (``quality.corner_refinement.rms_px`` / sqrt(2)), the scale its information
-#: divides by (its robust MAD estimate, ``noise_px``, is 0.057-0.061 px: the residuals' tails are heavier). At
-#: 320x240 the twin's corners measure 0.096 px.
+#: corner-level refinement's residuals (``quality.corner_refinement.rms_px`` / sqrt(2)), within a few percent of the
+#: scale its information divides by (its Huber-weighted residual variance,
+#: :func:`calib.motion.executed.information_noise_px`; its robust MAD estimate, ``noise_px``, is 0.057-0.061 px: the
+#: residuals' tails are heavier). At 320x240 the twin's corners measure 0.096 px; at 1280x720 0.051 px.
 CORNER_NOISE_PX = 0.062
 #: the twin's frame-common corner shift and frame-time error that persist (rms), and their correlation time: the
 #: autocovariance of the per-frame residual shift and time shift of two planned 30 s recordings at 640x480 (shift
