@@ -143,3 +143,59 @@ def test_the_camera_says_its_timing() -> None:
         "exposure_ms": 5.0, "exposure_mode": "manual", "shutter": "rolling", "line_delay_us": 30.0,
         "timestamp_source": "start_of_readout", "frame_width": 1280, "frame_height": 720,
     }  # fmt: skip
+
+
+def _tumbling_pose(t_s: np.ndarray) -> np.ndarray:
+    """eye_T_target (N, 4, 4): the board 0.45 m ahead, sliding and turning (its fastest outer corner ~196 px/s
+    at 640x480: ~1.6 px of smear in an 8 ms exposure, below the planner's 2 px limit)."""
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+    axis = np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2])
+    poses = np.tile(np.eye(4), (len(t), 1, 1))
+    for pose, ti in zip(poses, t, strict=True):
+        pose[:3, :3] = cv2.Rodrigues(axis * (0.25 + 0.9 * ti))[0] @ cv2.Rodrigues(np.array([0.0, 0.0, 0.3]))[0]
+        pose[:3, 3] = np.array([-0.06 + 0.13 * ti, 0.01, 0.45]) - pose[:3, :3] @ np.array([0.12, 0.09, 0.0])
+    return poses
+
+
+def _corners(image: np.ndarray) -> dict[int, np.ndarray]:
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(SPEC.make_board()).detectBoard(image)
+    assert ids is not None and len(ids) >= 20, "board not detected"
+    return {int(i): c for i, c in zip(ids.ravel(), corners.reshape(-1, 2), strict=True)}
+
+
+def test_the_planned_exposure_renders_what_a_brute_force_exposure_renders(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A rolling-shutter frame (8 ms, 30 us rows) of a board sliding and turning, rendered from its exposure plan
+    (sub-frames <= SUBFRAME_STEP_PX apart, the homography interpolated between bands) against brute force: every
+    2-row band drawn at its own 16 instants across its own exposure, no interpolation. They agree to a few grey
+    levels and the corners detected in them to hundredths of a pixel (up to a tenth where two sub-frames a pixel
+    apart are a double edge to the corner detector; on the default station's plan at the 2 px limit, measured up
+    to ~0.3 px, and below 0.06 px with sub-frames 0.25 px apart); one instant for all rows is several times
+    further off."""
+    width, height = 640, 480
+    k = default_intrinsics(width, height)
+    renderer = BoardRenderer(SPEC, k, width, height)
+    timing = SensorTiming(8e-3, "rolling", 30e-6, "start_of_readout", height)
+    stamp_s = 0.3
+    plan = plan_exposure(timing, 190.0)
+    assert plan.n_sub == 2 and plan.n_bands >= 3
+    poses = _tumbling_pose(stamp_s + plan.offsets_s.ravel()).reshape(plan.n_sub, plan.n_bands, 4, 4)
+    planned = renderer.render_exposure(poses, plan.band_rows)
+    slices, band = 16, 2
+    rows = np.column_stack([np.arange(0, height, band), np.arange(band, height + band, band)])
+    mid = 0.5 * (rows[:, 0] + rows[:, 1] - 1)
+    offsets = ((np.arange(slices) + 0.5) / slices * timing.exposure_s)[:, None] + mid[None, :] * 30e-6
+    offsets -= timing.start_before_stamp_s()
+    brute_poses = _tumbling_pose(stamp_s + offsets.ravel()).reshape(slices, len(rows), 4, 4)
+    with monkeypatch.context() as m:  # each band at its own pose: the renderer's bands without interpolation
+        m.setattr(BoardRenderer, "_accumulate_rolling", lambda *args: False)
+        brute = renderer.render_exposure(brute_poses, rows)
+    one_instant = renderer.render(_tumbling_pose(np.array([stamp_s + timing.mid_exposure_after_stamp_s()]))[0])
+    diff = np.abs(planned.astype(int) - brute.astype(int))
+    assert diff.mean() < 0.25 and diff.max() <= 32, (diff.mean(), diff.max())  # measured 0.14, 20
+    truth = _corners(brute)
+    got, naive = _corners(planned), _corners(one_instant)
+    err = np.array([np.linalg.norm(got[i] - truth[i]) for i in truth if i in got])
+    off = np.array([np.linalg.norm(naive[i] - truth[i]) for i in truth if i in naive])
+    # measured: 0.019 px median, 0.12 px at most; one instant 0.14 and 0.42 px (the rolling shutter's skew)
+    assert len(err) >= 30 and np.median(err) < 0.04 and err.max() < 0.2, (np.median(err), err.max())
+    assert np.median(off) > 3 * np.median(err) and off.max() > 0.3, (np.median(off), off.max())
