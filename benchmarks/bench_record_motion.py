@@ -16,8 +16,9 @@ short spikes at the stream's own rate).
 ``--motion auto`` plan) and ``DIR/orbit.mcap`` (the scripted orbit), 30 s each, then evaluated as above. The hand
 stream is the motion itself at 500 Hz; the frames are rendered at 30 fps by the camera twin's own renderer
 (``SyntheticCameraDriver.render_frame``: its exposure, shutter, line delay and stamps) without its real-time clock,
-so every frame is there whatever the machine's load (the live twin renders a frame of the plan in about 0.1 s of
-CPU at 1280x720 with an 8 ms rolling-shutter exposure, and on a 2-core machine delivers a few percent of them). What
+so every frame is there whatever the machine's load (the live twin renders a frame of the plan in about 20 ms of
+CPU at 1280x720 with an 8 ms rolling-shutter exposure, ``benchmarks/bench_render.py``, and on a shared 2-core machine
+delivers a fifth of them or less: the station's other processes take most of the CPU). What
 this leaves out of a live recording: the servo's tracking and the stamps' wander under load.
 
     python benchmarks/bench_record_motion.py --offline /tmp/offline            # station/configs/sim.toml
