@@ -32,6 +32,7 @@ ETH measurements in ``docs/real_data.md`` show why it is not the default.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import logging
 from collections.abc import Mapping
@@ -46,7 +47,7 @@ from scipy.spatial.transform import Rotation
 
 from calib import se3
 from calib.errors import InsufficientMotionError, NotConvergedError
-from calib.stats import mad_sigma
+from calib.stats import mad_sigma, noise_blocks
 from calib.streams import PoseStream, slow_stream_name
 from calib.uncertainty import hand_frame_sigmas, sandwich_covariance
 from common.timing import bridge_s
@@ -141,14 +142,28 @@ class RefinementResult:
 
 
 class _FastInterpolator:
-    """Pose of a dense stream at arbitrary times: SLERP + lerp inside segments that are not gaps."""
+    """Pose of a dense stream at arbitrary times: SLERP + lerp inside segments that are not gaps.
 
-    def __init__(self, t_s: FloatArray, poses: FloatArray, gap_s: float, delta: FloatArray | None = None) -> None:
+    ``quat_xyzw`` (N, 4): the poses' rotations as quaternions; each segment's rotation (:func:`rotation_steps`) is
+    computed from them when a query first falls in it (a long stream's queries touch a few of its segments).
+    """
+
+    def __init__(self, t_s: FloatArray, poses: FloatArray, gap_s: float, quat_xyzw: FloatArray) -> None:
         self.t = t_s
         self.poses = np.ascontiguousarray(poses)  # whole rows are gathered (a strided 3x3 gather costs 5x more)
-        # the rotation of each segment, :func:`rotation_steps` (given when the caller has it already)
-        self.delta = rotation_steps(poses) if delta is None else delta
+        self.quat = quat_xyzw
+        self._delta = np.empty((max(len(t_s) - 1, 0), 3))
+        self._known = np.zeros(len(self._delta), dtype=bool)
         self.seg_ok = np.diff(t_s) <= gap_s
+
+    def delta(self, idx: NDArray[np.intp]) -> FloatArray:
+        """(K, 3) rotation vectors of the segments ``idx`` (the body rotation from sample ``i`` to ``i + 1``)."""
+        new = idx[~self._known[idx]]
+        if len(new):
+            new = np.unique(new)
+            self._delta[new] = se3.rotvec_from_quat(se3.quat_conj_mul(self.quat[new], self.quat[new + 1]))
+            self._known[new] = True
+        return self._delta[idx]
 
     def covered(self, q: FloatArray, margin_s: float) -> NDArray[np.bool_]:
         """Queries whose whole ``+-margin_s`` neighbourhood lies in segments that are not gaps."""
@@ -170,10 +185,11 @@ class _FastInterpolator:
         frac = np.clip((q - self.t[idx]) / dt, 0.0, 1.0)
         start, end = np.take(self.poses, idx, axis=0), np.take(self.poses, idx + 1, axis=0)
         rot0 = np.ascontiguousarray(start[:, :3, :3])
-        rot = rot0 @ Rotation.from_rotvec(self.delta[idx] * frac[:, None]).as_matrix()
+        delta = self.delta(idx)
+        rot = rot0 @ Rotation.from_rotvec(delta * frac[:, None]).as_matrix()
         step = end[:, :3, 3] - start[:, :3, 3]
         pos = start[:, :3, 3] + frac[:, None] * step
-        return rot, pos, self.delta[idx] / dt[:, None], step / dt[:, None]
+        return rot, pos, delta / dt[:, None], step / dt[:, None]
 
 
 def rotation_steps(poses: FloatArray, quat_xyzw: FloatArray | None = None) -> FloatArray:
@@ -183,18 +199,24 @@ def rotation_steps(poses: FloatArray, quat_xyzw: FloatArray | None = None) -> Fl
     return se3.rotvec_from_quat(se3.quat_conj_mul(quat[:-1], quat[1:]))
 
 
-def stream_noise(poses: FloatArray, steps: FloatArray | None = None) -> tuple[float, float]:
+def stream_noise(poses: FloatArray, quat_xyzw: FloatArray | None = None) -> tuple[float, float]:
     """Per-axis noise of a densely sampled trajectory from its second differences (rad, translation units).
 
     For white noise of std s on smooth motion, the second difference has std ``s * sqrt(6)``; the MAD keeps the
-    estimate robust to the motion's own curvature and to outliers. ``steps``: :func:`rotation_steps` of ``poses``
-    when the caller has them already.
+    estimate robust to the motion's own curvature and to outliers. A stream longer than
+    :data:`calib.stats.NOISE_SAMPLES` is measured on blocks of consecutive samples spread over it
+    (:func:`calib.stats.noise_blocks`). ``quat_xyzw``: the rotations' quaternions when the caller has them.
     """
-    rv_all = rotation_steps(poses) if steps is None else steps
-    rv, rv_prev = rv_all[1:], rv_all[:-1]
-    pos = poses[:, :3, 3]
-    d2_rot = rv - rv_prev
-    d2_pos = pos[2:] - 2 * pos[1:-1] + pos[:-2]
+    index = noise_blocks(len(poses))
+    blocks = poses[None] if index is None else poses[index]
+    quat = (
+        se3.quat_from_matrix(blocks[..., :3, :3]) if quat_xyzw is None else quat_xyzw[None if index is None else index]
+    )
+    quat = quat.reshape(len(blocks), -1, 4)
+    rv_all = se3.rotvec_from_quat(se3.quat_conj_mul(quat[:, :-1], quat[:, 1:]))  # rotation_steps, per block
+    d2_rot = (rv_all[:, 1:] - rv_all[:, :-1]).reshape(-1, 3)
+    pos = blocks[..., :3, 3]
+    d2_pos = (pos[:, 2:] - 2 * pos[:, 1:-1] + pos[:, :-2]).reshape(-1, 3)
     return mad_sigma(d2_rot) / np.sqrt(6.0), mad_sigma(d2_pos) / np.sqrt(6.0)
 
 
@@ -239,6 +261,17 @@ SMOOTH_ABOVE_NOISE = (2e-4, 5e-5)
 #: a weak prior (one sigma: 1 m, 1 rad, 1 s in parameter units) holds directions the motion does not determine
 #: where they start instead of letting the solver wander along them; against the data's 1e8 or so it is nothing
 PRIOR_SIGMA = 1.0
+#: the size of a parameter change the solver's first trust region allows (m, rad, s): about the start's errors
+PARAMETER_SCALE = 0.01
+DRIFT_SCALE = 1e-4
+#: the fits stop when an iteration lowers the robust cost by less than this fraction of it: the cost is about half
+#: the number of residual values and k sigmas from the optimum add k^2 / 2 to it, so 1e-10 stops within 0.004 sigma
+#: of the optimum at a million residual values (a Gauss-Newton step before that lands far closer); 1e-12 took one more
+#: iteration that moved nothing
+FIT_FTOL = 1e-10
+#: the refinement's first fit (which finds the start and the noise levels of the second, on every sample) runs on at
+#: most this many residual samples, evenly spread (:func:`_fit`)
+START_FIT_SAMPLES = 4000
 #: the board-point translation residual is used when its robust noise is below this fraction of the camera-position
 #: residual's (module docstring); eq. (17) noise gives 1.35-1.6 (simulation, 500 Hz / 30 Hz), the ETH recordings
 #: 0.35-0.55
@@ -383,16 +416,16 @@ def _fast_interpolator(
     """The dense stream's continuous interpolation, smoothed first when asked (or, by default, when noisy)."""
     fast_t = fast_stream.t_s(origin_ns)
     fast_poses = np.asarray(fast_stream.poses)
-    steps = None  # the noise estimate's rotation steps are the interpolator's segments unless smoothed
+    quat = fast_stream.quat_xyzw
     if smooth_fast is None:
-        steps = rotation_steps(fast_poses, fast_stream.quat_xyzw)
-        noise_r, noise_t = stream_noise(fast_poses, steps)
+        noise_r, noise_t = stream_noise(fast_poses, quat)
         smooth_fast = noise_r > SMOOTH_ABOVE_NOISE[0] or noise_t > SMOOTH_ABOVE_NOISE[1]
         log.debug("fast stream noise %.2e rad, %.2e m: smoothing %s", noise_r, noise_t, smooth_fast)
     if smooth_fast:
-        fast_poses, steps = smooth_poses(fast_t, fast_poses), None
+        fast_poses = smooth_poses(fast_t, fast_poses)
+        quat = se3.quat_from_matrix(fast_poses[:, :3, :3])
     gap_s = interpolation_gap_s(fast_stream.rate_hz)
-    return _FastInterpolator(fast_t, fast_poses, gap_s, steps), bool(smooth_fast)
+    return _FastInterpolator(fast_t, fast_poses, gap_s, quat), bool(smooth_fast)
 
 
 @dataclass(frozen=True)
@@ -437,6 +470,13 @@ class _JointModel:
         self.n_par = 12 + int(estimate_offset) + int(estimate_drift)
         self.board_point: FloatArray | None = None
         self.slow_board: FloatArray | None = None
+
+    def subset(self, index: NDArray[np.int64]) -> _JointModel:
+        """The same model on the samples ``index`` only (the same interpolator, start and board point)."""
+        sub = copy.copy(self)
+        sub.slow_t, sub.slow_rot_t, sub.slow_pos = self.slow_t[index], self.slow_rot_t[index], self.slow_pos[index]
+        sub.slow_board = None if self.slow_board is None else self.slow_board[index]
+        return sub
 
     def use_board_point(self, q: FloatArray | None) -> None:
         """Compare the eye's translation at the target-frame point ``q`` (camera frame) from now on (None: the
@@ -555,19 +595,27 @@ def _fit(
     model: _JointModel, free: FloatArray, huber_sigmas: float, jacobian: str, q0: FloatArray | None = None
 ) -> _Fit:
     """Huber least squares on the free parameters q (p = free @ q, from ``q0`` or 0) with the weak prior rows
-    appended: fit, re-estimate the noise levels from the residuals (MAD), fit again."""
+    appended: fit, re-estimate the noise levels from the residuals (MAD), fit again.
+
+    With more than :data:`START_FIT_SAMPLES` samples the first fit runs on that many of them, evenly spread: it
+    only finds the start and the noise levels of the second, which runs on every sample (and takes a few
+    iterations from there, where the first takes ten or more from CHESS's start)."""
     n_free = free.shape[1]
     # nothing fixed: the parameters are the free ones (a product with the identity is exact, but costs a pass over
     # the (6K, n) Jacobian per evaluation)
     identity = free.shape[0] == n_free and bool(np.array_equal(free, np.eye(n_free)))
 
-    def solver_fun(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        return np.concatenate([model.scaled(q if identity else free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
+    def solver_fun(q: FloatArray, m: _JointModel, sig_r: float, sig_t: float) -> FloatArray:
+        return np.concatenate([m.scaled(q if identity else free @ q, sig_r, sig_t), q / PRIOR_SIGMA])
 
-    def solver_jac(q: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
-        jac = model.scaled_jac(q if identity else free @ q, sig_r, sig_t)
+    def solver_jac(q: FloatArray, m: _JointModel, sig_r: float, sig_t: float) -> FloatArray:
+        jac = m.scaled_jac(q if identity else free @ q, sig_r, sig_t)
         return np.concatenate([jac if identity else jac @ free, np.eye(n_free) / PRIOR_SIGMA])
 
+    k = len(model.slow_t)
+    start = model
+    if k > START_FIT_SAMPLES:
+        start = model.subset(np.linspace(0, k - 1, START_FIT_SAMPLES).round().astype(np.int64))
     q = np.zeros(n_free) if q0 is None else np.asarray(q0, dtype=np.float64)
     p = free @ q
     rot_err, pos_err, _ = model(p, False)
@@ -576,10 +624,13 @@ def _fit(
     success = False
     message = ""
     jac: Any = solver_jac if jacobian == "analytic" else "2-point"
-    for _ in range(2):  # fit, re-estimate the noise levels, fit again
+    x_scale = np.full(n_free, PARAMETER_SCALE)
+    if model.estimate_drift:
+        x_scale[-1] = DRIFT_SCALE
+    for m in (start, model):  # fit, re-estimate the noise levels (on every sample), fit again
         result = least_squares(
-            solver_fun, q, jac=jac, args=(sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
-            x_scale="jac", xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=100,
+            solver_fun, q, jac=jac, args=(m, sig_r, sig_t), method="trf", loss="huber", f_scale=huber_sigmas,
+            x_scale=x_scale, xtol=1e-10, ftol=FIT_FTOL, gtol=1e-10, max_nfev=100,
         )  # fmt: skip
         q, nfev, success, message = result.x, nfev + int(result.nfev), bool(result.success), str(result.message)
         p = free @ q
