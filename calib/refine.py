@@ -563,6 +563,19 @@ class _JointModel:
             blocks[1] = se3.hat(c_p) @ jac_rot - np.swapaxes(rot_p, 1, 2) @ jac_pos
         return rot_err, pos_err, blocks
 
+    def spread_terms(self, p: FloatArray, sig_r: float, sig_t: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`scaled`, the Jacobian of :meth:`__call__` (K, 6, n) and :meth:`scaled_jac` at ``p``, from one
+        evaluation (the same values)."""
+        rot_err, pos_err, blocks = self._evaluate(p, True)
+        if blocks is None:  # pragma: no cover - the model always returns it when asked
+            raise RuntimeError("model returned no Jacobian")
+        jac = np.concatenate([blocks[0], blocks[1]], axis=1)
+        rows = blocks.reshape(2, -1, self.n_par)
+        rows[0] /= sig_r
+        rows[1] /= sig_t
+        final = np.concatenate([(rot_err / sig_r).ravel(), (pos_err / sig_t).ravel()])
+        return final, jac, rows.reshape(-1, self.n_par)
+
     def scaled(self, p: FloatArray, sig_r: float, sig_t: float) -> FloatArray:
         rot_err, pos_err, _ = self._evaluate(p, False)
         return np.concatenate([(rot_err / sig_r).ravel(), (pos_err / sig_t).ravel()])
@@ -645,13 +658,13 @@ def _spread(
     """Covariance of the parameters at the fit (:mod:`calib.uncertainty`), sigmas of X along the hand axes; and
     per sample (K,) the larger of its scaled rotation and translation residual norms (the inlier test's)."""
     p, sig_r, sig_t = fit.p, fit.sig_r, fit.sig_t
-    final = model.scaled(p, sig_r, sig_t)
-    scaled_j, scaled_r = _scaled_per_sample(model(p, True)[2], final, sig_r, sig_t)
+    final, jac, rows = model.spread_terms(p, sig_r, sig_t)
+    scaled_j, scaled_r = _scaled_per_sample(jac, final, sig_r, sig_t)
     # the honest covariance on the free parameters (p = free @ q), mapped back to all of them
     est = sandwich_covariance(scaled_j @ free, scaled_r, huber_sigmas)
     cov = free @ est.covariance @ free.T
     white_cov = free @ est.white_covariance @ free.T
-    information = _information(model.scaled_jac(p, sig_r, sig_t), final, huber_sigmas)
+    information = _information(rows, final, huber_sigmas)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     sd_white = np.sqrt(np.clip(np.diag(white_cov), 0.0, None))
     k = 12
