@@ -488,10 +488,11 @@ class _JointModel:
         self.slow_board = np.einsum("kij,kj->ki", self.slow_rot_t, self.board_point - self.slow_pos)
 
     def unpack(self, p: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
-        x = self.x0 @ se3.exp(p[0:6])
+        steps = se3.exp(p[0:12].reshape(2, 6))  # both twists in one call (its overhead is most of its cost)
+        x = self.x0 @ steps[0]
         for axis, value in self.fixed.items():  # exact, whatever the rotation does
             x[axis, 3] = value
-        y = self.y0 @ se3.exp(p[6:12])
+        y = self.y0 @ steps[1]
         offset = self.time_offset_s + (p[12] if self.estimate_offset else 0.0)
         drift = p[self.n_par - 1] if self.estimate_drift else 0.0
         return x, y, offset, drift
