@@ -10,6 +10,8 @@ whether to refuse.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -89,6 +91,14 @@ class RecordingCalibration:
     recorded_detections_not_used: str = ""
     #: the hand stamps' clock mapping (``recording.hand_clock`` of the JSON, :meth:`RecordingInputs.hand_clock_doc`)
     hand_clock: dict[str, Any] = field(default_factory=dict)
+    #: the held-out reprojection still to compute (``calibrate_recording(heldout_later=True)``): :meth:`with_heldout`
+    heldout_pending: Callable[[], tuple[dict[str, Any], ...]] | None = field(default=None, repr=False, compare=False)
+
+    def with_heldout(self) -> RecordingCalibration:
+        """This result with its held-out reprojection computed, if it was left for later."""
+        if self.heldout_pending is None:
+            return self
+        return dataclasses.replace(self, heldout_reprojection=self.heldout_pending(), heldout_pending=None)
 
     def to_dict(self) -> dict[str, Any]:
         """The result JSON: the fields of ``calibrate-poses`` plus intrinsics, detection and validation."""
@@ -163,6 +173,7 @@ def calibrate_recording(
     processes: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     read_ahead: ReadAhead | None = None,
+    heldout_later: bool = False,
 ) -> RecordingCalibration:
     """Calibrate X and the time offset from a recording (see the module docstring), as ``options`` say
     (:class:`~station.calibration.options.RecordingOptions`; default: all defaults).
@@ -179,6 +190,8 @@ def calibrate_recording(
     :func:`calib.stops.calibrate_stops`; no time offset, no corner refinement, no eq. (18) prediction; the
     reprojection through the chain is of the frames in the stops). ``read_ahead``: the recording read by a
     :class:`~station.calibration.reading.ReadAhead` of the same path and options (read here if it failed).
+    ``heldout_later``: the held-out folds' reprojection (only in the result JSON) is computed by
+    :meth:`RecordingCalibration.with_heldout`, so that a result can be shown before it.
     """
     o = RecordingOptions() if options is None else options
     calibration, camera, line_delay = o.calibration, o.camera, o.line_delay
@@ -229,12 +242,16 @@ def calibrate_recording(
     found += cal.quality.problems(Scope.RECORDING)
     problems = [p.message for p in refusals(found, Scope.RECORDING)]
     heldout: tuple[dict[str, Any], ...] = ()
+    pending: Callable[[], tuple[dict[str, Any], ...]] | None = None
     with timed(timings, "validation"):
         if still is not None:
             prediction, reprojection = None, _stops_reprojection(cal, hand, eye, detections, intr)
         else:
             prediction, reprojection = _validate(cal, hand, eye, detections, intr)
-            heldout = _heldout_reprojection(cal, hand, detections, intr)
+            if heldout_later:
+                pending = functools.partial(_heldout_reprojection, cal, hand, detections, intr)
+            else:
+                heldout = _heldout_reprojection(cal, hand, detections, intr)
     return RecordingCalibration(
         path=p, calibration=cal, detections=detections, intrinsics=intr, intrinsics_source=source,
         hand_topic=inputs.hand_topic, eye_topic=inputs.eye_topic, prediction=prediction, reprojection=reprojection,
@@ -242,7 +259,7 @@ def calibrate_recording(
         stamps=inputs.stamps, input_notes=inputs.notes, heldout_reprojection=heldout, camera=camera_doc,
         refine=refine, corner_refinement=corner_fit, line_delay_source=line_delay_source,
         detections_from_recording=framed.from_recording, recorded_detections_not_used=framed.not_used,
-        hand_clock=inputs.hand_clock_doc(),
+        hand_clock=inputs.hand_clock_doc(), heldout_pending=pending,
     )  # fmt: skip
 
 

@@ -94,7 +94,8 @@ def calibrate_and_report(
     from station.report.scoring import format_comparison_compact
     from station.report.text import format_calibration
 
-    result = calibrate_recording(path, processes=processes, progress=progress)
+    # the held-out folds' reprojection (result.json only) after the result is on screen
+    result = calibrate_recording(path, processes=processes, progress=progress, heldout_later=on_result is not None)
     cal = result.calibration
     det = result.detections
     intr = result.intrinsics
@@ -120,6 +121,7 @@ def calibrate_and_report(
                                  achieved_sigmas(cal.uncertainty), report_pending=True)  # fmt: skip
     if on_result is not None:
         on_result(outcome)
+        result = result.with_heldout()
     folder = out_dir / f"report-{path.stem}"
     report = result_json = None
     report_error = None
