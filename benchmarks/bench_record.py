@@ -45,11 +45,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+from common.threads import limit_blas_threads  # noqa: E402
+
+limit_blas_threads()  # before numpy loads, as `station tui` does (its processes inherit it)
+
+import numpy as np  # noqa: E402
 
 from benchmarks.support import descendants  # noqa: E402
 

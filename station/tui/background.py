@@ -65,7 +65,10 @@ class _PipeLogHandler(logging.Handler):
 
 
 def _setup_child(conn: multiprocessing.connection.Connection, parent_pid: int) -> None:
+    from common.threads import limit_blas_threads
     from drivers.process import die_with_parent
+
+    limit_blas_threads()  # before numpy loads here, whatever the caller set up (the station command sets it too)
     from station.capture.device_process import set_process_name
 
     die_with_parent(parent_pid)

@@ -266,3 +266,17 @@ def test_kill_9_of_station_record_leaves_no_device_process(tmp_path: Path) -> No
     wait_until(lambda: all(process_gone(p) for p in children), 10.0, "every child to die with the recorder")
     rec = open_recording(out, recover=True)
     assert rec.topics["/robot/pose"].count > 0 and rec.topics["/camera/image"].count > 0
+
+
+def test_the_calibration_process_limits_its_threads_whatever_its_caller_set(monkeypatch: pytest.MonkeyPatch) -> None:
+    from common.threads import THREAD_VARIABLES
+
+    for name in THREAD_VARIABLES:  # a caller that is not the station command (a script, a benchmark)
+        monkeypatch.delenv(name, raising=False)
+    warm = WarmCalibration()
+    try:
+        wait_until(warm.poll_ready, 120.0, "the warm process's imports")
+        # numpy, SciPy and OpenCV loaded, no BLAS or OpenMP pool: its only thread waits for a recording
+        assert len(os.listdir(f"/proc/{warm.proc.pid}/task")) == 1
+    finally:
+        warm.close()
