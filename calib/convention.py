@@ -22,6 +22,7 @@ pipeline's retry) refuses (:class:`ConventionError`, or a quality problem when a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import logging
 import time
@@ -110,15 +111,30 @@ def high_frequency_noise(poses: FloatArray) -> tuple[float, float]:
     return mad_sigma(d3_rot) / np.sqrt(20.0), mad_sigma(d3_pos) / np.sqrt(20.0)
 
 
+@dataclass(frozen=True)
+class _StreamsNoise:
+    """:func:`high_frequency_noise` of a hand and an eye stream (rad, m), measured once."""
+
+    hand: tuple[float, float]
+    eye: tuple[float, float]
+
+    @classmethod
+    def of(cls, hand_poses: FloatArray, eye_poses: FloatArray) -> _StreamsNoise:
+        return cls(high_frequency_noise(hand_poses), high_frequency_noise(eye_poses))
+
+    def expected(self, lever_m: float) -> tuple[float, float]:
+        """:func:`expected_residual` for the lever arm ``lever_m``."""
+        (hr, ht), (er, et) = self.hand, self.eye
+        lever = float(lever_m)
+        rot = max(float(np.hypot(hr, er)), _NOISE_FLOOR[0])
+        trans = max(float(np.sqrt(ht**2 + et**2 + (hr * lever) ** 2)), _NOISE_FLOOR[1])
+        return rot, trans
+
+
 def expected_residual(hand_poses: FloatArray, eye_poses: FloatArray, lever_m: float) -> tuple[float, float]:
     """Per-axis residual a rigid fit should reach given the streams' own noise (rad, m): both streams' noise,
     and the hand's rotation noise on the lever arm ``lever_m = |t_X|``."""
-    hr, ht = high_frequency_noise(hand_poses)
-    er, et = high_frequency_noise(eye_poses)
-    lever = float(lever_m)
-    rot = max(float(np.hypot(hr, er)), _NOISE_FLOOR[0])
-    trans = max(float(np.sqrt(ht**2 + et**2 + (hr * lever) ** 2)), _NOISE_FLOOR[1])
-    return rot, trans
+    return _StreamsNoise.of(hand_poses, eye_poses).expected(lever_m)
 
 
 def per_axis_from_norms(norms: FloatArray) -> float:
@@ -456,7 +472,7 @@ def calibrate_in_conventions(
     if not checking and cal is not None:
         return cal
     clock = time.perf_counter()
-    check = early or _check_convention(hand_c, eye_c, given, cal, options, long_hand_eye)
+    check = early or _check_convention(hand_c, eye_c, given, cal, options, long_hand_eye, early_check.noise)
     log.debug("convention check %.3f s: %s", time.perf_counter() - clock, check.reason)
     if check.suggested is not None and options.auto_convention:
         adopted = run(*apply_convention(hand, eye, *check.suggested))
@@ -483,13 +499,18 @@ class _EarlyConventionCheck:
     def __init__(self, hand_c: PoseStream, eye_c: PoseStream, given: tuple[bool, bool], long_hand_eye: bool) -> None:
         self.hand_c, self.eye_c, self.given, self.long_hand_eye = hand_c, eye_c, given, long_hand_eye
 
+    @functools.cached_property
+    def noise(self) -> _StreamsNoise:
+        """The streams' noise, measured once for this check and the one after the calibration."""
+        return _StreamsNoise.of(self.hand_c.poses, self.eye_c.poses)
+
     def __call__(self, hand_q: FloatArray, eye_q: FloatArray, x: FloatArray, y: FloatArray) -> None:
         hand_c, eye_c, given = self.hand_c, self.eye_c, self.given
         step = max(1, len(hand_q) // 1000)
         h, e = hand_q[::step], eye_q[::step]
         pred = se3.inv(y) @ h @ x
         lever = float(np.linalg.norm(x[:3, 3]))
-        noise = expected_residual(hand_c.poses, eye_c.poses, lever)
+        noise = self.noise.expected(lever)
         start = ConventionFit(
             given[0], given[1], per_axis_from_norms(se3.rotation_error_rad(e, pred)),
             per_axis_from_norms(se3.translation_error(e, pred)), noise[0], noise[1], lever,
@@ -517,17 +538,19 @@ def _check_convention(
     cal: Calibration | None,
     options: CalibrationOptions,
     long_hand_eye: bool,
+    noise: _StreamsNoise,
 ) -> ConventionCheck:
-    """:func:`calib.convention.check_convention` on the streams as used, with ``cal``'s own fit (None: failed)."""
+    """:func:`calib.convention.check_convention` on the streams as used, with ``cal``'s own fit (None: failed);
+    ``noise``: the streams' (:class:`_StreamsNoise`)."""
     result = None
     time_offset_s, max_offset_s = options.time_offset_s, options.max_offset_s
     drifts = cal is not None and cal.quality.fixed_frame_drift is not None and cal.quality.fixed_frame_drift.detected
     if cal is not None:
         lever = float(np.linalg.norm(cal.hand_T_eye[:3, 3]))
-        noise = expected_residual(hand.poses, eye.poses, lever)
+        expected = noise.expected(lever)
         result = ConventionFit(
             given[0], given[1], per_axis_from_norms(cal.quality.rotation_residual_rad),
-            per_axis_from_norms(cal.quality.translation_residual_m), noise[0], noise[1], lever,
+            per_axis_from_norms(cal.quality.translation_residual_m), expected[0], expected[1], lever,
             float(np.linalg.norm(cal.base_T_target[:3, 3])),
         )  # fmt: skip
         # The cross-correlation's offset: a refinement in the wrong convention may have dragged its own.
