@@ -12,8 +12,8 @@ import dataclasses
 import logging
 import os
 import pickle
+import signal
 import sys
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,19 +68,29 @@ def read_recording(
     return RecordingRead(inputs, intr, source, framed, timings)
 
 
+def _threads() -> int:
+    """The threads of this process, native ones included (OpenCV's and BLAS's pools, which ``threading`` does not
+    see): a child forked beside them deadlocks in OpenCV (0 when it cannot be told)."""
+    try:
+        return len(os.listdir("/proc/self/task"))
+    except OSError:
+        return 0
+
+
 class ReadAhead:
     """:func:`read_recording` in a forked process, started now, while the caller imports what it needs next;
-    :meth:`result` takes what it read. Only where forking is safe (Linux) and the caller runs no threads yet (a
-    command's start-up): otherwise, and whenever the process fails, :meth:`result` is None and the caller reads the
-    recording itself (so an error is raised, and said, in the caller's process as without it)."""
+    :meth:`result` takes what it read. Only where forking is safe (Linux) and the caller runs no other thread yet,
+    not even a library's native one (a command's start-up, before OpenCV's pool exists): otherwise, and whenever
+    the process fails, :meth:`result` is None and the caller reads the recording itself (so an error is raised,
+    and said, in the caller's process as without it)."""
 
     def __init__(
         self, path: Path, o: RecordingOptions, processes: int | None = None, progress: Progress | None = None
     ) -> None:
         self._pid = 0
         self._fd = -1
-        if not sys.platform.startswith("linux") or threading.active_count() > 1:
-            return  # a thread holding a lock at the fork would leave it held in the child
+        if not sys.platform.startswith("linux") or _threads() != 1:
+            return  # a thread holding a lock at the fork (OpenCV's or BLAS's pools too) would leave it held
         read_fd, write_fd = os.pipe()
         sys.stdout.flush()
         sys.stderr.flush()
@@ -104,6 +114,18 @@ class ReadAhead:
                 os._exit(code)
         os.close(write_fd)
         self._pid, self._fd = pid, read_fd
+
+    def close(self) -> None:
+        """End the process if its result was not taken (the caller failed before it): nothing is left behind."""
+        if self._pid == 0:
+            return
+        try:
+            os.kill(self._pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        os.waitpid(self._pid, 0)
+        os.close(self._fd)
+        self._pid = 0
 
     def result(self) -> RecordingRead | None:
         """What the process read (waits for it), or None when it failed or did not run."""

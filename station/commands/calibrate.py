@@ -225,10 +225,13 @@ def run(args: argparse.Namespace) -> int:
     progress = ProgressLine()
     # the recording read in a process of its own while this one imports the pipeline (about a second each)
     ahead = ReadAhead(args.recording, options, args.processes, progress)
-    from station.calibration.calibrate import calibrate_recording
+    try:
+        from station.calibration.calibrate import calibrate_recording
 
-    result = calibrate_recording(args.recording, options, processes=args.processes, progress=progress,
-                                 read_ahead=ahead)  # fmt: skip
+        result = calibrate_recording(args.recording, options, processes=args.processes, progress=progress,
+                                     read_ahead=ahead)  # fmt: skip
+    finally:
+        ahead.close()  # a failure before the reading was taken
     return present(
         result,
         args.out,
