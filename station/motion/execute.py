@@ -67,6 +67,10 @@ SETTLED_M = 2e-4
 SETTLED_RAD = math.radians(0.02)
 #: how long the data stream may take to report the stop that ended the control script (s)
 SAFETY_STATUS_WAIT_S = 0.5
+#: what the motion reads of the controller's data stream (``getActualTCPPose``, ``getActualTCPSpeed``; the safety
+#: status bits behind ``isProtectiveStopped`` / ``isEmergencyStopped``): ur_rtde's receive interface subscribes to
+#: some 55 variables by default, which the controller packs and the client parses 500 times a second
+RECEIVE_VARIABLES = ("actual_TCP_pose", "actual_TCP_speed", "safety_status_bits")
 #: what ur_rtde's RuntimeError says when the socket went under a read or a write (boost.asio's messages)
 _SOCKET_ERROR = re.compile(
     r"broken pipe|connection reset|end of file|not connected|\b(?:read|write|receive|send)\b:", re.IGNORECASE
@@ -263,7 +267,8 @@ def _connect(host: str) -> tuple[Any, Any]:
     except ImportError as exc:
         raise MotionError(f"the ur_rtde package is missing ({exc}); pip install ur-rtde") from None
     try:
-        receive = rtde_receive.RTDEReceiveInterface(host)
+        # frequency -1: ur_rtde's default, the controller's rate (500 Hz on an e-Series, 125 Hz on a CB3)
+        receive = rtde_receive.RTDEReceiveInterface(host, -1.0, list(RECEIVE_VARIABLES))
     except RuntimeError as exc:
         raise MotionError(f"cannot read the UR controller at {host} over RTDE: {exc}") from None
     try:
