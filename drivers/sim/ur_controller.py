@@ -38,6 +38,7 @@ import multiprocessing.connection
 import os
 import select
 import socket
+import struct
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -127,6 +128,53 @@ class ControllerConfig:
 
 
 # -- the server (runs in the child process) ----------------------------------------------------------------
+class _Outputs:
+    """The data package of one output recipe, assembled at each tick as :meth:`drivers.sim.rtde_protocol.Recipe.pack`
+    would from one value per variable: the constants laid out once in the package's flat list of numbers, the
+    live values (timestamp, pose, joints, the obeying controller's state) written into their slots."""
+
+    def __init__(self, recipe: rp.Recipe, sources: Sequence[Any]) -> None:
+        self.recipe = recipe
+        self._flat: list[Any] = [recipe.size, int(rp.PackageType.DATA_PACKAGE), recipe.recipe_id]
+        self._timestamp: list[int] = []
+        self._vectors: list[tuple[int, int, str]] = []  # slot, length, "pose" / "q"
+        self._getters: list[tuple[int, int, Any]] = []  # slot, length, function
+        for name, rtype, source in zip(recipe.names, recipe.types, sources, strict=True):
+            n = rp.TYPE_LENGTHS[rtype]
+            slot = len(self._flat)
+            if isinstance(source, str):
+                if source == "timestamp":
+                    self._timestamp.append(slot)
+                else:
+                    self._vectors.append((slot, n, source))
+                self._flat.extend([0.0] * n)
+            elif callable(source):
+                self._getters.append((slot, n, source))
+                self._flat.extend([0] * n)
+            else:
+                self._flat.extend([source] if n == 1 else list(source))
+            if len(self._flat) != slot + n:
+                raise rp.RTDEProtocolError(f"RTDE variable {name} needs {n} values, got {len(self._flat) - slot}")
+        self._struct = struct.Struct(">HBB" + "".join(rp.TYPE_FORMATS[t] for t in recipe.types))
+
+    def pack(self, timestamp: float, pose: NDArray[np.float64], q: NDArray[np.float64]) -> bytes:
+        """The whole DATA_PACKAGE of this tick (the bytes ``recipe.pack`` gives for the same values)."""
+        flat = self._flat
+        for slot in self._timestamp:
+            flat[slot] = timestamp
+        for slot, n, which in self._vectors:
+            flat[slot : slot + n] = pose if which == "pose" else q
+        for slot, n, getter in self._getters:
+            if n == 1:
+                flat[slot] = getter()
+            else:
+                flat[slot : slot + n] = getter()
+        try:
+            return self._struct.pack(*flat)
+        except struct.error as exc:
+            raise rp.RTDEProtocolError(f"RTDE recipe {self.recipe.recipe_id} cannot pack {flat[3:]!r}: {exc}") from None
+
+
 class _Client:
     def __init__(self, sock: socket.socket, peer: tuple[str, int]) -> None:
         self.sock = sock
@@ -134,6 +182,7 @@ class _Client:
         self.reader = rp.PackageReader()
         self.outbox = bytearray()
         self.recipe: rp.Recipe | None = None
+        self.outputs: _Outputs | None = None  # how the recipe's data package is assembled at each tick
         self.divisor = 1
         self.started = False
         self.next_recipe_id = 1
@@ -340,7 +389,8 @@ class _Server:
             logger.info("RTDE client text (%s, level %d): %s", msg.source, msg.level, msg.message)
         elif ptype == T.DATA_PACKAGE:
             self._inputs(client, package.payload)
-        logger.debug("RTDE client %s:%d sent %s %r", *client.peer, ptype.name, package.payload[:200])
+        if logger.isEnabledFor(logging.DEBUG):  # 500 commands a second: not even the arguments unless logged
+            logger.debug("RTDE client %s:%d sent %s %r", *client.peer, ptype.name, package.payload[:200])
 
     def _inputs(self, client: _Client, payload: bytes) -> None:
         """Input registers: the commands of an obeying controller, else accepted and ignored."""
@@ -366,6 +416,8 @@ class _Server:
             self._reply(client, rp.encode_setup_reply(T.CONTROL_PACKAGE_SETUP_OUTPUTS, rp.SetupReply(0, types)))
             return
         client.recipe = rp.Recipe(client.next_recipe_id, request.names, types)
+        sources = [self._value_source(n, t) for n, t in zip(request.names, types, strict=True)]
+        client.outputs = _Outputs(client.recipe, sources)
         client.next_recipe_id = client.next_recipe_id % 255 + 1
         client.divisor = max(1, round(rate / request.frequency_hz))
         reply = rp.SetupReply(client.recipe.recipe_id, types)
@@ -435,38 +487,30 @@ class _Server:
             return
         pose, q = obeyed if obeyed is not None else self._state(k)
         timestamp = self.config.timestamp_origin_s + k * self.period_s
-        for client, recipe in streaming:
-            values = [
-                self._value(name, rtype, timestamp, pose, q, self.obedience)
-                for name, rtype in zip(recipe.names, recipe.types, strict=True)
-            ]
+        for client, _ in streaming:
             if len(client.outbox) > self.OUTBOX_LIMIT:
                 client.overruns += 1
                 self.stats["overruns"] += 1
                 continue
-            client.outbox += recipe.pack(values)
+            assert client.outputs is not None  # set with the recipe
+            client.outbox += client.outputs.pack(timestamp, pose, q)
             self.stats["packages"] += 1
             self._flush(client)
 
-    @staticmethod
-    def _value(
-        name: str,
-        rtype: str,
-        timestamp: float,
-        pose: NDArray[np.float64],
-        q: NDArray[np.float64],
-        obedience: Obedience | None,
-    ) -> Any:
+    def _value_source(self, name: str, rtype: str) -> Any:
+        """Where the output variable ``name`` comes from at each tick: ``"timestamp"``, ``"pose"``, ``"q"``, a
+        function of no arguments (the obeying controller's state), or the constant value itself (a tuple for a
+        vector): a status variable's fixed value, else zeros (speeds, currents, forces)."""
         if name == "timestamp":
-            return timestamp
-        if obedience is not None:
-            value = obedience.value(name)
-            if value is not None:
-                return value
+            return "timestamp"
+        if self.obedience is not None:
+            getter = self.obedience.getter(name)
+            if getter is not None:
+                return getter
         if name in _POSE_VARIABLES:
-            return pose
+            return "pose"
         if name in _JOINT_VARIABLES:
-            return q
+            return "q"
         if name in _STATUS_VALUES:
             return _STATUS_VALUES[name]
         n = rp.TYPE_LENGTHS[rtype]

@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 import re
 import socket
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -110,6 +111,16 @@ def pose_from_ur(values: Any) -> FloatArray:
     return out
 
 
+def _input_slot(name: str) -> tuple[str, int]:
+    """``("int", n)`` / ``("double", n)`` of ``input_int_register_n`` / ``input_double_register_n``; else
+    ``("", 0)``."""
+    if name.startswith("input_int_register_"):
+        return "int", int(name.rsplit("_", 1)[1])
+    if name.startswith("input_double_register_"):
+        return "double", int(name.rsplit("_", 1)[1])
+    return "", 0
+
+
 class _LineClient:
     def __init__(self, sock: socket.socket, peer: tuple[str, int], kind: str) -> None:
         self.sock = sock
@@ -134,6 +145,7 @@ class ControlScript:
         self.blocked_on: int | None = None  # a command that blocks the script until the arm is done
         self.unknown: set[int] = set()
         self.commands = 0
+        self._input_slots: dict[tuple[str, ...], tuple[tuple[str, int], ...]] = {}
 
     @property
     def playing(self) -> bool:
@@ -173,11 +185,14 @@ class ControlScript:
             self.arm.stop(self.arm.limits.protective_decel_m_s2)
 
     def set_inputs(self, names: tuple[str, ...], values: tuple[Any, ...]) -> None:
-        for name, value in zip(names, values, strict=True):
-            if name.startswith("input_int_register_"):
-                self.in_int[int(name.rsplit("_", 1)[1])] = int(value)
-            elif name.startswith("input_double_register_"):
-                self.in_double[int(name.rsplit("_", 1)[1])] = float(value)
+        slots = self._input_slots.get(names)
+        if slots is None:  # an input recipe's names, parsed once (a servo command comes 500 times a second)
+            slots = self._input_slots[names] = tuple(_input_slot(name) for name in names)
+        for (kind, i), value in zip(slots, values, strict=True):
+            if kind == "int":
+                self.in_int[i] = int(value)
+            elif kind == "double":
+                self.in_double[i] = float(value)
 
     def _d(self, i: int) -> float:
         return self.in_double.get(self.offset + i, 0.0)
@@ -462,30 +477,46 @@ class Obedience:
 
     def value(self, name: str) -> Any:
         """The output variable ``name`` the script and arm determine, or ``None`` for the controller's default."""
-        arm, script = self.arm, self.script
+        getter = self.getter(name)
+        return None if getter is None else getter()
+
+    def getter(self, name: str) -> Callable[[], Any] | None:
+        """A function of no arguments giving the output variable ``name`` as the script and arm determine it at the
+        time of the call (:meth:`value`), or ``None`` for the controller's default; looked up once per recipe, called
+        at each tick."""
         if name == "runtime_state":
-            return script.runtime_state
+            return lambda: self.script.runtime_state
         if name == "robot_status_bits":
-            return 0b0001 | (0b0010 if script.playing else 0)
+            return lambda: 0b0001 | (0b0010 if self.script.playing else 0)
         if name in ("safety_mode", "safety_status"):
-            if arm.emergency_stop:
-                return SAFETY_ROBOT_EMERGENCY_STOP
-            return SAFETY_PROTECTIVE_STOP if arm.protective_stop is not None else SAFETY_NORMAL
+            return self._safety_mode
         if name == "safety_status_bits":
-            if arm.emergency_stop:
-                return (1 << BIT_EMERGENCY_STOPPED) | (1 << BIT_STOPPED_DUE_TO_SAFETY)
-            if arm.protective_stop is not None:
-                return (1 << BIT_PROTECTIVE_STOPPED) | (1 << BIT_STOPPED_DUE_TO_SAFETY)
-            return 1 << BIT_NORMAL_MODE
+            return self._safety_status_bits
         if name in ("actual_TCP_speed", "target_TCP_speed"):
-            return tuple(arm.tcp_speed())
+            return lambda: tuple(self.arm.tcp_speed())
         if name in ("actual_qd", "target_qd"):
-            return tuple(arm.qd)
+            return lambda: tuple(self.arm.qd)
         if name.startswith("output_int_register_"):
-            return script.out_int[int(name.rsplit("_", 1)[1])]
+            i = int(name.rsplit("_", 1)[1])
+            return lambda: self.script.out_int[i]
         if name.startswith("output_double_register_"):
-            return script.out_double[int(name.rsplit("_", 1)[1])]
+            i = int(name.rsplit("_", 1)[1])
+            return lambda: self.script.out_double[i]
         return None
+
+    def _safety_mode(self) -> int:
+        arm = self.arm
+        if arm.emergency_stop:
+            return SAFETY_ROBOT_EMERGENCY_STOP
+        return SAFETY_PROTECTIVE_STOP if arm.protective_stop is not None else SAFETY_NORMAL
+
+    def _safety_status_bits(self) -> int:
+        arm = self.arm
+        if arm.emergency_stop:
+            return (1 << BIT_EMERGENCY_STOPPED) | (1 << BIT_STOPPED_DUE_TO_SAFETY)
+        if arm.protective_stop is not None:
+            return (1 << BIT_PROTECTIVE_STOPPED) | (1 << BIT_STOPPED_DUE_TO_SAFETY)
+        return 1 << BIT_NORMAL_MODE
 
     def close(self) -> None:
         for client in list(self.clients.values()):
