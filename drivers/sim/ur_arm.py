@@ -64,8 +64,36 @@ def log_so3(R: FloatArray) -> FloatArray:
     if theta < 1e-6:
         return 0.5 * vee
     if theta > math.pi - 1e-3:  # sin(theta) ~ 0: the axis from the symmetric part
-        return np.asarray(Rotation.from_matrix(R).as_rotvec(), dtype=np.float64)
+        return _rotvec_near_pi(R)
     return (theta / (2.0 * math.sin(theta))) * vee
+
+
+try:  # the numpy backend of scipy's Rotation, without the object's checks (~0.2 ms a call; ~10 us this way)
+    from scipy.spatial.transform import _rotation_cy as _rotation_backend
+except ImportError:  # another scipy: the public way, the same numbers
+    _rotation_backend = None  # type: ignore[assignment]
+
+
+def _rotvec_near_pi(R: FloatArray) -> FloatArray:
+    """``Rotation.from_matrix(R).as_rotvec()``, the same numbers: scipy checks the matrix (determinant, ``R R^T``
+    within 1e-12 of the identity) and orthogonalises it by an SVD when it fails; a rotation the arm integrated
+    passes, and is converted as it is (``assume_valid``) when its ``R R^T`` is within 1e-13 of the identity here
+    (a margin on scipy's own test); anything else takes scipy's whole way. The flange of a robot looking down is
+    a half turn from the base: this is the arm's pose at every tick."""
+    if _rotation_backend is not None:
+        r0, r1, r2 = R[0].tolist(), R[1].tolist(), R[2].tolist()
+        det = (r0[0] * (r1[1] * r2[2] - r1[2] * r2[1]) - r0[1] * (r1[0] * r2[2] - r1[2] * r2[0])
+               + r0[2] * (r1[0] * r2[1] - r1[1] * r2[0]))  # fmt: skip
+        rows = (r0, r1, r2)
+        if det > 0.0 and all(
+            abs(sum(a * b for a, b in zip(rows[i], rows[j], strict=True)) - (1.0 if i == j else 0.0)) <= 1e-13
+            for i in range(3)
+            for j in range(i, 3)
+        ):
+            m = np.ascontiguousarray(R, dtype=np.float64).reshape(1, 3, 3)
+            quat = np.asarray(_rotation_backend.from_matrix(m, assume_valid=True))
+            return np.asarray(_rotation_backend.as_rotvec(quat), dtype=np.float64)[0]
+    return np.asarray(Rotation.from_matrix(R).as_rotvec(), dtype=np.float64)
 
 
 #: lever arm (m) that turns a rotation (rad) into a path length of a move (the larger of the two counts)

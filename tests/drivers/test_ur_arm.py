@@ -180,3 +180,24 @@ def test_pose_ring_searched_in_place_reads_what_a_copy_of_its_window_reads(recor
         np.testing.assert_array_equal(ring.poses_at(query), _poses_at_by_copy(ring, query))
     finally:
         ring.close()
+
+
+def test_rotation_vector_near_a_half_turn_is_scipys() -> None:
+    """The arm's pose near a half turn (a flange looking down) takes scipy's conversion, checked or not: the same
+    numbers as ``Rotation.from_matrix(R).as_rotvec()``, along an integrated rotation and for matrices off
+    orthogonality by up to 1e-10 (which scipy orthogonalises first)."""
+    from scipy.spatial.transform import Rotation
+
+    from drivers.sim.ur_arm import exp_so3, log_so3
+
+    rng = np.random.default_rng(3)
+    R = Rotation.from_rotvec([np.pi, 0.0, 0.0]).as_matrix()
+    checked = 0
+    for k in range(3000):
+        R = exp_so3(rng.normal(size=3) * 1e-5) @ R  # a slow turn: it stays within 1e-3 rad of the half turn
+        off = R + rng.normal(size=(3, 3)) * [0.0, 1e-14, 1e-13, 3e-13, 1e-12, 1e-10][k % 6]
+        for M in (R, off):
+            if np.arccos(np.clip((np.trace(M) - 1) / 2, -1, 1)) > np.pi - 1e-3:
+                checked += 1
+                assert np.array_equal(log_so3(M), Rotation.from_matrix(M).as_rotvec())
+    assert checked == 6000
