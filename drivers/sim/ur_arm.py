@@ -74,6 +74,15 @@ except ImportError:  # another scipy: the public way, the same numbers
     _rotation_backend = None  # type: ignore[assignment]
 
 
+def matrix_of_rotvec(rotvec: FloatArray) -> FloatArray:
+    """``Rotation.from_rotvec(rotvec).as_matrix()`` (3, 3), the same numbers, by scipy's numpy backend without the
+    Rotation object (~16 -> ~4 us: a servo command's target at every tick)."""
+    if _rotation_backend is not None:
+        v = np.ascontiguousarray(rotvec, dtype=np.float64).reshape(1, 3)
+        return np.asarray(_rotation_backend.as_matrix(np.asarray(_rotation_backend.from_rotvec(v))))[0]
+    return np.asarray(Rotation.from_rotvec(rotvec).as_matrix(), dtype=np.float64)
+
+
 def _rotvec_near_pi(R: FloatArray) -> FloatArray:
     """``Rotation.from_matrix(R).as_rotvec()``, the same numbers: scipy checks the matrix (determinant, ``R R^T``
     within 1e-12 of the identity) and orthogonalises it by an SVD when it fails; a rotation the arm integrated

@@ -35,9 +35,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
-from drivers.sim.ur_arm import ArmLimits, CommandedArm
+from drivers.sim.ur_arm import ArmLimits, CommandedArm, matrix_of_rotvec
 
 logger = logging.getLogger(__name__)
 
@@ -106,7 +105,7 @@ def pose_from_ur(values: Any) -> FloatArray:
     """``(4, 4)`` of UR's ``[x, y, z, rx, ry, rz]``."""
     v = np.asarray(values, dtype=np.float64).reshape(6)
     out = np.eye(4)
-    out[:3, :3] = Rotation.from_rotvec(v[3:]).as_matrix()
+    out[:3, :3] = matrix_of_rotvec(v[3:])
     out[:3, 3] = v[:3]
     return out
 

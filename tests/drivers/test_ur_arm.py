@@ -201,3 +201,14 @@ def test_rotation_vector_near_a_half_turn_is_scipys() -> None:
                 checked += 1
                 assert np.array_equal(log_so3(M), Rotation.from_matrix(M).as_rotvec())
     assert checked == 6000
+
+
+def test_matrix_of_a_rotation_vector_is_scipys() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from drivers.sim.ur_arm import matrix_of_rotvec
+
+    rng = np.random.default_rng(5)
+    for scale in (0.0, 1e-9, 1e-3, 1.0, 3.0):
+        for v in rng.normal(size=(300, 3)) * scale:
+            assert np.array_equal(matrix_of_rotvec(v), Rotation.from_rotvec(v).as_matrix())
