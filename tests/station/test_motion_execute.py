@@ -35,6 +35,8 @@ from station.motion.execute import (
     controller_failure,
     execute_plan,
     pose_from_ur,
+    ur_from_pose,
+    ur_from_poses,
 )
 from tests.waiting import wait_until
 
@@ -332,3 +334,17 @@ def test_a_socket_that_went_under_a_call_is_a_lost_connection(message: str, lost
     text = controller_failure("127.0.0.9", RuntimeError(message))
     assert ("connection to the UR controller at 127.0.0.9 was lost" in text) is lost
     assert message in text
+
+
+def test_servo_targets_of_a_whole_plan_are_each_poses() -> None:
+    """The targets computed in one call are :func:`ur_from_pose` of each pose, the same numbers (near a half turn,
+    as a flange looking down, and off orthogonality by 1e-11, which scipy orthogonalises first)."""
+    rng = np.random.default_rng(2)
+    poses = np.repeat(START[None], 700, axis=0)
+    poses[:, :3, :3] = (
+        Rotation.from_rotvec(rng.normal(size=(700, 3)) * 0.3) * Rotation.from_matrix(START[:3, :3])
+    ).as_matrix()
+    poses[:, :3, 3] += rng.normal(size=(700, 3)) * 0.1
+    poses[::7, :3, :3] += 1e-11
+    assert ur_from_poses(poses) == [ur_from_pose(p) for p in poses]
+    assert ur_from_poses(np.zeros((0, 4, 4))) == []
