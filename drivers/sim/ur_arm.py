@@ -459,8 +459,9 @@ class CommandedArm:
 
     def _check_pose(self, dt_s: float) -> None:
         lim = self.limits
-        low, high = np.asarray(lim.workspace_min_m), np.asarray(lim.workspace_max_m)
-        if self.protective_stop is None and (np.any(self.p < low) or np.any(self.p > high)):
+        # plain floats: the same comparisons without numpy's per-call cost (every tick)
+        box = zip(self.p.tolist(), lim.workspace_min_m, lim.workspace_max_m, strict=True)
+        if self.protective_stop is None and any(x < lo or x > hi for x, lo, hi in box):
             self.trigger_protective_stop(
                 f"TCP at {np.round(self.p, 3).tolist()} m left the workspace box {list(lim.workspace_min_m)}.."
                 f"{list(lim.workspace_max_m)} m"
