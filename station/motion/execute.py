@@ -67,6 +67,10 @@ SETTLED_M = 2e-4
 SETTLED_RAD = math.radians(0.02)
 #: how long the data stream may take to report the stop that ended the control script (s)
 SAFETY_STATUS_WAIT_S = 0.5
+#: what the motion reads of the controller's data stream (``getActualTCPPose``, ``getActualTCPSpeed``; the safety
+#: status bits behind ``isProtectiveStopped`` / ``isEmergencyStopped``): ur_rtde's receive interface subscribes to
+#: some 55 variables by default, which the controller packs and the client parses 500 times a second
+RECEIVE_VARIABLES = ("actual_TCP_pose", "actual_TCP_speed", "safety_status_bits")
 #: what ur_rtde's RuntimeError says when the socket went under a read or a write (boost.asio's messages)
 _SOCKET_ERROR = re.compile(
     r"broken pipe|connection reset|end of file|not connected|\b(?:read|write|receive|send)\b:", re.IGNORECASE
@@ -247,6 +251,16 @@ def ur_from_pose(pose: FloatArray) -> list[float]:
     return [*map(float, pose[:3, 3]), *map(float, Rotation.from_matrix(pose[:3, :3]).as_rotvec())]
 
 
+def ur_from_poses(poses: FloatArray) -> list[list[float]]:
+    """:func:`ur_from_pose` of each of ``poses`` (N, 4, 4), the same numbers, in one call of scipy (a 30 s plan's
+    15,000 servo targets: 1.9 s of CPU one by one, 0.03 s so)."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    if len(poses) == 0:
+        return []
+    rotvecs = Rotation.from_matrix(poses[:, :3, :3]).as_rotvec()
+    return np.concatenate([poses[:, :3, 3], rotvecs], axis=1).tolist()
+
+
 def pose_from_ur(values: Any) -> FloatArray:
     v = np.asarray(values, dtype=np.float64).reshape(6)
     out = np.eye(4)
@@ -263,7 +277,8 @@ def _connect(host: str) -> tuple[Any, Any]:
     except ImportError as exc:
         raise MotionError(f"the ur_rtde package is missing ({exc}); pip install ur-rtde") from None
     try:
-        receive = rtde_receive.RTDEReceiveInterface(host)
+        # frequency -1: ur_rtde's default, the controller's rate (500 Hz on an e-Series, 125 Hz on a CB3)
+        receive = rtde_receive.RTDEReceiveInterface(host, -1.0, list(RECEIVE_VARIABLES))
     except RuntimeError as exc:
         raise MotionError(f"cannot read the UR controller at {host} over RTDE: {exc}") from None
     try:
@@ -363,7 +378,7 @@ class _Run:
         lead = o.lookahead_s if o.lead_s is None else o.lead_s
         duration = float(plan.t_s[-1])
         t_lead = np.minimum(np.arange(0.0, duration + dt / 2, dt) + lead, duration)
-        targets = [ur_from_pose(p) for p in _poses_at(plan, t_lead)]  # before the loop: a cycle is 2 ms
+        targets = ur_from_poses(_poses_at(plan, t_lead))  # before the loop: a cycle is 2 ms
         c = self.control
         self.t0 = time.monotonic()
         for i, target in enumerate(targets):
@@ -432,7 +447,7 @@ class _Run:
         poses = _poses_at(plan, times)
         v, _ = _twists(plan.t_s, plan.base_T_flanges)
         speed = max(float(np.mean(np.linalg.norm(v, axis=1))), 1e-3)
-        path = [[*ur_from_pose(p), speed, self.limits.tcp_accel_m_s2, o.blend_m] for p in poses]
+        path = [[*ur, speed, self.limits.tcp_accel_m_s2, o.blend_m] for ur in ur_from_poses(poses)]
         path[-1][-1] = 0.0
         c = self.control
         self.t0 = time.monotonic()
