@@ -90,14 +90,17 @@ def _rotvec_near_pi(R: FloatArray) -> FloatArray:
     (a margin on scipy's own test); anything else takes scipy's whole way. The flange of a robot looking down is
     a half turn from the base: this is the arm's pose at every tick."""
     if _rotation_backend is not None:
-        r0, r1, r2 = R[0].tolist(), R[1].tolist(), R[2].tolist()
-        det = (r0[0] * (r1[1] * r2[2] - r1[2] * r2[1]) - r0[1] * (r1[0] * r2[2] - r1[2] * r2[0])
-               + r0[2] * (r1[0] * r2[1] - r1[1] * r2[0]))  # fmt: skip
-        rows = (r0, r1, r2)
-        if det > 0.0 and all(
-            abs(sum(a * b for a, b in zip(rows[i], rows[j], strict=True)) - (1.0 if i == j else 0.0)) <= 1e-13
-            for i in range(3)
-            for j in range(i, 3)
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()
+        det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+        tol = 1e-13  # R R^T, entry by entry
+        if (
+            det > 0.0
+            and abs(a0 * a0 + a1 * a1 + a2 * a2 - 1.0) <= tol
+            and abs(b0 * b0 + b1 * b1 + b2 * b2 - 1.0) <= tol
+            and abs(c0 * c0 + c1 * c1 + c2 * c2 - 1.0) <= tol
+            and abs(a0 * b0 + a1 * b1 + a2 * b2) <= tol
+            and abs(a0 * c0 + a1 * c1 + a2 * c2) <= tol
+            and abs(b0 * c0 + b1 * c1 + b2 * c2) <= tol
         ):
             m = np.ascontiguousarray(R, dtype=np.float64).reshape(1, 3, 3)
             quat = np.asarray(_rotation_backend.from_matrix(m, assume_valid=True))
