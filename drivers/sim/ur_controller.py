@@ -283,7 +283,8 @@ class _Server:
                 last_send = now
                 self._tick(k)  # the allowance granted above is spent on the late ticks: granted once, not again
                 k += 1
-                self._prepare(k)  # in the slack after a send, not at the next deadline
+                if self.obedience is None:  # an obeying controller sends the arm's pose, not the world's
+                    self._prepare(k)  # in the slack after a send, not at the next deadline
                 continue
             self._poll(min(deadline - now, 0.05))
 
