@@ -64,8 +64,48 @@ def log_so3(R: FloatArray) -> FloatArray:
     if theta < 1e-6:
         return 0.5 * vee
     if theta > math.pi - 1e-3:  # sin(theta) ~ 0: the axis from the symmetric part
-        return np.asarray(Rotation.from_matrix(R).as_rotvec(), dtype=np.float64)
+        return _rotvec_near_pi(R)
     return (theta / (2.0 * math.sin(theta))) * vee
+
+
+try:  # the numpy backend of scipy's Rotation, without the object's checks (~0.2 ms a call; ~10 us this way)
+    from scipy.spatial.transform import _rotation_cy as _rotation_backend
+except ImportError:  # another scipy: the public way, the same numbers
+    _rotation_backend = None  # type: ignore[assignment]
+
+
+def matrix_of_rotvec(rotvec: FloatArray) -> FloatArray:
+    """``Rotation.from_rotvec(rotvec).as_matrix()`` (3, 3), the same numbers, by scipy's numpy backend without the
+    Rotation object (~16 -> ~4 us: a servo command's target at every tick)."""
+    if _rotation_backend is not None:
+        v = np.ascontiguousarray(rotvec, dtype=np.float64).reshape(1, 3)
+        return np.asarray(_rotation_backend.as_matrix(np.asarray(_rotation_backend.from_rotvec(v))))[0]
+    return np.asarray(Rotation.from_rotvec(rotvec).as_matrix(), dtype=np.float64)
+
+
+def _rotvec_near_pi(R: FloatArray) -> FloatArray:
+    """``Rotation.from_matrix(R).as_rotvec()``, the same numbers: scipy checks the matrix (determinant, ``R R^T``
+    within 1e-12 of the identity) and orthogonalises it by an SVD when it fails; a rotation the arm integrated
+    passes, and is converted as it is (``assume_valid``) when its ``R R^T`` is within 1e-13 of the identity here
+    (a margin on scipy's own test); anything else takes scipy's whole way. The flange of a robot looking down is
+    a half turn from the base: this is the arm's pose at every tick."""
+    if _rotation_backend is not None:
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()
+        det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+        tol = 1e-13  # R R^T, entry by entry
+        if (
+            det > 0.0
+            and abs(a0 * a0 + a1 * a1 + a2 * a2 - 1.0) <= tol
+            and abs(b0 * b0 + b1 * b1 + b2 * b2 - 1.0) <= tol
+            and abs(c0 * c0 + c1 * c1 + c2 * c2 - 1.0) <= tol
+            and abs(a0 * b0 + a1 * b1 + a2 * b2) <= tol
+            and abs(a0 * c0 + a1 * c1 + a2 * c2) <= tol
+            and abs(b0 * c0 + b1 * c1 + b2 * c2) <= tol
+        ):
+            m = np.ascontiguousarray(R, dtype=np.float64).reshape(1, 3, 3)
+            quat = np.asarray(_rotation_backend.from_matrix(m, assume_valid=True))
+            return np.asarray(_rotation_backend.as_rotvec(quat), dtype=np.float64)[0]
+    return np.asarray(Rotation.from_matrix(R).as_rotvec(), dtype=np.float64)
 
 
 #: lever arm (m) that turns a rotation (rad) into a path length of a move (the larger of the two counts)
@@ -422,8 +462,9 @@ class CommandedArm:
 
     def _check_pose(self, dt_s: float) -> None:
         lim = self.limits
-        low, high = np.asarray(lim.workspace_min_m), np.asarray(lim.workspace_max_m)
-        if self.protective_stop is None and (np.any(self.p < low) or np.any(self.p > high)):
+        # plain floats: the same comparisons without numpy's per-call cost (every tick)
+        box = zip(self.p.tolist(), lim.workspace_min_m, lim.workspace_max_m, strict=True)
+        if self.protective_stop is None and any(x < lo or x > hi for x, lo, hi in box):
             self.trigger_protective_stop(
                 f"TCP at {np.round(self.p, 3).tolist()} m left the workspace box {list(lim.workspace_min_m)}.."
                 f"{list(lim.workspace_max_m)} m"
