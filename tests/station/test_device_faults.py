@@ -239,7 +239,9 @@ def test_a_camera_that_is_unplugged_comes_back_and_the_recording_goes_on(tmp_pat
     assert result.ok and result.stop_reason != "device", result
     stats = _summary(path)
     assert stats[CAMERA]["driver"]["reconnects"] == 1, stats[CAMERA]
-    assert stats[CAMERA]["max_gap_s"] > 0.2 and stats[CAMERA]["driver"]["dropped"] > 0  # the outage, as a gap
+    # the outage, as a gap: longer than 3 frame periods (a running 30 fps camera's spacing is one; the worker's
+    # restart on a quiet machine took 0.2 s, a gap of 6 periods, 0.199997 s, which a bound of 0.2 s failed)
+    assert stats[CAMERA]["max_gap_s"] > 3 / 30.0 and stats[CAMERA]["driver"]["dropped"] > 0
     _camera_went_on_after(path)
     assert stats[ROBOT]["max_gap_s"] < 0.5 * stats[CAMERA]["max_gap_s"]  # the robot went on meanwhile
 
