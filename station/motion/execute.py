@@ -71,9 +71,12 @@ SAFETY_STATUS_WAIT_S = 0.5
 #: status bits behind ``isProtectiveStopped`` / ``isEmergencyStopped``): ur_rtde's receive interface subscribes to
 #: some 55 variables by default, which the controller packs and the client parses 500 times a second
 RECEIVE_VARIABLES = ("actual_TCP_pose", "actual_TCP_speed", "safety_status_bits")
-#: what ur_rtde's RuntimeError says when the socket went under a read or a write (boost.asio's messages)
+#: what ur_rtde's RuntimeError says when the socket went under a read, a write or its reconnection's socket
+#: options (boost.asio's messages: "set_option: Bad file descriptor" on the closed socket)
 _SOCKET_ERROR = re.compile(
-    r"broken pipe|connection reset|end of file|not connected|\b(?:read|write|receive|send)\b:", re.IGNORECASE
+    r"broken pipe|connection reset|end of file|not connected|bad file descriptor"
+    r"|\b(?:read|write|receive|send|set_option)\b:",
+    re.IGNORECASE,
 )
 
 

@@ -324,6 +324,7 @@ def test_the_report_survives_progress_polls_from_another_thread() -> None:
         ("write: Broken pipe", True),
         ("read: End of file", True),
         ("receive: Connection reset by peer", True),
+        ("set_option: Bad file descriptor", True),  # ur_rtde reconnecting on the closed socket (a suite's failure)
         ("RTDE control script is not running", False),
         ("servoL: target out of the workspace", False),
     ],
