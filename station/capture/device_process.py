@@ -129,6 +129,11 @@ class _DeviceChild:
         try:
             while True:
                 finished = self.done.wait(SEND_INTERVAL_S)
+                # the events counted before the batch is taken: the reader appends a sample before any event that
+                # follows it, so these events' samples are all in the batch; an event appended meanwhile waits for
+                # the next round with its samples (sent before them, a "failed" made the recorder stop taking
+                # samples and the last one before it was lost: 149 of 150 in a loaded suite)
+                n_events = len(self.events)
                 batch = [self.outbox.popleft() for _ in range(len(self.outbox))]
                 now = time.monotonic()
                 stats = None
@@ -137,7 +142,7 @@ class _DeviceChild:
                     stats = self._stats()
                 if batch or stats is not None:
                     self.conn.send_bytes(pickle.dumps(("samples", batch, stats), pickle.HIGHEST_PROTOCOL))
-                while self.events:
+                for _ in range(n_events):
                     self.conn.send_bytes(pickle.dumps(self.events.popleft(), pickle.HIGHEST_PROTOCOL))
                 if finished and not self.outbox and not self.events:
                     return
