@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import os
 import sys
 import tempfile
@@ -56,6 +57,8 @@ limit_blas_threads()  # before numpy loads, as `station tui` does (its processes
 import numpy as np  # noqa: E402
 
 from benchmarks.support import descendants  # noqa: E402
+
+CpuMark = dict[int, tuple[str, int, float, float]]
 
 _CLK = os.sysconf("SC_CLK_TCK")
 
@@ -145,6 +148,9 @@ class RunResult:
     calibration_overlap_s: float | None = None
     #: --calibrate: seconds from the second r to the file, the result on screen, the report
     second_r: dict[str, float] = field(default_factory=dict)
+    #: --calibrate: CPU s of each process of the station from the second r to the file and from the file to the
+    #: result on screen (label -> (to the file, to the result))
+    second_r_cpu: dict[str, tuple[float, float]] = field(default_factory=dict)
     error: str | None = None
     notes: list[str] = field(default_factory=list)
 
@@ -311,20 +317,56 @@ async def _until(pilot: Any, cond: Any, timeout_s: float, what: str) -> None:
         await pilot.pause(0.1)
 
 
-async def _second_r_to_result(args: argparse.Namespace, pilot: Any, app: Any, t_r2: float, res: RunResult) -> None:
+async def _second_r(args: argparse.Namespace, pilot: Any, app: Any) -> tuple[float, CpuMark]:
+    """Press the second ``r`` and wait for the file; when it was pressed and (``--calibrate``) the CPU then."""
+    previous = app.last_recording
+    cpu = _cpu_now() if args.calibrate else {}
+    t = time.monotonic()
+    await pilot.press("r")
+    await _until(pilot, lambda: app.last_recording not in (None, previous), 30, "the file")
+    return t, cpu
+
+
+def _cpu_now() -> CpuMark:
+    """:func:`_proc_info` of this process and of every process below it, now."""
+    me = os.getpid()
+    found = {pid: _proc_info(pid) for pid in [me, *descendants(me)]}
+    return {pid: info for pid, info in found.items() if info is not None}
+
+
+def _cpu_between(marks: list[CpuMark], labels: dict[int, str]) -> dict[str, tuple[float, ...]]:
+    """CPU s of each process between consecutive ``marks``, by label: a process that started in between counts
+    from 0, one that ended in between (its last CPU unknown) counts 0."""
+    out: dict[str, tuple[float, ...]] = {}
+    pids = sorted({pid for m in marks for pid in m})
+    for pid in pids:
+        info = next(m[pid] for m in reversed(marks) if pid in m)
+        name, ppid = info[0], info[1]
+        label = labels.get(pid) or (f"{name}, child of {labels[ppid]}" if ppid in labels else name)
+        cpus = [m[pid][2] if pid in m else None for m in marks]
+        steps = [0.0 if b is None else b - (a or 0.0) for a, b in itertools.pairwise(cpus)]
+        out[f"{label} ({pid})"] = tuple(steps)
+    return out
+
+
+async def _second_r_to_result(args: argparse.Namespace, pilot: Any, app: Any, t_r2: float, res: RunResult,
+                              cpu_r2: CpuMark, labels: dict[int, str]) -> None:  # fmt: skip
     """``--calibrate``: press ``c`` once the file is there; the times from the second ``r`` to the file, the result
-    on screen and the report written."""
+    on screen and the report written, and the CPU of every process from the second ``r`` to the file and from the
+    file to the result (``cpu_r2``: :func:`_cpu_now` at the second ``r``)."""
     from station.tui.widgets import ResultPanel
 
     if not args.calibrate:
         return
     t_file = time.monotonic()
+    cpu_file = _cpu_now()
     await pilot.press("c")
     worker = app._jobs["calibrate"]
     panel = app.query_one("#result", ResultPanel)
     shown = lambda: app.outcome is not None or getattr(panel, "refusal", None)  # noqa: E731
     await _until(pilot, shown, 600, "the result on screen")
     t_result = time.monotonic()
+    cpu_result = _cpu_now()
     await _until(pilot, lambda: worker.is_finished, 600, "the report")
     t_report = time.monotonic()
     verdict = app.outcome.verdict if app.outcome is not None else "refused"
@@ -338,6 +380,9 @@ async def _second_r_to_result(args: argparse.Namespace, pilot: Any, app: Any, t_
         res.notes.append(format_detection(rec.metadata_json(META_DETECTION_STATS)).strip())
     res.second_r = {"file finalised": t_file - t_r2, "result on screen": t_result - t_r2,
                     "report written": t_report - t_r2}  # fmt: skip
+    labels = {**labels, os.getpid(): "UI (Textual, writer, coach)"}
+    steps = _cpu_between([cpu_r2, cpu_file, cpu_result], labels)
+    res.second_r_cpu = {k: (v[0], v[1]) for k, v in steps.items() if v[0] + v[1] >= 0.005}
 
 
 def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: ProcessSampler) -> Path:
@@ -347,7 +392,7 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
     config = _config(args)
     source = _calibration_recording(config, tmp, args.calibration_recording) if args.background_calibration else None
     app = StationApp(config, tmp, processes=None)
-    app._warm_calibration = (lambda: None) if args.no_warm else app._warm_calibration  # type: ignore[method-assign]
+    app._warm_calibration = (lambda *_: None) if args.no_warm else app._warm_calibration  # type: ignore[method-assign]
     labels: dict[int, str] = {}
     twins: list[Any] = []
     camera_info: dict[str, Any] = {}
@@ -383,11 +428,8 @@ def _run_tui(args: argparse.Namespace, tmp: Path, res: RunResult, sampler: Proce
                     calib_span.append(time.monotonic())
             start.append(session.requested_ns or 0)
             sampler.stop()
-            previous = app.last_recording
-            t_r2 = time.monotonic()
-            await pilot.press("r")
-            await _until(pilot, lambda: app.last_recording not in (None, previous), 30, "the file")
-            await _second_r_to_result(args, pilot, app, t_r2, res)
+            t_r2, cpu_r2 = await _second_r(args, pilot, app)
+            await _second_r_to_result(args, pilot, app, t_r2, res, cpu_r2, labels)
             if calib_span and len(calib_span) == 1:
                 calib_span.append(time.monotonic())
             assert app.last_recording is not None
@@ -467,6 +509,10 @@ def main() -> int:
             print("| from the second r to | s |\n| --- | --- |")
             for what, dt in res.second_r.items():
                 print(f"| {what} | {dt:.2f} |")
+        if res.second_r_cpu:
+            print("| CPU s of | second r to the file | the file to the result |\n| --- | --- | --- |")
+            for what, (to_file, to_result) in res.second_r_cpu.items():
+                print(f"| {what} | {to_file:.2f} | {to_result:.2f} |")
         if res.calibration_overlap_s is not None:
             print(f"the background calibration ran during {res.calibration_overlap_s:.1f} s of the recording")
         for note in res.notes:
