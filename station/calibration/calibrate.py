@@ -47,6 +47,7 @@ from common.units import NS_PER_S
 from station.calibration.options import RecordingOptions
 from station.calibration.reading import ReadAhead, read_recording
 from station.calibration.timing import CameraTimingOptions, ResolvedTiming, resolve_camera_timing
+from station.recording.reader import Recording
 from station.recording.truth import GroundTruthRecord
 
 log = logging.getLogger(__name__)
@@ -174,6 +175,7 @@ def calibrate_recording(
     progress: Callable[[str, int, int], None] | None = None,
     read_ahead: ReadAhead | None = None,
     heldout_later: bool = False,
+    scanned: Recording | None = None,
 ) -> RecordingCalibration:
     """Calibrate X and the time offset from a recording (see the module docstring), as ``options`` say
     (:class:`~station.calibration.options.RecordingOptions`; default: all defaults).
@@ -191,7 +193,9 @@ def calibrate_recording(
     reprojection through the chain is of the frames in the stops). ``read_ahead``: the recording read by a
     :class:`~station.calibration.reading.ReadAhead` of the same path and options (read here if it failed).
     ``heldout_later``: the held-out folds' reprojection (only in the result JSON) is computed by
-    :meth:`RecordingCalibration.with_heldout`, so that a result can be shown before it.
+    :meth:`RecordingCalibration.with_heldout`, so that a result can be shown before it. ``scanned``: the MCAP
+    recording at ``path`` already scanned (:func:`~station.recording.reader.open_recording` without ``recover``, or
+    read while it was written: :mod:`station.recording.follow`), not scanned again.
     """
     o = RecordingOptions() if options is None else options
     calibration, camera, line_delay = o.calibration, o.camera, o.line_delay
@@ -199,7 +203,7 @@ def calibrate_recording(
     p = Path(path)
     read = None if read_ahead is None else read_ahead.result()
     if read is None:
-        read = read_recording(p, o, processes, progress)
+        read = read_recording(p, o, processes, progress, scanned)
     inputs, intr, source, framed = read.inputs, read.intrinsics, read.intrinsics_source, read.framed
     timings: dict[str, float] = dict(read.timings_s)
     setup = _resolve_setup(o.setup, inputs.setup)

@@ -23,6 +23,7 @@ from common.stopwatch import timed
 from drivers.process import die_with_parent
 from station.calibration.options import RecordingOptions
 from station.calibration.recorded import FrameDetections, detect_recording
+from station.recording.reader import Recording
 from station.sources import open_inputs
 from station.sources.inputs import RecordingInputs
 from station.sources.intrinsics import resolve_intrinsics
@@ -45,14 +46,19 @@ class RecordingRead:
 
 
 def read_recording(
-    path: Path, o: RecordingOptions, processes: int | None = None, progress: Progress | None = None
+    path: Path,
+    o: RecordingOptions,
+    processes: int | None = None,
+    progress: Progress | None = None,
+    scanned: Recording | None = None,
 ) -> RecordingRead:
     """The inputs, intrinsics and detections of the recording at ``path`` as the options ``o`` say (``processes``:
-    detection's worker processes; ``progress(stage, done, total)``: stages ``"intrinsics"`` and ``"detect"``)."""
+    detection's worker processes; ``progress(stage, done, total)``: stages ``"intrinsics"`` and ``"detect"``;
+    ``scanned``: the MCAP file at ``path`` already scanned, :func:`station.sources.open_inputs`)."""
     timings: dict[str, float] = {}
     inputs = open_inputs(path, hand_topic=o.hand_topic, eye_topic=o.eye_topic, hand_frames=o.hand_frames,
                          stamps=o.stamps, target_path=o.target_path, recover=o.recover,
-                         recorded_stamps=o.recorded_stamps)  # fmt: skip
+                         recorded_stamps=o.recorded_stamps, scanned=scanned)  # fmt: skip
     spec = inputs.board()
 
     def stage(name: str) -> Callable[[int, int], None] | None:

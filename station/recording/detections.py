@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from mcap.records import Message
 from numpy.typing import NDArray
 
 from common.units import NS_PER_S
@@ -221,5 +222,21 @@ def read_detections(rec: Recording, image_topic: str) -> RecordedDetections | No
         return RecordedDetections(record, [])
     if info.schema != DETECTION_SCHEMA:
         raise RecordingFormatError(f"{topic} holds {info.schema or 'schemaless'} messages, expected {DETECTION_SCHEMA}")
-    out = [decode_detection(m.message, f"{topic} at {m.log_ns} ns") for m in rec.iter_messages([topic])]
+    parts = rec.decoded(topic, detections_part)
+    if parts is None:
+        out = [decode_detection(m.message, f"{topic} at {m.log_ns} ns") for m in rec.iter_messages([topic])]
+    else:
+        out = [d for part in parts for d in part]
     return RecordedDetections(record, out)
+
+
+def detections_part(topic: str, messages: list[Message]) -> list[RecordedDetection]:
+    """The ``station.BoardDetection`` JSON ``messages`` of ``topic`` decoded (:func:`decode_detection`)."""
+    out = []
+    for m in messages:
+        try:
+            body = json.loads(m.data)
+        except ValueError as exc:
+            raise RecordingFormatError(f"{topic}: message at {m.log_time} ns is not JSON ({exc})") from None
+        out.append(decode_detection(body, f"{topic} at {m.log_time} ns"))
+    return out

@@ -13,7 +13,7 @@ import logging
 import os
 import struct
 import zlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -33,7 +33,7 @@ from calib.streams import PoseStream
 from calib.vision.intrinsics import Intrinsics, IntrinsicsError
 from common.units import NS_PER_S
 from station.errors import RecordingFormatError
-from station.recording.encode import PROTO_CLASSES, raw_clock
+from station.recording.encode import PROTO_CLASSES, decode_poses, raw_clock
 from station.recording.topics import (
     CALIBRATION_SCHEMA,
     CAMERA_CALIBRATION,
@@ -164,6 +164,10 @@ DECODE_ERRORS: tuple[type[Exception], ...] = (McapError, DecodeError, ValueError
 DECODE_ERRORS += (RuntimeError,)  # mcap_ros2's reader on a buffer that ends early
 
 
+#: what a decoding of :meth:`Recording.decoded` may raise on a message it cannot read
+_DECODING_ERRORS: tuple[type[Exception], ...] = (RecordingFormatError, *DECODE_ERRORS)
+
+
 def _timestamp_ns(msg: Any) -> int:
     return int(msg.timestamp.seconds) * NS_PER_S + int(msg.timestamp.nanos)
 
@@ -279,7 +283,8 @@ class Recording:
     """A scanned recording; use :func:`open_recording`. Iteration re-reads the file: all of it linearly, or for
     some topics only the chunks that hold them."""
 
-    def __init__(self, path: Path, recover: bool) -> None:
+    def __init__(self, path: Path, recover: bool, *, scan: bool = True) -> None:
+        """``scan=False``: the state before the scan, which :class:`RecordScan` then fills (``recovery`` unset)."""
         self.path = path
         self.recover = recover
         self.library = ""
@@ -293,10 +298,15 @@ class Recording:
         # the messages of the channels that stay small (poses, calibration, statistics: not images), kept from
         # the scan in file order, so that reading them does not read the file again
         self._kept: list[Message] = []
+        self._kept_of: dict[int, list[Message]] = {}  # channel id -> its kept messages (those of ``_kept``)
+        # (channel id, decode) -> (messages decoded, parts): :meth:`decoded`
+        self._decoded: dict[tuple[int, Callable[..., Any]], tuple[int, list[Any]]] = {}
         self._kept_bytes: dict[int, int] = {}  # channel id -> bytes kept
         self._dropped: set[int] = set()  # channels too big to keep
         self._clock_tables: dict[str, NDArray[np.int64]] = {}  # raw topic -> raw_clock_table(raw topic)
-        self.recovery = self._scan()
+        self._good = 0  # bytes consumed by complete records
+        if scan:
+            self.recovery = self._scan()
 
     # -- scanning ---------------------------------------------------------------------------------------------
     def _records(self, f: IO[bytes], channels: set[int] | None = None, scan: bool = False) -> Iterator[Any]:
@@ -338,9 +348,11 @@ class Recording:
             self._dropped.add(rec.channel_id)
             self._kept_bytes.pop(rec.channel_id, None)
             self._kept = [m for m in self._kept if m.channel_id != rec.channel_id]
+            self._kept_of.pop(rec.channel_id, None)
             return
         self._kept_bytes[rec.channel_id] = kept
         self._kept.append(rec)
+        self._kept_of.setdefault(rec.channel_id, []).append(rec)
 
     def _count(self, rec: Message) -> None:
         """Count a message on its channel: [count, first log_time, last log_time]."""
@@ -367,34 +379,10 @@ class Recording:
 
     def _scan(self) -> RecoveryReport:
         size = self.path.stat().st_size
-        footer = False
-        error: str | None = None
-        messages = 0
-        self._good = 0
-        last_log: int | None = None
         with open(self.path, "rb") as raw:
-            f = _bounded(raw, size)
-            try:
-                for rec in self._records(f, scan=True):
-                    if isinstance(rec, Message):
-                        self._count(rec)
-                        self._keep(rec)
-                        messages += 1
-                        last_log = rec.log_time if last_log is None else max(last_log, rec.log_time)
-                    else:
-                        footer = self._take(rec) or footer
-            except DAMAGE_ERRORS as exc:
-                error = f"{type(exc).__name__}: {exc}".rstrip(": ")
-        if self.library == "" and self._good == 0:
-            raise RecordingFormatError(f"{self.path} is not an MCAP file ({error or 'no header'})")
-        complete = footer and error is None
-        report = RecoveryReport(complete, error, int(self._good), size, messages, last_log)
-        if not complete:
-            detail = f"stopped at byte {self._good} of {size}: {error or 'no footer'}"
-            if not self.recover:
-                raise RecordingFormatError(f"{self.path} is incomplete ({detail}); read it with --recover")
-            log.info("%s: recovered %d messages (%s)", self.path, messages, detail)
-        return report
+            scan = RecordScan(self, _bounded(raw, size))
+            scan.run()
+            return scan.report(size)
 
     # -- what is in it ------------------------------------------------------------------------------------------
     @property
@@ -463,14 +451,50 @@ class Recording:
         ground truth both use it."""
         table = self._clock_tables.get(raw_topic)
         if table is None:
-            rows = []
-            for m in self.iter_messages([raw_topic], decode=False):
-                stamp_ns, device_ns = raw_clock(m.message)
-                if device_ns is not None:
-                    rows.append((m.log_ns, m.publish_ns, stamp_ns, device_ns))
-            table = np.array(rows, dtype=np.int64).reshape(-1, 4)
+            parts = self.decoded(raw_topic, raw_clock_rows)
+            if parts is None:
+                parts = [raw_clock_rows(raw_topic, self._messages_of(raw_topic))]
+            table = np.array([row for part in parts for row in part], dtype=np.int64).reshape(-1, 4)
             self._clock_tables[raw_topic] = table
         return table
+
+    def pose_arrays(
+        self, topic: str
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        """Log times, header stamps (ns), positions (N, 3) and quaternions (N, 4) xyzw of the protobuf
+        ``foxglove.PoseInFrame`` messages on ``topic``, decoded as arrays (:func:`pose_arrays_part`)."""
+        parts = self.decoded(topic, pose_arrays_part)
+        if not parts:
+            parts = [pose_arrays_part(topic, list(self._messages_of(topic)))]
+        log_ns, t_ns, pos, quat = (np.concatenate([p[k] for p in parts]) for k in range(4))
+        return log_ns, t_ns, pos, quat
+
+    def _messages_of(self, topic: str) -> Iterator[Message]:
+        """The messages of ``topic`` in file order as records (what :meth:`decoded` decodes), read as they are."""
+        for m in self.iter_messages([topic], decode=False):
+            yield Message(channel_id=0, log_time=m.log_ns, data=m.message, publish_time=m.publish_ns,
+                          sequence=m.sequence)  # fmt: skip
+
+    def decoded(self, topic: str, decode: Callable[[str, list[Message]], Any]) -> list[Any] | None:
+        """``decode(topic, messages)`` of the messages of ``topic`` the scan kept, in parts in file order: a later
+        call decodes only those kept since (a recording read while it is written decodes as it goes:
+        :mod:`station.recording.follow`). None when they are not kept (read from the file then), and when a
+        decoding failed here (the caller decodes them its own way, and says what is wrong)."""
+        ids = [cid for cid, ch in self._channels.items() if ch.topic == topic]
+        if len(ids) != 1 or ids[0] in self._dropped:
+            return None
+        messages = self._kept_of.get(ids[0], [])
+        done, parts = self._decoded.get((ids[0], decode), (0, []))
+        if done < 0:
+            return None
+        if done < len(messages):
+            try:
+                parts.append(decode(topic, messages[done:]))
+            except _DECODING_ERRORS:
+                self._decoded[(ids[0], decode)] = (-1, [])
+                return None
+            self._decoded[(ids[0], decode)] = (len(messages), parts)
+        return list(parts)
 
     def stats(self) -> dict[str, Any] | None:
         """The recorder's final per-stream statistics (``recording_stats``), or the last ``/station/stats``."""
@@ -611,6 +635,76 @@ class Recording:
         return CameraCalibrationRecord.from_message(
             topic, K.reshape(3, 3), D, size, last.distortion_model, last.frame_id
         )
+
+
+def raw_clock_rows(topic: str, messages: Iterable[Message]) -> list[tuple[int, int, int, int]]:
+    """``(log_ns, publish_ns, stamp_ns, device_ns)`` of the raw ``messages`` (of ``topic``) that carry a device
+    time (:func:`station.recording.encode.raw_clock`): rows of :meth:`Recording.raw_clock_table`."""
+    rows = []
+    for m in messages:
+        stamp_ns, device_ns = raw_clock(m.data)
+        if device_ns is not None:
+            rows.append((m.log_time, m.publish_time, stamp_ns, device_ns))
+    return rows
+
+
+def pose_arrays_part(
+    topic: str, messages: list[Message]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """Log times, header stamps (ns), positions (N, 3) and quaternions (N, 4) xyzw of ``foxglove.PoseInFrame``
+    ``messages`` (of ``topic``), decoded all at once (:func:`station.recording.encode.decode_poses`)."""
+    t_ns, pos, quat = decode_poses([bytes(m.data) for m in messages])
+    return np.array([m.log_time for m in messages], dtype=np.int64), t_ns, pos, quat
+
+
+class RecordScan:
+    """The scan of a :class:`Recording`'s records, resumable: :meth:`run` takes records until the file ends or
+    ``stop()`` says so, a later :meth:`run` goes on from there; :meth:`report` ends it as :func:`open_recording`
+    does. ``f`` is the file, positioned at its start (:mod:`station.recording.follow` gives a file still being
+    written)."""
+
+    def __init__(self, rec: Recording, f: IO[bytes]) -> None:
+        self.rec = rec
+        self.footer = False
+        self.error: str | None = None
+        self.messages = 0
+        self.last_log: int | None = None
+        self._records = rec._records(f, scan=True)
+
+    def run(self, stop: Callable[[], bool] | None = None) -> bool:
+        """Take records until the file ends (True; damage ends it too, said in :meth:`report`) or ``stop()``,
+        asked after each record, is true (False)."""
+        rec = self.rec
+        try:
+            for r in self._records:  # a generator: a later loop goes on where this one stopped
+                if isinstance(r, Message):
+                    rec._count(r)
+                    rec._keep(r)
+                    self.messages += 1
+                    self.last_log = r.log_time if self.last_log is None else max(self.last_log, r.log_time)
+                else:
+                    self.footer = rec._take(r) or self.footer
+                if stop is not None and stop():
+                    return False
+        except DAMAGE_ERRORS as exc:
+            self.error = f"{type(exc).__name__}: {exc}".rstrip(": ")
+        return True
+
+    def report(self, size: int) -> RecoveryReport:
+        """The scan's end (of a file of ``size`` bytes): what :attr:`Recording.recovery` says; raises as
+        :func:`open_recording` does for a file that is not MCAP, or incomplete without ``recover``."""
+        rec = self.rec
+        error = self.error
+        if rec.library == "" and rec._good == 0:
+            raise RecordingFormatError(f"{rec.path} is not an MCAP file ({error or 'no header'})")
+        complete = self.footer and error is None
+        report = RecoveryReport(complete, error, int(rec._good), size, self.messages, self.last_log)
+        if not complete:
+            detail = f"stopped at byte {rec._good} of {size}: {error or 'no footer'}"
+            if not rec.recover:
+                raise RecordingFormatError(f"{rec.path} is incomplete ({detail}); read it with --recover")
+            log.info("%s: recovered %d messages (%s)", rec.path, self.messages, detail)
+        return report
 
 
 def open_recording(path: str | os.PathLike[str], recover: bool = False) -> Recording:

@@ -25,7 +25,7 @@ from calib.streams import PoseStream, time_order
 from calib.vision.board import BoardSpec, BoardSpecError
 from station.errors import ConfigError, RecordingFormatError
 from station.recording.clock import RecordedClock
-from station.recording.reader import CameraCalibrationRecord
+from station.recording.reader import CameraCalibrationRecord, Recording
 from station.recording.truth import GroundTruthRecord
 from station.sources.decode import PoseSample, camera_intrinsics, image_input, image_stamp_ns, pose_samples
 from station.sources.discovery import choose_topics
@@ -111,14 +111,16 @@ def open_inputs(
     target_path: str | Path | None = None,
     recover: bool = False,
     recorded_stamps: bool = False,
+    scanned: Recording | None = None,
 ) -> RecordingInputs:
-    """Read the inputs of a calibration from an MCAP file, a ROS 2 bag or a ROS 1 bag (see the module docstrings)."""
+    """Read the inputs of a calibration from an MCAP file, a ROS 2 bag or a ROS 1 bag (see the module docstrings).
+    ``scanned``: the MCAP file at ``path`` already scanned (:func:`station.sources.readers.open_source`)."""
     if stamps not in STAMPS:
         raise ConfigError(f"--stamp must be one of {', '.join(STAMPS)}, got {stamps!r}")
     if recorded_stamps and stamps == "log":
         raise ConfigError("--recorded-stamps chooses among header stamps; it has no meaning with --stamp log")
     p = Path(path)
-    source = open_source(p, recover=recover)
+    source = open_source(p, recover=recover, scanned=scanned)
     fitted = stamps == "header" and not recorded_stamps
     meta = source.station_metadata(fitted=fitted)
     choice = choose_topics(source, meta, hand_topic, eye_topic, hand_frames)

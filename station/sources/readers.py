@@ -22,7 +22,6 @@ from numpy.typing import NDArray
 
 from station.errors import RecordingFormatError
 from station.recording.clock import RecordedClock, fit_recorded_clock
-from station.recording.encode import decode_poses
 from station.recording.reader import Recording, open_recording
 from station.recording.topics import POSE_SCHEMA
 from station.recording.truth import GroundTruthRecord, recorded_truth
@@ -83,9 +82,9 @@ class StationMetadata:
 class McapSource:
     """Any MCAP file, through :class:`station.recording.reader.Recording`."""
 
-    def __init__(self, path: Path, recover: bool) -> None:
+    def __init__(self, path: Path, recover: bool, scanned: Recording | None = None) -> None:
         self.path = path
-        self.recording: Recording = open_recording(path, recover=recover)
+        self.recording: Recording = open_recording(path, recover=recover) if scanned is None else scanned
         self._clocks: dict[str, RecordedClock | None] = {}
         encodings = {t.message_encoding for t in self.recording.topics.values()}
         if self.recording.hand_topic is not None:
@@ -115,12 +114,7 @@ class McapSource:
         info = self.recording.topics.get(topic)
         if info is None or info.schema != POSE_SCHEMA or info.message_encoding != "protobuf":
             return None
-        log_ns, bodies = [], []
-        for m in self.recording.iter_messages([topic], decode=False):
-            log_ns.append(m.log_ns)
-            bodies.append(m.message)
-        t_ns, pos, quat = decode_poses(bodies)
-        return np.array(log_ns, dtype=np.int64), t_ns, pos, quat
+        return self.recording.pose_arrays(topic)
 
     def station_metadata(self, fitted: bool = True) -> StationMetadata:
         rec = self.recording
@@ -220,10 +214,13 @@ class RosbagSource:
         return None
 
 
-def open_source(path: str | Path, *, recover: bool = False) -> MessageSource:
+def open_source(path: str | Path, *, recover: bool = False, scanned: Recording | None = None) -> MessageSource:
     """The reader for ``path``: an MCAP file, a ROS 1 bag, or a ROS 2 bag (its folder, ``metadata.yaml`` or a
-    ``.db3`` file in it)."""
+    ``.db3`` file in it). ``scanned``: the MCAP file at ``path`` already scanned as ``recover`` says (it is not
+    read again; one of another path or scanned otherwise is not used)."""
     p = Path(path)
+    if scanned is not None and scanned.path == p and scanned.recover == recover:
+        return McapSource(p, recover, scanned)
     if p.is_dir():
         if not (p / "metadata.yaml").is_file():
             raise RecordingFormatError(f"{p} is a folder without metadata.yaml: not a ROS 2 bag")

@@ -266,7 +266,8 @@ class StationApp(App[int]):
             if event.mode == "recording":
                 self.query_one("#coach", CoachPanel).new_recording()
                 self.notify(f"recording to {event.path}")
-                self._warm_calibration()
+                if event.path is not None:
+                    self._warm_calibration(event.path)
                 self._start_motion(event.path)
         elif isinstance(event, RecordingFinished):
             r = event.result
@@ -495,14 +496,16 @@ class StationApp(App[int]):
         self.query_one("#errors", MessagesPanel).add(Text(message.text, style=style))
 
     # -- calibration ----------------------------------------------------------------------------------------------
-    def _warm_calibration(self) -> None:
-        """Start the next calibration's process now, beside the recording (from this thread, which outlives it),
-        so that its start-up is over when the recording ends."""
+    def _warm_calibration(self, path: Path) -> None:
+        """Start the next calibration's process now, beside the recording to ``path`` (from this thread, which
+        outlives it), so that its start-up is over when the recording ends; it reads the file as it is written."""
         from station.tui.background import WarmCalibration
 
         with self._warm_lock:
             if self._warm is None and not self._quitting:
                 self._warm = WarmCalibration()
+            if self._warm is not None:
+                self._warm.follow(path)
 
     def _take_warm(self) -> Any:
         with self._warm_lock:

@@ -14,8 +14,9 @@ until the outcome; cancelling asks the process to stop at its next progress step
 cleanly) and kills it when it does not. The process dies with the thread that started it (``PR_SET_PDEATHSIG``).
 
 :class:`WarmCalibration` starts such a process when a recording starts, so that at the recording's end only the
-calibration itself remains. Its imports run beside the recording in a thread niced *before* them (a thread's
-niceness is its own on Linux); the process keeps the caller's priority for the calibration, which is lowered only
+calibration itself remains: it also reads the recording as it is written (:meth:`WarmCalibration.follow`,
+:mod:`station.recording.follow`), and at its end scans and decodes only its last second. Its imports and that
+reading run beside the recording in threads niced *before* them (a thread's niceness is its own on Linux); the process keeps the caller's priority for the calibration, which is lowered only
 if a recording runs when it is asked for: an unprivileged process can raise its niceness, never lower it again.
 """
 
@@ -142,26 +143,50 @@ def _child(path: Path, out_dir: Path, processes: int | None, conn: multiprocessi
 def _warm_child(requests: multiprocessing.connection.Connection, conn: multiprocessing.connection.Connection,
                 cancel: Any, parent_pid: int, nice: int) -> None:  # fmt: skip
     """A calibration process started ahead of its recording's end: its imports in a thread niced by ``nice``
-    (it runs while a recording is made: :class:`WarmCalibration`), then it waits for the recording to calibrate
-    and calibrates it at its own priority, lowered by the request's niceness (a recording runs then)."""
+    (it runs while a recording is made: :class:`WarmCalibration`), then it reads the recordings it is told of
+    as they are written (``("follow", path)``: a :class:`~station.recording.follow.RecordingFollower` in a thread
+    niced the same) until it is asked to calibrate one (``("calibrate", path, out_dir, processes, run_nice)``),
+    which it does at its own priority, lowered by the request's niceness (a recording runs then)."""
     _setup_child(conn, parent_pid)
     _load_modules_niced(nice)
+    from station.recording.follow import RecordingFollower  # loaded by the imports above (the reader is)
+
     conn.send(("ready",))
+    follower: RecordingFollower | None = None
     try:
-        request = requests.recv()
-    except EOFError:  # the parent let it go unused
-        return
+        while True:
+            try:
+                request = requests.recv()
+            except EOFError:  # the parent let it go unused
+                return
+            if request is None:
+                return
+            if request[0] == "follow":
+                if follower is not None:
+                    follower.close()
+                follower = RecordingFollower(request[1], in_thread=lambda: _lower_priority(nice))
+                continue
+            _, path, out_dir, processes, run_nice = request
+            _lower_priority(run_nice)
+            scanned = None
+            if follower is not None and follower.path == Path(path):
+                scanned = follower.finish()  # the file is complete: its last records are scanned here
+                said = "read while it was written" if scanned is not None else "read again (following it failed)"
+                conn.send(("log", logging.DEBUG, __name__, f"{Path(path).name} {said}"))
+            elif follower is not None:  # another recording than the one followed
+                follower.close()
+            follower = None
+            _run(path, out_dir, processes, conn, cancel, scanned)
+            return
     finally:
         requests.close()
-    if request is None:
-        return
-    path, out_dir, processes, run_nice = request
-    _lower_priority(run_nice)
-    _run(path, out_dir, processes, conn, cancel)
+        if follower is not None:
+            follower.close()
 
 
 def _run(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
-         cancel: Any) -> None:  # fmt: skip
+         cancel: Any, scanned: Any = None) -> None:  # fmt: skip
+    """Calibrate ``path`` and send its result; ``scanned``: the recording, already read as it was written."""
     from common.errors import HandEyeError
     from station.tui.outcome import calibrate_and_report
 
@@ -176,9 +201,8 @@ def _run(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing
             conn.send(("progress", stage, done, total))
 
     try:
-        outcome = calibrate_and_report(
-            path, out_dir, processes=processes, progress=progress, on_result=lambda early: conn.send(("result", early))
-        )
+        outcome = calibrate_and_report(path, out_dir, processes=processes, progress=progress, scanned=scanned,
+                                       on_result=lambda early: conn.send(("result", early)))  # fmt: skip
         conn.send(("done", outcome))
     except _Stop:
         conn.send(("cancelled",))
@@ -214,6 +238,16 @@ class WarmCalibration:
         take.close()
         self.ready = False
         self.taken = False
+
+    def follow(self, path: Path) -> None:
+        """Read the recording being written to ``path`` as it grows (niced, beside the recording), so that when it is
+        calibrated here only its last records remain to read; a recording followed before is let go."""
+        if self.taken:
+            return
+        try:
+            self.requests.send(("follow", path))
+        except OSError:
+            pass  # it died: seen when a calibration asks for it
 
     def poll_ready(self) -> bool:
         """True once the process has imported its modules (reads its "ready" message, nothing else)."""
@@ -276,7 +310,7 @@ def calibrate_in_background(
         warm.taken = True
         proc, receive, cancel = warm.proc, warm.receive, warm.cancel
         try:
-            warm.requests.send((path, out_dir, processes, run_nice))
+            warm.requests.send(("calibrate", path, out_dir, processes, run_nice))
         except OSError:
             pass  # it died: reported below as a process that ended without a result
         warm.requests.close()

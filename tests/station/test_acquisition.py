@@ -4,6 +4,7 @@ device processes die with a killed parent, and the calibration runs niced in a p
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import subprocess
@@ -211,12 +212,19 @@ def test_a_calibration_between_recordings_runs_at_the_callers_priority_until_a_r
 
 
 def test_a_warm_calibration_process_calibrates_and_shows_the_result_before_its_report(
-    good_recording: tuple[Path, World], tmp_path: Path
+    good_recording: tuple[Path, World], tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    path, _ = good_recording
+    source, _ = good_recording
+    path = tmp_path / "rec.mcap"
     warm = WarmCalibration()  # as the TUI starts it with a recording
     assert warm.proc.pid is not None and os.getpriority(os.PRIO_PROCESS, warm.proc.pid) >= 0
     wait_until(warm.poll_ready, 120.0, "the warm process's imports")
+    warm.follow(path)  # it reads the recording as it is written (station.recording.follow)
+    data = source.read_bytes()
+    with open(path, "wb") as f:
+        for k in range(4):
+            f.write(data[k * len(data) // 4 : (k + 1) * len(data) // 4])
+            f.flush()
     workers: set[int] = set()
     nices: list[int] = []
 
@@ -228,8 +236,10 @@ def test_a_warm_calibration_process_calibrates_and_shows_the_result_before_its_r
         nices.extend(os.getpriority(os.PRIO_PROCESS, pid) for pid in workers)
 
     early: list[Any] = []
-    outcome = calibrate_in_background(path, tmp_path, processes=1, progress=progress, warm=warm,
-                                      on_result=early.append, recording=lambda: False)  # fmt: skip
+    with caplog.at_level(logging.DEBUG, logger="station.tui.background"):
+        outcome = calibrate_in_background(path, tmp_path, processes=1, progress=progress, warm=warm,
+                                          on_result=early.append, recording=lambda: False)  # fmt: skip
+    assert "calibration: rec.mcap read while it was written" in caplog.messages
     assert workers == {warm.proc.pid}  # no second process was started
     # its imports ran in a niced thread of their own; no recording runs: it calibrated at the caller's priority
     assert nices == [os.getpriority(os.PRIO_PROCESS, 0)] * len(nices) and nices

@@ -161,16 +161,16 @@ def test_the_raw_clock_is_read_once_for_the_fit_and_the_truth(
 
     path, _ = loaded_start
     expected = open_inputs(path)
-    reads: list[tuple[str, ...]] = []
-    iter_messages = reader.Recording.iter_messages
+    reads: list[str] = []
+    raw_clock_rows = reader.raw_clock_rows
 
-    def counted(self: reader.Recording, topics: object = None, **kw: object) -> object:
-        reads.append(tuple(topics or ()))  # type: ignore[arg-type]
-        return iter_messages(self, topics, **kw)  # type: ignore[arg-type]
+    def counted(topic: str, messages: object) -> object:
+        reads.append(topic)
+        return raw_clock_rows(topic, messages)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(reader.Recording, "iter_messages", counted)
+    monkeypatch.setattr(reader, "raw_clock_rows", counted)
     inputs = open_inputs(path)
-    assert reads.count(("/robot/raw",)) == 1  # the clock fit and the ground truth share one reading
+    assert reads == ["/robot/raw"]  # the clock fit and the ground truth share one decoding of the raw samples
     assert inputs.hand_clock is not None and inputs.truth is not None
     assert expected.truth is not None and np.array_equal(inputs.hand.t_ns, expected.hand.t_ns)
     assert inputs.truth.time_offset_s == expected.truth.time_offset_s and inputs.truth.values == expected.truth.values
