@@ -37,6 +37,7 @@ import logging
 import math
 import os
 import socket
+import threading
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -107,6 +108,8 @@ class URRTDEDriver(Driver):
         self._backlog: deque[tuple[int, tuple[Any, ...]]] = deque()
         self._last_host_ns = 0
         self._poller_rt = False
+        #: the scheduling (thread id, policy, parameter) the thread that read had before :meth:`read` raised it
+        self._reader_was: tuple[int, int, Any] | None = None
         if not 0 <= self.rt_priority <= 99:
             raise DriverError(f"ur_rtde: rt_priority must be in 0..99, got {self.rt_priority}")
         if not 1.0 <= self.frequency <= 500.0:
@@ -262,6 +265,13 @@ class URRTDEDriver(Driver):
             self._release(self._rtde)
         # Dropping the last reference runs the C++ destructor (joins the receive thread, frees the socket).
         self._rtde = None
+        if self._reader_was is not None:
+            # The thread that read is the caller's (a test's main thread, a pool's worker): it goes on after the
+            # driver, and at SCHED_FIFO it, and every process it starts, would take a core from the twins and
+            # drivers at that priority for as long as it computes (the kernel may not throttle real-time tasks).
+            _restore_scheduling(*self._reader_was)
+            self._reader_was = None
+            self._poller_rt = False
 
     @staticmethod
     def _release(rtde: Any) -> None:
@@ -291,10 +301,17 @@ class URRTDEDriver(Driver):
         )
 
     # -- reading ---------------------------------------------------------------------------------------
+    def _raise_reader(self) -> None:
+        """Give the thread that reads ``rt_priority`` (once: a refusal is logged, not retried); :meth:`_close`
+        gives it back the scheduling it had."""
+        if self._reader_was is None:
+            self._reader_was = _scheduling_of_caller()
+        _set_fifo(0, self.rt_priority)
+        self._poller_rt = True
+
     def _read(self, timeout_s: float) -> Sample | None:
         if self.rt_priority and not self._poller_rt:
-            _set_fifo(0, self.rt_priority)  # once: a refusal is logged, not retried
-            self._poller_rt = True
+            self._raise_reader()
         if self._stream is not None:
             return self._read_stream(timeout_s)
         # The hot loop: a poll is one getTimestamp() and one monotonic(); the pose is read only for a new
@@ -440,6 +457,22 @@ def _thread_ids() -> set[int]:
         return {int(t) for t in os.listdir("/proc/self/task")}
     except OSError:
         return set()
+
+
+def _scheduling_of_caller() -> tuple[int, int, Any] | None:
+    """The calling thread's id, scheduling policy and parameter (None where the platform has no such thing)."""
+    try:
+        return threading.get_native_id(), os.sched_getscheduler(0), os.sched_getparam(0)
+    except (OSError, AttributeError):
+        return None
+
+
+def _restore_scheduling(tid: int, policy: int, param: Any) -> None:
+    """Give thread ``tid`` back ``policy`` and ``param``; a thread that has ended meanwhile is left."""
+    try:
+        os.sched_setscheduler(tid, policy, param)
+    except (OSError, AttributeError) as exc:
+        logger.info("ur_rtde: could not restore the scheduling of thread %d: %s", tid, exc)
 
 
 def _set_fifo(tid: int, priority: int) -> bool:

@@ -1,4 +1,5 @@
-"""Suite-wide fixtures: every test fails if it leaks a thread, a child process or an open socket."""
+"""Suite-wide fixtures: every test fails if it leaks a thread, a child process, an open socket or a changed
+scheduling policy of a thread of the test process."""
 
 from __future__ import annotations
 
@@ -44,12 +45,40 @@ def _threads() -> set[threading.Thread]:
     return {t for t in threading.enumerate() if t.is_alive()}
 
 
+def _scheduling() -> dict[int, tuple[int, int]]:
+    """Policy and priority of every thread of this process, by thread id (empty where the OS has no such call)."""
+    out = {}
+    try:
+        for tid in map(int, os.listdir("/proc/self/task")):
+            try:
+                out[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+            except OSError:  # ended meanwhile
+                continue
+    except (FileNotFoundError, AttributeError):
+        pass
+    return out
+
+
+def _policy(policy_priority: tuple[int, int]) -> tuple[int, os.sched_param]:
+    return policy_priority[0], os.sched_param(policy_priority[1])
+
+
 @pytest.fixture(autouse=True)
 def no_leaks() -> Iterator[None]:
     threads_before = _threads()
     sockets_before = _socket_fds()
     children_before = {p.pid for p in multiprocessing.active_children()}
+    scheduling_before = _scheduling()
     yield
+    # A thread of the test process left at a real-time policy (a driver that raised the thread calling read())
+    # runs every later test, and every process they start, at that priority: on a shared machine it takes a core
+    # from the twins at the same priority for as long as it computes (the kernel may not throttle it).
+    changed = {tid: now for tid, now in _scheduling().items() if now != scheduling_before.get(tid, (os.SCHED_OTHER, 0))}
+    for tid in changed:
+        try:
+            os.sched_setscheduler(tid, *_policy(scheduling_before.get(tid, (os.SCHED_OTHER, 0))))
+        except OSError:
+            pass
     deadline = time.monotonic() + 2.0
     while True:
         leaked_threads = [t for t in _threads() - threads_before if t.is_alive()]
@@ -65,6 +94,8 @@ def no_leaks() -> Iterator[None]:
         problems.append(f"child processes {[p.pid for p in leaked_children]}")
     if leaked_sockets:
         problems.append(f"sockets {sorted(leaked_sockets)}")
+    if changed:
+        problems.append(f"the scheduling (policy, priority) of threads {changed} (restored)")
     if problems:
         pytest.fail("test leaked " + ", ".join(problems))
 

@@ -279,7 +279,8 @@ def test_rt_priority_raises_the_receive_threads_and_the_reader(world: World) -> 
     result: dict[str, Any] = {}
 
     def reader() -> None:
-        # A thread of its own: the real-time policy stays with the thread that reads.
+        # A thread of its own: the real-time policy stays with the thread that reads, while the driver is open.
+        result["reader_before"] = os.sched_getscheduler(0)
         with URRTDEDriver(host=host, frequency=RATE_HZ, rt_priority=7, client="ur_rtde") as driver:
             before = {int(t) for t in os.listdir("/proc/self/task")}
             driver.read(timeout_s=2.0)
@@ -287,6 +288,7 @@ def test_rt_priority_raises_the_receive_threads_and_the_reader(world: World) -> 
             result["fifo_threads"] = [
                 tid for tid in before if _scheduler_of(tid) == os.SCHED_FIFO and tid != threading.get_native_id()
             ]
+        result["reader_after"] = os.sched_getscheduler(0)
 
     host = free_loopback_address(tcp_ports=[RTDE_PORT])
     with start_fake_ur(world, host, RATE_HZ):
@@ -295,6 +297,9 @@ def test_rt_priority_raises_the_receive_threads_and_the_reader(world: World) -> 
         thread.join(30.0)
     assert result["reader"] == os.SCHED_FIFO
     assert result["fifo_threads"], "no ur_rtde receive thread was given SCHED_FIFO"
+    # closed, the driver gives the thread back its own policy: a caller's thread left at SCHED_FIFO ran the rest
+    # of a test suite, and every process it started, at real-time priority
+    assert result["reader_after"] == result["reader_before"] != os.SCHED_FIFO
     assert os.sched_getscheduler(0) != os.SCHED_FIFO  # the test's own thread is untouched
 
 
