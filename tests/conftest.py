@@ -70,15 +70,6 @@ def no_leaks() -> Iterator[None]:
     children_before = {p.pid for p in multiprocessing.active_children()}
     scheduling_before = _scheduling()
     yield
-    # A thread of the test process left at a real-time policy (a driver that raised the thread calling read())
-    # runs every later test, and every process they start, at that priority: on a shared machine it takes a core
-    # from the twins at the same priority for as long as it computes (the kernel may not throttle it).
-    changed = {tid: now for tid, now in _scheduling().items() if now != scheduling_before.get(tid, (os.SCHED_OTHER, 0))}
-    for tid in changed:
-        try:
-            os.sched_setscheduler(tid, *_policy(scheduling_before.get(tid, (os.SCHED_OTHER, 0))))
-        except OSError:
-            pass
     deadline = time.monotonic() + 2.0
     while True:
         leaked_threads = [t for t in _threads() - threads_before if t.is_alive()]
@@ -87,6 +78,17 @@ def no_leaks() -> Iterator[None]:
         if not (leaked_threads or leaked_children or leaked_sockets) or time.monotonic() > deadline:
             break
         time.sleep(0.05)
+    # A thread of the test process left at a real-time policy (a driver that raised the thread calling read())
+    # runs every later test, and every process they start, at that priority: on a shared machine it takes a core
+    # from the twins at the same priority for as long as it computes (the kernel may not throttle it).
+    # (a thread started since inherits the policy of the thread that started it: the main thread's)
+    inherited = scheduling_before.get(os.getpid(), (os.SCHED_OTHER, 0))
+    changed = {tid: now for tid, now in _scheduling().items() if now != scheduling_before.get(tid, inherited)}
+    for tid in changed:
+        try:
+            os.sched_setscheduler(tid, *_policy(scheduling_before.get(tid, inherited)))
+        except OSError:
+            pass
     problems = []
     if leaked_threads:
         problems.append(f"threads {[t.name for t in leaked_threads]}")
