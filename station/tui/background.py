@@ -16,8 +16,9 @@ cleanly) and kills it when it does not. The process dies with the thread that st
 :class:`WarmCalibration` starts such a process when a recording starts, so that at the recording's end only the
 calibration itself remains: it also reads the recording as it is written (:meth:`WarmCalibration.follow`,
 :mod:`station.recording.follow`), and at its end scans and decodes only its last second. Its imports and that
-reading run beside the recording in threads niced *before* them (a thread's niceness is its own on Linux); the process keeps the caller's priority for the calibration, which is lowered only
-if a recording runs when it is asked for: an unprivileged process can raise its niceness, never lower it again.
+reading run beside the recording in threads niced *before* them (a thread's niceness is its own on Linux); the
+process keeps the caller's priority for the calibration, which is lowered only if a recording runs when it is asked
+for: an unprivileged process can raise its niceness, never lower it again.
 """
 
 from __future__ import annotations
