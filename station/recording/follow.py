@@ -76,6 +76,10 @@ class RecordingFollower:
         self._failed: BaseException | None = None
         #: how many times the scan waited for the writer, having read and decoded all the file held then
         self.waits = 0
+        #: how many times the file was not there yet
+        self.looked_for = 0
+        #: why :meth:`finish` returned None ("" until then)
+        self.why_not = ""
         self._thread = threading.Thread(target=self._follow, name="station-follow", daemon=True)
         self._thread.start()
 
@@ -84,11 +88,14 @@ class RecordingFollower:
             if self._in_thread is not None:
                 self._in_thread()
             while self._file is None:
+                final = self._final.is_set()  # then the file is there or never comes
                 try:
                     self._file = open(self.path, "rb")  # closed by finish() or close()
                 except FileNotFoundError:  # the recorder has not created it yet
-                    if self._final.wait(POLL_S):
+                    self.looked_for += 1
+                    if final:
                         return
+                    self._final.wait(POLL_S)
             rec = Recording(self.path, recover=False, scan=False)
 
             def idle() -> None:  # all there is was read: decode it while the writer writes more
@@ -123,6 +130,7 @@ class RecordingFollower:
             scan.rec.recovery = report
             return scan.rec
         except Exception as exc:  # read again by the caller, which says what is wrong
+            self.why_not = f"{type(exc).__name__}: {exc}"
             log.debug("%s: the recording followed while written is not used (%s): reading it again", self.path, exc)
             return None
         finally:

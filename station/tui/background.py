@@ -172,7 +172,7 @@ def _warm_child(requests: multiprocessing.connection.Connection, conn: multiproc
             scanned = None
             if follower is not None and follower.path == Path(path):
                 scanned = follower.finish()  # the file is complete: its last records are scanned here
-                said = "read while it was written" if scanned is not None else "read again (following it failed)"
+                said = "read while it was written" if scanned is not None else f"read again ({follower.why_not})"
                 conn.send(("log", logging.DEBUG, __name__, f"{Path(path).name} {said}"))
             elif follower is not None:  # another recording than the one followed
                 follower.close()

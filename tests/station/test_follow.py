@@ -123,3 +123,12 @@ def test_following_a_file_that_never_comes_or_is_not_used_ends_its_thread(tmp_pa
     unused = RecordingFollower(tmp_path / "unused.mcap")
     (tmp_path / "unused.mcap").write_bytes(b"\x89MCAP0\r\n")
     unused.close()  # the recording is not calibrated from there; no thread is left (the no_leaks fixture)
+
+
+def test_a_file_created_after_following_began_and_complete_at_once_is_read(written: Path, tmp_path: Path) -> None:
+    target = tmp_path / "late.mcap"
+    follower = RecordingFollower(target)
+    wait_until(lambda: follower.looked_for > 0, 10.0, "the follower to look for the file")
+    shutil.copy(written, target)  # written whole before the calibration asks for it
+    got = follower.finish()
+    assert got is not None and _state(got) == _state(open_recording(target))
