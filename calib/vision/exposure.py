@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+from collections.abc import MutableMapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
@@ -63,6 +64,7 @@ def correct_rolling_shutter(
     iterations: int = 2,
     leave_out: bool = True,
     threads: int | None = None,
+    solved_before: MutableMapping[bytes, FloatArray] | None = None,
 ) -> tuple[DetectionSet, int]:
     """The per-frame poses of a rolling-shutter camera re-solved at the instant of the middle row.
 
@@ -78,7 +80,11 @@ def correct_rolling_shutter(
     corrected frames' poses), else it keeps its pose. Returns the detections with new ``target_T_eyes`` (the corners as
     detected) and how many frames were corrected. Needs the stamps at the middle row (:func:`to_mid_exposure`).
     The frames are re-solved on ``threads`` threads (default ``os.cpu_count()``; OpenCV's projection and
-    Levenberg-Marquardt release the GIL), each frame on its own as on one thread: the result does not depend on it."""
+    Levenberg-Marquardt release the GIL), each frame on its own as on one thread: the result does not depend on it.
+    ``solved_before``: the re-solved poses of earlier calls, by everything a frame's solve depends on (its corners,
+    its and its neighbours' poses and stamps, the timing, K, D: :func:`_solve_key`); a frame found there is not
+    solved again and every frame solved is added (a recording's frames solved while it is written, a few at a time,
+    give at its end what solving them all gives: the same numbers)."""
     import cv2
 
     m = len(det)
@@ -96,12 +102,20 @@ def correct_rolling_shutter(
     mid_row = (timing.height_px - 1) / 2.0
     dist = np.asarray(D, dtype=np.float64).ravel()
     frames = np.flatnonzero(ok)
+    fixed = np.r_[mid_row, timing.line_delay_s, np.asarray(K, np.float64).ravel(), dist].tobytes()
 
     def resolve(part: NDArray[np.int64], solved: FloatArray, rvecs: list[Any], new: FloatArray) -> None:
         """Frames ``part`` re-solved from the previous iteration's poses ``solved``, each into its row of ``new``."""
         for k in part:
             obj = det.object_points[k].reshape(-1, 1, 3)
             img = det.image_points[k].reshape(-1, 2)
+            key = b""
+            if solved_before is not None:
+                key = _solve_key(obj, img, solved[k], solved[prev[k]], solved[nxt[k]], t[prev[k]], t[nxt[k]], fixed)
+                known = solved_before.get(key)
+                if known is not None:
+                    new[k] = known
+                    continue
             a, _ = cv2.projectPoints(obj, rvecs[prev[k]], solved[prev[k], :3, 3], K, dist)
             b, _ = cv2.projectPoints(obj, rvecs[nxt[k]], solved[nxt[k], :3, 3], K, dist)
             velocity = (b.reshape(-1, 2) - a.reshape(-1, 2)) / (t[nxt[k]] - t[prev[k]])  # px/s per corner
@@ -111,6 +125,8 @@ def correct_rolling_shutter(
             rvec, tvec = cv2.solvePnPRefineLM(obj, at_mid, K, dist, rvecs[k].copy(), tvec0)
             new[k, :3, :3] = cv2.Rodrigues(rvec)[0]
             new[k, :3, 3] = np.asarray(tvec).ravel()
+            if solved_before is not None:
+                solved_before[key] = new[k].copy()
 
     n_threads = max(1, min((os.cpu_count() or 1) if threads is None else int(threads), len(frames)))
     parts = np.array_split(frames, n_threads)
@@ -127,6 +143,17 @@ def correct_rolling_shutter(
         log.info("rolling shutter: left out %d frames without a neighbour within %.0f ms", m - n, 1e3 * limit)
         out = _keep(out, np.flatnonzero(ok), ROLLING_SHUTTER)
     return out, n
+
+
+def _solve_key(obj: FloatArray, img: FloatArray, pose: FloatArray, before: FloatArray, after: FloatArray,
+               t_before: float, t_after: float, fixed: bytes) -> bytes:  # fmt: skip
+    """Everything one frame's rolling-shutter solve depends on, as bytes: its board points and pixels, its pose
+    and its neighbours' (eye_T_target; the rotation vectors follow from them), their stamps (s) and the ``fixed``
+    bytes of the middle row, the line delay, K and D."""
+    head = np.array([obj.shape[0], img.shape[0]], np.int64).tobytes()
+    times = np.array([t_before, t_after], np.float64).tobytes()
+    points = np.ascontiguousarray(obj, np.float64).tobytes() + np.ascontiguousarray(img, np.float64).tobytes()
+    return b"".join((head, times, points, pose.tobytes(), before.tobytes(), after.tobytes(), fixed))
 
 
 def _keep(det: DetectionSet, keep: NDArray[np.int64], reason: str) -> DetectionSet:

@@ -44,6 +44,7 @@ from calib.vision.exposure import RS_NEIGHBOUR_PERIODS, correct_rolling_shutter,
 from calib.vision.intrinsics import Intrinsics
 from common.stopwatch import timed
 from common.units import NS_PER_S
+from station.calibration.ahead import Ahead
 from station.calibration.options import RecordingOptions
 from station.calibration.reading import ReadAhead, read_recording
 from station.calibration.timing import CameraTimingOptions, ResolvedTiming, resolve_camera_timing
@@ -176,6 +177,7 @@ def calibrate_recording(
     read_ahead: ReadAhead | None = None,
     heldout_later: bool = False,
     scanned: Recording | None = None,
+    ahead: Ahead | None = None,
 ) -> RecordingCalibration:
     """Calibrate X and the time offset from a recording (see the module docstring), as ``options`` say
     (:class:`~station.calibration.options.RecordingOptions`; default: all defaults).
@@ -195,7 +197,8 @@ def calibrate_recording(
     ``heldout_later``: the held-out folds' reprojection (only in the result JSON) is computed by
     :meth:`RecordingCalibration.with_heldout`, so that a result can be shown before it. ``scanned``: the MCAP
     recording at ``path`` already scanned (:func:`~station.recording.reader.open_recording` without ``recover``, or
-    read while it was written: :mod:`station.recording.follow`), not scanned again.
+    read while it was written: :mod:`station.recording.follow`), not scanned again; ``ahead``: what was solved of
+    it while it was written (:mod:`station.calibration.ahead`; used where its inputs are the same).
     """
     o = RecordingOptions() if options is None else options
     calibration, camera, line_delay = o.calibration, o.camera, o.line_delay
@@ -213,8 +216,9 @@ def calibrate_recording(
         given_us = None if line_delay is None or line_delay.estimate else line_delay.value_s * 1e6
         camera = CameraTimingOptions(line_delay_us=given_us)
     detections, camera_doc, resolved = _apply_camera_timing(
-        inputs.camera_meta, camera, detections, intr, inputs.stamps, refine, processes
-    )
+        inputs.camera_meta, camera, detections, intr, inputs.stamps, refine, processes,
+        None if ahead is None else ahead.rolling_shutter,
+    )  # fmt: skip
     found = _detection_problems(detections)
     problems = [p.message for p in found]
     if len(detections) < 10:
@@ -275,10 +279,12 @@ def _apply_camera_timing(
     stamps: str,
     refine: str,
     processes: int | None = None,
+    solved_before: dict[bytes, NDArray[np.float64]] | None = None,
 ) -> tuple[DetectionSet, dict[str, Any], ResolvedTiming]:
     """The detections stamped at mid-exposure and without the blurred frames, what was done (the JSON's
     ``camera``) and the timing used. Receive-time stamps (``--stamp log``) are not buffer timestamps: they are not
-    moved. ``processes`` bounds the rolling-shutter correction's threads (None: one per core)."""
+    moved. ``processes`` bounds the rolling-shutter correction's threads (None: one per core); ``solved_before``:
+    its poses solved ahead (:func:`~calib.vision.exposure.correct_rolling_shutter`)."""
     resolved: ResolvedTiming = resolve_camera_timing(meta, options, intr.image_size[1])
     timing = resolved.timing
     if len(det) >= 2:
@@ -305,7 +311,7 @@ def _apply_camera_timing(
         return det, doc, resolved
     if timing.line_delay_s > 0:
         before = len(det)
-        det, n = correct_rolling_shutter(det, timing, intr.K, intr.D, threads=processes)
+        det, n = correct_rolling_shutter(det, timing, intr.K, intr.D, threads=processes, solved_before=solved_before)
         doc["rolling_shutter"] = {
             "frames_corrected": n,
             "frames_left_out": before - len(det),

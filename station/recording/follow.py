@@ -62,13 +62,21 @@ class _GrowingFile:
 
 class RecordingFollower:
     """Scans the recording at ``path`` as it is written, in a daemon thread that first calls ``in_thread`` (e.g.
-    lowers its own priority: a thread's niceness is its own on Linux). :meth:`finish` once the file is complete
+    lowers its own priority: a thread's niceness is its own on Linux) and calls ``on_idle(recording)`` whenever it
+    waits for the writer (what the recording holds so far may be used then: it must not raise, nor cache anything
+    in the recording that its later records would change). :meth:`finish` once the file is complete
     returns it as :func:`~station.recording.reader.open_recording` reads it (``recover=False``); :meth:`close`
     stops without it."""
 
-    def __init__(self, path: str | os.PathLike[str], in_thread: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        in_thread: Callable[[], None] | None = None,
+        on_idle: Callable[[Recording], None] | None = None,
+    ) -> None:
         self.path = Path(path)
         self._in_thread = in_thread
+        self._on_idle = on_idle
         self._final = threading.Event()  # the file is complete: reads stop waiting
         self._stop = threading.Event()  # the thread hands the scan over at its next record
         self._file: IO[bytes] | None = None
@@ -100,6 +108,8 @@ class RecordingFollower:
 
             def idle() -> None:  # all there is was read: decode it while the writer writes more
                 _decode_kept(rec)
+                if self._on_idle is not None:
+                    self._on_idle(rec)
                 self.waits += 1
 
             growing = _GrowingFile(self._file, self._final, idle)

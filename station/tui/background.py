@@ -150,10 +150,12 @@ def _warm_child(requests: multiprocessing.connection.Connection, conn: multiproc
     which it does at its own priority, lowered by the request's niceness (a recording runs then)."""
     _setup_child(conn, parent_pid)
     _load_modules_niced(nice)
-    from station.recording.follow import RecordingFollower  # loaded by the imports above (the reader is)
+    from station.calibration.ahead import Ahead  # loaded by the imports above
+    from station.recording.follow import RecordingFollower
 
     conn.send(("ready",))
     follower: RecordingFollower | None = None
+    ahead = Ahead()
     try:
         while True:
             try:
@@ -165,7 +167,8 @@ def _warm_child(requests: multiprocessing.connection.Connection, conn: multiproc
             if request[0] == "follow":
                 if follower is not None:
                     follower.close()
-                follower = RecordingFollower(request[1], in_thread=lambda: _lower_priority(nice))
+                ahead = Ahead()  # the rolling-shutter poses solved as the recording is written
+                follower = RecordingFollower(request[1], in_thread=lambda: _lower_priority(nice), on_idle=ahead.step)
                 continue
             _, path, out_dir, processes, run_nice = request
             _lower_priority(run_nice)
@@ -173,11 +176,12 @@ def _warm_child(requests: multiprocessing.connection.Connection, conn: multiproc
             if follower is not None and follower.path == Path(path):
                 scanned = follower.finish()  # the file is complete: its last records are scanned here
                 said = "read while it was written" if scanned is not None else f"read again ({follower.why_not})"
-                conn.send(("log", logging.DEBUG, __name__, f"{Path(path).name} {said}"))
+                solved = f"{len(ahead.rolling_shutter)} rolling-shutter solves ahead{ahead.failed and ', then '}"
+                conn.send(("log", logging.DEBUG, __name__, f"{Path(path).name} {said}; {solved}{ahead.failed}"))
             elif follower is not None:  # another recording than the one followed
                 follower.close()
             follower = None
-            _run(path, out_dir, processes, conn, cancel, scanned)
+            _run(path, out_dir, processes, conn, cancel, scanned, ahead if scanned is not None else None)
             return
     finally:
         requests.close()
@@ -186,8 +190,9 @@ def _warm_child(requests: multiprocessing.connection.Connection, conn: multiproc
 
 
 def _run(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing.connection.Connection,
-         cancel: Any, scanned: Any = None) -> None:  # fmt: skip
-    """Calibrate ``path`` and send its result; ``scanned``: the recording, already read as it was written."""
+         cancel: Any, scanned: Any = None, ahead: Any = None) -> None:  # fmt: skip
+    """Calibrate ``path`` and send its result; ``scanned``: the recording, already read as it was written,
+    ``ahead``: what was solved of it meanwhile (:class:`station.calibration.ahead.Ahead`)."""
     from common.errors import HandEyeError
     from station.tui.outcome import calibrate_and_report
 
@@ -203,7 +208,7 @@ def _run(path: Path, out_dir: Path, processes: int | None, conn: multiprocessing
 
     try:
         outcome = calibrate_and_report(path, out_dir, processes=processes, progress=progress, scanned=scanned,
-                                       on_result=lambda early: conn.send(("result", early)))  # fmt: skip
+                                       ahead=ahead, on_result=lambda early: conn.send(("result", early)))  # fmt: skip
         conn.send(("done", outcome))
     except _Stop:
         conn.send(("cancelled",))

@@ -16,6 +16,7 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
     from calib.result import Calibration
+    from station.calibration.ahead import Ahead
     from station.recording.reader import Recording
 
 from common.atomic import write_atomic
@@ -81,13 +82,15 @@ def calibrate_and_report(
     progress: Callable[[str, int, int], None] | None = None,
     on_result: Callable[[CalibrationOutcome], None] | None = None,
     scanned: Recording | None = None,
+    ahead: Ahead | None = None,
 ) -> CalibrationOutcome:
     """Calibrate the recording at ``path``, write its report to ``out_dir/report-<stem>/`` (and ``result.json``
     there when the result is reliable) and return the texts to show.
 
     ``on_result``: called with the outcome before the report is written (``report_pending``): its figures cost
     more than the calibration of a minute's recording, and the result need not wait for them. ``scanned``: the
-    recording at ``path`` already scanned (read while it was written: :mod:`station.recording.follow`).
+    recording at ``path`` already scanned (read while it was written: :mod:`station.recording.follow`), ``ahead``: what
+    was solved of it meanwhile (:mod:`station.calibration.ahead`).
 
     Raises the project's errors (:class:`StationError`, :class:`calib.errors.CalibrationError`) unchanged.
     """
@@ -99,7 +102,7 @@ def calibrate_and_report(
 
     # the held-out folds' reprojection (result.json only) after the result is on screen
     result = calibrate_recording(path, processes=processes, progress=progress, heldout_later=on_result is not None,
-                                 scanned=scanned)  # fmt: skip
+                                 scanned=scanned, ahead=ahead)  # fmt: skip
     cal = result.calibration
     det = result.detections
     intr = result.intrinsics

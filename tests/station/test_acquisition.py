@@ -239,7 +239,7 @@ def test_a_warm_calibration_process_calibrates_and_shows_the_result_before_its_r
     with caplog.at_level(logging.DEBUG, logger="station.tui.background"):
         outcome = calibrate_in_background(path, tmp_path, processes=1, progress=progress, warm=warm,
                                           on_result=early.append, recording=lambda: False)  # fmt: skip
-    assert "calibration: rec.mcap read while it was written" in caplog.messages
+    assert any(m.startswith("calibration: rec.mcap read while it was written") for m in caplog.messages)
     assert workers == {warm.proc.pid}  # no second process was started
     # its imports ran in a niced thread of their own; no recording runs: it calibrated at the caller's priority
     assert nices == [os.getpriority(os.PRIO_PROCESS, 0)] * len(nices) and nices

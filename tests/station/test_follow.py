@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from calib.simulation import World
+from station.calibration.ahead import Ahead
 from station.calibration.calibrate import calibrate_recording
 from station.errors import RecordingFormatError
 from station.recording.detections import detections_part, read_detections
@@ -26,10 +27,13 @@ from tests.waiting import wait_until
 
 @pytest.fixture(scope="module")
 def written(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A recording with every kind the follower decodes: poses, raw samples with device times, detections."""
+    """A recording with every kind the follower decodes: poses, raw samples with device times, detections; of a
+    rolling-shutter camera (its poses are solved again: station.calibration.ahead)."""
     path = tmp_path_factory.mktemp("follow") / "source.mcap"
     delays = np.random.default_rng(5).exponential(1e6, size=800).astype(np.int64)
-    write_synthetic_recording(path, World.random(np.random.default_rng(31)), detected=1.0, hand_delays_ns=delays)
+    camera = {"shutter": "rolling", "line_delay_us": 20.0, "exposure_ms": 2.0, "timestamp_source": "start_of_exposure"}
+    write_synthetic_recording(path, World.random(np.random.default_rng(31)), detected=1.0, hand_delays_ns=delays,
+                              camera=camera)  # fmt: skip
     return path
 
 
@@ -90,13 +94,19 @@ def test_the_calibration_of_a_recording_read_while_written_is_the_calibration_af
     written: Path, tmp_path: Path
 ) -> None:
     target = tmp_path / "rec.mcap"
-    follower = RecordingFollower(target)
-    _grow(written, target, follower, pieces=4)
+    ahead = Ahead(step_frames=20)  # as the TUI's warm process: the rolling-shutter poses solved as frames come
+    follower = RecordingFollower(target, on_idle=ahead.step)
+    _grow(written, target, follower, pieces=80)  # the detections (at the file's end here) in several pieces
     scanned = follower.finish()
-    assert scanned is not None
-    warm = calibrate_recording(target, processes=1, scanned=scanned).to_dict()
-    cold = calibrate_recording(target, processes=1).to_dict()  # what `station calibrate` computes
-    assert json.dumps(_untimed(warm), sort_keys=True) == json.dumps(_untimed(cold), sort_keys=True)
+    assert scanned is not None and not ahead.failed
+    solved = len(ahead.rolling_shutter)
+    assert solved > 0
+    warm = calibrate_recording(target, processes=1, scanned=scanned, ahead=ahead)
+    cold = calibrate_recording(target, processes=1)  # what `station calibrate` computes
+    corrected = cold.camera["rolling_shutter"]["frames_corrected"]
+    assert corrected > 0  # two solves each; those solved ahead were not solved again
+    assert len(ahead.rolling_shutter) - solved <= 2 * corrected - solved + 2 * 3 * (corrected // 20)
+    assert json.dumps(_untimed(warm.to_dict()), sort_keys=True) == json.dumps(_untimed(cold.to_dict()), sort_keys=True)
 
 
 def test_a_recording_that_ends_without_its_footer_is_read_again(written: Path, tmp_path: Path) -> None:

@@ -101,6 +101,32 @@ def test_the_rolling_shutter_correction_is_the_same_on_any_number_of_threads() -
         np.testing.assert_array_equal(many.target_T_eyes, one.target_T_eyes)
 
 
+def _frames(det: DetectionSet, keep: np.ndarray) -> DetectionSet:
+    return dataclasses.replace(det, t_ns=det.t_ns[keep], target_T_eyes=det.target_T_eyes[keep],
+                               rms_px=det.rms_px[keep], n_corners=det.n_corners[keep],
+                               image_points=[det.image_points[i] for i in keep],
+                               object_points=[det.object_points[i] for i in keep],
+                               corner_ids=[det.corner_ids[i] for i in keep], frames_total=len(keep))  # fmt: skip
+
+
+def test_the_rolling_shutter_poses_solved_before_give_the_poses_solved_at_once() -> None:
+    """Frames solved while a recording is written (the first ones, then more) give at its end the poses of one
+    solve of all of them, bit for bit; only the frames whose neighbours changed and the new ones are solved again."""
+    timing = CameraTiming(0.0, "rolling", 30e-6, "start_of_exposure", 720)
+    det, _ = detections(0.6, timing)
+    m = len(det)
+    at_once, n = correct_rolling_shutter(det, timing, K, D, threads=1)
+    solved: dict[bytes, np.ndarray] = {}
+    for upto in (m // 3, 2 * m // 3):
+        correct_rolling_shutter(_frames(det, np.arange(upto)), timing, K, D, solved_before=solved)
+    before = len(solved)
+    assert before == 2 * (2 * m // 3) + 3 * 1  # 2 iterations; the first part's last frames solved again
+    again, n_again = correct_rolling_shutter(det, timing, K, D, threads=2, solved_before=solved)
+    assert n_again == n and again.target_T_eyes is not None and at_once.target_T_eyes is not None
+    np.testing.assert_array_equal(again.target_T_eyes, at_once.target_T_eyes)
+    assert len(solved) - before == 2 * (m - 2 * m // 3) + 3  # the new frames, the last one and the two before it
+
+
 def test_a_rolling_shutter_frame_without_close_neighbours_is_left_out() -> None:
     timing = CameraTiming(0.0, "rolling", 30e-6, "start_of_exposure", 720)
     det, truth = detections(0.6, timing)
