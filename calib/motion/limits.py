@@ -73,12 +73,15 @@ class NoiseModel:
 #: :func:`calib.motion.executed.information_noise_px`; its robust MAD estimate, ``noise_px``, is 0.057-0.061 px: the
 #: residuals' tails are heavier). At 320x240 the twin's corners measure 0.096 px; at 1280x720 0.051 px.
 CORNER_NOISE_PX = 0.062
-#: the twin's frame-common corner shift and frame-time error that persist (rms), and their correlation time: the
-#: autocovariance of the per-frame residual shift and time shift of two planned 30 s recordings at 640x480 (shift
-#: 0.0100 / 0.0093 px along the image's u, 0.0039 / 0.0033 px along v, halving in about 2 s in both; time 0.081 /
-#: 0.045 ms, correlated over ~3 s / ~1 s: it follows the machine's load), averaged
+#: the twin's frame-common corner shift and frame-time error that persist (rms), and their correlation time
+#: (docs/motion.md, "The objective"). The shift: the autocovariance of the per-frame residual shift of planned live
+#: recordings (0.2-2 s lags): 0.0081-0.0100 px along the image's u, 0.0023-0.0039 px along v at 640x480, halving in
+#: about 2 s; 0.0067-0.0116 / 0.0045-0.0075 px at 1280x720 (quiet to loaded). The frame time: since the hand stamps
+#: are fitted over the whole recording no live run shows one (below the estimator's 0.005 ms on a quiet 925-frame
+#: run; the 0.066 ms of before was measured under load with the online clock mapping); what is left is the fit's own
+#: wander, up to 4.7 us rms on a loaded start (``benchmarks/bench_clock_fit.py``): that floor, not zero
 SHIFT_PX = (0.0097, 0.0036)
-TIMING_S = 0.066e-3
+TIMING_S = 0.005e-3
 CORRELATION_S = 2.5
 
 
