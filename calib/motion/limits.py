@@ -74,12 +74,13 @@ class NoiseModel:
 #: residuals' tails are heavier). At 320x240 the twin's corners measure 0.096 px; at 1280x720 0.051 px.
 CORNER_NOISE_PX = 0.062
 #: the twin's frame-common corner shift and frame-time error that persist (rms), and their correlation time
-#: (docs/motion.md, "The objective"). The shift: the autocovariance of the per-frame residual shift of planned live
-#: recordings (0.2-2 s lags): 0.0081-0.0100 px along the image's u, 0.0023-0.0039 px along v at 640x480, halving in
-#: about 2 s; 0.0067-0.0116 / 0.0045-0.0075 px at 1280x720 (quiet to loaded). The frame time: since the hand stamps
-#: are fitted over the whole recording no live run shows one (below the estimator's 0.005 ms on a quiet 925-frame
-#: run; the 0.066 ms of before was measured under load with the online clock mapping); what is left is the fit's own
-#: wander, up to 4.7 us rms on a loaded start (``benchmarks/bench_clock_fit.py``): that floor, not zero
+#: (docs/motion.md, "The noise defaults (measured)"). The shift: the autocovariance of the per-frame residual shift
+#: of planned live recordings (0.2-2 s lags): 0.0081-0.0100 / 0.0023-0.0039 px (u / v) at 640x480, halving in about
+#: 2 s; 0.0067-0.0116 / 0.0045-0.0075 px at 1280x720 (quiet to loaded); it is the repeated error of the still board's
+#: frames before and after the motion (identical renders), ~0 without them. The frame time: since the hand stamps
+#: are fitted over the whole recording, none (below the estimator's 0.005 ms on a quiet 925-frame run) but the still
+#: frames' under heavy load; the 0.066 ms of before was measured under load with the online clock mapping. What is
+#: left is the fit's own wander, up to 4.7 us rms on a loaded start (``benchmarks/bench_clock_fit.py``): that floor
 SHIFT_PX = (0.0097, 0.0036)
 TIMING_S = 0.005e-3
 CORRELATION_S = 2.5
