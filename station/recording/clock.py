@@ -52,7 +52,17 @@ class RecordedClock:
 
     def restamp(self, log_ns: NDArray[np.int64], stamp_ns: NDArray[np.int64]) -> tuple[NDArray[np.int64], int]:
         """The fitted stamps of the main topic's samples given by their ``(log_ns, stamp_ns)``, and how many had no
-        raw sample (those keep their recorded stamp)."""
+        raw sample (those keep their recorded stamp). A sample's raw sample is the one of the same log time and
+        recorded stamp (the last of them: its stamp from the fit)."""
+        log_sorted = np.asarray(self.log_ns, np.int64)
+        order = np.argsort(log_sorted, kind="stable")
+        log_sorted = log_sorted[order]
+        if len(log_sorted) and not np.any(log_sorted[1:] == log_sorted[:-1]):  # a station's: one per log time
+            q_log, q_stamp = np.asarray(log_ns, np.int64), np.asarray(stamp_ns, np.int64)
+            i = np.minimum(np.searchsorted(log_sorted, q_log), len(log_sorted) - 1)
+            found = (log_sorted[i] == q_log) & (np.asarray(self.recorded_ns, np.int64)[order][i] == q_stamp)
+            fitted_ns = np.asarray(self.fitted_ns, np.int64)[order][i]
+            return np.where(found, fitted_ns, q_stamp).astype(np.int64), int(np.count_nonzero(~found))
         pairs = zip(self.log_ns.tolist(), self.recorded_ns.tolist(), strict=True)
         fitted = dict(zip(pairs, self.fitted_ns.tolist(), strict=True))
         keys = list(zip(np.asarray(log_ns).tolist(), np.asarray(stamp_ns).tolist(), strict=True))

@@ -3,6 +3,7 @@ calibration: the stamps, the ground truth measured on them, the result JSON, and
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -177,3 +178,25 @@ def test_the_raw_clock_is_read_once_for_the_fit_and_the_truth(
     rec = open_recording(path)
     table = rec.raw_clock_table("/robot/raw")
     assert np.array_equal(rec.device_clock(ROBOT_POSE), table[:, 2:4]) and table.shape[1] == 4
+
+
+@pytest.mark.parametrize("repeated_log", [False, True])
+def test_a_sample_takes_the_fitted_stamp_of_its_raw_sample_or_keeps_its_own(repeated_log: bool) -> None:
+    """By log time and recorded stamp: raw samples out of order, samples without a raw one, and raw samples that
+    share a log time (then matched one by one)."""
+    device_ns = np.arange(6, dtype=np.int64) * 4_000_000
+    log_ns = device_ns + 10**12
+    recorded = log_ns - 1_000
+    if repeated_log:
+        log_ns[4] = log_ns[3]  # two raw samples received at once: distinct recorded stamps
+    fit = fit_device_clock(device_ns, log_ns)
+    fitted = fit.stamp_ns + 7
+    clock = RecordedClock(ROBOT_POSE, "ur_rtde", fit, log_ns[::-1].copy(), recorded[::-1].copy(), device_ns, log_ns)
+    clock = RecordedClock(ROBOT_POSE, "ur_rtde", dataclasses.replace(fit, stamp_ns=fitted[::-1].copy()),
+                          clock.log_ns, clock.recorded_ns, device_ns, log_ns)  # fmt: skip
+    queries_log = np.array([log_ns[2], log_ns[0], log_ns[5] + 1, log_ns[4], log_ns[3]])
+    queries_stamp = np.array([recorded[2], recorded[0], recorded[5], recorded[4], recorded[1]])
+    t_ns, missing = clock.restamp(queries_log, queries_stamp)
+    # (log[3], recorded[1]) has no raw sample (wrong stamp for its log time); log[5] + 1 neither
+    np.testing.assert_array_equal(t_ns, [fitted[2], fitted[0], recorded[5], fitted[4], recorded[1]])
+    assert missing == 2 and t_ns.dtype == np.int64
