@@ -10,7 +10,9 @@ against the truth, the share of frames with the board detected, the one-sigmas a
 (largest first, the planner's order) and, for a planned motion, achieved over predicted; and the recorded hand
 motion's peaks against the configuration's ``[motion]`` limits (differences of the hand stream at 25 Hz: the
 limits are the planner's, on a smooth trajectory; the twin's servo catching up after a late tick shows as
-short spikes at the stream's own rate).
+short spikes at the stream's own rate). And the detected frames at rest before and after the motion: on the
+twin, which renders no sensor noise, each still stretch is one image with one error (docs/motion.md, "The noise
+defaults (measured)").
 
 ``--offline DIR``: the configuration's simulated station rendered offline into ``DIR/plan.mcap`` (its
 ``--motion auto`` plan) and ``DIR/orbit.mcap`` (the scripted orbit), 30 s each, then evaluated as above. The hand
@@ -90,6 +92,7 @@ def evaluate(path: Path, config_name: str) -> dict[str, Any]:
             out["ratio_offset"] = out["sigma_offset_ms"] / float(predicted["offset_ms"])
     assert rec.hand_topic is not None
     hand = rec.read_pose_stream(rec.hand_topic)
+    out["at_rest"] = _frames_at_rest(hand.t_ns, hand.poses, np.asarray(det.t_ns))
     t = (hand.t_ns - hand.t_ns[0]) / 1e9
     step = max(1, int(round((len(t) - 1) / max(t[-1], 1e-9) / 25.0)))
     keep = np.concatenate([[True], np.diff(t) > 0])
@@ -99,6 +102,22 @@ def evaluate(path: Path, config_name: str) -> dict[str, Any]:
     except MotionError as exc:
         out["limits"] = str(exc).replace("the plan", "the recorded motion")
     return out
+
+
+#: the hand within this of its first or its last position is at rest (before or after the motion)
+REST_M = 5e-5
+
+
+def _frames_at_rest(hand_t_ns: np.ndarray, hand_poses: np.ndarray, frame_t_ns: np.ndarray) -> tuple[int, int, int]:
+    """Detected frames before the hand leaves its first position and after it reaches its last (within
+    :data:`REST_M`), and all: ``(before, after, frames)``. The twin renders no sensor noise, so the frames of a still
+    board are one image with one error, persisting over the rest (docs/motion.md, "The noise defaults")."""
+    p = hand_poses[:, :3, 3]
+    moving = np.flatnonzero((np.linalg.norm(p - p[0], axis=1) > REST_M) & (np.linalg.norm(p - p[-1], axis=1) > REST_M))
+    if len(moving) == 0:
+        return len(frame_t_ns), 0, len(frame_t_ns)
+    start, end = hand_t_ns[moving[0]], hand_t_ns[moving[-1]]
+    return int(np.sum(frame_t_ns < start)), int(np.sum(frame_t_ns > end)), len(frame_t_ns)
 
 
 def _corner_level(rec: Any, result: Any, truth: Any) -> dict[str, Any]:
@@ -328,6 +347,9 @@ def main() -> None:
         print(f"{path.name}: {what}")
         print(f"  X error {r['rot_err_deg']:.4f} deg / {r['trans_err_mm']:.3f} mm, offset error "
               f"{r['offset_err_ms']:+.3f} ms; board detected in {r['detected']}")  # fmt: skip
+        before, after, frames = r["at_rest"]
+        print(f"  detected frames at rest (the hand within {1e3 * REST_M:g} mm of its first / last position): "
+              f"{before} before the motion, {after} after it, of {frames}")  # fmt: skip
         if "sigma_rot_deg" in r:
             print(f"  one-sigma X rot {_vec(r['sigma_rot_deg'])} deg, trans {_vec(r['sigma_trans_mm'])} mm, "
                   f"offset {r['sigma_offset_ms']:.4f} ms")  # fmt: skip
