@@ -66,6 +66,9 @@ RETRY_PENALTY_START = 0.03
 SAFETY_MARGIN = 0.01
 #: the fine check's rate (Hz) for the camera and flange limits, and the joints
 CHECK_RATE_HZ = 50.0
+#: round 2 (the optimum scaled below RETRY_BELOW_SCALE) runs at most this many iterations (round 1 runs
+#: ``PlanOptions.max_iterations``): it goes on from a motion already near its optimum, within the limits
+RETRY_ITERATIONS = 50
 
 
 class PlanningError(MotionPlanError):
@@ -81,7 +84,7 @@ class PlanOptions:
     still_s: float = 1.5
     rate_hz: float = DEFAULT_RATE_HZ
     limits: MotionLimits = field(default_factory=MotionLimits)
-    max_iterations: int = 60
+    max_iterations: int = 150
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -377,7 +380,11 @@ def plan_excitation(problem: PlanningProblem, options: PlanOptions) -> PlanOutco
     # Round 1 on a coarse grid; when the limits then scale the optimum far down (a limit crossed between the
     # grid's instants, or a start close to a limit), round 2 goes on from the scaled motion on a grid twice as
     # dense with a stronger penalty that starts inside the limits (RETRY_PENALTY_START).
-    for density, weight, start in ((2.5, PENALTY_WEIGHT, 0.0), (5.0, 5 * PENALTY_WEIGHT, RETRY_PENALTY_START)):
+    rounds = (
+        (2.5, PENALTY_WEIGHT, 0.0, options.max_iterations),
+        (5.0, 5 * PENALTY_WEIGHT, RETRY_PENALTY_START, min(options.max_iterations, RETRY_ITERATIONS)),
+    )
+    for density, weight, start, max_iterations in rounds:
         grid = _stop_grid(options.duration_s, warp, int(np.clip(options.duration_s * density, 40, 240)))
         info_w = _info_weights(grid, warp, problem.eye_rate_hz, options.still_s)
 
@@ -400,7 +407,7 @@ def plan_excitation(problem: PlanningProblem, options: PlanOptions) -> PlanOutco
 
         result = minimize(
             fun, z, method="L-BFGS-B", jac=True, bounds=z_bounds,
-            options={"maxiter": options.max_iterations, "maxfun": 60 * options.max_iterations},
+            options={"maxiter": max_iterations, "maxfun": 60 * max_iterations},
         )  # fmt: skip
         iterations += int(result.nit)
         log.debug("optimiser: %d iterations, %d evaluations, %s", result.nit, result.nfev, result.message)

@@ -10,10 +10,19 @@ import pytest
 from calib import se3
 from calib.motion import constraints as cons
 from calib.motion.information import lean_motion_jacobian
-from calib.motion.limits import MotionLimits, PlanningProblem
-from calib.motion.planner import PlanningError, PlanOptions, bootstrap_plan, plan_excitation
+from calib.motion.limits import CornerNoise, MotionLimits, PlanningProblem
+from calib.motion.planner import (
+    PlanningError,
+    PlanOptions,
+    bootstrap_plan,
+    plan_excitation,
+    scripted_information_sigmas,
+)
 from calib.motion.trajectory import Excitation, TimeWarp, n_parameters
 from calib.refine import motion_jacobian
+from calib.simulation import World
+
+from .conftest import make_problem
 
 FAST = {"max_iterations": 4}
 
@@ -88,6 +97,20 @@ def test_a_plan_determines_more_than_a_timid_version_of_itself(problem: Planning
     )
     assert "max_angular_speed_rad_s" in timid.binding
     assert outcome.predicted.worst_ratio() < timid.predicted.worst_ratio()
+
+
+def test_a_default_plan_determines_x_translation_well_below_the_scripted_orbit() -> None:
+    # a random rig under white corner noise and the detection-bias floor (the rendered camera's errors), 30 s: the
+    # optimiser's default budget runs to where X's weakest translation direction is 1.7x better than the scripted
+    # orbit's (0.0040 against 0.0068 mm; the orbit as scripted, which leaves the workspace box on this rig), its
+    # rotation 2.4x; 60 iterations, the budget before, stopped at 1.2x (0.0056 mm) with the objective still falling
+    world = World.random(np.random.default_rng(1), target_center=(0.105, 0.075, 0.0))
+    problem = replace(make_problem(world), corners=CornerNoise(shift_px=(0.0, 0.0), timing_s=0.0))
+    outcome = plan_excitation(problem, PlanOptions(duration_s=30.0))
+    t = np.arange(0.0, 30.0, 1.0 / 30.0)
+    orbit = scripted_information_sigmas(problem, world.base_T_flange(t), t)
+    assert outcome.predicted.translation_m[0] * 1.6 < orbit.translation_m[0]
+    assert outcome.predicted.rotation_rad[0] * 2.0 < orbit.rotation_rad[0]
 
 
 def test_stop_and_go_plans_still_pairs(problem: PlanningProblem) -> None:
