@@ -32,6 +32,9 @@ log = logging.getLogger(__name__)
 STEP_FRAMES = 90
 #: frames of the previous window solved again at the start of the next (their neighbours were not all there)
 OVERLAP_FRAMES = 8
+#: at most this many solves are kept (two per frame, about 2 kB each: 10 minutes at 30 fps); a longer recording's
+#: later frames are solved at its end
+MAX_SOLVES = 40_000
 
 
 @dataclass
@@ -83,3 +86,5 @@ class Ahead:
             det, _ = leave_out_blurred(det, found.K, timing.exposure_s, options.blur_limit_px)
             correct_rolling_shutter(det, timing, found.K, found.D, threads=1, solved_before=self.rolling_shutter)
         self._solved_upto = hi
+        if len(self.rolling_shutter) >= MAX_SOLVES:
+            self.failed = f"{MAX_SOLVES} solves kept: the later frames are solved at the end"

@@ -349,6 +349,8 @@ class Recording:
             self._kept_bytes.pop(rec.channel_id, None)
             self._kept = [m for m in self._kept if m.channel_id != rec.channel_id]
             self._kept_of.pop(rec.channel_id, None)
+            for key in [k for k in self._decoded if k[0] == rec.channel_id]:
+                del self._decoded[key]  # read from the file by whoever decodes it
             return
         self._kept_bytes[rec.channel_id] = kept
         self._kept.append(rec)

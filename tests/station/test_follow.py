@@ -142,3 +142,38 @@ def test_a_file_created_after_following_began_and_complete_at_once_is_read(writt
     shutil.copy(written, target)  # written whole before the calibration asks for it
     got = follower.finish()
     assert got is not None and _state(got) == _state(open_recording(target))
+
+
+def test_a_channel_too_big_to_keep_while_followed_is_read_from_the_file(
+    written: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from station.recording import reader
+
+    monkeypatch.setattr(reader, "KEEP_CHANNEL_BYTES", 20_000)  # the poses outgrow it as the file grows
+    target = tmp_path / "rec.mcap"
+    follower = RecordingFollower(target)
+    _grow(written, target, follower, pieces=6)
+    got = follower.finish()
+    assert got is not None
+    cold = open_recording(target)
+    assert _state(got) == _state(cold) and got.decoded(ROBOT_POSE, pose_arrays_part) is None
+    for a, b in zip(got.pose_arrays(ROBOT_POSE), cold.pose_arrays(ROBOT_POSE), strict=True):
+        assert np.array_equal(a, b)
+    assert np.array_equal(got.raw_clock_table("/robot/raw"), cold.raw_clock_table("/robot/raw"))
+
+
+def test_solving_ahead_keeps_a_bounded_number_of_solves(
+    written: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from station.calibration import ahead as ahead_module
+
+    monkeypatch.setattr(ahead_module, "MAX_SOLVES", 30)
+    target = tmp_path / "rec.mcap"
+    ahead = Ahead(step_frames=20)
+    follower = RecordingFollower(target, on_idle=ahead.step)
+    _grow(written, target, follower, pieces=80)
+    got = follower.finish()
+    assert got is not None
+    assert "solves kept" in ahead.failed  # the later frames are solved at the end
+    frames = len(read_detections(got, CAMERA_IMAGE).detections)  # type: ignore[union-attr]
+    assert 30 <= len(ahead.rolling_shutter) < 2 * frames  # no window after the one that reached the bound
