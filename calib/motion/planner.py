@@ -69,6 +69,8 @@ CHECK_RATE_HZ = 50.0
 #: round 2 (the optimum scaled below RETRY_BELOW_SCALE) runs at most this many iterations (round 1 runs
 #: ``PlanOptions.max_iterations``): it goes on from a motion already near its optimum, within the limits
 RETRY_ITERATIONS = 50
+#: round 1 converged with at least this many of its iterations left starts again from another orbit-like start
+RESTART_ITERATIONS = 30
 
 
 class PlanningError(MotionPlanError):
@@ -384,7 +386,7 @@ def plan_excitation(problem: PlanningProblem, options: PlanOptions) -> PlanOutco
         (2.5, PENALTY_WEIGHT, 0.0, options.max_iterations),
         (5.0, 5 * PENALTY_WEIGHT, RETRY_PENALTY_START, min(options.max_iterations, RETRY_ITERATIONS)),
     )
-    for density, weight, start, max_iterations in rounds:
+    for round_index, (density, weight, start, max_iterations) in enumerate(rounds):
         grid = _stop_grid(options.duration_s, warp, int(np.clip(options.duration_s * density, 40, 240)))
         info_w = _info_weights(grid, warp, problem.eye_rate_hz, options.still_s)
 
@@ -411,6 +413,18 @@ def plan_excitation(problem: PlanningProblem, options: PlanOptions) -> PlanOutco
         )  # fmt: skip
         iterations += int(result.nit)
         log.debug("optimiser: %d iterations, %d evaluations, %s", result.nit, result.nfev, result.message)
+        left = max_iterations - int(result.nit)
+        if round_index == 0 and result.success and left >= RESTART_ITERATIONS:
+            # converged early, on a local optimum: the budget left goes to another orbit-like start, the better kept
+            again = minimize(
+                fun, _initial_params(rng) / unit, method="L-BFGS-B", jac=True, bounds=z_bounds,
+                options={"maxiter": left, "maxfun": 60 * left},
+            )  # fmt: skip
+            iterations += int(again.nit)
+            log.debug("optimiser, restarted: %d iterations, objective %.4f (first %.4f)", again.nit, again.fun,
+                      result.fun)  # fmt: skip
+            if again.fun < result.fun:
+                result = again
         best = ex.with_params(result.x * unit)
         scale, stopped_by, check = _scale_to_limits(best, problem, limits, q_start)
         if scale >= RETRY_BELOW_SCALE:

@@ -113,6 +113,18 @@ def test_a_default_plan_determines_x_translation_well_below_the_scripted_orbit()
     assert outcome.predicted.rotation_rad[0] * 2.0 < orbit.rotation_rad[0]
 
 
+def test_a_plan_that_converges_early_starts_again_with_the_iterations_left() -> None:
+    # on this rig (the default model's errors as of writing) the first start converges after 49 of its 150
+    # iterations on a local optimum, X's weakest translation 0.0074 mm (1.6x below the scripted orbit's 0.0120);
+    # the start the budget left pays for reaches 0.0057 mm (2.1x)
+    world = World.random(np.random.default_rng(5), target_center=(0.105, 0.075, 0.0))
+    problem = replace(make_problem(world), corners=CornerNoise(shift_px=(0.0097, 0.0036), timing_s=0.005e-3))
+    outcome = plan_excitation(problem, PlanOptions(duration_s=30.0))
+    t = np.arange(0.0, 30.0, 1.0 / 30.0)
+    orbit = scripted_information_sigmas(problem, world.base_T_flange(t), t)
+    assert outcome.predicted.translation_m[0] * 1.9 < orbit.translation_m[0]
+
+
 def test_stop_and_go_plans_still_pairs(problem: PlanningProblem) -> None:
     outcome = plan_excitation(problem, PlanOptions(duration_s=16.0, n_stops=4, **FAST))
     plan = outcome.plan
