@@ -32,9 +32,9 @@ log = logging.getLogger(__name__)
 STEP_FRAMES = 90
 #: frames of the previous window solved again at the start of the next (their neighbours were not all there)
 OVERLAP_FRAMES = 8
-#: at most this many solves are kept (two per frame, about 2 kB each: 10 minutes at 30 fps); a longer recording's
+#: at most this many solves are kept (two per frame, 2-3 kB each: 5 minutes at 30 fps); a longer recording's
 #: later frames are solved at its end
-MAX_SOLVES = 40_000
+MAX_SOLVES = 20_000
 
 
 @dataclass
