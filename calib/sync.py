@@ -218,7 +218,10 @@ def screw_scale(
 def _resample_factors(grid_rate_hz: float, rate_hz: float, max_denominator: int) -> tuple[int, int]:
     ratio = Fraction(grid_rate_hz / rate_hz).limit_denominator(max_denominator)
     if ratio.numerator == 0:
-        raise ValueError(f"grid rate {grid_rate_hz:.3f} Hz is too low for a {rate_hz:.1f} Hz stream")
+        raise TimeOffsetError(
+            f"the correlation grid's {grid_rate_hz:.3f} Hz is below 1/{max_denominator} of the {rate_hz:.1f} Hz "
+            "stream's rate: it cannot be resampled onto it"
+        )
     return ratio.numerator, ratio.denominator
 
 
@@ -404,9 +407,13 @@ def default_span_s(hand: PoseStream, eye: PoseStream) -> float:
     return max(0.2, 3.0 / min(hand.rate_hz, eye.rate_hz))
 
 
-def default_grid_rate_hz(hand: PoseStream, eye: PoseStream, max_grid_rate_hz: float = 1000.0) -> float:
+def default_grid_rate_hz(
+    hand: PoseStream, eye: PoseStream, max_grid_rate_hz: float = 1000.0, max_divisor: int = 32
+) -> float:
     """Rate of the correlation grid: the faster stream's rate (capped at ``max_grid_rate_hz``) divided by the
-    largest integer that keeps it at least :data:`GRID_PER_SLOW_RATE` times the slower stream's rate.
+    largest integer that keeps it at least :data:`GRID_PER_SLOW_RATE` times the slower stream's rate, at most
+    ``max_divisor`` (:func:`resample_signal`'s ``max_denominator``: a slower stream of a frame every few seconds,
+    a camera starved of CPU, would otherwise ask for a grid the faster stream cannot be resampled onto).
 
     The screw signals carry the motion below ``1 / span`` (a few Hz), and the slower stream nothing above its
     Nyquist rate; the correlation's peak is a parabola over many grid periods at any of these rates (module
@@ -416,7 +423,7 @@ def default_grid_rate_hz(hand: PoseStream, eye: PoseStream, max_grid_rate_hz: fl
     """
     fast = float(min(max(hand.rate_hz, eye.rate_hz), max_grid_rate_hz))
     slow = min(hand.rate_hz, eye.rate_hz)
-    return fast / max(1, math.floor(fast / (GRID_PER_SLOW_RATE * slow)))
+    return fast / max(1, min(max_divisor, math.floor(fast / (GRID_PER_SLOW_RATE * slow))))
 
 
 #: a correlation peak below this is refused (the pipeline's strict mode uses these defaults: one rule)

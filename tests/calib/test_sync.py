@@ -214,6 +214,26 @@ def test_the_grid_is_the_faster_rate_divided_down_to_a_few_times_the_slower(
     assert fs >= GRID_PER_SLOW_RATE * min(hand_rate, eye_rate) or fs == pytest.approx(max(hand_rate, eye_rate))
 
 
+def test_a_slower_stream_of_a_frame_every_few_seconds_still_gets_a_grid_the_faster_one_fits() -> None:
+    # a camera starved of CPU (11 frames in 20 s, 0.73 Hz) beside a 500 Hz robot: the grid divided down to ~4x
+    # the eye's rate was 3.5 Hz, 1/141 of the robot's, which the resampling (up/down with a denominator of at
+    # most 32) could not express: a ValueError out of `station demo`
+    hand, eye, truth = simulate(
+        6, 0.02, hand_rate_hz=500.0, eye_rate_hz=0.75, eye_noise=NOISE, duration_s=60.0, eye_span_s=(2.0, 58.0)
+    )
+    fs = default_grid_rate_hz(hand, eye)
+    assert fs == pytest.approx(500.0 / 32)
+    est = estimate_time_offset(hand, eye, max_offset_s=0.5)
+    assert est.grid_rate_hz == pytest.approx(fs)
+    assert est.offset_s == pytest.approx(truth, abs=0.05)  # 42 frames: 6.7 ms off
+
+
+def test_a_grid_too_coarse_for_a_stream_is_refused_as_the_data_s_fault() -> None:
+    hand, eye, _ = simulate(6, 0.02, hand_rate_hz=500.0, eye_rate_hz=30.0, eye_noise=NOISE)
+    with pytest.raises(TimeOffsetError, match=r"below 1/32 of the 500\.0 Hz stream"):
+        estimate_time_offset(hand, eye, grid_rate_hz=3.5, max_offset_s=0.5)
+
+
 def test_eye_faster_gaps_and_different_start_stop() -> None:
     hand, eye, truth = simulate(
         5, -0.6, hand_rate_hz=20.0, eye_rate_hz=60.0, eye_noise=NOISE, eye_jitter_s=0.5e-3, eye_span_s=(4.0, 26.0)
