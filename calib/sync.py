@@ -215,6 +215,11 @@ def screw_scale(
     return s_theta / s_d
 
 
+#: the largest denominator of a resampling's up/down ratio (:func:`resample_signal`), and so the largest divisor of
+#: the faster stream's rate that :func:`default_grid_rate_hz` chooses
+MAX_RESAMPLE_DENOMINATOR = 32
+
+
 def _resample_factors(grid_rate_hz: float, rate_hz: float, max_denominator: int) -> tuple[int, int]:
     ratio = Fraction(grid_rate_hz / rate_hz).limit_denominator(max_denominator)
     if ratio.numerator == 0:
@@ -226,7 +231,12 @@ def _resample_factors(grid_rate_hz: float, rate_hz: float, max_denominator: int)
 
 
 def resample_signal(
-    sig: ScrewSignal, grid_rate_hz: float, d_scale: float, *, translation: str = "klein", max_denominator: int = 32
+    sig: ScrewSignal,
+    grid_rate_hz: float,
+    d_scale: float,
+    *,
+    translation: str = "klein",
+    max_denominator: int = MAX_RESAMPLE_DENOMINATOR,
 ) -> GridSignal:
     """Put one screw signal on the grid ``n / grid_rate_hz`` (seconds since ``sig.origin_ns``).
 
@@ -285,7 +295,7 @@ def resample_to_grid(
     *,
     d_scale: float | None = None,
     translation: str = "klein",
-    max_denominator: int = 32,
+    max_denominator: int = MAX_RESAMPLE_DENOMINATOR,
 ) -> ResampledPair:
     """Both screw signals on one common grid at ``grid_rate_hz`` (see :func:`resample_signal`).
 
@@ -408,7 +418,7 @@ def default_span_s(hand: PoseStream, eye: PoseStream) -> float:
 
 
 def default_grid_rate_hz(
-    hand: PoseStream, eye: PoseStream, max_grid_rate_hz: float = 1000.0, max_divisor: int = 32
+    hand: PoseStream, eye: PoseStream, max_grid_rate_hz: float = 1000.0, max_divisor: int = MAX_RESAMPLE_DENOMINATOR
 ) -> float:
     """Rate of the correlation grid: the faster stream's rate (capped at ``max_grid_rate_hz``) divided by the
     largest integer that keeps it at least :data:`GRID_PER_SLOW_RATE` times the slower stream's rate, at most
