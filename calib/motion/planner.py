@@ -407,19 +407,17 @@ def plan_excitation(problem: PlanningProblem, options: PlanOptions) -> PlanOutco
                 return NON_FINITE_OBJECTIVE, np.zeros_like(zz)
             return total, grad * unit
 
-        result = minimize(
-            fun, z, method="L-BFGS-B", jac=True, bounds=z_bounds,
-            options={"maxiter": max_iterations, "maxfun": 60 * max_iterations},
-        )  # fmt: skip
+        def optimise(z0: FloatArray, n: int) -> Any:
+            return minimize(fun, z0, method="L-BFGS-B", jac=True, bounds=z_bounds,
+                            options={"maxiter": n, "maxfun": 60 * n})  # fmt: skip
+
+        result = optimise(z, max_iterations)
         iterations += int(result.nit)
         log.debug("optimiser: %d iterations, %d evaluations, %s", result.nit, result.nfev, result.message)
         left = max_iterations - int(result.nit)
         if round_index == 0 and result.success and left >= RESTART_ITERATIONS:
             # converged early, on a local optimum: the budget left goes to another orbit-like start, the better kept
-            again = minimize(
-                fun, _initial_params(rng) / unit, method="L-BFGS-B", jac=True, bounds=z_bounds,
-                options={"maxiter": left, "maxfun": 60 * left},
-            )  # fmt: skip
+            again = optimise(_initial_params(rng) / unit, left)
             iterations += int(again.nit)
             log.debug("optimiser, restarted: %d iterations, objective %.4f (first %.4f)", again.nit, again.fun,
                       result.fun)  # fmt: skip
