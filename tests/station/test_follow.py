@@ -67,19 +67,24 @@ def _state(rec: Recording) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def test_a_recording_read_while_written_is_the_recording_read_after(written: Path, tmp_path: Path) -> None:
+def _followed_and_cold(written: Path, tmp_path: Path) -> tuple[Recording, Recording]:
+    """``written`` followed while it is written in 6 pieces (the recording ``finish`` gives), and read after."""
     target = tmp_path / "rec.mcap"
     follower = RecordingFollower(target)
     _grow(written, target, follower, pieces=6)
     got = follower.finish()
     assert got is not None
-    cold = open_recording(target)
+    return got, open_recording(target)
+
+
+def test_a_recording_read_while_written_is_the_recording_read_after(written: Path, tmp_path: Path) -> None:
+    got, cold = _followed_and_cold(written, tmp_path)
     assert _state(got) == _state(cold)
     # decoded as it grew (in more than one part), the same as decoded at once
     assert len(got.decoded(ROBOT_POSE, pose_arrays_part) or []) > 1
     assert len(got.decoded("/robot/raw", raw_clock_rows) or []) > 1
-    for a, b in zip(McapSource(target, False, got).pose_arrays(ROBOT_POSE) or (), McapSource(target, False).pose_arrays(
-            ROBOT_POSE) or (), strict=True):  # fmt: skip
+    followed, read_after = McapSource(got.path, False, got), McapSource(got.path, False)
+    for a, b in zip(followed.pose_arrays(ROBOT_POSE) or (), read_after.pose_arrays(ROBOT_POSE) or (), strict=True):
         assert a.dtype == b.dtype and np.array_equal(a, b)
     assert np.array_equal(got.raw_clock_table("/robot/raw"), cold.raw_clock_table("/robot/raw"))
     ours, theirs = read_detections(got, CAMERA_IMAGE), read_detections(cold, CAMERA_IMAGE)
@@ -150,12 +155,7 @@ def test_a_channel_too_big_to_keep_while_followed_is_read_from_the_file(
     from station.recording import reader
 
     monkeypatch.setattr(reader, "KEEP_CHANNEL_BYTES", 20_000)  # the poses outgrow it as the file grows
-    target = tmp_path / "rec.mcap"
-    follower = RecordingFollower(target)
-    _grow(written, target, follower, pieces=6)
-    got = follower.finish()
-    assert got is not None
-    cold = open_recording(target)
+    got, cold = _followed_and_cold(written, tmp_path)
     assert _state(got) == _state(cold) and got.decoded(ROBOT_POSE, pose_arrays_part) is None
     for a, b in zip(got.pose_arrays(ROBOT_POSE), cold.pose_arrays(ROBOT_POSE), strict=True):
         assert np.array_equal(a, b)
