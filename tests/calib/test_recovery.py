@@ -160,12 +160,17 @@ def test_batch_equals_loop(world: World, query_t: np.ndarray, noise: np.ndarray,
     for k in range(len(query_t)):
         one = recover_screw_consistent(*args, query_t[k : k + 1], fast_q[k : k + 1], window_s=window)
         assert one.valid[0] == batch.valid[k]
-        assert one.converged is not None and one.converged[0] == batch.converged[k]
-        if batch.converged[k]:
-            # Equal up to floating point: a batch sums its instants in other matrix shapes (other rounding). A query
-            # still moving at the iteration cap is not compared: its last iterate depends on the cap and on that
-            # rounding (`converged` says so; test_unconverged_queries_are_flagged).
-            np.testing.assert_allclose(one.poses[0], batch.poses[k], atol=1e-9)
+        assert one.converged is not None
+        if batch.converged[k] and one.converged[0]:
+            # Equal up to floating point: a batch sums its instants in other matrix shapes (other rounding), which
+            # can end a query's iterations one step earlier or later. Where its translation is weakly determined
+            # (a query within the first frame interval: its relative motions to the synchronised instants are
+            # small) Gauss-Newton converges slowly, and a last step below the stopping rule's 1e-10 leaves the
+            # iterate up to 3.5e-8 m from its limit (measured: queries at 0.022 and 0.031 s, in one of the
+            # suite's memory layouts; the same runs alone agree to 3e-10), or leaves one of the two still moving
+            # at the iteration cap (not compared: `converged` says so; test_unconverged_queries_are_flagged).
+            # Queries mixed up by the batch would differ by the noise's 3.5e-4.
+            np.testing.assert_allclose(one.poses[0], batch.poses[k], atol=1e-7)
 
 
 def test_unconverged_queries_are_flagged() -> None:
