@@ -224,17 +224,19 @@ def _executed_prediction(
     det = result.detections
     tf = (det.t_ns - hand.t_ns[0]) / 1e9 + float(result.calibration.time_offset_s)
     detected = np.array([len(p) for p in det.image_points])
+    share = _view_share(hand, tf, result.corner_refinement, result.intrinsics.image_size[1])
     intr = result.intrinsics
     width, height = intr.image_size
     problem = PlanningProblem(
         np.asarray(truth.hand_T_eye), np.asarray(truth.base_T_target), hand.poses[0], np.asarray(intr.K), width,
         height, board_points(det.object_points), np.zeros(3), corners=CornerNoise(pixel_px=noise_px),
     )  # fmt: skip
-    model = executed_information(problem, th, hand.poses, tf, detected)
+    model = executed_information(problem, th, hand.poses, tf, detected, share)
     # and with the persisting errors as measured in this recording (_persisting) instead of the defaults
     measured = CornerNoise(pixel_px=noise_px, shift_px=(persisting["shift_u_px"], persisting["shift_v_px"]),
                            timing_s=1e-3 * persisting["timing_ms"])  # fmt: skip
-    middle_measured = executed_information(replace(problem, corners=measured), th, hand.poses, tf, detected).middle
+    middle_measured = executed_information(replace(problem, corners=measured), th, hand.poses, tf, detected,
+                                           share).middle  # fmt: skip
     out: dict[str, Any] = {"frames": len(model.t_s)}
     variants = (("white", None, None), ("floor", model.bias, None), ("full", model.bias, model.middle),
                 ("measured", model.bias, middle_measured))  # fmt: skip
@@ -242,6 +244,19 @@ def _executed_prediction(
         c = covariance_with_floor(model.information, b, m)
         out[name] = (1e3 * _principal(c[0:3, 0:3]), np.degrees(_principal(c[3:6, 3:6])), 1e3 * np.sqrt(c[12, 12]))
     return out
+
+
+def _view_share(hand: Any, frame_t_s: np.ndarray, fit: Any, height_px: int) -> np.ndarray | None:
+    """Each frame's share of a view as the corner-level fit counted it: ``1 / n`` in a still stretch of n frames
+    (:func:`calib.refine_corners.still_stretches`, with the fit's line delay), 1 elsewhere; None when the fit
+    counted every frame."""
+    from calib.refine_corners import capture_spread_s, still_stretches
+
+    if fit.still is None or fit.still.merged == 0:
+        return None
+    spread = capture_spread_s(fit.line_delay_s, height_px)
+    label = still_stretches((hand.t_ns - hand.t_ns[0]) / 1e9, hand.poses, frame_t_s, spread)
+    return np.asarray(1.0 / np.bincount(label)[label], dtype=np.float64)
 
 
 def render_offline(config_name: str, out_dir: Path, duration_s: float = 30.0) -> list[Path]:

@@ -71,6 +71,15 @@ STEP_TOLERANCE = 1e-6
 SOLVERS = ("gauss-newton", "least-squares")
 
 
+#: a frame is still when the hand moves less than these from one end of its capture (every row, the exposure's
+#: margin) to the other, and a still stretch is the consecutive still frames within these of its first (a corner
+#: moves about 0.03 px at 0.5 m with a 1000 px focal length)
+STILL_TRANSLATION_M = 2e-5
+STILL_ROTATION_RAD = 4e-5
+#: two object points closer than this are one corner of the board (OpenCV's float32 rounding is ~1e-8 m)
+SAME_CORNER_M = 1e-6
+
+
 class CornerRefinementError(CalibrationError):
     """The corner observations cannot be refined (too few frames or corners, inconsistent shapes)."""
 
@@ -172,6 +181,10 @@ class CornerRefinementOptions:
     solver : ``"gauss-newton"`` (default) or ``"least-squares"`` (:func:`_fit`).
     bias_floor_px : size of the view-dependent detection bias propagated into the covariance
         (:data:`DETECTION_BIAS_FLOOR_PX`, px per unit of board tilt; 0: none).
+    still_once : count a still stretch of frames once (:func:`still_stretches`; its frames averaged into one):
+        frames of a board at rest see one view, whose systematic error (the detection's bias, the lens model's
+        residual; on the twin, which renders no sensor noise, the whole error) they share; counted per frame, a
+        few seconds at rest before and after a motion outweigh the motion's views of it. False: every frame.
     """
 
     estimate_offset: bool = True
@@ -183,6 +196,7 @@ class CornerRefinementOptions:
     fixed_translation_m: dict[int, float] = field(default_factory=dict)
     solver: str = "gauss-newton"
     bias_floor_px: float = DETECTION_BIAS_FLOOR_PX
+    still_once: bool = True
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -196,6 +210,20 @@ class CornerRefinementOptions:
 
 
 @dataclass(frozen=True)
+class StillMerge:
+    """How many frames took part (``frames``) and how many views they made once each still stretch counted once
+    (``views``; equal when nothing was still)."""
+
+    frames: int
+    views: int
+
+    @property
+    def merged(self) -> int:
+        """Frames that were averaged into another (``frames - views``)."""
+        return self.frames - self.views
+
+
+@dataclass(frozen=True)
 class CornerRefinement:
     """Result of :func:`refine_corners`.
 
@@ -206,7 +234,8 @@ class CornerRefinement:
         not estimated).
     noise_px : robust per-axis pixel noise of the corners at the solution; rms_px : rms reprojection error
         (inliers and outliers); inlier_fraction : corners within the Huber threshold.
-    frames, corners : how many took part.
+    frames, corners : how many took part (a still stretch as one frame, its corners averaged).
+    still : the frames before a still stretch counted once and the views after (:class:`StillMerge`).
     bias_floor_px : the detection bias propagated into the covariance (:data:`DETECTION_BIAS_FLOOR_PX`);
     floor_sigma_rotation_rad, floor_sigma_translation_m, floor_sigma_offset_s : its part of the sigmas alone
         (hand axes; the reported sigmas hold it in quadrature with the sandwich's).
@@ -227,11 +256,14 @@ class CornerRefinement:
     floor_sigma_rotation_rad: FloatArray = field(default_factory=lambda: np.zeros(3))
     floor_sigma_translation_m: FloatArray = field(default_factory=lambda: np.zeros(3))
     floor_sigma_offset_s: float = 0.0
+    still: StillMerge | None = None
 
     def summary(self) -> dict[str, object]:
         """JSON-ready digest (``quality.corner_refinement``)."""
+        still = self.still or StillMerge(self.frames, self.frames)
         return {
             "frames": self.frames,
+            "still": {"frames": still.frames, "views": still.views},
             "corners": self.corners,
             "noise_px": round(self.noise_px, 5),
             "rms_px": round(self.rms_px, 5),
@@ -493,6 +525,83 @@ def _per_frame(values: FloatArray, frame: NDArray[np.int64], n_frames: int) -> F
     return out.reshape(n_frames, -1, *values.shape[2:])
 
 
+#: how far (s) beyond its rows' readout a frame's capture reaches (the exposure, the stamp's error)
+CAPTURE_MARGIN_S = 0.01
+
+
+def capture_spread_s(line_delay_s: float, height_px: int) -> float:
+    """How far before and after its stamp a frame's corners may be captured: the readout of all its rows plus
+    :data:`CAPTURE_MARGIN_S`."""
+    return line_delay_s * height_px + CAPTURE_MARGIN_S
+
+
+def still_stretches(
+    hand_t_s: FloatArray, base_T_hands: FloatArray, frame_t_s: FloatArray, spread_s: float
+) -> NDArray[np.int64]:
+    """(K,) a stretch label per frame (non-decreasing from 0): frames sharing a label are one view of a still hand.
+
+    ``hand_t_s`` (N,) and ``base_T_hands`` (N, 4, 4) are the hand stream, ``frame_t_s`` (K,) the frames' stamps on
+    its clock (the offset applied) and ``spread_s`` how far before and after its stamp a frame is captured
+    (:func:`capture_spread_s`). A frame is still when the hand at ``t - spread_s`` and at ``t + spread_s`` differs
+    by less than :data:`STILL_TRANSLATION_M` and :data:`STILL_ROTATION_RAD`; consecutive still frames within those
+    of the first of them share its label.
+    """
+    t = np.asarray(frame_t_s, dtype=np.float64)
+    k = len(t)
+    label = np.arange(k, dtype=np.int64)
+    if k < 2:
+        return label
+    times = np.concatenate([t - spread_s, t, t + spread_s])
+    poses = se3.interpolate_poses(hand_t_s, base_T_hands, times).reshape(3, k, 4, 4)
+
+    def close(a: FloatArray, b: FloatArray) -> NDArray[np.bool_]:
+        return np.asarray(
+            (np.linalg.norm(a[..., :3, 3] - b[..., :3, 3], axis=-1) < STILL_TRANSLATION_M)
+            & (se3.rotation_error_rad(a, b) < STILL_ROTATION_RAD)
+        )
+
+    still = close(poses[0], poses[2])
+    first = -1
+    for i in np.flatnonzero(still):
+        if first >= 0 and label[i - 1] == label[first] and still[i - 1] and close(poses[1, i], poses[1, first]):
+            label[i] = label[first]
+        else:
+            first = int(i)
+    # relabel 0, 1, 2, ... in order
+    _, out = np.unique(label, return_inverse=True)
+    return np.asarray(out, dtype=np.int64)
+
+
+def _merge_frames(
+    corners: CornerObservations, uv: FloatArray, stretch: NDArray[np.int64]
+) -> tuple[CornerObservations, FloatArray]:
+    """Each stretch of frames (:func:`still_stretches`' labels) as one frame: its middle frame's stamp, each board
+    corner seen in it once, at its mean pixel (``uv``, the model's pixels, averaged alike)."""
+    n = int(stretch[-1]) + 1
+    counts = np.bincount(stretch, minlength=n)
+    starts = np.cumsum(counts) - counts
+    t_ns = corners.t_ns[starts + (counts - 1) // 2]
+    # a corner's group: (stretch, its board point) in a stretch of several frames, (frame, its place) in one of one
+    label = stretch[corners.frame]
+    shared = (counts > 1)[label]
+    keys = np.round(corners.object_points / SAME_CORNER_M).astype(np.int64)
+    keys[~shared] = 0
+    keys[~shared, 0] = np.flatnonzero(~shared)
+    group = np.column_stack([label, keys])
+    unique, first, inverse = np.unique(group, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    size = np.bincount(inverse, minlength=len(unique)).astype(np.float64)[:, None]
+
+    def mean(values: FloatArray) -> FloatArray:
+        out = np.zeros((len(unique), values.shape[1]))
+        np.add.at(out, inverse, values)
+        return out / size
+
+    merged = CornerObservations(t_ns, unique[:, 0].astype(np.int64), mean(corners.image_points),
+                                corners.object_points[first], corners.image_size)  # fmt: skip
+    return merged, mean(uv)
+
+
 def refine_corners(
     hand: PoseStream,
     corners: CornerObservations,
@@ -525,7 +634,7 @@ def refine_corners(
     # frames whose corners' capture times lie within the hand stream (with the line delay's spread)
     hand_t = hand.t_s(origin_ns)
     frame_t = (corners.t_ns - origin_ns) / NS_PER_S + time_offset_s
-    spread = o.line_delay_s * corners.image_size[1] + 0.01
+    spread = capture_spread_s(o.line_delay_s, corners.image_size[1])
     inside = np.flatnonzero((frame_t - spread >= hand_t[0]) & (frame_t + spread <= hand_t[-1]))
     if len(inside) < MIN_FRAMES:
         raise InsufficientMotionError(
@@ -536,6 +645,17 @@ def refine_corners(
         keep = np.isin(corners.frame, inside)
         uv = uv[keep]
         corners = corners.select_frames(inside)
+    still = StillMerge(len(corners), len(corners))
+    if o.still_once:
+        stretch = still_stretches(hand_t, hand.poses, frame_t[inside], spread)
+        if len(np.unique(stretch)) < len(stretch):
+            corners, uv = _merge_frames(corners, uv, stretch)
+            still = StillMerge(len(stretch), len(corners))
+            if len(corners) < MIN_FRAMES:
+                raise InsufficientMotionError(
+                    f"only {len(corners)} distinct views among {len(stretch)} frames with corners (need {MIN_FRAMES}):"
+                    " the hand is still in the rest"
+                )
     x0 = se3.as_poses(np.asarray(hand_T_eye, dtype=np.float64)).copy()
     for axis, value in o.fixed_translation_m.items():
         x0[axis, 3] = value
@@ -545,7 +665,7 @@ def refine_corners(
     fit = _fit(model, free, o.huber_sigmas, o.solver)
     if not fit.success:
         raise NotConvergedError(f"corner-level refinement did not converge: {fit.message}")
-    return _result(model, corners, free, fit, eye, origin_ns)
+    return _result(model, corners, free, fit, eye, origin_ns, still)
 
 
 def _result(
@@ -555,6 +675,7 @@ def _result(
     fit: _Fit,
     eye: PoseStream | None,
     origin_ns: int,
+    still: StillMerge,
 ) -> CornerRefinement:
     """Sigmas (HAC sandwich over frames) and the pose-level-shaped result."""
     o, n_frames = model.o, len(corners)
@@ -630,6 +751,7 @@ def _result(
         floor_sigma_rotation_rad=floor_rot,
         floor_sigma_translation_m=floor_trans,
         floor_sigma_offset_s=floor_off,
+        still=still,
     )
 
 

@@ -74,11 +74,14 @@ def executed_information(
     base_T_hands: FloatArray,
     frame_t_s: FloatArray,
     detected: NDArray[np.int64] | None = None,
+    share: FloatArray | None = None,
 ) -> ExecutedInformation:
     """The model of ``problem`` (its rig, camera, board and corner noise) on the hand motion ``base_T_hands`` (N, 4,
     4) at ``hand_t_s`` (N,), seen at the frame instants ``frame_t_s`` (K,) on the hand clock, each frame counting
-    ``detected`` (K,) of its corners (default: every corner in view). Frames within :data:`VELOCITY_STEP_S` of the
-    hand stream's ends are left out."""
+    ``detected`` (K,) of its corners (default: every corner in view) and ``share`` (K,) of a view (default 1; a
+    still stretch of n frames counts once, as the refinement counts it: ``1 / n`` each,
+    :func:`calib.refine_corners.still_stretches`). Frames within :data:`VELOCITY_STEP_S` of the hand stream's ends
+    are left out."""
     t = np.asarray(frame_t_s, dtype=np.float64)
     inside = (t > hand_t_s[0] + VELOCITY_STEP_S) & (t < hand_t_s[-1] - VELOCITY_STEP_S)
     t = t[inside]
@@ -92,6 +95,9 @@ def executed_information(
         frames = corner_frames(eyes, problem.K, problem.board_points, problem.width_px, problem.height_px, 1.0)
         seen = np.asarray(detected, dtype=np.float64)[inside]
         weight = np.where(frames.corners > 0, seen / np.maximum(frames.corners, 1), 0.0)
+    if share is not None:
+        part = np.asarray(share, dtype=np.float64)[inside]
+        weight = part if weight is None else weight * part
     problem = replace(problem, base_T_flange_start=poses[1, 0])
     info, bias, middle = flange_information(problem, t, poses[1], omega, velocity, weight, estimate_offset=True)
     return ExecutedInformation(info, bias, middle, t)

@@ -220,8 +220,11 @@ def format_recording_calibration(
     if cf is not None:
         delay = f"{cf.line_delay_s * 1e6:.2f} us/row ({result.line_delay_source}"
         delay += f", sigma {cf.sigma_line_delay_s * 1e6:.2f})" if cf.sigma_line_delay_s > 0 else ")"
+        views = f"{cf.frames} frames"
+        if cf.still is not None and cf.still.merged:
+            views = f"{cf.frames} views ({cf.still.frames} frames, each still stretch counted once)"
         lines.append(
-            f"refined on corners: {cf.corners} corners in {cf.frames} frames, noise {cf.noise_px:.3f} px, "
+            f"refined on corners: {cf.corners} corners in {views}, noise {cf.noise_px:.3f} px, "
             f"rms {cf.rms_px:.3f} px, line delay {delay}"
         )
     if result.prediction is not None:

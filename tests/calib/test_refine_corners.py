@@ -18,10 +18,12 @@ from calib.refine_corners import (
     _camera_model,
     _CornerModel,
     refine_corners,
+    still_stretches,
 )
 from calib.setups import EYE_TO_HAND, solver_streams
 from calib.sim_corners import CameraSim, CornerSimulation, simulate_corners
 from calib.simulation import World
+from calib.streams import PoseStream
 
 PERTURB_X = np.array([0.003, -0.002, 0.004, 0.008, -0.01, 0.006])
 PERTURB_Y = np.array([0.006, 0.004, -0.005, 0.006, 0.008, -0.004])
@@ -173,6 +175,60 @@ def test_cross_validation_and_observability_take_the_result() -> None:
     assert 0.2 < cv.fold_z_rms["translation"] < 3.0 and 0.2 < cv.fold_z_rms["time_offset"] < 3.0
     obs = analyse_observability(r.spread.information, r.hand_T_eye, estimate_offset=True)
     assert not obs.problems()
+
+
+def test_still_stretches_are_the_frames_of_a_hand_at_rest() -> None:
+    # the hand at rest for 1 s, then 0.1 m/s along x for 1 s, turning 20 deg/s about z for 1 s, at rest for 1 s
+    t = np.arange(0.0, 4.0, 1 / 500)
+    pos = np.zeros((len(t), 3))
+    pos[:, 0] = 0.1 * np.clip(t - 1.0, 0.0, 1.0)
+    angle = np.deg2rad(20.0) * np.clip(t - 2.0, 0.0, 1.0)
+    rot = np.stack([np.cos(angle), -np.sin(angle), np.zeros_like(t), np.sin(angle), np.cos(angle),
+                    np.zeros_like(t), np.zeros_like(t), np.zeros_like(t), np.ones_like(t)], axis=1)  # fmt: skip
+    poses = se3.make_poses(rot.reshape(-1, 3, 3), pos)
+    frames = np.arange(0.05, 3.96, 1 / 30)
+    label = still_stretches(t, poses, frames, 0.02)
+    first, last = frames < 1.0 - 0.02, frames > 3.0 + 0.02
+    assert len(set(label[first])) == 1 and len(set(label[last])) == 1 and label[first][0] != label[last][0]
+    moving = ~first & ~last
+    assert len(set(label[moving])) == moving.sum()  # each frame of the motion (translation, then turn) its own view
+    assert list(label) == sorted(label) and label[0] == 0
+    # a hand creeping 1 mm/s is never one view for long: stretches of at most 20 um
+    creep = se3.make_poses(np.tile(np.eye(3), (len(t), 1, 1)), np.outer(1e-3 * t, [1.0, 0.0, 0.0]))
+    sizes = np.bincount(still_stretches(t, creep, frames, 0.002))
+    assert sizes.max() <= 1 + int(2e-5 / 1e-3 * 30)
+
+
+def test_a_still_stretch_counts_once() -> None:
+    # the hand held still for the first 2 s: those 60 frames are one image (a twin renders no sensor noise), whose
+    # error (here a shift of its corners, 0.2 / -0.15 px) they share. Counted per frame it outweighs the motion's
+    # views: X 4x worse; counted once, X as good as without the rest, and the stretch is one view
+    sim = _sim(7, CameraSim(noise_px=0.05))
+    c, m = sim.corners, 60
+    th = sim.hand.t_s(int(sim.hand.t_ns[0]))
+    t_m = (c.t_ns[m] - sim.hand.t_ns[0]) / 1e9 + sim.truth.time_offset_s
+    poses = sim.hand.poses.copy()
+    poses[th <= t_m] = se3.interpolate_poses(th, sim.hand.poses, [t_m])[0]
+    hand = PoseStream(sim.hand.t_ns, poses, "hand")
+    view = c.frame == m
+    shared = (c.image_points[view] + np.array([0.2, -0.15]), c.object_points[view])
+    views = [shared if k <= m else (c.image_points[c.frame == k], c.object_points[c.frame == k]) for k in range(len(c))]
+    corners = CornerObservations.from_views(c.t_ns, [v[0] for v in views], [v[1] for v in views], c.image_size)
+    got = {}
+    for once in (True, False):
+        options = CornerRefinementOptions(still_once=once)
+        got[once] = refine_corners(hand, corners, sim.camera.K, sim.camera.D, *_start(sim), options)
+    moving = refine_corners(sim.hand, c, sim.camera.K, sim.camera.D, *_start(sim))
+    # frames 0..m-1 one view; frame m's capture reaches into the motion
+    assert got[True].still is not None and got[True].still.merged == m - 1
+    views = len(c) - (m - 1)
+    assert got[True].frames == views and got[True].summary()["still"] == {"frames": len(c), "views": views}
+    assert got[False].still is not None and got[False].still.merged == 0 and got[False].frames == len(c)
+    err = {k: _errors(v.refinement.hand_T_eye, v.refinement.time_offset_s, sim) for k, v in got.items()}
+    base = _errors(moving.refinement.hand_T_eye, moving.refinement.time_offset_s, sim)
+    assert err[False][1] > 3 * err[True][1] and err[False][0] > 3 * err[True][0]
+    assert err[True][1] < 1.5 * base[1] and err[True][0] < 1.5 * base[0]
+    assert err[True][1] < 3 * np.linalg.norm(got[True].refinement.spread.sigma_translation_m)
 
 
 def test_bad_input_is_one_clear_error() -> None:

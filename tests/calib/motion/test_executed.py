@@ -84,3 +84,29 @@ def test_executed_information_is_the_refinements(problem: PlanningProblem) -> No
     for info in (refinement, model.information):
         z = e @ np.linalg.cholesky(info)  # e^T I e = |L^T e|^2
         assert 0.75 < np.mean(z**2) < 1.3, np.mean(z**2)
+
+
+def test_a_still_stretch_counts_once_in_both(problem: PlanningProblem) -> None:
+    # the hand at rest for the first 3 s: its frames are one view (the same image, the same corners found), which
+    # the refinement counts once; the model on the executed motion counts it once with each frame's share
+    hand, t_eye, uv, obj, keep = _recording(problem)
+    t_hand = hand.t_s(int(hand.t_ns[0]))
+    rest = t_eye < 3.0
+    m = int(np.flatnonzero(rest)[-1])
+    poses = hand.poses.copy()
+    poses[t_hand <= t_eye[m] + 0.02] = se3.interpolate_poses(t_hand, hand.poses, [t_eye[m] + 0.02])[0]
+    still = PoseStream(hand.t_ns, poses, "hand")
+    view = se3.inv(problem.base_T_target) @ poses[np.searchsorted(t_hand, t_eye[m])] @ problem.hand_T_eye
+    cam = np.einsum("ji,mj->mi", view[:3, :3], problem.board_points - view[:3, 3])
+    uv[rest] = cam[:, :2] / cam[:, 2:] * np.diag(problem.K)[:2] + problem.K[:2, 2]
+    keep[rest] = keep[m]
+    obj = [obj[m] if rest[i] else o for i, o in enumerate(obj)]
+    fit = _fit(problem, still, t_eye, uv, obj, keep, np.random.default_rng(11))
+    assert fit.still is not None and fit.still.merged == rest.sum() - 1
+    white = CornerNoise(information_noise_px(fit), shift_px=(0.0, 0.0), timing_s=0.0)
+    prob = replace(problem, board_points=board_points(obj), corners=white)
+    share = np.where(rest, 1.0 / rest.sum(), 1.0)
+    for counted, agrees in ((share, True), (None, False)):
+        model = executed_information(prob, t_hand, poses, t_eye, keep.sum(axis=1), counted)
+        ratio = np.linalg.eigvals(np.linalg.solve(fit.refinement.spread.information, model.information)).real
+        assert np.all(np.abs(ratio - 1.0) < 0.05) == agrees, ratio
