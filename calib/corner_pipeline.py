@@ -14,12 +14,12 @@ from dataclasses import dataclass
 
 from numpy.typing import ArrayLike
 
-from calib.crossval import cross_validate
+from calib.crossval import check_fold_sigmas, cross_validate
 from calib.errors import CalibrationError, NotConvergedError
 from calib.observability import analyse_observability
 from calib.options import DEFAULT_FOLDS
 from calib.refine_corners import CornerObservations, CornerRefinement, CornerRefinementOptions, refine_corners
-from calib.result import Calibration, honour_observability, uncertainty_from_refinement
+from calib.result import Calibration, honour_observability, uncertainty_from_refinement, widen_to_folds
 from common.stopwatch import timed
 
 log = logging.getLogger(__name__)
@@ -85,10 +85,16 @@ def refine_on_corners(
     observability = analyse_observability(r.spread.information, r.hand_T_eye, estimate_offset=estimate_offset,
                                           fixed=fixed)  # fmt: skip
     uncertainty = honour_observability(uncertainty, observability)
+    # the time folds judged against this result's sigma, in place of the pose-level result's (its check and its note)
+    fold_check = check_fold_sigmas(cv, uncertainty.rotation_rad, uncertainty.translation_m)
+    uncertainty = widen_to_folds(uncertainty, fold_check) or uncertainty
+    pose_notes = cal.quality.fold_check.notes() if cal.quality.fold_check is not None else []
+    warnings = tuple(w for w in cal.quality.warnings if w not in pose_notes)
+    warnings += tuple(fold_check.notes()) if fold_check is not None else ()
     quality = dataclasses.replace(
         cal.quality, rotation_residual_rad=r.rotation_residual_rad, translation_residual_m=r.translation_residual_m,
-        residual_t_s=r.residual_t_s, cross_validation=cv, observability=observability,
-        elapsed_s={**cal.quality.elapsed_s, **elapsed},
+        residual_t_s=r.residual_t_s, cross_validation=cv, observability=observability, fold_check=fold_check,
+        warnings=warnings, elapsed_s={**cal.quality.elapsed_s, **elapsed},
     )  # fmt: skip
     log.info("corner-level refinement: %d frames, %d corners, %.3f px noise, line delay %.2f us (%s)",
              res.frames, res.corners, res.noise_px, res.line_delay_s * 1e6, ld.source)  # fmt: skip
