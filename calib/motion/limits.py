@@ -75,13 +75,14 @@ class NoiseModel:
 CORNER_NOISE_PX = 0.062
 #: the twin's frame-common corner shift and frame-time error that persist (rms), and their correlation time
 #: (docs/motion.md, "The noise defaults (measured)"). The shift: the autocovariance of the per-frame residual shift
-#: of planned live recordings (0.2-2 s lags): 0.0081-0.0100 / 0.0023-0.0039 px (u / v) at 640x480, halving in about
-#: 2 s; 0.0067-0.0116 / 0.0045-0.0075 px at 1280x720 (quiet to loaded); it is the repeated error of the still board's
-#: frames before and after the motion (identical renders), ~0 without them. The frame time: since the hand stamps
-#: are fitted over the whole recording, none (below the estimator's 0.005 ms on a quiet 925-frame run) but the still
-#: frames' under heavy load; the 0.066 ms of before was measured under load with the online clock mapping. What is
-#: left is the fit's own wander, up to 4.7 us rms on a loaded start (``benchmarks/bench_clock_fit.py``): that floor
-SHIFT_PX = (0.0097, 0.0036)
+#: of planned live recordings (0.2-2 s lags) at 1280x720, the still board's frames counted once
+#: (:func:`calib.refine_corners.still_stretches`): 0-0.0010 / 0.0004 px (u / v). Counted per frame, those frames
+#: (identical renders before and after the motion) repeated one error and it was 0.0067-0.0116 / 0.0038-0.0075 px,
+#: the default before. The frame time: since the hand stamps are fitted over the whole recording, none (below the
+#: estimator's 0.005 ms on a quiet 925-frame run; 0-0.004 ms with the still frames once); the 0.066 ms of before
+#: was measured under load with the online clock mapping. What is left is the fit's own wander, up to 4.7 us rms on
+#: a loaded start (``benchmarks/bench_clock_fit.py``): that floor
+SHIFT_PX = (0.001, 0.0004)
 TIMING_S = 0.005e-3
 CORRELATION_S = 2.5
 
