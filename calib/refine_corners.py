@@ -80,6 +80,12 @@ STILL_ROTATION_RAD = 4e-5
 SAME_CORNER_M = 1e-6
 
 
+def corner_keys(object_points: FloatArray) -> NDArray[np.int64]:
+    """(P, 3) integer keys of board points (P, 3): equal for points within :data:`SAME_CORNER_M`, the same corner
+    in float32 (OpenCV's ChArUco matching) or float64 (the board)."""
+    return np.round(np.asarray(object_points, dtype=np.float64) / SAME_CORNER_M).astype(np.int64)
+
+
 class CornerRefinementError(CalibrationError):
     """The corner observations cannot be refined (too few frames or corners, inconsistent shapes)."""
 
@@ -563,7 +569,8 @@ def still_stretches(
     still = close(poses[0], poses[2])
     first = -1
     for i in np.flatnonzero(still):
-        if first >= 0 and label[i - 1] == label[first] and still[i - 1] and close(poses[1, i], poses[1, first]):
+        # frame i - 1 in the stretch of ``first`` (so still too), and frame i within reach of that stretch's start
+        if first >= 0 and label[i - 1] == label[first] and close(poses[1, i], poses[1, first]):
             label[i] = label[first]
         else:
             first = int(i)
@@ -584,7 +591,7 @@ def _merge_frames(
     # a corner's group: (stretch, its board point) in a stretch of several frames, (frame, its place) in one of one
     label = stretch[corners.frame]
     shared = (counts > 1)[label]
-    keys = np.round(corners.object_points / SAME_CORNER_M).astype(np.int64)
+    keys = corner_keys(corners.object_points)
     keys[~shared] = 0
     keys[~shared, 0] = np.flatnonzero(~shared)
     group = np.column_stack([label, keys])

@@ -25,13 +25,11 @@ from calib import se3
 from calib.motion.information import corner_frames
 from calib.motion.limits import PlanningProblem
 from calib.motion.planner import flange_information
-from calib.refine_corners import HUBER_SIGMAS, CornerRefinement
+from calib.refine_corners import HUBER_SIGMAS, CornerRefinement, corner_keys
 from calib.uncertainty import observed_residuals
 
 FloatArray = NDArray[np.float64]
 
-#: two object points closer than this are one corner of the board (float32 rounding is ~1e-8 m)
-SAME_CORNER_M = 1e-6
 #: half the interval (s) of the central differences that give the hand's velocities at the frames
 VELOCITY_STEP_S = 0.01
 
@@ -39,7 +37,7 @@ VELOCITY_STEP_S = 0.01
 def board_points(object_points: Sequence[FloatArray]) -> FloatArray:
     """(M, 3) the distinct board corners among per-frame object points (each (N_k, 3), any float precision)."""
     pts = np.vstack([np.asarray(p, dtype=np.float64).reshape(-1, 3) for p in object_points])
-    keys = np.round(pts / SAME_CORNER_M).astype(np.int64)
+    keys = corner_keys(pts)
     _, first = np.unique(keys, axis=0, return_index=True)
     return np.asarray(pts[np.sort(first)], dtype=np.float64)
 
