@@ -244,3 +244,7 @@ def test_bad_input_is_one_clear_error() -> None:
     few = sim.corners.select_frames(np.arange(5))
     with pytest.raises(CalibrationError, match="need 10"):
         refine_corners(sim.hand, few, sim.camera.K, sim.camera.D, *_start(sim))
+    # a hand at rest the whole time: its 60 frames are one view
+    still = PoseStream(sim.hand.t_ns, np.repeat(sim.hand.poses[:1], len(sim.hand), axis=0), "hand")
+    with pytest.raises(CalibrationError, match="only 1 distinct views among 60 frames"):
+        refine_corners(still, sim.corners, sim.camera.K, sim.camera.D, *_start(sim))
