@@ -188,13 +188,11 @@ class WriterThread:
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._stats_seq = 0
-        self._last_log_ns = 0
-        self._last_stats_ns = 0
+        self._last_log_ns = 0  # the newest log_time written (samples, detections, stats)
         self.cpu_s: dict[str, float] = {}
         self._live: LiveDetection | None = None
         self._live_index = -1
         self._live_topic = ""
-        self._last_detection_ns = 0
         #: what the detection while recording did (``board_detection_stats``), once the file is finalised
         self.detection_stats: dict[str, Any] | None = None
 
@@ -399,8 +397,7 @@ class WriterThread:
         if self._live is None:
             return
         for det in self._live.take():
-            self._last_detection_ns = max(self._last_log_ns + 1, self._last_detection_ns + 1)
-            self._writer.write_detection(self._live_topic, self._last_detection_ns, det)
+            self._writer.write_detection(self._live_topic, self._next_log_ns(), det)
 
     def _catch_up_detection(self) -> None:
         """At the end: wait up to ``detect_catch_up_s`` for the frames still queued, then end the worker."""
@@ -428,10 +425,17 @@ class WriterThread:
         log.info("detection while recording: %d of %d frames (%d left to the calibration), worker %.1f s CPU",
                  st["frames_detected"], st["frames_offered"], st["frames_skipped"], st["worker_cpu_s"])  # fmt: skip
 
+    def _next_log_ns(self, at_least_ns: int = 0) -> int:
+        """The log_time of a message the writer stamps itself (a detection, the stats): just after the newest
+        message written, whichever kind it was (a burst of detections stamped +1, +2, ... and the stats after them
+        must not go back), and at least ``at_least_ns``."""
+        self._last_log_ns = max(self._last_log_ns + 1, at_least_ns)
+        return self._last_log_ns
+
     def _write_stats(self, *, final: bool) -> None:
         streams = {s.spec.topics.main: (s.summary() if final else s.snapshot()) for s in self._streams}
-        # stamped just after the newest sample written, so the stats never break the file's log_time order
-        t_ns = max(self._last_log_ns + 1, self._last_stats_ns + 1) if not final else host_time_ns()
-        self._last_stats_ns = t_ns
+        # stamped just after the newest message written, so the stats never break the file's log_time order (the
+        # last one at the time the recording ended, unless a message was stamped later)
+        t_ns = self._next_log_ns(host_time_ns() if final else 0)
         self._writer.write_stats(t_ns, streams, final=final, seq=self._stats_seq)
         self._stats_seq += 1

@@ -21,7 +21,7 @@ from station.capture.live_detection import LiveDetection
 from station.capture.recorder import Recorder
 from station.config import RecorderConfig
 from station.devices import StreamSpec
-from station.recording.detections import read_detections
+from station.recording.detections import RecordedDetection, read_detections
 from station.recording.reader import open_recording
 from station.recording.topics import CAMERA_IMAGE, META_DETECTION_STATS, META_TARGET, StreamTopics
 from station.recording.writer import RecordingWriter
@@ -171,3 +171,42 @@ def test_the_recorder_bounds_the_backlog_as_configured(monkeypatch: pytest.Monke
     started = live_detection.start_live_detection(specs, meta, config)
     assert started is not None and seen == [5 * 1024 * 1024]
     started[0].stop()
+
+
+def test_detections_in_bursts_and_the_stats_after_them_keep_the_file_in_log_time_order(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The writer stamps detections and stats just after the newest message written: a burst of detections (a
+    worker catching up on a loaded machine) followed by stats in the same pass did put the stats before them."""
+    from station.capture import live_detection, writer_thread
+
+    class Bursty(live_detection.LiveDetection):  # type: ignore[misc, name-defined]
+        """No worker (one that may not start on a loaded machine): each frame offered is "not found" at once, and
+        the results are handed over two or more at a time until the input closes."""
+
+        def start(self) -> LiveDetection:
+            return self
+
+        def offer(self, host_ns: int, stamp_ns: int, seq: int, data: bytes) -> None:
+            self.offered += 1
+            self.detected += 1
+            ids, px, xyz = np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 3))
+            self._results.append(RecordedDetection(host_ns, stamp_ns, seq, False, "no board", False, ids, px, xyz,
+                                                   None, 0.0, None))  # fmt: skip
+
+        def take(self) -> list[RecordedDetection]:
+            return super().take() if len(self._results) >= 2 or self._closed else []
+
+        def wait_done(self, timeout_s: float) -> bool:
+            return True
+
+    monkeypatch.setattr(live_detection, "LiveDetection", Bursty)
+    monkeypatch.setattr(writer_thread, "STATS_INTERVAL_S", 0.0)  # stats after every pass of the writer
+    frames, _ = _views(20)
+    path = tmp_path / "bursts.mcap"
+    _record(path, frames, RecorderConfig(detect_catch_up_s=60.0))
+    found = read_detections(open_recording(path), CAMERA_IMAGE)
+    assert found is not None and len(found.detections) == 20
+    check = run_checker(path)
+    assert check.returncode == 0, check.stderr
+    assert "file in log_time order: yes" in check.stdout, check.stdout
