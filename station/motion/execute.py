@@ -72,9 +72,12 @@ SAFETY_STATUS_WAIT_S = 0.5
 #: some 55 variables by default, which the controller packs and the client parses 500 times a second
 RECEIVE_VARIABLES = ("actual_TCP_pose", "actual_TCP_speed", "safety_status_bits")
 #: what ur_rtde's RuntimeError says when the socket went under a read, a write or its reconnection's socket
-#: options (boost.asio's messages: "set_option: Bad file descriptor" on the closed socket)
+#: options (boost.asio's messages: "set_option: Bad file descriptor" on the closed socket), or when its
+#: reconnection could not read the controller's version from the dashboard (``RTDEControlInterface::reconnect``
+#: asks it first; mid-motion nothing else does, so the connection was lost: seen when the dashboard's new
+#: connection was closed under it)
 _SOCKET_ERROR = re.compile(
-    r"broken pipe|connection reset|end of file|not connected|bad file descriptor"
+    r"broken pipe|connection reset|end of file|not connected|bad file descriptor|polyscopeversion::parse failed"
     r"|\b(?:read|write|receive|send|set_option)\b:",
     re.IGNORECASE,
 )
