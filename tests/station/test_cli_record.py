@@ -208,7 +208,10 @@ def test_a_full_disk_under_overwrite_keeps_what_was_recorded_under_the_name_give
 
     out = tmp_path / "run.mcap"
     out.write_bytes(b"old")
-    monkeypatch.setattr(station.recording.writer, "open", lambda path, mode: DiskFullFile(path, 400_000, mode),
+    # full after about 1.5 s: several chunks (closed every flush_interval_s, 0.4 s) are whole on disk, so the robot's
+    # samples are there whatever the order the devices started in (with 400 kB, one chunk of 0.4 s, the camera's
+    # first frames could fill the disk before the chunk with the robot's first samples was whole: a CI failure)
+    monkeypatch.setattr(station.recording.writer, "open", lambda path, mode: DiskFullFile(path, 2_000_000, mode),
                         raising=False)  # fmt: skip
     argv = ["record", "--config", str(SIM), "--duration", "30", "--out", str(out), "--overwrite", *sim_args()]
     assert cli.main(argv) != 0
@@ -216,7 +219,7 @@ def test_a_full_disk_under_overwrite_keeps_what_was_recorded_under_the_name_give
     assert "the disk is full writing" in err and f"{out}:" in err and "replacing" not in err, err
     assert [p.name for p in tmp_path.iterdir()] == ["run.mcap"]
     rec = open_recording(out, recover=True)
-    assert rec.topics[ROBOT_POSE].count > 0
+    assert rec.topics[ROBOT_POSE].count > 0 and rec.topics[CAMERA_IMAGE].count > 0
 
 
 def check_hand_convention(path: Path, max_error_deg: float) -> None:
