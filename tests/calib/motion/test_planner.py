@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
 
 from calib import se3
 from calib.motion import constraints as cons
+from calib.motion import planner
 from calib.motion.information import lean_motion_jacobian
 from calib.motion.limits import CornerNoise, MotionLimits, PlanningProblem
 from calib.motion.planner import (
@@ -113,16 +115,51 @@ def test_a_default_plan_determines_x_translation_well_below_the_scripted_orbit()
     assert outcome.predicted.rotation_rad[0] * 2.0 < orbit.rotation_rad[0]
 
 
-def test_a_plan_that_converges_early_starts_again_with_the_iterations_left() -> None:
-    # on this rig (the default model's errors as of writing) the first start converges after 49 of its 150
-    # iterations on a local optimum, X's weakest translation 0.0074 mm (1.6x below the scripted orbit's 0.0120);
-    # the start the budget left pays for reaches 0.0057 mm (2.1x)
+@pytest.mark.parametrize("restart_iterations", [None, 1], ids=["restart-as-planned", "restart-cut-short"])
+def test_a_plan_that_converges_early_starts_again_with_the_iterations_left(
+    monkeypatch: pytest.MonkeyPatch, restart_iterations: int | None
+) -> None:
+    # Which start converges early depends on the machine's floating point: numpy's AVX-512 kernels take L-BFGS-B
+    # along another path than its AVX2 ones (rig 5 of benchmarks/bench_motion.py converged after 49 of its 150
+    # iterations on one machine and used all 150 on another). So the first start here is made to converge early,
+    # for real (a loose tolerance on the objective's reduction), and the restart is checked for what it does: it
+    # runs from another start on the iterations left, and the better of the two optima is the one planned: the
+    # restart's (as planned) or the first start's (the restart cut short to ``restart_iterations``).
+    calls: list[dict[str, Any]] = []
+    real_minimize = planner.minimize
+
+    def minimize(fun: Any, x0: Any, **kwargs: Any) -> Any:
+        asked = kwargs["options"]["maxiter"]
+        if not calls:
+            kwargs["options"] = {**kwargs["options"], "ftol": 1e-2}
+        elif len(calls) == 1 and restart_iterations is not None:
+            kwargs["options"] = {**kwargs["options"], "maxiter": restart_iterations}
+        result = real_minimize(fun, x0, **kwargs)
+        calls.append({"x0": np.array(x0), "maxiter": asked, "result": result})
+        return result
+
+    scaled: list[np.ndarray] = []
+    real_scale = planner._scale_to_limits
+
+    def scale_to_limits(best: Excitation, *args: Any) -> Any:
+        scaled.append(best.params.copy())
+        return real_scale(best, *args)
+
+    monkeypatch.setattr(planner, "minimize", minimize)
+    monkeypatch.setattr(planner, "_scale_to_limits", scale_to_limits)
     world = World.random(np.random.default_rng(5), target_center=(0.105, 0.075, 0.0))
-    problem = replace(make_problem(world), corners=CornerNoise(shift_px=(0.0097, 0.0036), timing_s=0.005e-3))
-    outcome = plan_excitation(problem, PlanOptions(duration_s=30.0))
-    t = np.arange(0.0, 30.0, 1.0 / 30.0)
-    orbit = scripted_information_sigmas(problem, world.base_T_flange(t), t)
-    assert outcome.predicted.translation_m[0] * 1.9 < orbit.translation_m[0]
+    options = PlanOptions(duration_s=30.0)
+    plan_excitation(make_problem(world), options)
+    first, again = calls[0], calls[1]
+    assert first["result"].success and options.max_iterations - first["result"].nit >= planner.RESTART_ITERATIONS
+    assert again["maxiter"] == options.max_iterations - first["result"].nit
+    assert not np.allclose(again["x0"], first["x0"])
+    # what round 1 planned is the better optimum's parameters (in the optimiser's units, those of the first start)
+    unit = planner._initial_params(np.random.default_rng(options.seed)) / first["x0"]
+    better, worse = sorted((first["result"], again["result"]), key=lambda r: r.fun)
+    assert better is (first if restart_iterations else again)["result"]  # both cases are met
+    np.testing.assert_allclose(scaled[0], better.x * unit, rtol=1e-9)
+    assert not np.allclose(scaled[0], worse.x * unit, rtol=1e-3)
 
 
 def test_stop_and_go_plans_still_pairs(problem: PlanningProblem) -> None:
