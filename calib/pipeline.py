@@ -52,6 +52,7 @@ from calib.streams import PoseStream, slow_stream_name
 from calib.sync import MAX_AMBIGUITY, MIN_PEAK, TimeOffsetEstimate, estimate_time_offset
 from calib.synchronised import recover_slow_stream, synchronised_samples
 from common.threads import blas_threads_limited
+from common.timing import BRIDGE_PERIODS
 from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
@@ -267,6 +268,13 @@ def _estimate_offset(
             message = (f"second correlation peak is {ambiguity:.2f} of the main peak "
                        f"(above {STRICT_MAX_AMBIGUITY}): offset ambiguous")  # fmt: skip
             found(Code.OFFSET_AMBIGUOUS, message, ambiguity=ambiguity, limit=STRICT_MAX_AMBIGUITY)
+    for name in offset_est.bridged:
+        stream = hand if name == "hand" else eye
+        gaps, largest = len(stream.gaps(BRIDGE_PERIODS)), float(np.diff(stream.t_ns).max()) / NS_PER_S
+        message = (f"the {name} stream has gaps throughout ({gaps} of more than {BRIDGE_PERIODS:g} periods, the "
+                   f"largest {largest:.2f} s): the correlation bridged them by interpolation; the joint refinement, "
+                   "on the recorded samples, decides the offset")  # fmt: skip
+        run.warnings.append(message)  # a warning only: the result stands on the recorded samples
     if STRICT_MIN_PEAK <= offset_est.peak < WEAK_PEAK:
         message = (f"weak correlation peak {offset_est.peak:.2f} (below {WEAK_PEAK}): noisy streams; the joint "
                    "refinement decides the offset")  # fmt: skip

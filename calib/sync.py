@@ -41,11 +41,13 @@ from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 from scipy.signal import resample_poly
 
+from calib import se3
 from calib.errors import InsufficientMotionError, TimeOffsetError
 from calib.screw import ScrewSignal, screw_invariants
 from calib.stats import mad_sigma
 from calib.streams import PoseStream
 from common.timing import BRIDGE_PERIODS
+from common.units import NS_PER_S
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -57,6 +59,14 @@ _FIR_HALF_ZEROS = 10
 #: a stream with at least this many samples per span of its relative motions goes onto its own uniform grid by linear
 #: interpolation, not a cubic spline (:func:`resample_signal`)
 LINEAR_MIN_STEP = 50
+#: a stream whose valid grid signal covers less than this fraction of its extent has dropped samples throughout
+#: (every gap of more than ``BRIDGE_PERIODS`` invalidates the resampling filter's support around it, about 0.3 s
+#: each side at 30 Hz): it is bridged for the correlation (:func:`bridge_gaps`), else a few valid grid samples
+#: correlate by chance (a camera that delivered a third of its frames, in bursts: 0.03 s of 26 s valid, a peak of
+#: 1.00 at 307 ms from the offset)
+MIN_GRID_COVERAGE = 0.5
+#: :func:`bridge_gaps` interpolates the poses across gaps up to this long; longer ones stay gaps
+MAX_BRIDGED_GAP_S = 1.0
 #: the correlation grid runs at the faster stream's rate divided by the largest integer that keeps it at least this
 #: many times the slower stream's rate (:func:`default_grid_rate_hz`)
 GRID_PER_SLOW_RATE = 4.0
@@ -151,6 +161,9 @@ class TimeOffsetEstimate:
         Grid of the correlation and nominal span of the relative motions.
     resampled : ResampledPair
     hand_signal, eye_signal : ScrewSignal
+    bridged : tuple of str
+        The streams (``"hand"``, ``"eye"``) whose gaps were bridged for the correlation (:func:`bridge_gaps`); their
+        signals above are the bridged ones.
     """
 
     offset_s: float
@@ -167,6 +180,29 @@ class TimeOffsetEstimate:
     resampled: ResampledPair
     hand_signal: ScrewSignal
     eye_signal: ScrewSignal
+    bridged: tuple[str, ...] = ()
+
+
+def bridge_gaps(stream: PoseStream, max_gap_s: float = MAX_BRIDGED_GAP_S) -> PoseStream:
+    """The stream on a uniform grid at its nominal rate, its poses interpolated across gaps up to ``max_gap_s``
+    (:func:`calib.se3.interpolate_poses`; no grid point inside a longer gap).
+
+    For the correlation only: across a gap the interpolated motion is the chord of the real one, which smooths the
+    screw signal there but does not shift it in time, so the peak lands close to the offset (the joint refinement,
+    on the real samples, takes it from there).
+    """
+    t = stream.t_s(int(stream.t_ns[0]))
+    grid = np.arange(0.0, t[-1] + 1e-12, 1.0 / stream.rate_hz)
+    i = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 2)
+    grid = grid[(t[i + 1] - t[i]) <= max_gap_s]
+    t_ns = stream.t_ns[0] + np.rint(grid * NS_PER_S).astype(np.int64)
+    notes = (*stream.notes, f"gaps up to {max_gap_s:g} s bridged by interpolation")
+    return PoseStream(t_ns=t_ns, poses=se3.interpolate_poses(t, stream.poses, grid), name=stream.name, notes=notes)
+
+
+def _grid_coverage(valid: BoolArray, stream: PoseStream, fs: float) -> float:
+    """The fraction of the stream's extent that its valid grid signal covers."""
+    return float(np.count_nonzero(valid)) / max(1.0, stream.duration_s * fs)
 
 
 def _noise_density(x: FloatArray, valid: BoolArray, rate_hz: float) -> float:
@@ -511,6 +547,20 @@ def estimate_time_offset(
         _require_rotation(sig, min_angular_speed_std)
     fs = default_grid_rate_hz(hand, eye, max_grid_rate_hz) if grid_rate_hz is None else grid_rate_hz
     pair = resample_to_grid(sig_h, sig_e, fs, d_scale=d_scale, translation=translation)
+    bridged = tuple(
+        name
+        for name, stream, valid in (("hand", hand, pair.hand_valid), ("eye", eye, pair.eye_valid))
+        if _grid_coverage(valid, stream, fs) < MIN_GRID_COVERAGE and len(stream.gaps(BRIDGE_PERIODS))
+    )
+    if bridged:
+        coverage = {"hand": _grid_coverage(pair.hand_valid, hand, fs), "eye": _grid_coverage(pair.eye_valid, eye, fs)}
+        if "hand" in bridged:
+            sig_h = screw_invariants(bridge_gaps(hand), origin_ns, span)
+        if "eye" in bridged:
+            sig_e = screw_invariants(bridge_gaps(eye), origin_ns, span)
+        pair = resample_to_grid(sig_h, sig_e, fs, d_scale=d_scale, translation=translation)
+        log.info("bridged the gaps of %s for the correlation (valid grid coverage %s)", ", ".join(bridged),
+                 ", ".join(f"{name} {coverage[name]:.0%}" for name in bridged))  # fmt: skip
     if max_offset_s is None:
         max_offset_s = 0.5 * min(hand.duration_s, eye.duration_s)
     lags, rho, overlap, min_overlap = _correlate(pair, fs, max_offset_s, min_overlap_fraction)
@@ -539,6 +589,7 @@ def estimate_time_offset(
         resampled=pair,
         hand_signal=sig_h,
         eye_signal=sig_e,
+        bridged=bridged,
     )
 
 

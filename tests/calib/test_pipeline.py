@@ -139,6 +139,20 @@ def test_ambiguous_offset_refused_unless_not_strict() -> None:
     assert found not in cal.quality.problems()
 
 
+def test_a_camera_that_dropped_frames_throughout_is_calibrated_with_a_warning() -> None:
+    # a third of the frames, in runs of three kept or lost: the correlation bridges the gaps (calib.sync), the
+    # refinement on the recorded frames finds the offset; warned about, not refused
+    rng = np.random.default_rng(7)
+    hand, eye, truth = simulate_streams(World.random(rng), rng, hand_rate_hz=500.0, eye_rate_hz=30.0,
+                                        duration_s=30.0, time_offset_s=-0.008, eye_noise=EYE_NOISE)  # fmt: skip
+    eye = eye.select(np.repeat(np.random.default_rng(3).random(len(eye) // 3 + 1) < 0.4, 3)[: len(eye)])
+    cal = calibrate(hand, eye, CalibrationOptions(max_offset_s=1.0))
+    assert cal.time_offset_s == pytest.approx(truth.time_offset_s, abs=5 * cal.uncertainty.time_offset_s)
+    (warned,) = [w for w in cal.quality.warnings if w.startswith("the eye stream has gaps throughout")]
+    assert int(re.search(r"\((\d+) of more than 2\.5 periods", warned)[1]) > 50, warned  # type: ignore[index]
+    assert not cal.quality.problems(Scope.RECORDING)
+
+
 def test_low_rates_and_heavy_noise_the_refinement_recovers_the_offset() -> None:
     """The paper's simulation at its noisiest: 25 Hz robot, 33 Hz camera, 1 mm / 1 deg on every pose of both.
 

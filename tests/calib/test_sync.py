@@ -9,11 +9,13 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from calib.errors import InsufficientMotionError, TimeOffsetError
-from calib.screw import ScrewSignal
+from calib.screw import ScrewSignal, screw_invariants
 from calib.simulation import World, perturb_poses, simulate_streams
 from calib.streams import PoseStream
 from calib.sync import (
     GRID_PER_SLOW_RATE,
+    MIN_GRID_COVERAGE,
+    bridge_gaps,
     default_grid_rate_hz,
     estimate_time_offset,
     masked_ncc,
@@ -250,6 +252,45 @@ def test_eye_faster_gaps_and_different_start_stop() -> None:
     assert not pair.eye_valid[(t_grid > hole_s + 0.05) & (t_grid < hole_s + 0.65)].any()
     assert pair.eye_valid[(t_grid > hole_s + 2.0) & (t_grid < hole_s + 5.0)].all()
     assert pair.hand_valid[(t_grid > 2.0) & (t_grid < 28.0)].all()
+
+
+def dropped_in_bursts(stream: PoseStream, keep: float, seed: int) -> PoseStream:
+    """The stream with frames dropped as a starved camera drops them: runs of frames kept and lost alike."""
+    rng = np.random.default_rng(seed)
+    kept = np.repeat(rng.random(len(stream) // 3 + 1) < keep, 3)[: len(stream)]
+    return stream.select(kept)
+
+
+def test_a_stream_with_gaps_throughout_is_bridged_for_the_correlation() -> None:
+    # A camera starved of CPU delivered a third of its frames in bursts: every gap invalidated the resampling
+    # filter's support around it, 0.03 s of 26 s stayed valid, and those few samples correlated at 1.00 with the
+    # hand 307 ms from the offset (a recording of the simulated UR station under load).
+    hand, eye, truth = simulate(7, -0.008, hand_rate_hz=500.0, eye_noise=NOISE)
+    eye = dropped_in_bursts(eye, keep=0.4, seed=3)
+    assert len(eye.gaps(2.5)) > 50
+    est = estimate_time_offset(hand, eye, max_offset_s=1.0)
+    assert est.bridged == ("eye",)
+    assert est.offset_s == pytest.approx(truth, abs=0.02)  # within the refinement's basin (50 ms at least)
+    # what the correlation had without the bridge: too little of the eye signal valid
+    unbridged = resample_to_grid(est.hand_signal, screw_invariants(eye, est.resampled.origin_ns, est.span_s),
+                                 est.grid_rate_hz)  # fmt: skip
+    assert np.count_nonzero(unbridged.eye_valid) < MIN_GRID_COVERAGE * eye.duration_s * est.grid_rate_hz
+    # a stream with a few holes is not bridged (test_eye_faster_gaps_and_different_start_stop: its masks)
+    clean = estimate_time_offset(hand, simulate(7, -0.008, hand_rate_hz=500.0, eye_noise=NOISE)[1], max_offset_s=1.0)
+    assert clean.bridged == ()
+
+
+def test_bridging_interpolates_across_gaps_up_to_its_limit_only() -> None:
+    t = np.array([0.0, 0.1, 0.2, 0.5, 0.6, 2.6, 2.7])  # a 0.3 s gap, then a 2 s one
+    poses = np.tile(np.eye(4), (len(t), 1, 1))
+    poses[:, 0, 3] = t  # moving along x at 1 m/s
+    stream = PoseStream.from_seconds(t, poses)
+    bridged = bridge_gaps(stream, max_gap_s=1.0)
+    t_b = bridged.t_s(int(stream.t_ns[0]))
+    np.testing.assert_allclose(np.diff(t_b[t_b < 0.65]), 0.1, atol=1e-9)  # the 0.3 s gap filled at the rate
+    assert not np.any((t_b > 0.65) & (t_b < 2.55))  # the 2 s one kept
+    np.testing.assert_allclose(bridged.positions[:, 0], t_b, atol=1e-9)
+    assert bridged.notes[-1] == "gaps up to 1 s bridged by interpolation"
 
 
 def test_search_range_is_respected() -> None:
