@@ -18,8 +18,9 @@
    duration with ``--stops`` stops; each simulated (500 Hz hand, 30 fps eye with the planner's noise model: each
    frame's pose noise drawn from what its board corners give; a 12 ms offset) and calibrated: continuous by the
    default pipeline (CHESS + joint refinement, its
-   reported sigma), stop-and-go from the still pairs (each stop's poses averaged, Park's AX = XB on them; its
-   sigma predicted from the still pairs' information). X error against the truth, sigma, wall time.
+   reported sigma), stop-and-go as ``station calibrate`` does it (the still segments found in the streams, each
+   averaged, ``calib.stops.calibrate_stops``: refined least squares, its reported sigma; and Park's AX = XB on the
+   plan's stops for comparison). X error against the truth, sigma, wall time.
 
 Timings on a shared machine are under load: compare them with each other, not with a quiet machine.
 """
@@ -45,6 +46,7 @@ from calib.motion.plan import MotionPlan
 from calib.motion.planner import PlanOptions, plan_excitation, scripted_information_sigmas
 from calib.pipeline import calibrate
 from calib.simulation import World
+from calib.stops import calibrate_stops, stops_from_streams
 from calib.streams import PoseStream
 from calib.vision.board import BoardSpec
 
@@ -190,30 +192,34 @@ def stop_and_go(seeds: int, duration_s: float, n_stops: int) -> None:
     world = World(target_center=CENTER)
     problem = problem_of(world)
     rows = []
+    park_line = ""
     for kind, stops in (("continuous", 0), (f"stop-and-go ({n_stops} stops)", n_stops)):
         t0 = time.perf_counter()
         out = plan_excitation(problem, PlanOptions(duration_s=duration_s, n_stops=stops))
         plan_s = time.perf_counter() - t0
         rot_err, trans_err, walls, sig_t, sig_r = [], [], [], [], []
+        park: list[tuple[float, float]] = []
         for seed in range(seeds):
             hand, eye = simulate(out.plan, world, problem, np.random.default_rng(100 + seed))
             t0 = time.perf_counter()
+            # what `station calibrate` does with each kind: the stops found in the streams, each averaged, and
+            # calibrate_stops (its refined least squares and Gauss-Newton sigma), or the streaming pipeline
+            cal = calibrate_stops(stops_from_streams(hand, eye), hand=hand, eye=eye) if stops else calibrate(hand, eye)
+            x = cal.hand_T_eye
+            u = cal.uncertainty
+            sig_t.append(float(np.max(u.translation_m)) if u is not None else float("nan"))
+            sig_r.append(float(np.max(u.rotation_rad)) if u is not None else float("nan"))
             if stops:
-                hands, eyes = still_pairs(out.plan, hand, eye)
-                x = solve_classic(hands, eyes, "park").hand_T_eye
-                sig_t.append(float(out.predicted.translation_m[0]))
-                sig_r.append(float(out.predicted.rotation_rad[0]))
-            else:
-                cal = calibrate(hand, eye)
-                x = cal.hand_T_eye
-                u = cal.uncertainty
-                sig_t.append(float(np.max(u.translation_m)) if u is not None else float("nan"))
-                sig_r.append(float(np.max(u.rotation_rad)) if u is not None else float("nan"))
+                park.append(_errors(solve_classic(*still_pairs(out.plan, hand, eye), "park").hand_T_eye, world.X))
             walls.append(time.perf_counter() - t0)
             r, t = _errors(x, world.X)
             rot_err.append(r)
             trans_err.append(t)
         rows.append((kind, out, plan_s, rot_err, trans_err, sig_r, sig_t, walls))
+        if park:
+            rms = np.sqrt(np.mean(np.square(park), axis=0))
+            park_line = (f"Park's AX = XB on the plan's stops (each averaged over its still part): X error rms "
+                         f"{rms[0]:.4f} deg / {rms[1]:.4f} mm.")  # fmt: skip
     print(f"\n## Continuous against stop-and-go, {duration_s:g} s each, {seeds} noise seeds, default rig\n")
     print("| motion | X rot err rms (deg) | X trans err rms (mm) | sigma rot (deg) | sigma trans (mm) | "
           "predicted weakest t (mm) / r (deg) / offset (ms) | calibrate wall (s) | plan wall (s) |")  # fmt: skip
@@ -225,9 +231,10 @@ def stop_and_go(seeds: int, duration_s: float, n_stops: int) -> None:
               f"| {np.degrees(np.median(sig_r)):.4f} | {np.median(sig_t) * 1e3:.4f} | {p.translation_m[0] * 1e3:.4f} / "
               f"{np.degrees(p.rotation_rad[0]):.5f} / {off} | {np.median(walls):.2f} | {plan_s:.1f} |")  # fmt: skip
     print(
-        "\nsigma: continuous = the pipeline's reported (HAC) one-sigma, largest hand axis; stop-and-go = the "
-        "predicted one-sigma of the still pairs (weakest direction)."
+        "\nsigma: the reported one-sigma, largest hand axis (continuous: the pipeline's HAC sandwich; stop-and-go: "
+        "calibrate_stops' Gauss-Newton covariance of the stops found in the streams); predicted: the planner's."
     )
+    print(park_line)
 
 
 def main() -> None:
