@@ -12,8 +12,10 @@ from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 from typing import Any
 
+from calib.motion.plan import MotionPlan
 from calib.simulation import World
 from calib.vision.intrinsics import Intrinsics, IntrinsicsError
+from common.units import NS_PER_S
 from drivers import registry
 from drivers.base import Driver, host_time_ns
 from drivers.errors import DriverError
@@ -28,7 +30,7 @@ from station.recording.topics import (
     StreamTopics,
     default_namespace,
 )
-from station.sim.twins import sim_driver_options, start_twin
+from station.sim.twins import PlayedPlan, sim_driver_options, start_twin
 from station.sim.world import build_world, ground_truth, hand_clock_truth
 
 log = logging.getLogger(__name__)
@@ -74,6 +76,8 @@ class Station:
     ring: Any = None
     #: the address of the simulated hand's controller (drawn when its twin started); ``None`` on a real station
     hand_host: str | None = None
+    #: the plan the simulated controller plays (``open_station(..., played=PATH)``) and from when
+    played: Any = None
 
     @property
     def twins(self) -> tuple[Any, ...]:
@@ -99,11 +103,15 @@ class Station:
         self.close()
 
 
-def open_station(config: StationConfig, *, commanded: bool = False) -> Station:
+def open_station(
+    config: StationConfig, *, commanded: bool = False, played: MotionPlan | None = None, play_after_s: float = 0.0
+) -> Station:
     """Create the drivers of ``config`` (not opened) and start the twins of a simulated station.
 
     ``commanded``: the simulated robot stands at the world's start and moves only as commanded (the fake UR
     controller obeys ``RTDEControlInterface``; :mod:`station.sim.commanded`); the camera renders its pose.
+    ``played``: the simulated KUKA controller plays this plan from ``play_after_s`` after the station opened
+    (:class:`~station.sim.twins.PlayedPlan`), as a KUKA runs the plan's KRL program; the camera renders it.
 
     Raises
     ------
@@ -121,6 +129,10 @@ def open_station(config: StationConfig, *, commanded: bool = False) -> Station:
         from station.sim.commanded import open_ring
 
         station.ring = open_ring(world, epoch_ns)
+    if played is not None:
+        if world is None or config.device("hand").driver != "kuka_udp":
+            raise ConfigError(f"{config.source}: a played plan needs a simulated station with a kuka_udp hand")
+        station.played = PlayedPlan(played, epoch_ns + round(play_after_s * NS_PER_S))
     try:
         for device in config.devices:
             driver = _create(config, device, world, station)
@@ -171,10 +183,10 @@ def _stream_spec(device: DeviceConfig, driver: Driver) -> StreamSpec:
 def _create(config: StationConfig, device: DeviceConfig, world: World | None, station: Station) -> Driver:
     options = dict(device.options)
     if world is not None:
-        options.update(sim_driver_options(config, device, world, station.ring))
+        options.update(sim_driver_options(config, device, world, station.ring, station.played))
     driver = create_driver(device, options)
     if world is not None:
-        started = start_twin(config, device, world, station.ring)
+        started = start_twin(config, device, world, station.ring, station.played)
         if started is not None:
             station._twins.append(started.twin)
             if device.role == "hand" and "host" in started.driver_options:

@@ -18,10 +18,12 @@ from typing import TYPE_CHECKING, Any
 from station.capture.acquisition import Acquisition
 from station.capture.recorder import Recorder, RecordingResult, open_writer
 from station.config import StationConfig
-from station.devices import open_station
+from station.devices import Station, open_station
 from station.errors import ConfigError, HandEyeError
+from station.recording.topics import META_STATION
 
 if TYPE_CHECKING:
+    from station.motion.played import PlayRequest
     from station.motion.recorded import MotionRequest, RecordedMotion
 
 
@@ -36,6 +38,7 @@ def record_session(
     stop_on: Callable[[Callable[[], None]], AbstractContextManager[Any]] | None = None,
     motion: MotionRequest | None = None,
     motion_done: Callable[[RecordedMotion], None] | None = None,
+    played: PlayRequest | None = None,
 ) -> RecordingResult:
     """Record the configured station into ``out`` until ``duration_s`` (``None``: until stopped).
 
@@ -48,7 +51,9 @@ def record_session(
     With ``motion`` the robot executes the plan while recording (:mod:`station.motion.recorded`; a simulated
     station's robot then moves only as commanded): the recording ends after the motion, or at ``duration_s``,
     whichever comes first; ``motion_done(recorded)`` gets the motion after the recording (its
-    :meth:`~station.motion.recorded.RecordedMotion.finish` raises a failed motion's error).
+    :meth:`~station.motion.recorded.RecordedMotion.finish` raises a failed motion's error). With ``played`` a
+    simulated KUKA controller plays the plan (:mod:`station.motion.played`) and the recording lasts the plan, the
+    lead before it and the rest after it.
     """
     if out.is_dir():
         raise ConfigError(f"--out {out} is a directory; give a file name")
@@ -57,13 +62,10 @@ def record_session(
     if force and out.exists():
         out = replacement_path(target)  # the old recording is kept until the new one ended with something in it
     rc = config.recorder
-    if motion is not None:
-        from station.motion.recorded import recording_duration
-
-        duration_s = recording_duration(motion, duration_s)  # the plan is checked before anything opens
+    duration_s = _recording_s(duration_s, motion, played)
     writer = open_writer(out, rc, force=force)
     try:
-        station = open_station(config, commanded=motion is not None and config.sim is not None)
+        station = _open(config, motion, played)
     except BaseException:  # also Ctrl-C: the file is not left behind
         writer.close()
         out.unlink(missing_ok=True)  # nothing was recorded: leave no empty file behind
@@ -108,6 +110,30 @@ def record_session(
         error = None if result.error is None else result.error.replace(str(out), str(target))
         result = dataclasses.replace(result, path=str(target), error=error)
     return result
+
+
+def _recording_s(duration_s: float | None, motion: MotionRequest | None, played: PlayRequest | None) -> float | None:
+    """How long to record: a motion's plan (checked here, before anything opens) bounds it, a played plan sets it."""
+    if played is not None:
+        return played.recording_s
+    if motion is None:
+        return duration_s
+    from station.motion.recorded import recording_duration
+
+    return recording_duration(motion, duration_s)
+
+
+def _open(config: StationConfig, motion: MotionRequest | None, played: PlayRequest | None) -> Station:
+    """The station, its robot commanded (a simulated one with a motion) or playing ``played``."""
+    if played is None:
+        return open_station(config, commanded=motion is not None and config.sim is not None)
+    from station.motion.played import PLAY_AFTER_S
+
+    station = open_station(config, played=played.plan, play_after_s=PLAY_AFTER_S)
+    assert station.played is not None  # open_station made it
+    motion_metadata = {**played.metadata(), "starts_ns": station.played.start_ns}
+    station.metadata.setdefault(META_STATION, {})["motion"] = motion_metadata
+    return station
 
 
 def replacement_path(path: Path) -> Path:

@@ -77,6 +77,9 @@ def _ask(request: Any) -> bool:
 def record_with_motion(config: StationConfig, out: Path, args: argparse.Namespace, *, progress: Any) -> int:
     from station.motion.exports import urscript_servoj
 
+    if config.device("hand").driver == "kuka_udp":
+        return _record_played(config, out, args, progress=progress)
+
     def confirm(request: Any) -> bool:
         return bool(args.yes) or _ask(request)
 
@@ -91,4 +94,33 @@ def record_with_motion(config: StationConfig, out: Path, args: argparse.Namespac
         return 1
     # --duration is the plan's; the recording ends with the motion
     record_and_print(config, out, None, force=args.overwrite, progress=progress, motion=request)
+    return 0
+
+
+def _record_played(config: StationConfig, out: Path, args: argparse.Namespace, *, progress: Any) -> int:
+    """A KUKA station: the simulated controller plays the plan file while recording (:mod:`station.motion.played`);
+    ``--dry-run`` prints its KRL program."""
+    from station.errors import ConfigError
+    from station.motion.exports import krl_program
+    from station.motion.played import PLAYER, play_request
+
+    if args.motion == "auto":
+        raise ConfigError(
+            f"{config.source}: --motion auto plans and drives a UR; for a KUKA give a plan file "
+            f"(station plan --config {config.source} --out plan.json)"
+        )
+    request = play_request(config, Path(args.motion))
+    plan = request.plan
+    print(f"motion    plan {plan.plan_id} ({plan.kind}, {request.source}), {plan.duration_s:.1f} s, played by {PLAYER}")
+    if args.dry_run:
+        print("--dry-run: the program (KUKA KRL), nothing moves:")
+        print(krl_program(plan))
+        return 0
+    if not args.yes:
+        if not sys.stdin.isatty():
+            print("not confirmed (no terminal to ask; give --yes): nothing moved", file=sys.stderr)
+            return 1
+        if input(f"play this plan on {PLAYER} now? [y/N] ").strip().lower() not in ("y", "yes"):
+            return 1
+    record_and_print(config, out, None, force=args.overwrite, progress=progress, played=request)
     return 0

@@ -16,7 +16,14 @@ if TYPE_CHECKING:
 
 
 def record_and_print(
-    config: Any, out: Path, duration_s: float | None, *, force: bool, progress: Any, motion: Any = None
+    config: Any,
+    out: Path,
+    duration_s: float | None,
+    *,
+    force: bool,
+    progress: Any,
+    motion: Any = None,
+    played: Any = None,
 ) -> RecordingResult:
     """:func:`~station.capture.headless.record_session` with its start line and end table on stdout; Ctrl-C stops.
 
@@ -28,6 +35,8 @@ def record_and_print(
     until = f"{duration_s:g} s" if duration_s else "Ctrl-C"
     if motion is not None:
         until = "the motion ends (Ctrl-C aborts it)"
+    if played is not None:
+        until = f"the plan has played ({played.recording_s:.1f} s)"
 
     def started(topics: Sequence[str]) -> None:
         print(f"recording {', '.join(topics)} to {out} until {until}", flush=True)
@@ -35,7 +44,7 @@ def record_and_print(
     finished: list[Any] = []
     result = record_session(
         config, out, duration_s, force=force, progress=progress, on_start=started, stop_on=_stop_on_signals,
-        motion=motion, motion_done=finished.append,
+        motion=motion, motion_done=finished.append, played=played,
     )  # fmt: skip
     print(format_result(result.streams, result.duration_s, out))
     if result.detection is not None:
@@ -43,6 +52,11 @@ def record_and_print(
     if finished:
         report = finished[0].finish()  # a failed motion raises here, after the table: the file is kept
         print(format_motion(report, motion.source))
+    if played is not None:
+        from station.motion.played import PLAY_AFTER_S, PLAYER
+
+        print(f"motion played: plan {played.plan.plan_id} ({played.source}) by {PLAYER}, "
+              f"{played.plan.duration_s:.1f} s from {PLAY_AFTER_S:g} s after the station opened")  # fmt: skip
     if result.error is not None:
         raise StationError(result.error)
     return result

@@ -51,12 +51,18 @@ def open_ring(world: World, epoch_ns: int) -> PoseRing:
 
 def eye_T_target_commanded(world: World, ring: PoseRing, stamp_error_s: float = 0.0) -> PoseAt:
     """``pose_at`` of the camera twin over the commanded flange poses in ``ring`` (module docstring)."""
+    return eye_T_target_of_flange(world, ring.poses_at, stamp_error_s)
+
+
+def eye_T_target_of_flange(world: World, flange_at: PoseAt, stamp_error_s: float = 0.0) -> PoseAt:
+    """``pose_at`` of the camera twin when the flange moves as ``flange_at`` (host instants to ``base_T_flange``)
+    says, not as the world's scripted motion: the robot's commands, or a plan the controller plays."""
     x, target = world.X, world.target_pose
     error_ns = round(stamp_error_s * NS_PER_S)
     eye_in_hand = world.setup == EYE_IN_HAND
 
     def pose_at(t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
-        flange = ring.poses_at(np.asarray(t_ns, dtype=np.int64) - error_ns)
+        flange = flange_at(np.asarray(t_ns, dtype=np.int64) - error_ns)
         if eye_in_hand:
             return np.asarray(se3.inv(flange @ x) @ target, dtype=np.float64)
         return np.asarray(se3.inv(x) @ flange @ target, dtype=np.float64)

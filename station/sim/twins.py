@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from calib.motion.plan import MotionPlan
 from calib.simulation import World
 from common.units import NS_PER_S
 from drivers.errors import DriverError
@@ -93,9 +94,35 @@ def base_T_flange_at(world: World) -> PoseAt:
     return pose_at
 
 
-def hand_pose_at(world_params: dict[str, Any]) -> PoseAt:
+@dataclass(frozen=True)
+class PlayedPlan:
+    """A plan the simulated controller plays (``station record --config sim_kuka --motion PLAN.json``), as a KUKA
+    runs the plan's KRL program: the flange rests at the plan's start until ``start_ns`` (host clock), follows the
+    plan's poses from then on and rests at its end after. Every twin of the station sees that one motion."""
+
+    plan: MotionPlan
+    start_ns: int
+
+    def flange_at(self) -> PoseAt:
+        """``pose_at`` of the flange (``base_T_flange``, ``(N, 4, 4)``) at host instants ``t_ns``."""
+        plan, start_ns, duration_s = self.plan, int(self.start_ns), self.plan.duration_s
+
+        def pose_at(t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
+            return np.asarray(plan.pose_at(np.clip(_world_time_s(t_ns, start_ns), 0.0, duration_s)))
+
+        return pose_at
+
+    def world_args(self) -> dict[str, Any]:
+        """``played`` of :func:`hand_pose_at` (for a twin in its own process: pickled, the plan with it)."""
+        return {"plan": self.plan, "start_ns": int(self.start_ns)}
+
+
+def hand_pose_at(world_params: dict[str, Any], played: dict[str, Any] | None = None) -> PoseAt:
     """The ``world_factory`` of a hand twin in its own process (:data:`HAND_WORLD_FACTORY`):
-    :func:`base_T_flange_at` of the world given as :meth:`World.to_params`."""
+    :func:`base_T_flange_at` of the world given as :meth:`World.to_params`, or the plan it plays
+    (``played``: :meth:`PlayedPlan.world_args`)."""
+    if played is not None:
+        return PlayedPlan(**played).flange_at()
     return base_T_flange_at(World.from_params(world_params))
 
 
@@ -120,16 +147,19 @@ def _kuka_driver_options(device: DeviceConfig) -> dict[str, Any]:
     return {"host": _sim_host(device, "127.0.0.1"), "peer_host": _kuka_peer_host(device), "peer_port": None}
 
 
-def _start_kuka(config: StationConfig, device: DeviceConfig, world: World) -> Any:
+def _start_kuka(config: StationConfig, device: DeviceConfig, world: World, played: PlayedPlan | None = None) -> Any:
     assert config.sim is not None  # checked by the caller
     host = _sim_host(device, "127.0.0.1")
     port = _kuka_port(device)
     rate = device.nominal_rate_hz or 250.0
+    world_args: dict[str, Any] = {"world_params": world.to_params()}
+    if played is not None:
+        world_args["played"] = played.world_args()
     options = {
         "target": (host, port),
         "bind": (_kuka_peer_host(device), 0),
         "world_factory": HAND_WORLD_FACTORY,
-        "world_args": {"world_params": world.to_params()},
+        "world_args": world_args,
         "period_s": 1.0 / rate,
         "clock_offset_s": config.sim.hand.clock_offset_s,
         "latency_s": config.sim.hand.latency_s,
@@ -220,7 +250,9 @@ def obey_config(config: StationConfig, ring_name: str | None) -> Any:
     return ObeyConfig(limits=limits, robot_model=model, pose_ring=ring_name)
 
 
-def _sim_camera_options(config: StationConfig, device: DeviceConfig, world: World, ring: Any = None) -> dict[str, Any]:
+def _sim_camera_options(
+    config: StationConfig, device: DeviceConfig, world: World, ring: Any = None, played: PlayedPlan | None = None
+) -> dict[str, Any]:
     assert config.sim is not None  # checked by the caller
     reserved = sorted(SIM_CAMERA_RESERVED & set(device.options))
     if reserved:
@@ -233,8 +265,16 @@ def _sim_camera_options(config: StationConfig, device: DeviceConfig, world: Worl
         raise ConfigError(
             f"{config.source}: the simulated camera renders ChArUco boards only, [target] is {target.type}"
         )
+    if ring is not None:
+        pose_at = _commanded_eye(world, ring, eye)
+    elif played is not None:
+        from station.sim.commanded import eye_T_target_of_flange
+
+        pose_at = eye_T_target_of_flange(world, played.flange_at(), eye.stamp_error_s)
+    else:
+        pose_at = eye_T_target_at(world, eye.stamp_error_s)
     options: dict[str, Any] = {
-        "pose_at": eye_T_target_at(world, eye.stamp_error_s) if ring is None else _commanded_eye(world, ring, eye),
+        "pose_at": pose_at,
         "latency_s": eye.latency_s,
         "drift_ppm": eye.drift_ppm,
         "device_offset_s": eye.clock_offset_s,
@@ -261,9 +301,12 @@ def _commanded_eye(world: World, ring: Any, eye: Any) -> PoseAt:
     return eye_T_target_commanded(world, ring, eye.stamp_error_s)
 
 
-def sim_driver_options(config: StationConfig, device: DeviceConfig, world: World, ring: Any = None) -> dict[str, Any]:
+def sim_driver_options(
+    config: StationConfig, device: DeviceConfig, world: World, ring: Any = None, played: PlayedPlan | None = None
+) -> dict[str, Any]:
     """The driver options that point ``device`` at its twin (its loopback addresses, the rendered world; with
-    ``ring``, a :class:`~drivers.sim.pose_ring.PoseRing`, the world the robot's commands drive).
+    ``ring``, a :class:`~drivers.sim.pose_ring.PoseRing`, the world the robot's commands drive; with ``played``,
+    the plan the simulated controller plays).
 
     Raises :class:`ConfigError` for a device without a simulated twin.
     """
@@ -274,7 +317,7 @@ def sim_driver_options(config: StationConfig, device: DeviceConfig, world: World
             return {"port": "(the simulated tracker's pseudo-terminal)"}
         return {}
     if device.driver in SIM_EYE_DRIVERS and device.role == "eye":
-        return _sim_camera_options(config, device, world, ring)
+        return _sim_camera_options(config, device, world, ring, played)
     raise ConfigError(
         f"{config.source}: device '{device.name}' ({device.driver}, {device.role}) has no simulated twin; "
         f"a [sim] station supports hand {sorted(SIM_HAND_DRIVERS)} and eye {sorted(SIM_EYE_DRIVERS)}"
@@ -289,7 +332,9 @@ class StartedTwin:
     driver_options: dict[str, Any]
 
 
-def start_twin(config: StationConfig, device: DeviceConfig, world: World, ring: Any = None) -> StartedTwin | None:
+def start_twin(
+    config: StationConfig, device: DeviceConfig, world: World, ring: Any = None, played: PlayedPlan | None = None
+) -> StartedTwin | None:
     """Start the twin a hand device talks to (in its own process); ``None`` for a device whose driver renders the
     world itself (the simulated camera).
 
@@ -306,6 +351,6 @@ def start_twin(config: StationConfig, device: DeviceConfig, world: World, ring: 
         return StartedTwin(_start_fake_ur(config, device, world, ring), {"host": device.options["host"]})
     if device.driver == "kuka_udp":
         device = with_free_host(device, udp_ports=(_kuka_port(device),))
-        return StartedTwin(_start_kuka(config, device, world), _kuka_driver_options(device))
+        return StartedTwin(_start_kuka(config, device, world, played), _kuka_driver_options(device))
     twin = _start_ndi(config, device, world)
     return StartedTwin(twin, {"port": str(twin.reach)})

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calib import se3
 from calib.motion.plan import MotionPlan
 from calib.motion.planner import bootstrap_plan
 from drivers.sim import UR_PORTS, free_loopback_address
@@ -25,9 +24,9 @@ from station.config import load_config
 from station.motion.planfile import save_plan
 from station.motion.setup import sim_start_pose
 from station.recording.reader import open_recording
-from station.recording.truth import recorded_truth
 from tests.processes import PROJECT_ROOT
 from tests.station.support.recorder_process import SIM, sim_args
+from tests.station.support.seen import flange_seen_and_recorded
 from tests.waiting import wait_until
 
 pytest.importorskip("rtde_control")
@@ -131,32 +130,10 @@ def test_record_a_plan_file_the_camera_sees_the_commanded_motion(
     assert np.linalg.norm(hand.poses[-1, :3, 3] - plan.base_T_flanges[-1, :3, 3]) < 1e-3
     # the camera rendered the commanded pose: the flange seen through the camera (the board's pose in each frame,
     # through the true X and target pose) is where the robot's recorded pose was at that frame's true instant
-    seen, at = _flange_seen_and_recorded(out)
+    seen, at = flange_seen_and_recorded(out)
     err = np.linalg.norm(seen - at, axis=1)
     assert len(err) >= 10 and np.median(err) < 2e-3, np.round(1e3 * err, 2)
     assert np.max(np.linalg.norm(seen - seen[0], axis=1)) > 0.8 * np.max(planned)  # the camera saw the wiggle
-
-
-def _flange_seen_and_recorded(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Flange positions (F, 3) from each detected frame (``base_T_target @ target_T_camera @ inv(X)``, the
-    truth's) and the recorded hand's, interpolated at the frame's true instant (its stamp plus the true offset).
-    Independent of the gaps a loaded machine leaves in the streams (a calibration is not: a 500 Hz hand stream
-    with a gap every few hundred ms leaves the offset's correlation no valid span)."""
-    from calib.vision.detection import detect_stream
-    from station.sources import open_inputs
-    from station.sources.intrinsics import resolve_intrinsics
-
-    inputs = open_inputs(path)
-    spec = inputs.board()
-    intr, _, _ = resolve_intrinsics(inputs, None, spec, 1, None)
-    eye = detect_stream(inputs.frames(), spec, intr.K, intr.D, processes=1).to_stream(inputs.eye_topic)
-    truth = recorded_truth(open_recording(path))
-    assert truth is not None
-    seen = (np.asarray(truth.base_T_target) @ eye.poses @ se3.inv(np.asarray(truth.hand_T_eye)))[:, :3, 3]
-    hand = inputs.hand
-    t = eye.t_ns.astype(np.float64) + truth.time_offset_s * 1e9
-    at = np.stack([np.interp(t, hand.t_ns.astype(np.float64), hand.poses[:, k, 3]) for k in range(3)], axis=1)
-    return seen, at
 
 
 def test_a_controller_that_stops_the_program_mid_motion_ends_it_and_keeps_the_recording(
