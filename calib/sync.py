@@ -547,13 +547,14 @@ def estimate_time_offset(
         _require_rotation(sig, min_angular_speed_std)
     fs = default_grid_rate_hz(hand, eye, max_grid_rate_hz) if grid_rate_hz is None else grid_rate_hz
     pair = resample_to_grid(sig_h, sig_e, fs, d_scale=d_scale, translation=translation)
+    coverage = {"hand": _grid_coverage(pair.hand_valid, hand, fs), "eye": _grid_coverage(pair.eye_valid, eye, fs)}
+    streams = {"hand": hand, "eye": eye}
     bridged = tuple(
         name
-        for name, stream, valid in (("hand", hand, pair.hand_valid), ("eye", eye, pair.eye_valid))
-        if _grid_coverage(valid, stream, fs) < MIN_GRID_COVERAGE and len(stream.gaps(BRIDGE_PERIODS))
+        for name in ("hand", "eye")
+        if coverage[name] < MIN_GRID_COVERAGE and len(streams[name].gaps(BRIDGE_PERIODS))
     )
     if bridged:
-        coverage = {"hand": _grid_coverage(pair.hand_valid, hand, fs), "eye": _grid_coverage(pair.eye_valid, eye, fs)}
         if "hand" in bridged:
             sig_h = screw_invariants(bridge_gaps(hand), origin_ns, span)
         if "eye" in bridged:

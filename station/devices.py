@@ -76,8 +76,8 @@ class Station:
     ring: Any = None
     #: the address of the simulated hand's controller (drawn when its twin started); ``None`` on a real station
     hand_host: str | None = None
-    #: the plan the simulated controller plays (``open_station(..., played=PATH)``) and from when
-    played: Any = None
+    #: the plan the simulated controller plays (``open_station(..., played=PLAN)``) and from when
+    played: PlayedPlan | None = None
 
     @property
     def twins(self) -> tuple[Any, ...]:

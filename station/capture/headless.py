@@ -131,8 +131,7 @@ def _open(config: StationConfig, motion: MotionRequest | None, played: PlayReque
 
     station = open_station(config, played=played.plan, play_after_s=PLAY_AFTER_S)
     assert station.played is not None  # open_station made it
-    motion_metadata = {**played.metadata(), "starts_ns": station.played.start_ns}
-    station.metadata.setdefault(META_STATION, {})["motion"] = motion_metadata
+    station.metadata.setdefault(META_STATION, {})["motion"] = played.metadata(station.played.start_ns)
     return station
 
 

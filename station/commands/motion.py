@@ -66,12 +66,12 @@ def describe(request: Any) -> None:
               f"{'not estimated' if off is None else f'{off:.4f} ms'}")  # fmt: skip
 
 
-def _ask(request: Any) -> bool:
+def _ask(question: str) -> bool:
+    """``question [y/N]`` on the terminal; no terminal (or not ``y``): not confirmed."""
     if not sys.stdin.isatty():
         print("not confirmed (no terminal to ask; give --yes): nothing moved", file=sys.stderr)
         return False
-    answer = input(f"move the robot at {request.options.host} through this plan now? [y/N] ")
-    return answer.strip().lower() in ("y", "yes")
+    return input(f"{question} [y/N] ").strip().lower() in ("y", "yes")
 
 
 def record_with_motion(config: StationConfig, out: Path, args: argparse.Namespace, *, progress: Any) -> int:
@@ -81,7 +81,7 @@ def record_with_motion(config: StationConfig, out: Path, args: argparse.Namespac
         return _record_played(config, out, args, progress=progress)
 
     def confirm(request: Any) -> bool:
-        return bool(args.yes) or _ask(request)
+        return bool(args.yes) or _ask(f"move the robot at {request.options.host} through this plan now?")
 
     request = motion_request(config, args, confirm=confirm)
     if request.source != "bootstrap":
@@ -116,11 +116,7 @@ def _record_played(config: StationConfig, out: Path, args: argparse.Namespace, *
         print("--dry-run: the program (KUKA KRL), nothing moves:")
         print(krl_program(plan))
         return 0
-    if not args.yes:
-        if not sys.stdin.isatty():
-            print("not confirmed (no terminal to ask; give --yes): nothing moved", file=sys.stderr)
-            return 1
-        if input(f"play this plan on {PLAYER} now? [y/N] ").strip().lower() not in ("y", "yes"):
-            return 1
+    if not (args.yes or _ask(f"play this plan on {PLAYER} now?")):
+        return 1
     record_and_print(config, out, None, force=args.overwrite, progress=progress, played=request)
     return 0

@@ -212,6 +212,15 @@ def _twists(t_s: FloatArray, poses: FloatArray) -> tuple[FloatArray, FloatArray]
     return v, rel.as_rotvec() / dt
 
 
+def start_offset(actual: FloatArray, start: FloatArray) -> tuple[float, float]:
+    """How far the robot's pose ``actual`` (4, 4) stands from a plan's ``start`` (4, 4): (m, deg)."""
+    dist = float(np.linalg.norm(actual[:3, 3] - start[:3, 3]))
+    angle = float(
+        np.degrees((Rotation.from_matrix(start[:3, :3]) * Rotation.from_matrix(actual[:3, :3]).inv()).magnitude())
+    )
+    return dist, angle
+
+
 def check_plan(t_s: FloatArray, poses: FloatArray, limits: MotionLimits) -> PlanCheck:
     """Check the whole plan against ``limits``; raise :class:`MotionError` at the first violation."""
     t = np.asarray(t_s, dtype=np.float64)
@@ -361,10 +370,7 @@ class _Run:
     def approach(self) -> None:
         actual = pose_from_ur(self.receive.getActualTCPPose())
         start = self.plan.base_T_flanges[0]
-        dist = float(np.linalg.norm(actual[:3, 3] - start[:3, 3]))
-        angle = float(
-            np.degrees((Rotation.from_matrix(start[:3, :3]) * Rotation.from_matrix(actual[:3, :3]).inv()).magnitude())
-        )
+        dist, angle = start_offset(actual, start)
         lim = self.limits
         if dist > lim.max_start_offset_m or angle > lim.max_start_offset_deg:
             raise MotionError(

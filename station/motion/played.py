@@ -13,14 +13,10 @@ against where the simulated robot stands (as the UR executor checks the actual p
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from calib import se3
 from calib.motion.plan import MotionPlan
 from station.config import StationConfig
 from station.errors import ConfigError, MotionError
@@ -29,9 +25,6 @@ from station.errors import ConfigError, MotionError
 PLAY_AFTER_S = 4.0
 #: the recording goes on this long after the plan ended, the robot at rest
 TAIL_S = 2.0
-#: a played plan must start this close to where the simulated robot stands (the UR executor's defaults)
-MAX_START_OFFSET_M = 0.05
-MAX_START_OFFSET_DEG = 10.0
 #: what the recording's ``station.motion`` metadata says ran the plan
 PLAYER = "the simulated KUKA controller"
 
@@ -52,8 +45,9 @@ class PlayRequest:
         """How long the recording runs: the lead before the plan, the plan, the rest after it."""
         return PLAY_AFTER_S + self.plan.duration_s + TAIL_S
 
-    def metadata(self) -> dict[str, Any]:
-        """The recording's ``station.motion`` metadata (as a UR's executed plan's)."""
+    def metadata(self, starts_ns: int) -> dict[str, Any]:
+        """The recording's ``station.motion`` metadata (as a UR's executed plan's), the plan started at host
+        instant ``starts_ns``."""
         predicted = self.plan.info.get("predicted")
         return {
             "plan_id": self.plan.plan_id,
@@ -63,13 +57,14 @@ class PlayRequest:
             "mode": "played",
             "host": PLAYER,
             "starts_after_s": PLAY_AFTER_S,
+            "starts_ns": int(starts_ns),
             "predicted": predicted if isinstance(predicted, dict) else {},
         }
 
 
 def play_request(config: StationConfig, path: Path) -> PlayRequest:
     """The plan file ``path`` checked for the simulated KUKA of ``config``; one clear error otherwise."""
-    from station.motion.execute import check_plan
+    from station.motion.execute import check_plan, start_offset
     from station.motion.planfile import load_plan
     from station.motion.request import execute_limits
     from station.motion.setup import sim_start_pose
@@ -82,15 +77,14 @@ def play_request(config: StationConfig, path: Path) -> PlayRequest:
             "`station record` records"
         )
     plan = load_plan(path)
-    check_plan(plan.t_s, plan.base_T_flanges, execute_limits(config, plan.base_T_flanges[0]))
-    start = sim_start_pose(config)
-    offset = se3.inv(start) @ plan.base_T_flanges[0]
-    dist = float(np.linalg.norm(offset[:3, 3]))
-    angle = math.degrees(se3.rotation_angle(offset[:3, :3]))
-    if dist > MAX_START_OFFSET_M or angle > MAX_START_OFFSET_DEG:
+    limits = execute_limits(config, plan.base_T_flanges[0])
+    check_plan(plan.t_s, plan.base_T_flanges, limits)
+    # where the simulated robot stands, held to the UR executor's start tolerance
+    dist, angle = start_offset(sim_start_pose(config), plan.base_T_flanges[0])
+    if dist > limits.max_start_offset_m or angle > limits.max_start_offset_deg:
         raise MotionError(
             f"the plan starts {1000 * dist:.0f} mm / {angle:.1f} deg from where the simulated robot stands (at "
-            f"most {1000 * MAX_START_OFFSET_M:.0f} mm / {MAX_START_OFFSET_DEG:g} deg): plan it for this "
-            f"configuration (station plan --config {config.source})"
+            f"most {1000 * limits.max_start_offset_m:.0f} mm / {limits.max_start_offset_deg:g} deg): plan it for "
+            f"this configuration (station plan --config {config.source})"
         )
     return PlayRequest(path, plan)

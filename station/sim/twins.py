@@ -105,10 +105,10 @@ class PlayedPlan:
 
     def flange_at(self) -> PoseAt:
         """``pose_at`` of the flange (``base_T_flange``, ``(N, 4, 4)``) at host instants ``t_ns``."""
-        plan, start_ns, duration_s = self.plan, int(self.start_ns), self.plan.duration_s
+        plan, start_ns = self.plan, int(self.start_ns)
 
         def pose_at(t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
-            return np.asarray(plan.pose_at(np.clip(_world_time_s(t_ns, start_ns), 0.0, duration_s)))
+            return np.asarray(plan.pose_at(_world_time_s(t_ns, start_ns)))  # clamped to the plan: at rest outside
 
         return pose_at
 
