@@ -71,14 +71,15 @@ SAFETY_STATUS_WAIT_S = 0.5
 #: status bits behind ``isProtectiveStopped`` / ``isEmergencyStopped``): ur_rtde's receive interface subscribes to
 #: some 55 variables by default, which the controller packs and the client parses 500 times a second
 RECEIVE_VARIABLES = ("actual_TCP_pose", "actual_TCP_speed", "safety_status_bits")
-#: what ur_rtde's RuntimeError says when the socket went under a read, a write or its reconnection's socket
-#: options (boost.asio's messages: "set_option: Bad file descriptor" on the closed socket), or when its
+#: what ur_rtde's RuntimeError says when the socket went under a read, a write or its reconnection's socket calls
+#: (boost.asio's messages: "set_option: Bad file descriptor" on the closed socket, "open: Already open" when the
+#: reconnection opens the socket the drop left open, "connect: Connection refused"), or when its
 #: reconnection could not read the controller's version from the dashboard (``RTDEControlInterface::reconnect``
 #: asks it first; mid-motion nothing else does, so the connection was lost: seen when the dashboard's new
 #: connection was closed under it)
 _SOCKET_ERROR = re.compile(
     r"broken pipe|connection reset|end of file|not connected|bad file descriptor|polyscopeversion::parse failed"
-    r"|\b(?:read|write|receive|send|set_option)\b:",
+    r"|\b(?:read|write|receive|send|set_option|open|connect)\b:",
     re.IGNORECASE,
 )
 
