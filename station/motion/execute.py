@@ -76,9 +76,11 @@ RECEIVE_VARIABLES = ("actual_TCP_pose", "actual_TCP_speed", "safety_status_bits"
 #: reconnection opens the socket the drop left open, "connect: Connection refused"), or when its
 #: reconnection could not read the controller's version from the dashboard (``RTDEControlInterface::reconnect``
 #: asks it first; mid-motion nothing else does, so the connection was lost: seen when the dashboard's new
-#: connection was closed under it)
+#: connection was closed under it), or when it gave up reconnecting ("Could not recover from losing connection to
+#: robot!")
 _SOCKET_ERROR = re.compile(
     r"broken pipe|connection reset|end of file|not connected|bad file descriptor|polyscopeversion::parse failed"
+    r"|losing connection"
     r"|\b(?:read|write|receive|send|set_option|open|connect)\b:",
     re.IGNORECASE,
 )

@@ -327,6 +327,7 @@ def test_the_report_survives_progress_polls_from_another_thread() -> None:
         ("set_option: Bad file descriptor", True),  # ur_rtde reconnecting on the closed socket (a suite's failure)
         ("open: Already open", True),  # its reconnection opening the socket the drop left open (a CI failure)
         ("connect: Connection refused", True),
+        ("Could not recover from losing connection to robot!", True),
         ("PolyScopeVersion::parse failed", True),  # its reconnection's dashboard, closed under it (a CI failure)
         ("RTDE control script is not running", False),
         ("servoL: target out of the workspace", False),
