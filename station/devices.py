@@ -15,7 +15,6 @@ from typing import Any
 from calib.motion.plan import MotionPlan
 from calib.simulation import World
 from calib.vision.intrinsics import Intrinsics, IntrinsicsError
-from common.units import NS_PER_S
 from drivers import registry
 from drivers.base import Driver, host_time_ns
 from drivers.errors import DriverError
@@ -76,7 +75,7 @@ class Station:
     ring: Any = None
     #: the address of the simulated hand's controller (drawn when its twin started); ``None`` on a real station
     hand_host: str | None = None
-    #: the plan the simulated controller plays (``open_station(..., played=PLAN)``) and from when
+    #: the plan the simulated controller plays (``open_station(..., played=PLAN)``) and its start, set by the caller
     played: PlayedPlan | None = None
 
     @property
@@ -95,6 +94,9 @@ class Station:
         if self.ring is not None:
             self.ring.close()
             self.ring = None
+        if self.played is not None:
+            self.played.close()
+            self.played = None
 
     def __enter__(self) -> Station:
         return self
@@ -103,14 +105,12 @@ class Station:
         self.close()
 
 
-def open_station(
-    config: StationConfig, *, commanded: bool = False, played: MotionPlan | None = None, play_after_s: float = 0.0
-) -> Station:
+def open_station(config: StationConfig, *, commanded: bool = False, played: MotionPlan | None = None) -> Station:
     """Create the drivers of ``config`` (not opened) and start the twins of a simulated station.
 
     ``commanded``: the simulated robot stands at the world's start and moves only as commanded (the fake UR
     controller obeys ``RTDEControlInterface``; :mod:`station.sim.commanded`); the camera renders its pose.
-    ``played``: the simulated KUKA controller plays this plan from ``play_after_s`` after the station opened
+    ``played``: the simulated KUKA controller plays this plan once :attr:`Station.played`'s start is set
     (:class:`~station.sim.twins.PlayedPlan`), as a KUKA runs the plan's KRL program; the camera renders it.
 
     Raises
@@ -132,7 +132,7 @@ def open_station(
     if played is not None:
         if world is None or config.device("hand").driver != "kuka_udp":
             raise ConfigError(f"{config.source}: a played plan needs a simulated station with a kuka_udp hand")
-        station.played = PlayedPlan(played, epoch_ns + round(play_after_s * NS_PER_S))
+        station.played = PlayedPlan.create(played)
     try:
         for device in config.devices:
             driver = _create(config, device, world, station)

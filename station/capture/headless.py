@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Callable, Sequence
-from contextlib import AbstractContextManager, nullcontext
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -23,7 +23,7 @@ from station.errors import ConfigError, HandEyeError
 from station.recording.topics import META_STATION
 
 if TYPE_CHECKING:
-    from station.motion.played import PlayRequest
+    from station.motion.played import Player, PlayRequest
     from station.motion.recorded import MotionRequest, RecordedMotion
 
 
@@ -39,6 +39,7 @@ def record_session(
     motion: MotionRequest | None = None,
     motion_done: Callable[[RecordedMotion], None] | None = None,
     played: PlayRequest | None = None,
+    played_done: Callable[[Player], None] | None = None,
 ) -> RecordingResult:
     """Record the configured station into ``out`` until ``duration_s`` (``None``: until stopped).
 
@@ -52,8 +53,10 @@ def record_session(
     station's robot then moves only as commanded): the recording ends after the motion, or at ``duration_s``,
     whichever comes first; ``motion_done(recorded)`` gets the motion after the recording (its
     :meth:`~station.motion.recorded.RecordedMotion.finish` raises a failed motion's error). With ``played`` a
-    simulated KUKA controller plays the plan (:mod:`station.motion.played`) and the recording lasts the plan, the
-    lead before it and the rest after it.
+    simulated KUKA controller plays the plan once every stream delivers (:class:`~station.motion.played.Player`)
+    and the recording lasts the plan, the lead before it and the rest after it; ``played_done(player)`` gets the
+    player after the recording (its :meth:`~station.motion.played.Player.finish` raises why the plan did not
+    play).
     """
     if out.is_dir():
         raise ConfigError(f"--out {out} is a directory; give a file name")
@@ -89,11 +92,7 @@ def record_session(
             if on_start is not None:
                 on_start([s.topics.main for s in station.streams])
             stopping = stop_on(recorder.request_stop) if stop_on is not None else nullcontext()
-            moving = (
-                recorded.running(recorder.request_stop, motion_done, ready=_all_delivering(recorder))
-                if recorded is not None
-                else nullcontext()
-            )
+            moving = _moving(station, recorder, recorded, motion_done, played, played_done)
             with stopping, moving:
                 try:
                     result = recorder.run(duration_s, progress=progress)
@@ -115,7 +114,7 @@ def record_session(
 def _recording_s(duration_s: float | None, motion: MotionRequest | None, played: PlayRequest | None) -> float | None:
     """How long to record: a motion's plan (checked here, before anything opens) bounds it, a played plan sets it."""
     if played is not None:
-        return played.recording_s
+        return played.longest_s  # the player stops it once the plan played
     if motion is None:
         return duration_s
     from station.motion.recorded import recording_duration
@@ -127,12 +126,40 @@ def _open(config: StationConfig, motion: MotionRequest | None, played: PlayReque
     """The station, its robot commanded (a simulated one with a motion) or playing ``played``."""
     if played is None:
         return open_station(config, commanded=motion is not None and config.sim is not None)
-    from station.motion.played import PLAY_AFTER_S
-
-    station = open_station(config, played=played.plan, play_after_s=PLAY_AFTER_S)
-    assert station.played is not None  # open_station made it
-    station.metadata.setdefault(META_STATION, {})["motion"] = played.metadata(station.played.start_ns)
+    station = open_station(config, played=played.plan)
+    station.metadata.setdefault(META_STATION, {})["motion"] = played.metadata()
     return station
+
+
+def _moving(
+    station: Station,
+    recorder: Recorder,
+    recorded: RecordedMotion | None,
+    motion_done: Callable[[RecordedMotion], None] | None,
+    played: PlayRequest | None,
+    played_done: Callable[[Player], None] | None,
+) -> AbstractContextManager[Any]:
+    """What moves the robot while recording: a motion executed, a plan played, or nothing."""
+    if recorded is not None:
+        return recorded.running(recorder.request_stop, motion_done, ready=_all_delivering(recorder))
+    if played is not None:
+        return _playing(station, played, recorder, played_done)
+    return nullcontext()
+
+
+@contextmanager
+def _playing(
+    station: Station, request: PlayRequest, recorder: Recorder, done: Callable[[Player], None] | None
+) -> Iterator[Player]:
+    """The station's played plan started once every stream delivers, the recording stopped after it."""
+    from station.motion.played import Player
+
+    assert station.played is not None  # open_station(played=...) made it
+    player = Player(request, station.played)
+    with player.running(_all_delivering(recorder), recorder.request_stop, recorder.add_end_metadata):
+        yield player
+    if done is not None:
+        done(player)
 
 
 def replacement_path(path: Path) -> Path:

@@ -109,6 +109,10 @@ class Recorder:
         """Ask a running :meth:`run` to stop and finalise (safe from a signal handler or another thread)."""
         self._stop.set()
 
+    def add_end_metadata(self, name: str, values: Mapping[str, Any]) -> None:
+        """A metadata record written when the recording ends (from any thread; a kill -9 loses it)."""
+        self._writer_thread.add_end_metadata(name, values)
+
     def snapshot(self) -> dict[str, dict[str, Any]]:
         """Live counters per main topic (cheap; for progress displays)."""
         return {s.spec.topics.main: s.snapshot() for s in self._streams}

@@ -195,12 +195,17 @@ class WriterThread:
         self._live_topic = ""
         #: what the detection while recording did (``board_detection_stats``), once the file is finalised
         self.detection_stats: dict[str, Any] | None = None
+        self._end_metadata: dict[str, dict[str, Any]] = {}
 
     def attach_detection(self, live: LiveDetection, stream_index: int, topic: str, record: Mapping[str, Any]) -> None:
         """Offer the frames of stream ``stream_index`` to ``live`` (started) and write its detections to ``topic``;
         ``record`` is the ``board_detection`` metadata record. Before :meth:`start`."""
         self._live, self._live_index, self._live_topic = live, stream_index, topic
         self._metadata[META_DETECTION] = dict(record)
+
+    def add_end_metadata(self, name: str, values: Mapping[str, Any]) -> None:
+        """A metadata record to write when the file is finalised (from any thread; lost with a kill -9)."""
+        self._end_metadata[name] = dict(values)
 
     def start(self) -> None:
         """Write the metadata (a :class:`StationError` when the output cannot be written) and start the thread."""
@@ -315,6 +320,8 @@ class WriterThread:
         for s in self._streams:
             s.freeze_summary()
         self._write_stats(final=True)
+        for name, values in list(self._end_metadata.items()):
+            self._writer.write_metadata(name, values)
         self._writer.write_metadata(META_STATS, {s.spec.topics.main: s.summary() for s in self._streams})
         self._writer.finish()
 

@@ -36,7 +36,7 @@ def record_and_print(
     if motion is not None:
         until = "the motion ends (Ctrl-C aborts it)"
     if played is not None:
-        until = f"the plan has played ({played.recording_s:.1f} s)"
+        until = f"the plan has played ({played.recording_s:.1f} s once every stream delivers)"
 
     def started(topics: Sequence[str]) -> None:
         print(f"recording {', '.join(topics)} to {out} until {until}", flush=True)
@@ -44,19 +44,20 @@ def record_and_print(
     finished: list[Any] = []
     result = record_session(
         config, out, duration_s, force=force, progress=progress, on_start=started, stop_on=_stop_on_signals,
-        motion=motion, motion_done=finished.append, played=played,
+        motion=motion, motion_done=finished.append, played=played, played_done=finished.append,
     )  # fmt: skip
     print(format_result(result.streams, result.duration_s, out))
     if result.detection is not None:
         print(format_detection(result.detection))
-    if finished:
+    if finished and motion is not None:
         report = finished[0].finish()  # a failed motion raises here, after the table: the file is kept
         print(format_motion(report, motion.source))
-    if played is not None:
-        from station.motion.played import PLAY_AFTER_S, PLAYER
+    if finished and played is not None:
+        from station.motion.played import PLAY_LEAD_S, PLAYER
 
+        finished[0].finish()  # a plan that did not play raises here, after the table: the file is kept
         print(f"motion played: plan {played.plan.plan_id} ({played.source}) by {PLAYER}, "
-              f"{played.plan.duration_s:.1f} s from {PLAY_AFTER_S:g} s after the station opened")  # fmt: skip
+              f"{played.plan.duration_s:.1f} s from {PLAY_LEAD_S:g} s after every stream delivered")  # fmt: skip
     if result.error is not None:
         raise StationError(result.error)
     return result

@@ -44,6 +44,20 @@ log = logging.getLogger(__name__)
 
 #: how long a motion waits for every stream of its recording to deliver before it gives up (nothing moves)
 READY_TIMEOUT_S = 60.0
+
+
+def wait_for_streams(ready: Callable[[], bool], cancel: threading.Event, what: str, timeout_s: float) -> str | None:
+    """Wait until ``ready()`` (every stream of the recording delivers) to start ``what``: ``None`` then, else why
+    not (``cancel`` set: the recording stopped first; or ``timeout_s`` passed)."""
+    deadline = time.monotonic() + timeout_s
+    while not ready():
+        if cancel.wait(0.05):
+            break
+        if time.monotonic() > deadline:
+            return f"the recording's streams did not all deliver within {timeout_s:g} s"
+    return f"the recording stopped before {what} started" if cancel.is_set() else None
+
+
 #: a recording with a motion ends at the latest this long after the plan's duration (spawn, connect, stop, tail)
 MOTION_OVERHEAD_S = 60.0
 
@@ -134,17 +148,10 @@ class RecordedMotion:
         self._thread.start()
 
     def _wait_ready(self, ready: Callable[[], bool]) -> bool:
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while not ready():
-            if self._cancel.wait(0.05):
-                self.error = MotionError("the recording stopped before the motion started; nothing moved")
-                return False
-            if time.monotonic() > deadline:
-                self.error = MotionError(
-                    f"the recording's streams did not all deliver within {READY_TIMEOUT_S:g} s; nothing moved"
-                )
-                return False
-        return not self._cancel.is_set()
+        why = wait_for_streams(ready, self._cancel, "the motion", READY_TIMEOUT_S)
+        if why is not None:
+            self.error = MotionError(f"{why}; nothing moved")
+        return why is None
 
     @contextmanager
     def running(

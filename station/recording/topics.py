@@ -50,6 +50,9 @@ META_CAMERA = "camera"
 #: how the frames were detected while recording (written at the start) and what the detection did (at the end)
 META_DETECTION = "board_detection"
 META_DETECTION_STATS = "board_detection_stats"
+#: when the simulated controller played the plan of ``station record --motion`` on a KUKA station (written at the end;
+#: the ``station`` record's ``motion`` says which plan)
+META_MOTION_PLAYED = "motion_played"
 
 # -- keys of the ``camera`` metadata record --------------------------------------------------------------------
 CAMERA_EXPOSURE_MS = "exposure_ms"  # float, the exposure time of a row

@@ -12,6 +12,7 @@ import dataclasses
 import ipaddress
 import logging
 from dataclasses import dataclass
+from multiprocessing import shared_memory
 from typing import Any
 
 import numpy as np
@@ -94,27 +95,84 @@ def base_T_flange_at(world: World) -> PoseAt:
     return pose_at
 
 
+class PlayStart:
+    """When the simulated controller starts the plan it plays: one host instant (int64 ns) in shared memory, not
+    yet set (:data:`NOT_YET`) until the station sets it once every stream delivers (:meth:`set`), so the recording
+    sees the robot at rest first however long the devices took to start. :meth:`create` in the station's process,
+    :meth:`attach` in a twin's process of its own (a forked one reads the creator's), :meth:`close` everywhere (the
+    creator's unlinks the block)."""
+
+    #: the plan has not started: the flange rests at its start
+    NOT_YET = int(np.iinfo(np.int64).max)
+
+    def __init__(self, shm: shared_memory.SharedMemory, owner: bool) -> None:
+        self._shm = shm
+        self.owner = owner
+        self._cell = np.ndarray((1,), dtype=np.int64, buffer=shm.buf)
+
+    @classmethod
+    def create(cls) -> PlayStart:
+        start = cls(shared_memory.SharedMemory(create=True, size=8), owner=True)
+        start._cell[0] = cls.NOT_YET
+        return start
+
+    @classmethod
+    def attach(cls, name: str) -> PlayStart:
+        try:
+            shm = shared_memory.SharedMemory(name=name)
+        except FileNotFoundError:
+            raise DriverError(f"the played plan's start {name!r} does not exist (its station has gone)") from None
+        # as drivers.sim.pose_ring: a spawn child shares its creator's resource tracker, which unlinks the block
+        return cls(shm, owner=False)
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    @property
+    def start_ns(self) -> int:
+        return int(self._cell[0])
+
+    def set(self, start_ns: int) -> None:
+        self._cell[0] = int(start_ns)
+
+    def close(self) -> None:
+        del self._cell  # the block's buffer must have no views left when it closes
+        self._shm.close()
+        if self.owner:
+            self._shm.unlink()
+
+
 @dataclass(frozen=True)
 class PlayedPlan:
     """A plan the simulated controller plays (``station record --config sim_kuka --motion PLAN.json``), as a KUKA
-    runs the plan's KRL program: the flange rests at the plan's start until ``start_ns`` (host clock), follows the
-    plan's poses from then on and rests at its end after. Every twin of the station sees that one motion."""
+    runs the plan's KRL program: the flange rests at the plan's start until ``start`` is set (host clock), follows
+    the plan's poses from then on and rests at its end after. Every twin of the station sees that one motion."""
 
     plan: MotionPlan
-    start_ns: int
+    start: PlayStart
+
+    @classmethod
+    def create(cls, plan: MotionPlan) -> PlayedPlan:
+        """The plan, not started yet."""
+        return cls(plan, PlayStart.create())
 
     def flange_at(self) -> PoseAt:
         """``pose_at`` of the flange (``base_T_flange``, ``(N, 4, 4)``) at host instants ``t_ns``."""
-        plan, start_ns = self.plan, int(self.start_ns)
+        plan, start = self.plan, self.start
 
         def pose_at(t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
-            return np.asarray(plan.pose_at(_world_time_s(t_ns, start_ns)))  # clamped to the plan: at rest outside
+            # clamped to the plan: at rest outside it (and at its start while NOT_YET: seconds far below zero)
+            return np.asarray(plan.pose_at(_world_time_s(t_ns, start.start_ns)))
 
         return pose_at
 
     def world_args(self) -> dict[str, Any]:
         """``played`` of :func:`hand_pose_at` (for a twin in its own process: pickled, the plan with it)."""
-        return {"plan": self.plan, "start_ns": int(self.start_ns)}
+        return {"plan": self.plan, "start": self.start.name}
+
+    def close(self) -> None:
+        self.start.close()
 
 
 def hand_pose_at(world_params: dict[str, Any], played: dict[str, Any] | None = None) -> PoseAt:
@@ -122,7 +180,7 @@ def hand_pose_at(world_params: dict[str, Any], played: dict[str, Any] | None = N
     :func:`base_T_flange_at` of the world given as :meth:`World.to_params`, or the plan it plays
     (``played``: :meth:`PlayedPlan.world_args`)."""
     if played is not None:
-        return PlayedPlan(**played).flange_at()
+        return PlayedPlan(played["plan"], PlayStart.attach(played["start"])).flange_at()
     return base_T_flange_at(World.from_params(world_params))
 
 
