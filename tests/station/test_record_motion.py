@@ -25,7 +25,7 @@ from station.motion.planfile import save_plan
 from station.motion.setup import sim_start_pose
 from station.recording.reader import open_recording
 from tests.processes import PROJECT_ROOT
-from tests.station.support.recorder_process import SIM, sim_args
+from tests.station.support.recorder_process import SIM, record_args
 from tests.station.support.seen import flange_seen_and_recorded
 from tests.waiting import wait_until
 
@@ -46,9 +46,7 @@ def plan_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _record(out: Path, *extra: str) -> list[str]:
-    # a busy machine starves the simulated devices for seconds: these tests are about the motion, not stalls
-    stall = ["--set", "recorder.stall_timeout_s=30"]
-    return ["record", "--config", str(SIM), "--out", str(out), *sim_args(), *stall, *extra]
+    return record_args(SIM, out, *extra)
 
 
 def test_dry_run_prints_the_program_and_opens_nothing(

@@ -25,7 +25,7 @@ from station.recording.reader import open_recording
 from station.recording.topics import META_MOTION_PLAYED
 from station.sim.twins import PlayedPlan, PlayStart
 from tests.processes import PROJECT_ROOT
-from tests.station.support.recorder_process import sim_args
+from tests.station.support.recorder_process import record_args
 from tests.station.support.seen import flange_seen_and_recorded
 from tests.waiting import wait_until
 
@@ -45,8 +45,7 @@ def plan_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _record(out: Path, *extra: str, config: Path = SIM_KUKA) -> list[str]:
-    stall = ["--set", "recorder.stall_timeout_s=30"]  # a busy machine starves the simulated devices for seconds
-    return ["record", "--config", str(config), "--out", str(out), *sim_args(), *stall, *extra]
+    return record_args(config, out, *extra)
 
 
 def test_the_simulated_kuka_plays_the_plan_and_the_camera_sees_it(

@@ -36,6 +36,14 @@ def sim_args(host: str | None = None, extra: Sequence[str] = ()) -> list[str]:
     return args
 
 
+def record_args(config: Path, out: Path, *extra: str) -> list[str]:
+    """``station record`` of the simulated ``config`` into ``out`` with :func:`sim_args`, patient with stalls (a busy
+    machine starves the simulated devices for seconds: the tests that use it are about the motion, not stalls),
+    then ``extra``."""
+    return ["record", "--config", str(config), "--out", str(out), *sim_args(extra=["recorder.stall_timeout_s=30"]),
+            *extra]  # fmt: skip
+
+
 def start_recorder(out: Path, host: str | None = None) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
     cmd = [sys.executable, "-m", "station.cli", "record", "--config", str(SIM), "--duration", "60", "--out", str(out)]
